@@ -1,0 +1,5 @@
+import sys
+
+from tscontrol.cli import main
+
+sys.exit(main())

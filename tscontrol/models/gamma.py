@@ -1,0 +1,160 @@
+"""The Gamma curve of section 4.1 (eqs. (34)-(39)), derived from eq. (11).
+
+Gamma is the *contraction* stage run backwards from the steady state eq. (14):
+maximum actuation ``u = s u_hat`` until x0 reaches its limit ``-s x0_hat``, then
+``u = 0`` (x0 held at the limit).  The branch sign ``s = sgn(x2)``: on the branch
+with ``x2 > 0`` the final ramp is ``u = +u_hat`` and the hold sits at ``x0 = -x0_hat``.
+
+Corrections to the printed formulas (each pinned by ``tests/test_gamma.py``):
+
+* eq. (35): the arc angle swept while x0 ramps at ``u_hat/tau0`` is ``omega_c`` times
+  the ramp time, so ``theta^{+-} = omega_c tau0 (x0_hat -+ x0_ss)/u_hat``; the printed
+  factor ``2 pi`` does not follow from eq. (11).
+* eqs. (35)-(38) write ``sigma x3*`` for the steady torque; with load it is
+  ``x0_ss = sigma x3* - (sigma-1) d`` (eq. (14)), and the circles of eq. (37) are
+  centred at ``x1_ss = -k_d d/omega_c``, not at the origin.
+* eq. (38), third case: the condition reads ``x2 < x2^+ or x2 > x2^-``.
+* Beyond the tip of the hold arc (``|x2| > r^{+-}``) eq. (38) is undefined; we extend
+  Gamma_23 by its tip value (the largest kinetic energy Gamma can absorb), documented
+  in ``docs/gamma.md``.
+* If a branch angle exceeds ``pi`` (not for Table 1: about 0.2-0.4 rad) it is capped at
+  ``pi``, where the final arc's x2 is extremal.
+
+Branch naming follows the paper: ``+`` is the branch whose hold is at ``x0 = +x0_hat``
+(``x2 <= 0``), ``-`` the one at ``x0 = -x0_hat`` (``x2 >= 0``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+
+from tscontrol.params import AbstractPars, DrivePars
+
+
+@dataclass(frozen=True, eq=False)
+class GammaCurve:
+    """Named CasADi Functions of the Gamma curve (build with :func:`gamma_curve`).
+
+    Attributes
+    ----------
+    Gamma23 : casadi.Function
+        ``Gamma23(x2, x3_ref, d) -> x3``: eq. (38), the projection on the x2x3 plane.
+    point : casadi.Function
+        ``point(x2, x3_ref, d) -> (x, t_go)``: the 4-state point of Gamma with that
+        ``x2`` and the minimum time to go from it to ``x_ss`` along Gamma [s].
+    info : casadi.Function
+        ``info(x3_ref, d) -> (theta_p, theta_m, x_p, x_m, r_p, r_m)``: eqs. (35)-(37),
+        corrected as described in the module docstring.
+    contraction_circle : casadi.Function
+        ``contraction_circle(u_c, d) -> (c1, c2, radius)``: the x1x2 projection of the
+        final Gamma arc, eq. (45), for final actuation ``u_c = +-u_hat``.
+    """
+
+    ap: AbstractPars
+    Gamma23: ca.Function
+    point: ca.Function
+    info: ca.Function
+    contraction_circle: ca.Function
+
+
+def _branch(ap: AbstractPars, s, x0_ss):
+    """Angle, junction point and hold radius of the branch with sign ``s``."""
+    theta_b = ap.omega_c * ap.tau0 * (ap.x0_hat + s * x0_ss) / ap.u_hat
+    theta_b = ca.fmin(ca.fmax(theta_b, 0.0), ca.pi)
+    x2_b = s * ap.r * (1.0 - ca.cos(theta_b))
+    y1_b = -s * ap.r * ca.sin(theta_b)
+    r_b = 2.0 * ap.r * ca.sin(theta_b / 2.0)  # = sqrt(y1_b^2 + x2_b^2)
+    return theta_b, x2_b, y1_b, r_b
+
+
+def gamma_expressions(ap: AbstractPars, x2, x3_ref, d):
+    """SX expressions of the Gamma point with abscissa ``x2`` (used by the SQTOC too).
+
+    Returns ``(x0, x1, x3, t_go)``.
+    """
+    w, k1, sigma = ap.omega_c, ap.k1, ap.sigma
+    x0_ss = sigma * x3_ref - (sigma - 1.0) * d
+    x1_ss = -ap.k_d / w * d
+    s = ca.if_else(x2 >= 0, 1.0, -1.0)
+    theta_b, x2_b, y1_b, r_b = _branch(ap, s, x0_ss)
+    ax2 = ca.fabs(x2)
+
+    # Final arc (maximum actuation u = s u_hat), eq. (38) second case with (39).
+    theta = ca.acos(ca.fmin(ca.fmax(1.0 - ax2 / ap.r, -1.0), 1.0))
+    x0_f = x0_ss - s * ap.u_hat * theta / (w * ap.tau0)
+    x1_f = x1_ss - s * ap.r * ca.sin(theta)
+    x3_f = x3_ref - s * ap.r / (ap.tau3 * w) * (theta - ca.sin(theta))
+    t_f = theta / w
+
+    # Hold arc (u = 0, x0 = -s x0_hat), eq. (38) third case, extended by its tip value.
+    ax2c = ca.fmin(ax2, r_b)
+    y1_h = -s * ca.sqrt(ca.fmax(r_b**2 - ax2c**2, 0.0))
+    x0_h = -s * ap.x0_hat
+    x1_h = x1_ss + y1_h
+    x3_h = (x0_h - x1_h / k1) / sigma
+    # forward rotation is counter-clockwise at omega_c: angle from (y1_h, x2) to the junction
+    q2 = s * ax2c
+    cross = y1_h * x2_b - q2 * y1_b
+    dot = y1_h * y1_b + q2 * x2_b
+    ang = ca.atan2(cross, dot)
+    ang = ca.if_else(ang < 0, ang + 2 * ca.pi, ang)
+    t_h = theta_b / w + ang / w
+
+    on_final = ax2 <= ca.fabs(x2_b)
+    x0 = ca.if_else(on_final, x0_f, x0_h)
+    x1 = ca.if_else(on_final, x1_f, x1_h)
+    x3 = ca.if_else(on_final, x3_f, x3_h)
+    t_go = ca.if_else(on_final, t_f, t_h)
+    return x0, x1, x3, t_go
+
+
+@lru_cache(maxsize=32)
+def gamma_curve(pars: DrivePars) -> GammaCurve:
+    """Build the Gamma curve Functions for ``pars`` (cached per parameter set)."""
+    ap = pars.abstract
+    x2 = ca.SX.sym("x2")
+    x3_ref = ca.SX.sym("x3_ref")
+    d = ca.SX.sym("d")
+    u_c = ca.SX.sym("u_c")
+
+    x0, x1, x3, t_go = gamma_expressions(ap, x2, x3_ref, d)
+    Gamma23 = ca.Function("Gamma23", [x2, x3_ref, d], [x3], ["x2", "x3_ref", "d"], ["x3"])
+    point = ca.Function(
+        "gamma_point",
+        [x2, x3_ref, d],
+        [ca.vertcat(x0, x1, x2, x3), t_go],
+        ["x2", "x3_ref", "d"],
+        ["x", "t_go"],
+    )
+
+    w = ap.omega_c
+    x0_ss = ap.sigma * x3_ref - (ap.sigma - 1.0) * d
+    x1_ss = -ap.k_d / w * d
+    outs = []
+    pts = []
+    for s in (-1.0, 1.0):  # '+' branch (hold at +x0_hat) has s = -1
+        theta_b, x2_b, y1_b, r_b = _branch(ap, s, x0_ss)
+        x0_b = -s * ap.x0_hat
+        x3_b = x3_ref - s * ap.r / (ap.tau3 * w) * (theta_b - ca.sin(theta_b))  # eq. (36)
+        pts.append(ca.vertcat(x0_b, x1_ss + y1_b, x2_b, x3_b))
+        outs.append((theta_b, r_b))
+    info = ca.Function(
+        "gamma_info",
+        [x3_ref, d],
+        [outs[0][0], outs[1][0], pts[0], pts[1], outs[0][1], outs[1][1]],
+        ["x3_ref", "d"],
+        ["theta_p", "theta_m", "x_p", "x_m", "r_p", "r_m"],
+    )
+    contraction_circle = ca.Function(
+        "contraction_circle",
+        [u_c, d],
+        [x1_ss, ap.k_u / w * u_c, ca.DM(ap.r)],
+        ["u_c", "d"],
+        ["c1", "c2", "radius"],
+    )
+    return GammaCurve(
+        ap=ap, Gamma23=Gamma23, point=point, info=info, contraction_circle=contraction_circle
+    )

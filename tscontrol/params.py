@@ -1,0 +1,318 @@
+"""Drive parameters (Table 1 of the paper plus documented assumptions).
+
+All physical parameters live in one frozen dataclass, :class:`DrivePars`; every
+quantity derived from them for the abstract model (eqs. (4), (10), (12), (13),
+(34)) is computed in exactly one place, :meth:`AbstractPars.from_drive`.
+
+Units are SI; speeds and angles are *electrical* (rad/s, rad), as in eq. (1).
+
+The paper leaves out several values; the choices below are documented in the
+README ("Parameters the paper leaves out") and pinned by ``tests/test_params.py``:
+
+* ``v_dc = 560 V``: a 400 V-class industrial inverter's rectified dc link.
+* ``modulation_margin = 0.9``: section 5 sets the maximum actuation to 90 % of u_hat.
+* ``I_max = 15 A`` (peak phase current).  The torque limit ``x0_hat`` is the MTPA
+  torque at ``I_max`` (15.49 Nm for Table 1).
+* ``b_s = 0``: shaft damping [Nm s/rad, mechanical], not in the paper's model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
+
+
+@dataclass(frozen=True)
+class DrivePars:
+    """Physical parameters of the inverter-fed PMSM two-mass drive.
+
+    Parameters
+    ----------
+    p : int
+        Pole-pair number [-].
+    r_s : float
+        Stator resistance [Ohm].
+    psi_m : float
+        Permanent-magnet flux linkage [Wb].
+    L_d, L_q : float
+        d- and q-axis inductances [H].
+    J_m, J_l : float
+        Motor and load inertia [kg m^2].
+    c : float
+        Shaft stiffness [Nm/rad] (mechanical radians).
+    h : float
+        Sampling (and PWM) period [s].
+    v_dc : float
+        Dc-link voltage [V] (not in the paper; 560 V assumed).
+    modulation_margin : float
+        Fraction of the linear-modulation limit ``v_dc/sqrt(3)`` the controller
+        may use (section 5: 0.9).
+    I_max : float
+        Peak phase-current limit [A] (not in the paper; 15 A assumed).
+    b_s : float
+        Shaft damping [Nm s/rad] (mechanical); the paper's model has none.
+    """
+
+    p: int = 3
+    r_s: float = 2.2
+    psi_m: float = 0.226
+    L_d: float = 8.4e-3
+    L_q: float = 11.1e-3
+    J_m: float = 3.265e-3
+    J_l: float = 8.815e-3
+    c: float = 260.657
+    h: float = 46.088e-6
+    v_dc: float = 560.0
+    modulation_margin: float = 0.9
+    I_max: float = 15.0
+    b_s: float = 0.0
+
+    def __post_init__(self):
+        validate(self)
+
+    # ------------------------------------------------------------------ derived
+    @cached_property
+    def abstract(self) -> "AbstractPars":
+        """Derived quantities of the abstract model, see :class:`AbstractPars`."""
+        return AbstractPars.from_drive(self)
+
+    def replace(self, **changes) -> "DrivePars":
+        """Return a copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    def scaled(self, **factors) -> "DrivePars":
+        """Return a copy with fields multiplied by factors, e.g. ``scaled(J_m=1.2)``."""
+        return self.replace(**{k: getattr(self, k) * v for k, v in factors.items()})
+
+    # --------------------------------------------------------------------- I/O
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "DrivePars":
+        """Build from a mapping; unknown keys and wrong types raise :class:`ParameterError`."""
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for key, value in data.items():
+            if key not in names:
+                raise ParameterError(
+                    f"unknown parameter {key!r} (known: {', '.join(names)})", key, value
+                )
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(
+                    f"parameter {key!r} must be a number, got {value!r}", key, value
+                )
+            if key == "p":
+                if not math.isfinite(value) or float(value) != int(value):
+                    raise ParameterError(
+                        f"parameter 'p' must be a positive integer, got {value!r}", key, value
+                    )
+                value = int(value)
+            else:
+                value = float(value)
+            kwargs[key] = value
+        return cls(**kwargs)
+
+    @classmethod
+    def from_toml(cls, path) -> "DrivePars":
+        """Load from a TOML file: top-level keys or a ``[drive]`` table."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ParameterError(f"cannot read parameter file {str(path)!r}: {exc.strerror}") from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ParameterError(f"parameter file {str(path)!r} is not valid TOML: {exc}") from None
+        if "drive" in data and isinstance(data["drive"], dict):
+            extra = [k for k in data if k != "drive"]
+            if extra:
+                raise ParameterError(
+                    f"unknown parameter {extra[0]!r} beside the [drive] table", extra[0], data[extra[0]]
+                )
+            data = data["drive"]
+        return cls.from_dict(data)
+
+    def to_toml(self, path=None) -> str:
+        """Serialise to TOML (``[drive]`` table); write to ``path`` if given."""
+        lines = ["[drive]"]
+        for key, value in self.to_dict().items():
+            lines.append(f"{key} = {value!r}" if key == "p" else f"{key} = {float(value)!r}")
+        text = "\n".join(lines) + "\n"
+        if path is not None:
+            Path(path).write_text(text)
+        return text
+
+
+_POSITIVE = ("p", "psi_m", "L_d", "L_q", "J_m", "J_l", "c", "h", "v_dc", "I_max")
+
+
+def validate(pars: DrivePars) -> None:
+    """Reject parameters without physical sense; the error names key and value."""
+    for f in dataclasses.fields(pars):
+        value = getattr(pars, f.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f"parameter {f.name!r} must be a number, got {value!r}", f.name, value)
+        if not math.isfinite(value):
+            raise ParameterError(f"parameter {f.name!r} must be finite, got {value!r}", f.name, value)
+    for key in _POSITIVE:
+        value = getattr(pars, key)
+        if value <= 0:
+            raise ParameterError(f"parameter {key!r} must be > 0, got {value!r}", key, value)
+    if not 0 < pars.modulation_margin <= 1:
+        raise ParameterError(
+            f"parameter 'modulation_margin' must be in (0, 1], got {pars.modulation_margin!r}",
+            "modulation_margin",
+            pars.modulation_margin,
+        )
+    if pars.r_s < 0:
+        raise ParameterError(f"parameter 'r_s' must be >= 0, got {pars.r_s!r}", "r_s", pars.r_s)
+    if pars.b_s < 0:
+        raise ParameterError(f"parameter 'b_s' must be >= 0, got {pars.b_s!r}", "b_s", pars.b_s)
+    # The torque limit must be usable and the abstract model's time constants sane.
+    T_max = mtpa_torque(pars, pars.I_max)
+    if not T_max > 1e-6:
+        raise ParameterError(
+            f"parameter 'I_max' = {pars.I_max!r} A gives no usable torque ({T_max:.3g} Nm)",
+            "I_max",
+            pars.I_max,
+        )
+    if pars.h * math.sqrt(pars.c * (pars.J_m + pars.J_l) / (pars.J_m * pars.J_l)) >= math.pi:
+        raise ParameterError(
+            f"parameter 'h' = {pars.h!r} s is at least half the shaft resonance period "
+            "(sampling cannot control the resonance)",
+            "h",
+            pars.h,
+        )
+
+
+def mtpa_currents(pars: DrivePars, I_s: float) -> tuple[float, float]:
+    """MTPA dq currents for a current amplitude ``I_s`` [A] (positive torque).
+
+    The maximum-torque-per-ampere point solves eq. (48) = 0 on the circle
+    ``i_d^2 + i_q^2 = I_s^2``; written in a form that stays exact for ``L_d = L_q``.
+    """
+    dL = pars.L_q - pars.L_d
+    i_d = -2.0 * dL * I_s**2 / (pars.psi_m + math.sqrt(pars.psi_m**2 + 8.0 * dL**2 * I_s**2))
+    i_q = math.sqrt(max(I_s**2 - i_d**2, 0.0))
+    return i_d, i_q
+
+
+def mtpa_torque(pars: DrivePars, I_s: float) -> float:
+    """Electromagnetic torque eq. (2) at the MTPA point of amplitude ``I_s`` [Nm]."""
+    i_d, i_q = mtpa_currents(pars, I_s)
+    return 1.5 * pars.p * (pars.psi_m * i_q + (pars.L_d - pars.L_q) * i_d * i_q)
+
+
+@dataclass(frozen=True)
+class AbstractPars:
+    """Derived quantities of the abstract two-mass model eq. (11).
+
+    Attributes
+    ----------
+    omega_c : float
+        Resonant angular frequency eq. (4) [rad/s].
+    f_c : float
+        Resonant frequency [Hz].
+    sigma : float
+        ``1 + J_m/J_l`` eq. (10) [-].
+    k1 : float
+        ``p/(J_m omega_c)`` eq. (10) [rad/(s N m) ... scaling of x1].
+    tau0 : float
+        ``2 L_q/(3 p psi_m)`` eq. (12) [V s/Nm]: ``dx0/dt = u/tau0``.
+    k_u : float
+        ``3 p^2 psi_m/(2 L_q J_m omega_c)`` eq. (12).
+    tau3 : float
+        ``p/c`` eq. (13).
+    k_d : float
+        ``p/J_l`` eq. (13).
+    u_hat : float
+        Maximum actuation ``modulation_margin * v_dc/sqrt(3)`` [V] (eq. (8), section 5).
+    x0_hat : float
+        Torque limit: MTPA torque at ``I_max`` [Nm].
+    r : float
+        Radius ``k_u u_hat/omega_c`` eq. (34) of the maximum-actuation circles.
+    h : float
+        Sampling period [s].
+    i_d_max, i_q_max : float
+        MTPA currents at ``I_max`` [A].
+    """
+
+    omega_c: float
+    f_c: float
+    sigma: float
+    k1: float
+    tau0: float
+    k_u: float
+    tau3: float
+    k_d: float
+    u_hat: float
+    x0_hat: float
+    r: float
+    h: float
+    i_d_max: float
+    i_q_max: float
+
+    @classmethod
+    def from_drive(cls, pars: DrivePars) -> "AbstractPars":
+        """The single place where the abstract model's quantities are computed."""
+        omega_c = math.sqrt(pars.c * (pars.J_m + pars.J_l) / (pars.J_m * pars.J_l))  # (4)
+        sigma = 1.0 + pars.J_m / pars.J_l  # (10)
+        k1 = pars.p / (pars.J_m * omega_c)  # (10)
+        tau0 = 2.0 * pars.L_q / (3.0 * pars.p * pars.psi_m)  # (12)
+        k_u = 3.0 * pars.p**2 * pars.psi_m / (2.0 * pars.L_q * pars.J_m * omega_c)  # (12)
+        tau3 = pars.p / pars.c  # (13)
+        k_d = pars.p / pars.J_l  # (13)
+        u_hat = pars.modulation_margin * pars.v_dc / math.sqrt(3.0)  # (8), section 5
+        i_d, i_q = mtpa_currents(pars, pars.I_max)
+        x0_hat = mtpa_torque(pars, pars.I_max)
+        r = k_u * u_hat / omega_c  # (34)
+        return cls(
+            omega_c=omega_c,
+            f_c=omega_c / (2.0 * math.pi),
+            sigma=sigma,
+            k1=k1,
+            tau0=tau0,
+            k_u=k_u,
+            tau3=tau3,
+            k_d=k_d,
+            u_hat=u_hat,
+            x0_hat=x0_hat,
+            r=r,
+            h=pars.h,
+            i_d_max=i_d,
+            i_q_max=i_q,
+        )
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    # --------------------------------------------------------------- reachability
+    def reachable_range(self, d: float = 0.0) -> tuple[float, float]:
+        """Interval of torsional-torque references holdable with load ``d`` [Nm]."""
+        return (
+            (-self.x0_hat + (self.sigma - 1.0) * d) / self.sigma,
+            (self.x0_hat + (self.sigma - 1.0) * d) / self.sigma,
+        )
+
+    def check_reachable(self, x3_ref: float, d: float = 0.0) -> None:
+        """Raise :class:`UnreachableReferenceError` unless eq. (14) fits in ``|x0| <= x0_hat``.
+
+        A reference ``x3_ref`` with load ``d`` is reachable only if
+        ``|sigma x3_ref - (sigma-1) d| <= x0_hat``; non-finite input raises
+        :class:`~tscontrol.errors.InputError`.
+        """
+
+        for name, v in (("x3_ref", x3_ref), ("d", d)):
+            if not math.isfinite(v):
+                raise InputError(f"{name} must be finite, got {v!r}")
+        lo, hi = self.reachable_range(d)
+        if not (lo - 1e-12 <= x3_ref <= hi + 1e-12):
+            raise UnreachableReferenceError(x3_ref, d, lo, hi)
