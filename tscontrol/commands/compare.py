@@ -1,0 +1,67 @@
+"""``tscontrol compare``: batch SQTOC vs STPM (the toolbox's main job)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from tscontrol.commands import add_params_option, load_params
+from tscontrol.errors import InputError
+
+
+def _indices(text):
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip() != "")
+    except ValueError:
+        raise InputError(f"--only takes comma-separated case indices, got {text!r}") from None
+
+
+def add_parser(sub):
+    p = sub.add_parser(
+        "compare",
+        help="batch-compare the SQTOC closed loop against the STPM optimum",
+        description="Run N seeded cases, write cases.csv, summary.json, report.md and plots into --out, "
+        "and print the summary. Re-running with the same --out resumes.",
+    )
+    p.add_argument("--cases", type=int, default=50, metavar="N", help="number of cases (default 50)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the case generator (default 0)")
+    p.add_argument("--plant", choices=("abstract", "drive-avg", "drive-pwm"), default="abstract",
+                   help="where the SQTOC runs (default abstract)")
+    p.add_argument("--mismatch", type=float, default=0.0, metavar="FRACTION",
+                   help="plant-parameter mismatch on J_m, J_l, c, L_q, psi_m (e.g. 0.2)")
+    p.add_argument("--workers", type=int, default=None, metavar="K", help="local worker processes (default: cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="address of an existing Dask scheduler")
+    p.add_argument("--case-timeout", type=float, default=300.0, metavar="S", help="seconds per case (default 300)")
+    p.add_argument("--duration", type=float, default=0.08, metavar="S", help="simulated time per case (default 0.08 s)")
+    p.add_argument("--only", type=_indices, default=None, metavar="I,J", help="run only these case indices")
+    p.add_argument("--out", default="compare-out", metavar="DIR", help="output folder (default ./compare-out)")
+    p.add_argument("--no-sampled", action="store_true", help="skip the sampled-time limit N* h")
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_params_option(p)
+    return p
+
+
+def run(args) -> int:
+    from tscontrol.compare import CompareConfig, run_batch
+    from tscontrol.compare.report import format_table, write_report
+
+    pars = load_params(args)
+    config = CompareConfig(
+        n_cases=args.cases, seed=args.seed, plant=args.plant, mismatch=args.mismatch, workers=args.workers,
+        scheduler=args.scheduler, case_timeout=args.case_timeout, duration=args.duration, only=args.only,
+        sampled=not args.no_sampled,
+    )
+    quiet = args.quiet or args.json or not sys.stderr.isatty()
+    result = run_batch(config, pars, out_dir=args.out, quiet=quiet)
+    write_report(result, plots=not args.no_plots and not result.interrupted)
+    if args.json:
+        print(json.dumps(result.summary, indent=2))
+    else:
+        print(format_table(result.summary))
+        print(f"\nwritten: {args.out}/cases.csv, summary.json, report.md" + ("" if args.no_plots else ", gap_hist.png, gap_vs_step.png, worst_case.png"))
+    if result.interrupted:
+        print("tscontrol: interrupted; finished cases are in cases.csv, re-run the same command to resume", file=sys.stderr)
+        return 130
+    return 0 if all(r.get("status") == "ok" for r in result.rows) else 1

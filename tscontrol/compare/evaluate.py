@@ -1,0 +1,157 @@
+"""What a worker does for one case: STPM optimum, sampled-time limit, closed-loop SQTOC.
+
+Everything crossing the process boundary is plain data (dicts of numbers and strings),
+so the same function runs in a local process pool and on a Dask cluster.  CasADi
+objects (NLP solvers, compiled closed loops) are built once per worker process and
+parameter set (``functools.lru_cache`` on the frozen :class:`~tscontrol.params.DrivePars`),
+never once per case.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import traceback
+from functools import lru_cache
+
+from tscontrol.cases import Case
+from tscontrol.params import DrivePars
+
+#: Columns of ``cases.csv``, in order.
+COLUMNS = [
+    "seed", "index", "plant", "status", "error",
+    "x3_from", "x3_ref", "step", "d", "omega_l0", "oscillating", "plant_factors",
+    "T_opt", "opt_source", "T_stpm", "stpm_status", "stpm_structure", "stpm_time_s",
+    "T_stpm_drive", "stpm_drive_status", "stpm_drive_time_s",
+    "N_star", "T_sampled", "sampled_status", "sampled_time_s",
+    "time_to_band", "gap", "gap_sampled", "overshoot", "max_x0_ratio", "max_i_s_ratio",
+    "hexagon_violation", "sim_time_s", "wall_time_s",
+]
+#: Columns that depend on the machine (excluded when comparing runs for identity).
+TIMING_COLUMNS = {"stpm_time_s", "stpm_drive_time_s", "sampled_time_s", "sim_time_s", "wall_time_s"}
+
+PLANTS = ("abstract", "drive-avg", "drive-pwm")
+
+
+class InjectedFault(RuntimeError):
+    """Raised by the fault-injection hook (tests of the harness's failure handling)."""
+
+
+@lru_cache(maxsize=4)
+def _abstract_stpm(pars: DrivePars):
+    from tscontrol.optimal import AbstractSTPM
+
+    return AbstractSTPM(pars)
+
+
+def _inject(index: int, faults: dict) -> None:
+    """Testing hook: make a case raise, hang or kill its worker on purpose."""
+    if not faults:
+        return
+    if index in faults.get("raise", ()):
+        raise InjectedFault(f"fault injected into case {index}")
+    if index in faults.get("sleep", ()):
+        time.sleep(float(faults.get("sleep_seconds", 3600.0)))
+    if index in faults.get("kill", ()):
+        os._exit(3)
+
+
+def evaluate_case(case_data: dict, pars_data: dict, options: dict) -> dict:
+    """Evaluate one case; never raises (a failure is a row with ``status='failed'``).
+
+    Parameters
+    ----------
+    case_data : dict
+        :meth:`tscontrol.cases.Case.to_dict`.
+    pars_data : dict
+        :meth:`tscontrol.params.DrivePars.to_dict` of the *controller's* parameters.
+    options : dict
+        ``plant`` (abstract | drive-avg | drive-pwm), ``duration`` [s], ``sampled`` (bool),
+        ``drive_optimum`` (bool), ``faults`` (testing hook, see :func:`_inject`).
+    """
+    t_start = time.perf_counter()
+    case = Case.from_dict(case_data)
+    plant = options.get("plant", "abstract")
+    row = {k: "" for k in COLUMNS}
+    row.update(
+        seed=case.seed, index=case.index, plant=plant, x3_from=case.x_init[3], x3_ref=case.x3_ref,
+        step=case.step, d=case.d, omega_l0=case.omega_l0, oscillating=int(case.oscillating),
+        plant_factors=json.dumps(case.plant_factors, sort_keys=True),
+    )
+    try:
+        _inject(case.index, options.get("faults") or {})
+        pars = DrivePars.from_dict(pars_data)
+        if plant == "abstract":
+            _evaluate_abstract(case, pars, options, row)
+        elif plant in ("drive-avg", "drive-pwm"):
+            _evaluate_drive(case, pars, options, row)
+        else:
+            raise ValueError(f"unknown plant {plant!r}")
+        row["status"] = "ok"
+    except Exception as exc:  # recorded, the batch goes on
+        row["status"] = "failed"
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" at {os.path.basename(tb[-1].filename)}:{tb[-1].lineno}" if tb else ""
+        row["error"] = f"{type(exc).__name__}: {exc}{where}".replace("\n", " ")[:500]
+    row["wall_time_s"] = time.perf_counter() - t_start
+    return row
+
+
+def _optimum(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
+    """STPM optimum to the band (eq. (22) box) and the sampled-time limit N* h."""
+    from tscontrol.errors import SolverError
+
+    t0 = time.perf_counter()
+    try:
+        res = _abstract_stpm(pars).solve(case.x_init, case.x3_ref, case.d, target="band")
+        row.update(T_stpm=res.T, stpm_status=res.status, stpm_structure=res.structure)
+    except SolverError as exc:
+        row.update(T_stpm=math.nan, stpm_status=f"failed: {exc.status}")
+    row["stpm_time_s"] = time.perf_counter() - t0
+    if options.get("sampled", True):
+        from tscontrol.optimal import sampled_limit
+
+        t0 = time.perf_counter()
+        try:
+            s = sampled_limit(pars, case.x_init, case.x3_ref, case.d, target="band")
+            row.update(N_star=s.N, T_sampled=s.T, sampled_status=s.status)
+        except SolverError as exc:
+            row.update(N_star="", T_sampled=math.nan, sampled_status=f"failed: {exc.status}")
+        row["sampled_time_s"] = time.perf_counter() - t0
+
+
+def _gaps(row: dict) -> None:
+    ttb = row["time_to_band"]
+    T_opt = row["T_opt"]
+    row["gap"] = ttb / T_opt - 1.0 if _finite(T_opt) and T_opt > 0 else math.nan
+    T_s = row.get("T_sampled")
+    row["gap_sampled"] = ttb / T_s - 1.0 if _finite(T_s) and T_s > 0 else math.nan
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
+    from tscontrol.sim.abstract_loop import simulate_abstract
+
+    _optimum(case, pars, options, row)
+    t0 = time.perf_counter()
+    run = simulate_abstract(
+        pars, case, duration=options.get("duration", 0.08), plant_pars=case.plant_pars(pars)
+    )
+    row["sim_time_s"] = time.perf_counter() - t0
+    row.update(
+        time_to_band=run.time_to_band(),
+        overshoot=run.overshoot(),
+        max_x0_ratio=run.max_abs_x0() / pars.abstract.x0_hat,
+        T_opt=row["T_stpm"],
+        opt_source="abstract STPM",
+    )
+    _gaps(row)
+
+
+def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
+    raise NotImplementedError("drive plants are wired in by tscontrol.sim.scenarios")

@@ -1,0 +1,103 @@
+"""Plots of a batch (matplotlib, Agg backend; imported only when plots are written)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def gap_histogram(rows, ax=None):
+    plt = _plt()
+    fig = None
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+    gaps = [100 * r["gap"] for r in rows if r.get("status") == "ok" and isinstance(r.get("gap"), float) and math.isfinite(r["gap"])]
+    ax.hist(gaps, bins=min(40, max(5, len(gaps) // 3)), color="tab:blue", alpha=0.8)
+    ax.set_xlabel("quasi-optimality gap [%]")
+    ax.set_ylabel("cases")
+    ax.set_title("SQTOC time to band vs STPM optimum")
+    return fig or ax.figure
+
+
+def gap_vs_step(rows, ax=None):
+    plt = _plt()
+    fig = None
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+    ok = [r for r in rows if r.get("status") == "ok" and isinstance(r.get("gap"), float) and math.isfinite(r["gap"])]
+    osc = np.array([bool(r["oscillating"]) for r in ok])
+    step = np.array([r["step"] for r in ok])
+    gap = np.array([100 * r["gap"] for r in ok])
+    if ok:
+        ax.scatter(step[~osc], gap[~osc], s=10, label="from rest")
+        ax.scatter(step[osc], gap[osc], s=10, label="shaft oscillating")
+        ax.legend(fontsize=8)
+    ax.set_xlabel("torsional-torque step x3* - x3(0) [Nm]")
+    ax.set_ylabel("gap [%]")
+    return fig or ax.figure
+
+
+def worst_case(result, axs=None):
+    """The worst case's closed-loop trajectory beside its STPM optimum (abstract model)."""
+    plt = _plt()
+    from tscontrol.cases import make_case
+    from tscontrol.params import DrivePars
+
+    s = result.summary
+    if not s["worst_cases"]:
+        return None
+    w = s["worst_cases"][0]
+    pars = DrivePars.from_dict(s["params_controller"])
+    case = make_case(pars, w["seed"], w["index"], result.config.mismatch)
+    from tscontrol.optimal import AbstractSTPM
+    from tscontrol.sim.abstract_loop import simulate_abstract
+
+    opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target="band")
+    run = simulate_abstract(pars, case, duration=result.config.duration, plant_pars=case.plant_pars(pars))
+    t_opt, x_opt = opt.trajectory(400)
+    fig = None
+    if axs is None:
+        fig, axs = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    t_end = 1e3 * min(result.config.duration, 3 * max(w["time_to_band"], w["T_opt"]))
+    axs[0].plot(1e3 * run.t, run.x[:, 3], label="SQTOC T_s")
+    axs[0].plot(1e3 * np.asarray(t_opt), np.asarray(x_opt)[:, 3], "--", label="STPM T_s")
+    axs[0].axhline(case.x3_ref, color="k", lw=0.5)
+    axs[0].set_ylabel("T_s [Nm]")
+    axs[0].legend(fontsize=8)
+    axs[0].set_title(f"worst case: seed {w['seed']}, index {w['index']}, gap {100 * w['gap']:.2f} %")
+    axs[1].plot(1e3 * run.t, run.x[:, 0], label="SQTOC T_e")
+    axs[1].plot(1e3 * np.asarray(t_opt), np.asarray(x_opt)[:, 0], "--", label="STPM T_e")
+    a = pars.abstract
+    for sgn in (-1, 1):
+        axs[1].axhline(sgn * a.x0_hat, color="r", lw=0.5)
+    axs[1].set_ylabel("T_e [Nm]")
+    axs[1].set_xlabel("t [ms]")
+    axs[1].set_xlim(0, t_end)
+    return fig or axs[0].figure
+
+
+def write_plots(result, out: Path) -> list[Path]:
+    plt = _plt()
+    out = Path(out)
+    paths = []
+    for name, fn in (("gap_hist.png", lambda: gap_histogram(result.rows)), ("gap_vs_step.png", lambda: gap_vs_step(result.rows)),
+                     ("worst_case.png", lambda: worst_case(result))):
+        fig = fn()
+        if fig is None:
+            continue
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        paths.append(out / name)
+    return paths

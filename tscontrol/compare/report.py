@@ -1,0 +1,185 @@
+"""Summaries, ``summary.json``, ``report.md`` and the plots of a batch."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+#: A case violates |x0| <= x0_hat or |i_s| <= I_max if the ratio exceeds 1 by more than this.
+VIOLATION_TOL = 1e-6
+
+
+def _finite(rows, key):
+    vals = [r.get(key) for r in rows]
+    return np.array([v for v in vals if isinstance(v, (int, float)) and math.isfinite(v)], float)
+
+
+def _stats(a):
+    if a.size == 0:
+        return {"n": 0, "median": None, "p95": None, "worst": None, "mean": None}
+    return {"n": int(a.size), "median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
+            "worst": float(np.max(a)), "mean": float(np.mean(a))}
+
+
+def rerun_command(row, config) -> str:
+    cmd = f"tscontrol compare --seed {row['seed']} --cases {config.n_cases} --only {row['index']} --plant {config.plant}"
+    if config.mismatch:
+        cmd += f" --mismatch {config.mismatch:g}"
+    return cmd
+
+
+def summarise(rows, config, pars, versions) -> dict:
+    """The batch summary (also the content of ``summary.json``)."""
+    ok = [r for r in rows if r.get("status") == "ok"]
+    statuses = {}
+    for r in rows:
+        statuses[r.get("status", "?")] = statuses.get(r.get("status", "?"), 0) + 1
+    ttb = [r.get("time_to_band") for r in ok]
+    not_reached = [r for r in ok if not (isinstance(r.get("time_to_band"), float) and math.isfinite(r["time_to_band"]))]
+    x0_viol = [r for r in ok if isinstance(r.get("max_x0_ratio"), float) and r["max_x0_ratio"] > 1 + VIOLATION_TOL]
+    i_viol = [r for r in ok if isinstance(r.get("max_i_s_ratio"), float) and r["max_i_s_ratio"] > 1 + VIOLATION_TOL]
+    hex_viol = [r for r in ok if isinstance(r.get("hexagon_violation"), float) and r["hexagon_violation"] > 0]
+    stpm_failed = [r for r in ok if str(r.get("stpm_status", "")).startswith("failed")]
+    gapped = sorted([r for r in ok if isinstance(r.get("gap"), float) and math.isfinite(r["gap"])],
+                    key=lambda r: r["gap"], reverse=True)
+    worst = [
+        {"seed": r["seed"], "index": r["index"], "gap": r["gap"], "step": r["step"], "d": r["d"],
+         "time_to_band": r["time_to_band"], "T_opt": r["T_opt"], "rerun": rerun_command(r, config)}
+        for r in gapped[:5]
+    ]
+    failures = [
+        {"seed": r["seed"], "index": r["index"], "status": r["status"], "error": r.get("error", ""),
+         "rerun": rerun_command(r, config)}
+        for r in rows if r.get("status") != "ok"
+    ]
+    return {
+        "config": {k: v for k, v in dataclasses.asdict(config).items() if k != "faults"},
+        "params_controller": pars.to_dict(),
+        "params_plant": "controller parameters" if not config.mismatch else
+                        f"controller parameters with per-case factors in [1-{config.mismatch:g}, 1+{config.mismatch:g}] "
+                        "on J_m, J_l, c, L_q, psi_m (column plant_factors of cases.csv)",
+        "versions": versions,
+        "n_cases": len(rows),
+        "statuses": statuses,
+        "gap": _stats(_finite(gapped, "gap")),
+        "gap_sampled": _stats(_finite(ok, "gap_sampled")),
+        "time_to_band_s": _stats(_finite(ok, "time_to_band")),
+        "T_opt_s": _stats(_finite(ok, "T_opt")),
+        "n_not_reaching_band": len(not_reached),
+        "n_x0_violations": len(x0_viol),
+        "n_current_violations": len(i_viol),
+        "n_hexagon_violations": len(hex_viol),
+        "n_stpm_failures": len(stpm_failed),
+        "max_x0_ratio": float(np.max(_finite(ok, "max_x0_ratio"))) if _finite(ok, "max_x0_ratio").size else None,
+        "max_i_s_ratio": float(np.max(_finite(ok, "max_i_s_ratio"))) if _finite(ok, "max_i_s_ratio").size else None,
+        "stpm_time_s": _stats(_finite(ok, "stpm_time_s")),
+        "sampled_time_s": _stats(_finite(ok, "sampled_time_s")),
+        "sim_time_s": _stats(_finite(ok, "sim_time_s")),
+        "wall_time_s": _stats(_finite(rows, "wall_time_s")),
+        "worst_cases": worst,
+        "failures": failures,
+    }
+
+
+def _pct(v):
+    return "-" if v is None else f"{100 * v:.2f} %"
+
+
+def _ms(v):
+    return "-" if v is None else f"{1e3 * v:.2f} ms"
+
+
+def format_table(summary: dict) -> str:
+    """The summary as a plain-text table for the terminal."""
+    g, gs = summary["gap"], summary["gap_sampled"]
+    cfg = summary["config"]
+    lines = [
+        f"tscontrol compare: {summary['n_cases']} cases, seed {cfg['seed']}, plant {cfg['plant']}, "
+        f"mismatch {cfg['mismatch']:g}",
+        f"statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(summary["statuses"].items())),
+        "",
+        f"{'metric':<44}{'median':>12}{'p95':>12}{'worst':>12}",
+        f"{'quasi-optimality gap vs STPM optimum':<44}{_pct(g['median']):>12}{_pct(g['p95']):>12}{_pct(g['worst']):>12}",
+        f"{'gap vs sampled-time limit N* h':<44}{_pct(gs['median']):>12}{_pct(gs['p95']):>12}{_pct(gs['worst']):>12}",
+        f"{'SQTOC time to band':<44}{_ms(summary['time_to_band_s']['median']):>12}{_ms(summary['time_to_band_s']['p95']):>12}{_ms(summary['time_to_band_s']['worst']):>12}",
+        f"{'STPM optimum T':<44}{_ms(summary['T_opt_s']['median']):>12}{_ms(summary['T_opt_s']['p95']):>12}{_ms(summary['T_opt_s']['worst']):>12}",
+        f"{'STPM solve time':<44}{_ms(summary['stpm_time_s']['median']):>12}{_ms(summary['stpm_time_s']['p95']):>12}{_ms(summary['stpm_time_s']['worst']):>12}",
+        f"{'closed-loop simulation time':<44}{_ms(summary['sim_time_s']['median']):>12}{_ms(summary['sim_time_s']['p95']):>12}{_ms(summary['sim_time_s']['worst']):>12}",
+        "",
+        f"cases not reaching the band: {summary['n_not_reaching_band']}; |x0| > x0_hat: {summary['n_x0_violations']}"
+        f" (max |x0|/x0_hat {summary['max_x0_ratio'] if summary['max_x0_ratio'] is not None else '-':.4}); "
+        f"|i_s| > I_max: {summary['n_current_violations']}; voltage outside hexagon: {summary['n_hexagon_violations']}; "
+        f"STPM failures: {summary['n_stpm_failures']}",
+    ]
+    if summary["worst_cases"]:
+        w = summary["worst_cases"][0]
+        lines.append(f"worst case: index {w['index']} (gap {_pct(w['gap'])}, step {w['step']:+.2f} Nm); re-run: {w['rerun']}")
+    for f in summary["failures"][:5]:
+        lines.append(f"failed: index {f['index']} [{f['status']}] {f['error'][:120]}")
+    return "\n".join(lines)
+
+
+def format_markdown(summary: dict) -> str:
+    """``report.md``."""
+    g, gs = summary["gap"], summary["gap_sampled"]
+    cfg = summary["config"]
+    v = summary["versions"]
+    out = [
+        "# tscontrol comparison report",
+        "",
+        f"{summary['n_cases']} cases, seed {cfg['seed']}, plant `{cfg['plant']}`, mismatch {cfg['mismatch']:g}, "
+        f"simulated {cfg['duration']:g} s per case. tscontrol {v['tscontrol']}, CasADi {v['casadi']}, Ipopt {v['ipopt']}, "
+        f"Python {v['python']}. Plant parameters: {summary['params_plant']}.",
+        "",
+        "| metric | median | p95 | worst |",
+        "|---|---|---|---|",
+        f"| quasi-optimality gap (SQTOC time to band / STPM optimum - 1) | {_pct(g['median'])} | {_pct(g['p95'])} | {_pct(g['worst'])} |",
+        f"| gap against the sampled-time limit N* h | {_pct(gs['median'])} | {_pct(gs['p95'])} | {_pct(gs['worst'])} |",
+        f"| SQTOC time to band | {_ms(summary['time_to_band_s']['median'])} | {_ms(summary['time_to_band_s']['p95'])} | {_ms(summary['time_to_band_s']['worst'])} |",
+        f"| STPM optimum | {_ms(summary['T_opt_s']['median'])} | {_ms(summary['T_opt_s']['p95'])} | {_ms(summary['T_opt_s']['worst'])} |",
+        "",
+        "| constraint / failure | cases |",
+        "|---|---|",
+        f"| not reaching the band | {summary['n_not_reaching_band']} |",
+        f"| abs(x0) > x0_hat | {summary['n_x0_violations']} |",
+        f"| abs(i_s) > I_max | {summary['n_current_violations']} |",
+        f"| voltage outside the hexagon | {summary['n_hexagon_violations']} |",
+        f"| STPM without verified optimum | {summary['n_stpm_failures']} |",
+        "| statuses | " + ", ".join(f"{k}: {n}" for k, n in sorted(summary["statuses"].items())) + " |",
+        "",
+        "## Worst cases",
+        "",
+        "| index | gap | step [Nm] | load [Nm] | time to band | optimum | re-run |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for w in summary["worst_cases"]:
+        out.append(f"| {w['index']} | {_pct(w['gap'])} | {w['step']:+.2f} | {w['d']:+.2f} | {_ms(w['time_to_band'])} | {_ms(w['T_opt'])} | `{w['rerun']}` |")
+    if summary["failures"]:
+        out += ["", "## Failures", "", "| index | status | error | re-run |", "|---|---|---|---|"]
+        for f in summary["failures"]:
+            out.append(f"| {f['index']} | {f['status']} | {f['error'][:200]} | `{f['rerun']}` |")
+    out += ["", "Plots: `gap_hist.png`, `gap_vs_step.png`, `worst_case.png`.", ""]
+    return "\n".join(out)
+
+
+def write_report(result, plots=True) -> list[Path]:
+    """Write ``summary.json``, ``report.md`` and (optionally) the plots into ``result.out_dir``."""
+    out = Path(result.out_dir)
+    paths = [out / "summary.json", out / "report.md"]
+    paths[0].write_text(json.dumps(result.summary, indent=2, default=_json_default))
+    paths[1].write_text(format_markdown(result.summary))
+    if plots:
+        from tscontrol.compare import plots as P
+
+        paths += P.write_plots(result, out)
+    return paths
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(type(o))
