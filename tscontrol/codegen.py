@@ -1,0 +1,872 @@
+"""Dependency-free C from the controller's CasADi Functions.
+
+:func:`generate` writes, into one folder,
+
+* ``tscontrol_casadi.c/.h``: the functions, emitted by :class:`casadi.CodeGenerator`
+  (``with_header``; no memory objects, no ``main``, no MEX): plain C99 that needs only
+  ``<math.h>`` and works on caller-provided static arrays, so there is no ``malloc``,
+  no ``printf`` and no file I/O;
+* ``tscontrol_controller.h/.c``: a small wrapper with one ``struct`` of inputs and one of
+  outputs per function, so that a caller writes ``tsc_sqtoc(&in, &out)`` and never
+  meets CasADi's ``arg/res/iw/w/mem`` calling convention; the work arrays live in the
+  wrapper as static arrays of exactly the sizes the functions report
+  (``casadi.Function.sz_arg/sz_res/sz_iw/sz_w``);
+* ``main.c`` (an example that calls the controller as a PWM interrupt would), a
+  ``Makefile`` (strict warning flags, static and shared library, the example),
+  ``params.toml`` (the parameters baked into the code) and ``manifest.json``.
+
+Every generated file starts with a banner naming the tscontrol and CasADi versions, the
+real type and the SHA-256 of the parameters (:func:`params_hash`); generation is
+deterministic, so the same parameters give byte-identical files.
+
+Post-processing of CasADi's output (``_postprocess``), so that the files compile with
+``gcc -std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for ``float``, also
+``-Wdouble-promotion -Wfloat-conversion``) without switching any warning off:
+
+* parameters that a generated function does not use (``iw``, ``w``, ``mem``, ...) are
+  marked ``(void)name;`` at the top of its body (``-Wunused-parameter``);
+* with ``float_type=True`` (CasADi option ``casadi_real: "float"``) every floating
+  literal gets the suffix ``f`` and every ``<math.h>`` call its ``float`` variant
+  (``sin`` -> ``sinf``, ``fmax`` -> ``fmaxf``, ...); CasADi itself writes double
+  literals and double functions, which ``-Wfloat-conversion`` rejects.
+
+Comments and string literals are left untouched.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import json
+import re
+import shutil
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from tscontrol import __version__
+from tscontrol.errors import InputError, TscontrolError
+from tscontrol.params import DrivePars
+
+#: Base name of the CasADi-generated files (``tscontrol_casadi.c/.h``).
+CASADI_NAME = "tscontrol_casadi"
+#: Base name of the hand-written wrapper (``tscontrol_controller.c/.h``).
+WRAPPER_NAME = "tscontrol_controller"
+#: Prefix of every wrapper symbol.
+PREFIX = "tsc_"
+
+#: The strict flags the generated code is tested with.
+CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
+#: Extra flags for the ``float`` variant.
+CFLAGS_FLOAT = ("-Wdouble-promotion", "-Wfloat-conversion")
+
+#: Symbols the generated objects must not reference (heap, stdio, files, process exit).
+FORBIDDEN_SYMBOLS = frozenset(
+    """malloc calloc realloc free aligned_alloc posix_memalign memalign valloc
+    printf fprintf sprintf snprintf vprintf vfprintf vsprintf vsnprintf puts fputs putchar
+    fputc putc fwrite fread fopen fdopen freopen fclose fflush fseek ftell rewind fgets
+    fgetc getc scanf fscanf sscanf perror remove rename tmpfile open close read write
+    exit abort atexit _exit system getenv""".split()
+)
+
+#: ``<math.h>`` functions and their ``float`` variants (C99 7.12).
+_MATH_FUNCTIONS = (
+    "acos asin atan atan2 cos sin tan acosh asinh atanh cosh sinh tanh exp exp2 expm1 "
+    "frexp ldexp log log10 log1p log2 logb modf scalbn cbrt fabs hypot pow sqrt erf erfc "
+    "lgamma tgamma ceil floor nearbyint rint round trunc fmod remainder copysign nextafter "
+    "fdim fmax fmin fma"
+).split()
+
+_C_KEYWORDS = frozenset(
+    """auto break case char const continue default do double else enum extern float for
+    goto if inline int long register restrict return short signed sizeof static struct
+    switch typedef union unsigned void volatile while _Bool _Complex _Imaginary""".split()
+)
+
+
+# ----------------------------------------------------------------------------- metadata
+def params_hash(pars: DrivePars, config=None) -> str:
+    """SHA-256 (hex) of the parameters (and an optional controller config) baked into the code.
+
+    The hash is over canonical JSON (sorted keys, ``repr`` of every float), so it does
+    not depend on dict order or on how the TOML file was written.
+    """
+    payload = {"drive": _canonical(pars.to_dict())}
+    if config is not None:
+        cfg = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config)
+        payload["config"] = _canonical(cfg)
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _canonical(obj):
+    if isinstance(obj, Mapping):
+        return {str(k): _canonical(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_canonical(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [_canonical(v) for v in obj.tolist()]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return repr(float(obj))
+    return str(obj)
+
+
+@dataclass(frozen=True)
+class Port:
+    """One input or output of a generated function.
+
+    ``field`` is its name in the wrapper struct; ``nnz`` the number of reals (the
+    generator densifies every port, so ``nnz = rows * cols``, column-major).
+    """
+
+    name: str
+    field: str
+    rows: int
+    cols: int
+
+    @property
+    def nnz(self) -> int:
+        return self.rows * self.cols
+
+    def c_decl(self, ctype: str = "tsc_real") -> str:
+        return f"{ctype} {self.field};" if self.nnz == 1 else f"{ctype} {self.field}[{self.nnz}];"
+
+
+@dataclass(frozen=True)
+class FunctionInfo:
+    """What the generated C of one function looks like and needs.
+
+    Attributes
+    ----------
+    name : str
+        The CasADi function name = the C symbol of the raw CasADi entry point.
+    wrapper : str
+        The wrapper's C function, ``tsc_<name>``; its structs are ``tsc_<name>_in`` and
+        ``tsc_<name>_out``.
+    inputs, outputs : tuple of Port
+    sz_arg, sz_res, sz_iw, sz_w : int
+        Work-array sizes, as ``casadi.Function.sz_*`` report them.
+    """
+
+    name: str
+    wrapper: str
+    inputs: tuple
+    outputs: tuple
+    sz_arg: int
+    sz_res: int
+    sz_iw: int
+    sz_w: int
+
+    def signature(self) -> str:
+        def fmt(ports):
+            return ",".join(p.name + (f"[{p.rows}x{p.cols}]" if p.nnz > 1 else "") for p in ports)
+
+        return f"{self.name}({fmt(self.inputs)})->({fmt(self.outputs)})"
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["inputs"] = [dataclasses.asdict(p) for p in self.inputs]
+        d["outputs"] = [dataclasses.asdict(p) for p in self.outputs]
+        return d
+
+
+@dataclass(frozen=True)
+class GeneratedCode:
+    """The result of :func:`generate`: paths, sizes and provenance.
+
+    Attributes
+    ----------
+    out_dir : pathlib.Path
+    source, header : pathlib.Path
+        ``tscontrol_casadi.c/.h`` (CasADi output, post-processed).
+    wrapper_source, wrapper_header : pathlib.Path
+        ``tscontrol_controller.c/.h``.
+    main, makefile, params_file, manifest : pathlib.Path or None
+    functions : dict
+        ``name -> FunctionInfo``, in generation order.
+    float_type : bool
+        Whether ``casadi_real`` is ``float``.
+    params_hash, tscontrol_version, casadi_version : str
+    """
+
+    out_dir: Path
+    source: Path
+    header: Path
+    wrapper_source: Path
+    wrapper_header: Path
+    main: Path | None
+    makefile: Path | None
+    params_file: Path | None
+    manifest: Path | None
+    functions: dict
+    float_type: bool
+    params_hash: str
+    tscontrol_version: str = __version__
+    casadi_version: str = ca.__version__
+    defines: dict = field(default_factory=dict)
+
+    @property
+    def real(self) -> str:
+        return "float" if self.float_type else "double"
+
+    @property
+    def library_sources(self) -> tuple[Path, Path]:
+        """The two C files that make the library (generated functions + wrapper)."""
+        return (self.source, self.wrapper_source)
+
+    @property
+    def cflags(self) -> tuple[str, ...]:
+        """The strict flags this variant is meant to compile warning-free with."""
+        return CFLAGS + (CFLAGS_FLOAT if self.float_type else ())
+
+    @property
+    def files(self) -> list[Path]:
+        return [
+            p
+            for p in (
+                self.source,
+                self.header,
+                self.wrapper_source,
+                self.wrapper_header,
+                self.main,
+                self.makefile,
+                self.params_file,
+                self.manifest,
+            )
+            if p is not None
+        ]
+
+
+# ---------------------------------------------------------------------------- generate
+def generate(
+    functions: Sequence[ca.Function],
+    out_dir,
+    pars: DrivePars,
+    float_type: bool = False,
+    *,
+    config=None,
+    defines: Mapping[str, float] | None = None,
+    main_c: str | None = None,
+    wrapper_extra: tuple[str, str] | None = None,
+    casadi_int: str | None = None,
+    description: str = "",
+) -> GeneratedCode:
+    """Write dependency-free C for ``functions`` into ``out_dir``.
+
+    Parameters
+    ----------
+    functions : sequence of casadi.Function
+        SX or MX Functions with unique names (valid C identifiers not starting with
+        ``tsc_``).  Sparse ports are densified (structural zeros become explicit zeros).
+    out_dir : path-like
+        Created if missing; files of the same names are overwritten.
+    pars : DrivePars
+        The parameters the functions were built with (they are baked into the code; the
+        files record their hash and ``params.toml`` holds them).
+    float_type : bool
+        Generate with ``casadi_real = float`` (single precision, for FPUs without double).
+    config : dataclass or mapping, optional
+        Controller tuning, included in the hash.
+    defines : mapping, optional
+        Extra ``#define NAME value`` lines for the wrapper header (e.g. mode codes).
+    main_c : str, optional
+        Body of the example ``main.c`` (default: a generic one that calls every function
+        once on zero inputs).
+    wrapper_extra : (str, str), optional
+        Extra C appended to the wrapper header and source (e.g. a controller API on top
+        of the per-function wrappers).
+    casadi_int : str, optional
+        C type of ``casadi_int`` (CasADi's default ``long long int``, which
+        ``casadi.external`` expects).
+    description : str
+        One line for the banners.
+
+    Returns
+    -------
+    GeneratedCode
+    """
+    functions = list(functions)
+    if not functions:
+        raise InputError("codegen: no functions to generate")
+    names = [f.name() for f in functions]
+    if len(set(names)) != len(names):
+        raise InputError(f"codegen: function names must be unique, got {names}")
+    for n in names:
+        if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", n) or n.startswith(PREFIX):
+            raise InputError(f"codegen: function name {n!r} is not a usable C identifier")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    phash = params_hash(pars, config)
+    real = "float" if float_type else "double"
+
+    functions = [_densified(f) for f in functions]
+    infos = {f.name(): _info(f) for f in functions}
+
+    opts = {"with_header": True, "casadi_real": real, "verbose": False}
+    if casadi_int:
+        opts["casadi_int"] = casadi_int
+    cg = ca.CodeGenerator(CASADI_NAME + ".c", opts)
+    for f in functions:
+        cg.add(f)
+    cg.generate(str(out_dir) + "/")
+    source = out_dir / f"{CASADI_NAME}.c"
+    header = out_dir / f"{CASADI_NAME}.h"
+
+    def banner(fname, what):
+        return _banner(fname, what, real, phash, infos, description)
+
+    # The wrapper allocates what casadi.Function reports; CasADi's C (locals instead of w
+    # for SX) never needs more, which is checked here once and by tsc_check_work_sizes().
+    c_sizes = header_sizes(header)
+    for n, i in infos.items():
+        need = c_sizes.get(n)
+        if need is None or any(c > p for c, p in zip(need, (i.sz_arg, i.sz_res, i.sz_iw, i.sz_w))):
+            raise TscontrolError(f"codegen: CasADi's C for {n} reports work sizes {need}, more than {i}")
+
+    source.write_text(
+        banner(source.name, "CasADi-generated functions (post-processed, see docs/codegen.md)")
+        + _postprocess(source.read_text(), float_type)
+    )
+    header.write_text(
+        banner(header.name, "declarations of the CasADi-generated functions")
+        + _postprocess(header.read_text(), float_type)
+    )
+
+    defines = dict(defines or {})
+    wh_text, wc_text = _wrapper(infos, real, defines, wrapper_extra)
+    wrapper_header = out_dir / f"{WRAPPER_NAME}.h"
+    wrapper_source = out_dir / f"{WRAPPER_NAME}.c"
+    wrapper_header.write_text(banner(wrapper_header.name, "typed wrapper: structs in, structs out") + wh_text)
+    wrapper_source.write_text(banner(wrapper_source.name, "typed wrapper around the CasADi entry points") + wc_text)
+
+    main = out_dir / "main.c"
+    main.write_text(banner(main.name, "example: the controller called from a PWM interrupt") + (main_c or _generic_main(infos)))
+    makefile = out_dir / "Makefile"
+    makefile.write_text(_makefile(real, phash, float_type, description))
+    params_file = out_dir / "params.toml"
+    params_file.write_text(
+        f"# Drive parameters baked into the generated code (sha256 {phash} with the controller config)\n"
+        + pars.to_toml()
+    )
+    manifest = out_dir / "manifest.json"
+    manifest.write_text(
+        json.dumps(
+            {
+                "tscontrol_version": __version__,
+                "casadi_version": ca.__version__,
+                "real": real,
+                "params_sha256": phash,
+                "description": description,
+                "cflags": list(CFLAGS + (CFLAGS_FLOAT if float_type else ())),
+                "functions": [i.to_dict() for i in infos.values()],
+                "defines": defines,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
+    return GeneratedCode(
+        out_dir=out_dir,
+        source=source,
+        header=header,
+        wrapper_source=wrapper_source,
+        wrapper_header=wrapper_header,
+        main=main,
+        makefile=makefile,
+        params_file=params_file,
+        manifest=manifest,
+        functions=infos,
+        float_type=float_type,
+        params_hash=phash,
+        defines=defines,
+    )
+
+
+def _densified(f: ca.Function) -> ca.Function:
+    """``f`` itself if every port is dense, else an equivalent Function with dense ports."""
+    dense = all(f.sparsity_in(i).is_dense() for i in range(f.n_in())) and all(
+        f.sparsity_out(i).is_dense() for i in range(f.n_out())
+    )
+    if dense:
+        return f
+    sym = ca.SX if f.is_a("SXFunction") else ca.MX
+    ins = [sym.sym(f.name_in(i), *f.size_in(i)) for i in range(f.n_in())]
+    outs = f.call([ca.project(x, f.sparsity_in(i)) for i, x in enumerate(ins)])
+    return ca.Function(f.name(), ins, [ca.densify(o) for o in outs], f.name_in(), f.name_out())
+
+
+def _c_ident(name: str, taken: set) -> str:
+    s = re.sub(r"\W", "_", name)
+    if not s or s[0].isdigit():
+        s = "_" + s
+    if s in _C_KEYWORDS:
+        s += "_"
+    base, k = s, 1
+    while s in taken:
+        k += 1
+        s = f"{base}_{k}"
+    taken.add(s)
+    return s
+
+
+def _info(f: ca.Function) -> FunctionInfo:
+    taken_in, taken_out = set(), set()
+    inputs = tuple(
+        Port(f.name_in(i), _c_ident(f.name_in(i), taken_in), *f.size_in(i)) for i in range(f.n_in())
+    )
+    outputs = tuple(
+        Port(f.name_out(i), _c_ident(f.name_out(i), taken_out), *f.size_out(i)) for i in range(f.n_out())
+    )
+    return FunctionInfo(
+        name=f.name(),
+        wrapper=PREFIX + f.name(),
+        inputs=inputs,
+        outputs=outputs,
+        sz_arg=int(f.sz_arg()),
+        sz_res=int(f.sz_res()),
+        sz_iw=int(f.sz_iw()),
+        sz_w=int(f.sz_w()),
+    )
+
+
+def _banner(fname, what, real, phash, infos, description, comment=("/*", " *", " */")) -> str:
+    o, m, c = comment
+    lines = [
+        f"{o} {fname}: {what}.",
+        f"{m} Generated by tscontrol {__version__} with CasADi {ca.__version__}; real type {real}.",
+        f"{m} Parameters: sha256 {phash} (params.toml in this folder).",
+    ]
+    if description:
+        lines.append(f"{m} {description}")
+    lines.append(f"{m} Functions:")
+    lines += [f"{m}   {i.signature()}" for i in infos.values()]
+    lines.append(f"{m} Do not edit: regenerate with `tscontrol codegen`.")
+    if c:
+        lines.append(c)
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------ post-process
+_TOKEN = re.compile(
+    r"(?P<comment>/\*.*?\*/|//[^\n]*)"
+    r"|(?P<string>\"(?:\\.|[^\"\\\n])*\"|'(?:\\.|[^'\\\n])*')"
+    r"|(?P<number>(?<![\w.])(?:\d+\.\d*(?:[eE][+-]?\d+)?|\.\d+(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)[fFlL]?(?![\w.]))"
+    r"|(?P<ident>[A-Za-z_]\w*)",
+    re.S,
+)
+
+
+def _float_code(text: str) -> str:
+    """Suffix floating literals with ``f`` and call the float variants of ``<math.h>``."""
+    math = set(_MATH_FUNCTIONS)
+    out = []
+    pos = 0
+    for m in _TOKEN.finditer(text):
+        out.append(text[pos : m.start()])
+        tok = m.group(0)
+        if m.group("number"):
+            if tok[-1] in "lL":
+                raise TscontrolError(f"codegen: long double literal {tok!r} in CasADi output")
+            if tok[-1] not in "fF":
+                tok += "f"
+        elif m.group("ident") and tok in math:
+            rest = text[m.end() :].lstrip(" \t")
+            if rest.startswith("("):
+                tok += "f"
+        out.append(tok)
+        pos = m.end()
+    out.append(text[pos:])
+    return "".join(out)
+
+
+_FUNC_DEF = re.compile(
+    r"^(?:static\s+|CASADI_SYMBOL_EXPORT\s+|inline\s+)*[A-Za-z_][\w \t\*]*?\b(\w+)\(([^()]*)\)\s*\{",
+    re.M,
+)
+
+
+def _matching_brace(text: str, i: int) -> int:
+    """Index of the ``}`` matching the ``{`` at ``i`` (comments and strings skipped)."""
+    depth = 0
+    j = i
+    n = len(text)
+    while j < n:
+        ch = text[j]
+        if text.startswith("/*", j):
+            j = text.index("*/", j) + 2
+            continue
+        if text.startswith("//", j):
+            j = text.find("\n", j)
+            j = n if j < 0 else j
+            continue
+        if ch in "\"'":
+            k = j + 1
+            while text[k] != ch:
+                k += 2 if text[k] == "\\" else 1
+            j = k + 1
+            continue
+        if ch == "{":
+            depth += 1
+        elif ch == "}":
+            depth -= 1
+            if depth == 0:
+                return j
+        j += 1
+    raise TscontrolError("codegen: unbalanced braces in CasADi output")
+
+
+def _mark_unused_parameters(text: str) -> str:
+    """Insert ``(void)p;`` for every parameter a function definition never uses."""
+    edits = []
+    for m in _FUNC_DEF.finditer(text):
+        params = m.group(2).strip()
+        if not params or params == "void":
+            continue
+        names = []
+        for p in params.split(","):
+            ids = re.findall(r"[A-Za-z_]\w*", p)
+            if ids:
+                names.append(ids[-1])
+        open_brace = m.end() - 1
+        close = _matching_brace(text, open_brace)
+        body = text[open_brace + 1 : close]
+        body_code = re.sub(r"/\*.*?\*/", " ", body, flags=re.S)
+        unused = [n for n in names if not re.search(rf"\b{re.escape(n)}\b", body_code)]
+        if unused:
+            edits.append((open_brace + 1, "\n" + "".join(f"  (void){n};\n" for n in unused)))
+    for at, ins in reversed(edits):
+        # keep a one-line body such as "{ }" readable: the insertion starts on a new line
+        text = text[:at] + ins.rstrip("\n") + ("\n" if text[at] != "\n" else "") + text[at:]
+    return text
+
+
+def _postprocess(text: str, float_type: bool) -> str:
+    text = _mark_unused_parameters(text)
+    if float_type:
+        text = _float_code(text)
+    return text
+
+
+# ----------------------------------------------------------------------------- wrapper
+def _wrapper(infos: dict, real: str, defines: dict, extra) -> tuple[str, str]:
+    guard = WRAPPER_NAME.upper() + "_H"
+    h = [
+        f"#ifndef {guard}",
+        f"#define {guard}",
+        "",
+        "#ifdef __cplusplus",
+        'extern "C" {',
+        "#endif",
+        "",
+        f"/* The real type of every input and output ({real}; must match casadi_real). */",
+        f"typedef {real} tsc_real;",
+        "",
+        f'#define TSC_TSCONTROL_VERSION "{__version__}"',
+        f'#define TSC_CASADI_VERSION "{ca.__version__}"',
+        "",
+    ]
+    if defines:
+        for k, v in defines.items():
+            if not re.fullmatch(r"[A-Z][A-Z0-9_]*", k):
+                raise InputError(f"codegen: define {k!r} is not an upper-case C identifier")
+            h.append(f"#define {k} {_c_value(v)}")
+        h.append("")
+    h += [
+        "/* Call once before the first step (takes CasADi's memory objects; never allocates).",
+        "   Returns 0 on success. */",
+        "int tsc_init(void);",
+        "",
+        "/* Check the static work arrays against the sizes the functions report at run time;",
+        "   returns 0 if they fit, else the 1-based index of the first function that does not. */",
+        "int tsc_check_work_sizes(void);",
+        "",
+    ]
+    c = [
+        f'#include "{WRAPPER_NAME}.h"',
+        f'#include "{CASADI_NAME}.h"',
+        "",
+        "/* The wrapper's work arrays are static: one call at a time per function (an interrupt",
+        "   must not preempt itself with the same function). */",
+        "",
+    ]
+    for i in infos.values():
+        n, w = i.name, i.wrapper
+        up = w.upper()
+        sizes = [f"  {p.c_decl()} /* {p.name}: {p.rows}x{p.cols} */" for p in i.inputs]
+        h += [
+            f"/* ---- {i.signature()} ---- */",
+            f"#define {up}_SZ_ARG {i.sz_arg}",
+            f"#define {up}_SZ_RES {i.sz_res}",
+            f"#define {up}_SZ_IW {i.sz_iw}",
+            f"#define {up}_SZ_W {i.sz_w}",
+            "typedef struct {",
+            *sizes,
+            f"}} {w}_in;",
+            "typedef struct {",
+            *[f"  {p.c_decl()} /* {p.name}: {p.rows}x{p.cols} */" for p in i.outputs],
+            f"}} {w}_out;",
+            f"/* Evaluate {n}: reads *in, writes *out; returns 0 on success. */",
+            f"int {w}(const {w}_in *in, {w}_out *out);",
+            "",
+        ]
+        c += [
+            f"/* {i.signature()} */",
+            f"static const casadi_real *{w}_arg[{up}_SZ_ARG];",
+            f"static casadi_real *{w}_res[{up}_SZ_RES];",
+            # a zero-length array is not ISO C: keep one element when nothing is needed
+            f"static casadi_int {w}_iw[{up}_SZ_IW > 0 ? {up}_SZ_IW : 1];",
+            f"static casadi_real {w}_w[{up}_SZ_W > 0 ? {up}_SZ_W : 1];",
+            f"static int {w}_mem = 0;",
+            "",
+            f"int {w}(const {w}_in *in, {w}_out *out) {{",
+        ]
+        for k, p in enumerate(i.inputs):
+            c.append(f"  {w}_arg[{k}] = {'&' if p.nnz == 1 else ''}in->{p.field};")
+        for k in range(len(i.inputs), i.sz_arg):
+            c.append(f"  {w}_arg[{k}] = 0;")
+        for k, p in enumerate(i.outputs):
+            c.append(f"  {w}_res[{k}] = {'&' if p.nnz == 1 else ''}out->{p.field};")
+        for k in range(len(i.outputs), i.sz_res):
+            c.append(f"  {w}_res[{k}] = 0;")
+        c += [f"  return {n}({w}_arg, {w}_res, {w}_iw, {w}_w, {w}_mem);", "}", ""]
+
+    c += ["int tsc_init(void) {", "  int flag = 0;"]
+    for i in infos.values():
+        c += [
+            f"  {i.name}_incref();",
+            f"  {i.wrapper}_mem = {i.name}_checkout();",
+            f"  if ({i.wrapper}_mem < 0) flag = 1;",
+        ]
+    c += ["  return flag;", "}", ""]
+    c += ["int tsc_check_work_sizes(void) {", "  casadi_int a, r, iw, w;"]
+    for k, i in enumerate(infos.values(), start=1):
+        up = i.wrapper.upper()
+        c += [
+            f"  if ({i.name}_work(&a, &r, &iw, &w)) return {k};",
+            f"  if (a > {up}_SZ_ARG || r > {up}_SZ_RES || iw > ({up}_SZ_IW > 0 ? {up}_SZ_IW : 1)"
+            f" || w > ({up}_SZ_W > 0 ? {up}_SZ_W : 1)) return {k};",
+        ]
+    c += ["  return 0;", "}", ""]
+    if extra:
+        h.append(extra[0].rstrip() + "\n")
+        c.append(extra[1].rstrip() + "\n")
+    h += ["#ifdef __cplusplus", '} /* extern "C" */', "#endif", "", f"#endif /* {guard} */", ""]
+    return "\n".join(h), "\n".join(c)
+
+
+def _c_value(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return str(int(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return v
+    raise InputError(f"codegen: cannot write {v!r} as a C constant")
+
+
+def c_real_literal(v: float, float_type: bool) -> str:
+    """A C literal of ``v`` in the generated real type (17 significant digits)."""
+    s = f"{float(v):.17g}"
+    if not re.search(r"[.eEn]", s):
+        s += ".0"
+    if s in ("inf", "-inf", "nan"):
+        raise InputError(f"codegen: non-finite constant {v!r}")
+    return s + ("f" if float_type else "")
+
+
+def _generic_main(infos: dict) -> str:
+    lines = [
+        "#include <stdio.h>",
+        f'#include "{WRAPPER_NAME}.h"',
+        "",
+        "/* Calls every generated function once on zero inputs and prints the first output. */",
+        "int main(void) {",
+        "  int flag = tsc_init() || tsc_check_work_sizes();",
+    ]
+    for i in infos.values():
+        w = i.wrapper
+        first = i.outputs[0]
+        ref = f"out_{i.name}.{first.field}" + ("" if first.nnz == 1 else "[0]")
+        lines += [
+            "  {",
+            f"    static {w}_in in_{i.name};",
+            f"    static {w}_out out_{i.name};",
+            f"    flag |= {w}(&in_{i.name}, &out_{i.name});",
+            f'    printf("{i.name}: {first.name}[0] = %g\\n", (double){ref});',
+            "  }",
+        ]
+    lines += ["  return flag;", "}", ""]
+    return "\n".join(lines)
+
+
+def _makefile(real, phash, float_type, description) -> str:
+    flags = " ".join(CFLAGS + (CFLAGS_FLOAT if float_type else ()))
+    head = _banner(
+        "Makefile", "build the generated controller", real, phash, {}, description, comment=("#", "#", "")
+    )
+    head = "\n".join(l for l in head.splitlines() if "Functions:" not in l) + "\n"
+    return head + f"""
+CC = cc
+CFLAGS = {flags}
+LDLIBS = -lm
+AR = ar
+
+LIB_SRC = {CASADI_NAME}.c {WRAPPER_NAME}.c
+LIB_OBJ = $(LIB_SRC:.c=.o)
+
+all: example libtscontrol.a
+
+{CASADI_NAME}.o: {CASADI_NAME}.c {CASADI_NAME}.h
+{WRAPPER_NAME}.o: {WRAPPER_NAME}.c {WRAPPER_NAME}.h {CASADI_NAME}.h
+main.o: main.c {WRAPPER_NAME}.h
+
+libtscontrol.a: $(LIB_OBJ)
+\t$(AR) rcs $@ $(LIB_OBJ)
+
+# Shared library (for loading from Python with ctypes or casadi.external).
+libtscontrol.so: $(LIB_SRC) {CASADI_NAME}.h {WRAPPER_NAME}.h
+\t$(CC) $(CFLAGS) -fPIC -shared -o $@ $(LIB_SRC) $(LDLIBS)
+
+example: main.o libtscontrol.a
+\t$(CC) $(CFLAGS) -o $@ main.o libtscontrol.a $(LDLIBS)
+
+run: example
+\t./example
+
+clean:
+\trm -f *.o libtscontrol.a libtscontrol.so example
+
+.PHONY: all run clean
+"""
+
+
+# ----------------------------------------------------------------- compile / load / nm
+def compiler() -> str | None:
+    """The C compiler used by the helpers below (``gcc``, else ``cc``), or None."""
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def _run(cmd, cwd=None):
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise TscontrolError(f"command failed ({proc.returncode}): {' '.join(map(str, cmd))}\n{proc.stderr}")
+    return proc
+
+
+def compile_objects(gen: GeneratedCode, build_dir=None, extra_flags=()) -> list[Path]:
+    """Compile the library sources to object files with the strict flags; returns their paths.
+
+    Raises :class:`~tscontrol.errors.TscontrolError` with the compiler's messages on any
+    warning (``-Werror``) or error.
+    """
+    cc = compiler()
+    if cc is None:
+        raise TscontrolError("no C compiler (gcc or cc) on PATH")
+    build_dir = Path(build_dir or gen.out_dir)
+    build_dir.mkdir(parents=True, exist_ok=True)
+    objs = []
+    for src in gen.library_sources + ((gen.main,) if gen.main else ()):
+        obj = build_dir / (src.stem + ".o")
+        _run([cc, *gen.cflags, *extra_flags, "-I", str(gen.out_dir), "-c", str(src), "-o", str(obj)])
+        objs.append(obj)
+    return objs
+
+
+def compile_shared(gen: GeneratedCode, path=None, extra_flags=()) -> Path:
+    """Build the library (generated functions + wrapper) as a shared object, strict flags."""
+    cc = compiler()
+    if cc is None:
+        raise TscontrolError("no C compiler (gcc or cc) on PATH")
+    path = Path(path or gen.out_dir / "libtscontrol.so")
+    _run([cc, *gen.cflags, *extra_flags, "-fPIC", "-shared", "-o", str(path), *map(str, gen.library_sources), "-lm"])
+    return path
+
+
+def undefined_symbols(obj) -> set[str]:
+    """External symbols an object file references (``nm -u``), without leading underscores."""
+    nm = shutil.which("nm")
+    if nm is None:
+        raise TscontrolError("nm not on PATH")
+    out = _run([nm, "-u", str(obj)]).stdout
+    syms = set()
+    for line in out.splitlines():
+        parts = line.split()
+        if parts:
+            syms.add(parts[-1].split("@")[0].lstrip("_"))
+    return syms
+
+
+def header_sizes(header) -> dict:
+    """``{name: (sz_arg, sz_res, sz_iw, sz_w)}`` parsed from ``#define <name>_SZ_*`` lines."""
+    text = Path(header).read_text()
+    found = {}
+    for m in re.finditer(r"#define\s+(\w+)_SZ_(ARG|RES|IW|W)\s+(\d+)", text):
+        found.setdefault(m.group(1), {})[m.group(2)] = int(m.group(3))
+    return {k: (v.get("ARG"), v.get("RES"), v.get("IW"), v.get("W")) for k, v in found.items()}
+
+
+class CFunction:
+    """Call one generated function of a shared library through ctypes.
+
+    Works for both real types (``casadi.external`` only loads ``double``).  Inputs are
+    array-likes of the ports' sizes; returns a tuple of numpy arrays (shape (nnz,)), in
+    the library's precision converted to float64.
+
+    One call costs a few microseconds of ctypes overhead; for many points on a
+    ``double`` library, ``casadi.external(name, lib).map(N)`` is faster.
+    """
+
+    def __init__(self, lib_path, info: FunctionInfo, float_type: bool = False):
+        self.info = info
+        self.lib = ctypes.CDLL(str(lib_path))
+        self.real = ctypes.c_float if float_type else ctypes.c_double
+        self.np_real = np.float32 if float_type else np.float64
+        self._f = getattr(self.lib, info.name)
+        P = ctypes.POINTER(self.real)
+        self._f.argtypes = [
+            ctypes.POINTER(P),
+            ctypes.POINTER(P),
+            ctypes.POINTER(ctypes.c_longlong),
+            P,
+            ctypes.c_int,
+        ]
+        self._f.restype = ctypes.c_int
+        self._in = [np.zeros(p.nnz, self.np_real) for p in info.inputs]
+        self._out = [np.zeros(p.nnz, self.np_real) for p in info.outputs]
+        self._arg = (P * max(info.sz_arg, 1))(*[a.ctypes.data_as(P) for a in self._in])
+        self._res = (P * max(info.sz_res, 1))(*[a.ctypes.data_as(P) for a in self._out])
+        self._iw = (ctypes.c_longlong * max(info.sz_iw, 1))()
+        self._w = (self.real * max(info.sz_w, 1))()
+
+    def __call__(self, *inputs):
+        if len(inputs) != len(self._in):
+            raise InputError(f"{self.info.name}: expected {len(self._in)} inputs, got {len(inputs)}")
+        for buf, x in zip(self._in, inputs):
+            buf[:] = np.asarray(x, float).ravel(order="F")
+        flag = self._f(self._arg, self._res, self._iw, self._w, 0)
+        if flag:
+            raise TscontrolError(f"{self.info.name} returned {flag}")
+        return tuple(o.astype(float) for o in self._out)
+
+
+def relative_difference(a, b) -> np.ndarray:
+    """Elementwise ``|a - b| / max(|a|, |b|)`` (0 where both are equal, including both 0)."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    num = np.abs(a - b)
+    den = np.maximum(np.abs(a), np.abs(b))
+    out = np.zeros(np.broadcast(a, b).shape)
+    nz = num > 0
+    out[nz] = num[nz] / den[nz]
+    return out
