@@ -213,6 +213,7 @@ class GeneratedCode:
     tscontrol_version: str = __version__
     casadi_version: str = ca.__version__
     defines: dict = field(default_factory=dict)
+    notes: tuple = ()
 
     @property
     def real(self) -> str:
@@ -259,6 +260,7 @@ def generate(
     wrapper_extra: tuple[str, str] | None = None,
     casadi_int: str | None = None,
     description: str = "",
+    notes: Sequence[str] = (),
 ) -> GeneratedCode:
     """Write dependency-free C for ``functions`` into ``out_dir``.
 
@@ -388,6 +390,7 @@ def generate(
         float_type=float_type,
         params_hash=phash,
         defines=defines,
+        notes=tuple(notes),
     )
 
 
@@ -870,3 +873,123 @@ def relative_difference(a, b) -> np.ndarray:
     nz = num > 0
     out[nz] = num[nz] / den[nz]
     return out
+
+
+# ------------------------------------------------------------------------ C benchmark
+def bench_harness_source(gen: GeneratedCode, samples: Mapping[str, Sequence[Sequence]]) -> str:
+    """C source of a timing harness for the wrapper functions of ``gen``.
+
+    ``samples[name]`` is a list of input tuples (one array-like per port); the harness
+    cycles through them.  ``./bench CALLS BATCH`` times ``CALLS`` calls of each function
+    in batches of ``BATCH`` with ``clock_gettime(CLOCK_MONOTONIC)`` and prints one line
+    per function: ``name median_ns min_ns max_ns calls`` (ns per call over the batches).
+    """
+    fl = gen.float_type
+    lines = [
+        "#define _POSIX_C_SOURCE 199309L",
+        "#include <stdio.h>",
+        "#include <stdlib.h>",
+        "#include <time.h>",
+        f'#include "{WRAPPER_NAME}.h"',
+        "",
+        "#define MAX_BATCHES 100000",
+        "static double batch_ns[MAX_BATCHES];",
+        "static volatile double sink;",
+        "",
+        "static double now_ns(void) {",
+        "  struct timespec t;",
+        "  clock_gettime(CLOCK_MONOTONIC, &t);",
+        "  return (double)t.tv_sec * 1e9 + (double)t.tv_nsec;",
+        "}",
+        "",
+        "static int cmp_double(const void *a, const void *b) {",
+        "  double x = *(const double *)a, y = *(const double *)b;",
+        "  return (x > y) - (x < y);",
+        "}",
+        "",
+        "static void report(const char *name, long nb, long calls) {",
+        "  qsort(batch_ns, (size_t)nb, sizeof(double), cmp_double);",
+        '  printf("%s %.3f %.3f %.3f %ld\\n", name, batch_ns[nb / 2], batch_ns[0], batch_ns[nb - 1], calls);',
+        "}",
+        "",
+    ]
+    body = []
+    for name, pts in samples.items():
+        info = gen.functions[name]
+        w = info.wrapper
+        k = len(pts)
+        inits = []
+        for pt in pts:
+            fields = []
+            for port, val in zip(info.inputs, pt):
+                v = np.asarray(val, float).ravel(order="F")
+                if v.size != port.nnz:
+                    raise InputError(f"bench: {name}.{port.name} needs {port.nnz} values, got {v.size}")
+                lits = [c_real_literal(x, fl) for x in v]
+                fields.append(lits[0] if port.nnz == 1 else "{" + ", ".join(lits) + "}")
+            inits.append("  {" + ", ".join(fields) + "}")
+        first = info.outputs[0]
+        ref = f"out_{name}.{first.field}" + ("" if first.nnz == 1 else "[0]")
+        lines += [
+            f"static const {w}_in in_{name}[{k}] = {{",
+            ",\n".join(inits),
+            "};",
+            f"static {w}_out out_{name};",
+            "",
+        ]
+        body += [
+            "  {",
+            "    long b, i, j = 0;",
+            f"    for (i = 0; i < batch; ++i) {{ {w}(&in_{name}[i % {k}], &out_{name}); }}  /* warm-up */",
+            "    for (b = 0; b < nb; ++b) {",
+            "      double t0 = now_ns();",
+            "      for (i = 0; i < batch; ++i) {",
+            f"        {w}(&in_{name}[j], &out_{name});",
+            f"        if (++j == {k}) j = 0;",
+            "      }",
+            "      batch_ns[b] = (now_ns() - t0) / (double)batch;",
+            f"      sink += (double){ref};",
+            "    }",
+            f'    report("{name}", nb, nb * batch);',
+            "  }",
+        ]
+    lines += [
+        "int main(int argc, char **argv) {",
+        "  long calls = argc > 1 ? atol(argv[1]) : 1000000L;",
+        "  long batch = argc > 2 ? atol(argv[2]) : 1000L;",
+        "  long nb;",
+        "  if (batch < 1) batch = 1;",
+        "  nb = calls / batch;",
+        "  if (nb < 1) nb = 1;",
+        "  if (nb > MAX_BATCHES) nb = MAX_BATCHES;",
+        "  if (tsc_init() || tsc_check_work_sizes()) return 1;",
+        *body,
+        "  return 0;",
+        "}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def build_bench(gen: GeneratedCode, samples, build_dir=None, opt="-O2") -> Path:
+    """Write and compile the harness of :func:`bench_harness_source`; returns the executable."""
+    cc = compiler()
+    if cc is None:
+        raise TscontrolError("no C compiler (gcc or cc) on PATH")
+    build_dir = Path(build_dir or gen.out_dir)
+    src = build_dir / "bench.c"
+    src.write_text(bench_harness_source(gen, samples))
+    exe = build_dir / "bench"
+    flags = [f for f in gen.cflags if f != "-O2"] + [opt]
+    _run([cc, *flags, "-I", str(gen.out_dir), "-o", str(exe), str(src), *map(str, gen.library_sources), "-lm"])
+    return exe
+
+
+def run_bench(exe, calls=1_000_000, batch=1000) -> dict:
+    """Run a harness; returns ``{name: {"median_ns", "min_ns", "max_ns", "calls"}}``."""
+    out = _run([str(exe), str(int(calls)), str(int(batch))]).stdout
+    res = {}
+    for line in out.splitlines():
+        name, med, lo, hi, n = line.split()
+        res[name] = {"median_ns": float(med), "min_ns": float(lo), "max_ns": float(hi), "calls": int(n)}
+    return res
