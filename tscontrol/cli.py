@@ -16,7 +16,7 @@ from tscontrol import __version__
 from tscontrol.errors import TscontrolError
 
 #: Command modules under ``tscontrol.commands``, in the order ``--help`` lists them.
-COMMANDS = ["params", "compare"]
+COMMANDS = ["params", "codegen", "compare"]
 
 
 class _Parser(argparse.ArgumentParser):

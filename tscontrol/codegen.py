@@ -993,3 +993,122 @@ def run_bench(exe, calls=1_000_000, batch=1000) -> dict:
         name, med, lo, hi, n = line.split()
         res[name] = {"median_ns": float(med), "min_ns": float(lo), "max_ns": float(hi), "calls": int(n)}
     return res
+
+
+# ------------------------------------------------------------- the controller's C code
+def generate_controller(
+    pars: DrivePars,
+    out_dir,
+    float_type: bool = False,
+    *,
+    sqtoc_config=None,
+    controller_config=None,
+) -> GeneratedCode:
+    """``tscontrol codegen``: C for (a) the SQTOC + LQR decision and (b) the whole controller step.
+
+    (a) is :func:`tscontrol.control.sqtoc.sqtoc_function`, (b)
+    :func:`tscontrol.control.controller.controller_step_function`, both built for
+    ``pars``; the mode codes ``tscontrol.control.sqtoc.MODES`` become ``TSC_MODE_*``
+    defines in ``tscontrol_controller.h``.
+    """
+    try:
+        from tscontrol.control import sqtoc as sq
+    except ImportError as exc:  # pragma: no cover - only before the SQTOC module exists
+        raise TscontrolError(f"codegen: the SQTOC function is not available ({exc})") from None
+    fa = sq.sqtoc_function(pars, sqtoc_config)
+    functions = [fa]
+    defines = {f"TSC_MODE_{str(k).upper()}": int(v) for k, v in sq.MODES.items()}
+    notes = []
+    fb = None
+    try:
+        from tscontrol.control import controller as ctl
+    except ImportError as exc:
+        notes.append(f"(b) controller step not generated: tscontrol.control.controller is not available ({exc})")
+    else:
+        fb = ctl.controller_step_function(pars, controller_config)
+        functions.append(fb)
+    config = {
+        "sqtoc": _config_dict(sqtoc_config),
+        "controller": _config_dict(controller_config),
+    }
+    infos = {f.name(): _info(f) for f in functions}
+    main_c = _controller_main(infos, float_type) if fb is not None else _sqtoc_main(infos["sqtoc"], float_type)
+    return generate(
+        functions,
+        out_dir,
+        pars,
+        float_type,
+        config=config,
+        defines=defines,
+        main_c=main_c,
+        description="(a) SQTOC + LQR decision; (b) the whole controller step of one period"
+        if fb is not None
+        else "(a) SQTOC + LQR decision",
+        notes=notes,
+    )
+
+
+def _config_dict(cfg):
+    if cfg is None:
+        return "default"
+    if dataclasses.is_dataclass(cfg):
+        return dataclasses.asdict(cfg)
+    return dict(cfg)
+
+
+def _port(info: FunctionInfo, name: str, outputs=False) -> Port:
+    for p in info.outputs if outputs else info.inputs:
+        if p.name == name:
+            return p
+    raise TscontrolError(f"codegen: {info.name} has no {'output' if outputs else 'input'} {name!r}")
+
+
+def _sqtoc_main(info: FunctionInfo, float_type: bool) -> str:
+    lit = lambda v: c_real_literal(v, float_type)  # noqa: E731
+    x = _port(info, "x")
+    for n in ("d", "x3_ref", "lqr_prev", "omega_m"):
+        _port(info, n)
+    for n in ("T_e_ref", "mode", "lqr_active"):
+        _port(info, n, outputs=True)
+    return f"""#include <stdio.h>
+#include "{WRAPPER_NAME}.h"
+
+/* What the drive firmware provides: the estimated abstract state (eq. (9)), load and
+   reference.  Here: fixed stand-ins. */
+static volatile tsc_real x_hat[{x.nnz}] = {{{lit(0)}, {lit(0)}, {lit(0)}, {lit(0)}}};
+static volatile tsc_real load_hat = {lit(0)};
+static volatile tsc_real x3_reference = {lit(-7.3)};
+static volatile tsc_real omega_m_hat = {lit(0)};
+
+/* Set by the "interrupt": the torque reference for the inner current loop. */
+static volatile tsc_real torque_reference;
+static volatile int mode;
+
+static tsc_sqtoc_in sq_in;    /* static: nothing on the interrupt's stack */
+static tsc_sqtoc_out sq_out;
+
+/* Called once per control period h by the PWM interrupt. */
+void pwm_period_isr(void) {{
+  int k;
+  for (k = 0; k < {x.nnz}; ++k) sq_in.x[k] = x_hat[k];
+  sq_in.d = load_hat;
+  sq_in.x3_ref = x3_reference;
+  sq_in.omega_m = omega_m_hat;
+  if (tsc_sqtoc(&sq_in, &sq_out) != 0) return;   /* keep the previous reference */
+  sq_in.lqr_prev = sq_out.lqr_active;              /* the LQR latch is the caller's state */
+  torque_reference = sq_out.T_e_ref;
+  mode = (int)sq_out.mode;
+}}
+
+int main(void) {{
+  int n;
+  if (tsc_init() != 0 || tsc_check_work_sizes() != 0) return 1;
+  for (n = 0; n < 10; ++n) pwm_period_isr();     /* stands in for ten interrupts */
+  printf("T_e_ref = %.6f Nm, mode = %d\\n", (double)torque_reference, mode);
+  return 0;
+}}
+"""
+
+
+def _controller_main(infos: dict, float_type: bool) -> str:  # filled in when (b) lands
+    return _generic_main(infos)

@@ -1,0 +1,54 @@
+"""``tscontrol codegen``: write the controller as dependency-free C (CasADi codegen)."""
+
+from __future__ import annotations
+
+from tscontrol.commands import add_params_option, load_params
+
+
+def add_parser(sub):
+    p = sub.add_parser(
+        "codegen",
+        help="write the controller (SQTOC + LQR decision, whole controller step) as dependency-free C",
+        description=(
+            "Write C source, headers, a typed wrapper (tscontrol_controller.h/.c), an example "
+            "main.c and a Makefile into DIR. Parameters are baked in; every file records the "
+            "tscontrol and CasADi versions and the parameters' SHA-256."
+        ),
+    )
+    p.add_argument("--out", metavar="DIR", required=True, help="output folder (created if missing)")
+    add_params_option(p)
+    p.add_argument("--float", action="store_true", help="single precision (casadi_real = float)")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="also compile with the strict flags (gcc) and check that no heap/stdio/file symbol is referenced",
+    )
+    return p
+
+
+def run(args) -> int:
+    from tscontrol import codegen
+
+    pars = load_params(args)
+    gen = codegen.generate_controller(pars, args.out, float_type=args.float)
+    print(f"wrote {len(gen.files)} files to {gen.out_dir} (real type {gen.real}, parameters sha256 {gen.params_hash[:16]}...)")
+    for info in gen.functions.values():
+        print(
+            f"  {info.wrapper:<22} {info.signature()}\n"
+            f"  {'':<22} work: sz_arg={info.sz_arg} sz_res={info.sz_res} sz_iw={info.sz_iw} sz_w={info.sz_w}"
+        )
+    for note in gen.notes:
+        print(f"  note: {note}")
+    if args.check:
+        objs = codegen.compile_objects(gen)
+        bad = set()
+        for o in objs:
+            if o.stem != "main":
+                bad |= codegen.undefined_symbols(o) & codegen.FORBIDDEN_SYMBOLS
+        if bad:
+            from tscontrol.errors import TscontrolError
+
+            raise TscontrolError(f"generated objects reference {', '.join(sorted(bad))}")
+        print(f"check: compiled warning-free with {' '.join(gen.cflags)}; no heap, stdio or file symbols")
+    print(f"build: make -C {gen.out_dir}   (then ./example)")
+    return 0
