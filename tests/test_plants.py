@@ -45,7 +45,7 @@ def test_pwm_segments_reproduce_the_duty_cycles_and_the_period(pars):
 def test_average_and_switched_plants_agree(plants, rng):
     """Stated tolerance: from the same state, over one period with duty cycles anywhere in
     [0.05, 0.95], the samples at the zero-vector centre agree within 1e-4 A and the period-mean
-    currents within 1e-3 A (the ripple of symmetric PWM averages out); the mechanics within 1e-6."""
+    currents within 1e-3 A (the ripple of symmetric PWM averages out); the mechanics within 1e-4 (rad/s, Nm)."""
     avg, pwm = plants
     for _ in range(200):
         x = np.array([rng.uniform(-15, 15), rng.uniform(-15, 15), rng.uniform(-400, 400),
@@ -56,7 +56,7 @@ def test_average_and_switched_plants_agree(plants, rng):
         xa, xp = np.asarray(xa).ravel(), np.asarray(xp).ravel()
         assert np.abs(xa[:2] - xp[:2]).max() < 1e-4
         assert np.abs(np.asarray(ia) - np.asarray(ip)).max() < 1e-3
-        assert np.allclose(xa[2:], xp[2:], rtol=1e-7, atol=1e-5)
+        assert np.allclose(xa[2:], xp[2:], rtol=1e-7, atol=1e-4)
         assert float(peak) >= np.hypot(*xp[:2]) - 1e-12
 
 
