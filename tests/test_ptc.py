@@ -1,0 +1,146 @@
+"""The modulated FS-PTC with MTPA, section 4.4 (eqs. (47)-(48))."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tscontrol.control.ptc import PTCConfig, ptc_function
+from tscontrol.models import inverter_model
+from tscontrol.params import mtpa_torque
+from tscontrol.sim.plants import DrivePlant, PlantConfig
+
+
+@pytest.fixture(scope="module")
+def ptc(pars):
+    return ptc_function(pars)
+
+
+@pytest.fixture(scope="module")
+def plant(pars):
+    return DrivePlant(pars, PlantConfig("avg", substeps=2))
+
+
+def torque(pars, x):
+    return 1.5 * pars.p * (pars.psi_m * x[1] + (pars.L_d - pars.L_q) * x[0] * x[1])
+
+
+def run(pars, ptc, plant, x, T_ref, n, duty_loaded=(0.5, 0.5, 0.5), T_l=0.0):
+    """PTC on the average plant with the one-period computation delay; exact state feedback."""
+    duty_loaded = np.asarray(duty_loaded, float)
+    xs, outs = [x.copy()], []
+    for k in range(n):
+        Tr = T_ref[k] if np.ndim(T_ref) else T_ref
+        r = ptc(i_dq=x[:2], omega_m=x[2], theta_m=x[3], duty_prev=duty_loaded, T_e_ref=Tr, v_dc=560.0)
+        outs.append({k_: np.asarray(v).ravel() for k_, v in r.items()})
+        x = np.asarray(plant.step(x, duty_loaded, 560.0, T_l, plant.pp)[0]).ravel()
+        duty_loaded = outs[-1]["duty"]
+        xs.append(x)
+    return np.array(xs), outs
+
+
+@pytest.mark.parametrize("T_from,T_to,omega", [(0.0, 1.0, 0.0), (3.0, 3.8, 300.0), (-5.0, -5.8, -300.0), (8.0, 7.0, 150.0), (0.0, -1.2, 0.0)])
+def test_reachable_torque_step_in_one_period(pars, ptc, plant, T_from, T_to, omega):
+    """A step the scaled hexagon can make in one period (at rest u_hat h / tau0 = 1.22 Nm; less
+    against the back-EMF) is reached at the end of the first period in which the new duty
+    cycles act (two periods after the measurement: computation delay)."""
+    from tscontrol.sim.plants import mtpa_point_for_torque
+
+    i_d, i_q = mtpa_point_for_torque(pars, T_from)
+    x0 = np.array([i_d, i_q, omega, 0.4, 0.0, omega])
+    # settle on T_from with the delay in place, then step
+    xs, outs = run(pars, ptc, plant, x0, T_from, 20)
+    x = xs[-1]
+    assert torque(pars, x) == pytest.approx(T_from, abs=5e-3)
+    xs2, outs2 = run(pars, ptc, plant, x, T_to, 2, duty_loaded=outs[-1]["duty"])
+    assert torque(pars, xs2[2]) == pytest.approx(T_to, abs=0.01)
+    # the hexagon in the e_T e_d plane is a linearisation (section 4.4): a few mNm of error
+    assert outs2[0]["T_e_pred"][0] == pytest.approx(T_to, abs=5e-3)
+    assert outs2[0]["lambda"][0] == pytest.approx(1.0)
+
+
+def test_large_step_uses_the_hexagon_boundary(pars, ptc, plant):
+    """An unreachable one-period step: the voltage sits on the (scaled) hexagon's boundary."""
+    x0 = np.zeros(6)
+    xs, outs = run(pars, ptc, plant, x0, 10.0, 3)
+    o = outs[1]
+    assert o["lambda"][0] < 1.0
+    v = o["v_ab"]
+    margin = float(inverter_model().hexagon_margin(v / pars.modulation_margin, 560.0))
+    assert margin == pytest.approx(0.0, abs=1e-6)
+    slew = pars.abstract.u_hat * pars.h / pars.abstract.tau0
+    assert torque(pars, xs[3]) == pytest.approx(2 * slew, rel=0.05)  # two periods of maximum slew
+
+
+def test_mtpa_condition_in_steady_state(pars, ptc, plant):
+    """Eq. (48) holds in steady state: e_d ~ 0, i_d < 0 and |i_s| is the MTPA amplitude."""
+    from tscontrol.sim.plants import mtpa_point_for_torque
+
+    for T_ref, omega in ((8.0, 0.0), (-12.0, 250.0), (14.0, -300.0)):
+        x0 = np.array([0.0, 0.0, omega, 0.0, 0.0, omega])
+        xs, outs = run(pars, ptc, plant, x0, T_ref, 150)
+        x = xs[-1]
+        i_d, i_q = x[0], x[1]
+        e_d = i_d + (pars.L_d - pars.L_q) / pars.psi_m * (i_d**2 - i_q**2)
+        assert abs(e_d) < 0.01
+        assert torque(pars, x) == pytest.approx(T_ref, abs=0.01)
+        i_d_ref, i_q_ref = mtpa_point_for_torque(pars, T_ref)
+        assert i_d == pytest.approx(i_d_ref, abs=0.02) and i_d < 0
+        assert np.hypot(i_d, i_q) == pytest.approx(np.hypot(i_d_ref, i_q_ref), abs=0.02)
+
+
+def test_torque_limited_and_currents_within_I_max(pars, ptc, plant):
+    """A reference beyond the limit is clipped to x0_hat (MTPA torque at I_max) and the current,
+    reversing from -x0_hat to +x0_hat at speed, never leaves the I_max disc."""
+    x0 = np.array([0.0, 0.0, 300.0, 0.0, 0.0, 300.0])
+    T_ref = np.r_[np.full(120, -40.0), np.full(120, 40.0), np.full(60, -40.0)]
+    xs, outs = run(pars, ptc, plant, x0, T_ref, len(T_ref))
+    i_s = np.hypot(xs[:, 0], xs[:, 1])
+    assert i_s.max() <= pars.I_max * (1 + 1e-4)
+    assert torque(pars, xs[115]) == pytest.approx(-pars.abstract.x0_hat, abs=0.02)
+    assert torque(pars, xs[235]) == pytest.approx(pars.abstract.x0_hat, abs=0.02)
+    assert outs[10]["T_e_ref_lim"][0] == pytest.approx(-mtpa_torque(pars, pars.I_max))
+
+
+def test_over_current_is_pulled_back(pars, ptc, plant):
+    """A measured current beyond I_max: the PTC steers it back onto the I_max circle."""
+    x = np.array([-5.0, 20.0, 0.0, 0.0, 0.0, 0.0])
+    xs, outs = run(pars, ptc, plant, x, 15.0, 6)
+    assert outs[0]["current_limited"][0] == 1.0
+    assert np.hypot(*xs[-1][:2]) <= pars.I_max * (1 + 1e-3)
+
+
+finite = st.floats(-1e9, 1e9, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    i_dq=st.tuples(finite, finite), omega=finite, theta=finite,
+    duty=st.tuples(finite, finite, finite), T_ref=finite, v_dc=finite,
+)
+def test_duty_cycles_in_unit_interval_for_any_finite_input(ptc, i_dq, omega, theta, duty, T_ref, v_dc):
+    r = ptc(i_dq=i_dq, omega_m=omega, theta_m=theta, duty_prev=duty, T_e_ref=T_ref, v_dc=v_dc)
+    d = np.asarray(r["duty"]).ravel()
+    assert np.all(d >= 0.0) and np.all(d <= 1.0)
+    for v in r.values():
+        assert np.all(np.isfinite(np.asarray(v)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    i_d=st.floats(-15, 15), i_q=st.floats(-15, 15), omega=st.floats(-500, 500), theta=st.floats(-10, 10),
+    T_ref=st.floats(-20, 20), v_dc=st.floats(400, 700),
+)
+def test_voltage_always_inside_the_scaled_hexagon(pars, ptc, i_d, i_q, omega, theta, T_ref, v_dc):
+    r = ptc(i_dq=[i_d, i_q], omega_m=omega, theta_m=theta, duty_prev=[0.5, 0.5, 0.5], T_e_ref=T_ref, v_dc=v_dc)
+    v = np.asarray(r["v_ab"]).ravel()
+    assert float(inverter_model().hexagon_margin(v / pars.modulation_margin, v_dc)) >= -1e-9
+    assert int(r["sector"]) in range(1, 7)
+    d = np.asarray(r["duty"]).ravel()
+    assert d.max() - d.min() <= pars.modulation_margin + 1e-9  # zero vectors last >= 10 % of h
+
+
+def test_config_changes_the_limit(pars):
+    f = ptc_function(pars, PTCConfig(I_lim_fraction=0.5))
+    r = f(i_dq=[0, 0], omega_m=0, theta_m=0, duty_prev=[0.5] * 3, T_e_ref=100.0, v_dc=560.0)
+    assert float(r["T_e_ref_lim"]) == pytest.approx(mtpa_torque(pars, 7.5))

@@ -1,0 +1,289 @@
+"""Modulated finite-set predictive torque control with MTPA, section 4.4 (eqs. (47)-(48)).
+
+One period of the inner loop, as a pure SX function (:func:`ptc_function`):
+
+1. **Delay compensation.**  The duty cycles computed at ``t_k`` take effect at
+   ``t_{k+1}`` (computation delay).  From the currents measured at ``t_k`` and the
+   voltage already loaded for ``[t_k, t_{k+1}]`` the rotor-frame model predicts the
+   currents at ``t_{k+1}``.
+2. **Seven predictions.**  From there, the currents at ``t_{k+2}`` for the zero vector
+   and the six active vectors.  The model (RK4, constant speed over the two periods,
+   stationary voltage rotated with the rotor at every stage) is affine in the voltage,
+   so the prediction is ``i(v) = i_0 + M v`` with ``M`` its exact Jacobian.
+3. **e_T e_d plane.**  Each prediction gives ``e_T = T_e* - T_e`` (eq. (47)) and the
+   MTPA residual ``e_d = i_d + (L_d - L_q)/psi_m (i_d^2 - i_q^2)`` (eq. (48)); the six
+   active predictions span a hexagon around the zero-vector prediction ``P_0``.
+4. **Modulation.**  For each sector (triangle ``P_0, P_k, P_k+1``) the ray from ``P_0``
+   towards the origin is written as ``a (P_k - P_0) + b (P_k+1 - P_0)``; the sector
+   with ``a, b >= 0`` holds the ray.  The origin is inside the hexagon if ``a + b <= 1``
+   and is reached; otherwise the ray is cut where it leaves the hexagon
+   (``lambda = 1/(a+b)``).  The voltage is the same combination of the basic vectors:
+   ``v = lambda (a V_k + b V_k+1)``, always inside the hexagon.  Both the target and
+   the ray are invariant to a scaling of the axes, so ``e_T`` [Nm] and ``e_d`` [A]
+   need no weights.
+5. **Current limit** (documented in ``docs/deployment.md``):
+
+   * the torque reference is clipped to ``+-T_max``, the MTPA torque at ``I_lim``
+     (``I_lim = I_max`` by default; then ``T_max = x0_hat``), so the MTPA target
+     itself has ``|i_s| <= I_lim``;
+   * along the way to the target (and under model error) the predicted current
+     ``i(v) = i_0 + M v`` must stay in the disc ``|i_s| <= I_lim``: if the modulated
+     voltage would take it outside, the target becomes the radial projection of that
+     prediction onto the circle ``|i_s| = I_lim``, and the voltage
+     ``M^-1 (i_target - i_0)`` is applied, scaled into the hexagon.  The current then
+     slides along the circle towards the MTPA point at ``I_lim`` instead of leaving
+     the disc; from inside the disc the result stays inside (a convex combination of
+     ``i_0`` and a point on the circle), and a measured over-current (outside the disc
+     already) is driven back towards the circle as fast as the voltage allows.
+
+6. **Duty cycles.**  Centred space-vector modulation (min-max zero-sequence injection)
+   of ``v`` at the measured dc-link voltage, clipped to ``[0, 1]``.
+
+The hexagon the PTC may use is the inverter's scaled by ``hexagon_scale`` (default the
+modulation margin 0.9 of section 5): the zero vectors then last at least ``(1 - 0.9) h``
+around the sampling instants, and the scaled hexagon contains the disc of radius
+``u_hat`` the SQTOC assumes.
+
+Every input is clipped to a wide physical box first, so any finite input gives finite
+outputs and duty cycles in ``[0, 1]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tscontrol.models.drive import torque_expr
+from tscontrol.models.inverter import CLARKE
+from tscontrol.params import DrivePars, mtpa_torque
+
+PTC_INPUTS = ["i_dq", "omega_m", "theta_m", "duty_prev", "T_e_ref", "v_dc"]
+PTC_OUTPUTS = [
+    "duty", "v_ab", "T_e_pred", "i_dq_next", "T_e_next", "i_dq_pred",
+    "e_T", "e_d", "sector", "lambda", "current_limited", "T_e_ref_lim",
+]
+
+
+@dataclass(frozen=True)
+class PTCConfig:
+    """Tuning of the PTC.
+
+    Parameters
+    ----------
+    hexagon_scale : float or None
+        Fraction of the inverter hexagon the PTC uses (default: ``modulation_margin``).
+    I_lim_fraction : float
+        Current limit as a fraction of ``I_max``.
+    substeps : int
+        RK4 steps per period in the predictions.
+    """
+
+    hexagon_scale: float | None = None
+    I_lim_fraction: float = 1.0
+    substeps: int = 1
+
+
+def _safe_div(num, den, tiny=1e-12):
+    den_s = ca.if_else(den >= 0, ca.fmax(den, tiny), ca.fmin(den, -tiny))
+    return num / den_s
+
+
+def _elec_rhs(pars: DrivePars, omega, theta0):
+    """Rotor-frame current ODE at constant speed; time ``t`` measured from ``theta0``."""
+
+    def f(t, i, v_ab):
+        th = theta0 + omega * t
+        c, s = ca.cos(th), ca.sin(th)
+        v_d = c * v_ab[0] + s * v_ab[1]
+        v_q = -s * v_ab[0] + c * v_ab[1]
+        di_d = (v_d - pars.r_s * i[0] + omega * pars.L_q * i[1]) / pars.L_d
+        di_q = (v_q - pars.r_s * i[1] - omega * (pars.L_d * i[0] + pars.psi_m)) / pars.L_q
+        return ca.vertcat(di_d, di_q)
+
+    return f
+
+
+def predict_currents(pars: DrivePars, i0, omega, theta0, v_ab, h, n=1):
+    """RK4 prediction of the rotor-frame currents over ``h`` (constant speed and ``v_ab``)."""
+    f = _elec_rhs(pars, omega, theta0)
+    hs = h / n
+    i = i0
+    t = 0.0
+    for _ in range(n):
+        k1 = f(t, i, v_ab)
+        k2 = f(t + hs / 2, i + hs / 2 * k1, v_ab)
+        k3 = f(t + hs / 2, i + hs / 2 * k2, v_ab)
+        k4 = f(t + hs, i + hs * k3, v_ab)
+        i = i + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t = t + hs
+    return i
+
+
+def mtpa_residual(pars: DrivePars, i_d, i_q):
+    """``e_d`` of eq. (48): zero on the MTPA curve."""
+    return i_d + (pars.L_d - pars.L_q) / pars.psi_m * (i_d**2 - i_q**2)
+
+
+def hexagon_vertices(scale: float) -> np.ndarray:
+    """The six active vectors (6, 2) per volt of dc link, times ``scale``."""
+    return scale * np.array([[2 / 3 * np.cos(k * np.pi / 3), 2 / 3 * np.sin(k * np.pi / 3)] for k in range(6)])
+
+
+def scale_into_hexagon(v, v_dc, scale):
+    """Scale ``v`` towards the origin until it lies in the hexagon of inner radius ``scale v_dc/sqrt(3)``."""
+    normals = [(np.cos(np.pi / 6 + k * np.pi / 3), np.sin(np.pi / 6 + k * np.pi / 3)) for k in range(6)]
+    proj = 0.0
+    for nx, ny in normals:
+        proj = ca.fmax(proj, nx * v[0] + ny * v[1])
+    r_in = scale * v_dc / np.sqrt(3.0)
+    k = ca.fmin(1.0, _safe_div(r_in, proj))
+    return k * v
+
+
+def svm_duty(v_ab, v_dc):
+    """Centred SVM (min-max injection), clipped to [0, 1]."""
+    v_abc = ca.DM(CLARKE.T) @ v_ab
+    v0 = 0.5 * (ca.mmax(v_abc) + ca.mmin(v_abc))
+    d = 0.5 + (v_abc - v0) / v_dc
+    return ca.fmin(ca.fmax(d, 0.0), 1.0)
+
+
+def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, duty_prev, T_e_ref, v_dc):
+    """The PTC as SX expressions (dict of the outputs of :func:`ptc_function`)."""
+    h = pars.h
+    scale = pars.modulation_margin if cfg.hexagon_scale is None else float(cfg.hexagon_scale)
+    I_lim = cfg.I_lim_fraction * pars.I_max
+    T_max = mtpa_torque(pars, I_lim)
+    n = int(cfg.substeps)
+
+    # wide physical box: any finite input stays finite inside
+    i_dq = ca.fmin(ca.fmax(i_dq, -100.0 * pars.I_max), 100.0 * pars.I_max)
+    omega_m = ca.fmin(ca.fmax(omega_m, -1e5), 1e5)
+    theta_m = ca.fmin(ca.fmax(theta_m, -1e6), 1e6)
+    duty_prev = ca.fmin(ca.fmax(duty_prev, 0.0), 1.0)
+    v_dc = ca.fmin(ca.fmax(v_dc, 1.0), 1e5)
+    T_ref = ca.fmin(ca.fmax(T_e_ref, -T_max), T_max)
+
+    # 1. delay compensation: currents at t_{k+1} under the voltage already loaded
+    v_prev = 2.0 / 3.0 * v_dc * ca.DM(CLARKE) @ duty_prev
+    i1 = predict_currents(pars, i_dq, omega_m, theta_m, v_prev, h, n)
+    T_e1 = torque_expr(pars, i1[0], i1[1])
+
+    # 2. affine prediction to t_{k+2}: i(v) = i0 + M v
+    vs = ca.SX.sym("v_sym", 2)
+    i2 = predict_currents(pars, i1, omega_m, theta_m + omega_m * h, vs, h, n)
+    M = ca.jacobian(i2, vs)
+    i0 = ca.substitute(i2, vs, ca.DM.zeros(2))
+    M = ca.substitute(M, vs, ca.DM.zeros(2))
+
+    def e_point(i):
+        return ca.vertcat(T_ref - torque_expr(pars, i[0], i[1]), mtpa_residual(pars, i[0], i[1]))
+
+    V = [v_dc * ca.DM(vk) for vk in hexagon_vertices(scale)]
+    P0 = e_point(i0)
+    Pk = [e_point(i0 + M @ vk) for vk in V]
+    D = -P0
+
+    # 3.-4. sector search along the ray P0 -> origin
+    v_sel = ca.DM.zeros(2)
+    sector = ca.DM(0)
+    lam_sel = ca.DM(0)
+    for k in reversed(range(6)):
+        u = Pk[k] - P0
+        w = Pk[(k + 1) % 6] - P0
+        det = u[0] * w[1] - u[1] * w[0]
+        a = _safe_div(D[0] * w[1] - D[1] * w[0], det)
+        b = _safe_div(u[0] * D[1] - u[1] * D[0], det)
+        valid = ca.logic_and(a >= -1e-9, b >= -1e-9)
+        a = ca.fmax(a, 0.0)
+        b = ca.fmax(b, 0.0)
+        lam = 1.0 / ca.fmax(1.0, a + b)
+        v_k = lam * (a * V[k] + b * V[(k + 1) % 6])
+        v_sel = ca.if_else(valid, v_k, v_sel)
+        sector = ca.if_else(valid, k + 1, sector)
+        lam_sel = ca.if_else(valid, lam, lam_sel)
+
+    # 5. current limit: a predicted current outside the disc is replaced by its radial
+    # projection onto the circle |i_s| = I_lim, reached (or approached) with the voltage
+    # M^-1 (i_target - i0) scaled into the hexagon.
+    i_cand = i0 + M @ v_sel
+    n_cand = ca.sqrt(ca.sumsqr(i_cand))
+    over = n_cand > I_lim
+    i_target = i_cand * ca.fmin(1.0, _safe_div(I_lim, n_cand))
+    detM = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    r = i_target - i0
+    v_back = ca.vertcat(
+        _safe_div(M[1, 1] * r[0] - M[0, 1] * r[1], detM),
+        _safe_div(-M[1, 0] * r[0] + M[0, 0] * r[1], detM),
+    )
+    v_back = scale_into_hexagon(v_back, v_dc, scale)
+    v = ca.if_else(over, v_back, v_sel)
+    limited = ca.if_else(over, 1.0, 0.0)
+
+    i_pred = i0 + M @ v
+    duty = svm_duty(v, v_dc)
+    e_fin = e_point(i_pred)
+    return dict(
+        duty=duty,
+        v_ab=v,
+        T_e_pred=torque_expr(pars, i_pred[0], i_pred[1]),
+        i_dq_next=i1,
+        T_e_next=T_e1,
+        i_dq_pred=i_pred,
+        e_T=e_fin[0],
+        e_d=e_fin[1],
+        sector=sector,
+        **{"lambda": lam_sel},
+        current_limited=limited,
+        T_e_ref_lim=T_ref,
+    )
+
+
+@lru_cache(maxsize=32)
+def _ptc_function(pars: DrivePars, cfg: PTCConfig) -> ca.Function:
+    i_dq = ca.SX.sym("i_dq", 2)
+    omega_m = ca.SX.sym("omega_m")
+    theta_m = ca.SX.sym("theta_m")
+    duty_prev = ca.SX.sym("duty_prev", 3)
+    T_e_ref = ca.SX.sym("T_e_ref")
+    v_dc = ca.SX.sym("v_dc")
+    out = ptc_expressions(pars, cfg, i_dq, omega_m, theta_m, duty_prev, T_e_ref, v_dc)
+    return ca.Function(
+        "ptc",
+        [i_dq, omega_m, theta_m, duty_prev, T_e_ref, v_dc],
+        [out[k] for k in PTC_OUTPUTS],
+        PTC_INPUTS,
+        PTC_OUTPUTS,
+    )
+
+
+def ptc_function(pars: DrivePars, config: PTCConfig | None = None) -> ca.Function:
+    """The modulated FS-PTC of section 4.4 as one CasADi SX Function ``"ptc"``.
+
+    Inputs
+    ------
+    i_dq : (2,) measured rotor-frame currents at ``t_k`` [A]
+    omega_m : motor speed [rad/s el.]
+    theta_m : rotor angle at ``t_k`` [rad el.]
+    duty_prev : (3,) duty cycles applied during ``[t_k, t_{k+1}]`` (computed one period ago)
+    T_e_ref : torque reference for ``t_{k+2}`` [Nm]
+    v_dc : measured dc-link voltage [V]
+
+    Outputs
+    -------
+    duty : (3,) duty cycles in [0, 1] for ``[t_{k+1}, t_{k+2}]``
+    v_ab : (2,) the commanded mean voltage [V]
+    T_e_pred : predicted torque at ``t_{k+2}`` [Nm]
+    i_dq_next, T_e_next : predicted currents / torque at ``t_{k+1}``
+    i_dq_pred : predicted currents at ``t_{k+2}``
+    e_T, e_d : eqs. (47)-(48) at the predicted ``t_{k+2}`` state
+    sector : 1..6 (0: no sector found, zero vector applied)
+    lambda : fraction of the way from the zero-vector prediction to the origin reached
+        (1: target reached)
+    current_limited : 1 when the current limit overrode the modulation, else 0
+    T_e_ref_lim : the torque reference after the limit ``+-T_max``
+    """
+    return _ptc_function(pars, config or PTCConfig())
