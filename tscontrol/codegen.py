@@ -1008,31 +1008,55 @@ def generate_controller(
 
     (a) is :func:`tscontrol.control.sqtoc.sqtoc_function`, (b)
     :func:`tscontrol.control.controller.controller_step_function`, both built for
-    ``pars``; the mode codes ``tscontrol.control.sqtoc.MODES`` become ``TSC_MODE_*``
-    defines in ``tscontrol_controller.h``.
+    ``pars`` (the SQTOC inside (b) with ``controller_config.sqtoc``).  The wrapper header
+    gets, besides the per-function structs ``tsc_sqtoc_in/out`` and
+    ``tsc_controller_step_in/out``:
+
+    * ``TSC_SQTOC_MODE_<NAME>``: the mode codes of ``tscontrol.control.sqtoc.MODES``;
+    * ``TSC_MEM_<LABEL>``, ``TSC_DIAG_<LABEL>``: indices into the memory and diagnostics
+      vectors, ``TSC_N_MEM``, ``TSC_N_DIAG``, ``TSC_CONTROL_TORQUE/SPEED``;
+    * ``tsc_controller``: one controller instance (its memory), with
+      ``tsc_controller_init()`` (the Python ``Controller``'s initial memory, baked in) and
+      ``tsc_controller_isr()``: measurements in, duty cycles out, memory kept.
     """
     try:
         from tscontrol.control import sqtoc as sq
     except ImportError as exc:  # pragma: no cover - only before the SQTOC module exists
         raise TscontrolError(f"codegen: the SQTOC function is not available ({exc})") from None
-    fa = sq.sqtoc_function(pars, sqtoc_config)
+    fa = sq.sqtoc_function(pars, sqtoc_config) if sqtoc_config is not None else sq.sqtoc_function(pars)
     functions = [fa]
-    defines = {f"TSC_MODE_{str(k).upper()}": int(v) for k, v in sq.MODES.items()}
+    defines = {f"TSC_SQTOC_MODE_{_upper_ident(k)}": int(v) for k, v in sq.MODES.items()}
     notes = []
-    fb = None
+    extra = None
     try:
         from tscontrol.control import controller as ctl
-    except ImportError as exc:
+    except ImportError as exc:  # pragma: no cover - only before the controller module exists
         notes.append(f"(b) controller step not generated: tscontrol.control.controller is not available ({exc})")
-    else:
-        fb = ctl.controller_step_function(pars, controller_config)
+        ctl = None
+    if ctl is not None:
+        cfg = controller_config or ctl.ControllerConfig()
+        fb = ctl.controller_step_function(pars, cfg)
         functions.append(fb)
-    config = {
-        "sqtoc": _config_dict(sqtoc_config),
-        "controller": _config_dict(controller_config),
-    }
+        mem0 = np.asarray(ctl.initial_memory(pars, cfg), float).ravel()
+        defines.update(
+            {
+                "TSC_CONTROL_TORQUE": int(ctl.MODE_TORQUE),
+                "TSC_CONTROL_SPEED": int(ctl.MODE_SPEED),
+                "TSC_N_MEM": int(ctl.N_MEM),
+                "TSC_N_DIAG": len(ctl.DIAG_LABELS),
+            }
+        )
+        defines.update({f"TSC_MEM_{_upper_ident(k)}": i for i, k in enumerate(ctl.MEM_LABELS)})
+        defines.update({f"TSC_DIAG_{_upper_ident(k)}": i for i, k in enumerate(ctl.DIAG_LABELS)})
+        extra = _controller_api(_info(fb), mem0, float_type)
+    config = {"sqtoc": _config_dict(sqtoc_config), "controller": _config_dict(controller_config)}
     infos = {f.name(): _info(f) for f in functions}
-    main_c = _controller_main(infos, float_type) if fb is not None else _sqtoc_main(infos["sqtoc"], float_type)
+    if ctl is not None:
+        main_c = _controller_main(infos, float_type, pars)
+        description = "(a) SQTOC + LQR decision; (b) the whole controller step of one period"
+    else:
+        main_c = _sqtoc_main(infos["sqtoc"], float_type)
+        description = "(a) SQTOC + LQR decision"
     return generate(
         functions,
         out_dir,
@@ -1041,11 +1065,14 @@ def generate_controller(
         config=config,
         defines=defines,
         main_c=main_c,
-        description="(a) SQTOC + LQR decision; (b) the whole controller step of one period"
-        if fb is not None
-        else "(a) SQTOC + LQR decision",
+        wrapper_extra=extra,
+        description=description,
         notes=notes,
     )
+
+
+def _upper_ident(name) -> str:
+    return re.sub(r"\W", "_", str(name)).upper()
 
 
 def _config_dict(cfg):
@@ -1110,5 +1137,110 @@ int main(void) {{
 """
 
 
-def _controller_main(infos: dict, float_type: bool) -> str:  # filled in when (b) lands
-    return _generic_main(infos)
+def _controller_api(info: FunctionInfo, mem0: np.ndarray, float_type: bool) -> tuple[str, str]:
+    """The ``tsc_controller`` layer on top of ``tsc_controller_step`` (header, source)."""
+    mem = _port(info, "mem")
+    duty = _port(info, "duty", outputs=True)
+    mem_next = _port(info, "mem_next", outputs=True)
+    diag = _port(info, "diag", outputs=True)
+    i_abc = _port(info, "i_abc")
+    for n in ("theta_enc", "v_dc", "ref", "mode"):
+        if _port(info, n).nnz != 1:
+            raise TscontrolError(f"codegen: controller_step input {n!r} is not a scalar")
+    if mem0.size != mem.nnz or mem_next.nnz != mem.nnz or duty.nnz != 3 or i_abc.nnz != 3:
+        raise TscontrolError("codegen: controller_step ports do not have the expected sizes")
+    lits = [c_real_literal(v, float_type) for v in mem0]
+    rows = ",\n".join("  " + ", ".join(lits[k : k + 4]) for k in range(0, len(lits), 4))
+    h = f"""/* ---- the controller as an object: memory kept between periods ---- */
+typedef struct {{
+  tsc_real mem[{mem.nnz}];   /* memory vector, indices TSC_MEM_* */
+  tsc_real diag[{diag.nnz}];  /* diagnostics of the last period, indices TSC_DIAG_* */
+}} tsc_controller;
+
+/* The initial memory of the Python Controller (drive at rest, angle unknown). */
+extern const tsc_real tsc_controller_mem_init[{mem.nnz}];
+
+/* Reset c to tsc_controller_mem_init. */
+void tsc_controller_init(tsc_controller *c);
+
+/* One control period, to be called from the PWM interrupt at the sampling instant.
+   i_abc: phase currents [A] (with two sensors pass i_c = -i_a - i_b); theta_enc: the
+   encoder's mechanical angle [rad]; v_dc: dc-link voltage [V]; ref: T_s reference [Nm]
+   (mode TSC_CONTROL_TORQUE) or load-speed reference [rad/s el.] (TSC_CONTROL_SPEED).
+   Writes the three duty cycles in [0, 1] for the NEXT period into duty and updates
+   c->mem and c->diag.  Returns 0 on success; on failure c and duty are unchanged. */
+int tsc_controller_isr(tsc_controller *c, const tsc_real i_abc[3], tsc_real theta_enc,
+                       tsc_real v_dc, tsc_real ref, int mode, tsc_real duty[3]);
+"""
+    c = f"""/* ---- the controller as an object ---- */
+const tsc_real tsc_controller_mem_init[{mem.nnz}] = {{
+{rows}
+}};
+
+void tsc_controller_init(tsc_controller *c) {{
+  int k;
+  for (k = 0; k < {mem.nnz}; ++k) c->mem[k] = tsc_controller_mem_init[k];
+  for (k = 0; k < {diag.nnz}; ++k) c->diag[k] = 0;
+}}
+
+static tsc_controller_step_in tsc_isr_in;
+static tsc_controller_step_out tsc_isr_out;
+
+int tsc_controller_isr(tsc_controller *c, const tsc_real i_abc[3], tsc_real theta_enc,
+                       tsc_real v_dc, tsc_real ref, int mode, tsc_real duty[3]) {{
+  int k, flag;
+  for (k = 0; k < 3; ++k) tsc_isr_in.{i_abc.field}[k] = i_abc[k];
+  tsc_isr_in.theta_enc = theta_enc;
+  tsc_isr_in.v_dc = v_dc;
+  tsc_isr_in.ref = ref;
+  tsc_isr_in.mode = (tsc_real)mode;
+  for (k = 0; k < {mem.nnz}; ++k) tsc_isr_in.{mem.field}[k] = c->mem[k];
+  flag = tsc_controller_step(&tsc_isr_in, &tsc_isr_out);
+  if (flag) return flag;
+  for (k = 0; k < {mem.nnz}; ++k) c->mem[k] = tsc_isr_out.{mem_next.field}[k];
+  for (k = 0; k < {diag.nnz}; ++k) c->diag[k] = tsc_isr_out.{diag.field}[k];
+  for (k = 0; k < 3; ++k) duty[k] = tsc_isr_out.{duty.field}[k];
+  return 0;
+}}
+"""
+    return h, c
+
+
+def _controller_main(infos: dict, float_type: bool, pars: DrivePars) -> str:
+    lit = lambda v: c_real_literal(v, float_type)  # noqa: E731
+    return f"""#include <stdio.h>
+#include "{WRAPPER_NAME}.h"
+
+/* Stand-ins for the drive's peripherals: ADC results, encoder, PWM compare registers. */
+static volatile tsc_real adc_i_abc[3];            /* phase currents [A] */
+static volatile tsc_real adc_v_dc = {lit(pars.v_dc)};       /* dc-link voltage [V] */
+static volatile tsc_real encoder_theta;            /* mechanical angle [rad] */
+static volatile tsc_real pwm_duty_shadow[3];       /* loaded at the next period boundary */
+static volatile tsc_real torque_reference = {lit(-7.3)};  /* T_s reference [Nm] */
+
+static tsc_controller ctrl;   /* static: nothing on the interrupt's stack */
+
+/* The PWM interrupt, once per period h = {pars.h:g} s, at the centre of the zero vector. */
+void pwm_period_isr(void) {{
+  tsc_real i_abc[3], duty[3];
+  int k;
+  for (k = 0; k < 3; ++k) i_abc[k] = adc_i_abc[k];
+  if (tsc_controller_isr(&ctrl, i_abc, encoder_theta, adc_v_dc, torque_reference,
+                         TSC_CONTROL_TORQUE, duty) != 0) {{
+    for (k = 0; k < 3; ++k) pwm_duty_shadow[k] = {lit(0.5)};  /* zero voltage on failure */
+    return;
+  }}
+  for (k = 0; k < 3; ++k) pwm_duty_shadow[k] = duty[k];
+}}
+
+int main(void) {{
+  int n;
+  if (tsc_init() != 0 || tsc_check_work_sizes() != 0) return 1;
+  tsc_controller_init(&ctrl);
+  for (n = 0; n < 100; ++n) pwm_period_isr();   /* stands in for 100 interrupts */
+  printf("duty = %.6f %.6f %.6f, T_e_ref = %.4f Nm, SQTOC mode = %d\\n",
+         (double)pwm_duty_shadow[0], (double)pwm_duty_shadow[1], (double)pwm_duty_shadow[2],
+         (double)ctrl.diag[TSC_DIAG_T_E_REF], (int)ctrl.diag[TSC_DIAG_SQTOC_MODE]);
+  return 0;
+}}
+"""
