@@ -1244,3 +1244,51 @@ int main(void) {{
   return 0;
 }}
 """
+
+
+# --------------------------------------------------------- closed loop with any controller
+def drive_closed_loop(pars: DrivePars, controller_step, X0, U, plant_config=None, plant_pars=None) -> dict:
+    """Run the drive loop of :mod:`tscontrol.sim.drive_loop` period by period in Python,
+    with ``controller_step`` in place of the controller.
+
+    ``controller_step(i_abc, theta_enc, v_dc, ref, mode, mem) -> (duty, mem_next, diag)``
+    may be the CasADi ``controller_step`` Function, ``casadi.external`` of the compiled
+    library, or a :class:`CFunction` (float).  ``X0`` and ``U`` are exactly what
+    :class:`~tscontrol.sim.drive_loop.DriveLoop` takes (loop state ``[x_plant (6),
+    duty_loaded (3), mem]`` and rows ``(T_l, v_dc, noise_a, noise_b, noise_c, ref, mode)``),
+    so the trajectory can be compared with ``DriveLoop.run``.
+
+    Returns a dict of arrays: ``x`` (N+1, 6) plant states, ``duty`` (N, 3) duty cycles
+    computed, ``mem`` (N+1, n_mem), ``diag`` (N, n_diag), and the controller's inputs
+    ``inputs`` (list of N tuples) for replaying them (e.g. in a C benchmark).
+    """
+    from tscontrol.sim.plants import DrivePlant, plant_parameter_vector
+
+    plant = DrivePlant(pars, plant_config)
+    pp = plant_parameter_vector(plant_pars or pars)
+    X0 = np.asarray(X0, float).ravel()
+    U = np.asarray(U, float)
+    x, duty_loaded, mem = X0[0:6].copy(), X0[6:9].copy(), X0[9:].copy()
+    xs, duties, mems, diags, inputs = [x.copy()], [], [mem.copy()], [], []
+    for k in range(U.shape[0]):
+        T_l, v_dc, noise, ref, mode = U[k, 0], U[k, 1], U[k, 2:5], U[k, 5], U[k, 6]
+        i_abc, theta = plant.measure(x, noise, pp)
+        i_abc = np.asarray(i_abc, float).ravel()
+        theta = float(theta)
+        inputs.append((i_abc, theta, float(v_dc), float(ref), float(mode), mem.copy()))
+        duty, mem_next, diag = controller_step(i_abc, theta, float(v_dc), float(ref), float(mode), mem)
+        x_next, _, _ = plant.step(x, duty_loaded, float(v_dc), float(T_l), pp)
+        x = np.asarray(x_next, float).ravel()
+        duty_loaded = np.asarray(duty, float).ravel()
+        mem = np.asarray(mem_next, float).ravel()
+        xs.append(x.copy())
+        duties.append(duty_loaded.copy())
+        mems.append(mem.copy())
+        diags.append(np.asarray(diag, float).ravel())
+    return {
+        "x": np.array(xs),
+        "duty": np.array(duties),
+        "mem": np.array(mems),
+        "diag": np.array(diags),
+        "inputs": inputs,
+    }
