@@ -71,3 +71,13 @@ class SolverError(TscontrolError, RuntimeError):
         super().__init__(f"{message} (status={status}, best residual={residual:.3g})")
         self.status = status
         self.residual = residual
+
+
+class InfeasibleTargetError(InputError):
+    """The target cannot be reached from the given initial state.
+
+    For the abstract model, ``x1 - k1 (x0 - sigma x3)`` is invariant (eq. (11)): an
+    initial state off that manifold can never reach ``x_ss`` exactly, and reaches the
+    band only if it is off by less than the band allows.  Also raised for an initial
+    state that already violates a hard constraint (``|x0| > x0_hat``).
+    """

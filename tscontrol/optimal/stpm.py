@@ -1,0 +1,397 @@
+"""Time-optimal reference solutions of the abstract two-mass system (STPM, section 3).
+
+:class:`AbstractSTPM` builds the switching-time NLP of :mod:`tscontrol.optimal.switching`
+once for the abstract model eq. (11) with its closed-form flow ``S`` (eq. (18)) as the arc
+flow, so the problem has no discretisation error:
+
+* arcs with the prescribed controls of eq. (26) extended by hold arcs,
+  ``+-u_hat, 0, -+u_hat, 0, +-u_hat, ...`` (``n_arcs`` of them, default 7);
+* ``|x0| <= x0_hat``: x0 is piecewise linear in time (``x0' = u/tau0``), so the bound
+  holds on a whole arc iff it holds at its ends; the constraint is imposed at the arc
+  ends only, exactly (and linear in the durations);
+* target ``"point"``: ``x(T) = x_ss`` (eq. (14)), imposed on ``(x0, x2, x3)`` because
+  ``x1 - k1 (x0 - sigma x3)`` is invariant; ``"band"``: the box of
+  :func:`tscontrol.targets.band_halfwidth` around ``x_ss`` (eq. (22)).
+
+Robust solving: each solve starts from geometric guesses (the expansion / hold /
+rollback / hold / contraction pattern of section 3, both signs, hold times and turning
+points from a vectorised grid over the closed form) and, when those disagree or fail,
+from generic duration guesses.  Every Ipopt solution is re-simulated independently
+(matrix exponential by scipy, or ``solve_ivp``) and accepted only within tolerance.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import minimize
+
+from tscontrol.errors import InfeasibleTargetError, InputError, SolverError
+from tscontrol.models.abstract import abstract_model
+from tscontrol.optimal.flows import abstract_flow
+from tscontrol.optimal.result import ZERO_ARC, STPMResult, control_label, merge_arcs
+from tscontrol.optimal.switching import SwitchingTimeProblem
+from tscontrol.optimal.verify import sample_lti, simulate_ivp, simulate_lti
+from tscontrol.params import DrivePars
+from tscontrol.targets import band_halfwidth
+
+IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+def state_ranges(pars: DrivePars) -> np.ndarray:
+    """Natural range of each abstract state (``2 x0_hat, 2 r, 2 r, 2 x0_hat/sigma``), the error scale."""
+    a = pars.abstract
+    return np.array([2 * a.x0_hat, 2 * a.r, 2 * a.r, 2 * a.x0_hat / a.sigma])
+
+
+def control_pattern(sign: float, n_arcs: int) -> np.ndarray:
+    """``[s, 0, -s, 0, s, 0, ...]`` (unit amplitude), eq. (26) with hold arcs between."""
+    base = [sign, 0.0, -sign, 0.0]
+    return np.array([base[i % 4] for i in range(n_arcs)])
+
+
+def _S_np(t, x, d, u, a):
+    """Vectorised closed form eq. (18): ``x`` (4, K), ``t`` and ``u`` broadcastable to (K,)."""
+    w = a.omega_c
+    A = a.k_d / w * d + x[1]
+    B = a.k_u / w * u - x[2]
+    c, s = np.cos(w * t), np.sin(w * t)
+    x0 = u / a.tau0 * t + x[0]
+    x1 = A * c + B * s - a.k_d / w * d
+    x2 = A * s - B * c + a.k_u / w * u
+    inv = x[1] - a.k1 * (x[0] - a.sigma * x[3])
+    x3 = (x0 - (x1 - inv) / a.k1) / a.sigma
+    return np.array([x0, x1, x2, x3])
+
+
+def check_abstract_case(pars: DrivePars, x_init, x3_ref: float, d: float, target: str) -> np.ndarray:
+    """Validate one abstract case; returns ``x_init`` as an array (4,).
+
+    Raises :class:`~tscontrol.errors.InputError` for malformed input,
+    :class:`~tscontrol.errors.UnreachableReferenceError` for a reference that cannot be
+    held, and :class:`~tscontrol.errors.InfeasibleTargetError` for an initial torque beyond
+    the limit or an initial state off the invariant manifold by more than the target allows.
+    """
+    a = pars.abstract
+    if target not in ("band", "point"):
+        raise InputError(f"target must be 'band' or 'point', got {target!r}")
+    x_init = np.asarray(x_init, float).ravel()
+    if x_init.shape != (4,) or not np.all(np.isfinite(x_init)):
+        raise InputError(f"x_init must be 4 finite numbers, got {x_init!r}")
+    a.check_reachable(x3_ref, d)
+    if abs(x_init[0]) > a.x0_hat * (1 + 1e-9):
+        raise InfeasibleTargetError(
+            f"initial torque x0={x_init[0]:g} Nm is beyond the limit x0_hat={a.x0_hat:.4g} Nm"
+        )
+    inv = x_init[1] - a.k1 * (x_init[0] - a.sigma * x_init[3])
+    hw = band_halfwidth(pars)
+    slack = 1e-7 * state_ranges(pars)[1] if target == "point" else hw[1] + a.k1 * (hw[0] + a.sigma * hw[3])
+    if abs(inv) > slack:
+        raise InfeasibleTargetError(
+            f"x1 - k1 (x0 - sigma x3) = {inv:.4g} rad/s is invariant and must be within {slack:.3g} "
+            f"for the {target} target: no control reaches it from this state"
+        )
+    return x_init
+
+
+class AbstractSTPM:
+    """Switching-time time-optimal solver for the abstract model (built once, solved often).
+
+    Parameters
+    ----------
+    pars : DrivePars
+    n_arcs : int
+        Arcs of the prescribed sequence (>= 3; 7 covers expansion, hold, rollback, hold,
+        contraction for either initial sign, the redundant ones shrinking to zero).
+    min_starts, max_starts : int
+        Starts solved at least / at most per call.  After ``min_starts`` the call returns
+        when the verified solutions agree (relative 1e-6 in T); otherwise it goes on to
+        ``max_starts`` and keeps the best verified one.
+    verify : {"expm", "DOP853", "RK45", "LSODA", ...}
+        Independent re-simulation: scipy's matrix exponential (exact, fast) or a
+        ``scipy.integrate.solve_ivp`` method.
+    terminal_tol, path_tol : float
+        Acceptance tolerances of the verification (scaled, see :class:`STPMResult`).
+    solver_options : dict, optional
+        Extra ``nlpsol`` options for Ipopt.
+    """
+
+    def __init__(
+        self,
+        pars: DrivePars,
+        n_arcs: int = 7,
+        *,
+        min_starts: int = 2,
+        max_starts: int = 6,
+        verify: str = "expm",
+        terminal_tol: float = 1e-6,
+        path_tol: float = 1e-7,
+        solver_options: dict | None = None,
+    ):
+        if n_arcs < 3:
+            raise InputError(f"n_arcs must be >= 3, got {n_arcs}")
+        self.pars, self.a = pars, pars.abstract
+        self.am = abstract_model(pars)
+        self.n_arcs, self.min_starts, self.max_starts = int(n_arcs), int(min_starts), int(max_starts)
+        self.verify_method, self.terminal_tol, self.path_tol = verify, terminal_tol, path_tol
+        self.ranges = state_ranges(pars)
+        self.halfwidth = band_halfwidth(pars)
+        a = self.a
+        x = ca.SX.sym("x", 4)
+        path = ca.Function("x0", [x], [x[0]])
+        common = dict(
+            free_controls=False,
+            path=path,
+            path_lb=[-a.x0_hat],
+            path_ub=[a.x0_hat],
+            path_scale=[a.x0_hat],
+            n_sub=0,  # x0 is linear on each arc: arc ends are exact
+            t_scale=1.0 / a.omega_c,
+            dt_max=8 * np.pi / a.omega_c,
+            solver_options=solver_options,
+        )
+        flow = abstract_flow(self.am)
+        reduced = ca.Function("y_point", [x], [ca.vertcat(x[0], x[2], x[3])])
+        self.problems = {
+            "point": SwitchingTimeProblem(
+                flow, n_arcs, target="point", target_map=reduced, y_scale=self.ranges[[0, 2, 3]],
+                name="stpm_abstract_point", **common
+            ),
+            "band": SwitchingTimeProblem(
+                flow, n_arcs, target="box", y_scale=self.ranges, name="stpm_abstract_band", **common
+            ),
+        }
+
+    def _check(self, x_init, x3_ref, d, target):
+        return check_abstract_case(self.pars, x_init, x3_ref, d, target)
+
+    def _target_error(self, x_end, x_ss, target):
+        dev = np.abs(x_end - x_ss)
+        if target == "band":
+            dev = np.maximum(dev - self.halfwidth, 0.0)
+        return float(np.max(dev / self.ranges))
+
+    # ------------------------------------------------------------ guesses
+    def geometric_guesses(self, x_init, x3_ref, d, n_grid: int = 16):
+        """Canonical 5-arc guesses ``(sign, durations (5,), residual)``, best first.
+
+        For each initial sign ``s``: a ramp with ``s u_hat`` to ``y1``, a hold, a ramp
+        with ``-s u_hat`` to ``y2``, a hold, a ramp with ``s u_hat`` to ``x0_ss``; holds
+        only at the torque limit.  A grid over the four sub-families (both holds; no
+        hold; one of each) is scored by the terminal error in ``(x2, x3)``.
+        """
+        a = self.a
+        x_ss = self.am.x_ss(x3_ref, d)
+        x0i, x0s = x_init[0], x_ss[0]
+        g = np.linspace(0.0, 1.0, n_grid)
+        hg = np.linspace(0.0, np.pi / a.omega_c, n_grid)
+        F1, F2 = np.meshgrid(g, g, indexing="ij")
+        H1, H2 = np.meshgrid(hg, hg, indexing="ij")
+        one, zero = np.ones(n_grid * n_grid), np.zeros(n_grid * n_grid)
+        # families: (f1, h1, f2, h2)
+        fam = [
+            (one, H1.ravel(), zero, H2.ravel()),  # both holds
+            (F1.ravel(), zero, F2.ravel(), zero),  # no hold
+            (one, H1.ravel(), F2.ravel(), zero),  # first hold only
+            (F1.ravel(), zero, zero, H2.ravel()),  # second hold only
+        ]
+        f1, h1, f2, h2 = (np.concatenate(v) for v in zip(*fam))
+        out = []
+        k = a.tau0 / a.u_hat
+        for s in (1.0, -1.0):
+            lim1 = s * a.x0_hat
+            y1 = x0i + f1 * (lim1 - x0i)
+            ext = s * np.minimum(s * y1, s * x0s)
+            y2 = -s * a.x0_hat + f2 * (ext + s * a.x0_hat)
+            dts = np.array([k * np.abs(y1 - x0i), h1, k * np.abs(y1 - y2), h2, k * np.abs(x0s - y2)])
+            us = np.array([s, 0.0, -s, 0.0, s]) * a.u_hat
+            xk = np.repeat(x_init[:, None], f1.size, axis=1)
+            for i in range(5):
+                xk = _S_np(dts[i], xk, d, us[i], a)
+            e = np.hypot((xk[2] - x_ss[2]) / self.ranges[2], (xk[3] - x_ss[3]) / self.ranges[3])
+            j = int(np.argmin(e))
+            out.append((s, dts[:, j], float(e[j])))
+        out.sort(key=lambda v: v[2])
+        return out
+
+    def _starts(self, x_init, x3_ref, d):
+        """Start list ``[(controls (m,), dt_guess (m,)), ...]``, geometric ones first."""
+        m, w = self.n_arcs, self.a.omega_c
+        starts = []
+        for s, dts, _ in self.geometric_guesses(x_init, x3_ref, d):
+            dt = np.full(m, 1e-3 / w)
+            n = min(5, m)
+            dt[:n] = np.maximum(dts[:n], 1e-3 / w)
+            starts.append((control_pattern(s, m), dt))
+        s0 = starts[0][0][0]
+        generic = [np.array([1.0, 0.5, 1.0, 0.5, 1.0, 0.01, 0.01]), np.full(7, 0.5), np.array([0.3, 0.01, 0.6, 0.3, 0.6, 0.3, 0.3])]
+        for s in (s0, -s0):
+            for gdt in generic:
+                dt = np.resize(gdt, m) / w
+                starts.append((control_pattern(s, m), dt))
+        return starts
+
+    # ------------------------------------------------------------ verification
+    def _verify(self, durations, controls, x_init, d, x_ss, target):
+        A, B, E = self.am.A, self.am.B, self.am.E
+        if self.verify_method == "expm":
+            # x0 is linear on each arc, so the arc ends decide |x0| <= x0_hat exactly
+            t, X = simulate_lti(A, B, E, x_init, durations, controls, d, n_per_arc=1)
+        else:
+            rhs = lambda x, u, dd: A @ x + B * u[0] + E * dd  # noqa: E731
+            t, X = simulate_ivp(rhs, x_init, durations, controls, d, n_per_arc=4, method=self.verify_method)
+        term = self._target_error(X[-1], x_ss, target)
+        viol = float(max(0.0, np.max(np.abs(X[:, 0])) / self.a.x0_hat - 1.0))
+        return term, viol, X[-1]
+
+    def _result(self, raw_d, raw_u, x_init, d, x_ss, target, status, iterations, n_starts, t_start):
+        a = self.a
+        durations, controls = merge_arcs(raw_d, raw_u)
+        term, viol, x_end = self._verify(durations, controls, x_init, d, x_ss, target)
+        T = float(np.sum(durations))
+        A, B, E = self.am.A, self.am.B, self.am.E
+        dur, ctr = durations.copy(), controls.copy()
+        res = STPMResult(
+            T=T,
+            durations=durations,
+            controls=controls.ravel(),
+            switch_times=np.cumsum(durations)[:-1],
+            structure=", ".join(control_label(u, a.u_hat) for u in controls.ravel()) or "(none)",
+            status=status,
+            success=term <= self.terminal_tol and viol <= self.path_tol,
+            terminal_error=term,
+            max_constraint_violation=viol,
+            solve_time=time.perf_counter() - t_start,
+            n_starts_tried=n_starts,
+            target=target,
+            model="abstract",
+            x_init=np.asarray(x_init, float),
+            x_final=x_end,
+            x_ss=x_ss,
+            raw_durations=np.asarray(raw_d, float),
+            raw_controls=np.asarray(raw_u, float).ravel(),
+            iterations=iterations,
+            verification=self.verify_method,
+            _sampler=lambda t: sample_lti(A, B, E, x_init, dur, ctr, d, t),
+        )
+        return res
+
+    # ------------------------------------------------------------ solve
+    def solve(self, x_init, x3_ref: float, d: float = 0.0, target: str = "band") -> STPMResult:
+        """Minimum-time transfer from ``x_init`` to the target around ``x_ss(x3_ref, d)``.
+
+        Parameters
+        ----------
+        x_init : array (4,)
+            Initial abstract state, eq. (9).
+        x3_ref : float
+            Torsional-torque reference [Nm].
+        d : float
+            Load torque [Nm].
+        target : {"band", "point"}
+
+        Raises
+        ------
+        UnreachableReferenceError
+            ``x3_ref`` cannot be held with load ``d``.
+        InfeasibleTargetError
+            The target cannot be reached from ``x_init``.
+        SolverError
+            No start produced a verified solution.
+        """
+        t_start = time.perf_counter()
+        x_init = self._check(x_init, x3_ref, d, target)
+        x_ss = self.am.x_ss(x3_ref, d)
+        u_hat = self.a.u_hat
+        if self._target_error(x_init, x_ss, target) <= self.terminal_tol:
+            return self._result(np.zeros(0), np.zeros(0), x_init, d, x_ss, target, "Trivial", 0, 0, t_start)
+        prob = self.problems[target]
+        y_ref = x_ss[[0, 2, 3]] if target == "point" else x_ss
+        best, tried, verified = None, 0, []
+        last_status, best_residual = "not started", np.inf
+        for ctrl, dt0 in self._starts(x_init, x3_ref, d)[: self.max_starts]:
+            raw = prob.solve(x_init, d, y_ref, dt0, ctrl * u_hat, halfwidth=self.halfwidth)
+            tried += 1
+            last_status = raw.status
+            res = self._result(raw.durations, ctrl * u_hat, x_init, d, x_ss, target, raw.status,
+                               raw.iterations, tried, t_start)
+            best_residual = min(best_residual, max(res.terminal_error, res.max_constraint_violation))
+            if raw.status in IPOPT_OK and res.success:
+                verified.append(res.T)
+                if best is None or res.T < best[2].T:
+                    best = (raw, ctrl, res)
+            if tried >= self.min_starts and verified and max(verified) - min(verified) <= 1e-6 * min(verified):
+                break
+        if best is None:
+            raise SolverError(
+                f"STPM found no verified solution in {tried} starts (x3_ref={x3_ref:g}, d={d:g}, target={target})",
+                status=last_status,
+                residual=best_residual,
+            )
+        raw, ctrl, res = best
+        polished = self._polish(prob, raw, ctrl, x_init, d, x_ss, y_ref, target, tried, t_start)
+        if polished is not None and polished.T <= res.T * (1 + 1e-7):
+            res = polished
+        res.n_starts_tried = tried
+        res.solve_time = time.perf_counter() - t_start
+        return res
+
+    def _polish(self, prob, raw, ctrl, x_init, d, x_ss, y_ref, target, tried, t_start):
+        """Pin remnant arcs to zero and re-solve (None if there are none or it fails).
+
+        A hold (u = 0) inserted at a switching instant costs nothing to first order, so
+        the interior point leaves nanosecond remnants there.  Holds whose x0 is off the
+        limit (never optimal: no singular arcs in a normal linear system) and arcs
+        shorter than ``1e-6 T`` are pinned to zero.
+        """
+        T = raw.T
+        live = raw.durations > ZERO_ARC
+        x0_start = raw.x_nodes[:-1, 0]
+        off_limit = (ctrl == 0.0) & (np.abs(x0_start) < self.a.x0_hat * (1 - 1e-6))
+        remnant = live & ((raw.durations < 1e-6 * T) | off_limit)
+        if not remnant.any():
+            return None
+        fix = remnant | ~live
+        w0 = np.where(fix, 0.0, raw.durations) / prob.t_scale
+        pol = prob.solve(x_init, d, y_ref, None, ctrl * self.a.u_hat, halfwidth=self.halfwidth, w0=w0, fix_zero=fix)
+        if pol.status not in IPOPT_OK:
+            return None
+        res = self._result(pol.durations, ctrl * self.a.u_hat, x_init, d, x_ss, target, pol.status,
+                           pol.iterations, tried, t_start)
+        return res if res.success else None
+
+    # ------------------------------------------------------------ the paper's way
+    def solve_cobyla(self, x_init, x3_ref: float, d: float = 0.0, target: str = "band", maxiter: int = 20000):
+        """The paper's approach: scipy COBYLA on the same durations formulation (one geometric start).
+
+        The constraints are the same CasADi expressions as the Ipopt NLP's (evaluated
+        numerically, no derivatives); equality targets become two inequalities.  The
+        result goes through the same verification.
+        """
+        t_start = time.perf_counter()
+        x_init = self._check(x_init, x3_ref, d, target)
+        x_ss = self.am.x_ss(x3_ref, d)
+        prob = self.problems[target]
+        y_ref = x_ss[[0, 2, 3]] if target == "point" else x_ss
+        ctrl, dt0 = self._starts(x_init, x3_ref, d)[0]
+        p = prob._params(x_init, d, y_ref, self.halfwidth, ctrl * self.a.u_hat)
+        G = prob.constraints
+        lb, ub = prob.lbg, prob.ubg
+        ilb, iub = np.isfinite(lb), np.isfinite(ub)
+
+        def cons(w):
+            g = np.asarray(G(w, p)).ravel()
+            return np.concatenate([g[ilb] - lb[ilb], ub[iub] - g[iub]])
+
+        r = minimize(
+            lambda w: float(np.sum(w)), dt0 / prob.t_scale, method="COBYLA",
+            constraints=[{"type": "ineq", "fun": cons}], bounds=[(0.0, None)] * self.n_arcs,
+            options={"maxiter": maxiter, "rhobeg": 0.2, "catol": 1e-8, "tol": 1e-10},
+        )
+        status = "COBYLA: " + str(r.message)
+        res = self._result(np.maximum(r.x, 0.0) * prob.t_scale, ctrl * self.a.u_hat, x_init, d, x_ss, target,
+                           status, int(r.nfev), 1, t_start)
+        res.success = bool(r.success) and res.success
+        return res, bool(r.success)
