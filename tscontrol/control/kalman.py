@@ -1,0 +1,179 @@
+"""Kalman filter of the drive's mechanics (Fig. 1): omega_m, theta_m, T_s, omega_l, T_l.
+
+Model (eq. (1) mechanics, electrical speeds and angles, shaft damping ``b_s``)::
+
+    omega_m' = p/J_m (T_e - T_s - b_s/p (omega_m - omega_l))
+    theta_m' = omega_m
+    T_s'     = c/p (omega_m - omega_l)
+    omega_l' = p/J_l (T_s + b_s/p (omega_m - omega_l) - T_l)
+    T_l'     = 0                       (random walk)
+
+driven by the electromagnetic torque ``T_e`` computed from the measured currents (its
+period mean is the input), discretised exactly (zero-order hold on ``T_e``) at ``h``.
+The measurement is the electrical rotor angle from the encoder; the innovation is
+wrapped to ``(-pi, pi]`` and the angle estimate is kept wrapped, so the filter runs for
+ever on a rig.
+
+Tuning (:class:`KalmanConfig`, documented in ``docs/deployment.md``):
+
+* measurement noise: the encoder's quantisation, variance ``q^2/12`` with
+  ``q = 2 pi p / lines`` (electrical), times ``r_scale``;
+* process noise: a white torque error on the ``T_e`` input (``sigma_Te`` [Nm], current
+  noise and torque-constant error enter there), a random walk of the load torque
+  (``sigma_Tl_rate`` [Nm/s/sqrt(Hz)]) and of the shaft torque (``sigma_Ts_rate``:
+  stiffness and damping errors).
+
+One call is *update with the angle measured at t_k, then predict to t_{k+1}*.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from tscontrol.params import DrivePars
+
+X_LABELS = ("omega_m", "theta_m", "T_s", "omega_l", "T_l")
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Noise model of the filter (see the module docstring).
+
+    Parameters
+    ----------
+    encoder_lines : int
+        Encoder counts per mechanical revolution (sets the measurement noise).
+    r_scale : float
+        Multiplier of the quantisation variance ``q^2/12``.
+    sigma_Te : float
+        Standard deviation of the torque-input error per sample [Nm].
+    sigma_Tl_rate : float
+        Load-torque random-walk intensity [Nm/s per sqrt(Hz)].
+    sigma_Ts_rate : float
+        Shaft-torque random-walk intensity [Nm/s per sqrt(Hz)].
+    """
+
+    encoder_lines: int = 4096
+    r_scale: float = 1.0
+    sigma_Te: float = 0.1
+    sigma_Tl_rate: float = 5.0
+    sigma_Ts_rate: float = 0.0
+
+
+def mechanics_matrices(pars: DrivePars):
+    """Continuous ``A`` (5x5) and ``B`` (5,) of the filter model."""
+    p, Jm, Jl, c, b = pars.p, pars.J_m, pars.J_l, pars.c, pars.b_s
+    A = np.array(
+        [
+            [-b / Jm, 0, -p / Jm, b / Jm, 0],
+            [1, 0, 0, 0, 0],
+            [c / p, 0, 0, -c / p, 0],
+            [b / Jl, 0, p / Jl, -b / Jl, -p / Jl],
+            [0, 0, 0, 0, 0],
+        ],
+        float,
+    )
+    B = np.array([p / Jm, 0, 0, 0, 0], float)
+    return A, B
+
+
+@dataclass(frozen=True, eq=False)
+class KalmanDesign:
+    """The numbers of the filter: discrete model, noise covariances, steady-state covariance."""
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Q: np.ndarray
+    R: float
+    C: np.ndarray
+    P_ss: np.ndarray  # steady-state *prior* covariance (DARE)
+    K_ss: np.ndarray  # steady-state gain
+
+
+@lru_cache(maxsize=32)
+def kalman_design(pars: DrivePars, cfg: KalmanConfig) -> KalmanDesign:
+    A, B = mechanics_matrices(pars)
+    h = pars.h
+    M = np.zeros((6, 6))
+    M[:5, :5] = A
+    M[:5, 5] = B
+    Md = scipy.linalg.expm(M * h)
+    Ad, Bd = Md[:5, :5], Md[:5, 5]
+    Q = cfg.sigma_Te**2 * np.outer(Bd, Bd)
+    Q[4, 4] += cfg.sigma_Tl_rate**2 * h
+    Q[2, 2] += cfg.sigma_Ts_rate**2 * h
+    Q += 1e-12 * np.eye(5)
+    q = 2 * np.pi * pars.p / cfg.encoder_lines
+    R = cfg.r_scale * q**2 / 12.0
+    C = np.array([[0, 1.0, 0, 0, 0]])
+    P_ss = scipy.linalg.solve_discrete_are(Ad.T, C.T, Q, np.array([[R]]))
+    K_ss = P_ss @ C.T / (C @ P_ss @ C.T + R)
+    return KalmanDesign(Ad=Ad, Bd=Bd, Q=Q, R=R, C=C, P_ss=P_ss, K_ss=K_ss.ravel())
+
+
+def wrap(angle):
+    """Wrap to ``(-pi, pi]`` (SX or float)."""
+    return ca.atan2(ca.sin(angle), ca.cos(angle))
+
+
+def kalman_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas, T_e):
+    """SX expressions of one update + predict step; ``P`` is a 5x5 SX matrix."""
+    des = kalman_design(pars, cfg)
+    Ad, Bd, Q = ca.DM(des.Ad), ca.DM(des.Bd), ca.DM(des.Q)
+    # a wide box keeps any finite memory finite (a rig's RAM can be corrupted too)
+    x = ca.fmin(ca.fmax(x, -1e6), 1e6)
+    P = ca.fmin(ca.fmax(P, -1e6), 1e6)
+    T_e = ca.fmin(ca.fmax(T_e, -1e4), 1e4)
+    innov = wrap(theta_meas - x[1])
+    S = ca.fmax(P[1, 1], 0.0) + des.R
+    K = P[:, 1] / S
+    x_upd = x + K * innov
+    x_upd[1] = wrap(x_upd[1])
+    P_upd = P - K @ P[1, :]
+    P_upd = 0.5 * (P_upd + P_upd.T)
+    x_next = Ad @ x_upd + Bd * T_e
+    x_next[1] = wrap(x_next[1])
+    P_next = Ad @ P_upd @ Ad.T + Q
+    P_next = 0.5 * (P_next + P_next.T)
+    return x_upd, x_next, P_next, innov
+
+
+@lru_cache(maxsize=32)
+def _kalman_function(pars: DrivePars, cfg: KalmanConfig) -> ca.Function:
+    x = ca.SX.sym("x", 5)
+    P = ca.SX.sym("P", 5, 5)
+    theta_meas = ca.SX.sym("theta_meas")
+    T_e = ca.SX.sym("T_e")
+    x_upd, x_next, P_next, innov = kalman_expressions(pars, cfg, x, P, theta_meas, T_e)
+    return ca.Function(
+        "kalman",
+        [x, P, theta_meas, T_e],
+        [x_upd, x_next, P_next, innov],
+        ["x", "P", "theta_meas", "T_e"],
+        ["x_upd", "x_next", "P_next", "innovation"],
+    )
+
+
+def kalman_function(pars: DrivePars, config: KalmanConfig | None = None) -> ca.Function:
+    """One Kalman step as a CasADi SX Function ``"kalman"``.
+
+    Inputs
+    ------
+    x : (5,) prior estimate at ``t_k`` (``omega_m, theta_m, T_s, omega_l, T_l``)
+    P : (5, 5) prior covariance at ``t_k``
+    theta_meas : electrical rotor angle measured at ``t_k`` [rad]
+    T_e : mean electromagnetic torque over ``[t_k, t_{k+1}]`` [Nm]
+
+    Outputs
+    -------
+    x_upd : (5,) posterior estimate at ``t_k``
+    x_next : (5,) prior estimate at ``t_{k+1}``
+    P_next : (5, 5) prior covariance at ``t_{k+1}``
+    innovation : wrapped angle innovation [rad]
+    """
+    return _kalman_function(pars, config or KalmanConfig())
