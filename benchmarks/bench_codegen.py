@@ -1,0 +1,97 @@
+"""Benchmark: the generated C of (a) the SQTOC + LQR decision and (b) the whole controller step.
+
+Generates the controller's C (``tscontrol.codegen.generate_controller``, Table 1
+parameters), compiles the library and a C harness with ``gcc -O2`` (plus the strict
+warning flags), and times ``--calls`` (default 10^6) calls of each function in batches of
+``--batch``: the median, min and max over the batches of the mean ns per call.  The
+inputs cycle through 4096 recorded ones: SQTOC inputs from ``codegen.sqtoc_samples``
+(every mode), controller-step inputs recorded in the closed loop of the Fig. 4 step
+(0 -> -7.3 Nm, average-inverter drive plant).  For comparison, the cost of one call of
+the same functions from Python through ``casadi.Function`` (CasADi's virtual machine)
+and through ``casadi.external`` on the compiled library.
+
+    python benchmarks/bench_codegen.py [--calls 1000000] [--batch 1000] [--float]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import tempfile
+import timeit
+
+import casadi as ca
+import numpy as np
+
+from tscontrol import DrivePars, codegen
+
+K_INPUTS = 4096
+
+
+def fig4_loop_inputs(pars, n_steps=700):
+    """Controller inputs recorded along the Fig. 4 step in the Python closed loop."""
+    from tscontrol.control.controller import ControllerConfig, controller_step_function, initial_memory
+
+    U = np.zeros((n_steps, 7))
+    U[:, 1] = pars.v_dc
+    U[:, 5] = -7.3
+    cfg = ControllerConfig()
+    X0 = np.concatenate([np.zeros(6), 0.5 * np.ones(3), initial_memory(pars, cfg, x_hat=np.zeros(5))])
+    res = codegen.drive_closed_loop(pars, controller_step_function(pars, cfg), X0, U)
+    return res["inputs"]
+
+
+def python_cost(f, args, number=2000, repeat=7):
+    t = timeit.repeat(lambda: f(*args), number=number, repeat=repeat)
+    return 1e9 * np.median(t) / number
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--calls", type=int, default=1_000_000)
+    ap.add_argument("--batch", type=int, default=1000)
+    ap.add_argument("--float", action="store_true", help="single-precision build")
+    args = ap.parse_args()
+    pars = DrivePars()
+    rng = np.random.default_rng(2015)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = codegen.generate_controller(pars, tmp, float_type=args.float)
+        samples = {}
+        S = codegen.sqtoc_samples(pars, K_INPUTS, rng)
+        samples["sqtoc"] = [tuple(x[:, k] for x in S) for k in range(K_INPUTS)]
+        have_b = "controller_step" in gen.functions
+        if have_b:
+            rec = fig4_loop_inputs(pars)
+            samples["controller_step"] = [rec[k % len(rec)] for k in range(K_INPUTS)]
+        exe = codegen.build_bench(gen, samples)
+        c = codegen.run_bench(exe, args.calls, args.batch)
+
+        from tscontrol.control.sqtoc import sqtoc_function
+
+        py = {"sqtoc": sqtoc_function(pars)}
+        if have_b:
+            from tscontrol.control.controller import controller_step_function
+
+            py["controller_step"] = controller_step_function(pars)
+        so = codegen.compile_shared(gen) if not args.float else None
+        rows = []
+        for name, f in py.items():
+            a0 = samples[name][0]
+            t_vm = python_cost(f, a0)
+            t_ext = python_cost(ca.external(name, str(so)), a0) if so else float("nan")
+            rows.append((name, c[name], t_vm, t_ext))
+
+    print(f"CasADi {ca.__version__}, gcc -O2, {platform.processor() or platform.machine()}, real type {gen.real}")
+    print(f"{'function':<18} {'C median ns':>12} {'C min':>8} {'C max':>8} {'calls':>9} "
+          f"{'Python VM ns':>13} {'Python ext ns':>14} {'goal ns':>8}")
+    goal = {"sqtoc": 300, "controller_step": 2000}
+    for name, cr, t_vm, t_ext in rows:
+        print(f"{name:<18} {cr['median_ns']:>12.1f} {cr['min_ns']:>8.1f} {cr['max_ns']:>8.1f} {cr['calls']:>9d} "
+              f"{t_vm:>13.0f} {t_ext:>14.0f} {goal.get(name, float('nan')):>8.0f}")
+    print("period h = 46 us: (b) uses", ", ".join(f"{100 * cr['median_ns'] / 46e3:.2f} %" for n, cr, _, _ in rows
+                                                   if n == "controller_step") or "n/a", "of it")
+
+
+if __name__ == "__main__":
+    main()
