@@ -1,0 +1,284 @@
+"""The whole controller of one period as one pure CasADi function, and a thin class around it.
+
+Cascade of Fig. 1, evaluated at the sampling instant ``t_k`` (centre of the zero vector):
+
+1. encoder angle -> electrical angle (half-count centring), Kalman **update** (eq. (1)
+   mechanics, :mod:`tscontrol.control.kalman`);
+2. phase currents -> Clarke -> Park with the estimated angle -> ``i_dq``, ``T_e`` (eq. (2));
+3. PTC delay compensation: currents and torque at ``t_{k+1}`` under the duty cycles
+   already loaded for ``[t_k, t_{k+1}]``;
+4. Kalman **predict** to ``t_{k+1}`` with the mean torque of the period;
+5. the abstract state (eq. (9)) at ``t_{k+1}`` and the load estimate ``d``;
+6. the T_s reference: given (torque mode) or from the speed PI (speed mode), limited
+   to the references reachable with ``d`` (eq. (14));
+7. the SQTOC (``tscontrol.control.sqtoc``) -> ``T_e*`` for ``t_{k+2}``;
+8. the PTC -> duty cycles for ``[t_{k+1}, t_{k+2}]``.
+
+Everything is SX with standard math only, so :func:`controller_step_function` can be
+emitted as C as it is.  Every input (measurements, references, memory) is clipped to a
+wide box first: any finite input gives finite outputs and duty cycles in ``[0, 1]``.
+
+Memory vector (``MEM_LABELS``, 35 entries): the Kalman prior at ``t_k`` (5) and its
+covariance (25, row-major), the duty cycles loaded for the current period (3), the speed
+PI's integrator (1) and the SQTOC's LQR hysteresis flag (1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from tscontrol.control.kalman import KalmanConfig, kalman_design, kalman_expressions, wrap
+from tscontrol.control.ptc import PTCConfig, ptc_expressions
+from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
+from tscontrol.errors import InputError
+from tscontrol.models.drive import torque_expr
+from tscontrol.params import DrivePars
+
+MEM_LABELS = (
+    ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")
+    + tuple(f"P{i}{j}" for i in range(5) for j in range(5))
+    + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev")
+)
+N_MEM = len(MEM_LABELS)
+DIAG_LABELS = (
+    "T_e_meas", "T_e_next", "T_e_ref", "T_e_ref_lim", "T_e_pred", "T_s_ref",
+    "sqtoc_mode", "lqr_active",
+    "omega_m_hat", "theta_m_hat", "T_s_hat", "omega_l_hat", "T_l_hat",
+    "v_alpha", "v_beta", "hexagon_margin", "sector", "lambda", "current_limited", "innovation",
+    "x0", "x1", "x2", "x3", "pi_saturated", "i_d_meas", "i_q_meas",
+)
+MODE_TORQUE, MODE_SPEED = 0, 1
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Configuration of the cascade.
+
+    Parameters
+    ----------
+    ptc, kalman, speed : sub-configs
+    sqtoc : object
+        Passed to ``sqtoc_function(pars, config=...)`` unchanged.
+    outer : casadi.Function or None
+        Replaces the SQTOC by any Function with the SQTOC's signature (inputs
+        ``x, d, x3_ref, lqr_prev, omega_m``; outputs beginning ``T_e_ref, mode,
+        lqr_active``); for tests and experiments.
+    ref_margin : float
+        Torque-mode references are clipped to this fraction of the reachable range.
+    """
+
+    ptc: PTCConfig = field(default_factory=PTCConfig)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    speed: SpeedPIConfig = field(default_factory=SpeedPIConfig)
+    sqtoc: Any = None
+    outer: Any = field(default=None, compare=False, hash=False)
+    ref_margin: float = 0.98
+
+    def key(self):
+        return (self.ptc, self.kalman, self.speed, repr(self.sqtoc), id(self.outer), self.ref_margin)
+
+
+def outer_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
+    """The outer (T_s) controller: ``cfg.outer`` or the SQTOC."""
+    if cfg.outer is not None:
+        return cfg.outer
+    try:
+        from tscontrol.control.sqtoc import sqtoc_function
+    except ImportError as exc:  # pragma: no cover - only before the SQTOC exists
+        raise InputError(f"the SQTOC is not available ({exc}); pass ControllerConfig(outer=...)") from None
+    return sqtoc_function(pars, config=cfg.sqtoc) if cfg.sqtoc is not None else sqtoc_function(pars)
+
+
+def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem):
+    a = pars.abstract
+    lines = float(cfg.kalman.encoder_lines)
+    # --- sanitise every input
+    i_abc = ca.fmin(ca.fmax(i_abc, -100.0 * pars.I_max), 100.0 * pars.I_max)
+    theta_enc = ca.fmin(ca.fmax(theta_enc, -1e6), 1e6)
+    v_dc = ca.fmin(ca.fmax(v_dc, 1.0), 1e5)
+    ref = ca.fmin(ca.fmax(ref, -1e6), 1e6)
+    speed_mode = mode_sel > 0.5
+    mem = ca.fmin(ca.fmax(mem, -1e6), 1e6)
+    x_prior = mem[0:5]
+    P_prior = ca.reshape(mem[5:30], 5, 5).T
+    duty_loaded = ca.fmin(ca.fmax(mem[30:33], 0.0), 1.0)
+    integ = mem[33]
+    lqr_prev = ca.if_else(mem[34] > 0.5, 1.0, 0.0)
+
+    # 1. Kalman update with the angle measured now
+    theta_meas = wrap(pars.p * (theta_enc + math.pi / lines))
+    x_upd, _, _, innov = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.0)
+    omega_m, theta_m = x_upd[0], x_upd[1]
+
+    # 2. currents
+    i_al = (2.0 * i_abc[0] - i_abc[1] - i_abc[2]) / 3.0
+    i_be = (i_abc[1] - i_abc[2]) / math.sqrt(3.0)
+    c, s = ca.cos(theta_m), ca.sin(theta_m)
+    i_dq = ca.vertcat(c * i_al + s * i_be, -s * i_al + c * i_be)
+    T_e_meas = torque_expr(pars, i_dq[0], i_dq[1])
+
+    # 3. delay compensation (the PTC's own first stage)
+    pre = ptc_expressions(pars, cfg.ptc, i_dq, omega_m, theta_m, duty_loaded, 0.0, v_dc)
+    T_e_next = pre["T_e_next"]
+
+    # 4. Kalman predict with the period-mean torque
+    _, x_next, P_next, _ = kalman_expressions(
+        pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.5 * (T_e_meas + T_e_next)
+    )
+
+    # 5. abstract state at t_{k+1}, eq. (9)
+    om_m1, T_s1, om_l1, d_hat = x_next[0], x_next[2], x_next[3], x_next[4]
+    x_abs = ca.vertcat(T_e_next, a.k1 * (T_e_next - a.sigma * T_s1), om_m1 - om_l1, T_s1)
+
+    # 6. T_s reference
+    T_s_pi, integ_pi, sat = speed_pi_expressions(pars, cfg.speed, ref, om_l1, integ, d_hat)
+    d_lim = ca.fmin(ca.fmax(d_hat, -10 * a.x0_hat), 10 * a.x0_hat)
+    lo, hi = reachable_limits(pars, d_lim, cfg.ref_margin)
+    T_s_given = ca.fmin(ca.fmax(ref, lo), hi)
+    T_s_ref = ca.if_else(speed_mode, T_s_pi, T_s_given)
+    # torque mode: the integrator tracks the reference (bumpless switch to speed mode)
+    integ_next = ca.if_else(speed_mode, integ_pi, T_s_given)
+
+    # 7. outer controller
+    outer = outer_function(pars, cfg)
+    res = outer.call({"x": x_abs, "d": d_lim, "x3_ref": T_s_ref, "lqr_prev": lqr_prev, "omega_m": om_m1})
+    T_e_ref = res["T_e_ref"]
+    T_e_ref = ca.if_else(ca.fabs(T_e_ref) <= 1e6, T_e_ref, 0.0)  # also catches NaN
+    mode = res["mode"]
+    lqr_active = res["lqr_active"]
+
+    # 8. PTC
+    out = ptc_expressions(pars, cfg.ptc, i_dq, omega_m, theta_m, duty_loaded, T_e_ref, v_dc)
+    duty = out["duty"]
+    v = out["v_ab"]
+    normals = [(math.cos(math.pi / 6 + k * math.pi / 3), math.sin(math.pi / 6 + k * math.pi / 3)) for k in range(6)]
+    proj = -1e9
+    for nx, ny in normals:
+        proj = ca.fmax(proj, nx * v[0] + ny * v[1])
+    hex_margin = v_dc / math.sqrt(3.0) - proj
+
+    mem_next = ca.vertcat(
+        x_next, ca.reshape(P_next.T, 25, 1), duty, integ_next, ca.if_else(lqr_active > 0.5, 1.0, 0.0)
+    )
+    diag = ca.vertcat(
+        T_e_meas, T_e_next, T_e_ref, out["T_e_ref_lim"], out["T_e_pred"], T_s_ref, mode, lqr_active,
+        x_upd, v, hex_margin, out["sector"], out["lambda"], out["current_limited"], innov,
+        x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq,
+    )
+    return duty, mem_next, diag
+
+
+_CACHE: dict = {}
+
+
+def controller_step_function(pars: DrivePars, config: ControllerConfig | None = None) -> ca.Function:
+    """The whole controller of one period, ``"controller_step"`` (pure SX).
+
+    Inputs
+    ------
+    i_abc : (3,) measured phase currents [A] (with two sensors pass ``i_c = -i_a - i_b``)
+    theta_enc : encoder's mechanical angle [rad] (any real; counts times ``2 pi/lines``)
+    v_dc : measured dc-link voltage [V]
+    ref : T_s reference [Nm] (torque mode) or load-speed reference [rad/s el.] (speed mode)
+    mode : 0 torque mode, 1 speed mode
+    mem : (35,) controller memory, see ``MEM_LABELS``
+
+    Outputs
+    -------
+    duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period
+    mem_next : (35,) memory for the next call
+    diag : diagnostics, see ``DIAG_LABELS``
+    """
+    cfg = config or ControllerConfig()
+    key = (pars, cfg.key())
+    entry = _CACHE.get(key)
+    if entry is None:
+        syms = dict(
+            i_abc=ca.SX.sym("i_abc", 3), theta_enc=ca.SX.sym("theta_enc"), v_dc=ca.SX.sym("v_dc"),
+            ref=ca.SX.sym("ref"), mode=ca.SX.sym("mode"), mem=ca.SX.sym("mem", N_MEM),
+        )
+        duty, mem_next, diag = controller_expressions(pars, cfg, *syms.values())
+        outs = ca.cse([duty, mem_next, diag])
+        f = ca.Function(
+            "controller_step", list(syms.values()), outs, list(syms), ["duty", "mem_next", "diag"]
+        )
+        entry = (f, cfg.outer)  # holding the outer Function keeps its id unique
+        _CACHE[key] = entry
+    return entry[0]
+
+
+def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_hat=None, theta_enc=None) -> np.ndarray:
+    """A memory vector to start from.
+
+    ``x_hat`` (5,): a known mechanical state (``omega_m, theta_m, T_s, omega_l, T_l``),
+    started with the filter's steady-state covariance; otherwise the drive is assumed at
+    rest with the angle from ``theta_enc`` (or 0) and a wide angle covariance.
+    """
+    cfg = config or ControllerConfig()
+    des = kalman_design(pars, cfg.kalman)
+    mem = np.zeros(N_MEM)
+    P = des.P_ss.copy()
+    if x_hat is not None:
+        mem[0:5] = np.asarray(x_hat, float)
+        mem[1] = math.atan2(math.sin(mem[1]), math.cos(mem[1]))
+    else:
+        th = 0.0 if theta_enc is None else pars.p * (float(theta_enc) + math.pi / cfg.kalman.encoder_lines)
+        mem[1] = math.atan2(math.sin(th), math.cos(th))
+        if theta_enc is None:
+            P[1, 1] += math.pi**2
+    mem[5:30] = P.ravel()
+    mem[30:33] = 0.5
+    return mem
+
+
+class Controller:
+    """The controller object a rig, the toolbox's plants or another simulator calls.
+
+    ``step(i_abc, theta_enc, v_dc, ref) -> duty`` runs one period of
+    :func:`controller_step_function` and keeps the memory vector; the returned duty
+    cycles are for the *next* PWM period (load them into the shadow registers: they take
+    effect at the next period boundary, one period of computation delay).
+
+    Parameters
+    ----------
+    pars : DrivePars
+    config : ControllerConfig
+    mode : {"torque", "speed"}
+        ``ref`` is the T_s reference [Nm] or the load-speed reference [rad/s el.].
+    """
+
+    def __init__(self, pars: DrivePars, config: ControllerConfig | None = None, mode: str = "torque"):
+        if mode not in ("torque", "speed"):
+            raise InputError(f"mode must be 'torque' or 'speed', got {mode!r}")
+        self.pars = pars
+        self.config = config or ControllerConfig()
+        self.mode = mode
+        self.function = controller_step_function(pars, self.config)
+        self.diag = None
+        self.reset()
+
+    def reset(self, x_hat=None, theta_enc=None) -> None:
+        """Start again (see :func:`initial_memory`)."""
+        self.mem = initial_memory(self.pars, self.config, x_hat=x_hat, theta_enc=theta_enc)
+        self.diag = None
+
+    def step(self, i_abc, theta_enc, v_dc, ref) -> np.ndarray:
+        """One sampling period; returns the duty cycles (3,) in [0, 1] for the next period."""
+        i = np.asarray(i_abc, float).ravel()
+        if i.size == 2:
+            i = np.array([i[0], i[1], -i[0] - i[1]])
+        if i.size != 3 or not np.all(np.isfinite(i)):
+            raise InputError(f"i_abc must be 2 or 3 finite phase currents, got {i_abc!r}")
+        for name, v in (("theta_enc", theta_enc), ("v_dc", v_dc), ("ref", ref)):
+            if not math.isfinite(float(v)):
+                raise InputError(f"{name} must be finite, got {v!r}")
+        mode = MODE_SPEED if self.mode == "speed" else MODE_TORQUE
+        duty, mem, diag = self.function(i, float(theta_enc), float(v_dc), float(ref), mode, self.mem)
+        self.mem = np.asarray(mem).ravel()
+        self.diag = dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))
+        return np.asarray(duty).ravel()

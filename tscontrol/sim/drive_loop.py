@@ -1,0 +1,170 @@
+"""The compiled closed loop: drive plant + the whole controller as one CasADi step function.
+
+One period of the loop (:attr:`DriveLoop.step_function`)::
+
+    y_k      = measure(x_k, noise_k)                    # sample at the zero-vector centre
+    duty_new = controller_step(y_k, v_dc_k, ref_k, ...) # computed during [t_k, t_k+1]
+    x_k+1    = plant_step(x_k, duty_loaded, v_dc_k, T_l_k)
+    duty_loaded <- duty_new                             # takes effect at t_k+1
+
+The loop state is ``X = [x_plant (6), duty_loaded (3), controller memory (35)]``; the
+per-step inputs ``u = [T_l, v_dc, noise_a, noise_b, noise_c, ref, mode]`` carry the load
+profile, the dc link, the measurement noise (drawn in numpy, seeded) and the references;
+the plant parameters ``pp`` are an input, so one compiled loop serves every plant.
+
+The step function is iterated with ``mapaccum`` over chunks of ``chunk`` periods and, when
+a C compiler is available, the chunk function is generated as C, compiled with ``gcc
+-O2`` and loaded with ``casadi.external`` (cached on disk by a hash of the source, in
+``$TSCONTROL_CACHE`` or ``~/.cache/tscontrol``).  ``TSCONTROL_JIT=0`` forces CasADi's
+virtual machine.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from tscontrol.control.controller import (
+    DIAG_LABELS, N_MEM, ControllerConfig, controller_step_function, initial_memory,
+)
+from tscontrol.params import DrivePars
+from tscontrol.sim.plants import DrivePlant, PlantConfig, X_LABELS, plant_parameter_vector
+
+U_LABELS = ("T_l", "v_dc", "noise_a", "noise_b", "noise_c", "ref", "mode")
+Y_LABELS = (
+    tuple(X_LABELS) + ("duty_a", "duty_b", "duty_c", "i_a_meas", "i_b_meas", "i_c_meas", "theta_enc",
+                       "i_s_peak", "i_alpha_mean", "i_beta_mean") + tuple(DIAG_LABELS)
+)
+N_X = 6 + 3 + N_MEM
+
+
+def _cache_dir() -> Path:
+    d = Path(os.environ.get("TSCONTROL_CACHE", Path.home() / ".cache" / "tscontrol")) / "jit"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def compile_function(f: ca.Function, flags=("-O2",)) -> ca.Function:
+    """``f`` generated as C, compiled with gcc and loaded; ``f`` itself if that is impossible."""
+    if os.environ.get("TSCONTROL_JIT", "1") == "0":
+        return f
+    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+    if cc is None:
+        return f
+    name = f.name()
+    cg = ca.CodeGenerator(name + ".c", {"with_header": False, "casadi_real": "double"})
+    cg.add(f)
+    src = cg.dump()
+    tag = hashlib.sha1((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:16]
+    so = _cache_dir() / f"{name}_{tag}.so"
+    if not so.exists():
+        with tempfile.TemporaryDirectory() as tmp:
+            c_file = Path(tmp) / (name + ".c")
+            c_file.write_text(src)
+            out = Path(tmp) / "out.so"
+            proc = subprocess.run(
+                [cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"],
+                capture_output=True, text=True,
+            )
+            if proc.returncode != 0:
+                return f
+            shutil.move(str(out), str(so))
+    return ca.external(name, str(so))
+
+
+def loop_step_function(pars: DrivePars, ctrl_config: ControllerConfig, plant_config: PlantConfig) -> ca.Function:
+    """``loop_step(X, u, pp) -> (X_next, y)``: one period of plant + controller."""
+    plant = DrivePlant(pars, plant_config)
+    ctrl = controller_step_function(pars, ctrl_config)
+    X = ca.SX.sym("X", N_X)
+    u = ca.SX.sym("u", len(U_LABELS))
+    pp = ca.SX.sym("pp", len(plant.pp))
+    x, duty_loaded, mem = X[0:6], X[6:9], X[9:]
+    T_l, v_dc, noise, ref, mode = u[0], u[1], u[2:5], u[5], u[6]
+    i_abc, theta_enc = plant.measure(x, noise, pp)
+    duty, mem_next, diag = ctrl(i_abc, theta_enc, v_dc, ref, mode, mem)
+    x_next, i_mean, peak = plant.step(x, duty_loaded, v_dc, T_l, pp)
+    X_next = ca.vertcat(x_next, duty, mem_next)
+    y = ca.vertcat(x, duty_loaded, i_abc, theta_enc, peak, i_mean, diag)
+    return ca.Function("loop_step", [X, u, pp], [X_next, y], ["X", "u", "pp"], ["X_next", "y"])
+
+
+class DriveLoop:
+    """A compiled closed loop of one controller (parameters ``pars``) on one plant model.
+
+    Parameters
+    ----------
+    pars : DrivePars
+        The controller's parameters (the plant's are given per run).
+    plant : {"drive-avg", "drive-pwm"}
+    controller_config, plant_config : configs
+    chunk : int
+        Periods per compiled call.
+    """
+
+    def __init__(self, pars: DrivePars, plant: str = "drive-avg", controller_config=None, plant_config=None,
+                 chunk: int = 2048):
+        inverter = {"drive-avg": "avg", "drive-pwm": "pwm"}.get(plant)
+        if inverter is None:
+            from tscontrol.errors import InputError
+
+            raise InputError(f"plant must be 'drive-avg' or 'drive-pwm', got {plant!r}")
+        self.pars = pars
+        self.plant = plant
+        self.controller_config = controller_config or ControllerConfig()
+        pc = plant_config or PlantConfig()
+        if pc.inverter != inverter:
+            pc = PlantConfig(inverter=inverter, substeps=pc.substeps, encoder_lines=pc.encoder_lines)
+        self.plant_config = pc
+        self.chunk = int(chunk)
+        self.step_function = loop_step_function(pars, self.controller_config, pc)
+        self._chunk_fn = compile_function(self.step_function.mapaccum("drive_loop_chunk", self.chunk))
+
+    def initial_state(self, x_plant, x_hat=None, plant_pars: DrivePars | None = None) -> np.ndarray:
+        """Loop state from a plant state (6,), the filter started at the true mechanics."""
+        x_plant = np.asarray(x_plant, float)
+        if x_hat is None:
+            x_hat = np.array([x_plant[2], x_plant[3], x_plant[4], x_plant[5], 0.0])
+        mem = initial_memory(self.pars, self.controller_config, x_hat=x_hat)
+        return np.concatenate([x_plant, 0.5 * np.ones(3), mem])
+
+    def run(self, X0, U, plant_pars: DrivePars | None = None):
+        """Run ``U.shape[0]`` periods from ``X0``; returns ``(X_final, Y)`` with ``Y`` (N, ny).
+
+        ``U`` is (N, 7) in the order of :data:`U_LABELS`; ``Y`` columns follow
+        :data:`Y_LABELS` (plant state, duty applied, measurements at ``t_k``, controller
+        diagnostics).
+        """
+        U = np.asarray(U, float)
+        N = U.shape[0]
+        pp = plant_parameter_vector(plant_pars or self.pars)
+        n_c = self.chunk
+        # numpy buffers shared with the compiled function (column-major n x m == C-order m x n)
+        Xin = np.ascontiguousarray(np.asarray(X0, float))
+        Uc = np.zeros((n_c, len(U_LABELS)))
+        Pc = np.ascontiguousarray(np.tile(pp, (n_c, 1)))
+        Xs = np.zeros((n_c, N_X))
+        Yc = np.zeros((n_c, len(Y_LABELS)))
+        buf, trigger = self._chunk_fn.buffer()
+        for i, a in enumerate((Xin, Uc, Pc)):
+            buf.set_arg(i, memoryview(a))
+        buf.set_res(0, memoryview(Xs))
+        buf.set_res(1, memoryview(Yc))
+        Y = np.zeros((N, len(Y_LABELS)))
+        k = 0
+        while k < N:
+            n = min(n_c, N - k)
+            Uc[:n] = U[k:k + n]
+            Uc[n:] = U[k + n - 1]  # padding of the last chunk; its results are dropped
+            trigger()
+            Y[k:k + n] = Yc[:n]
+            Xin[:] = Xs[n - 1]
+            k += n
+        return Xin.copy(), Y
