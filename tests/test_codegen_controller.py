@@ -1,0 +1,248 @@
+"""The controller's generated C: (a) the SQTOC + LQR decision, (b) the whole controller step.
+
+Strict compilation (double and float), no heap/stdio/file symbols, work sizes, equivalence
+with the CasADi functions over >= 10,000 random inputs reaching every SQTOC mode, the
+hand-written ``tsc_controller`` layer against the Python ``Controller``, the example and
+Makefile, the CLI, and the closed loop of the Fig. 4 step with the compiled controller.
+"""
+
+import ctypes
+import json
+import subprocess
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tscontrol import DrivePars, codegen
+from tscontrol.cli import main as cli_main
+
+pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
+sqtoc = pytest.importorskip("tscontrol.control.sqtoc")
+ctl = pytest.importorskip("tscontrol.control.controller")
+
+N_RANDOM = 10_000
+FIG4_STEPS = 700  # 32 ms at h = 46 us: the step and the LQR take-over of Fig. 4
+
+
+@pytest.fixture(scope="module")
+def pars():
+    return DrivePars()
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["double", "float"])
+def built(request, pars, tmp_path_factory):
+    float_type = request.param
+    out = tmp_path_factory.mktemp("ctl_float" if float_type else "ctl_double")
+    gen = codegen.generate_controller(pars, out, float_type=float_type)
+    objs = codegen.compile_objects(gen)
+    so = codegen.compile_shared(gen)
+    return gen, objs, so
+
+
+@pytest.fixture(scope="module")
+def fig4(pars):
+    """The Fig. 4 step (0 -> -7.3 Nm from rest, torque mode) run with the Python controller."""
+    U = np.zeros((FIG4_STEPS, 7))
+    U[:, 1] = pars.v_dc
+    U[:, 5] = -7.3
+    X0 = np.concatenate([np.zeros(6), 0.5 * np.ones(3), ctl.initial_memory(pars, x_hat=np.zeros(5))])
+    py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, U)
+    return X0, U, py
+
+
+def controller_inputs(pars, fig4, n, rng):
+    """Controller-step inputs: the recorded closed loop, perturbed, plus wide random ones."""
+    _, _, py = fig4
+    rec = py["inputs"]
+    a = pars.abstract
+    cols = [np.zeros((3, n)), np.zeros((1, n)), np.zeros((1, n)), np.zeros((1, n)), np.zeros((1, n)),
+            np.zeros((ctl.N_MEM, n))]
+    for k in range(n):
+        i_abc, theta, v_dc, ref, mode, mem = rec[k % len(rec)]
+        mem = mem.copy()
+        if k % 2:  # random prior of the mechanics: reaches every SQTOC mode
+            mem[0] = rng.uniform(-300, 300)
+            mem[1] = rng.uniform(-np.pi, np.pi)
+            mem[2] = rng.uniform(-1.5, 1.5) * a.x0_hat / a.sigma
+            mem[3] = mem[0] + rng.normal() * 20
+            mem[4] = rng.uniform(-3, 3)
+            mem[33] = rng.uniform(-5, 5)
+            mem[34] = float(rng.uniform() < 0.5)
+            i_abc = rng.uniform(-20, 20, 3)
+            theta = rng.uniform(0, 2 * np.pi)
+            v_dc = rng.uniform(450, 650)
+            ref = rng.uniform(-1.2, 1.2) * a.x0_hat / a.sigma
+            mode = float(rng.uniform() < 0.2)
+            if mode:
+                ref = rng.uniform(-300, 300)
+        for c, v in zip(cols, (i_abc, theta, v_dc, ref, mode, mem)):
+            c[:, k] = np.asarray(v, float).ravel()
+    return cols
+
+
+def as_list(r):
+    return [np.array(x) for x in (r if isinstance(r, (list, tuple)) else [r])]
+
+
+# ------------------------------------------------------------------ clean C, sizes
+def test_generates_both_functions_with_banners(built, pars):
+    gen, _, _ = built
+    assert list(gen.functions) == ["sqtoc", "controller_step"]
+    for p in (gen.source, gen.header, gen.wrapper_source, gen.wrapper_header, gen.main):
+        head = p.read_text()[:800]
+        assert gen.params_hash in head and "CasADi " + ca.__version__ in head
+    h = gen.wrapper_header.read_text()
+    for name, code in sqtoc.MODES.items():
+        assert f"#define TSC_SQTOC_MODE_{codegen._upper_ident(name)} {code}" in h
+    assert f"#define TSC_N_MEM {ctl.N_MEM}" in h
+    assert "int tsc_controller_isr(" in h and "int tsc_sqtoc(" in h
+    assert json.loads(gen.manifest.read_text())["params_sha256"] == gen.params_hash
+
+
+def test_no_heap_stdio_or_file_symbols(built):
+    gen, objs, _ = built
+    for o in objs:
+        if o.stem == "main":
+            continue
+        assert not codegen.undefined_symbols(o) & codegen.FORBIDDEN_SYMBOLS
+
+
+def test_work_sizes(built, pars):
+    gen, _, so = built
+    fa = sqtoc.sqtoc_function(pars)
+    fb = ctl.controller_step_function(pars)
+    declared = codegen.header_sizes(gen.wrapper_header)
+    for f in (fa, fb):
+        want = (f.sz_arg(), f.sz_res(), f.sz_iw(), f.sz_w())
+        assert declared["TSC_" + f.name().upper()] == want
+    lib = ctypes.CDLL(str(so))
+    assert lib.tsc_init() == 0 and lib.tsc_check_work_sizes() == 0
+
+
+# ------------------------------------------------------------------ equivalence
+def test_sqtoc_equivalence_over_every_mode(built, pars):
+    gen, _, so = built
+    f = sqtoc.sqtoc_function(pars)
+    X = codegen.sqtoc_samples(pars, N_RANDOM, np.random.default_rng(11))
+    want = as_list(f.map(N_RANDOM)(*X))
+    modes = set(np.round(want[f.index_out("mode")].ravel()).astype(int))
+    assert modes == set(sqtoc.MODES.values()), modes
+    if not gen.float_type:
+        got = as_list(ca.external("sqtoc", str(so)).map(N_RANDOM)(*X))
+        worst = max(float(codegen.relative_difference(g, w).max()) for g, w in zip(got, want))
+        assert worst <= 1e-12, worst
+    else:
+        cf = codegen.CFunction(so, gen.functions["sqtoc"], float_type=True)
+        outs = [cf(*[x[:, k] for x in X]) for k in range(N_RANDOM)]
+        T = np.array([o[0][0] for o in outs])
+        T_py = want[0].ravel()
+        m = np.array([o[f.index_out("mode")][0] for o in outs])
+        agree = np.mean(m == want[f.index_out("mode")].ravel())
+        err = np.abs(T - T_py)
+        print(f"float sqtoc: mode agrees on {100 * agree:.2f} % of {N_RANDOM}; |T_e_ref error| "
+              f"median {np.median(err):.3g}, p99 {np.quantile(err, 0.99):.3g}, max {err.max():.3g} Nm")
+        # near a switching surface one float rounding may flip the bang-bang decision
+        assert agree >= 0.99
+
+
+def test_controller_step_equivalence(built, pars, fig4):
+    gen, _, so = built
+    f = ctl.controller_step_function(pars)
+    X = controller_inputs(pars, fig4, N_RANDOM, np.random.default_rng(12))
+    want = as_list(f.map(N_RANDOM)(*X))
+    i_mode = ctl.DIAG_LABELS.index("sqtoc_mode")
+    modes = set(np.round(want[2][i_mode]).astype(int))
+    assert modes == set(sqtoc.MODES.values()), modes
+    if not gen.float_type:
+        got = as_list(ca.external("controller_step", str(so)).map(N_RANDOM)(*X))
+        worst = max(float(codegen.relative_difference(g, w).max()) for g, w in zip(got, want))
+        assert worst <= 1e-12, worst
+    else:
+        cf = codegen.CFunction(so, gen.functions["controller_step"], float_type=True)
+        duty = np.array([cf(*[x[:, k] for x in X])[0] for k in range(N_RANDOM)]).T
+        err = np.abs(duty - want[0])
+        print(f"float controller_step: |duty error| median {np.median(err):.3g}, "
+              f"p99 {np.quantile(err, 0.99):.3g}, max {err.max():.3g}")
+        assert np.all((duty >= 0) & (duty <= 1))
+
+
+def test_tsc_controller_layer_matches_python_controller(built, pars, fig4):
+    """tsc_controller_init + tsc_controller_isr (the hand-written layer) against Controller."""
+    gen, _, so = built
+    if gen.float_type:
+        pytest.skip("compared in double; the float layer is the same C")
+    lib = ctypes.CDLL(str(so))
+    n_mem, n_diag = ctl.N_MEM, len(ctl.DIAG_LABELS)
+
+    class TscController(ctypes.Structure):
+        _fields_ = [("mem", ctypes.c_double * n_mem), ("diag", ctypes.c_double * n_diag)]
+
+    c = TscController()
+    lib.tsc_controller_init(ctypes.byref(c))
+    py = ctl.Controller(pars)
+    np.testing.assert_array_equal(np.array(c.mem), py.mem)
+    lib.tsc_controller_isr.argtypes = [
+        ctypes.POINTER(TscController), ctypes.POINTER(ctypes.c_double), ctypes.c_double, ctypes.c_double,
+        ctypes.c_double, ctypes.c_int, ctypes.POINTER(ctypes.c_double),
+    ]
+    _, _, rec = fig4
+    duty = (ctypes.c_double * 3)()
+    for k, (i_abc, theta, v_dc, ref, _, _) in enumerate(rec["inputs"][:200]):
+        i = (ctypes.c_double * 3)(*i_abc)
+        assert lib.tsc_controller_isr(ctypes.byref(c), i, theta, v_dc, ref, ctl.MODE_TORQUE, duty) == 0
+        d_py = py.step(i_abc, theta, v_dc, ref)
+        np.testing.assert_array_equal(np.array(duty), d_py)
+    np.testing.assert_array_equal(np.array(c.mem), py.mem)
+    np.testing.assert_array_equal(np.array(c.diag), [py.diag[k] for k in ctl.DIAG_LABELS])
+
+
+# ------------------------------------------------------------------ closed loop
+def test_fig4_closed_loop_with_compiled_controller(built, pars, fig4):
+    gen, _, so = built
+    X0, U, py = fig4
+    if not gen.float_type:
+        ext = ca.external("controller_step", str(so))
+        c = codegen.drive_closed_loop(pars, ext, X0, U)
+        np.testing.assert_array_equal(c["x"], py["x"])
+        np.testing.assert_array_equal(c["duty"], py["duty"])
+        # and the Python loop is the toolbox's compiled drive loop
+        from tscontrol.sim.drive_loop import DriveLoop
+
+        _, Y = DriveLoop(pars, chunk=256).run(X0.copy(), U)
+        np.testing.assert_allclose(Y[:, :6], py["x"][:-1], rtol=1e-9, atol=1e-9)
+    else:
+        cf = codegen.CFunction(so, gen.functions["controller_step"], float_type=True)
+        c = codegen.drive_closed_loop(pars, cf, X0, U)
+        dT_s = np.abs(c["x"][:, 4] - py["x"][:, 4]).max()
+        dT_e = np.abs(c["diag"][:, ctl.DIAG_LABELS.index("T_e_ref")] - py["diag"][:, ctl.DIAG_LABELS.index("T_e_ref")])
+        print(f"float closed loop (Fig. 4, {FIG4_STEPS} periods): max |T_s - T_s(double)| = {dT_s:.3g} Nm, "
+              f"T_e_ref differs by > 0.1 Nm in {int(np.sum(dT_e > 0.1))} periods")
+        # the float controller still makes the step: final T_s within 0.1 Nm of the double run
+        assert abs(c["x"][-1, 4] - py["x"][-1, 4]) <= 0.1
+
+
+# ------------------------------------------------------------------ example, Makefile, CLI
+def test_example_runs(built):
+    gen, _, _ = built
+    subprocess.run(["make", "-s", "clean"], cwd=gen.out_dir, check=True, capture_output=True)
+    proc = subprocess.run(["make", "-s", "CC=" + codegen.compiler()], cwd=gen.out_dir, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    run = subprocess.run(["./example"], cwd=gen.out_dir, capture_output=True, text=True)
+    assert run.returncode == 0 and run.stdout.startswith("duty = "), run.stdout + run.stderr
+    duty = [float(v.strip(",")) for v in run.stdout.split()[2:5]]
+    assert all(0.0 <= d <= 1.0 for d in duty)
+
+
+def test_cli(tmp_path, capsys, pars):
+    toml = tmp_path / "drive.toml"
+    pars.scaled(J_l=1.1).to_toml(toml)
+    out = tmp_path / "c"
+    assert cli_main(["codegen", "--out", str(out), "--params", str(toml), "--float", "--check"]) == 0
+    text = capsys.readouterr().out
+    assert "check: compiled warning-free" in text and "tsc_controller_step" in text
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["real"] == "float"
+    assert manifest["params_sha256"] != codegen.params_hash(pars)
+    assert DrivePars.from_toml(out / "params.toml") == pars.scaled(J_l=1.1)
+    assert cli_main(["codegen", "--out", str(tmp_path / "x"), "--params", str(tmp_path / "missing.toml")]) == 2
