@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from tscontrol.control.controller import (
     DIAG_LABELS, MEM_LABELS, N_MEM, Controller, ControllerConfig, controller_step_function, initial_memory,
+    planning_pars,
 )
 from tscontrol.sim.drive_loop import DriveLoop, Y_LABELS
 from tscontrol.sim.plants import DrivePlant, PlantConfig
@@ -128,7 +129,7 @@ def test_speed_mode_uses_the_pi(pars, cfg, fstep):
     mem = initial_memory(pars, cfg, x_hat=np.zeros(5))
     _, _, diag = fstep([0, 0, 0], 0.0, 560.0, 300.0, 1, mem)
     diag = dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))
-    a = pars.abstract
+    a = planning_pars(pars, cfg).abstract  # x0_hat of 0.98 I_max
     hi = (0.98 * a.x0_hat + (a.sigma - 1) * diag["T_l_hat"]) / a.sigma
     assert diag["T_s_ref"] == pytest.approx(hi)  # saturated at the reachable limit for the estimated load
     assert diag["pi_saturated"] == 1.0

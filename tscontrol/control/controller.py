@@ -25,6 +25,7 @@ PI's integrator (1) and the SQTOC's LQR hysteresis flag (1).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -70,6 +71,13 @@ class ControllerConfig:
         lqr_active``); for tests and experiments.
     ref_margin : float
         Torque-mode references are clipped to this fraction of the reachable range.
+    current_margin : float
+        The cascade works with the current limit ``current_margin * I_max``: the PTC limits
+        the predicted current to it, and the SQTOC, the reachable range and the speed PI
+        plan with the torque limit ``x0_hat`` of that current (so the outer loop never
+        asks for a torque the inner loop will not make).  The 2 % margin keeps the *true*
+        current below ``I_max`` under the measurement noise (0.05 A rms per phase) the
+        PTC's prediction starts from.
     """
 
     ptc: PTCConfig = field(default_factory=PTCConfig)
@@ -78,9 +86,16 @@ class ControllerConfig:
     sqtoc: Any = None
     outer: Any = field(default=None, compare=False, hash=False)
     ref_margin: float = 0.98
+    current_margin: float = 0.98
 
     def key(self):
-        return (self.ptc, self.kalman, self.speed, repr(self.sqtoc), id(self.outer), self.ref_margin)
+        return (self.ptc, self.kalman, self.speed, repr(self.sqtoc), id(self.outer), self.ref_margin,
+                self.current_margin)
+
+
+def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
+    """The parameters the outer loops plan with: ``I_max`` reduced by ``current_margin``."""
+    return pars if cfg.current_margin == 1.0 else pars.replace(I_max=pars.I_max * cfg.current_margin)
 
 
 def outer_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
@@ -91,11 +106,13 @@ def outer_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
         from tscontrol.control.sqtoc import sqtoc_function
     except ImportError as exc:  # pragma: no cover - only before the SQTOC exists
         raise InputError(f"the SQTOC is not available ({exc}); pass ControllerConfig(outer=...)") from None
-    return sqtoc_function(pars, config=cfg.sqtoc) if cfg.sqtoc is not None else sqtoc_function(pars)
+    pp = planning_pars(pars, cfg)
+    return sqtoc_function(pp, config=cfg.sqtoc) if cfg.sqtoc is not None else sqtoc_function(pp)
 
 
 def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem):
-    a = pars.abstract
+    a = planning_pars(pars, cfg).abstract
+    ptc_cfg = dataclasses.replace(cfg.ptc, I_lim_fraction=cfg.ptc.I_lim_fraction * cfg.current_margin)
     lines = float(cfg.kalman.encoder_lines)
     # --- sanitise every input
     i_abc = ca.fmin(ca.fmax(i_abc, -100.0 * pars.I_max), 100.0 * pars.I_max)
@@ -123,7 +140,7 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     T_e_meas = torque_expr(pars, i_dq[0], i_dq[1])
 
     # 3. delay compensation (the PTC's own first stage)
-    pre = ptc_expressions(pars, cfg.ptc, i_dq, omega_m, theta_m, duty_loaded, 0.0, v_dc)
+    pre = ptc_expressions(pars, ptc_cfg, i_dq, omega_m, theta_m, duty_loaded, 0.0, v_dc)
     T_e_next = pre["T_e_next"]
 
     # 4. Kalman predict with the period-mean torque
@@ -136,9 +153,9 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     x_abs = ca.vertcat(T_e_next, a.k1 * (T_e_next - a.sigma * T_s1), om_m1 - om_l1, T_s1)
 
     # 6. T_s reference
-    T_s_pi, integ_pi, sat = speed_pi_expressions(pars, cfg.speed, ref, om_l1, integ, d_hat)
+    T_s_pi, integ_pi, sat = speed_pi_expressions(planning_pars(pars, cfg), cfg.speed, ref, om_l1, integ, d_hat)
     d_lim = ca.fmin(ca.fmax(d_hat, -10 * a.x0_hat), 10 * a.x0_hat)
-    lo, hi = reachable_limits(pars, d_lim, cfg.ref_margin)
+    lo, hi = reachable_limits(planning_pars(pars, cfg), d_lim, cfg.ref_margin)
     T_s_given = ca.fmin(ca.fmax(ref, lo), hi)
     T_s_ref = ca.if_else(speed_mode, T_s_pi, T_s_given)
     # torque mode: the integrator tracks the reference (bumpless switch to speed mode)
@@ -153,7 +170,7 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     lqr_active = res["lqr_active"]
 
     # 8. PTC
-    out = ptc_expressions(pars, cfg.ptc, i_dq, omega_m, theta_m, duty_loaded, T_e_ref, v_dc)
+    out = ptc_expressions(pars, ptc_cfg, i_dq, omega_m, theta_m, duty_loaded, T_e_ref, v_dc)
     duty = out["duty"]
     v = out["v_ab"]
     normals = [(math.cos(math.pi / 6 + k * math.pi / 3), math.sin(math.pi / 6 + k * math.pi / 3)) for k in range(6)]

@@ -1,0 +1,297 @@
+"""Scenarios on the full drive: the torsional-torque step (Fig. 4) and the speed test (Fig. 5).
+
+* :func:`run_drive_step`: a T_s reference step on ``drive-avg`` or ``drive-pwm``, from a
+  steady state (or any abstract state) at any load and speed; the harness calls it per case.
+* :func:`run_speed_scenario`: start-up 0 -> 2 pi 50 rad/s (el.), speed reversal and a
+  load-torque impact, with the speed PI as the outer loop (Fig. 5).
+
+Both return a :class:`DriveRun` (arrays plus :meth:`DriveRun.metrics`).  The compiled
+closed loops are built once per (controller parameters, configs, plant model) and cached;
+the plant's parameters (``plant_pars``, for model-mismatch studies) are an input of the
+compiled loop and cost nothing to change.
+
+Assumptions a rig engineer should know (documented in ``docs/deployment.md``): the filter
+starts at the true mechanical state and load (a drive that has been running), the duty
+cycles loaded for the first period hold the initial currents, the encoder's zero is aligned
+with the d axis, measurement noise is white Gaussian on each phase current.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE
+from tscontrol.errors import InputError
+from tscontrol.models.inverter import inverter_model
+from tscontrol.params import DrivePars
+from tscontrol.sim.drive_loop import DriveLoop, U_LABELS, Y_LABELS
+from tscontrol.sim.plants import PlantConfig, mtpa_point_for_torque
+from tscontrol.targets import band_halfwidth, time_to_band
+
+PLANTS = ("drive-avg", "drive-pwm")
+_LOOPS: dict = {}
+
+
+def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | None = None,
+             plant_config: PlantConfig | None = None) -> DriveLoop:
+    """The cached compiled loop for this controller and plant model."""
+    if plant not in PLANTS:
+        raise InputError(f"plant must be one of {PLANTS}, got {plant!r}")
+    cc = controller_config or ControllerConfig()
+    pc = plant_config or PlantConfig()
+    key = (pars, plant, cc.key(), pc)
+    entry = _LOOPS.get(key)
+    if entry is None:
+        entry = (DriveLoop(pars, plant, cc, pc), cc)  # holding cc keeps id(cc.outer) unique
+        _LOOPS[key] = entry
+    return entry[0]
+
+
+@dataclass
+class DriveRun:
+    """Result of a drive scenario.
+
+    Attributes
+    ----------
+    kind : "step" or "speed"
+    plant : "drive-avg" or "drive-pwm"
+    pars, plant_pars : DrivePars
+        Controller's and plant's parameters.
+    t : (N,) sampling instants [s]
+    Y : (N, ny) per-period log, columns :data:`~tscontrol.sim.drive_loop.Y_LABELS`
+        (plant state at ``t_k``, duty applied in ``[t_k, t_k+1]``, measurements,
+        controller diagnostics)
+    U : (N, 7) per-period inputs, columns :data:`~tscontrol.sim.drive_loop.U_LABELS`
+    x3_ref, d : float
+        Final T_s reference and load of a step (``kind="step"``).
+    t_step : float
+        Time of the reference step [s].
+    """
+
+    kind: str
+    plant: str
+    pars: DrivePars
+    plant_pars: DrivePars
+    t: np.ndarray
+    Y: np.ndarray
+    U: np.ndarray
+    x3_ref: float = float("nan")
+    x3_from: float = float("nan")
+    d: float = 0.0
+    t_step: float = 0.0
+    info: dict = field(default_factory=dict)
+
+    def __getitem__(self, label: str) -> np.ndarray:
+        if label in Y_LABELS:
+            return self.Y[:, Y_LABELS.index(label)]
+        if label in U_LABELS:
+            return self.U[:, U_LABELS.index(label)]
+        raise KeyError(label)
+
+    @property
+    def T_e(self) -> np.ndarray:
+        """True electromagnetic torque of the plant at ``t_k`` (eq. (2), plant parameters)."""
+        P = self.plant_pars
+        i_d, i_q = self["i_d"], self["i_q"]
+        return 1.5 * P.p * (P.psi_m * i_q + (P.L_d - P.L_q) * i_d * i_q)
+
+    @property
+    def i_s(self) -> np.ndarray:
+        return np.hypot(self["i_d"], self["i_q"])
+
+    def abstract_state(self) -> np.ndarray:
+        """True abstract state (N, 4) of eq. (9), with the controller's ``k1, sigma``."""
+        a = self.pars.abstract
+        T_e = self.T_e
+        return np.column_stack([T_e, a.k1 * (T_e - a.sigma * self["T_s"]), self["omega_m"] - self["omega_l"], self["T_s"]])
+
+    def metrics(self) -> dict:
+        """Figures of the run (true plant values unless named *estimation*).
+
+        ``time_to_band`` [s after the step]: the true abstract state enters the target
+        band of :mod:`tscontrol.targets` around ``x_ss(x3_ref, d)`` and stays (step runs);
+        ``overshoot`` [Nm] of T_s beyond the reference and ``overshoot_fraction`` of the
+        step; ``max_i_s_ratio``: max ``|i_s|/I_max`` at the samples; ``max_i_s_peak_ratio``:
+        including the PWM ripple at the switching instants; ``max_duty``/``min_duty``;
+        ``hexagon_violation`` [V]: how far the commanded voltage lies outside the inverter
+        hexagon (0 by construction); ``max_T_s_estimation_error`` [Nm] (after the step).
+        """
+        P = self.plant_pars
+        after = self.t >= self.t_step - 1e-12
+        est_err = np.abs(self["T_s_hat"] - self["T_s"])
+        m = {
+            "plant": self.plant,
+            "duration": float(self.t[-1] + self.pars.h - self.t[0]) if len(self.t) else 0.0,
+            "max_i_s_ratio": float(self.i_s.max() / P.I_max),
+            "max_i_s_peak_ratio": float(self["i_s_peak"].max() / P.I_max),
+            "max_duty": float(max(self["duty_a"].max(), self["duty_b"].max(), self["duty_c"].max())),
+            "min_duty": float(min(self["duty_a"].min(), self["duty_b"].min(), self["duty_c"].min())),
+            "hexagon_violation": float(max(0.0, -self["hexagon_margin"].min())),
+            "max_T_s_estimation_error": float(est_err[after].max()),
+            "rms_T_s_estimation_error": float(np.sqrt(np.mean(est_err[after] ** 2))),
+            "max_abs_T_e": float(np.abs(self.T_e).max()),
+            "current_limited_periods": int(self["current_limited"].sum()),
+        }
+        modes = self["sqtoc_mode"][after]
+        m["modes"] = {str(int(k)): float(np.sum(modes == k) * self.pars.h) for k in np.unique(modes)}
+        m["lqr_time"] = float(np.sum(self["lqr_active"][after] > 0.5) * self.pars.h)
+        if self.kind == "step":
+            from tscontrol.models import abstract_model
+
+            x_ss = abstract_model(self.pars).x_ss(self.x3_ref, self.d)
+            hw = band_halfwidth(self.pars)
+            t_rel = self.t[after] - self.t_step
+            ttb = time_to_band(t_rel, self.abstract_state()[after], x_ss, hw)
+            step = self.x3_ref - self.x3_from
+            sgn = 1.0 if step >= 0 else -1.0
+            over = float(max(0.0, np.max(sgn * (self["T_s"][after] - self.x3_ref))))
+            m.update(
+                time_to_band=float(ttb),
+                x3_ref=self.x3_ref,
+                x3_from=self.x3_from,
+                d=self.d,
+                overshoot=over,
+                overshoot_fraction=float(over / abs(step)) if step != 0 else 0.0,
+                final_T_s_error=float(np.mean(self["T_s"][-max(1, int(0.002 / self.pars.h)):]) - self.x3_ref),
+            )
+        else:
+            w_ref, w = self["ref"], self["omega_l"]
+            tol = 0.02 * abs(self.info.get("omega_ref", 2 * math.pi * 50))
+            m["max_abs_T_s"] = float(np.abs(self["T_s"]).max())
+            m["speed_band"] = tol
+            for name, (t0, t1) in self.info.get("phases", {}).items():
+                sel = (self.t >= t0 - 1e-12) & (self.t < t1)
+                if np.any(sel):
+                    err = np.abs(w[sel] - w_ref[sel][-1])
+                    outside = np.flatnonzero(err > tol)
+                    ts = self.t[sel]
+                    if outside.size == 0:
+                        settle = 0.0
+                    elif outside[-1] + 1 < ts.size:
+                        settle = float(ts[outside[-1] + 1] - t0)
+                    else:
+                        settle = float("inf")
+                    m[f"{name}_settling_time"] = settle  # into +-2 % of the speed reference, staying
+                    m[f"{name}_max_speed_deviation"] = float(err[ts >= t0 + min(0.1, 0.5 * (t1 - t0))].max())
+        return m
+
+    def to_csv(self, path) -> None:
+        """Write ``t`` and every logged column."""
+        header = ",".join(("t",) + tuple(U_LABELS) + tuple(Y_LABELS))
+        np.savetxt(path, np.column_stack([self.t, self.U, self.Y]), delimiter=",", header=header, comments="")
+
+
+def _initial_duty(plant_pars: DrivePars, x, v_dc):
+    """Duty cycles whose mean voltage holds the initial currents over the first period."""
+    P = plant_pars
+    i_d, i_q, w, th = x[0], x[1], x[2], x[3]
+    v_d = P.r_s * i_d - w * P.L_q * i_q
+    v_q = P.r_s * i_q + w * (P.L_d * i_d + P.psi_m)
+    thm = th + 0.5 * w * P.h
+    v_ab = [math.cos(thm) * v_d - math.sin(thm) * v_q, math.sin(thm) * v_d + math.cos(thm) * v_q]
+    return np.asarray(inverter_model().duty(v_ab, v_dc)).ravel()
+
+
+def _start(loop: DriveLoop, pars, plant_pars, T_e, T_s, omega_m, omega_l, d, v_dc):
+    i_d, i_q = mtpa_point_for_torque(plant_pars, T_e)
+    x = np.array([i_d, i_q, omega_m, 0.0, T_s, omega_l])
+    X0 = loop.initial_state(x, x_hat=np.array([omega_m, 0.0, T_s, omega_l, d]))
+    X0[6:9] = _initial_duty(plant_pars, x, v_dc)
+    X0[9 + 30:9 + 33] = X0[6:9]
+    return X0
+
+
+def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: float = 0.0, omega_l0: float = 0.0,
+                   plant: str = "drive-avg", duration: float = 0.03, plant_pars: DrivePars | None = None,
+                   x_init=None, t_pre: float = 0.0, noise_std: float = 0.05, seed: int = 0,
+                   controller_config: ControllerConfig | None = None, plant_config: PlantConfig | None = None,
+                   load_profile=None) -> DriveRun:
+    """A torsional-torque reference step on the full drive (Fig. 4: ``x3_ref=-7.3``).
+
+    Parameters
+    ----------
+    pars : DrivePars
+        The controller's parameters.
+    x3_ref, x3_from : float
+        Reference after and before the step [Nm] (``x3_ref`` must be reachable with ``d``).
+    d : float
+        Load torque [Nm] (constant unless ``load_profile(t)`` is given).
+    omega_l0 : float
+        Initial load speed [rad/s el.].
+    plant : "drive-avg" or "drive-pwm"
+    duration : float
+        Simulated time after the step [s].
+    plant_pars : DrivePars or None
+        The plant's parameters (default ``pars``): model mismatch.
+    x_init : (4,) or None
+        Initial abstract state (eq. (9)) instead of the steady state at ``x3_from``.
+    t_pre : float
+        Time at the initial state's reference before the step [s] (for plots).
+    noise_std : float
+        Standard deviation of the white noise on each measured phase current [A].
+    seed : int
+        Seed of the noise.
+    """
+    plant_pars = plant_pars or pars
+    if plant_pars.h != pars.h:
+        raise InputError("the plant must have the controller's sampling period h")
+    for name, v in (("x3_ref", x3_ref), ("x3_from", x3_from), ("d", d), ("omega_l0", omega_l0), ("duration", duration)):
+        if not math.isfinite(float(v)):
+            raise InputError(f"{name} must be finite, got {v!r}")
+    if duration <= 0:
+        raise InputError(f"duration must be > 0, got {duration!r}")
+    a = pars.abstract
+    a.check_reachable(x3_ref, d)
+    loop = get_loop(pars, plant, controller_config, plant_config)
+    if x_init is None:
+        x_init = np.array([a.sigma * x3_from - (a.sigma - 1) * d, -a.k_d / a.omega_c * d, 0.0, x3_from])
+    x_init = np.asarray(x_init, float)
+    x3_from = float(x_init[3])
+    v_dc = plant_pars.v_dc
+    X0 = _start(loop, pars, plant_pars, x_init[0], x_init[3], omega_l0 + x_init[2], omega_l0, d, v_dc)
+    n_pre = int(round(t_pre / pars.h))
+    N = n_pre + int(math.ceil(duration / pars.h))
+    t = (np.arange(N) - n_pre) * pars.h
+    U = np.zeros((N, len(U_LABELS)))
+    U[:, 0] = d if load_profile is None else [load_profile(tk) for tk in t]
+    U[:, 1] = v_dc
+    U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
+    U[:, 5] = np.where(t < 0, x3_from, x3_ref)
+    U[:, 6] = MODE_TORQUE
+    _, Y = loop.run(X0, U, plant_pars)
+    return DriveRun("step", plant, pars, plant_pars, t, Y, U, x3_ref=float(x3_ref), x3_from=x3_from, d=float(d),
+                    t_step=0.0, info={"noise_std": noise_std, "seed": seed})
+
+
+def run_speed_scenario(pars: DrivePars, plant: str = "drive-avg", duration: float = 1.0,
+                       omega_ref: float = 2 * math.pi * 50, t_start: float = 0.05, t_reverse: float = 0.35,
+                       t_load: float = 0.7, T_load: float = -4.0, plant_pars: DrivePars | None = None,
+                       noise_std: float = 0.05, seed: int = 0, controller_config: ControllerConfig | None = None,
+                       plant_config: PlantConfig | None = None) -> DriveRun:
+    """Fig. 5: speed start-up 0 -> ``omega_ref`` [rad/s el.] at ``t_start``, reversal to
+    ``-omega_ref`` at ``t_reverse``, load-torque impact ``T_load`` [Nm] at ``t_load``, with the
+    speed PI (section 5) giving the T_s reference to the SQTOC."""
+    plant_pars = plant_pars or pars
+    if plant_pars.h != pars.h:
+        raise InputError("the plant must have the controller's sampling period h")
+    if duration <= 0:
+        raise InputError(f"duration must be > 0, got {duration!r}")
+    loop = get_loop(pars, plant, controller_config, plant_config)
+    v_dc = plant_pars.v_dc
+    X0 = _start(loop, pars, plant_pars, 0.0, 0.0, 0.0, 0.0, 0.0, v_dc)
+    X0[9 + 33] = 0.0  # PI integrator
+    N = int(math.ceil(duration / pars.h))
+    t = np.arange(N) * pars.h
+    U = np.zeros((N, len(U_LABELS)))
+    U[:, 0] = np.where(t >= t_load, T_load, 0.0)
+    U[:, 1] = v_dc
+    U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
+    U[:, 5] = np.where(t < t_start, 0.0, np.where(t < t_reverse, omega_ref, -omega_ref))
+    U[:, 6] = MODE_SPEED
+    _, Y = loop.run(X0, U, plant_pars)
+    phases = {"startup": (t_start, t_reverse), "reversal": (t_reverse, t_load), "load": (t_load, duration)}
+    return DriveRun("speed", plant, pars, plant_pars, t, Y, U, t_step=t_start,
+                    info={"phases": phases, "omega_ref": omega_ref, "T_load": T_load, "noise_std": noise_std, "seed": seed})
