@@ -11,3 +11,5 @@ from tscontrol.optimal.result import SampledLimitResult, STPMResult  # noqa: F40
 from tscontrol.optimal.stpm import AbstractSTPM, control_pattern, state_ranges  # noqa: F401
 from tscontrol.optimal.switching import SwitchingTimeProblem  # noqa: F401
 from tscontrol.optimal.sampled import SampledLimit, sampled_limit  # noqa: F401
+from tscontrol.optimal.drive import DriveSTPM, drive_state, solve_drive_step  # noqa: F401
+from tscontrol.optimal.ocp import DirectOCP, OCPResult, solve_direct_ocp  # noqa: F401

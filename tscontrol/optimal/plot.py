@@ -7,7 +7,10 @@ import numpy as np
 
 def _phase_labels(res):
     """Phase of each effective arc: e(xpansion) / r(ollback) / c(ontraction), holds joined to the ramp before."""
-    ctrl = np.atleast_2d(np.asarray(res.controls, float).reshape(len(res.durations), -1))[:, -1]
+    ctrl = np.asarray(res.controls, float).reshape(len(res.durations), -1)
+    if ctrl.shape[1] != 1:  # drive: voltage vectors, no e / r / c reading
+        return [""] * len(ctrl)
+    ctrl = ctrl[:, 0]
     ramps = [i for i, u in enumerate(ctrl) if u != 0.0]
     labels = [""] * len(ctrl)
     for k, i in enumerate(ramps):
