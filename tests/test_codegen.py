@@ -211,3 +211,10 @@ def test_sparse_ports_are_densified(tmp_path):
     cf = codegen.CFunction(so, gen.functions["sparse_out"])
     (y,) = cf([1.0, 5.0, 3.0])
     np.testing.assert_array_equal(y, [1.0, 0.0, 6.0])
+
+
+def test_float_postprocess_keeps_tiny_guards_nonzero():
+    notes = []
+    out = codegen._float_code("a=1.0000000000000000e-300; b=1e+300; c=1e-30;", notes)
+    assert "a=1.17549435e-38f;" in out and "b=3.40282347e+38f;" in out and "c=1e-30f;" in out
+    assert len(notes) == 2 and all(n.startswith("float:") for n in notes)

@@ -22,7 +22,6 @@ sqtoc = pytest.importorskip("tscontrol.control.sqtoc")
 ctl = pytest.importorskip("tscontrol.control.controller")
 
 N_RANDOM = 10_000
-FIG4_STEPS = 700  # 32 ms at h = 46 us: the step and the LQR take-over of Fig. 4
 
 
 @pytest.fixture(scope="module")
@@ -42,13 +41,25 @@ def built(request, pars, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fig4(pars):
-    """The Fig. 4 step (0 -> -7.3 Nm from rest, torque mode) run with the Python controller."""
-    U = np.zeros((FIG4_STEPS, 7))
-    U[:, 1] = pars.v_dc
-    U[:, 5] = -7.3
-    X0 = np.concatenate([np.zeros(6), 0.5 * np.ones(3), ctl.initial_memory(pars, x_hat=np.zeros(5))])
-    py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, U)
-    return X0, U, py
+    """The Fig. 4 step (``run_drive_step(pars, -7.3)``: 0 -> -7.3 Nm from rest, average-inverter
+    drive, measurement noise) re-run period by period with the Python controller."""
+    from tscontrol.sim.scenarios import run_drive_step
+
+    run = run_drive_step(pars, -7.3)
+    X0 = fig4_initial_state(pars, run)
+    py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, run.U)
+    # the period-by-period loop is the scenario's compiled loop
+    np.testing.assert_allclose(py["x"][:-1], run.Y[:, :6], rtol=1e-9, atol=1e-9)
+    return X0, run.U, py
+
+
+def fig4_initial_state(pars, run):
+    """Loop state at t_0 of a step run from rest (plant state and loaded duty from the log)."""
+    duty0 = run.Y[0, 6:9]
+    x0 = run.Y[0, :6]
+    mem = ctl.initial_memory(pars, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
+    mem[30:33] = duty0
+    return np.concatenate([x0, duty0, mem])
 
 
 def controller_inputs(pars, fig4, n, rng):
@@ -206,17 +217,12 @@ def test_fig4_closed_loop_with_compiled_controller(built, pars, fig4):
         c = codegen.drive_closed_loop(pars, ext, X0, U)
         np.testing.assert_array_equal(c["x"], py["x"])
         np.testing.assert_array_equal(c["duty"], py["duty"])
-        # and the Python loop is the toolbox's compiled drive loop
-        from tscontrol.sim.drive_loop import DriveLoop
-
-        _, Y = DriveLoop(pars, chunk=256).run(X0.copy(), U)
-        np.testing.assert_allclose(Y[:, :6], py["x"][:-1], rtol=1e-9, atol=1e-9)
     else:
         cf = codegen.CFunction(so, gen.functions["controller_step"], float_type=True)
         c = codegen.drive_closed_loop(pars, cf, X0, U)
         dT_s = np.abs(c["x"][:, 4] - py["x"][:, 4]).max()
         dT_e = np.abs(c["diag"][:, ctl.DIAG_LABELS.index("T_e_ref")] - py["diag"][:, ctl.DIAG_LABELS.index("T_e_ref")])
-        print(f"float closed loop (Fig. 4, {FIG4_STEPS} periods): max |T_s - T_s(double)| = {dT_s:.3g} Nm, "
+        print(f"float closed loop (Fig. 4, {len(U)} periods): max |T_s - T_s(double)| = {dT_s:.3g} Nm, "
               f"T_e_ref differs by > 0.1 Nm in {int(np.sum(dT_e > 0.1))} periods")
         # the float controller still makes the step: final T_s within 0.1 Nm of the double run
         assert abs(c["x"][-1, 4] - py["x"][-1, 4]) <= 0.1

@@ -334,9 +334,12 @@ def generate(
         if need is None or any(c > p for c, p in zip(need, (i.sz_arg, i.sz_res, i.sz_iw, i.sz_w))):
             raise TscontrolError(f"codegen: CasADi's C for {n} reports work sizes {need}, more than {i}")
 
+    notes = list(notes)
+    body = _postprocess(source.read_text(), float_type, notes)
     source.write_text(
         banner(source.name, "CasADi-generated functions (post-processed, see docs/codegen.md)")
-        + _postprocess(source.read_text(), float_type)
+        + "".join(f"/* note: {n} */\n" for n in notes if n.startswith("float:"))
+        + body
     )
     header.write_text(
         banner(header.name, "declarations of the CasADi-generated functions")
@@ -468,19 +471,37 @@ _TOKEN = re.compile(
 )
 
 
-def _float_code(text: str) -> str:
-    """Suffix floating literals with ``f`` and call the float variants of ``<math.h>``."""
+FLT_MIN = 1.1754943508222875e-38  # smallest normal float
+FLT_MAX = 3.4028234663852886e38
+
+
+def _float_code(text: str, notes: list | None = None) -> str:
+    """Suffix floating literals with ``f`` and call the float variants of ``<math.h>``.
+
+    A nonzero literal below ``FLT_MIN`` in magnitude (a guard such as ``1e-300``, which
+    would round to 0 in float and change what the guard does) becomes ``FLT_MIN``; one
+    above ``FLT_MAX`` becomes ``FLT_MAX``.  Each such change is appended to ``notes``.
+    """
     math = set(_MATH_FUNCTIONS)
     out = []
     pos = 0
+    changed = {}
     for m in _TOKEN.finditer(text):
         out.append(text[pos : m.start()])
         tok = m.group(0)
         if m.group("number"):
             if tok[-1] in "lL":
                 raise TscontrolError(f"codegen: long double literal {tok!r} in CasADi output")
-            if tok[-1] not in "fF":
-                tok += "f"
+            if tok[-1] in "fF":
+                tok = tok[:-1]
+            v = float(tok)
+            if 0.0 < v < FLT_MIN:
+                changed[tok] = "1.17549435e-38"
+                tok = changed[tok]
+            elif v > FLT_MAX:
+                changed[tok] = "3.40282347e+38"
+                tok = changed[tok]
+            tok += "f"
         elif m.group("ident") and tok in math:
             rest = text[m.end() :].lstrip(" \t")
             if rest.startswith("("):
@@ -488,6 +509,9 @@ def _float_code(text: str) -> str:
         out.append(tok)
         pos = m.end()
     out.append(text[pos:])
+    if notes is not None:
+        for a, b in changed.items():
+            notes.append(f"float: the constant {a} is out of float range and was written as {b}f")
     return "".join(out)
 
 
@@ -552,10 +576,10 @@ def _mark_unused_parameters(text: str) -> str:
     return text
 
 
-def _postprocess(text: str, float_type: bool) -> str:
+def _postprocess(text: str, float_type: bool, notes: list | None = None) -> str:
     text = _mark_unused_parameters(text)
     if float_type:
-        text = _float_code(text)
+        text = _float_code(text, notes)
     return text
 
 
