@@ -1,0 +1,147 @@
+"""Simulation speed of the full drive with the full controller, beside motulator 0.5.0.
+
+Runs one simulated second (21,698 periods of h = 46.088 us) of the Fig. 5 speed scenario
+(SQTOC + LQR, PTC with MTPA, Kalman filter, speed PI, on the dq drive with the two-mass
+shaft) on the average-inverter plant and on the switched centre-aligned-PWM plant, and
+prints seconds of wall time per simulated second (best of ``--repeat``; the one-off build
+and gcc compile time is printed apart).
+
+For scale it runs motulator 0.5.0 (an independent drive simulator: a PMSM with its own
+two-mass mechanics and its own current-vector control with a speed PI, sampled at the
+same period) with its zero-order-hold PWM model and with its carrier comparison, for
+``--motulator-time`` simulated seconds, scaled to one second.  motulator is *not* a
+dependency of tscontrol; to include it::
+
+    python -m pip install motulator==0.5.0
+    python benchmarks/bench_drive_sim.py
+
+or, to keep it out of this environment, install it in another interpreter (a venv made with
+``--system-site-packages`` works) and pass ``--motulator-python PATH/TO/python``.  When it
+cannot be imported or run, the table says so.
+
+    python benchmarks/bench_drive_sim.py [--repeat 3] [--motulator-time 0.1] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+
+MOTULATOR_SNIPPET = r"""
+import json, sys, time
+import numpy as np
+import motulator
+from motulator.drive import model
+import motulator.drive.control.sm as control
+from motulator.drive.utils import SynchronousMachinePars, TwoMassMechanicalSystemPars
+t_stop, use_pwm, h = float(sys.argv[1]), sys.argv[2] == "pwm", float(sys.argv[3])
+par = SynchronousMachinePars(n_p=3, R_s=2.2, L_d=8.4e-3, L_q=11.1e-3, psi_f=0.226)
+machine = model.SynchronousMachine(par)
+mech = model.TwoMassMechanicalSystem(
+    TwoMassMechanicalSystemPars(J_M=3.265e-3, J_L=8.815e-3, K_S=260.657, C_S=0.0),
+    tau_L=lambda t: (t > 0.7) * -4.0)
+converter = model.VoltageSourceConverter(u_dc=560.0)
+mdl = model.Drive(converter, machine, mech)
+if use_pwm:
+    mdl.pwm = model.CarrierComparison()
+cfg = control.CurrentReferenceCfg(par, nom_w_m=2 * np.pi * 50, max_i_s=15.0)
+ctrl = control.CurrentVectorControl(par, cfg, T_s=h, J=3.265e-3 + 8.815e-3, sensorless=False)
+ctrl.ref.w_m = lambda t: (t > 0.05) * 2 * np.pi * 50 * (1 - 2 * (t > 0.35))
+sim = model.Simulation(mdl, ctrl)
+t0 = time.perf_counter()
+sim.simulate(t_stop=t_stop)
+wall = time.perf_counter() - t0
+from importlib.metadata import version
+print(json.dumps({"wall": wall, "t_stop": t_stop, "version": version("motulator")}))
+"""
+
+
+def bench_tscontrol(repeat: int):
+    from tscontrol import DrivePars
+    from tscontrol.sim.scenarios import get_loop, run_speed_scenario
+
+    pars = DrivePars()
+    rows = []
+    for plant in ("drive-avg", "drive-pwm"):
+        t0 = time.perf_counter()
+        loop = get_loop(pars, plant)
+        build = time.perf_counter() - t0
+        run_speed_scenario(pars, plant=plant, duration=0.01)  # warm-up
+        best = math.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            run = run_speed_scenario(pars, plant=plant, duration=1.0)
+            best = min(best, time.perf_counter() - t0)
+        n = len(run.t)
+        rows.append(dict(simulator="tscontrol", model=plant, wall_per_sim_s=best, periods=n,
+                         us_per_period=best / n * 1e6, build_s=build,
+                         compiled=loop._chunk_fn.class_name() == "External",
+                         instructions=loop.step_function.n_instructions()))
+    return rows
+
+
+def bench_motulator(sim_time: float, python: str | None, h: float):
+    rows = []
+    exe = python or sys.executable
+    for mode, label in (("zoh", "motulator ZOH PWM"), ("pwm", "motulator carrier comparison")):
+        try:
+            proc = subprocess.run([exe, "-c", MOTULATOR_SNIPPET, str(sim_time), mode, str(h)],
+                                  capture_output=True, text=True, timeout=3600)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            rows.append(dict(simulator="motulator 0.5.0", model=label, error=str(exc)))
+            continue
+        if proc.returncode != 0:
+            last = (proc.stderr.strip().splitlines() or ["failed"])[-1]
+            rows.append(dict(simulator="motulator 0.5.0", model=label, error=last))
+            continue
+        out = json.loads(proc.stdout.strip().splitlines()[-1])
+        rows.append(dict(simulator=f"motulator {out['version']}", model=label,
+                         wall_per_sim_s=out["wall"] / out["t_stop"], simulated=out["t_stop"]))
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--motulator-time", type=float, default=0.1, help="simulated seconds per motulator run")
+    ap.add_argument("--motulator-python", default=None, help="interpreter that has motulator 0.5.0")
+    ap.add_argument("--no-motulator", action="store_true")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    from tscontrol import DrivePars
+
+    h = DrivePars().h
+    rows = bench_tscontrol(args.repeat)
+    if not args.no_motulator:
+        rows += bench_motulator(args.motulator_time, args.motulator_python, h)
+    ref = {r["model"]: r["wall_per_sim_s"] for r in rows if r["simulator"] == "tscontrol"}
+    for r in rows:
+        if r["simulator"] != "tscontrol" and "wall_per_sim_s" in r:
+            key = "drive-pwm" if "carrier" in r["model"] else "drive-avg"
+            r["ratio_vs_tscontrol"] = r["wall_per_sim_s"] / ref[key]
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(f"One simulated second = {round(1 / h)} periods of h = {h * 1e6:.3f} us, full controller in the loop")
+    print(f"| simulator | model | wall time per simulated second [s] | us per period | note |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['simulator']} | {r['model']} | not run | | {r['error'][:90]} |")
+        elif r["simulator"] == "tscontrol":
+            note = (f"{'gcc-compiled' if r['compiled'] else 'CasADi VM'} loop of {r['instructions']} SX "
+                    f"instructions; build + compile once {r['build_s']:.1f} s")
+            print(f"| {r['simulator']} | {r['model']} | {r['wall_per_sim_s']:.3f} | {r['us_per_period']:.2f} | {note} |")
+        else:
+            note = f"measured over {r['simulated']:g} s simulated; {r['ratio_vs_tscontrol']:.0f}x the tscontrol time"
+            print(f"| {r['simulator']} | {r['model']} | {r['wall_per_sim_s']:.2f} | "
+                  f"{r['wall_per_sim_s'] / round(1 / h) * 1e6:.0f} | {note} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
