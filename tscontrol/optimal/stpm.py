@@ -363,19 +363,29 @@ class AbstractSTPM:
         return res if res.success else None
 
     # ------------------------------------------------------------ the paper's way
-    def solve_cobyla(self, x_init, x3_ref: float, d: float = 0.0, target: str = "band", maxiter: int = 20000):
-        """The paper's approach: scipy COBYLA on the same durations formulation (one geometric start).
+    def solve_cobyla(self, x_init, x3_ref: float, d: float = 0.0, target: str = "band", maxiter: int = 20000,
+                     start: str = "geometric"):
+        """The paper's approach: scipy COBYLA on the same durations formulation, one start.
 
+        ``start="geometric"`` uses the Ipopt STPM's first start; ``"generic"`` equal arcs of
+        half a radian of the resonance, the sequence beginning with the sign of the step.
         The constraints are the same CasADi expressions as the Ipopt NLP's (evaluated
         numerically, no derivatives); equality targets become two inequalities.  The
         result goes through the same verification.
+
+        Returns ``(STPMResult, reported_success)``; the result's ``success`` is COBYLA's
+        own report and the verification together.
         """
         t_start = time.perf_counter()
         x_init = self._check(x_init, x3_ref, d, target)
         x_ss = self.am.x_ss(x3_ref, d)
         prob = self.problems[target]
         y_ref = x_ss[[0, 2, 3]] if target == "point" else x_ss
-        ctrl, dt0 = self._starts(x_init, x3_ref, d)[0]
+        if start == "geometric":
+            ctrl, dt0 = self._starts(x_init, x3_ref, d)[0]
+        else:
+            ctrl = control_pattern(1.0 if x3_ref >= x_init[3] else -1.0, self.n_arcs)
+            dt0 = np.full(self.n_arcs, 0.5 / self.a.omega_c)
         p = prob._params(x_init, d, y_ref, self.halfwidth, ctrl * self.a.u_hat)
         G = prob.constraints
         lb, ub = prob.lbg, prob.ubg

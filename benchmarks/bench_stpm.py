@@ -1,0 +1,146 @@
+"""Benchmark: reference time-optimal solutions on seeded abstract cases (not a timed test).
+
+Methods, all on the same cases of ``tscontrol.cases.generate_cases`` and the same target:
+
+(a) Ipopt STPM (``AbstractSTPM``, exact closed-form flows, geometric multi-start),
+(b) the paper's approach: scipy COBYLA on the same durations formulation (same first start),
+(c) the free-final-time direct multiple-shooting OCP (CasADi Opti, exact flows, N intervals),
+
+plus the sampled-time limit N* h (HiGHS) against T_STPM, and the full-drive STPM against the
+drive multiple-shooting OCP on a few cases.  Every solution is verified by re-simulation;
+"success" counts verified solutions only.
+
+    python benchmarks/bench_stpm.py [--cases 60] [--cobyla-cases 10] [--drive-cases 5] [--target band]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from tscontrol import DrivePars
+from tscontrol.cases import generate_cases
+from tscontrol.errors import SolverError
+from tscontrol.optimal import AbstractSTPM, DirectOCP, DriveSTPM, SampledLimit, drive_state
+
+
+def stats_row(name, times, ok, ratios, n):
+    times = np.asarray(times) * 1e3
+    ratios = np.asarray([r for r in ratios if np.isfinite(r)])
+    rat = f"{np.median(ratios):>10.6f}{np.max(ratios):>10.6f}" if ratios.size else f"{'-':>10}{'-':>10}"
+    print(f"{name:<34}{n:>6}{np.median(times):>10.2f}{np.max(times):>10.2f}{100 * np.mean(ok):>9.1f}%{rat}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--target", choices=("band", "point"), default="band")
+    ap.add_argument("--cobyla-cases", type=int, default=10, help="COBYLA runs on the first K cases (slow)")
+    ap.add_argument("--ocp-N", type=int, default=100)
+    ap.add_argument("--drive-cases", type=int, default=5)
+    ap.add_argument("--drive-N", type=int, default=60)
+    args = ap.parse_args()
+    pars = DrivePars()
+    cases = generate_cases(pars, args.cases, seed=args.seed)
+    tg = args.target
+    stpm = AbstractSTPM(pars)
+    single = AbstractSTPM(pars, min_starts=1)
+    ocp = DirectOCP(pars, model="abstract", N=args.ocp_N, target=tg)
+    sampled = SampledLimit(pars)
+    stpm.solve(cases[0].x_init, cases[0].x3_ref, cases[0].d, target=tg)  # warm-up
+
+    T_ref, t_a, ok_a, starts = [], [], [], []
+    t_1, ok_1, r_1 = [], [], []
+    for c in cases:
+        t0 = time.perf_counter()
+        try:
+            r = stpm.solve(c.x_init, c.x3_ref, c.d, target=tg)
+            T_ref.append(r.T)
+            ok_a.append(r.success)
+            starts.append(r.n_starts_tried)
+        except SolverError:
+            T_ref.append(np.nan)
+            ok_a.append(False)
+        t_a.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        try:
+            r1 = single.solve(c.x_init, c.x3_ref, c.d, target=tg)
+            ok_1.append(r1.success)
+            r_1.append(r1.T / T_ref[-1])
+        except SolverError:
+            ok_1.append(False)
+        t_1.append(time.perf_counter() - t0)
+
+    cob = {}
+    for start in ("geometric", "generic"):
+        t_c, ok_c, r_c, rep_c = cob.setdefault(start, ([], [], [], []))
+        for c, T in list(zip(cases, T_ref))[: args.cobyla_cases]:
+            t0 = time.perf_counter()
+            rc, reported = stpm.solve_cobyla(c.x_init, c.x3_ref, c.d, target=tg, start=start)
+            t_c.append(time.perf_counter() - t0)
+            ok_c.append(rc.success)
+            rep_c.append(reported)
+            r_c.append(rc.T / T)
+
+    t_o, ok_o, r_o = [], [], []
+    for c, T in zip(cases, T_ref):
+        o = ocp.solve(c.x_init, c.x3_ref, c.d)
+        t_o.append(o.solve_time)
+        ok_o.append(o.success)
+        r_o.append(o.T / T if o.success else np.nan)
+
+    t_s, gap_s, ok_s = [], [], []
+    for c, T in zip(cases, T_ref):
+        t0 = time.perf_counter()
+        s = sampled.solve(c.x_init, c.x3_ref, c.d, target=tg)
+        t_s.append(time.perf_counter() - t0)
+        gap_s.append((s.T - T) / pars.h)
+        ok_s.append(s.T >= T - 1e-12)
+    t_sh = []
+    for c, T in zip(cases, T_ref):
+        t0 = time.perf_counter()
+        sampled.solve(c.x_init, c.x3_ref, c.d, target=tg, N_hint=math.ceil(T / pars.h))
+        t_sh.append(time.perf_counter() - t0)
+
+    n = len(cases)
+    print(f"\nAbstract model, {n} cases of generate_cases(seed={args.seed}), target {tg!r}")
+    print(f"{'method':<34}{'cases':>6}{'med ms':>10}{'max ms':>10}{'success':>10}{'T/T_STPM':>10}{'worst':>10}")
+    stats_row("(a) Ipopt STPM (min 2 starts)", t_a, ok_a, [1.0] * n, n)
+    stats_row("    Ipopt STPM, 1 start", t_1, ok_1, r_1, n)
+    for start, (t_c, ok_c, r_c, rep_c) in cob.items():
+        stats_row(f"(b) COBYLA, {start} start", t_c, ok_c, r_c, len(t_c))
+    stats_row(f"(c) multiple-shooting OCP N={args.ocp_N}", t_o, ok_o, r_o, n)
+    stats_row("sampled limit N* h (HiGHS)", t_s, ok_s, [1 + g * pars.h / T for g, T in zip(gap_s, T_ref)], n)
+    stats_row("    with N_hint = ceil(T_STPM/h)", t_sh, ok_s, [1 + g * pars.h / T for g, T in zip(gap_s, T_ref)], n)
+    print(f"STPM starts per case: {dict((int(k), int(v)) for k, v in zip(*np.unique(starts, return_counts=True)))}")
+    for start, (t_c, ok_c, r_c, rep_c) in cob.items():
+        print(f"COBYLA ({start} start, first {len(t_c)} cases): reported success {sum(rep_c)}/{len(rep_c)}, "
+              f"verified {sum(ok_c)}/{len(ok_c)}, T/T_STPM up to {max(r_c):.6f}; "
+              f"(a) is {np.median(t_c) / np.median(t_a):.0f}x faster (medians)")
+    gs = np.asarray(gap_s)
+    print(f"N* h - T_STPM in samples h: min {gs.min():.3f}, median {np.median(gs):.3f}, max {gs.max():.3f} "
+          f"(T_STPM <= N* h in {sum(ok_s)}/{n})")
+
+    if args.drive_cases:
+        drive = DriveSTPM(pars)
+        docp = DirectOCP(pars, model="drive", N=args.drive_N, target=tg)
+        print(f"\nFull dq drive: DriveSTPM ({drive.n_arcs} voltage-vector arcs) vs multiple-shooting OCP N={args.drive_N}")
+        print(f"{'case':>5}{'T_abstract ms':>15}{'T_drive ms':>12}{'T_OCP ms':>11}{'OCP/STPM-1':>12}{'STPM s':>8}{'OCP s':>8}")
+        devs = []
+        for c, T in list(zip(cases, T_ref))[: args.drive_cases]:
+            x5 = drive_state(pars, c.x_init, c.omega_l0)
+            r = drive.solve(x5, c.x3_ref, c.d, target=tg)
+            o = docp.solve(x5, c.x3_ref, c.d)
+            dev = o.T / r.T - 1
+            devs.append(dev if o.success else np.nan)
+            print(f"{c.index:>5}{T * 1e3:>15.4f}{r.T * 1e3:>12.4f}{o.T * 1e3:>11.4f}{dev:>+12.2e}"
+                  f"{r.solve_time:>8.2f}{o.solve_time:>8.2f}{'' if o.success else '  OCP not verified'}")
+        print(f"max |T_OCP/T_STPM - 1| = {np.nanmax(np.abs(devs)):.2e}")
+
+
+if __name__ == "__main__":
+    main()
