@@ -1,0 +1,169 @@
+"""The LQR of section 4.3 and its provably safe, invariant takeover region.
+
+Design model
+------------
+The sampled abstract model (exact ZOH at ``h``) with the inner torque loop the paper
+assumes (section 4.4): dead-beat with a slew limit, ``u = clip(tau0 (T_e* - x0)/h,
+-u_hat, u_hat)``.  While the clip is inactive, ``x0[k+1] = T_e*[k]`` and the loop is the
+linear system ``x[k+1] = (Ad - Bd tau0/h e0') x[k] + Bd tau0/h T_e*[k] + Ed d``.
+
+The 4-state abstract model is not stabilisable as it is: ``x1 - k1 (x0 - sigma x3)`` is an
+invariant of eq. (11) (a 3-dimensional controllable subspace).  The design therefore uses
+the deviations ``e = (x0 - x0_ss, x2, x3 - x3_ref)`` from the steady state eq. (14), with
+``x1`` eliminated through the invariant (``delta x1 = k1 (delta x0 - sigma delta x3)``),
+and the torque reference ``T_e* = x0_ss - K e`` as input.  ``K`` and the cost-to-go
+matrix ``P`` come from ``scipy.linalg.solve_discrete_are`` on that 3-state model.
+
+Weights (Bryson's rule on the target band, :mod:`tscontrol.targets`):
+``Q = diag(1/w0^2, 1/w2^2, 1/w3^2)`` with the band half-widths ``w`` of ``x0, x2, x3``,
+``R = 1/(r_frac x0_hat)^2``.
+
+Takeover region
+---------------
+``{e : e' P e <= c}`` with ``c`` the largest level on which both constraints hold
+for every state of the ellipsoid:
+
+* torque limit: ``|x0_ss - K e| <= x0_hat``  <=  ``|K e| <= x0_hat - |x0_ss|``;
+* linear inner loop: ``|tau0 (T_e* - x0)/h| <= u_hat``  <=>  ``|(K + e0) e| <= u_hat h/tau0``.
+
+For a row ``a`` the maximum of ``|a e|`` on the ellipsoid is ``sqrt(c a P^-1 a')``, so
+``c = min(b_i^2 / (a_i P^-1 a_i'))``.  On the ellipsoid the loop is exactly linear and
+``V = e' P e`` strictly decreases (``V+ - V = -e'(Q + K'RK)e``), so every sub-level set
+``V <= c`` is invariant: the LQR never drives the state out of its own region (the
+concern of section 5).  ``c`` depends on the reference through ``x0_ss``; it is an SX
+expression evaluated inside the SQTOC.  Hysteresis: the LQR takes over at
+``V <= enter_fraction c`` and hands back only at ``V > leave_fraction c``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from tscontrol.models.abstract import abstract_model
+from tscontrol.params import DrivePars
+from tscontrol.targets import band_halfwidth
+
+E_LABELS = ("x0 - x0_ss", "x2", "x3 - x3_ref")
+
+
+@dataclass(frozen=True)
+class LQRConfig:
+    """LQR weights and takeover-region choices.
+
+    Parameters
+    ----------
+    q_scale : tuple of 3 float
+        Multipliers on the Bryson weights ``1/w^2`` of ``(x0, x2, x3)``.
+    r_frac : float
+        ``R = 1/(r_frac x0_hat)^2``.
+    enter_fraction : float
+        Take over at ``V <= enter_fraction * c`` (``<= 1``: inside the proven region).
+    leave_fraction : float
+        Hand back at ``V > leave_fraction * c`` (``>= enter_fraction``; ``<= 1`` keeps the
+        whole hysteresis band inside the proven region).
+    """
+
+    q_scale: tuple = (1.0, 1.0, 1.0)
+    r_frac: float = 0.05
+    enter_fraction: float = 0.7
+    leave_fraction: float = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class LQRDesign:
+    """Result of :func:`lqr_design`.
+
+    Attributes
+    ----------
+    F, G : (3,3), (3,)
+        Reduced closed-inner-loop model ``e[k+1] = F e[k] + G (T_e* - x0_ss)``.
+    Q, R : weights.
+    K : (3,)
+        Gain: ``T_e* = x0_ss - K e``.
+    P : (3,3)
+        DARE solution (cost-to-go ``e' P e``).
+    A_cl : (3,3)
+        ``F - G K``.
+    q_torque, q_slew : float
+        ``a P^-1 a'`` of the two constraint rows (``a = K`` and ``a = K + e0``).
+    slew_bound : float
+        ``u_hat h / tau0`` [Nm].
+    x0_hat : float
+    """
+
+    F: np.ndarray
+    G: np.ndarray
+    Q: np.ndarray
+    R: float
+    K: np.ndarray
+    P: np.ndarray
+    A_cl: np.ndarray
+    q_torque: float
+    q_slew: float
+    slew_bound: float
+    x0_hat: float
+
+    def c_value(self, x0_ss: float) -> float:
+        """The largest safe level ``c`` for steady torque ``x0_ss`` [Nm] (numeric)."""
+        b1 = max(self.x0_hat - abs(x0_ss), 0.0)
+        return min(b1**2 / self.q_torque, self.slew_bound**2 / self.q_slew)
+
+    def c_expr(self, x0_ss):
+        """``c`` as a CasADi expression of ``x0_ss``."""
+        b1 = ca.fmax(self.x0_hat - ca.fabs(x0_ss), 0.0)
+        return ca.fmin(b1**2 / self.q_torque, self.slew_bound**2 / self.q_slew)
+
+    def T_e_ref(self, e, x0_ss):
+        """LQR torque reference (numeric)."""
+        return x0_ss - float(self.K @ np.asarray(e, float))
+
+
+def reduced_model(pars: DrivePars):
+    """``(F, G, M)``: the 3-state deviation model with the dead-beat inner loop, and the
+    map ``delta x = M e`` back to the 4 abstract states."""
+    a = pars.abstract
+    am = abstract_model(pars)
+    Ad, Bd = am.Ad, am.Bd
+    g = a.tau0 / a.h
+    Acl4 = Ad - np.outer(Bd * g, np.array([1.0, 0, 0, 0]))
+    Bcl4 = Bd * g
+    M = np.array([[1.0, 0, 0], [a.k1, 0, -a.k1 * a.sigma], [0, 1.0, 0], [0, 0, 1.0]])
+    L = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+    F = L @ Acl4 @ M
+    G = L @ Bcl4
+    return F, G, M
+
+
+@lru_cache(maxsize=32)
+def lqr_design(pars: DrivePars, config: LQRConfig | None = None) -> LQRDesign:
+    """DARE-based LQR on the reduced sampled model and the constants of its safe region."""
+    config = config or LQRConfig()
+    a = pars.abstract
+    F, G, _ = reduced_model(pars)
+    w = band_halfwidth(pars)
+    Q = np.diag(np.array(config.q_scale, float) / np.array([w[0], w[2], w[3]]) ** 2)
+    R = 1.0 / (config.r_frac * a.x0_hat) ** 2
+    Gc = G.reshape(3, 1)
+    P = scipy.linalg.solve_discrete_are(F, Gc, Q, np.array([[R]]))
+    K = np.linalg.solve(R + Gc.T @ P @ Gc, Gc.T @ P @ F).ravel()
+    A_cl = F - np.outer(G, K)
+    Pinv = np.linalg.inv(P)
+    a_slew = K + np.array([1.0, 0, 0])
+    return LQRDesign(
+        F=F,
+        G=G,
+        Q=Q,
+        R=R,
+        K=K,
+        P=P,
+        A_cl=A_cl,
+        q_torque=float(K @ Pinv @ K),
+        q_slew=float(a_slew @ Pinv @ a_slew),
+        slew_bound=a.u_hat * a.h / a.tau0,
+        x0_hat=a.x0_hat,
+    )

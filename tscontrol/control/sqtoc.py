@@ -1,0 +1,349 @@
+"""The smoothened quasi-time-optimal controller (SQTOC), section 4.1-4.3 (eqs. (33)-(46)).
+
+One pure CasADi SX function, :func:`sqtoc_function`, maps the abstract state to the
+reference ``T_e*`` of the inner torque loop.  It has no internal state except the LQR
+hysteresis flag, which the caller feeds back (``lqr_prev``).  Every branch is an
+``if_else``; the same expression graph is simulated (:mod:`tscontrol.sim.abstract_loop`),
+tested and emitted as C.
+
+Algorithm (every choice where the paper is silent or slips is explained in
+``docs/sqtoc.md`` and pinned by ``tests/test_sqtoc.py``):
+
+1. **Expansion sign** (eq. (33), sign corrected): ``s = sgn(Gamma_23(x2) - x3)``,
+   ``u_e = s u_hat``: below Gamma the shaft needs more kinetic energy (a step up starts
+   with ``u = +u_hat``; the printed eq. (33) has the opposite sign).
+2. **Expansion predictions** over one period for three actuations
+   ``alpha in {u_e, 0, -u_e}``, each cut to the exact value that drives ``x0`` onto
+   ``+-x0_hat`` when the full value would violate it (section 4.2).
+3. **Rollback** from each ``x_e`` with ``u = -u_e`` (the paper's ``u_r``, eqs. (40)-(42)
+   read as "the opposite of the expansion", see the docs), until the first of: landing on
+   the final-arc circle of Gamma (eqs. (43)-(45): intersection of the rollback circle
+   centred ``(-k_d d/omega_c, -s r)`` with the contraction circle centred
+   ``(-k_d d/omega_c, s r)``, on its Gamma half ``s (x1 - x1_ss) <= 0``), or ``x0``
+   reaching ``-s x0_hat`` (eq. (46)).
+4. **Decision** on the side of Gamma_23 where each ``x_r`` lands, as the signed miss
+   ``m = s (x3_r - Gamma_23(x2_r))`` (``m > 0``: crossed, overshoot unavoidable):
+   ``m(u_e) <= 0`` -> expansion; otherwise the actuation is the linear combination of
+   the two neighbouring predictions that lands exactly on Gamma_23 (blended); when even
+   ``-u_e`` crosses -> rollback.
+5. **Reversal** (the paper's ``u_e = u_r`` case): when ``x2`` drives ``x3`` away from its
+   reference, ``T_e* = sgn(u_e) x0_hat``.
+6. **LQR takeover** (section 4.3) on the provably safe invariant ellipsoid of
+   :mod:`tscontrol.control.lqr`, with hysteresis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from tscontrol.control.lqr import LQRConfig, lqr_design
+from tscontrol.models.gamma import gamma_expressions
+from tscontrol.params import DrivePars
+
+#: Mode codes of the ``mode`` output.
+MODES = {
+    "expansion": 0,   # u = u_e (full actuation towards the expansion)
+    "saturation": 1,  # expansion cut at the torque limit: T_e* = sgn(u_e) x0_hat (hold)
+    "blended": 2,     # linear combination landing exactly on Gamma_23
+    "rollback": 3,    # u = -u_e (possibly cut at the torque limit)
+    "reversal": 4,    # u_e = u_r case: x2 increases the x3 error, T_e* = sgn(u_e) x0_hat
+    "lqr": 5,         # the LQR of section 4.3 is active
+}
+
+#: Names of the outputs after ``T_e_ref, mode, lqr_active``.
+PREDICTION_OUTPUTS = (
+    "u_e", "alpha", "x_e", "x_r", "x_e0", "x_r0", "x_em", "x_rm", "miss", "gamma_x3", "t_r", "lqr_level",
+    "lqr_c_in", "lqr_c_out",
+)
+
+_BIG = 1e6
+
+
+@dataclass(frozen=True)
+class SQTOCConfig:
+    """Tuning and choices of the SQTOC (the controller itself has no design parameters).
+
+    Parameters
+    ----------
+    lqr : LQRConfig
+        Weights and takeover-region choices of the LQR (section 4.3).
+    use_lqr : bool
+        LQR takeover near the steady state (default on).
+    blending : bool
+        Linear combination of the predictions landing on Gamma_23 (section 4.2). Off:
+        the plain bang-bang decision (expansion or rollback), for comparison.
+    reversal : bool
+        The explicit ``u_e = u_r`` rule (``T_e* = sgn(u_e) x0_hat`` while ``x2`` increases
+        the ``x3`` error).
+    back_emf : bool
+        Back-EMF-aware predictions: the actuation available for raising/lowering the
+        torque is ``[-u_hat - omega_m psi_m, u_hat - omega_m psi_m]`` (q-axis voltage left
+        after the back-EMF at the present speed ``omega_m``).  Off by default (the paper).
+    """
+
+    lqr: LQRConfig = LQRConfig()
+    use_lqr: bool = True
+    blending: bool = True
+    reversal: bool = True
+    back_emf: bool = False
+
+
+def _clip(v, lo, hi):
+    return ca.fmin(ca.fmax(v, lo), hi)
+
+
+def _sanitise(v, big):
+    """Finite value in ``[-big, big]``: +-inf to the bound, NaN to 0 (no fmin/fmax NaN rules)."""
+    return ca.if_else(ca.fabs(v) <= big, v, ca.if_else(v > 0, big, ca.if_else(v < 0, -big, 0.0)))
+
+
+class _Geometry:
+    """SX building blocks of the closed-form predictions (eqs. (17)-(20), (43)-(46))."""
+
+    def __init__(self, ap, d, x3_ref):
+        self.ap = ap
+        self.d = d
+        self.x3_ref = x3_ref
+        self.x1_ss = -ap.k_d / ap.omega_c * d
+
+    def S(self, t, x, u):
+        """Closed-form response eq. (18) for constant ``u`` over ``t`` (keeps the invariant)."""
+        ap = self.ap
+        w = ap.omega_c
+        c2 = ap.k_u / w * u
+        y1 = x[1] - self.x1_ss
+        y2 = x[2] - c2
+        cs, sn = ca.cos(w * t), ca.sin(w * t)
+        x0t = x[0] + u / ap.tau0 * t
+        x1t = self.x1_ss + cs * y1 - sn * y2
+        x2t = c2 + sn * y1 + cs * y2
+        x3t = x[3] + (x0t - x[0]) / ap.sigma - (x1t - x[1]) / (ap.k1 * ap.sigma)
+        return ca.vertcat(x0t, x1t, x2t, x3t)
+
+    def gamma23(self, x2):
+        return gamma_expressions(self.ap, x2, self.x3_ref, self.d)[2]
+
+    def landing_angle(self, x_e, s):
+        """Rollback angle from ``x_e`` (u = -s u_hat) to the final-arc circle, eqs. (43)-(45).
+
+        The rollback circle is centred ``c_r = (x1_ss, -s r)``, the contraction circle
+        ``c_f = (x1_ss, s r)`` (radius r).  With ``v = x_e - c_r`` and ``beta = atan2(v)``
+        the intersections satisfy ``s sin(phi + beta) = (|v|^2 + 3 r^2)/(4 r |v|)``.  The
+        first non-negative angle whose landing point lies on Gamma's half of the circle
+        (``s (x1 - x1_ss) <= 0``) is returned, or ``_BIG`` if the circles do not meet.
+        """
+        r = self.ap.r
+        v1 = x_e[1] - self.x1_ss
+        v2 = x_e[2] + s * r
+        nv = ca.sqrt(v1**2 + v2**2)
+        K = (nv**2 + 3 * r**2) / (4 * r * ca.fmax(nv, 1e-12 * r))
+        meet = K <= 1.0 + 1e-12
+        asK = ca.asin(ca.fmin(K, 1.0))
+        beta = ca.atan2(v2, v1)
+        two_pi = 2 * math.pi
+        tol = 1e-9
+        best = _BIG
+        for psi in (s * asK, math.pi - s * asK):
+            phi = psi - beta
+            phi = phi - two_pi * ca.floor((phi + tol) / two_pi)
+            phi = ca.fmax(phi, 0.0)
+            # landing point: c_r + R(phi) v
+            y1 = ca.cos(phi) * v1 - ca.sin(phi) * v2
+            ok = ca.logic_and(meet, s * y1 <= 1e-9 * r)
+            best = ca.if_else(ok, ca.fmin(best, phi), best)
+        return best
+
+    def rollback(self, x_e, s, u_hat_dir):
+        """``x_r`` and ``t_r``: rollback with ``u = -s u_hat`` cut at the torque limit, eq. (46)."""
+        ap = self.ap
+        u_r = -s * u_hat_dir
+        phi_land = self.landing_angle(x_e, s)
+        # eq. (46): time until x0 reaches -s x0_hat at rate |u_r|/tau0
+        t_c = ap.tau0 * ca.fmax(s * x_e[0] + ap.x0_hat, 0.0) / ca.fmax(ca.fabs(u_r), 1e-9)
+        t_r = ca.fmin(phi_land / ap.omega_c, t_c)
+        t_r = ca.fmin(t_r, 2 * math.pi / ap.omega_c)
+        return self.S(t_r, x_e, u_r), t_r
+
+
+def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_prev, omega_m):
+    """SX expressions of the SQTOC; returns a dict (see :func:`sqtoc_function`)."""
+    ap = pars.abstract
+    h = ap.h
+    big_T = 100.0 * ap.x0_hat
+    big_w = 100.0 * ap.r
+    x = ca.vertcat(
+        _sanitise(x[0], big_T), _sanitise(x[1], big_w * 10), _sanitise(x[2], big_w), _sanitise(x[3], big_T)
+    )
+    d = _clip(_sanitise(d, big_T), -10.0 * ap.x0_hat, 10.0 * ap.x0_hat)
+    # references beyond the holdable range are clipped to it (eq. (14))
+    x3_lo = (-ap.x0_hat + (ap.sigma - 1.0) * d) / ap.sigma
+    x3_hi = (ap.x0_hat + (ap.sigma - 1.0) * d) / ap.sigma
+    x3_ref = _clip(_sanitise(x3_ref, big_T), x3_lo, x3_hi)
+    lqr_prev = ca.if_else(lqr_prev > 0.5, 1.0, 0.0)
+    omega_m = _sanitise(omega_m, 1e5)
+
+    geo = _Geometry(ap, d, x3_ref)
+    x0_ss = ap.sigma * x3_ref - (ap.sigma - 1.0) * d
+
+    # 1. expansion sign, eq. (33) (sign corrected: below Gamma -> expand upwards)
+    g_now = geo.gamma23(x[2])
+    s = ca.if_else(g_now - x[3] > 0, 1.0, ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_ref >= x[3], 1.0, -1.0)))
+
+    # available actuation (symmetric by default; back-EMF variant: the q-voltage left)
+    if config.back_emf:
+        v_emf = omega_m * pars.psi_m
+        u_up = ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat)
+        u_dn = ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat)
+    else:
+        u_up = ap.u_hat
+        u_dn = ap.u_hat
+    u_e = ca.if_else(s > 0, u_up, -u_dn)
+    u_r_mag = ca.if_else(s > 0, u_dn, u_up)  # magnitude of the rollback actuation -u_e
+
+    # 2. expansion predictions, cut at the torque limit
+    a_lo = ca.fmax(ap.tau0 * (-ap.x0_hat - x[0]) / h, -u_dn)
+    a_hi = ca.fmin(ap.tau0 * (ap.x0_hat - x[0]) / h, u_up)
+    a_lo = ca.fmin(a_lo, a_hi)
+
+    def plan(alpha):
+        a_eff = _clip(alpha, a_lo, a_hi)
+        x_e = geo.S(h, x, a_eff)
+        x_r, t_r = geo.rollback(x_e, s, u_r_mag)
+        m = s * (x_r[3] - geo.gamma23(x_r[2]))
+        return a_eff, x_e, x_r, t_r, m
+
+    ae, x_e, x_r, t_r, m_e = plan(u_e)
+    a0, x_e0, x_r0, _, m_0 = plan(0.0 * u_e)
+    am_, x_em, x_rm, _, m_m = plan(-s * u_r_mag)
+
+    # 4. decision and blending
+    def lerp(a1, m1, a2, m2):
+        """Actuation between a1 (m1 > 0, crossed) and a2 (m2 <= 0) where the miss is 0."""
+        lam = m1 / ca.fmax(m1 - m2, 1e-300)
+        lam = _clip(lam, 0.0, 1.0)
+        return a1 + (a2 - a1) * lam
+
+    if config.blending:
+        alpha = ca.if_else(
+            m_e <= 0,
+            ae,
+            ca.if_else(m_0 <= 0, lerp(ae, m_e, a0, m_0), ca.if_else(m_m <= 0, lerp(a0, m_0, am_, m_m), am_)),
+        )
+        mode_sq = ca.if_else(
+            m_e <= 0,
+            ca.if_else(ae * s < ca.fabs(u_e) - 1e-9 * ap.u_hat, MODES["saturation"], MODES["expansion"]),
+            ca.if_else(m_m <= 0, MODES["blended"], MODES["rollback"]),
+        )
+    else:
+        alpha = ca.if_else(m_e <= 0, ae, am_)
+        mode_sq = ca.if_else(
+            m_e <= 0,
+            ca.if_else(ae * s < ca.fabs(u_e) - 1e-9 * ap.u_hat, MODES["saturation"], MODES["expansion"]),
+            MODES["rollback"],
+        )
+    T_sq = x[0] + alpha * h / ap.tau0
+
+    # 5. reversal: x2 drives x3 away from its reference (u_e = u_r)
+    if config.reversal:
+        # only where the predictions decide to expand anyway: there the rule is the
+        # paper's reference sgn(u_e) x0_hat (same slew for the dead-beat inner loop)
+        away = ca.logic_and(ca.logic_and(s * x[2] < 0, s * (x3_ref - x[3]) > 0), m_e <= 0)
+        T_sq = ca.if_else(away, s * ap.x0_hat, T_sq)
+        mode_sq = ca.if_else(away, MODES["reversal"], mode_sq)
+        alpha = ca.if_else(away, ae, alpha)
+
+    # 6. LQR takeover with hysteresis
+    lq = lqr_design(pars, config.lqr)
+    e = ca.vertcat(x[0] - x0_ss, x[2], x[3] - x3_ref)
+    P = ca.DM(lq.P)
+    level = ca.mtimes([e.T, P, e])
+    c_safe = lq.c_expr(x0_ss)
+    c_in = config.lqr.enter_fraction * c_safe
+    c_out = config.lqr.leave_fraction * c_safe
+    if config.use_lqr:
+        active = ca.if_else(lqr_prev > 0.5, level <= c_out, level <= c_in)
+    else:
+        active = ca.SX(0.0)
+    T_lqr = x0_ss - ca.mtimes(ca.DM(lq.K).reshape((1, 3)), e)
+
+    T_ref = ca.if_else(active, T_lqr, T_sq)
+    T_ref = _clip(T_ref, -ap.x0_hat, ap.x0_hat)
+    mode = ca.if_else(active, MODES["lqr"], mode_sq)
+    return {
+        "T_e_ref": T_ref,
+        "mode": mode,
+        "lqr_active": ca.if_else(active, 1.0, 0.0),
+        "u_e": u_e,
+        "alpha": alpha,
+        "x_e": x_e,
+        "x_r": x_r,
+        "x_e0": x_e0,
+        "x_r0": x_r0,
+        "x_em": x_em,
+        "x_rm": x_rm,
+        "miss": ca.vertcat(m_e, m_0, m_m),
+        "gamma_x3": g_now,
+        "t_r": t_r,
+        "lqr_level": level,
+        "lqr_c_in": c_in,
+        "lqr_c_out": c_out,
+    }
+
+
+@lru_cache(maxsize=32)
+def sqtoc_function(pars: DrivePars, config: SQTOCConfig | None = None) -> ca.Function:
+    """The SQTOC as one named CasADi Function ``"sqtoc"``.
+
+    Inputs
+    ------
+    x : (4,)
+        Abstract state eq. (9): ``T_e`` [Nm], ``x1`` [rad/s], ``omega_m - omega_l`` [rad/s], ``T_s`` [Nm].
+    d : scalar
+        Load torque [Nm].
+    x3_ref : scalar
+        Torsional-torque reference [Nm] (clipped to the holdable range, eq. (14)).
+    lqr_prev : scalar
+        1 if the LQR was active at the previous sample, else 0 (the hysteresis memory).
+    omega_m : scalar
+        Motor electrical speed [rad/s]; used only with ``SQTOCConfig(back_emf=True)``.
+
+    Outputs
+    -------
+    T_e_ref : torque reference for the inner loop, always finite, in ``[-x0_hat, x0_hat]``.
+    mode : code from :data:`MODES`.
+    lqr_active : 1 if the LQR produced ``T_e_ref``.
+    u_e, alpha : expansion actuation eq. (33) and the actuation the decision implies [V].
+    x_e, x_r : expansion prediction and rollback prediction with ``u = u_e`` (4,).
+    x_e0, x_r0, x_em, x_rm : the same with ``u = 0`` and ``u = -u_e``.
+    miss : (3,) signed misses ``s (x3_r - Gamma_23(x2_r))`` of the three plans (> 0: crossed).
+    gamma_x3 : ``Gamma_23(x2)`` at the current state.
+    t_r : rollback time of the ``u_e`` plan [s] (eqs. (43), (46)).
+    lqr_level, lqr_c_in, lqr_c_out : the LQR cost-to-go ``e' P e`` and the entry/exit levels.
+    """
+    config = config or SQTOCConfig()
+    x = ca.SX.sym("x", 4)
+    d = ca.SX.sym("d")
+    x3_ref = ca.SX.sym("x3_ref")
+    lqr_prev = ca.SX.sym("lqr_prev")
+    omega_m = ca.SX.sym("omega_m")
+    ex = sqtoc_expressions(pars, config, x, d, x3_ref, lqr_prev, omega_m)
+    names = ["T_e_ref", "mode", "lqr_active", *PREDICTION_OUTPUTS]
+    return ca.Function(
+        "sqtoc",
+        [x, d, x3_ref, lqr_prev, omega_m],
+        [ex[n] for n in names],
+        ["x", "d", "x3_ref", "lqr_prev", "omega_m"],
+        names,
+    )
+
+
+def sqtoc_numeric(pars: DrivePars, x, d, x3_ref, lqr_prev=0.0, omega_m=0.0, config=None) -> dict:
+    """Evaluate the SQTOC once and return a dict of numpy values (for tests and plots)."""
+    f = sqtoc_function(pars, config)
+    out = f(x=np.asarray(x, float), d=d, x3_ref=x3_ref, lqr_prev=lqr_prev, omega_m=omega_m)
+    return {k: (np.asarray(v).ravel() if v.numel() > 1 else float(v)) for k, v in out.items()}
