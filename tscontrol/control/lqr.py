@@ -15,8 +15,12 @@ and the torque reference ``T_e* = x0_ss - K e`` as input.  ``K`` and the cost-to
 matrix ``P`` come from ``scipy.linalg.solve_discrete_are`` on that 3-state model.
 
 Weights (Bryson's rule on the target band, :mod:`tscontrol.targets`):
-``Q = diag(1/w0^2, 1/w2^2, 1/w3^2)`` with the band half-widths ``w`` of ``x0, x2, x3``,
-``R = 1/(r_frac x0_hat)^2``.
+``Q = diag(q0/w0^2, q2/w2^2, q3/w3^2)`` with the band half-widths ``w`` of ``x0, x2, x3``
+and ``(q0, q2, q3) = (1, 0.01, 0.1)``, ``R = 1/(0.05 x0_hat)^2``.  The light weights on
+``x2, x3`` give a gentle LQR (spectral radius 0.9978) whose safe ellipsoid is long in
+``x2, x3`` (about 0.73 rad/s and 0.19 Nm at ``x0_ss = 0``), so the SQTOC's end state is
+caught; with plain Bryson weights the ellipsoid is 0.45 rad/s, 0.10 Nm wide and 10 % of
+the cases chatter out of the band once before the LQR catches them (docs/sqtoc.md).
 
 Takeover region
 ---------------
@@ -68,7 +72,7 @@ class LQRConfig:
         whole hysteresis band inside the proven region).
     """
 
-    q_scale: tuple = (1.0, 1.0, 1.0)
+    q_scale: tuple = (1.0, 0.01, 0.1)
     r_frac: float = 0.05
     enter_fraction: float = 0.7
     leave_fraction: float = 1.0

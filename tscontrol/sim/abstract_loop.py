@@ -15,6 +15,7 @@ cached, so a harness running thousands of cases pays the construction once.
 from __future__ import annotations
 
 import math
+import shutil
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -30,6 +31,8 @@ from tscontrol.targets import band_halfwidth, in_band, time_to_band
 
 #: Horizons are rounded up to a multiple of this many periods (fewer compiled loops).
 CHUNK = 256
+#: Runs at least this long [s] are JIT-compiled by default (when a C compiler exists).
+JIT_MIN_DURATION = 0.5
 
 
 @dataclass
@@ -134,7 +137,13 @@ class AbstractRun:
         }
 
 
-def _step_function(pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool) -> ca.Function:
+def have_compiler() -> bool:
+    """Whether a C compiler for CasADi's JIT (``compiler="shell"``) is on the PATH."""
+    return shutil.which("gcc") is not None or shutil.which("cc") is not None
+
+
+@lru_cache(maxsize=64)
+def step_function(pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, jit: bool = False) -> ca.Function:
     """One period: ``(z, p) -> (z_next, y)`` with ``z = [x(4), T_pending, lqr_prev]``,
     ``p = [d, x3_ref]`` and ``y = [T_e_ref, u, mode, lqr_active]``."""
     ap = plant_pars.abstract
@@ -152,13 +161,20 @@ def _step_function(pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, 
     x_next = plant(x, u, d)
     z_next = ca.vertcat(x_next, T_new, act)
     y = ca.vertcat(T_apply, u, mode, act)
-    return ca.Function("abstract_loop_step", [z, p], [z_next, y], ["z", "p"], ["z_next", "y"])
+    opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}} if jit else {}
+    return ca.Function("abstract_loop_step", [z, p], [z_next, y], ["z", "p"], ["z_next", "y"], opts)
 
 
 @lru_cache(maxsize=64)
-def loop_function(pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, n_steps: int) -> ca.Function:
-    """The compiled loop over ``n_steps`` periods: ``(z0, p) -> (Z, Y)`` (cached)."""
-    step = _step_function(pars, plant_pars, config, delay)
+def loop_function(
+    pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, n_steps: int, jit: bool = False
+) -> ca.Function:
+    """The loop over ``n_steps`` periods: ``(z0, p) -> (Z, Y)`` (cached).
+
+    ``jit=True`` compiles the step with CasADi's JIT (gcc, about 0.5 s once per
+    parameter set and config): about 2x faster per period than the SX virtual machine.
+    """
+    step = step_function(pars, plant_pars, config, delay, jit)
     # mapaccum wants the parameter repeated per step: wrap so that p is broadcast.
     acc = step.mapaccum("abstract_loop", n_steps, [0], [0])
     z0 = ca.MX.sym("z0", 6)
@@ -176,6 +192,7 @@ def simulate_abstract(
     delay: bool = False,
     config: SQTOCConfig | None = None,
     plant_pars: DrivePars | None = None,
+    jit: bool | None = None,
 ) -> AbstractRun:
     """Simulate the SQTOC closed loop on the sampled abstract model.
 
@@ -195,6 +212,9 @@ def simulate_abstract(
     config : SQTOCConfig, optional
     plant_pars : DrivePars, optional
         Plant parameters (model mismatch); default: the case's plant or ``pars``.
+    jit : bool, optional
+        Compile the step with gcc (CasADi JIT).  Default: only for runs of at least
+        ``JIT_MIN_DURATION`` seconds and when a compiler is present.
     """
     config = config or SQTOCConfig()
     if isinstance(case_or_x_init, Case):
@@ -219,7 +239,9 @@ def simulate_abstract(
     h = plant_pars.h
     n = int(math.ceil(duration / h - 1e-9))
     n_alloc = int(math.ceil(n / CHUNK) * CHUNK)
-    F = loop_function(pars, plant_pars, config, bool(delay), n_alloc)
+    if jit is None:
+        jit = duration >= JIT_MIN_DURATION and have_compiler()
+    F = loop_function(pars, plant_pars, config, bool(delay), n_alloc, bool(jit))
     z0 = np.concatenate([x_init, [x_init[0], 0.0]])
     Z, Y = F(z0, np.array([d, x3_ref]))
     Z = np.asarray(Z)[:, :n]
