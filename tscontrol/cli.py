@@ -16,7 +16,7 @@ from tscontrol import __version__
 from tscontrol.errors import TscontrolError
 
 #: Command modules under ``tscontrol.commands``, in the order ``--help`` lists them.
-COMMANDS = ["params", "codegen", "compare", "solve"]
+COMMANDS = ["params", "codegen", "compare", "solve", "simulate"]
 
 
 class _Parser(argparse.ArgumentParser):
