@@ -1027,6 +1027,7 @@ def generate_controller(
     *,
     sqtoc_config=None,
     controller_config=None,
+    sqtoc_all_outputs: bool = False,
 ) -> GeneratedCode:
     """``tscontrol codegen``: C for (a) the SQTOC + LQR decision and (b) the whole controller step.
 
@@ -1047,7 +1048,7 @@ def generate_controller(
         from tscontrol.control import sqtoc as sq
     except ImportError as exc:  # pragma: no cover - only before the SQTOC module exists
         raise TscontrolError(f"codegen: the SQTOC function is not available ({exc})") from None
-    fa = sq.sqtoc_function(pars, sqtoc_config) if sqtoc_config is not None else sq.sqtoc_function(pars)
+    fa = sqtoc_decision_function(pars, sqtoc_config, all_outputs=sqtoc_all_outputs)
     functions = [fa]
     defines = {f"TSC_SQTOC_MODE_{_upper_ident(k)}": int(v) for k, v in sq.MODES.items()}
     notes = []
@@ -1093,6 +1094,27 @@ def generate_controller(
         description=description,
         notes=notes,
     )
+
+
+def sqtoc_decision_function(pars: DrivePars, config=None, all_outputs: bool = False) -> ca.Function:
+    """(a) as generated: ``sqtoc(x, d, x3_ref, lqr_prev, omega_m) -> (T_e_ref, mode, lqr_active)``.
+
+    The SQTOC Function with only the decision outputs (``all_outputs=True`` keeps the
+    predictions and diagnostics too), after common-subexpression elimination
+    (``casadi.cse``): the same expressions as ``sqtoc_function``'s first three outputs,
+    without the work for the predictions nobody reads.
+    """
+    from tscontrol.control import sqtoc as sq
+
+    f = sq.sqtoc_function(pars, config) if config is not None else sq.sqtoc_function(pars)
+    if all_outputs:
+        return f
+    ins = [f.sx_in(i) for i in range(f.n_in())] if f.is_a("SXFunction") else [f.mx_in(i) for i in range(f.n_in())]
+    n = 3
+    if [f.name_out(i) for i in range(n)] != ["T_e_ref", "mode", "lqr_active"]:
+        raise TscontrolError(f"codegen: unexpected SQTOC outputs {f.name_out()}")
+    outs = f.call(ins)[:n]
+    return ca.Function(f.name(), ins, ca.cse(outs), f.name_in(), f.name_out()[:n])
 
 
 def _upper_ident(name) -> str:

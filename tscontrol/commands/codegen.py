@@ -19,6 +19,11 @@ def add_parser(sub):
     add_params_option(p)
     p.add_argument("--float", action="store_true", help="single precision (casadi_real = float)")
     p.add_argument(
+        "--sqtoc-diagnostics",
+        action="store_true",
+        help="(a) also outputs the SQTOC's predictions and diagnostics (default: T_e_ref, mode, lqr_active)",
+    )
+    p.add_argument(
         "--check",
         action="store_true",
         help="also compile with the strict flags (gcc) and check that no heap/stdio/file symbol is referenced",
@@ -30,7 +35,9 @@ def run(args) -> int:
     from tscontrol import codegen
 
     pars = load_params(args)
-    gen = codegen.generate_controller(pars, args.out, float_type=args.float)
+    gen = codegen.generate_controller(
+        pars, args.out, float_type=args.float, sqtoc_all_outputs=args.sqtoc_diagnostics
+    )
     print(f"wrote {len(gen.files)} files to {gen.out_dir} (real type {gen.real}, parameters sha256 {gen.params_hash[:16]}...)")
     for info in gen.functions.values():
         print(
