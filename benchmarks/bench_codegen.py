@@ -6,7 +6,7 @@ warning flags), and times ``--calls`` (default 10^6) calls of each function in b
 ``--batch``: the median, min and max over the batches of the mean ns per call.  The
 inputs cycle through 4096 recorded ones: SQTOC inputs from ``codegen.sqtoc_samples``
 (every mode), controller-step inputs recorded in the closed loop of the Fig. 4 step
-(0 -> -7.3 Nm, average-inverter drive plant).  For comparison, the cost of one call of
+(``run_drive_step(pars, -7.3)``: 0 -> -7.3 Nm, average-inverter drive plant).  For comparison, the cost of one call of
 the same functions from Python through ``casadi.Function`` (CasADi's virtual machine)
 and through ``casadi.external`` on the compiled library.
 
@@ -28,16 +28,19 @@ from tscontrol import DrivePars, codegen
 K_INPUTS = 4096
 
 
-def fig4_loop_inputs(pars, n_steps=700):
-    """Controller inputs recorded along the Fig. 4 step in the Python closed loop."""
-    from tscontrol.control.controller import ControllerConfig, controller_step_function, initial_memory
+def fig4_loop_inputs(pars):
+    """Controller inputs recorded along the Fig. 4 step (``run_drive_step(pars, -7.3)``),
+    re-run period by period with the Python controller."""
+    from tscontrol.control import controller as ctl
+    from tscontrol.sim.scenarios import run_drive_step
 
-    U = np.zeros((n_steps, 7))
-    U[:, 1] = pars.v_dc
-    U[:, 5] = -7.3
-    cfg = ControllerConfig()
-    X0 = np.concatenate([np.zeros(6), 0.5 * np.ones(3), initial_memory(pars, cfg, x_hat=np.zeros(5))])
-    res = codegen.drive_closed_loop(pars, controller_step_function(pars, cfg), X0, U)
+    run = run_drive_step(pars, -7.3)
+    duty0, x0 = run.Y[0, 6:9], run.Y[0, :6]
+    mem = ctl.initial_memory(pars, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
+    k = ctl.MEM_LABELS.index("duty_a_loaded")
+    mem[k:k + 3] = duty0
+    X0 = np.concatenate([x0, duty0, mem])
+    res = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, run.U)
     return res["inputs"]
 
 
@@ -67,9 +70,7 @@ def main():
         exe = codegen.build_bench(gen, samples)
         c = codegen.run_bench(exe, args.calls, args.batch)
 
-        from tscontrol.control.sqtoc import sqtoc_function
-
-        py = {"sqtoc": sqtoc_function(pars)}
+        py = {"sqtoc": codegen.sqtoc_decision_function(pars)}
         if have_b:
             from tscontrol.control.controller import controller_step_function
 
