@@ -5,7 +5,8 @@ One period: the SQTOC (:func:`tscontrol.control.sqtoc.sqtoc_function`) maps the 
 limit, ``u = clip(tau0 (T_e* - x0)/h, -u_hat, u_hat)``; the plant advances by the exact
 zero-order hold of eq. (11) at ``h`` (``abstract_model(plant_pars).step``).  With
 ``delay=True`` the reference computed from ``x[k]`` is applied one period later (a
-one-sample computation delay).
+one-sample computation delay), compensated by default by
+feeding the SQTOC the controller model's prediction of the state one period ahead.
 
 Controller + plant form one CasADi step Function, iterated with ``Function.mapaccum``; the
 loop Function is built once per (controller pars, plant pars, config, delay, horizon) and
@@ -143,7 +144,9 @@ def have_compiler() -> bool:
 
 
 @lru_cache(maxsize=64)
-def step_function(pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, jit: bool = False) -> ca.Function:
+def step_function(
+    pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, jit: bool = False, compensate: bool = True
+) -> ca.Function:
     """One period: ``(z, p) -> (z_next, y)`` with ``z = [x(4), T_pending, lqr_prev]``,
     ``p = [d, x3_ref]`` and ``y = [T_e_ref, u, mode, lqr_active]``."""
     ap = plant_pars.abstract
@@ -154,10 +157,22 @@ def step_function(pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, d
     x, T_pend, lqr_prev = z[0:4], z[4], z[5]
     d, x3_ref = p[0], p[1]
     omega_m = 0.0 * x[2]  # the abstract model carries no absolute speed
-    out = sq(x, d, x3_ref, lqr_prev, omega_m)
+    T_apply = T_pend
+    u_pend = ca.fmin(ca.fmax(ap.tau0 * (T_pend - x[0]) / ap.h, -ap.u_hat), ap.u_hat)
+    if delay and compensate:
+        # the controller's own model predicts the state at which its output will act
+        ac = pars.abstract
+        u_model = ca.fmin(ca.fmax(ac.tau0 * (T_pend - x[0]) / ac.h, -ac.u_hat), ac.u_hat)
+        x_ctrl = abstract_model(pars).step(x, u_model, d)
+    else:
+        x_ctrl = x
+    out = sq(x_ctrl, d, x3_ref, lqr_prev, omega_m)
     T_new, mode, act = out[0], out[1], out[2]
-    T_apply = T_pend if delay else T_new
-    u = ca.fmin(ca.fmax(ap.tau0 * (T_apply - x[0]) / ap.h, -ap.u_hat), ap.u_hat)
+    if not delay:
+        T_apply = T_new
+        u = ca.fmin(ca.fmax(ap.tau0 * (T_apply - x[0]) / ap.h, -ap.u_hat), ap.u_hat)
+    else:
+        u = u_pend
     x_next = plant(x, u, d)
     z_next = ca.vertcat(x_next, T_new, act)
     y = ca.vertcat(T_apply, u, mode, act)
@@ -167,14 +182,15 @@ def step_function(pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, d
 
 @lru_cache(maxsize=64)
 def loop_function(
-    pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, n_steps: int, jit: bool = False
+    pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, n_steps: int, jit: bool = False,
+    compensate: bool = True,
 ) -> ca.Function:
     """The loop over ``n_steps`` periods: ``(z0, p) -> (Z, Y)`` (cached).
 
     ``jit=True`` compiles the step with CasADi's JIT (gcc, about 0.5 s once per
     parameter set and config): about 2x faster per period than the SX virtual machine.
     """
-    step = step_function(pars, plant_pars, config, delay, jit)
+    step = step_function(pars, plant_pars, config, delay, jit, compensate)
     # mapaccum wants the parameter repeated per step: wrap so that p is broadcast.
     acc = step.mapaccum("abstract_loop", n_steps, [0], [0])
     z0 = ca.MX.sym("z0", 6)
@@ -193,6 +209,7 @@ def simulate_abstract(
     config: SQTOCConfig | None = None,
     plant_pars: DrivePars | None = None,
     jit: bool | None = None,
+    compensate_delay: bool = True,
 ) -> AbstractRun:
     """Simulate the SQTOC closed loop on the sampled abstract model.
 
@@ -208,7 +225,12 @@ def simulate_abstract(
     duration : float
         Simulated time [s].
     delay : bool
-        One-sample computation delay.
+        One-sample computation delay: the reference computed at ``t_k`` acts on
+        ``[t_{k+1}, t_{k+2}]``.
+    compensate_delay : bool
+        With ``delay``, feed the SQTOC the controller model's one-step prediction of the
+        state (the usual delay compensation, exact without mismatch); ``False`` feeds it
+        the measured state (the uncompensated delay destabilises the bang-bang end game).
     config : SQTOCConfig, optional
     plant_pars : DrivePars, optional
         Plant parameters (model mismatch); default: the case's plant or ``pars``.
@@ -241,7 +263,7 @@ def simulate_abstract(
     n_alloc = int(math.ceil(n / CHUNK) * CHUNK)
     if jit is None:
         jit = duration >= JIT_MIN_DURATION and have_compiler()
-    F = loop_function(pars, plant_pars, config, bool(delay), n_alloc, bool(jit))
+    F = loop_function(pars, plant_pars, config, bool(delay), n_alloc, bool(jit), bool(compensate_delay))
     z0 = np.concatenate([x_init, [x_init[0], 0.0]])
     Z, Y = F(z0, np.array([d, x3_ref]))
     Z = np.asarray(Z)[:, :n]
