@@ -25,9 +25,9 @@ def noisy_run(pars):
     rng = np.random.default_rng(7)
     plant = DrivePlant(pars, PlantConfig("avg"))
     ptc = ptc_function(pars)
-    N = 3000
-    T_ref = np.where(np.arange(N) < 1000, 6.0, np.where(np.arange(N) < 2000, -4.0, 2.0))
-    T_l = np.where(np.arange(N) < 1500, 0.0, 2.5)
+    N = 4000
+    T_ref = np.where(np.arange(N) < 1000, 6.0, np.where(np.arange(N) < 2500, -4.0, 2.0))
+    T_l = np.where(np.arange(N) < 2000, 0.0, 2.5)
     x = np.zeros(6)
     duty = np.full(3, 0.5)
     xs, meas_i, meas_th = [], [], []
@@ -49,7 +49,7 @@ def test_filter_converges_on_a_noisy_run(pars, noisy_run):
     kf = kalman_function(pars)
     des = kalman_design(pars, KalmanConfig())
     z = np.array([50.0, 0.5, 3.0, 0.0, -2.0])
-    P = des.P_ss * 100
+    P = np.diag([100.0, 1.0, 6.0, 100.0, 4.0]) ** 2  # the prior says: don't know
     est = []
     for k in range(len(xs)):
         theta_meas = pars.p * (meas_th[k] + np.pi / 4096)
@@ -68,14 +68,14 @@ def test_filter_converges_on_a_noisy_run(pars, noisy_run):
     err = est - true
     err[:, 1] = np.angle(np.exp(1j * err[:, 1]))
     assert abs(err[0, 0]) > 10  # it really started wrong
-    late = slice(1000, 1500)  # converged, before the load step
+    late = slice(1500, 2000)  # converged, before the load step
     assert np.abs(err[late, 0]).max() < 3.0  # omega_m [rad/s el.]
     assert np.abs(err[late, 1]).max() < 0.01  # theta_m [rad el.]
     assert np.abs(err[late, 2]).max() < 0.3  # T_s [Nm]
     assert np.abs(err[late, 4]).max() < 0.3  # T_l [Nm]
     # after the unknown load step of 2.5 Nm, the load estimate follows
-    assert np.abs(err[2700:, 4]).max() < 0.3
-    assert np.abs(err[2700:, 2]).max() < 0.3
+    assert np.abs(err[3500:, 4]).max() < 0.3
+    assert np.abs(err[3500:, 2]).max() < 0.3
     # the covariance converged to the DARE solution
     assert np.allclose(P, des.P_ss, rtol=1e-4, atol=1e-10)
 

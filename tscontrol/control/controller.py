@@ -18,9 +18,10 @@ Everything is SX with standard math only, so :func:`controller_step_function` ca
 emitted as C as it is.  Every input (measurements, references, memory) is clipped to a
 wide box first: any finite input gives finite outputs and duty cycles in ``[0, 1]``.
 
-Memory vector (``MEM_LABELS``, 35 entries): the Kalman prior at ``t_k`` (5) and its
+Memory vector (``MEM_LABELS``, 37 entries): the Kalman prior at ``t_k`` (5) and its
 covariance (25, row-major), the duty cycles loaded for the current period (3), the speed
-PI's integrator (1) and the SQTOC's LQR hysteresis flag (1).
+PI's integrator (1), the SQTOC's LQR hysteresis flag (1) and the PTC's prediction of the
+rotor-frame currents at ``t_k`` (2, for the current observer).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from tscontrol.params import DrivePars
 MEM_LABELS = (
     ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")
     + tuple(f"P{i}{j}" for i in range(5) for j in range(5))
-    + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev")
+    + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev", "i_d_pred", "i_q_pred")
 )
 N_MEM = len(MEM_LABELS)
 DIAG_LABELS = (
@@ -78,6 +79,13 @@ class ControllerConfig:
         asks for a torque the inner loop will not make).  The 2 % margin keeps the *true*
         current below ``I_max`` under the measurement noise (0.05 A rms per phase) the
         PTC's prediction starts from.
+    current_filter_gain : float
+        The currents the cascade uses are ``i = i_pred + g (i_meas - i_pred)``, with
+        ``i_pred`` the PTC's own one-period prediction made at the previous sample (a
+        steady-state observer of the current with gain ``g``); ``g = 1`` uses the measured
+        currents as they are.  ``g = 0.5`` reduces the white measurement noise in ``i``
+        (and in the torque x0 the SQTOC sees) to ``sqrt(g/(2-g)) = 58 %`` at the cost of a
+        slower correction of model errors (halved each period).
     """
 
     ptc: PTCConfig = field(default_factory=PTCConfig)
@@ -87,10 +95,11 @@ class ControllerConfig:
     outer: Any = field(default=None, compare=False, hash=False)
     ref_margin: float = 0.98
     current_margin: float = 0.98
+    current_filter_gain: float = 1.0
 
     def key(self):
         return (self.ptc, self.kalman, self.speed, repr(self.sqtoc), id(self.outer), self.ref_margin,
-                self.current_margin)
+                self.current_margin, self.current_filter_gain)
 
 
 def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
@@ -136,7 +145,9 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     i_al = (2.0 * i_abc[0] - i_abc[1] - i_abc[2]) / 3.0
     i_be = (i_abc[1] - i_abc[2]) / math.sqrt(3.0)
     c, s = ca.cos(theta_m), ca.sin(theta_m)
-    i_dq = ca.vertcat(c * i_al + s * i_be, -s * i_al + c * i_be)
+    i_dq_meas = ca.vertcat(c * i_al + s * i_be, -s * i_al + c * i_be)
+    g = float(cfg.current_filter_gain)
+    i_dq = i_dq_meas if g >= 1.0 else mem[35:37] + g * (i_dq_meas - mem[35:37])
     T_e_meas = torque_expr(pars, i_dq[0], i_dq[1])
 
     # 3. delay compensation (the PTC's own first stage)
@@ -180,12 +191,13 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     hex_margin = v_dc / math.sqrt(3.0) - proj
 
     mem_next = ca.vertcat(
-        x_next, ca.reshape(P_next.T, 25, 1), duty, integ_next, ca.if_else(lqr_active > 0.5, 1.0, 0.0)
+        x_next, ca.reshape(P_next.T, 25, 1), duty, integ_next, ca.if_else(lqr_active > 0.5, 1.0, 0.0),
+        pre["i_dq_next"],
     )
     diag = ca.vertcat(
         T_e_meas, T_e_next, T_e_ref, out["T_e_ref_lim"], out["T_e_pred"], T_s_ref, mode, lqr_active,
         x_upd, v, hex_margin, out["sector"], out["lambda"], out["current_limited"], innov,
-        x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq,
+        x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq_meas,
     )
     return duty, mem_next, diag
 
@@ -203,12 +215,12 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     v_dc : measured dc-link voltage [V]
     ref : T_s reference [Nm] (torque mode) or load-speed reference [rad/s el.] (speed mode)
     mode : 0 torque mode, 1 speed mode
-    mem : (35,) controller memory, see ``MEM_LABELS``
+    mem : (37,) controller memory, see ``MEM_LABELS``
 
     Outputs
     -------
     duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period
-    mem_next : (35,) memory for the next call
+    mem_next : (37,) memory for the next call
     diag : diagnostics, see ``DIAG_LABELS``
     """
     cfg = config or ControllerConfig()
@@ -229,12 +241,14 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     return entry[0]
 
 
-def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_hat=None, theta_enc=None) -> np.ndarray:
+def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_hat=None, theta_enc=None,
+                   i_dq=None) -> np.ndarray:
     """A memory vector to start from.
 
     ``x_hat`` (5,): a known mechanical state (``omega_m, theta_m, T_s, omega_l, T_l``),
     started with the filter's steady-state covariance; otherwise the drive is assumed at
-    rest with the angle from ``theta_enc`` (or 0) and a wide angle covariance.
+    rest with the angle from ``theta_enc`` (or 0) and a wide angle covariance.  ``i_dq``:
+    the rotor-frame currents now (default 0, the inverter off).
     """
     cfg = config or ControllerConfig()
     des = kalman_design(pars, cfg.kalman)
@@ -250,6 +264,8 @@ def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_ha
             P[1, 1] += math.pi**2
     mem[5:30] = P.ravel()
     mem[30:33] = 0.5
+    if i_dq is not None:
+        mem[35:37] = np.asarray(i_dq, float).ravel()
     return mem
 
 
@@ -279,9 +295,9 @@ class Controller:
         self.diag = None
         self.reset()
 
-    def reset(self, x_hat=None, theta_enc=None) -> None:
+    def reset(self, x_hat=None, theta_enc=None, i_dq=None) -> None:
         """Start again (see :func:`initial_memory`)."""
-        self.mem = initial_memory(self.pars, self.config, x_hat=x_hat, theta_enc=theta_enc)
+        self.mem = initial_memory(self.pars, self.config, x_hat=x_hat, theta_enc=theta_enc, i_dq=i_dq)
         self.diag = None
 
     def step(self, i_abc, theta_enc, v_dc, ref) -> np.ndarray:

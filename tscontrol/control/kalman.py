@@ -60,8 +60,8 @@ class KalmanConfig:
 
     encoder_lines: int = 4096
     r_scale: float = 1.0
-    sigma_Te: float = 0.1
-    sigma_Tl_rate: float = 5.0
+    sigma_Te: float = 0.03
+    sigma_Tl_rate: float = 0.5
     sigma_Ts_rate: float = 0.0
 
 

@@ -7,7 +7,7 @@ One period of the loop (:attr:`DriveLoop.step_function`)::
     x_k+1    = plant_step(x_k, duty_loaded, v_dc_k, T_l_k)
     duty_loaded <- duty_new                             # takes effect at t_k+1
 
-The loop state is ``X = [x_plant (6), duty_loaded (3), controller memory (35)]``; the
+The loop state is ``X = [x_plant (6), duty_loaded (3), controller memory (37)]``; the
 per-step inputs ``u = [T_l, v_dc, noise_a, noise_b, noise_c, ref, mode]`` carry the load
 profile, the dc link, the measurement noise (drawn in numpy, seeded) and the references;
 the plant parameters ``pp`` are an input, so one compiled loop serves every plant.
@@ -132,7 +132,7 @@ class DriveLoop:
         x_plant = np.asarray(x_plant, float)
         if x_hat is None:
             x_hat = np.array([x_plant[2], x_plant[3], x_plant[4], x_plant[5], 0.0])
-        mem = initial_memory(self.pars, self.controller_config, x_hat=x_hat)
+        mem = initial_memory(self.pars, self.controller_config, x_hat=x_hat, i_dq=x_plant[:2])
         return np.concatenate([x_plant, 0.5 * np.ones(3), mem])
 
     def run(self, X0, U, plant_pars: DrivePars | None = None):

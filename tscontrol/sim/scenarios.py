@@ -103,8 +103,8 @@ class DriveRun:
         return np.hypot(self["i_d"], self["i_q"])
 
     def abstract_state(self) -> np.ndarray:
-        """True abstract state (N, 4) of eq. (9), with the controller's ``k1, sigma``."""
-        a = self.pars.abstract
+        """True abstract state (N, 4) of eq. (9) of the plant (its own ``k1, sigma``)."""
+        a = self.plant_pars.abstract
         T_e = self.T_e
         return np.column_stack([T_e, a.k1 * (T_e - a.sigma * self["T_s"]), self["omega_m"] - self["omega_l"], self["T_s"]])
 
@@ -112,7 +112,8 @@ class DriveRun:
         """Figures of the run (true plant values unless named *estimation*).
 
         ``time_to_band`` [s after the step]: the true abstract state enters the target
-        band of :mod:`tscontrol.targets` around ``x_ss(x3_ref, d)`` and stays (step runs);
+        band of :mod:`tscontrol.targets` around ``x_ss(x3_ref, d)`` and stays (step runs;
+        with model mismatch ``x_ss`` is the plant's own equilibrium that holds ``x3_ref``);
         ``overshoot`` [Nm] of T_s beyond the reference and ``overshoot_fraction`` of the
         step; ``max_i_s_ratio``: max ``|i_s|/I_max`` at the samples; ``max_i_s_peak_ratio``:
         including the PWM ripple at the switching instants; ``max_duty``/``min_duty``;
@@ -141,7 +142,9 @@ class DriveRun:
         if self.kind == "step":
             from tscontrol.models import abstract_model
 
-            x_ss = abstract_model(self.pars).x_ss(self.x3_ref, self.d)
+            # the plant's own equilibrium holding x3_ref (eq. (14) with the plant's sigma, k_d);
+            # the band's half-widths are the nominal ones of tscontrol.targets
+            x_ss = np.asarray(abstract_model(self.plant_pars).steady_state(self.x3_ref, self.d)).ravel()
             hw = band_halfwidth(self.pars)
             t_rel = self.t[after] - self.t_step
             ttb = time_to_band(t_rel, self.abstract_state()[after], x_ss, hw)

@@ -1,0 +1,61 @@
+"""Scenarios on the full drive with the whole cascade (SQTOC + LQR, PTC, Kalman filter, PI)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tscontrol.sim.scenarios import get_loop, run_drive_step, run_speed_scenario
+
+KEYS = {"time_to_band", "overshoot", "max_i_s_ratio", "max_duty", "hexagon_violation", "max_T_s_estimation_error"}
+
+
+@pytest.mark.parametrize("plant", ["drive-avg", "drive-pwm"])
+def test_fig4_step_reaches_the_band_with_no_current_above_I_max(pars, plant):
+    """Fig. 4: T_s* 0 -> -7.3 Nm, 90 % of u_hat, 4096-line encoder, 0.05 A current noise."""
+    run = run_drive_step(pars, -7.3, plant=plant, duration=0.05)
+    m = run.metrics()
+    assert KEYS <= set(m)
+    assert m["time_to_band"] < 0.045  # enters the band of tscontrol.targets and stays
+    assert m["max_i_s_ratio"] <= 1.0  # sampled currents
+    assert m["max_i_s_peak_ratio"] <= 1.0  # including the PWM ripple at the switching instants
+    assert m["hexagon_violation"] == 0.0
+    assert 0.0 <= m["min_duty"] and m["max_duty"] <= 1.0
+    assert m["max_T_s_estimation_error"] < 0.5
+    # the step really used the torque limit (time-optimal behaviour)
+    assert np.abs(run.T_e).max() > 0.95 * pars.abstract.x0_hat * 0.98
+    assert abs(np.mean(run["T_s"][-200:]) + 7.3) < 0.15
+
+
+def test_plant_mismatch_reuses_the_compiled_loop(pars):
+    loop = get_loop(pars, "drive-avg")
+    run = run_drive_step(pars, 4.0, x3_from=-2.0, d=1.0, omega_l0=100.0, duration=0.01,
+                         plant_pars=pars.scaled(J_m=1.1, c=0.9))
+    assert get_loop(pars, "drive-avg") is loop
+    assert run.plant_pars.J_m == pytest.approx(1.1 * pars.J_m)
+    assert run["omega_l"][0] == pytest.approx(100.0)
+    assert np.isfinite(run.metrics()["overshoot"])
+
+
+def test_start_from_an_oscillating_abstract_state(pars):
+    a = pars.abstract
+    T_e, T_s, x2 = 2.0, 0.5, 8.0
+    x_init = [T_e, a.k1 * (T_e - a.sigma * T_s), x2, T_s]
+    run = run_drive_step(pars, -3.0, x_init=x_init, duration=0.002, noise_std=0.0)
+    assert run["T_s"][0] == pytest.approx(T_s)
+    assert run["omega_m"][0] - run["omega_l"][0] == pytest.approx(x2)
+    assert run.T_e[0] == pytest.approx(T_e, abs=1e-6)
+
+
+def test_fig5_speed_startup_reversal_and_load_impact(pars):
+    run = run_speed_scenario(pars, plant="drive-avg", duration=1.0)
+    m = run.metrics()
+    omega_ref = 2 * math.pi * 50
+    assert m["startup_settling_time"] < 0.2
+    assert m["reversal_settling_time"] < 0.3
+    assert m["load_settling_time"] < 0.2
+    assert m["max_i_s_ratio"] <= 1.0 and m["hexagon_violation"] == 0.0
+    assert abs(run["omega_l"][-1] + omega_ref) < 0.02 * omega_ref
+    # the PI output stays inside the reachable references for the estimated load
+    a = pars.abstract
+    assert np.all(np.abs(a.sigma * run["T_s_ref"] - (a.sigma - 1) * run["T_l_hat"]) <= a.x0_hat + 1e-9)
