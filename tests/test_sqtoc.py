@@ -179,6 +179,8 @@ def test_landing_angle_eqs_43_45(pars):
     geo = _Geometry(a, d, 2.0)
     f = ca.Function("land", [x, s_], [geo.landing_angle(x, s_)])
     am = abstract_model(pars)
+    ts = np.linspace(0, 2 * math.pi, 2001)
+    Smap = am.S.map(len(ts))
     rng = np.random.default_rng(1)
     x1_ss = -a.k_d / w * d
     n_land = 0
@@ -186,8 +188,7 @@ def test_landing_angle_eqs_43_45(pars):
         s = rng.choice([-1.0, 1.0])
         xe = np.array([0.0, x1_ss + rng.uniform(-2, 2) * a.r, rng.uniform(-2, 2) * a.r, 0.0])
         phi = float(f(xe, s))
-        ts = np.linspace(0, 2 * math.pi, 2001)
-        traj = np.array([np.asarray(am.S(t / w, xe, d, -s * a.u_hat)).ravel() for t in ts])
+        traj = np.asarray(Smap(ts / w, xe, d, -s * a.u_hat)).T
         dist = np.hypot(traj[:, 1] - x1_ss, traj[:, 2] - s * a.r) - a.r
         ok_half = s * (traj[:, 1] - x1_ss) <= 1e-9 * a.r
         if phi >= 1e5:
