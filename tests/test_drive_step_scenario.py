@@ -59,3 +59,24 @@ def test_fig5_speed_startup_reversal_and_load_impact(pars):
     # the PI output stays inside the reachable references for the estimated load
     a = pars.abstract
     assert np.all(np.abs(a.sigma * run["T_s_ref"] - (a.sigma - 1) * run["T_l_hat"]) <= a.x0_hat + 1e-9)
+
+
+def test_cli_drive_step_and_speed(tmp_path, capsys):
+    import json
+
+    from tscontrol.cli import main
+
+    png, csv = tmp_path / "fig4.png", tmp_path / "fig4.csv"
+    assert main(["simulate", "step", "--plant", "drive-pwm", "--ref", "-7.3", "--duration", "0.012", "--json",
+                 "--no-optimal", "--plot", str(png), "--csv", str(csv)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    for k in ("time_to_band", "optimal_time_abstract", "optimal_time_drive", "overshoot", "max_i_s_ratio",
+              "max_duty", "hexagon_violation", "max_T_s_estimation_error"):
+        assert k in rep
+    assert rep["plant"] == "drive-pwm" and rep["hexagon_violation"] == 0.0
+    assert png.stat().st_size > 10_000 and csv.read_text().startswith("t,T_l,v_dc")
+    png5 = tmp_path / "fig5.png"
+    assert main(["simulate", "speed", "--duration", "0.3", "--plot", str(png5)]) == 0
+    assert "settling" in capsys.readouterr().out and png5.stat().st_size > 10_000
+    assert main(["simulate", "step", "--plant", "drive-avg", "--ref", "-30"]) == 2
+    assert "unreachable" in capsys.readouterr().err

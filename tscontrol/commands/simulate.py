@@ -68,9 +68,12 @@ def run_step_abstract(args, pars) -> dict:
     }
 
 
+from tscontrol.commands import simulate_drive as _drive  # noqa: E402  (drive-avg / drive-pwm runners)
+
 #: scenario -> plant -> runner(args, pars) -> report dict.  Add new plants/scenarios here.
 PLANTS = {
-    "step": {"abstract": run_step_abstract},
+    "step": {"abstract": run_step_abstract, "drive-avg": _drive.run_step_drive, "drive-pwm": _drive.run_step_drive},
+    "speed": {"drive-avg": _drive.run_speed_drive, "drive-pwm": _drive.run_speed_drive},
 }
 
 
@@ -92,6 +95,8 @@ def add_parser(sub):
     s.add_argument("--plot", metavar="FILE", help="write a PNG of the run")
     s.add_argument("--csv", metavar="FILE", help="write the trajectory as CSV")
     add_params_option(s)
+    _drive.add_drive_options(s)
+    _drive.add_speed_parser(ssub, add_params_option)
     return p
 
 
@@ -118,15 +123,22 @@ def run(args) -> int:
         raise InputError(f"plant {args.plant!r} is not available for scenario {args.scenario!r}")
     report = runner(args, pars)
     run_obj = report.pop("_run", None)
+    text = report.pop("_text", None)  # drive runners bring their own summary and files
     if args.csv and run_obj is not None:
-        _write_csv(run_obj, args.csv)
+        run_obj.to_csv(args.csv) if hasattr(run_obj, "to_csv") else _write_csv(run_obj, args.csv)
     if args.plot and run_obj is not None:
-        from tscontrol.sim.abstract_plot import plot_run
+        if hasattr(run_obj, "plot"):
+            run_obj.plot(args.plot)
+        else:
+            from tscontrol.sim.abstract_plot import plot_run
 
-        fig = plot_run(run_obj)
-        fig.savefig(args.plot, dpi=90)
+            fig = plot_run(run_obj)
+            fig.savefig(args.plot, dpi=90)
     if args.json:
         print(json.dumps(report, indent=2))
+        return 0
+    if text is not None:
+        print(text)
         return 0
     T = report["time_to_band"]
     print(f"step {report['x3_from']:g} -> {report['x3_ref']:g} Nm, load {report['load']:g} Nm, plant {report['plant']}")

@@ -178,8 +178,18 @@ class DriveRun:
                     else:
                         settle = float("inf")
                     m[f"{name}_settling_time"] = settle  # into +-2 % of the speed reference, staying
-                    m[f"{name}_max_speed_deviation"] = float(err[ts >= t0 + min(0.1, 0.5 * (t1 - t0))].max())
+                    if name == "load":  # the speed dip the load impact causes
+                        m["load_max_speed_deviation"] = float(err.max())
         return m
+
+    def plot(self, path=None):
+        """Figure like Fig. 4 (step) or Fig. 5 (speed); written to ``path`` if given."""
+        from tscontrol.sim import drive_plots
+
+        fig = drive_plots.plot_step(self) if self.kind == "step" else drive_plots.plot_speed(self)
+        if path is not None:
+            drive_plots.save(fig, path)
+        return fig
 
     def to_csv(self, path) -> None:
         """Write ``t`` and every logged column."""
