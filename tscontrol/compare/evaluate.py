@@ -115,7 +115,9 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
 
         t0 = time.perf_counter()
         try:
-            s = sampled_limit(pars, case.x_init, case.x3_ref, case.d, target="band")
+            # no sampled control beats the continuous optimum: N* >= T_stpm / h
+            hint = math.ceil(row["T_stpm"] / pars.h) if _finite(row["T_stpm"]) else None
+            s = sampled_limit(pars, case.x_init, case.x3_ref, case.d, target="band", N_hint=hint)
             row.update(N_star=s.N, T_sampled=s.T, sampled_status=s.status)
         except SolverError as exc:
             row.update(N_star="", T_sampled=math.nan, sampled_status=f"failed: {exc.status}")

@@ -1,0 +1,161 @@
+"""The comparison harness: outputs, resume, failures on purpose, Dask identity, CLI errors."""
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tscontrol.compare import CompareConfig, run_batch
+from tscontrol.compare.evaluate import COLUMNS, TIMING_COLUMNS
+from tscontrol.compare.report import write_report
+from tscontrol.errors import InputError
+
+
+def rows_without_timing(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def small_batch(tmp_path_factory):
+    out = tmp_path_factory.mktemp("batch")
+    res = run_batch(CompareConfig(n_cases=6, seed=3, workers=2), out_dir=out)
+    write_report(res)
+    return res, out
+
+
+def test_batch_writes_all_outputs(small_batch):
+    res, out = small_batch
+    assert [r["index"] for r in res.rows] == list(range(6))
+    assert all(r["status"] == "ok" for r in res.rows), [r["error"] for r in res.rows]
+    with open(out / "cases.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 6 and list(rows[0]) == COLUMNS
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["seed"] == 3 and summary["n_cases"] == 6
+    assert set(summary["versions"]) >= {"tscontrol", "casadi", "ipopt"}
+    assert summary["versions"]["ipopt"] != "unknown"
+    assert summary["params_controller"]["J_m"] == pytest.approx(3.265e-3)
+    report = (out / "report.md").read_text()
+    assert "quasi-optimality gap" in report and "--seed 3" in report
+    for png in ("gap_hist.png", "gap_vs_step.png", "worst_case.png"):
+        assert (out / png).stat().st_size > 1000
+    run_json = json.loads((out / "run.json").read_text())
+    assert run_json["batch"]["seed"] == 3
+
+
+def test_batch_metrics_are_consistent(small_batch):
+    res, _ = small_batch
+    for r in res.rows:
+        assert r["T_opt"] > 0 and math.isfinite(r["time_to_band"])
+        assert r["gap"] == pytest.approx(r["time_to_band"] / r["T_opt"] - 1)
+        # no sampled controller beats the sampled-time limit, which is no faster than the continuous optimum
+        assert r["T_sampled"] >= r["T_stpm"] - 1e-9
+        assert r["time_to_band"] >= r["T_sampled"] - 1e-9
+        assert r["max_x0_ratio"] <= 1 + 1e-9
+
+
+def test_rerun_of_a_finished_batch_runs_nothing(small_batch):
+    res, out = small_batch
+    seen = []
+    res2 = run_batch(CompareConfig(n_cases=6, seed=3, workers=2), out_dir=out, progress=seen.append)
+    assert seen == []
+    assert rows_without_timing(res2.rows) == rows_without_timing(res.rows)
+
+
+def test_only_reruns_single_case_identically(small_batch):
+    res, _ = small_batch
+    one = run_batch(CompareConfig(n_cases=6, seed=3, workers=1, only=(4,)))
+    assert rows_without_timing(one.rows) == rows_without_timing([res.rows[4]])
+
+
+def test_different_batch_in_same_folder_is_refused(small_batch):
+    _, out = small_batch
+    with pytest.raises(InputError, match="different batch"):
+        run_batch(CompareConfig(n_cases=6, seed=4), out_dir=out)
+
+
+def test_failures_on_purpose_are_recorded_and_the_batch_goes_on(tmp_path):
+    cfg = CompareConfig(n_cases=6, seed=3, workers=2, case_timeout=8.0,
+                        faults={"raise": [1], "kill": [2], "sleep": [3]})
+    res = run_batch(cfg, out_dir=tmp_path)
+    status = {r["index"]: r["status"] for r in res.rows}
+    assert status == {0: "ok", 1: "failed", 2: "worker-died", 3: "timeout", 4: "ok", 5: "ok"}
+    assert "InjectedFault" in res.rows[1]["error"]
+    assert res.summary["statuses"] == {"ok": 3, "failed": 1, "worker-died": 1, "timeout": 1}
+    assert len(res.summary["failures"]) == 3 and "--only 1" in res.summary["failures"][0]["rerun"]
+
+
+def test_killed_run_resumes_and_loses_nothing(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "tscontrol", "compare", "--cases", "10", "--seed", "5", "--workers", "1",
+           "--out", str(out), "--quiet", "--no-plots"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    csv_path = out / "cases.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if csv_path.exists() and len(csv_path.read_text().splitlines()) >= 4:  # header + 3 cases
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole run, workers included, dies at once
+    proc.wait()
+    with open(csv_path) as fh:
+        first = [r for r in csv.DictReader(fh)]
+    assert 3 <= len(first) < 10
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    with open(csv_path) as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted(int(x["index"]) for x in rows) == list(range(10))
+    assert rows[: len(first)] == first  # what was there stays as it was
+
+
+def test_interrupt_leaves_valid_csv(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "tscontrol", "compare", "--cases", "30", "--seed", "6", "--workers", "1",
+           "--out", str(out), "--quiet", "--no-plots"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    csv_path = out / "cases.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (csv_path.exists() and len(csv_path.read_text().splitlines()) >= 3):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "resume" in err
+    with open(csv_path) as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) >= 2 and all(r["status"] == "ok" for r in rows)
+
+
+def test_dask_cluster_gives_identical_results(small_batch):
+    distributed = pytest.importorskip("distributed")
+    res, _ = small_batch
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        dres = run_batch(CompareConfig(n_cases=6, seed=3, scheduler=cluster.scheduler_address))
+    assert rows_without_timing(dres.rows) == rows_without_timing(res.rows)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--mismatch", "1.5"], "mismatch"),
+        (["--cases", "0"], "cases"),
+        (["--only", "7", "--cases", "5"], "index 7"),
+        (["--only", "a,b"], "--only"),
+        (["--plant", "moon"], "plant"),
+        (["--case-timeout", "-1"], "timeout"),
+        (["--scheduler", "tcp://127.0.0.1:1"], "scheduler"),
+    ],
+)
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, args, words):
+    r = subprocess.run([sys.executable, "-m", "tscontrol", "compare", "--out", str(tmp_path / "o"), "--quiet", *args],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.stderr
