@@ -20,6 +20,11 @@ or, to keep it out of this environment, install it in another interpreter (a ven
 cannot be imported or run, the table says so.
 
     python benchmarks/bench_drive_sim.py [--repeat 3] [--motulator-time 0.1] [--json]
+
+``--back-emf`` prints instead the table of item 7 (beyond the paper): time to band and
+overshoot of T_s steps of +-7.3 Nm at 0 and 1000 rpm with the paper's SQTOC and with the
+back-EMF-aware variant (``SQTOCConfig(back_emf=True)``), median over ``--seeds`` noise
+seeds, beside the full-drive STPM optimum of the same step.
 """
 
 from __future__ import annotations
@@ -104,6 +109,43 @@ def bench_motulator(sim_time: float, python: str | None, h: float):
     return rows
 
 
+def back_emf_table(seeds: int, plant: str):
+    import numpy as np
+
+    from tscontrol import DrivePars
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.control.sqtoc import SQTOCConfig
+    from tscontrol.sim.scenarios import run_drive_step
+
+    pars = DrivePars()
+    try:
+        from tscontrol.optimal.drive import solve_drive_step
+    except ImportError:  # pragma: no cover
+        solve_drive_step = None
+    print(f"T_s steps on {plant} (4096-line encoder, 0.05 A current noise), median of {seeds} seeds")
+    print("| speed | step [Nm] | SQTOC: time to band [ms] | SQTOC: overshoot [Nm] | back-EMF SQTOC: time to band [ms] "
+          "| back-EMF SQTOC: overshoot [Nm] | full-drive STPM optimum [ms] |")
+    print("|---|---|---|---|---|---|---|")
+    for rpm in (0.0, 1000.0):
+        w = rpm / 60 * 2 * math.pi * pars.p
+        for ref in (-7.3, 7.3):
+            cells = []
+            for be in (False, True):
+                cc = ControllerConfig(sqtoc=SQTOCConfig(back_emf=be))
+                ms = [run_drive_step(pars, ref, omega_l0=w, plant=plant, duration=0.05, seed=s,
+                                     controller_config=cc).metrics() for s in range(seeds)]
+                cells += [f"{np.median([m['time_to_band'] for m in ms]) * 1e3:.2f}",
+                          f"{np.median([m['overshoot'] for m in ms]):.3f}"]
+            T_opt = "n/a"
+            if solve_drive_step is not None:
+                try:
+                    T_opt = f"{solve_drive_step(pars, ref, omega_l0=w).T * 1e3:.2f}"
+                except Exception as exc:  # reported, not hidden
+                    T_opt = f"failed ({type(exc).__name__})"
+            print(f"| {rpm:.0f} rpm | 0 -> {ref:+g} | " + " | ".join(cells) + f" | {T_opt} |")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -111,7 +153,12 @@ def main(argv=None):
     ap.add_argument("--motulator-python", default=None, help="interpreter that has motulator 0.5.0")
     ap.add_argument("--no-motulator", action="store_true")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--back-emf", action="store_true", help="print the back-EMF table instead")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--plant", default="drive-avg", choices=["drive-avg", "drive-pwm"])
     args = ap.parse_args(argv)
+    if args.back_emf:
+        return back_emf_table(args.seeds, args.plant)
     from tscontrol import DrivePars
 
     h = DrivePars().h
