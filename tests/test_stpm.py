@@ -37,6 +37,26 @@ def test_double_integrator_rest_to_rest(L, a):
     assert len(d) == 2 and u.ravel().tolist() == [a, -a]
 
 
+def test_double_integrator_with_a_speed_limit_and_free_controls():
+    """|x'| <= v_max as a path constraint (sub-nodes, multiple shooting): T = L/v_max + v_max/a;
+    free arc controls in [-a, a] end at their bounds."""
+    import casadi as ca
+
+    L, a, vmax = 4.0, 1.0, 1.0
+    A, B = np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([0.0, 1.0])
+    x = ca.SX.sym("x", 2)
+    speed = ca.Function("v", [x], [x[1]])
+    prob = SwitchingTimeProblem(lti_flow(A, B, dt_max=20.0), 3, target="point", path=speed, path_lb=[-vmax],
+                                path_ub=[vmax], n_sub=2, multiple_shooting=True)
+    raw = prob.solve([0.0, 0.0], [0.0], [L, 0.0], [0.5, 2.0, 0.5], np.array([[a], [0.0], [-a]]))
+    assert raw.success and raw.T == pytest.approx(L / vmax + vmax / a, rel=1e-7)
+    free = SwitchingTimeProblem(lti_flow(A, B, dt_max=20.0), 2, target="point", free_controls=True,
+                                u_lb=[-a], u_ub=[a])
+    raw = free.solve([0.0, 0.0], [0.0], [L, 0.0], [1.0, 1.0], np.array([[0.5], [-0.5]]))
+    assert raw.success and raw.T == pytest.approx(2 * math.sqrt(L / a), rel=1e-6)
+    assert raw.controls.ravel() == pytest.approx([a, -a], abs=1e-6)
+
+
 def test_harmonic_oscillator_switches_every_half_period():
     """y'' + w^2 y = u, |u| <= 1: inner arcs of the optimal control last exactly pi/w.
 

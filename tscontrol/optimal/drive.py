@@ -178,6 +178,11 @@ class DriveSTPM:
             i += 1
         return base
 
+    def _fine_cvodes(self):
+        if getattr(self, "_fine", None) is None:
+            self._fine = CvodesArcs(self.f5, n_per_arc=50)
+        return self._fine
+
     # ------------------------------------------------------------ verify / result
     def _result(self, durations, controls, x5, d, x_ss, target, status, iters, tried, t_start):
         P = self.pars
@@ -192,19 +197,18 @@ class DriveSTPM:
         viol = float(max(0.0, np.max(i_s) / P.I_max - 1.0))
         v_over = float(np.max(np.hypot(ctr[:, 0], ctr[:, 1])) / self.a.u_hat - 1.0) if len(ctr) else 0.0
         ok = term <= self.terminal_tol and viol <= self.path_tol and v_over <= 1e-6
-        y_fn, cv = self.y, self.cvodes
+        y_fn = self.y
 
         def sampler(ts, _dur=dur, _ctr=ctr):
-            fine = CvodesArcs(self.f5, n_per_arc=50)
-            tt, XX = fine(x5, _dur, _ctr, d)
+            """Abstract states at ``ts``, interpolated from a 50-points-per-arc cvodes run."""
+            tt, XX = self._fine_cvodes()(x5, _dur, _ctr, d)
             Xi = np.column_stack([np.interp(ts, tt, XX[:, j]) for j in range(5)])
             return np.asarray(y_fn.map(len(ts))(Xi.T)).T
 
-        del cv
         return STPMResult(
             T=float(np.sum(dur)), durations=dur, controls=ctr,
             switch_times=np.cumsum(dur)[:-1],
-            structure=", ".join(control_label(u, self.a.u_hat) for u in ctr),
+            structure=", ".join(control_label(u, self.a.u_hat) for u in ctr) or "(none)",
             status=status, success=ok, terminal_error=term, max_constraint_violation=viol,
             solve_time=time.perf_counter() - t_start, n_starts_tried=tried, target=target, model="drive",
             x_init=Y[0], x_final=Y[-1], x_ss=x_ss, raw_durations=np.asarray(durations, float),
