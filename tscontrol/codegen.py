@@ -370,6 +370,7 @@ def generate(
                 "casadi_version": ca.__version__,
                 "real": real,
                 "params_sha256": phash,
+                "hashed_config": _canonical(config) if config is not None else None,
                 "description": description,
                 "cflags": list(CFLAGS + (CFLAGS_FLOAT if float_type else ())),
                 "functions": [i.to_dict() for i in infos.values()],
@@ -1074,7 +1075,13 @@ def generate_controller(
         defines.update({f"TSC_MEM_{_upper_ident(k)}": i for i, k in enumerate(ctl.MEM_LABELS)})
         defines.update({f"TSC_DIAG_{_upper_ident(k)}": i for i, k in enumerate(ctl.DIAG_LABELS)})
         extra = _controller_api(_info(fb), mem0, float_type)
-    config = {"sqtoc": _config_dict(sqtoc_config), "controller": _config_dict(controller_config)}
+    # the hash covers the tuning actually used (defaults resolved), not just "default"
+    sq_cfg = sqtoc_config if sqtoc_config is not None else getattr(sq, "SQTOCConfig", lambda: None)()
+    config = {
+        "sqtoc": _config_dict(sq_cfg),
+        "controller": _config_dict((controller_config or ctl.ControllerConfig()) if ctl is not None else None),
+        "sqtoc_all_outputs": bool(sqtoc_all_outputs),
+    }
     infos = {f.name(): _info(f) for f in functions}
     if ctl is not None:
         main_c = _controller_main(infos, float_type, pars)
@@ -1123,10 +1130,20 @@ def _upper_ident(name) -> str:
 
 def _config_dict(cfg):
     if cfg is None:
-        return "default"
+        return None
     if dataclasses.is_dataclass(cfg):
-        return dataclasses.asdict(cfg)
-    return dict(cfg)
+        out = {}
+        for f in dataclasses.fields(cfg):
+            v = getattr(cfg, f.name)
+            if isinstance(v, ca.Function):
+                v = f"casadi.Function {v.name()}: {v.n_instructions()} instructions"
+            elif dataclasses.is_dataclass(v):
+                v = _config_dict(v)
+            out[f.name] = v
+        return out
+    if isinstance(cfg, Mapping):
+        return dict(cfg)
+    return repr(cfg)
 
 
 def _port(info: FunctionInfo, name: str, outputs=False) -> Port:
