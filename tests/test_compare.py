@@ -159,3 +159,14 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, args, words):
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.stderr
+
+
+def test_drive_plant_batch_reports_drive_metrics(tmp_path):
+    res = run_batch(CompareConfig(n_cases=2, seed=3, plant="drive-avg", workers=2, sampled=False), out_dir=tmp_path)
+    for r in res.rows:
+        assert r["status"] == "ok", r["error"]
+        assert r["opt_source"] == "drive STPM" and r["T_opt"] == r["T_stpm_drive"]
+        # the abstract model approximates the drive: both optima agree to within 10 %
+        assert abs(r["T_stpm_drive"] / r["T_stpm"] - 1) < 0.1
+        assert 0 < r["max_i_s_ratio"] <= 1 + 1e-6 and r["hexagon_violation"] == 0.0
+        assert r["gap"] == pytest.approx(r["time_to_band"] / r["T_stpm_drive"] - 1)

@@ -155,5 +155,48 @@ def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) ->
     _gaps(row)
 
 
+@lru_cache(maxsize=4)
+def _drive_stpm(pars: DrivePars):
+    from tscontrol.optimal.drive import DriveSTPM
+
+    return DriveSTPM(pars)
+
+
 def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
-    raise NotImplementedError("drive plants are wired in by tscontrol.sim.scenarios")
+    """The SQTOC as deployed (Kalman filter, PTC, inverter model) on the full drive.
+
+    The gap is measured against the full-drive STPM optimum (resistance, back-EMF,
+    saliency, voltage disc, current limit) when it verifies, else against the abstract one.
+    Current noise is seeded by the case index, so a case re-runs identically anywhere.
+    """
+    from tscontrol.errors import SolverError
+    from tscontrol.sim.scenarios import run_drive_step
+
+    _optimum(case, pars, options, row)
+    if options.get("drive_optimum", True):
+        t0 = time.perf_counter()
+        try:
+            res = _drive_stpm(pars).solve_abstract_state(case.x_init, case.x3_ref, case.d, omega_l0=case.omega_l0, target="band")
+            row.update(T_stpm_drive=res.T, stpm_drive_status=res.status)
+        except SolverError as exc:
+            row.update(T_stpm_drive=math.nan, stpm_drive_status=f"failed: {exc.status}")
+        row["stpm_drive_time_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run = run_drive_step(
+        pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=options["plant"],
+        duration=options.get("duration", 0.08), plant_pars=case.plant_pars(pars), x_init=case.x_init,
+        seed=case.index,
+    )
+    row["sim_time_s"] = time.perf_counter() - t0
+    m = run.metrics()
+    use_drive = _finite(row.get("T_stpm_drive"))
+    row.update(
+        time_to_band=m["time_to_band"],
+        overshoot=m["overshoot"],
+        max_x0_ratio=m["max_abs_T_e"] / pars.abstract.x0_hat,
+        max_i_s_ratio=m["max_i_s_ratio"],
+        hexagon_violation=m["hexagon_violation"],
+        T_opt=row["T_stpm_drive"] if use_drive else row["T_stpm"],
+        opt_source="drive STPM" if use_drive else "abstract STPM",
+    )
+    _gaps(row)

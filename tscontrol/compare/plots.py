@@ -64,19 +64,29 @@ def worst_case(result, axs=None):
     from tscontrol.sim.abstract_loop import simulate_abstract
 
     opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target="band")
-    run = simulate_abstract(pars, case, duration=result.config.duration, plant_pars=case.plant_pars(pars))
     t_opt, x_opt = opt.trajectory(400)
+    if result.config.plant == "abstract":
+        run = simulate_abstract(pars, case, duration=result.config.duration, plant_pars=case.plant_pars(pars))
+        t_run, x_run = run.t, run.x
+    else:
+        from tscontrol.sim.scenarios import run_drive_step
+
+        drun = run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=result.config.plant,
+                              duration=result.config.duration, plant_pars=case.plant_pars(pars),
+                              x_init=case.x_init, seed=case.index)
+        t_run, x_run = drun.t, drun.abstract_state()
     fig = None
     if axs is None:
         fig, axs = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
     t_end = 1e3 * min(result.config.duration, 3 * max(w["time_to_band"], w["T_opt"]))
-    axs[0].plot(1e3 * run.t, run.x[:, 3], label="SQTOC T_s")
-    axs[0].plot(1e3 * np.asarray(t_opt), np.asarray(x_opt)[:, 3], "--", label="STPM T_s")
+    label = "SQTOC" if result.config.plant == "abstract" else f"SQTOC on {result.config.plant}"
+    axs[0].plot(1e3 * t_run, x_run[:, 3], label=f"{label} T_s")
+    axs[0].plot(1e3 * np.asarray(t_opt), np.asarray(x_opt)[:, 3], "--", label="STPM T_s (abstract model)")
     axs[0].axhline(case.x3_ref, color="k", lw=0.5)
     axs[0].set_ylabel("T_s [Nm]")
     axs[0].legend(fontsize=8)
     axs[0].set_title(f"worst case: seed {w['seed']}, index {w['index']}, gap {100 * w['gap']:.2f} %")
-    axs[1].plot(1e3 * run.t, run.x[:, 0], label="SQTOC T_e")
+    axs[1].plot(1e3 * t_run, x_run[:, 0], label=f"{label} T_e")
     axs[1].plot(1e3 * np.asarray(t_opt), np.asarray(x_opt)[:, 0], "--", label="STPM T_e")
     a = pars.abstract
     for sgn in (-1, 1):

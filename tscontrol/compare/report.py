@@ -78,6 +78,7 @@ def summarise(rows, config, pars, versions) -> dict:
         "max_i_s_ratio": float(np.max(_finite(ok, "max_i_s_ratio"))) if _finite(ok, "max_i_s_ratio").size else None,
         "stpm_time_s": _stats(_finite(ok, "stpm_time_s")),
         "sampled_time_s": _stats(_finite(ok, "sampled_time_s")),
+        "stpm_drive_time_s": _stats(_finite(ok, "stpm_drive_time_s")),
         "sim_time_s": _stats(_finite(ok, "sim_time_s")),
         "wall_time_s": _stats(_finite(rows, "wall_time_s")),
         "worst_cases": worst,
@@ -108,6 +109,7 @@ def format_table(summary: dict) -> str:
         f"{'SQTOC time to band':<44}{_ms(summary['time_to_band_s']['median']):>12}{_ms(summary['time_to_band_s']['p95']):>12}{_ms(summary['time_to_band_s']['worst']):>12}",
         f"{'STPM optimum T':<44}{_ms(summary['T_opt_s']['median']):>12}{_ms(summary['T_opt_s']['p95']):>12}{_ms(summary['T_opt_s']['worst']):>12}",
         f"{'STPM solve time':<44}{_ms(summary['stpm_time_s']['median']):>12}{_ms(summary['stpm_time_s']['p95']):>12}{_ms(summary['stpm_time_s']['worst']):>12}",
+        f"{'drive STPM solve time':<44}{_ms(summary['stpm_drive_time_s']['median']):>12}{_ms(summary['stpm_drive_time_s']['p95']):>12}{_ms(summary['stpm_drive_time_s']['worst']):>12}",
         f"{'closed-loop simulation time':<44}{_ms(summary['sim_time_s']['median']):>12}{_ms(summary['sim_time_s']['p95']):>12}{_ms(summary['sim_time_s']['worst']):>12}",
         "",
         f"cases not reaching the band: {summary['n_not_reaching_band']}; |x0| > x0_hat: {summary['n_x0_violations']}"
