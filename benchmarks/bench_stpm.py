@@ -28,6 +28,8 @@ from tscontrol.optimal import AbstractSTPM, DirectOCP, DriveSTPM, SampledLimit, 
 
 
 def stats_row(name, times, ok, ratios, n):
+    if not len(times):
+        return
     times = np.asarray(times) * 1e3
     ratios = np.asarray([r for r in ratios if np.isfinite(r)])
     rat = f"{np.median(ratios):>10.6f}{np.max(ratios):>10.6f}" if ratios.size else f"{'-':>10}{'-':>10}"
@@ -43,6 +45,9 @@ def main():
     ap.add_argument("--ocp-N", type=int, default=100)
     ap.add_argument("--drive-cases", type=int, default=5)
     ap.add_argument("--drive-N", type=int, default=60)
+    ap.add_argument("--sweep-cases", type=int, default=0,
+                    help="also: STPM against N* h on this many cases of --sweep-seed, both targets")
+    ap.add_argument("--sweep-seed", type=int, default=7)
     args = ap.parse_args()
     pars = DrivePars()
     cases = generate_cases(pars, args.cases, seed=args.seed)
@@ -117,7 +122,7 @@ def main():
     stats_row("sampled limit N* h (HiGHS)", t_s, ok_s, [1 + g * pars.h / T for g, T in zip(gap_s, T_ref)], n)
     stats_row("    with N_hint = ceil(T_STPM/h)", t_sh, ok_s, [1 + g * pars.h / T for g, T in zip(gap_s, T_ref)], n)
     print(f"STPM starts per case: {dict((int(k), int(v)) for k, v in zip(*np.unique(starts, return_counts=True)))}")
-    for start, (t_c, ok_c, r_c, rep_c) in cob.items():
+    for start, (t_c, ok_c, r_c, rep_c) in ((k, v) for k, v in cob.items() if v[0]):
         print(f"COBYLA ({start} start, first {len(t_c)} cases): reported success {sum(rep_c)}/{len(rep_c)}, "
               f"verified {sum(ok_c)}/{len(ok_c)}, T/T_STPM up to {max(r_c):.6f}; "
               f"(a) is {np.median(t_c) / np.median(t_a):.0f}x faster (medians)")
@@ -140,6 +145,24 @@ def main():
             print(f"{c.index:>5}{T * 1e3:>15.4f}{r.T * 1e3:>12.4f}{o.T * 1e3:>11.4f}{dev:>+12.2e}"
                   f"{r.solve_time:>8.2f}{o.solve_time:>8.2f}{'' if o.success else '  OCP not verified'}")
         print(f"max |T_OCP/T_STPM - 1| = {np.nanmax(np.abs(devs)):.2e}")
+
+    if args.sweep_cases:
+        print(f"\nSweep: STPM vs N* h on {args.sweep_cases} cases of seed {args.sweep_seed}")
+        for target in ("band", "point"):
+            fails, gaps, ns = 0, [], []
+            for c in generate_cases(pars, args.sweep_cases, seed=args.sweep_seed):
+                try:
+                    r = stpm.solve(c.x_init, c.x3_ref, c.d, target=target)
+                except SolverError:
+                    fails += 1
+                    continue
+                ns.append(r.n_starts_tried)
+                s = sampled.solve(c.x_init, c.x3_ref, c.d, target=target, N_hint=math.ceil(r.T / pars.h))
+                gaps.append((s.T - r.T) / pars.h)
+            g = np.asarray(gaps)
+            print(f"{target:>5}: {len(g)}/{args.sweep_cases} verified, (N* h - T_STPM)/h min {g.min():.3f} "
+                  f"median {np.median(g):.3f} max {g.max():.3f}, T_STPM > N* h in {int(np.sum(g < 0))}; "
+                  f"starts {dict((int(k), int(v)) for k, v in zip(*np.unique(ns, return_counts=True)))}")
 
 
 if __name__ == "__main__":
