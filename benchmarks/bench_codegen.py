@@ -10,12 +10,13 @@ inputs cycle through 4096 recorded ones: SQTOC inputs from ``codegen.sqtoc_sampl
 the same functions from Python through ``casadi.Function`` (CasADi's virtual machine)
 and through ``casadi.external`` on the compiled library.
 
-    python benchmarks/bench_codegen.py [--calls 1000000] [--batch 1000] [--float]
+    python benchmarks/bench_codegen.py [--calls 1000000] [--batch 1000] [--float] [--opt "-O2 -fno-math-errno"]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import tempfile
 import timeit
@@ -54,6 +55,7 @@ def main():
     ap.add_argument("--calls", type=int, default=1_000_000)
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--float", action="store_true", help="single-precision build")
+    ap.add_argument("--opt", default="-O2", help='optimisation flags of the harness build, e.g. "-O2 -fno-math-errno"')
     args = ap.parse_args()
     pars = DrivePars()
     rng = np.random.default_rng(2015)
@@ -67,7 +69,7 @@ def main():
         if have_b:
             rec = fig4_loop_inputs(pars)
             samples["controller_step"] = [rec[k % len(rec)] for k in range(K_INPUTS)]
-        exe = codegen.build_bench(gen, samples)
+        exe = codegen.build_bench(gen, samples, opt=args.opt)
         c = codegen.run_bench(exe, args.calls, args.batch)
 
         py = {"sqtoc": codegen.sqtoc_decision_function(pars)}
@@ -83,7 +85,10 @@ def main():
             t_ext = python_cost(ca.external(name, str(so)), a0) if so else float("nan")
             rows.append((name, c[name], t_vm, t_ext))
 
-    print(f"CasADi {ca.__version__}, gcc -O2, {platform.processor() or platform.machine()}, real type {gen.real}")
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"CasADi {ca.__version__}, gcc {args.opt}, {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load average {load}, real type {gen.real}")
+    print("C: ns per call over batches of --batch calls (median, best and worst batch); Python: one call")
     print(f"{'function':<18} {'C median ns':>12} {'C min':>8} {'C max':>8} {'calls':>9} "
           f"{'Python VM ns':>13} {'Python ext ns':>14} {'goal ns':>8}")
     goal = {"sqtoc": 300, "controller_step": 2000}

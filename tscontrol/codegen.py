@@ -1005,7 +1005,7 @@ def build_bench(gen: GeneratedCode, samples, build_dir=None, opt="-O2") -> Path:
     src = build_dir / "bench.c"
     src.write_text(bench_harness_source(gen, samples))
     exe = build_dir / "bench"
-    flags = [f for f in gen.cflags if f != "-O2"] + [opt]
+    flags = [f for f in gen.cflags if f != "-O2"] + opt.split()
     _run([cc, *flags, "-I", str(gen.out_dir), "-o", str(exe), str(src), *map(str, gen.library_sources), "-lm"])
     return exe
 
