@@ -136,7 +136,7 @@ def test_interrupt_leaves_valid_csv(tmp_path):
 def test_dask_cluster_gives_identical_results(small_batch):
     distributed = pytest.importorskip("distributed")
     res, _ = small_batch
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
         dres = run_batch(CompareConfig(n_cases=6, seed=3, scheduler=cluster.scheduler_address))
     assert rows_without_timing(dres.rows) == rows_without_timing(res.rows)
 
