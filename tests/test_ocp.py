@@ -1,7 +1,6 @@
 """Cross-checks against free-final-time direct multiple-shooting OCPs (CasADi Opti)."""
 
 import numpy as np
-import pytest
 
 from tscontrol.cases import generate_cases
 from tscontrol.optimal import AbstractSTPM, DirectOCP, DriveSTPM, drive_state, solve_drive_step
