@@ -80,3 +80,12 @@ def test_cli_drive_step_and_speed(tmp_path, capsys):
     assert "settling" in capsys.readouterr().out and png5.stat().st_size > 10_000
     assert main(["simulate", "step", "--plant", "drive-avg", "--ref", "-30"]) == 2
     assert "unreachable" in capsys.readouterr().err
+
+
+def test_dc_link_dip_keeps_voltage_and_current_limits(pars):
+    """The dc link sags to 480 V during the step (the SQTOC still plans with 560 V): the PTC
+    modulates at the measured v_dc, so the voltage stays in the hexagon and the current under I_max."""
+    run = run_drive_step(pars, -7.3, plant="drive-pwm", duration=0.03, v_dc_profile=lambda t: 480.0 if t > 0.001 else 560.0)
+    m = run.metrics()
+    assert m["hexagon_violation"] == 0.0 and m["max_i_s_ratio"] <= 1.0
+    assert m["time_to_band"] < 0.025

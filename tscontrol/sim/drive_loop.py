@@ -65,7 +65,8 @@ def compile_function(f: ca.Function, flags=("-O2",)) -> ca.Function:
     tag = hashlib.sha1((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:16]
     so = _cache_dir() / f"{name}_{tag}.so"
     if not so.exists():
-        with tempfile.TemporaryDirectory() as tmp:
+        # compile next to the target and rename atomically: parallel workers never load half a file
+        with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
             c_file = Path(tmp) / (name + ".c")
             c_file.write_text(src)
             out = Path(tmp) / "out.so"
@@ -75,7 +76,7 @@ def compile_function(f: ca.Function, flags=("-O2",)) -> ca.Function:
             )
             if proc.returncode != 0:
                 return f
-            shutil.move(str(out), str(so))
+            os.replace(out, so)
     return ca.external(name, str(so))
 
 

@@ -221,7 +221,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
                    plant: str = "drive-avg", duration: float = 0.03, plant_pars: DrivePars | None = None,
                    x_init=None, t_pre: float = 0.0, noise_std: float = 0.05, seed: int = 0,
                    controller_config: ControllerConfig | None = None, plant_config: PlantConfig | None = None,
-                   load_profile=None) -> DriveRun:
+                   load_profile=None, v_dc_profile=None) -> DriveRun:
     """A torsional-torque reference step on the full drive (Fig. 4: ``x3_ref=-7.3``).
 
     Parameters
@@ -247,6 +247,9 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
         Standard deviation of the white noise on each measured phase current [A].
     seed : int
         Seed of the noise.
+    load_profile, v_dc_profile : callable or None
+        ``f(t) -> T_l`` [Nm] and ``f(t) -> v_dc`` [V] instead of the constants ``d`` and
+        ``plant_pars.v_dc`` (the controller measures the dc link).
     """
     plant_pars = plant_pars or pars
     if plant_pars.h != pars.h:
@@ -270,7 +273,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     t = (np.arange(N) - n_pre) * pars.h
     U = np.zeros((N, len(U_LABELS)))
     U[:, 0] = d if load_profile is None else [load_profile(tk) for tk in t]
-    U[:, 1] = v_dc
+    U[:, 1] = v_dc if v_dc_profile is None else [v_dc_profile(tk) for tk in t]
     U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
     U[:, 5] = np.where(t < 0, x3_from, x3_ref)
     U[:, 6] = MODE_TORQUE
