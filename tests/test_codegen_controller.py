@@ -182,33 +182,47 @@ def test_controller_step_equivalence(built, pars, fig4):
 
 
 def test_tsc_controller_layer_matches_python_controller(built, pars, fig4):
-    """tsc_controller_init + tsc_controller_isr (the hand-written layer) against Controller."""
+    """tsc_controller_init + tsc_controller_isr (the hand-written layer) against the Python
+    Controller (double) or the raw CasADi entry point chained by hand (float)."""
     gen, _, so = built
-    if gen.float_type:
-        pytest.skip("compared in double; the float layer is the same C")
     lib = ctypes.CDLL(str(so))
+    real = ctypes.c_float if gen.float_type else ctypes.c_double
     n_mem, n_diag = ctl.N_MEM, len(ctl.DIAG_LABELS)
 
     class TscController(ctypes.Structure):
-        _fields_ = [("mem", ctypes.c_double * n_mem), ("diag", ctypes.c_double * n_diag)]
+        _fields_ = [("mem", real * n_mem), ("diag", real * n_diag)]
 
     c = TscController()
     lib.tsc_controller_init(ctypes.byref(c))
-    py = ctl.Controller(pars)
-    np.testing.assert_array_equal(np.array(c.mem), py.mem)
+    mem0 = ctl.initial_memory(pars)
+    np.testing.assert_array_equal(np.array(c.mem), mem0.astype(np.float32) if gen.float_type else mem0)
     lib.tsc_controller_isr.argtypes = [
-        ctypes.POINTER(TscController), ctypes.POINTER(ctypes.c_double), ctypes.c_double, ctypes.c_double,
-        ctypes.c_double, ctypes.c_int, ctypes.POINTER(ctypes.c_double),
+        ctypes.POINTER(TscController), ctypes.POINTER(real), real, real, real, ctypes.c_int, ctypes.POINTER(real),
     ]
+    if gen.float_type:
+        raw = codegen.CFunction(so, gen.functions["controller_step"], float_type=True)
+        mem = np.array(c.mem, float)
+
+        def reference(i_abc, theta, v_dc, ref):
+            nonlocal mem
+            duty, mem, diag = raw(i_abc, theta, v_dc, ref, ctl.MODE_TORQUE, mem)
+            return duty, mem, diag
+    else:
+        py = ctl.Controller(pars)
+
+        def reference(i_abc, theta, v_dc, ref):
+            duty = py.step(i_abc, theta, v_dc, ref)
+            return duty, py.mem, np.array([py.diag[k] for k in ctl.DIAG_LABELS])
+
     _, _, rec = fig4
-    duty = (ctypes.c_double * 3)()
-    for k, (i_abc, theta, v_dc, ref, _, _) in enumerate(rec["inputs"][:200]):
-        i = (ctypes.c_double * 3)(*i_abc)
+    duty = (real * 3)()
+    for i_abc, theta, v_dc, ref, _, _ in rec["inputs"][:200]:
+        i = (real * 3)(*i_abc)
         assert lib.tsc_controller_isr(ctypes.byref(c), i, theta, v_dc, ref, ctl.MODE_TORQUE, duty) == 0
-        d_py = py.step(i_abc, theta, v_dc, ref)
-        np.testing.assert_array_equal(np.array(duty), d_py)
-    np.testing.assert_array_equal(np.array(c.mem), py.mem)
-    np.testing.assert_array_equal(np.array(c.diag), [py.diag[k] for k in ctl.DIAG_LABELS])
+        d_ref, m_ref, g_ref = reference(i_abc, theta, v_dc, ref)
+        np.testing.assert_array_equal(np.array(duty, float), d_ref)
+    np.testing.assert_array_equal(np.array(c.mem, float), m_ref)
+    np.testing.assert_array_equal(np.array(c.diag, float), g_ref)
 
 
 # ------------------------------------------------------------------ closed loop
