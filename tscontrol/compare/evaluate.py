@@ -23,10 +23,10 @@ from tscontrol.params import DrivePars
 COLUMNS = [
     "seed", "index", "plant", "status", "error",
     "x3_from", "x3_ref", "step", "d", "omega_l0", "oscillating", "plant_factors",
-    "T_opt", "opt_source", "T_stpm", "stpm_status", "stpm_structure", "stpm_time_s",
+    "T_opt", "opt_source", "T_stpm", "stpm_status", "stpm_structure", "stpm_time_s", "T_stpm_point",
     "T_stpm_drive", "stpm_drive_status", "stpm_drive_time_s",
     "N_star", "T_sampled", "sampled_status", "sampled_time_s",
-    "time_to_band", "gap", "gap_sampled", "overshoot", "max_x0_ratio", "max_i_s_ratio",
+    "time_to_band", "gap", "gap_sampled", "gap_point", "overshoot", "max_x0_ratio", "max_i_s_ratio",
     "hexagon_violation", "sim_time_s", "wall_time_s",
 ]
 #: Columns that depend on the machine (excluded when comparing runs for identity).
@@ -110,6 +110,12 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
     except SolverError as exc:
         row.update(T_stpm=math.nan, stpm_status=f"failed: {exc.status}")
     row["stpm_time_s"] = time.perf_counter() - t0
+    # The optimum to reach x_ss itself: a closed loop must not only reach the band but stay
+    # in it, and the band optimum may cross a corner of the box that no control can stay in.
+    try:
+        row["T_stpm_point"] = _abstract_stpm(pars).solve(case.x_init, case.x3_ref, case.d, target="point").T
+    except SolverError:
+        row["T_stpm_point"] = math.nan
     if options.get("sampled", True):
         from tscontrol.optimal import sampled_limit
 
@@ -130,6 +136,8 @@ def _gaps(row: dict) -> None:
     row["gap"] = ttb / T_opt - 1.0 if _finite(T_opt) and T_opt > 0 else math.nan
     T_s = row.get("T_sampled")
     row["gap_sampled"] = ttb / T_s - 1.0 if _finite(T_s) and T_s > 0 else math.nan
+    T_p = row.get("T_stpm_point")
+    row["gap_point"] = ttb / T_p - 1.0 if _finite(T_p) and T_p > 0 else math.nan
 
 
 def _finite(v) -> bool:
