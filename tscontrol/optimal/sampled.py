@@ -28,7 +28,7 @@ from scipy.optimize import linprog
 from tscontrol.errors import InputError, SolverError
 from tscontrol.models.abstract import abstract_model
 from tscontrol.optimal.result import SampledLimitResult
-from tscontrol.optimal.stpm import check_abstract_case, state_ranges
+from tscontrol.optimal.stpm import check_abstract_case, geometric_guesses, state_ranges
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth
 
@@ -112,7 +112,9 @@ class SampledLimit:
         """``N*`` from ``x_init`` to the target around ``x_ss(x3_ref, d)`` (see the module docstring).
 
         ``N_hint`` (e.g. ``ceil(T_STPM / h)``) only changes where the search starts: the
-        bracket ``N*-1`` infeasible / ``N*`` feasible is always certified by HiGHS.
+        bracket ``N*-1`` infeasible / ``N*`` feasible is always certified by HiGHS.  Without
+        one, the search starts at the duration of the geometric expansion / rollback /
+        contraction guess of :func:`tscontrol.optimal.stpm.geometric_guesses`.
         """
         t0 = time.perf_counter()
         x_init = check_abstract_case(self.pars, x_init, x3_ref, d, target)
@@ -120,6 +122,8 @@ class SampledLimit:
         dev = np.abs(x_init - x_ss)
         if target == "band" and np.all(dev <= self.halfwidth) or target == "point" and np.all(dev[[0, 2, 3]] <= 1e-12):
             return SampledLimitResult(0, self.h, 0.0, np.zeros(0), x_init[None, :], "Optimal", target, 0, time.perf_counter() - t0)
+        if not N_hint:
+            N_hint = max(1, int(np.ceil(np.sum(geometric_guesses(self.pars, x_init, x3_ref, d)[0][1]) / self.h)))
         feasible = {}
 
         def lp(N):

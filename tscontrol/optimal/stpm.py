@@ -96,6 +96,51 @@ def check_abstract_case(pars: DrivePars, x_init, x3_ref: float, d: float, target
     return x_init
 
 
+def geometric_guesses(pars: DrivePars, x_init, x3_ref: float, d: float, n_grid: int = 16):
+    """Canonical 5-arc guesses ``(sign, durations (5,), residual)``, best first.
+
+    For each initial sign ``s``: a ramp with ``s u_hat`` to ``y1``, a hold, a ramp
+    with ``-s u_hat`` to ``y2``, a hold, a ramp with ``s u_hat`` to ``x0_ss``; holds
+    only at the torque limit.  A grid over the four sub-families (both holds; no
+    hold; one of each) is scored by the terminal error in ``(x2, x3)``.
+    """
+    a = pars.abstract
+    x_ss = abstract_model(pars).x_ss(x3_ref, d)
+    ranges = state_ranges(pars)
+    x_init = np.asarray(x_init, float)
+    x0i, x0s = x_init[0], x_ss[0]
+    g = np.linspace(0.0, 1.0, n_grid)
+    hg = np.linspace(0.0, np.pi / a.omega_c, n_grid)
+    F1, F2 = np.meshgrid(g, g, indexing="ij")
+    H1, H2 = np.meshgrid(hg, hg, indexing="ij")
+    one, zero = np.ones(n_grid * n_grid), np.zeros(n_grid * n_grid)
+    # families: (f1, h1, f2, h2)
+    fam = [
+        (one, H1.ravel(), zero, H2.ravel()),  # both holds
+        (F1.ravel(), zero, F2.ravel(), zero),  # no hold
+        (one, H1.ravel(), F2.ravel(), zero),  # first hold only
+        (F1.ravel(), zero, zero, H2.ravel()),  # second hold only
+    ]
+    f1, h1, f2, h2 = (np.concatenate(v) for v in zip(*fam))
+    out = []
+    k = a.tau0 / a.u_hat
+    for s in (1.0, -1.0):
+        lim1 = s * a.x0_hat
+        y1 = x0i + f1 * (lim1 - x0i)
+        ext = s * np.minimum(s * y1, s * x0s)
+        y2 = -s * a.x0_hat + f2 * (ext + s * a.x0_hat)
+        dts = np.array([k * np.abs(y1 - x0i), h1, k * np.abs(y1 - y2), h2, k * np.abs(x0s - y2)])
+        us = np.array([s, 0.0, -s, 0.0, s]) * a.u_hat
+        xk = np.repeat(x_init[:, None], f1.size, axis=1)
+        for i in range(5):
+            xk = _S_np(dts[i], xk, d, us[i], a)
+        e = np.hypot((xk[2] - x_ss[2]) / ranges[2], (xk[3] - x_ss[3]) / ranges[3])
+        j = int(np.argmin(e))
+        out.append((s, dts[:, j], float(e[j])))
+    out.sort(key=lambda v: v[2])
+    return out
+
+
 class AbstractSTPM:
     """Switching-time time-optimal solver for the abstract model (built once, solved often).
 
@@ -175,46 +220,8 @@ class AbstractSTPM:
 
     # ------------------------------------------------------------ guesses
     def geometric_guesses(self, x_init, x3_ref, d, n_grid: int = 16):
-        """Canonical 5-arc guesses ``(sign, durations (5,), residual)``, best first.
-
-        For each initial sign ``s``: a ramp with ``s u_hat`` to ``y1``, a hold, a ramp
-        with ``-s u_hat`` to ``y2``, a hold, a ramp with ``s u_hat`` to ``x0_ss``; holds
-        only at the torque limit.  A grid over the four sub-families (both holds; no
-        hold; one of each) is scored by the terminal error in ``(x2, x3)``.
-        """
-        a = self.a
-        x_ss = self.am.x_ss(x3_ref, d)
-        x0i, x0s = x_init[0], x_ss[0]
-        g = np.linspace(0.0, 1.0, n_grid)
-        hg = np.linspace(0.0, np.pi / a.omega_c, n_grid)
-        F1, F2 = np.meshgrid(g, g, indexing="ij")
-        H1, H2 = np.meshgrid(hg, hg, indexing="ij")
-        one, zero = np.ones(n_grid * n_grid), np.zeros(n_grid * n_grid)
-        # families: (f1, h1, f2, h2)
-        fam = [
-            (one, H1.ravel(), zero, H2.ravel()),  # both holds
-            (F1.ravel(), zero, F2.ravel(), zero),  # no hold
-            (one, H1.ravel(), F2.ravel(), zero),  # first hold only
-            (F1.ravel(), zero, zero, H2.ravel()),  # second hold only
-        ]
-        f1, h1, f2, h2 = (np.concatenate(v) for v in zip(*fam))
-        out = []
-        k = a.tau0 / a.u_hat
-        for s in (1.0, -1.0):
-            lim1 = s * a.x0_hat
-            y1 = x0i + f1 * (lim1 - x0i)
-            ext = s * np.minimum(s * y1, s * x0s)
-            y2 = -s * a.x0_hat + f2 * (ext + s * a.x0_hat)
-            dts = np.array([k * np.abs(y1 - x0i), h1, k * np.abs(y1 - y2), h2, k * np.abs(x0s - y2)])
-            us = np.array([s, 0.0, -s, 0.0, s]) * a.u_hat
-            xk = np.repeat(x_init[:, None], f1.size, axis=1)
-            for i in range(5):
-                xk = _S_np(dts[i], xk, d, us[i], a)
-            e = np.hypot((xk[2] - x_ss[2]) / self.ranges[2], (xk[3] - x_ss[3]) / self.ranges[3])
-            j = int(np.argmin(e))
-            out.append((s, dts[:, j], float(e[j])))
-        out.sort(key=lambda v: v[2])
-        return out
+        """See :func:`geometric_guesses`."""
+        return geometric_guesses(self.pars, x_init, x3_ref, d, n_grid)
 
     def _starts(self, x_init, x3_ref, d):
         """Start list ``[(controls (m,), dt_guess (m,)), ...]``, geometric ones first."""
