@@ -8,6 +8,7 @@ dependency on the control layer.
 
 import ctypes
 import json
+import shutil
 import subprocess
 
 import casadi as ca
@@ -149,6 +150,7 @@ def test_equivalence_with_casadi(built):
         assert all(rel <= 1e-12 for rel, _ in worst.values()), worst
 
 
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make")
 def test_makefile_builds_and_example_runs(built):
     _, gen, _, _ = built
     subprocess.run(["make", "-s", "clean"], cwd=gen.out_dir, check=True, capture_output=True)

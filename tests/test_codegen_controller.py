@@ -8,6 +8,7 @@ Makefile, the CLI, and the closed loop of the Fig. 4 step with the compiled cont
 
 import ctypes
 import json
+import shutil
 import subprocess
 
 import casadi as ca
@@ -255,6 +256,7 @@ def test_fig4_closed_loop_with_compiled_controller(built, pars, fig4):
 
 
 # ------------------------------------------------------------------ example, Makefile, CLI
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make")
 def test_example_runs(built):
     gen, _, _ = built
     subprocess.run(["make", "-s", "clean"], cwd=gen.out_dir, check=True, capture_output=True)
