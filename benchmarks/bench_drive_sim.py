@@ -24,7 +24,9 @@ cannot be imported or run, the table says so.
 ``--back-emf`` prints instead the table of item 7 (beyond the paper): time to band and
 overshoot of T_s steps of +-7.3 Nm at 0 and 1000 rpm with the paper's SQTOC and with the
 back-EMF-aware variant (``SQTOCConfig(back_emf=True)``), median over ``--seeds`` noise
-seeds, beside the full-drive STPM optimum of the same step.
+seeds, beside the full-drive STPM optimum of the same step.  ``--gap N`` prints the time to
+band over ``N`` cases of the shared case generator against the abstract STPM optimum, for
+a few controller variants (the comparison harness does this at scale).
 """
 
 from __future__ import annotations
@@ -146,6 +148,55 @@ def back_emf_table(seeds: int, plant: str):
     return 0
 
 
+def gap_table(n_cases: int, plant: str):
+    """Time to band on the drive against the abstract STPM optimum, over the shared seeded cases."""
+    import numpy as np
+
+    from tscontrol import DrivePars
+    from tscontrol.cases import generate_cases
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.control.ptc import PTCConfig
+    from tscontrol.control.sqtoc import SQTOCConfig
+    from tscontrol.optimal import AbstractSTPM
+    from tscontrol.sim.scenarios import run_drive_step
+
+    pars = DrivePars()
+    cases = generate_cases(pars, n_cases, seed=0)
+    stpm = AbstractSTPM(pars)
+    T_opt = np.array([stpm.solve(np.asarray(c.x_init), c.x3_ref, c.d, target="band").T for c in cases])
+    variants = [
+        ("default (paper's SQTOC, hexagon 0.9, 0.05 A noise)", ControllerConfig(), {}),
+        ("no measurement noise", ControllerConfig(), {"noise_std": 0.0}),
+        ("back-EMF SQTOC", ControllerConfig(sqtoc=SQTOCConfig(back_emf=True)), {}),
+        ("full hexagon (hexagon_scale 1.0)", ControllerConfig(ptc=PTCConfig(hexagon_scale=1.0)), {}),
+    ]
+    print(f"{n_cases} cases of tscontrol.cases (seed 0) on {plant}, gap = T_band / T_STPM(abstract) - 1")
+    print("| variant | reached | median gap | p90 gap | worst gap | max abs(i_s)/I_max |")
+    print("|---|---|---|---|---|---|")
+    try:  # the same cases on the sampled abstract model, for reference
+        from tscontrol.sim.abstract_loop import simulate_abstract
+
+        gap = np.array([simulate_abstract(pars, c, duration=0.08).time_to_band() for c in cases]) / T_opt - 1
+        ok = np.isfinite(gap)
+        print(f"| (SQTOC on the sampled abstract model, ideal inner loop, no delay) | {ok.sum()}/{len(gap)} | "
+              f"{np.median(gap[ok]) * 100:.1f} % | {np.percentile(gap[ok], 90) * 100:.1f} % | "
+              f"{gap[ok].max() * 100:.1f} % | - |")
+    except ImportError:  # pragma: no cover
+        pass
+    for name, cc, kw in variants:
+        T, imax = [], 0.0
+        for c in cases:
+            m = run_drive_step(pars, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant=plant, duration=0.08,
+                               x_init=c.x_init, seed=c.index, controller_config=cc, **kw).metrics()
+            T.append(m["time_to_band"])
+            imax = max(imax, m["max_i_s_ratio"])
+        gap = np.array(T) / T_opt - 1
+        ok = np.isfinite(gap)
+        print(f"| {name} | {ok.sum()}/{len(gap)} | {np.median(gap[ok]) * 100:.1f} % | "
+              f"{np.percentile(gap[ok], 90) * 100:.1f} % | {gap[ok].max() * 100:.1f} % | {imax:.3f} |")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -156,7 +207,10 @@ def main(argv=None):
     ap.add_argument("--back-emf", action="store_true", help="print the back-EMF table instead")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--plant", default="drive-avg", choices=["drive-avg", "drive-pwm"])
+    ap.add_argument("--gap", type=int, metavar="N", default=0, help="print the gap table over N seeded cases instead")
     args = ap.parse_args(argv)
+    if args.gap:
+        return gap_table(args.gap, args.plant)
     if args.back_emf:
         return back_emf_table(args.seeds, args.plant)
     from tscontrol import DrivePars
