@@ -148,7 +148,7 @@ class DriveLoop:
         pp = plant_parameter_vector(plant_pars or self.pars)
         n_c = self.chunk
         # numpy buffers shared with the compiled function (column-major n x m == C-order m x n)
-        Xin = np.ascontiguousarray(np.asarray(X0, float))
+        Xin = np.array(X0, dtype=float, order="C")  # a copy: the loop overwrites it in place
         Uc = np.zeros((n_c, len(U_LABELS)))
         Pc = np.ascontiguousarray(np.tile(pp, (n_c, 1)))
         Xs = np.zeros((n_c, N_X))
