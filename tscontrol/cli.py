@@ -46,6 +46,10 @@ def main(argv=None) -> int:
     except TscontrolError as exc:
         print(f"tscontrol: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a path that cannot be read or written is bad input too
+        where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"tscontrol: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("tscontrol: interrupted", file=sys.stderr)
         return 130
