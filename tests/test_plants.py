@@ -85,3 +85,20 @@ def test_plant_parameters_are_an_input(pars):
     b = np.asarray(plant.step(x, [0.5] * 3, 560.0, 0.0, other.pp)[0]).ravel()
     assert b[2] < a[2]  # the heavier motor accelerates less
     assert not np.allclose(a[:2], b[:2])  # and the smaller L_q moves the current more
+
+
+def test_shaft_damping_dissipates_the_oscillation(pars):
+    """b_s (not in the paper) enters the transmitted torque: the shaft oscillation decays faster."""
+    plant = DrivePlant(pars)
+    amp = {}
+    for b_s in (0.0, 0.05):
+        pp = DrivePlant(pars.replace(b_s=b_s)).pp
+        x = np.array([0.0, 0.0, 0.0, 0.0, 3.0, 0.0])  # twisted shaft, currents off
+        T_s = []
+        for _ in range(2000):
+            x = np.asarray(plant.step(x, [0.5] * 3, 560.0, 0.0, pp)[0]).ravel()
+            T_s.append(x[4])
+        amp[b_s] = np.abs(T_s[-300:]).max()
+    # the zero vector short-circuits the windings, so the undamped shaft loses energy too
+    # (back-EMF currents); the shaft damping takes much more
+    assert amp[0.05] < 0.5 * amp[0.0]
