@@ -89,3 +89,16 @@ def test_dc_link_dip_keeps_voltage_and_current_limits(pars):
     m = run.metrics()
     assert m["hexagon_violation"] == 0.0 and m["max_i_s_ratio"] <= 1.0
     assert m["time_to_band"] < 0.025
+
+
+def test_encoder_offset_commissioned(pars):
+    """An encoder whose zero is 1.0 rad el. off the d axis: with the offset in the controller
+    the step is as good as with an aligned encoder."""
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.sim.plants import PlantConfig
+
+    ref = run_drive_step(pars, -7.3, duration=0.02).metrics()
+    m = run_drive_step(pars, -7.3, duration=0.02, plant_config=PlantConfig(encoder_offset=1.0),
+                       controller_config=ControllerConfig(encoder_offset=1.0)).metrics()
+    assert m["time_to_band"] == pytest.approx(ref["time_to_band"], abs=3 * pars.h)
+    assert m["max_i_s_ratio"] <= 1.0

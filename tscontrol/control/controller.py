@@ -86,6 +86,9 @@ class ControllerConfig:
         currents as they are.  ``g = 0.5`` reduces the white measurement noise in ``i``
         (and in the torque x0 the SQTOC sees) to ``sqrt(g/(2-g)) = 58 %`` at the cost of a
         slower correction of model errors (halved each period).
+    encoder_offset : float
+        Electrical angle of the d axis when the encoder reads 0 [rad el.] (the rig's
+        commissioning value; 0: aligned).
     """
 
     ptc: PTCConfig = field(default_factory=PTCConfig)
@@ -96,10 +99,11 @@ class ControllerConfig:
     ref_margin: float = 0.98
     current_margin: float = 0.98
     current_filter_gain: float = 1.0
+    encoder_offset: float = 0.0
 
     def key(self):
         return (self.ptc, self.kalman, self.speed, repr(self.sqtoc), id(self.outer), self.ref_margin,
-                self.current_margin, self.current_filter_gain)
+                self.current_margin, self.current_filter_gain, self.encoder_offset)
 
 
 def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
@@ -137,7 +141,7 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     lqr_prev = ca.if_else(mem[34] > 0.5, 1.0, 0.0)
 
     # 1. Kalman update with the angle measured now
-    theta_meas = wrap(pars.p * (theta_enc + math.pi / lines))
+    theta_meas = wrap(pars.p * (theta_enc + math.pi / lines) + float(cfg.encoder_offset))
     x_upd, _, _, innov = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.0)
     omega_m, theta_m = x_upd[0], x_upd[1]
 
@@ -258,7 +262,8 @@ def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_ha
         mem[0:5] = np.asarray(x_hat, float)
         mem[1] = math.atan2(math.sin(mem[1]), math.cos(mem[1]))
     else:
-        th = 0.0 if theta_enc is None else pars.p * (float(theta_enc) + math.pi / cfg.kalman.encoder_lines)
+        th = 0.0 if theta_enc is None else (pars.p * (float(theta_enc) + math.pi / cfg.kalman.encoder_lines)
+                                            + cfg.encoder_offset)
         mem[1] = math.atan2(math.sin(th), math.cos(th))
         if theta_enc is None:
             P[1, 1] += math.pi**2

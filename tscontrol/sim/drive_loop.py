@@ -21,6 +21,7 @@ virtual machine.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import os
 import shutil
@@ -122,7 +123,7 @@ class DriveLoop:
         self.controller_config = controller_config or ControllerConfig()
         pc = plant_config or PlantConfig()
         if pc.inverter != inverter:
-            pc = PlantConfig(inverter=inverter, substeps=pc.substeps, encoder_lines=pc.encoder_lines)
+            pc = dataclasses.replace(pc, inverter=inverter)
         self.plant_config = pc
         self.chunk = int(chunk)
         self.step_function = loop_step_function(pars, self.controller_config, pc)

@@ -56,12 +56,15 @@ class PlantConfig:
         RK4 steps per period (average model) or per PWM segment (switched model).
     encoder_lines : int
         Encoder counts per mechanical revolution (default 4096); the angle is floored
-        to a count (an incremental encoder with index, zero aligned with the d axis).
+        to a count (an incremental encoder with index).
+    encoder_offset : float
+        Electrical angle of the d axis when the encoder reads 0 [rad el.] (default 0: aligned).
     """
 
     inverter: str = "avg"
     substeps: int = 1
     encoder_lines: int = 4096
+    encoder_offset: float = 0.0
 
     def __post_init__(self):
         if self.inverter not in INVERTERS:
@@ -232,7 +235,7 @@ def _plant_functions(h: float, cfg: PlantConfig):
     i_ab = ca.vertcat(c * x[0] - s * x[1], s * x[0] + c * x[1])
     i_abc = clarke.T @ i_ab + noise
     N = float(cfg.encoder_lines)
-    theta_mech = x[3] / P.p
+    theta_mech = (x[3] - float(cfg.encoder_offset)) / P.p
     counts = ca.floor(theta_mech * N / (2 * np.pi))
     counts = counts - N * ca.floor(counts / N)
     measure = ca.Function(
