@@ -102,3 +102,12 @@ def test_bad_inputs(pars):
         simulate_abstract(pars, [0, 0, np.nan, 0], x3_ref=1.0)
     with pytest.raises(InputError):
         simulate_abstract(pars, [0, 0, 0, 0], x3_ref=1.0, duration=-1)
+
+
+def test_plant_mismatch_still_settles(pars):
+    """5 % plant-parameter mismatch (the harness's default study): settles, never beyond the limit."""
+    for case in generate_cases(pars, 4, 0, mismatch=0.05):
+        run = simulate_abstract(pars, case, duration=0.06)
+        assert case.plant_factors
+        assert np.isfinite(run.time_to_band())
+        assert run.max_abs_x0() <= pars.abstract.x0_hat * (1 + 1e-9)

@@ -156,7 +156,7 @@ def test_lqr_mode_and_hysteresis(pars):
     assert o["mode"] == MODES["lqr"] and o["lqr_active"] == 1.0
     assert o["T_e_ref"] == pytest.approx(xss[0])
     c = lq.c_value(xss[0])
-    assert o["lqr_c_out"] == pytest.approx(c) and o["lqr_c_in"] < o["lqr_c_out"]
+    assert o["lqr_c_in"] == pytest.approx(c) and o["lqr_c_in"] < o["lqr_c_out"]
     # a state between the entry and exit levels: LQR only if it was active before
     e_dir = np.array([0.0, 1.0, 0.0])
     lev = 0.5 * (o["lqr_c_in"] + o["lqr_c_out"])

@@ -36,7 +36,8 @@ For a row ``a`` the maximum of ``|a e|`` on the ellipsoid is ``sqrt(c a P^-1 a')
 ``V <= c`` is invariant: the LQR never drives the state out of its own region (the
 concern of section 5).  ``c`` depends on the reference through ``x0_ss``; it is an SX
 expression evaluated inside the SQTOC.  Hysteresis: the LQR takes over at
-``V <= enter_fraction c`` and hands back only at ``V > leave_fraction c``.
+``V <= enter_fraction c`` (default ``c``) and hands back only at ``V > leave_fraction c``
+(default ``2 c``).
 """
 
 from __future__ import annotations
@@ -68,14 +69,18 @@ class LQRConfig:
     enter_fraction : float
         Take over at ``V <= enter_fraction * c`` (``<= 1``: inside the proven region).
     leave_fraction : float
-        Hand back at ``V > leave_fraction * c`` (``>= enter_fraction``; ``<= 1`` keeps the
-        whole hysteresis band inside the proven region).
+        Hand back at ``V > leave_fraction * c`` (``>= enter_fraction``).  Nominally the
+        state never gets beyond ``c`` (invariance); the band between ``c`` and
+        ``leave_fraction c`` only matters under perturbations (mismatch, noise), where the
+        LQR output is clipped to ``+-x0_hat``.  The default 2 was chosen on 40 cases with
+        5 % plant mismatch: with 1, 3 of them never settled (the SQTOC's bang-bang kicked
+        the lightly damped residual oscillation out again); with 2, none.
     """
 
     q_scale: tuple = (1.0, 0.01, 0.1)
     r_frac: float = 0.05
-    enter_fraction: float = 0.7
-    leave_fraction: float = 1.0
+    enter_fraction: float = 1.0
+    leave_fraction: float = 2.0
 
 
 @dataclass(frozen=True, eq=False)

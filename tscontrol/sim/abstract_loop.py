@@ -159,13 +159,20 @@ def step_function(
     omega_m = 0.0 * x[2]  # the abstract model carries no absolute speed
     T_apply = T_pend
     u_pend = ca.fmin(ca.fmax(ap.tau0 * (T_pend - x[0]) / ap.h, -ap.u_hat), ap.u_hat)
+    if plant_pars != pars:
+        # x1 is a derived coordinate (eq. (9)); the controller forms it with its own k1, sigma
+        # from the physical T_e and T_s, as an observer of the real drive would
+        ac = pars.abstract
+        x_obs = ca.vertcat(x[0], ac.k1 * (x[0] - ac.sigma * x[3]), x[2], x[3])
+    else:
+        x_obs = x
     if delay and compensate:
         # the controller's own model predicts the state at which its output will act
         ac = pars.abstract
-        u_model = ca.fmin(ca.fmax(ac.tau0 * (T_pend - x[0]) / ac.h, -ac.u_hat), ac.u_hat)
-        x_ctrl = abstract_model(pars).step(x, u_model, d)
+        u_model = ca.fmin(ca.fmax(ac.tau0 * (T_pend - x_obs[0]) / ac.h, -ac.u_hat), ac.u_hat)
+        x_ctrl = abstract_model(pars).step(x_obs, u_model, d)
     else:
-        x_ctrl = x
+        x_ctrl = x_obs
     out = sq(x_ctrl, d, x3_ref, lqr_prev, omega_m)
     T_new, mode, act = out[0], out[1], out[2]
     if not delay:
