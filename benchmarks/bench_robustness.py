@@ -1,0 +1,126 @@
+"""Benchmark: robustness of the deployed controller (SQTOC + Kalman filter + PTC) on the drive.
+
+Seeded step cases from :func:`tscontrol.cases.generate_cases` run on the inverter-fed PMSM
+model (average inverter by default) while the *plant* departs from the controller's model:
+
+* each of J_m, J_l, c, L_q off by -20 % and +20 %, psi_m by -10 % and +10 %, one at a time;
+* all five at once, drawn per case (J_m, J_l, c, L_q in [0.8, 1.2], psi_m in [0.9, 1.1]);
+* a coarse encoder (1024 lines instead of 4096) and four times the current noise (0.2 A rms);
+* a 10 % dc-link sag (the plant's v_dc is 504 V, the controller was designed for 560 V and
+  measures the sagged value);
+* a load-torque impact of 2 Nm, 2 ms into the step (the Kalman filter must find it).
+
+For each scenario, measured on the plant's true state:
+
+* *reach band*: the fraction of cases that enter the target band of :mod:`tscontrol.targets`
+  around the plant's own equilibrium holding ``x3_ref`` (with the final load) and stay;
+* *settle t/T\**: the time after which the state stays within the same band widths around
+  its own final value (the mean of the last 5 ms), over the plant's optimum (the abstract
+  STPM with the plant's parameters, to the band).  This is "converges": with a wrong model a
+  controller that measures only currents and the encoder settles, but not exactly on the
+  reference (see the next column);
+* *|T_s error|*: the final torsional-torque error ``|mean T_s - x3_ref|`` [Nm] (worst case);
+* the highest stator current over I_max (sampled and, for PWM, at the switching instants).
+
+Goal (issue 8): every case converges within 3x the optimal time, no current above 1.05 I_max.
+
+    python benchmarks/bench_robustness.py [--cases 20] [--plant drive-avg] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from tscontrol import DrivePars
+from tscontrol.cases import generate_cases
+from tscontrol.optimal import AbstractSTPM
+from tscontrol.sim.plants import PlantConfig
+from tscontrol.sim.scenarios import run_drive_step
+from tscontrol.models import abstract_model
+from tscontrol.targets import band_halfwidth, time_to_band
+
+
+def scenarios(pars: DrivePars, rng_seed: int):
+    """(name, plant-pars factory(case_index), run kwargs) of every scenario."""
+    out = [("nominal", lambda i: pars, {})]
+    for key, f in (("J_m", 0.2), ("J_l", 0.2), ("c", 0.2), ("L_q", 0.2), ("psi_m", 0.1)):
+        for sgn in (-1, 1):
+            fac = 1 + sgn * f
+            out.append((f"{key} x{fac:.2f}", (lambda fac, key: lambda i: pars.scaled(**{key: fac}))(fac, key), {}))
+
+    def combined(i):
+        rng = np.random.default_rng([rng_seed, 7, i])
+        return pars.scaled(J_m=rng.uniform(0.8, 1.2), J_l=rng.uniform(0.8, 1.2), c=rng.uniform(0.8, 1.2),
+                           L_q=rng.uniform(0.8, 1.2), psi_m=rng.uniform(0.9, 1.1))
+
+    out.append(("all five at once", combined, {}))
+    out.append(("encoder 1024 lines", lambda i: pars, {"plant_config": PlantConfig(encoder_lines=1024)}))
+    out.append(("current noise 0.2 A rms", lambda i: pars, {"noise_std": 0.2}))
+    out.append(("dc-link sag 10 %", lambda i: pars.replace(v_dc=0.9 * pars.v_dc), {}))
+    out.append(("load impact +2 Nm at 2 ms", lambda i: pars, {"impact": 2.0}))
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--plant", default="drive-avg", choices=("drive-avg", "drive-pwm"))
+    ap.add_argument("--duration", type=float, default=0.05)
+    args = ap.parse_args()
+    pars = DrivePars()
+    cases = generate_cases(pars, args.cases, args.seed)
+    stpm = {}
+    print(f"{args.cases} cases (seed {args.seed}) per scenario on {args.plant}, {args.duration * 1e3:.0f} ms each\n")
+    hw = band_halfwidth(pars)
+    head = (f"{'scenario':<28}{'reach band':>11}{'settle t/T* median':>20}{'worst':>8}{'|T_s error| worst':>19}"
+            f"{'max |i_s|/I_max':>17}{'within goal':>13}")
+    print(head)
+    print("-" * len(head))
+    rows = []
+    t_start = time.perf_counter()
+    for name, plant_of, kw in scenarios(pars, args.seed):
+        ratios, currents, errors, reached = [], [], [], 0
+        for c in cases:
+            pp = plant_of(c.index)
+            kw2 = dict(kw)
+            impact = kw2.pop("impact", 0.0)
+            if impact:
+                kw2["load_profile"] = (lambda d0, dd: lambda t: d0 + (dd if t >= 0.002 else 0.0))(c.d, impact)
+            run = run_drive_step(pars, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant=args.plant, duration=args.duration,
+                                 plant_pars=pp, x_init=c.x_init, seed=c.index, **kw2)
+            m = run.metrics()
+            d_end = c.d + impact
+            X = run.abstract_state()
+            x_ss = np.asarray(abstract_model(pp).steady_state(c.x3_ref, d_end)).ravel()
+            n_tail = int(0.005 / pars.h)
+            x_final = X[-n_tail:].mean(axis=0)
+            if math.isfinite(time_to_band(run.t, X, x_ss, hw)):
+                reached += 1
+            settle = time_to_band(run.t, X, x_final, hw)
+            errors.append(abs(x_final[3] - c.x3_ref))
+            if pp not in stpm:
+                stpm[pp] = AbstractSTPM(pp)
+            try:
+                T_opt = stpm[pp].solve(c.x_init, c.x3_ref, c.d, target="band").T
+            except Exception:
+                T_opt = math.nan
+            ratios.append(settle / T_opt if T_opt > 0 else math.nan)
+            currents.append(max(m["max_i_s_ratio"], m.get("max_i_s_peak_ratio", 0.0)))
+        r = np.array(ratios)
+        fin = r[np.isfinite(r)]
+        ok = (fin.size == len(cases)) and np.all(fin <= 3.0) and max(currents) <= 1.05
+        rows.append((name, reached, fin, max(currents), ok))
+        print(f"{name:<28}{reached:>6}/{len(cases):<4}{np.median(fin) if fin.size else math.nan:>20.2f}"
+              f"{fin.max() if fin.size else math.inf:>8.2f}{max(errors):>19.3f}{max(currents):>17.3f}{'yes' if ok else 'NO':>13}")
+    print(f"\n{time.perf_counter() - t_start:.1f} s in all. t/T*: time to band over the plant's abstract STPM optimum "
+          "to the band (the load-impact row: over the optimum without the impact).\n"
+          f"Band half-widths: {hw[0]:.3f} Nm (T_e), {hw[1]:.2f} rad/s (x1, x2), {hw[3]:.3f} Nm (T_s).")
+
+
+if __name__ == "__main__":
+    main()
