@@ -169,6 +169,7 @@ def gap_table(n_cases: int, plant: str):
         ("no measurement noise", ControllerConfig(), {"noise_std": 0.0}),
         ("back-EMF SQTOC", ControllerConfig(sqtoc=SQTOCConfig(back_emf=True)), {}),
         ("full hexagon (hexagon_scale 1.0)", ControllerConfig(ptc=PTCConfig(hexagon_scale=1.0)), {}),
+        ("SQTOC plans with 85 % of v_dc/sqrt(3)", ControllerConfig(planning_modulation_margin=0.85), {}),
     ]
     print(f"{n_cases} cases of tscontrol.cases (seed 0) on {plant}, gap = T_band / T_STPM(abstract) - 1")
     print("| variant | reached | median gap | p90 gap | worst gap | max abs(i_s)/I_max |")

@@ -89,6 +89,10 @@ class ControllerConfig:
     encoder_offset : float
         Electrical angle of the d axis when the encoder reads 0 [rad el.] (the rig's
         commissioning value; 0: aligned).
+    planning_modulation_margin : float or None
+        The outer loops plan with ``u_hat = margin v_dc/sqrt(3)``; ``None``: the drive's
+        ``modulation_margin`` (the PTC's hexagon).  A smaller value tells the SQTOC that the
+        inner loop slews slower than eq. (7) (resistive drop, back-EMF).
     """
 
     ptc: PTCConfig = field(default_factory=PTCConfig)
@@ -100,15 +104,22 @@ class ControllerConfig:
     current_margin: float = 0.98
     current_filter_gain: float = 1.0
     encoder_offset: float = 0.0
+    planning_modulation_margin: float | None = None
 
     def key(self):
         return (self.ptc, self.kalman, self.speed, repr(self.sqtoc), id(self.outer), self.ref_margin,
-                self.current_margin, self.current_filter_gain, self.encoder_offset)
+                self.current_margin, self.current_filter_gain, self.encoder_offset, self.planning_modulation_margin)
 
 
 def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
-    """The parameters the outer loops plan with: ``I_max`` reduced by ``current_margin``."""
-    return pars if cfg.current_margin == 1.0 else pars.replace(I_max=pars.I_max * cfg.current_margin)
+    """The parameters the outer loops plan with: ``I_max`` reduced by ``current_margin``
+    (and ``planning_modulation_margin`` if given)."""
+    changes = {}
+    if cfg.current_margin != 1.0:
+        changes["I_max"] = pars.I_max * cfg.current_margin
+    if cfg.planning_modulation_margin is not None:
+        changes["modulation_margin"] = float(cfg.planning_modulation_margin)
+    return pars.replace(**changes) if changes else pars
 
 
 def outer_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
