@@ -54,8 +54,9 @@ def test_step_up_starts_with_positive_actuation(pars):
     a = pars.abstract
     am = abstract_model(pars)
     x = am.x_ss(0.0, 0.0)
-    o = sqtoc_numeric(pars, x, 0.0, 3.0)
+    o = sqtoc_numeric(pars, x, 0.0, 3.0, config=SQTOCConfig(band_aim=0.0))
     assert o["gamma_x3"] == pytest.approx(3.0)  # Gamma_23(0) = x3_ref
+    o = sqtoc_numeric(pars, x, 0.0, 3.0)
     assert o["u_e"] == pytest.approx(a.u_hat)
     assert o["mode"] == MODES["expansion"]
     assert o["T_e_ref"] == pytest.approx(x[0] + a.u_hat * a.h / a.tau0)
@@ -261,3 +262,18 @@ def test_finite_bounded_output_over_a_large_box(pars):
         assert np.all(np.isfinite(T))
         assert np.all(np.abs(T) <= a.x0_hat * (1 + 1e-12))
         assert set(np.rint(mode).astype(int)) <= set(MODES.values())
+
+
+def test_band_aim_moves_only_the_aim_point(pars):
+    """Default band_aim: far from the reference the SQTOC aims at x3_ref -+ band_aim; 0 is the paper."""
+    am = abstract_model(pars)
+    x = am.x_ss(0.0, 0.0)
+    cfg0 = SQTOCConfig(band_aim=0.0)
+    assert SQTOCConfig().band_aim == 0.05
+    assert sqtoc_numeric(pars, x, 0.0, 3.0, config=cfg0)["gamma_x3"] == pytest.approx(3.0)
+    assert sqtoc_numeric(pars, x, 0.0, 3.0)["gamma_x3"] == pytest.approx(3.0 - 0.05)
+    assert sqtoc_numeric(pars, x, 0.0, -3.0)["gamma_x3"] == pytest.approx(-3.0 + 0.05)
+    # inside the ball the aim is the state's own x3; the LQR region stays centred at x_ss
+    xs = am.x_ss(2.0, 0.0)
+    o = sqtoc_numeric(pars, xs, 0.0, 2.0)
+    assert o["lqr_level"] == pytest.approx(0.0, abs=1e-12) and o["mode"] == MODES["lqr"]

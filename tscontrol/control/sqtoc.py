@@ -84,6 +84,14 @@ class SQTOCConfig:
         Back-EMF-aware predictions: the actuation available for raising/lowering the
         torque is ``[-u_hat - omega_m psi_m, u_hat - omega_m psi_m]`` (q-axis voltage left
         after the back-EMF at the present speed ``omega_m``).  Off by default (the paper).
+    band_aim : float
+        [Nm] Beyond the paper: the time-optimal part aims at the nearest point of the ball
+        ``|x3 - x3_ref| <= band_aim`` instead of ``x3_ref`` itself (Gamma is built for
+        ``x3_aim = x3_ref - clip(x3_ref - x3, -band_aim, band_aim)``); the LQR, whose region
+        is centred at the true steady state, finishes the last ``band_aim``.  0 is the
+        paper's controller.  The default 0.05 Nm (a fifth of the x3 band) was measured on 60
+        cases: median gap to the point optimum 0.12 % instead of 0.38 %, worst 1.0 % instead
+        of 2.5 %; 0.1 Nm lets 2 of 60 cases leave the band again, 0.2 Nm breaks the loop.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -91,6 +99,7 @@ class SQTOCConfig:
     blending: bool = True
     reversal: bool = True
     back_emf: bool = False
+    band_aim: float = 0.05
 
 
 def _clip(v, lo, hi):
@@ -187,12 +196,19 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     lqr_prev = ca.if_else(lqr_prev > 0.5, 1.0, 0.0)
     omega_m = _sanitise(omega_m, 1e5)
 
-    geo = _Geometry(ap, d, x3_ref)
     x0_ss = ap.sigma * x3_ref - (ap.sigma - 1.0) * d
+    # aim point of the time-optimal part: the reference itself, or (band_aim > 0) the
+    # nearest point of the ball |x3 - x3_ref| <= band_aim
+    if config.band_aim > 0:
+        x3_aim = x3_ref - _clip(x3_ref - x[3], -config.band_aim, config.band_aim)
+        x3_aim = _clip(x3_aim, x3_lo, x3_hi)
+    else:
+        x3_aim = x3_ref
+    geo = _Geometry(ap, d, x3_aim)
 
     # 1. expansion sign, eq. (33) (sign corrected: below Gamma -> expand upwards)
     g_now = geo.gamma23(x[2])
-    s = ca.if_else(g_now - x[3] > 0, 1.0, ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_ref >= x[3], 1.0, -1.0)))
+    s = ca.if_else(g_now - x[3] > 0, 1.0, ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0)))
 
     # available actuation (symmetric by default; back-EMF variant: the q-voltage left)
     if config.back_emf:
@@ -252,7 +268,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     if config.reversal:
         # only where the predictions decide to expand anyway: there the rule is the
         # paper's reference sgn(u_e) x0_hat (same slew for the dead-beat inner loop)
-        away = ca.logic_and(ca.logic_and(s * x[2] < 0, s * (x3_ref - x[3]) > 0), m_e <= 0)
+        away = ca.logic_and(ca.logic_and(s * x[2] < 0, s * (x3_aim - x[3]) > 0), m_e <= 0)
         T_sq = ca.if_else(away, s * ap.x0_hat, T_sq)
         mode_sq = ca.if_else(away, MODES["reversal"], mode_sq)
         alpha = ca.if_else(away, ae, alpha)
