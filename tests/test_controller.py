@@ -133,3 +133,21 @@ def test_speed_mode_uses_the_pi(pars, cfg, fstep):
     hi = (0.98 * a.x0_hat + (a.sigma - 1) * diag["T_l_hat"]) / a.sigma
     assert diag["T_s_ref"] == pytest.approx(hi)  # saturated at the reachable limit for the estimated load
     assert diag["pi_saturated"] == 1.0
+
+
+def test_over_current_and_dc_link_trips_latch_the_zero_vector(pars, cfg, fstep):
+    """Protection: a measured over-current (or a dc link out of range) latches a fault; the
+    duty cycles are then the zero vector (active short circuit) until the memory is reset."""
+    mem = initial_memory(pars, cfg, x_hat=np.zeros(5))
+    i_fault = [1.35 * pars.I_max, -0.6 * pars.I_max, -0.75 * pars.I_max]
+    duty, mem, diag = fstep(i_fault, 0.0, 560.0, -7.3, 0, mem)
+    i_fault_diag = dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))["fault"]
+    assert i_fault_diag == 1.0 and np.allclose(np.asarray(duty).ravel(), 0.5)
+    duty, mem, diag = fstep([0.0, 0.0, 0.0], 0.0, 560.0, -7.3, 0, mem)  # normal again: still latched
+    assert np.allclose(np.asarray(duty).ravel(), 0.5)
+    for v_dc in (200.0, 800.0):
+        _, _, diag = fstep([0.0, 0.0, 0.0], 0.0, v_dc, -7.3, 0, initial_memory(pars, cfg, x_hat=np.zeros(5)))
+        assert dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))["fault"] == 1.0
+    duty, _, diag = fstep([0.0, 0.0, 0.0], 0.0, 560.0, -7.3, 0, initial_memory(pars, cfg, x_hat=np.zeros(5)))
+    assert dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))["fault"] == 0.0
+    assert not np.allclose(np.asarray(duty).ravel(), 0.5)  # healthy: it modulates

@@ -12,16 +12,19 @@ Cascade of Fig. 1, evaluated at the sampling instant ``t_k`` (centre of the zero
 6. the T_s reference: given (torque mode) or from the speed PI (speed mode), limited
    to the references reachable with ``d`` (eq. (14));
 7. the SQTOC (``tscontrol.control.sqtoc``) -> ``T_e*`` for ``t_{k+2}``;
-8. the PTC -> duty cycles for ``[t_{k+1}, t_{k+2}]``.
+8. the PTC -> duty cycles for ``[t_{k+1}, t_{k+2}]``;
+9. the protection (:mod:`tscontrol.control.safety`): over-current or dc-link trips latch
+   a fault and the duty cycles become the zero vector (active short circuit).
 
 Everything is SX with standard math only, so :func:`controller_step_function` can be
 emitted as C as it is.  Every input (measurements, references, memory) is clipped to a
 wide box first: any finite input gives finite outputs and duty cycles in ``[0, 1]``.
 
-Memory vector (``MEM_LABELS``, 37 entries): the Kalman prior at ``t_k`` (5) and its
+Memory vector (``MEM_LABELS``, 38 entries): the Kalman prior at ``t_k`` (5) and its
 covariance (25, row-major), the duty cycles loaded for the current period (3), the speed
-PI's integrator (1), the SQTOC's LQR hysteresis flag (1) and the PTC's prediction of the
-rotor-frame currents at ``t_k`` (2, for the current observer).
+PI's integrator (1), the SQTOC's LQR hysteresis flag (1), the PTC's prediction of the
+rotor-frame currents at ``t_k`` (2, for the current observer) and the latched fault of
+:mod:`tscontrol.control.safety` (1).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ import numpy as np
 
 from tscontrol.control.kalman import KalmanConfig, kalman_design, kalman_expressions, wrap
 from tscontrol.control.ptc import PTCConfig, ptc_expressions
+from tscontrol.control.safety import SafetyConfig, safety_expressions
 from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
 from tscontrol.errors import InputError
 from tscontrol.models.drive import torque_expr
@@ -44,7 +48,7 @@ from tscontrol.params import DrivePars
 MEM_LABELS = (
     ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")
     + tuple(f"P{i}{j}" for i in range(5) for j in range(5))
-    + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev", "i_d_pred", "i_q_pred")
+    + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev", "i_d_pred", "i_q_pred", "fault")
 )
 N_MEM = len(MEM_LABELS)
 DIAG_LABELS = (
@@ -52,7 +56,7 @@ DIAG_LABELS = (
     "sqtoc_mode", "lqr_active",
     "omega_m_hat", "theta_m_hat", "T_s_hat", "omega_l_hat", "T_l_hat",
     "v_alpha", "v_beta", "hexagon_margin", "sector", "lambda", "current_limited", "innovation",
-    "x0", "x1", "x2", "x3", "pi_saturated", "i_d_meas", "i_q_meas",
+    "x0", "x1", "x2", "x3", "pi_saturated", "i_d_meas", "i_q_meas", "fault",
 )
 MODE_TORQUE, MODE_SPEED = 0, 1
 
@@ -98,6 +102,7 @@ class ControllerConfig:
     ptc: PTCConfig = field(default_factory=PTCConfig)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     speed: SpeedPIConfig = field(default_factory=SpeedPIConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
     sqtoc: Any = None
     outer: Any = field(default=None, compare=False, hash=False)
     ref_margin: float = 0.98
@@ -107,7 +112,7 @@ class ControllerConfig:
     planning_modulation_margin: float | None = None
 
     def key(self):
-        return (self.ptc, self.kalman, self.speed, repr(self.sqtoc), id(self.outer), self.ref_margin,
+        return (self.ptc, self.kalman, self.speed, self.safety, repr(self.sqtoc), id(self.outer), self.ref_margin,
                 self.current_margin, self.current_filter_gain, self.encoder_offset, self.planning_modulation_margin)
 
 
@@ -197,7 +202,8 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
 
     # 8. PTC
     out = ptc_expressions(pars, ptc_cfg, i_dq, omega_m, theta_m, duty_loaded, T_e_ref, v_dc)
-    duty = out["duty"]
+    # 9. protection: over-current / dc-link trips latch a fault -> zero vector (active short circuit)
+    duty, fault = safety_expressions(pars, cfg.safety, i_abc, ca.norm_2(i_dq_meas), v_dc, mem[37], out["duty"])
     v = out["v_ab"]
     normals = [(math.cos(math.pi / 6 + k * math.pi / 3), math.sin(math.pi / 6 + k * math.pi / 3)) for k in range(6)]
     proj = -1e9
@@ -207,12 +213,12 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
 
     mem_next = ca.vertcat(
         x_next, ca.reshape(P_next.T, 25, 1), duty, integ_next, ca.if_else(lqr_active > 0.5, 1.0, 0.0),
-        pre["i_dq_next"],
+        pre["i_dq_next"], fault,
     )
     diag = ca.vertcat(
         T_e_meas, T_e_next, T_e_ref, out["T_e_ref_lim"], out["T_e_pred"], T_s_ref, mode, lqr_active,
         x_upd, v, hex_margin, out["sector"], out["lambda"], out["current_limited"], innov,
-        x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq_meas,
+        x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq_meas, fault,
     )
     return duty, mem_next, diag
 
@@ -230,12 +236,12 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     v_dc : measured dc-link voltage [V]
     ref : T_s reference [Nm] (torque mode) or load-speed reference [rad/s el.] (speed mode)
     mode : 0 torque mode, 1 speed mode
-    mem : (37,) controller memory, see ``MEM_LABELS``
+    mem : (38,) controller memory, see ``MEM_LABELS``
 
     Outputs
     -------
     duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period
-    mem_next : (37,) memory for the next call
+    mem_next : (38,) memory for the next call
     diag : diagnostics, see ``DIAG_LABELS``
     """
     cfg = config or ControllerConfig()
