@@ -39,7 +39,9 @@ def main(out="fig3_sqtoc.png"):
     ax1.plot(run.x[:, 1], run.x[:, 2], "C0", lw=1.2, label="SQTOC")
     ax2.plot(x_o[:, 2], x_o[:, 3], "0.6", lw=3, label="STPM")
     ax2.plot(run.x[:, 2], run.x[:, 3], "C0", lw=1.2, label="SQTOC")
-    x2s = np.linspace(-1.1 * np.abs(run.x[:, 2]).max(), 1.1 * np.abs(run.x[:, 2]).max(), 500)
+    info = g.info(case.x3_ref, case.d)
+    r_p, r_m = float(info[4]), float(info[5])
+    x2s = np.linspace(-r_p, r_m, 600)  # Gamma proper, without the tip extension
     gam = np.array([np.asarray(g.point(v, case.x3_ref, case.d)[0]).ravel() for v in x2s])
     ax1.plot(gam[:, 1], gam[:, 2], "k--", lw=0.8, label="Gamma")
     ax2.plot(x2s, gam[:, 3], "k--", lw=0.8, label="Gamma_23")
@@ -47,10 +49,11 @@ def main(out="fig3_sqtoc.png"):
     k_roll = int(np.flatnonzero((run.mode == MODES["blended"]) | (run.mode == MODES["rollback"]))[0])
     for k in (k_roll - 25, k_roll - 10, k_roll):
         o = sqtoc_numeric(pars, run.x[k], case.d, case.x3_ref)
-        for key, mk, col in (("x_e", "s", "C1"), ("x_r", "x", "C1"), ("x_e0", "s", "C2"), ("x_r0", "x", "C2")):
+        for key, mk, col, ms in (("x_e", "s", "C1", 9), ("x_r", "x", "C1", 9), ("x_e0", "s", "C2", 5),
+                                 ("x_r0", "x", "C2", 5)):
             p = o[key]
-            ax1.plot(p[1], p[2], mk, color=col, mfc="none" if mk == "s" else col)
-            ax2.plot(p[2], p[3], mk, color=col, mfc="none" if mk == "s" else col)
+            ax1.plot(p[1], p[2], mk, color=col, ms=ms, mfc="none")
+            ax2.plot(p[2], p[3], mk, color=col, ms=ms, mfc="none")
         ax1.plot([run.x[k, 1], o["x_r"][1]], [run.x[k, 2], o["x_r"][2]], ":", color="C1", lw=0.6)
     o = sqtoc_numeric(pars, run.x[k_roll], case.d, case.x3_ref)
     s = np.sign(o["u_e"])
@@ -74,7 +77,7 @@ def main(out="fig3_sqtoc.png"):
     ax2.legend(fontsize=7)
     fig.suptitle(
         f"SQTOC vs STPM, 0 -> -7.3 Nm: time to band {run.time_to_band() * 1e3:.3f} ms, "
-        f"STPM to x_ss {opt.T * 1e3:.3f} ms  (squares x_e, crosses x_r; orange u = u_e, green u = 0)",
+        f"STPM to x_ss {opt.T * 1e3:.3f} ms  \n(squares x_e, crosses x_r; large orange: u = u_e, small green: u = 0)",
         fontsize=9,
     )
     fig.tight_layout()
