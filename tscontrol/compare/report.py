@@ -111,8 +111,12 @@ def format_table(summary: dict) -> str:
         f"{'SQTOC time to band':<44}{_ms(summary['time_to_band_s']['median']):>12}{_ms(summary['time_to_band_s']['p95']):>12}{_ms(summary['time_to_band_s']['worst']):>12}",
         f"{'STPM optimum T':<44}{_ms(summary['T_opt_s']['median']):>12}{_ms(summary['T_opt_s']['p95']):>12}{_ms(summary['T_opt_s']['worst']):>12}",
         f"{'STPM solve time':<44}{_ms(summary['stpm_time_s']['median']):>12}{_ms(summary['stpm_time_s']['p95']):>12}{_ms(summary['stpm_time_s']['worst']):>12}",
-        f"{'drive STPM solve time':<44}{_ms(summary['stpm_drive_time_s']['median']):>12}{_ms(summary['stpm_drive_time_s']['p95']):>12}{_ms(summary['stpm_drive_time_s']['worst']):>12}",
         f"{'closed-loop simulation time':<44}{_ms(summary['sim_time_s']['median']):>12}{_ms(summary['sim_time_s']['p95']):>12}{_ms(summary['sim_time_s']['worst']):>12}",
+    ]
+    if summary["stpm_drive_time_s"]["n"]:
+        lines.append(f"{'drive STPM solve time':<44}{_ms(summary['stpm_drive_time_s']['median']):>12}"
+                     f"{_ms(summary['stpm_drive_time_s']['p95']):>12}{_ms(summary['stpm_drive_time_s']['worst']):>12}")
+    lines += [
         "",
         f"cases not reaching the band: {summary['n_not_reaching_band']}; |x0| > x0_hat: {summary['n_x0_violations']}"
         f" (max |x0|/x0_hat {summary['max_x0_ratio'] if summary['max_x0_ratio'] is not None else '-':.4}); "
