@@ -70,9 +70,9 @@ def controller_inputs(pars, fig4, n, rng):
     rec = py["inputs"]
     a = pars.abstract
     cols = [np.zeros((3, n)), np.zeros((1, n)), np.zeros((1, n)), np.zeros((1, n)), np.zeros((1, n)),
-            np.zeros((ctl.N_MEM, n))]
+            np.zeros((ctl.N_MEM, n)), np.zeros((1, n)), np.zeros((1, n))]
     for k in range(n):
-        i_abc, theta, v_dc, ref, mode, mem = rec[k % len(rec)]
+        i_abc, theta, v_dc, ref, mode, mem, tick, seq = rec[k % len(rec)]
         mem = mem.copy()
         if k % 2:  # random prior of the mechanics: reaches every SQTOC mode
             mem[0] = rng.uniform(-300, 300)
@@ -83,13 +83,14 @@ def controller_inputs(pars, fig4, n, rng):
             mem[ctl.MEM_LABELS.index("pi_integrator")] = rng.uniform(-5, 5)
             mem[ctl.MEM_LABELS.index("lqr_prev")] = float(rng.uniform() < 0.5)
             i_abc = rng.uniform(-20, 20, 3)
+            i_abc[2] = -i_abc[0] - i_abc[1] + rng.normal() * 0.1  # a star point: no zero sequence
             theta = rng.uniform(0, 2 * np.pi)
             v_dc = rng.uniform(450, 650)
             ref = rng.uniform(-1.2, 1.2) * a.x0_hat / a.sigma
             mode = float(rng.uniform() < 0.2)
             if mode:
                 ref = rng.uniform(-300, 300)
-        for c, v in zip(cols, (i_abc, theta, v_dc, ref, mode, mem)):
+        for c, v in zip(cols, (i_abc, theta, v_dc, ref, mode, mem, tick, seq)):
             c[:, k] = np.asarray(v, float).ravel()
     return cols
 
@@ -206,7 +207,8 @@ def test_tsc_controller_layer_matches_python_controller(built, pars, fig4):
 
         def reference(i_abc, theta, v_dc, ref):
             nonlocal mem
-            duty, mem, diag = raw(i_abc, theta, v_dc, ref, ctl.MODE_TORQUE, mem)
+            ticks = [ctl.next_counter(mem[ctl.MEM_LABELS.index(n)]) for n in ("last_tick", "last_seq")]
+            duty, mem, diag = raw(i_abc, theta, v_dc, ref, ctl.MODE_TORQUE, mem, *ticks)
             return duty, mem, diag
     else:
         py = ctl.Controller(pars)
@@ -217,7 +219,7 @@ def test_tsc_controller_layer_matches_python_controller(built, pars, fig4):
 
     _, _, rec = fig4
     duty = (real * 3)()
-    for i_abc, theta, v_dc, ref, _, _ in rec["inputs"][:200]:
+    for i_abc, theta, v_dc, ref, *_ in rec["inputs"][:200]:
         i = (real * 3)(*i_abc)
         assert lib.tsc_controller_isr(ctypes.byref(c), i, theta, v_dc, ref, ctl.MODE_TORQUE, duty) == 0
         d_ref, m_ref, g_ref = reference(i_abc, theta, v_dc, ref)

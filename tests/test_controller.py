@@ -41,7 +41,7 @@ def fstep(pars, cfg):
 
 def test_signature(fstep):
     assert fstep.name() == "controller_step"
-    assert fstep.name_in() == ["i_abc", "theta_enc", "v_dc", "ref", "mode", "mem"]
+    assert fstep.name_in() == ["i_abc", "theta_enc", "v_dc", "ref", "mode", "mem", "tick", "sample_seq"]
     assert fstep.name_out() == ["duty", "mem_next", "diag"]
     assert fstep.size1_in(5) == N_MEM == len(MEM_LABELS)
     assert fstep.size1_out(2) == len(DIAG_LABELS)
@@ -55,7 +55,7 @@ big = st.floats(-1e12, 1e12, allow_nan=False)
 @given(i_abc=st.lists(big, min_size=3, max_size=3), theta=big, v_dc=big, ref=big,
        mode=st.sampled_from([0.0, 1.0, -3.0, 7.0]), mem=st.lists(big, min_size=N_MEM, max_size=N_MEM))
 def test_duty_in_unit_interval_and_outputs_finite_for_any_finite_input(fstep, i_abc, theta, v_dc, ref, mode, mem):
-    duty, mem_next, diag = fstep(i_abc, theta, v_dc, ref, mode, mem)
+    duty, mem_next, diag = fstep(i_abc, theta, v_dc, ref, mode, mem, -1, -1)
     d = np.asarray(duty).ravel()
     assert np.all(d >= 0) and np.all(d <= 1)
     assert np.all(np.isfinite(np.asarray(mem_next))) and np.all(np.isfinite(np.asarray(diag)))
@@ -65,7 +65,7 @@ def test_controller_object_matches_the_function_and_resets(pars, cfg, fstep):
     c = Controller(pars, cfg)
     mem0 = c.mem.copy()
     d1 = c.step([1.0, -0.5, -0.5], 0.3, 560.0, -2.0)
-    duty, mem, diag = fstep([1.0, -0.5, -0.5], 0.3, 560.0, -2.0, 0, mem0)
+    duty, mem, diag = fstep([1.0, -0.5, -0.5], 0.3, 560.0, -2.0, 0, mem0, 0, 0)
     assert np.allclose(d1, np.asarray(duty).ravel())
     assert np.allclose(c.mem, np.asarray(mem).ravel())
     assert set(c.diag) == set(DIAG_LABELS)
@@ -73,8 +73,8 @@ def test_controller_object_matches_the_function_and_resets(pars, cfg, fstep):
     c.reset()
     assert np.allclose(c.mem, mem0)
     assert np.allclose(c.step([1.0, -0.5, -0.5], 0.3, 560.0, -2.0), d1)
-    with pytest.raises(ValueError):
-        c.step([np.nan, 0, 0], 0.0, 560.0, 0.0)
+    with pytest.raises(ValueError):  # (NaN is data, not an error: tests/test_safety.py)
+        c.step([1.0, 0, 0, 0], 0.0, 560.0, 0.0)
 
 
 def test_initial_memory_from_the_encoder(pars, cfg):
@@ -127,7 +127,7 @@ def test_compiled_loop_equals_the_object_loop(pars, cfg):
 
 def test_speed_mode_uses_the_pi(pars, cfg, fstep):
     mem = initial_memory(pars, cfg, x_hat=np.zeros(5))
-    _, _, diag = fstep([0, 0, 0], 0.0, 560.0, 300.0, 1, mem)
+    _, _, diag = fstep([0, 0, 0], 0.0, 560.0, 300.0, 1, mem, -1, -1)
     diag = dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))
     a = planning_pars(pars, cfg).abstract  # x0_hat of 0.98 I_max
     hi = (0.98 * a.x0_hat + (a.sigma - 1) * diag["T_l_hat"]) / a.sigma
@@ -140,14 +140,14 @@ def test_over_current_and_dc_link_trips_latch_the_zero_vector(pars, cfg, fstep):
     duty cycles are then the zero vector (active short circuit) until the memory is reset."""
     mem = initial_memory(pars, cfg, x_hat=np.zeros(5))
     i_fault = [1.35 * pars.I_max, -0.6 * pars.I_max, -0.75 * pars.I_max]
-    duty, mem, diag = fstep(i_fault, 0.0, 560.0, -7.3, 0, mem)
+    duty, mem, diag = fstep(i_fault, 0.0, 560.0, -7.3, 0, mem, -1, -1)
     i_fault_diag = dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))["fault"]
     assert i_fault_diag == 1.0 and np.allclose(np.asarray(duty).ravel(), 0.5)
-    duty, mem, diag = fstep([0.0, 0.0, 0.0], 0.0, 560.0, -7.3, 0, mem)  # normal again: still latched
+    duty, mem, diag = fstep([0.0, 0.0, 0.0], 0.0, 560.0, -7.3, 0, mem, -1, -1)  # normal again: still latched
     assert np.allclose(np.asarray(duty).ravel(), 0.5)
     for v_dc in (200.0, 800.0):
-        _, _, diag = fstep([0.0, 0.0, 0.0], 0.0, v_dc, -7.3, 0, initial_memory(pars, cfg, x_hat=np.zeros(5)))
+        _, _, diag = fstep([0.0, 0.0, 0.0], 0.0, v_dc, -7.3, 0, initial_memory(pars, cfg, x_hat=np.zeros(5)), -1, -1)
         assert dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))["fault"] == 1.0
-    duty, _, diag = fstep([0.0, 0.0, 0.0], 0.0, 560.0, -7.3, 0, initial_memory(pars, cfg, x_hat=np.zeros(5)))
+    duty, _, diag = fstep([0.0, 0.0, 0.0], 0.0, 560.0, -7.3, 0, initial_memory(pars, cfg, x_hat=np.zeros(5)), -1, -1)
     assert dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))["fault"] == 0.0
     assert not np.allclose(np.asarray(duty).ravel(), 0.5)  # healthy: it modulates

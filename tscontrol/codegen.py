@@ -1074,6 +1074,10 @@ def generate_controller(
         )
         defines.update({f"TSC_MEM_{_upper_ident(k)}": i for i, k in enumerate(ctl.MEM_LABELS)})
         defines.update({f"TSC_DIAG_{_upper_ident(k)}": i for i, k in enumerate(ctl.DIAG_LABELS)})
+        from tscontrol.control import safety as _safety
+
+        defines.update({f"TSC_FAULT_{_upper_ident(k)}": int(v) for k, v in _safety.FAULT_BITS.items()})
+        defines["TSC_FAULT_LATCHED"] = int(_safety.LATCHED_BITS)
         extra = _controller_api(_info(fb), mem0, float_type)
     # the hash covers the tuning actually used (defaults resolved), not just "default"
     sq_cfg = sqtoc_config if sqtoc_config is not None else getattr(sq, "SQTOCConfig", lambda: None)()
@@ -1207,7 +1211,9 @@ def _controller_api(info: FunctionInfo, mem0: np.ndarray, float_type: bool) -> t
     mem_next = _port(info, "mem_next", outputs=True)
     diag = _port(info, "diag", outputs=True)
     i_abc = _port(info, "i_abc")
-    for n in ("theta_enc", "v_dc", "ref", "mode"):
+    tick = _port(info, "tick")
+    seq = _port(info, "sample_seq")
+    for n in ("theta_enc", "v_dc", "ref", "mode", "tick", "sample_seq"):
         if _port(info, n).nnz != 1:
             raise TscontrolError(f"codegen: controller_step input {n!r} is not a scalar")
     if mem0.size != mem.nnz or mem_next.nnz != mem.nnz or duty.nnz != 3 or i_abc.nnz != 3:
@@ -1231,9 +1237,24 @@ void tsc_controller_init(tsc_controller *c);
    encoder's mechanical angle [rad]; v_dc: dc-link voltage [V]; ref: T_s reference [Nm]
    (mode TSC_CONTROL_TORQUE) or load-speed reference [rad/s el.] (TSC_CONTROL_SPEED).
    Writes the three duty cycles in [0, 1] for the NEXT period into duty and updates
-   c->mem and c->diag.  Returns 0 on success; on failure c and duty are unchanged. */
+   c->mem and c->diag.  Returns 0 on success; on failure c and duty are unchanged.
+   The period counter and the sample number advance by one per call here (the missed-period
+   and stale-sample checks then never fire): a rig passes its own with tsc_controller_isr_timed. */
 int tsc_controller_isr(tsc_controller *c, const tsc_real i_abc[3], tsc_real theta_enc,
                        tsc_real v_dc, tsc_real ref, int mode, tsc_real duty[3]);
+
+/* As tsc_controller_isr, with tick = the PWM timer's period counter and sample_seq = the
+   ADC/encoder conversion number, both modulo 2^16 (only the low 16 bits are used).  A tick
+   that is not the previous one + 1 is a missed period, a sample_seq equal to the previous
+   one a stale sample: the controller applies the safe state (docs/safety.md). */
+int tsc_controller_isr_timed(tsc_controller *c, const tsc_real i_abc[3], tsc_real theta_enc,
+                             tsc_real v_dc, tsc_real ref, int mode, unsigned int tick,
+                             unsigned int sample_seq, tsc_real duty[3]);
+
+/* The fault bits of the last period (TSC_FAULT_*; 0: healthy) and the safe state (1: the
+   duty cycles are the zero vector 0.5, 0.5, 0.5). */
+unsigned int tsc_controller_fault(const tsc_controller *c);
+int tsc_controller_safe_state(const tsc_controller *c);
 """
     c = f"""/* ---- the controller as an object ---- */
 const tsc_real tsc_controller_mem_init[{mem.nnz}] = {{
@@ -1249,14 +1270,36 @@ void tsc_controller_init(tsc_controller *c) {{
 static tsc_controller_step_in tsc_isr_in;
 static tsc_controller_step_out tsc_isr_out;
 
+static unsigned int tsc_next_counter(tsc_real last) {{
+  return last >= 0 ? ((unsigned int)last + 1u) & 0xFFFFu : 0u;
+}}
+
 int tsc_controller_isr(tsc_controller *c, const tsc_real i_abc[3], tsc_real theta_enc,
                        tsc_real v_dc, tsc_real ref, int mode, tsc_real duty[3]) {{
+  return tsc_controller_isr_timed(c, i_abc, theta_enc, v_dc, ref, mode,
+                                  tsc_next_counter(c->mem[TSC_MEM_LAST_TICK]),
+                                  tsc_next_counter(c->mem[TSC_MEM_LAST_SEQ]), duty);
+}}
+
+unsigned int tsc_controller_fault(const tsc_controller *c) {{
+  return (unsigned int)c->diag[TSC_DIAG_FAULT_FLAGS];
+}}
+
+int tsc_controller_safe_state(const tsc_controller *c) {{
+  return c->diag[TSC_DIAG_SAFE_STATE] > {c_real_literal(0.5, float_type)};
+}}
+
+int tsc_controller_isr_timed(tsc_controller *c, const tsc_real i_abc[3], tsc_real theta_enc,
+                             tsc_real v_dc, tsc_real ref, int mode, unsigned int tick,
+                             unsigned int sample_seq, tsc_real duty[3]) {{
   int k, flag;
   for (k = 0; k < 3; ++k) tsc_isr_in.{i_abc.field}[k] = i_abc[k];
   tsc_isr_in.theta_enc = theta_enc;
   tsc_isr_in.v_dc = v_dc;
   tsc_isr_in.ref = ref;
   tsc_isr_in.mode = (tsc_real)mode;
+  tsc_isr_in.{tick.field} = (tsc_real)(tick & 0xFFFFu);
+  tsc_isr_in.{seq.field} = (tsc_real)(sample_seq & 0xFFFFu);
   for (k = 0; k < {mem.nnz}; ++k) tsc_isr_in.{mem.field}[k] = c->mem[k];
   flag = tsc_controller_step(&tsc_isr_in, &tsc_isr_out);
   if (flag) return flag;
@@ -1280,6 +1323,8 @@ static volatile tsc_real adc_v_dc = {lit(pars.v_dc)};       /* dc-link voltage [
 static volatile tsc_real encoder_theta;            /* mechanical angle [rad] */
 static volatile tsc_real pwm_duty_shadow[3];       /* loaded at the next period boundary */
 static volatile tsc_real torque_reference = {lit(-7.3)};  /* T_s reference [Nm] */
+static volatile unsigned int pwm_period_counter;   /* the PWM timer's period count (16 bits) */
+static volatile unsigned int adc_sequence;         /* the ADC's conversion number (16 bits) */
 
 static tsc_controller ctrl;   /* static: nothing on the interrupt's stack */
 
@@ -1288,8 +1333,10 @@ void pwm_period_isr(void) {{
   tsc_real i_abc[3], duty[3];
   int k;
   for (k = 0; k < 3; ++k) i_abc[k] = adc_i_abc[k];
-  if (tsc_controller_isr(&ctrl, i_abc, encoder_theta, adc_v_dc, torque_reference,
-                         TSC_CONTROL_TORQUE, duty) != 0) {{
+  pwm_period_counter = (pwm_period_counter + 1u) & 0xFFFFu;   /* stands in for the timer */
+  adc_sequence = (adc_sequence + 1u) & 0xFFFFu;               /* and for the ADC */
+  if (tsc_controller_isr_timed(&ctrl, i_abc, encoder_theta, adc_v_dc, torque_reference,
+                               TSC_CONTROL_TORQUE, pwm_period_counter, adc_sequence, duty) != 0) {{
     for (k = 0; k < 3; ++k) pwm_duty_shadow[k] = {lit(0.5)};  /* zero voltage on failure */
     return;
   }}
@@ -1301,9 +1348,10 @@ int main(void) {{
   if (tsc_init() != 0 || tsc_check_work_sizes() != 0) return 1;
   tsc_controller_init(&ctrl);
   for (n = 0; n < 100; ++n) pwm_period_isr();   /* stands in for 100 interrupts */
-  printf("duty = %.6f %.6f %.6f, T_e_ref = %.4f Nm, SQTOC mode = %d\\n",
+  printf("duty = %.6f %.6f %.6f, T_e_ref = %.4f Nm, SQTOC mode = %d, fault bits = %u, safe state = %d\\n",
          (double)pwm_duty_shadow[0], (double)pwm_duty_shadow[1], (double)pwm_duty_shadow[2],
-         (double)ctrl.diag[TSC_DIAG_T_E_REF], (int)ctrl.diag[TSC_DIAG_SQTOC_MODE]);
+         (double)ctrl.diag[TSC_DIAG_T_E_REF], (int)ctrl.diag[TSC_DIAG_SQTOC_MODE],
+         tsc_controller_fault(&ctrl), tsc_controller_safe_state(&ctrl));
   return 0;
 }}
 """
@@ -1314,11 +1362,13 @@ def drive_closed_loop(pars: DrivePars, controller_step, X0, U, plant_config=None
     """Run the drive loop of :mod:`tscontrol.sim.drive_loop` period by period in Python,
     with ``controller_step`` in place of the controller.
 
-    ``controller_step(i_abc, theta_enc, v_dc, ref, mode, mem) -> (duty, mem_next, diag)``
+    ``controller_step(i_abc, theta_enc, v_dc, ref, mode, mem, tick, sample_seq) -> (duty,
+    mem_next, diag)``
     may be the CasADi ``controller_step`` Function, ``casadi.external`` of the compiled
     library, or a :class:`CFunction` (float).  ``X0`` and ``U`` are exactly what
     :class:`~tscontrol.sim.drive_loop.DriveLoop` takes (loop state ``[x_plant (6),
-    duty_loaded (3), mem]`` and rows ``(T_l, v_dc, noise_a, noise_b, noise_c, ref, mode)``),
+    duty_loaded (3), mem]`` and rows of :data:`~tscontrol.sim.drive_loop.U_LABELS`, faults
+    included, or their first seven columns),
     so the trajectory can be compared with ``DriveLoop.run``.
 
     Returns a dict of arrays: ``x`` (N+1, 6) plant states, ``duty`` (N, 3) duty cycles
@@ -1329,21 +1379,27 @@ def drive_closed_loop(pars: DrivePars, controller_step, X0, U, plant_config=None
 
     plant = DrivePlant(pars, plant_config)
     pp = plant_parameter_vector(plant_pars or pars)
+    from tscontrol.sim.drive_loop import complete_inputs
+
     X0 = np.asarray(X0, float).ravel()
-    U = np.asarray(U, float)
+    U = complete_inputs(U)
     x, duty_loaded, mem = X0[0:6].copy(), X0[6:9].copy(), X0[9:].copy()
     xs, duties, mems, diags, inputs = [x.copy()], [], [mem.copy()], [], []
     for k in range(U.shape[0]):
         T_l, v_dc, noise, ref, mode = U[k, 0], U[k, 1], U[k, 2:5], U[k, 5], U[k, 6]
+        tick, seq, theta_err, v_dc_err, skip = U[k, 7], U[k, 8], U[k, 9], U[k, 10], U[k, 11] > 0.5
         i_abc, theta = plant.measure(x, noise, pp)
         i_abc = np.asarray(i_abc, float).ravel()
-        theta = float(theta)
-        inputs.append((i_abc, theta, float(v_dc), float(ref), float(mode), mem.copy()))
-        duty, mem_next, diag = controller_step(i_abc, theta, float(v_dc), float(ref), float(mode), mem)
+        theta = float(theta) + float(theta_err)
+        v_meas = float(v_dc) + float(v_dc_err)
+        inputs.append((i_abc, theta, v_meas, float(ref), float(mode), mem.copy(), float(tick), float(seq)))
+        duty, mem_next, diag = controller_step(i_abc, theta, v_meas, float(ref), float(mode), mem, float(tick),
+                                               float(seq))
         x_next, _, _ = plant.step(x, duty_loaded, float(v_dc), float(T_l), pp)
         x = np.asarray(x_next, float).ravel()
-        duty_loaded = np.asarray(duty, float).ravel()
-        mem = np.asarray(mem_next, float).ravel()
+        if not skip:  # an overrun: the results never arrive (see tscontrol.sim.drive_loop)
+            duty_loaded = np.asarray(duty, float).ravel()
+            mem = np.asarray(mem_next, float).ravel()
         xs.append(x.copy())
         duties.append(duty_loaded.copy())
         mems.append(mem.copy())

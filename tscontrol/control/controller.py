@@ -16,15 +16,27 @@ Cascade of Fig. 1, evaluated at the sampling instant ``t_k`` (centre of the zero
 9. the protection (:mod:`tscontrol.control.safety`): over-current or dc-link trips latch
    a fault and the duty cycles become the zero vector (active short circuit).
 
+Before all that, the raw inputs are checked (:func:`tscontrol.control.safety.data_checks`):
+a non-finite or implausible measurement or reference, a stale sample (``sample_seq`` did not
+advance) or a missed period (``tick`` did not advance by one) puts the controller into the
+**safe state** (zero vector, zero torque reference, ``diag["safe_state"] = 1``, the bits in
+``diag["fault_flags"]``) and holds the memory at its last valid value (no NaN enters it).
+After ``SafetyConfig.recovery_samples`` consecutive valid samples it leaves the safe state;
+the first valid sample re-initialises the Kalman angle from the encoder, the current
+observer from the measured currents and the LQR hysteresis flag.  See ``docs/safety.md``.
+
 Everything is SX with standard math only, so :func:`controller_step_function` can be
 emitted as C as it is.  Every input (measurements, references, memory) is clipped to a
-wide box first: any finite input gives finite outputs and duty cycles in ``[0, 1]``.
+wide box first: any input, NaN and inf included, gives finite outputs and duty cycles in
+``[0, 1]``.
 
-Memory vector (``MEM_LABELS``, 38 entries): the Kalman prior at ``t_k`` (5) and its
+Memory vector (``MEM_LABELS``, 42 entries): the Kalman prior at ``t_k`` (5) and its
 covariance (25, row-major), the duty cycles loaded for the current period (3), the speed
 PI's integrator (1), the SQTOC's LQR hysteresis flag (1), the PTC's prediction of the
-rotor-frame currents at ``t_k`` (2, for the current observer) and the latched fault of
-:mod:`tscontrol.control.safety` (1).
+rotor-frame currents at ``t_k`` (2, for the current observer), the latched trip bits of
+:mod:`tscontrol.control.safety` (1: 1 over-current, 2 dc link), the last period counter
+``tick`` and sample number ``sample_seq`` (-1: none yet), the count of consecutive valid
+samples (saturating at ``recovery_samples``) and the count of faults since the reset.
 """
 
 from __future__ import annotations
@@ -39,7 +51,9 @@ import numpy as np
 
 from tscontrol.control.kalman import KalmanConfig, kalman_design, kalman_expressions, wrap
 from tscontrol.control.ptc import PTCConfig, ptc_expressions
-from tscontrol.control.safety import SafetyConfig, safety_expressions
+from tscontrol.control.safety import (
+    COUNTER_MODULUS, FAULT_BITS, LATCHED_BITS, SafetyConfig, data_checks, fault_names, safety_expressions,
+)
 from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
 from tscontrol.errors import InputError
 from tscontrol.models.drive import torque_expr
@@ -49,6 +63,7 @@ MEM_LABELS = (
     ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")
     + tuple(f"P{i}{j}" for i in range(5) for j in range(5))
     + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev", "i_d_pred", "i_q_pred", "fault")
+    + ("last_tick", "last_seq", "valid_count", "fault_count")
 )
 N_MEM = len(MEM_LABELS)
 DIAG_LABELS = (
@@ -57,8 +72,12 @@ DIAG_LABELS = (
     "omega_m_hat", "theta_m_hat", "T_s_hat", "omega_l_hat", "T_l_hat",
     "v_alpha", "v_beta", "hexagon_margin", "sector", "lambda", "current_limited", "innovation",
     "x0", "x1", "x2", "x3", "pi_saturated", "i_d_meas", "i_q_meas", "fault",
+    "fault_flags", "safe_state", "fault_count",
 )
 MODE_TORQUE, MODE_SPEED = 0, 1
+#: Missed periods the filter predicts over before the next update (more: the angle is taken
+#: from the encoder when the safe state ends).
+CATCH_UP_PERIODS = 3
 
 
 @dataclass(frozen=True)
@@ -139,26 +158,61 @@ def outer_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
     return sqtoc_function(pp, config=cfg.sqtoc) if cfg.sqtoc is not None else sqtoc_function(pp)
 
 
-def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem):
+def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem,
+                           tick=-1.0, sample_seq=-1.0):
     a = planning_pars(pars, cfg).abstract
     ptc_cfg = dataclasses.replace(cfg.ptc, I_lim_fraction=cfg.ptc.I_lim_fraction * cfg.current_margin)
     lines = float(cfg.kalman.encoder_lines)
+    sc = cfg.safety
+    K = float(max(1, int(sc.recovery_samples)))
+    mem = ca.fmin(ca.fmax(mem, -1e6), 1e6)
+    # --- 0. data and timing checks on the raw inputs (tscontrol.control.safety)
+    chk = data_checks(pars, sc, i_abc, theta_enc, v_dc, ref, tick, sample_seq, mem[38], mem[39])
+    valid = chk["valid"]
+    count_prev = mem[40]
+    count_next = ca.if_else(valid, ca.fmin(count_prev + 1.0, K), 0.0)
+    safe = count_next < K - 0.5  # also while recovering (valid, fewer than K in a row)
+    i_abc, theta_enc, v_dc, ref = chk["i_abc"], chk["theta_enc"], chk["v_dc"], chk["ref"]
     # --- sanitise every input
     i_abc = ca.fmin(ca.fmax(i_abc, -100.0 * pars.I_max), 100.0 * pars.I_max)
     theta_enc = ca.fmin(ca.fmax(theta_enc, -1e6), 1e6)
     v_dc = ca.fmin(ca.fmax(v_dc, 1.0), 1e5)
     ref = ca.fmin(ca.fmax(ref, -1e6), 1e6)
     speed_mode = mode_sel > 0.5
-    mem = ca.fmin(ca.fmax(mem, -1e6), 1e6)
-    x_prior = mem[0:5]
+    x_prior_mem = mem[0:5]
     P_prior = ca.reshape(mem[5:30], 5, 5).T
     duty_loaded = ca.fmin(ca.fmax(mem[30:33], 0.0), 1.0)
     integ = mem[33]
     lqr_prev = ca.if_else(mem[34] > 0.5, 1.0, 0.0)
 
-    # 1. Kalman update with the angle measured now
+    # 1. Kalman update with the angle measured now (after a fault: the prior's angle from the encoder)
     theta_meas = wrap(pars.p * (theta_enc + math.pi / lines) + float(cfg.encoder_offset))
+    # after missed periods: the prior is that of the first missed sample; predict it over the
+    # missed periods (up to CATCH_UP_PERIODS) with the torque of the PTC's current prediction
+    des = kalman_design(pars, cfg.kalman)
+    Ad, Bd, Qk = ca.DM(des.Ad), ca.DM(des.Bd), ca.DM(des.Q)
+    T_c = ca.fmin(ca.fmax(torque_expr(pars, mem[35], mem[36]), -1e4), 1e4)
+    x_c, P_c = x_prior_mem, P_prior
+    A_j, S_j, Q_j = np.eye(5), np.zeros((5, 1)), np.zeros((5, 5))
+    m_missed = chk["missed_periods"]
+    for j in range(1, CATCH_UP_PERIODS + 1):
+        S_j = des.Ad @ S_j + np.asarray(des.Bd).reshape(5, 1)
+        Q_j = des.Ad @ Q_j @ des.Ad.T + des.Q
+        A_j = des.Ad @ A_j
+        hit = m_missed > j - 0.5 if j == CATCH_UP_PERIODS else ca.logic_and(m_missed > j - 0.5, m_missed < j + 0.5)
+        xj = ca.DM(A_j) @ x_prior_mem + ca.DM(S_j) * T_c
+        xj[1] = wrap(xj[1])
+        x_c = ca.if_else(hit, xj, x_c)
+        P_c = ca.if_else(hit, ca.DM(A_j) @ P_prior @ ca.DM(A_j).T + ca.DM(Q_j), P_c)
+    P_prior = P_c
+    x_prior_mem = x_c
+    valid_meas = chk["sample_ok"]
+    reinit = ca.logic_and(valid_meas, count_prev < 0.5)  # first usable sample after a fault
+    x_prior = ca.vertcat(x_prior_mem[0], ca.if_else(reinit, theta_meas, x_prior_mem[1]), x_prior_mem[2:5])
     x_upd, _, _, innov = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.0)
+    # an invalid sample: no measurement update (dead reckoning from the prior)
+    x_upd = ca.if_else(valid_meas, x_upd, x_prior)
+    innov = ca.if_else(valid_meas, innov, 0.0)
     omega_m, theta_m = x_upd[0], x_upd[1]
 
     # 2. currents
@@ -167,7 +221,9 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     c, s = ca.cos(theta_m), ca.sin(theta_m)
     i_dq_meas = ca.vertcat(c * i_al + s * i_be, -s * i_al + c * i_be)
     g = float(cfg.current_filter_gain)
-    i_dq = i_dq_meas if g >= 1.0 else mem[35:37] + g * (i_dq_meas - mem[35:37])
+    i_obs = ca.if_else(reinit, i_dq_meas, mem[35:37])  # the observer restarts from the measurement
+    i_dq = i_dq_meas if g >= 1.0 else i_obs + g * (i_dq_meas - i_obs)
+    i_dq = ca.if_else(valid_meas, i_dq, mem[35:37])  # invalid sample: the PTC's own prediction
     T_e_meas = torque_expr(pars, i_dq[0], i_dq[1])
 
     # 3. delay compensation (the PTC's own first stage)
@@ -175,9 +231,15 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     T_e_next = pre["T_e_next"]
 
     # 4. Kalman predict with the period-mean torque
-    _, x_next, P_next, _ = kalman_expressions(
-        pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.5 * (T_e_meas + T_e_next)
-    )
+    T_mean = 0.5 * (T_e_meas + T_e_next)
+    _, x_next, P_next, _ = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, T_mean)
+    # invalid sample: predict only (eq. (1) mechanics with the predicted torque), P grows by Q
+    x_dr = Ad @ ca.fmin(ca.fmax(x_prior, -1e6), 1e6) + Bd * ca.fmin(ca.fmax(T_mean, -1e4), 1e4)
+    x_dr[1] = wrap(x_dr[1])
+    P_dr = Ad @ ca.fmin(ca.fmax(P_prior, -1e6), 1e6) @ Ad.T + Qk
+    P_dr = 0.5 * (P_dr + P_dr.T)
+    x_next = ca.if_else(valid_meas, x_next, x_dr)
+    P_next = ca.if_else(valid_meas, P_next, P_dr)
 
     # 5. abstract state at t_{k+1}, eq. (9)
     om_m1, T_s1, om_l1, d_hat = x_next[0], x_next[2], x_next[3], x_next[4]
@@ -197,13 +259,24 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     res = outer.call({"x": x_abs, "d": d_lim, "x3_ref": T_s_ref, "lqr_prev": lqr_prev, "omega_m": om_m1})
     T_e_ref = res["T_e_ref"]
     T_e_ref = ca.if_else(ca.fabs(T_e_ref) <= 1e6, T_e_ref, 0.0)  # also catches NaN
+    if sc.enabled:
+        T_e_ref = ca.if_else(safe, 0.0, T_e_ref)  # the safe state: zero torque reference
     mode = res["mode"]
     lqr_active = res["lqr_active"]
 
     # 8. PTC
     out = ptc_expressions(pars, ptc_cfg, i_dq, omega_m, theta_m, duty_loaded, T_e_ref, v_dc)
     # 9. protection: over-current / dc-link trips latch a fault -> zero vector (active short circuit)
-    duty, fault = safety_expressions(pars, cfg.safety, i_abc, ca.norm_2(i_dq_meas), v_dc, mem[37], out["duty"])
+    duty, fault = safety_expressions(pars, sc, i_abc, ca.norm_2(i_dq_meas), v_dc, mem[37], out["duty"], safe)
+    latched = fault > 0.5
+    if sc.enabled:
+        T_e_ref = ca.if_else(latched, 0.0, T_e_ref)
+    off = ca.logic_or(latched, safe) if sc.enabled else ca.DM(0)
+    flags = fault + chk["bits"] + ca.if_else(ca.logic_and(valid, safe), float(FAULT_BITS["recovering"]), 0.0)
+    # a fault *event*: a transient fault out of normal operation, or a new trip
+    event = ca.logic_or(ca.logic_and(ca.logic_not(valid), count_prev > K - 0.5),
+                        fault > mem[37] + 0.5)  # a new trip bit (bits only add)
+    fault_count = mem[41] + ca.if_else(event, 1.0, 0.0)
     v = out["v_ab"]
     normals = [(math.cos(math.pi / 6 + k * math.pi / 3), math.sin(math.pi / 6 + k * math.pi / 3)) for k in range(6)]
     proj = -1e9
@@ -211,14 +284,22 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
         proj = ca.fmax(proj, nx * v[0] + ny * v[1])
     hex_margin = v_dc / math.sqrt(3.0) - proj
 
+    # memory: an invalid sample never enters it (the filter and the current prediction run on
+    # the model alone); the safe state freezes the PI and clears the LQR latch
+    x_mem = x_next
+    P_mem = ca.reshape(P_next.T, 25, 1)
+    integ_mem = ca.if_else(off, integ, integ_next)
+    lqr_mem = ca.if_else(ca.logic_and(lqr_active > 0.5, ca.logic_not(off)), 1.0, 0.0)
+    i_pred_mem = pre["i_dq_next"]
     mem_next = ca.vertcat(
-        x_next, ca.reshape(P_next.T, 25, 1), duty, integ_next, ca.if_else(lqr_active > 0.5, 1.0, 0.0),
-        pre["i_dq_next"], fault,
+        x_mem, P_mem, duty, integ_mem, lqr_mem, i_pred_mem, fault,
+        chk["tick_next"], chk["seq_next"], count_next, fault_count,
     )
     diag = ca.vertcat(
         T_e_meas, T_e_next, T_e_ref, out["T_e_ref_lim"], out["T_e_pred"], T_s_ref, mode, lqr_active,
         x_upd, v, hex_margin, out["sector"], out["lambda"], out["current_limited"], innov,
-        x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq_meas, fault,
+        x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq_meas, ca.if_else(latched, 1.0, 0.0),
+        flags, ca.if_else(off, 1.0, 0.0), fault_count,
     )
     return duty, mem_next, diag
 
@@ -236,13 +317,19 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     v_dc : measured dc-link voltage [V]
     ref : T_s reference [Nm] (torque mode) or load-speed reference [rad/s el.] (speed mode)
     mode : 0 torque mode, 1 speed mode
-    mem : (38,) controller memory, see ``MEM_LABELS``
+    mem : (42,) controller memory, see ``MEM_LABELS``
+    tick : the PWM period counter, an integer in ``[0, 65536)`` advancing by one per period
+        (modulo 2^16); a finite negative value switches the missed-period check off
+    sample_seq : the ADC/encoder sample sequence number in ``[0, 65536)``, advancing with
+        every new conversion; a finite negative value switches the stale-sample check off
 
     Outputs
     -------
-    duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period
-    mem_next : (38,) memory for the next call
-    diag : diagnostics, see ``DIAG_LABELS``
+    duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period (``0.5, 0.5, 0.5``,
+        the zero vector, in the safe state or after a trip)
+    mem_next : (42,) memory for the next call
+    diag : diagnostics, see ``DIAG_LABELS`` (``fault_flags``: the bits of
+        ``tscontrol.control.safety.FAULT_BITS``; ``safe_state``; ``fault_count``)
     """
     cfg = config or ControllerConfig()
     key = (pars, cfg.key())
@@ -251,6 +338,7 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
         syms = dict(
             i_abc=ca.SX.sym("i_abc", 3), theta_enc=ca.SX.sym("theta_enc"), v_dc=ca.SX.sym("v_dc"),
             ref=ca.SX.sym("ref"), mode=ca.SX.sym("mode"), mem=ca.SX.sym("mem", N_MEM),
+            tick=ca.SX.sym("tick"), sample_seq=ca.SX.sym("sample_seq"),
         )
         duty, mem_next, diag = controller_expressions(pars, cfg, *syms.values())
         outs = ca.cse([duty, mem_next, diag])
@@ -286,6 +374,8 @@ def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_ha
             P[1, 1] += math.pi**2
     mem[5:30] = P.ravel()
     mem[30:33] = 0.5
+    mem[38:40] = -1.0  # no period counter / sample number seen yet
+    mem[40] = max(1, int(cfg.safety.recovery_samples))  # not in the safe state
     if i_dq is not None:
         mem[35:37] = np.asarray(i_dq, float).ravel()
     return mem
@@ -294,10 +384,16 @@ def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_ha
 class Controller:
     """The controller object a rig, the toolbox's plants or another simulator calls.
 
-    ``step(i_abc, theta_enc, v_dc, ref) -> duty`` runs one period of
-    :func:`controller_step_function` and keeps the memory vector; the returned duty
-    cycles are for the *next* PWM period (load them into the shadow registers: they take
-    effect at the next period boundary, one period of computation delay).
+    ``step(i_abc, theta_enc, v_dc, ref, tick=None, sample_seq=None) -> duty`` runs one
+    period of :func:`controller_step_function` and keeps the memory vector; the returned
+    duty cycles are for the *next* PWM period (load them into the shadow registers: they
+    take effect at the next period boundary, one period of computation delay).
+
+    Faults (``docs/safety.md``): a NaN/inf or implausible measurement or reference, a stale
+    sample or a missed period does not raise: the controller goes to the safe state (zero
+    vector) and :attr:`fault` / :attr:`fault_names` / :attr:`safe_state` say why; it
+    recovers by itself when valid data return.  Over-current and dc-link trips latch until
+    :meth:`reset`.  Without ``tick``/``sample_seq`` the counters advance by one per call.
 
     Parameters
     ----------
@@ -322,18 +418,57 @@ class Controller:
         self.mem = initial_memory(self.pars, self.config, x_hat=x_hat, theta_enc=theta_enc, i_dq=i_dq)
         self.diag = None
 
-    def step(self, i_abc, theta_enc, v_dc, ref) -> np.ndarray:
-        """One sampling period; returns the duty cycles (3,) in [0, 1] for the next period."""
+    def step(self, i_abc, theta_enc, v_dc, ref, tick=None, sample_seq=None) -> np.ndarray:
+        """One sampling period; returns the duty cycles (3,) in [0, 1] for the next period.
+
+        ``tick``: the PWM period counter (modulo 2^16), ``sample_seq``: the sample number
+        (modulo 2^16); ``None``: one more than the last (the counters of the memory).
+        Non-finite values are *data* (they put the controller into the safe state); only a
+        wrong number of currents raises :class:`~tscontrol.errors.InputError`.
+        """
         i = np.asarray(i_abc, float).ravel()
         if i.size == 2:
             i = np.array([i[0], i[1], -i[0] - i[1]])
-        if i.size != 3 or not np.all(np.isfinite(i)):
-            raise InputError(f"i_abc must be 2 or 3 finite phase currents, got {i_abc!r}")
-        for name, v in (("theta_enc", theta_enc), ("v_dc", v_dc), ("ref", ref)):
-            if not math.isfinite(float(v)):
-                raise InputError(f"{name} must be finite, got {v!r}")
+        if i.size != 3:
+            raise InputError(f"i_abc must be 2 or 3 phase currents, got {i_abc!r}")
+        if tick is None:
+            tick = next_counter(self.mem[MEM_LABELS.index("last_tick")])
+        if sample_seq is None:
+            sample_seq = next_counter(self.mem[MEM_LABELS.index("last_seq")])
         mode = MODE_SPEED if self.mode == "speed" else MODE_TORQUE
-        duty, mem, diag = self.function(i, float(theta_enc), float(v_dc), float(ref), mode, self.mem)
+        duty, mem, diag = self.function(i, float(theta_enc), float(v_dc), float(ref), mode, self.mem,
+                                        float(tick), float(sample_seq))
         self.mem = np.asarray(mem).ravel()
         self.diag = dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))
         return np.asarray(duty).ravel()
+
+    @property
+    def fault(self) -> int:
+        """The fault bit field of the last step (``tscontrol.control.safety.FAULT_BITS``; 0: healthy)."""
+        return 0 if self.diag is None else int(round(self.diag["fault_flags"]))
+
+    @property
+    def fault_names(self) -> list[str]:
+        """Names of the faults active at the last step (e.g. ``["current_sample"]``)."""
+        return fault_names(self.fault)
+
+    @property
+    def safe_state(self) -> bool:
+        """True when the last step applied the safe state (zero vector, zero torque reference)."""
+        return self.diag is not None and self.diag["safe_state"] > 0.5
+
+    @property
+    def latched(self) -> bool:
+        """True when an over-current or dc-link trip is latched (only :meth:`reset` clears it)."""
+        return bool(self.fault & LATCHED_BITS)
+
+    @property
+    def fault_count(self) -> int:
+        """Fault events since the last :meth:`reset` (entries into the safe state, new trips)."""
+        return int(round(self.mem[MEM_LABELS.index("fault_count")]))
+
+
+def next_counter(last) -> int:
+    """The counter after ``last`` modulo 2^16 (0 when ``last < 0``: none yet)."""
+    last = float(last)
+    return 0 if not last >= 0 else (int(last) + 1) % COUNTER_MODULUS

@@ -7,10 +7,16 @@ One period of the loop (:attr:`DriveLoop.step_function`)::
     x_k+1    = plant_step(x_k, duty_loaded, v_dc_k, T_l_k)
     duty_loaded <- duty_new                             # takes effect at t_k+1
 
-The loop state is ``X = [x_plant (6), duty_loaded (3), controller memory (38)]``; the
-per-step inputs ``u = [T_l, v_dc, noise_a, noise_b, noise_c, ref, mode]`` carry the load
-profile, the dc link, the measurement noise (drawn in numpy, seeded) and the references;
-the plant parameters ``pp`` are an input, so one compiled loop serves every plant.
+The loop state is ``X = [x_plant (6), duty_loaded (3), controller memory (42)]``; the
+per-step inputs ``u = [T_l, v_dc, noise_a, noise_b, noise_c, ref, mode, tick, sample_seq,
+theta_error, v_dc_error, skip]`` carry the load profile, the dc link, the measurement noise
+(drawn in numpy, seeded), the references, the PWM period counter and the sample number the
+controller is given (:data:`U_LABELS`), and the faults a scenario injects: ``noise_*`` and
+``theta_error``, ``v_dc_error`` are added to the measurements (NaN or inf there makes the
+sample non-finite), a repeated ``sample_seq`` is a stale sample, and ``skip = 1`` is a
+controller overrun (the controller does not run in that period: its memory is unchanged
+and the PWM repeats the duty cycles loaded before; the next call sees ``tick`` jump by 2).
+The plant parameters ``pp`` are an input, so one compiled loop serves every plant.
 
 The step function is iterated with ``mapaccum`` over chunks of ``chunk`` periods and, when
 a C compiler is available, the chunk function is generated as C, compiled with ``gcc
@@ -35,10 +41,14 @@ import numpy as np
 from tscontrol.control.controller import (
     DIAG_LABELS, N_MEM, ControllerConfig, controller_step_function, initial_memory,
 )
+from tscontrol.control.safety import COUNTER_MODULUS
 from tscontrol.params import DrivePars
 from tscontrol.sim.plants import DrivePlant, PlantConfig, X_LABELS, plant_parameter_vector
 
-U_LABELS = ("T_l", "v_dc", "noise_a", "noise_b", "noise_c", "ref", "mode")
+U_LABELS = ("T_l", "v_dc", "noise_a", "noise_b", "noise_c", "ref", "mode",
+            "tick", "sample_seq", "theta_error", "v_dc_error", "skip")
+#: The first seven columns; a ``U`` with only these gets consistent counters (no faults).
+N_U_BASIC = 7
 Y_LABELS = (
     tuple(X_LABELS) + ("duty_a", "duty_b", "duty_c", "i_a_meas", "i_b_meas", "i_c_meas", "theta_enc",
                        "i_s_peak", "i_alpha_mean", "i_beta_mean") + tuple(DIAG_LABELS)
@@ -81,6 +91,22 @@ def compile_function(f: ca.Function, flags=("-O2",)) -> ca.Function:
     return ca.external(name, str(so))
 
 
+def complete_inputs(U) -> np.ndarray:
+    """``U`` with all :data:`U_LABELS` columns: a (N, 7) array gets the counters
+    ``tick = sample_seq = k mod 2^16`` and zero fault columns."""
+    U = np.asarray(U, float)
+    if U.ndim != 2 or U.shape[1] not in (N_U_BASIC, len(U_LABELS)):
+        from tscontrol.errors import InputError
+
+        raise InputError(f"U must be (N, {N_U_BASIC}) or (N, {len(U_LABELS)}), got shape {U.shape}")
+    if U.shape[1] == N_U_BASIC:
+        full = np.zeros((U.shape[0], len(U_LABELS)))
+        full[:, :N_U_BASIC] = U
+        full[:, 7] = full[:, 8] = np.arange(U.shape[0]) % COUNTER_MODULUS
+        U = full
+    return U
+
+
 def loop_step_function(pars: DrivePars, ctrl_config: ControllerConfig, plant_config: PlantConfig) -> ca.Function:
     """``loop_step(X, u, pp) -> (X_next, y)``: one period of plant + controller."""
     plant = DrivePlant(pars, plant_config)
@@ -90,10 +116,13 @@ def loop_step_function(pars: DrivePars, ctrl_config: ControllerConfig, plant_con
     pp = ca.SX.sym("pp", len(plant.pp))
     x, duty_loaded, mem = X[0:6], X[6:9], X[9:]
     T_l, v_dc, noise, ref, mode = u[0], u[1], u[2:5], u[5], u[6]
+    tick, seq, theta_err, v_dc_err, skip = u[7], u[8], u[9], u[10], u[11] > 0.5
     i_abc, theta_enc = plant.measure(x, noise, pp)
-    duty, mem_next, diag = ctrl(i_abc, theta_enc, v_dc, ref, mode, mem)
+    theta_enc = theta_enc + theta_err
+    duty, mem_next, diag = ctrl(i_abc, theta_enc, v_dc + v_dc_err, ref, mode, mem, tick, seq)
     x_next, i_mean, peak = plant.step(x, duty_loaded, v_dc, T_l, pp)
-    X_next = ca.vertcat(x_next, duty, mem_next)
+    # an overrun: the controller's results never arrive; the PWM repeats the loaded duty cycles
+    X_next = ca.vertcat(x_next, ca.if_else(skip, duty_loaded, duty), ca.if_else(skip, mem, mem_next))
     y = ca.vertcat(x, duty_loaded, i_abc, theta_enc, peak, i_mean, diag)
     return ca.Function("loop_step", [X, u, pp], [X_next, y], ["X", "u", "pp"], ["X_next", "y"])
 
@@ -140,11 +169,12 @@ class DriveLoop:
     def run(self, X0, U, plant_pars: DrivePars | None = None):
         """Run ``U.shape[0]`` periods from ``X0``; returns ``(X_final, Y)`` with ``Y`` (N, ny).
 
-        ``U`` is (N, 7) in the order of :data:`U_LABELS`; ``Y`` columns follow
+        ``U`` is (N, 12) in the order of :data:`U_LABELS`, or (N, 7) with the first seven
+        (then ``tick = sample_seq = k mod 2^16`` and no injected faults); ``Y`` columns follow
         :data:`Y_LABELS` (plant state, duty applied, measurements at ``t_k``, controller
         diagnostics).
         """
-        U = np.asarray(U, float)
+        U = complete_inputs(U)
         N = U.shape[0]
         pp = plant_parameter_vector(plant_pars or self.pars)
         n_c = self.chunk

@@ -33,6 +33,71 @@ from tscontrol.targets import band_halfwidth, time_to_band
 
 PLANTS = ("drive-avg", "drive-pwm")
 _LOOPS: dict = {}
+FAULT_KINDS = ("current", "angle", "v_dc", "stale", "skip")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault injected into a closed-loop run (``docs/safety.md``).
+
+    Parameters
+    ----------
+    kind : {"current", "angle", "v_dc", "stale", "skip"}
+        ``"current"``: ``value`` is added to the measured phase-a current (NaN/inf: a
+        non-finite sample); ``"angle"``: added to the encoder angle; ``"v_dc"``: added to
+        the *measured* dc link (the plant's stays); ``"stale"``: the sample number does not
+        advance (a frozen ADC / encoder sample); ``"skip"``: the controller does not run in
+        that period (an overrun; the PWM repeats the loaded duty cycles).
+    t : float
+        Time of the first faulty period [s] (the run's time axis: 0 is the step).
+    periods : int
+        Length of the window [periods].
+    value : float
+        The error added (``"current"``, ``"angle"``, ``"v_dc"``).
+    every : int
+        Only every ``every``-th period of the window is faulty (``"skip"`` with ``every=2``:
+        a burst of overruns, the controller runs every other period).
+    """
+
+    kind: str
+    t: float
+    periods: int = 1
+    value: float = float("nan")
+    every: int = 1
+
+    def __post_init__(self):
+        if self.kind not in FAULT_KINDS:
+            raise InputError(f"fault kind must be one of {FAULT_KINDS}, got {self.kind!r}")
+        if int(self.periods) < 1 or int(self.every) < 1:
+            raise InputError("fault periods and every must be >= 1")
+
+    def indices(self, t: np.ndarray, h: float) -> np.ndarray:
+        """The periods (indices into ``t``) the fault hits."""
+        k0 = int(np.searchsorted(t, self.t - 0.5 * h))
+        return np.arange(k0, min(len(t), k0 + int(self.periods)), int(self.every))
+
+
+def apply_faults(U: np.ndarray, t: np.ndarray, h: float, faults=(), counter_start: int = 0) -> np.ndarray:
+    """Fill the counter columns (``tick = sample_seq = counter_start + k`` modulo 2^16) and
+    write the ``faults`` into ``U`` (in place; also returned)."""
+    from tscontrol.control.safety import COUNTER_MODULUS
+
+    iU = {name: U_LABELS.index(name) for name in U_LABELS}
+    n = np.arange(U.shape[0])
+    U[:, iU["tick"]] = (int(counter_start) + n) % COUNTER_MODULUS
+    U[:, iU["sample_seq"]] = (int(counter_start) + n) % COUNTER_MODULUS
+    col = {"current": iU["noise_a"], "angle": iU["theta_error"], "v_dc": iU["v_dc_error"]}
+    for f in faults or ():
+        idx = f.indices(t, h)
+        if idx.size == 0:
+            continue
+        if f.kind in col:
+            U[idx, col[f.kind]] += f.value
+        elif f.kind == "stale":
+            U[idx, iU["sample_seq"]] = U[max(idx[0] - 1, 0), iU["sample_seq"]]  # the last fresh one
+        else:
+            U[idx, iU["skip"]] = 1.0
+    return U
 
 
 def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | None = None,
@@ -64,7 +129,7 @@ class DriveRun:
     Y : (N, ny) per-period log, columns :data:`~tscontrol.sim.drive_loop.Y_LABELS`
         (plant state at ``t_k``, duty applied in ``[t_k, t_k+1]``, measurements,
         controller diagnostics)
-    U : (N, 7) per-period inputs, columns :data:`~tscontrol.sim.drive_loop.U_LABELS`
+    U : (N, 12) per-period inputs, columns :data:`~tscontrol.sim.drive_loop.U_LABELS`
     x3_ref, d : float
         Final T_s reference and load of a step (``kind="step"``).
     t_step : float
@@ -221,7 +286,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
                    plant: str = "drive-avg", duration: float = 0.03, plant_pars: DrivePars | None = None,
                    x_init=None, t_pre: float = 0.0, noise_std: float = 0.05, seed: int = 0,
                    controller_config: ControllerConfig | None = None, plant_config: PlantConfig | None = None,
-                   load_profile=None, v_dc_profile=None) -> DriveRun:
+                   load_profile=None, v_dc_profile=None, faults=(), counter_start: int = 0) -> DriveRun:
     """A torsional-torque reference step on the full drive (Fig. 4: ``x3_ref=-7.3``).
 
     Parameters
@@ -250,6 +315,11 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     load_profile, v_dc_profile : callable or None
         ``f(t) -> T_l`` [Nm] and ``f(t) -> v_dc`` [V] instead of the constants ``d`` and
         ``plant_pars.v_dc`` (the controller measures the dc link).
+    faults : sequence of :class:`Fault`
+        Faults injected into the measurements, the sample numbers or the controller's runs.
+    counter_start : int
+        First value of the PWM period counter and the sample number (modulo 2^16; a value
+        near 65535 makes them wrap around during the run).
     """
     plant_pars = plant_pars or pars
     if plant_pars.h != pars.h:
@@ -277,6 +347,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
     U[:, 5] = np.where(t < 0, x3_from, x3_ref)
     U[:, 6] = MODE_TORQUE
+    apply_faults(U, t, pars.h, faults, counter_start)
     _, Y = loop.run(X0, U, plant_pars)
     return DriveRun("step", plant, pars, plant_pars, t, Y, U, x3_ref=float(x3_ref), x3_from=x3_from, d=float(d),
                     t_step=0.0, info={"noise_std": noise_std, "seed": seed})
@@ -307,6 +378,7 @@ def run_speed_scenario(pars: DrivePars, plant: str = "drive-avg", duration: floa
     U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
     U[:, 5] = np.where(t < t_start, 0.0, np.where(t < t_reverse, omega_ref, -omega_ref))
     U[:, 6] = MODE_SPEED
+    apply_faults(U, t, pars.h)
     _, Y = loop.run(X0, U, plant_pars)
     phases = {"startup": (t_start, t_reverse), "reversal": (t_reverse, t_load), "load": (t_load, duration)}
     return DriveRun("speed", plant, pars, plant_pars, t, Y, U, t_step=t_start,
