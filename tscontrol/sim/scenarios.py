@@ -357,10 +357,11 @@ def run_speed_scenario(pars: DrivePars, plant: str = "drive-avg", duration: floa
                        omega_ref: float = 2 * math.pi * 50, t_start: float = 0.05, t_reverse: float = 0.35,
                        t_load: float = 0.7, T_load: float = -4.0, plant_pars: DrivePars | None = None,
                        noise_std: float = 0.05, seed: int = 0, controller_config: ControllerConfig | None = None,
-                       plant_config: PlantConfig | None = None) -> DriveRun:
+                       plant_config: PlantConfig | None = None, faults=(), counter_start: int = 0) -> DriveRun:
     """Fig. 5: speed start-up 0 -> ``omega_ref`` [rad/s el.] at ``t_start``, reversal to
     ``-omega_ref`` at ``t_reverse``, load-torque impact ``T_load`` [Nm] at ``t_load``, with the
-    speed PI (section 5) giving the T_s reference to the SQTOC."""
+    speed PI (section 5) giving the T_s reference to the SQTOC.  ``faults``, ``counter_start``:
+    as in :func:`run_drive_step`."""
     plant_pars = plant_pars or pars
     if plant_pars.h != pars.h:
         raise InputError("the plant must have the controller's sampling period h")
@@ -378,7 +379,7 @@ def run_speed_scenario(pars: DrivePars, plant: str = "drive-avg", duration: floa
     U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
     U[:, 5] = np.where(t < t_start, 0.0, np.where(t < t_reverse, omega_ref, -omega_ref))
     U[:, 6] = MODE_SPEED
-    apply_faults(U, t, pars.h)
+    apply_faults(U, t, pars.h, faults, counter_start)
     _, Y = loop.run(X0, U, plant_pars)
     phases = {"startup": (t_start, t_reverse), "reversal": (t_reverse, t_load), "load": (t_load, duration)}
     return DriveRun("speed", plant, pars, plant_pars, t, Y, U, t_step=t_start,
