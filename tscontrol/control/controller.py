@@ -187,24 +187,22 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
 
     # 1. Kalman update with the angle measured now (after a fault: the prior's angle from the encoder)
     theta_meas = wrap(pars.p * (theta_enc + math.pi / lines) + float(cfg.encoder_offset))
-    # after missed periods: the prior is that of the first missed sample; predict it over the
-    # missed periods (up to CATCH_UP_PERIODS) with the torque of the PTC's current prediction
+    # after missed periods: the prior is that of the first missed sample; predict its mean over
+    # the missed periods (up to CATCH_UP_PERIODS) with the torque of the PTC's current
+    # prediction (the covariance is not propagated over them: a few periods of Q)
     des = kalman_design(pars, cfg.kalman)
-    Ad, Bd, Qk = ca.DM(des.Ad), ca.DM(des.Bd), ca.DM(des.Q)
+    Ad, Bd, Qk = ca.sparsify(ca.DM(des.Ad)), ca.sparsify(ca.DM(des.Bd)), ca.DM(des.Q)
     T_c = ca.fmin(ca.fmax(torque_expr(pars, mem[35], mem[36]), -1e4), 1e4)
-    x_c, P_c = x_prior_mem, P_prior
-    A_j, S_j, Q_j = np.eye(5), np.zeros((5, 1)), np.zeros((5, 5))
+    x_c = x_prior_mem
+    A_j, S_j = np.eye(5), np.zeros((5, 1))
     m_missed = chk["missed_periods"]
     for j in range(1, CATCH_UP_PERIODS + 1):
         S_j = des.Ad @ S_j + np.asarray(des.Bd).reshape(5, 1)
-        Q_j = des.Ad @ Q_j @ des.Ad.T + des.Q
         A_j = des.Ad @ A_j
         hit = m_missed > j - 0.5 if j == CATCH_UP_PERIODS else ca.logic_and(m_missed > j - 0.5, m_missed < j + 0.5)
-        xj = ca.DM(A_j) @ x_prior_mem + ca.DM(S_j) * T_c
+        xj = ca.sparsify(ca.DM(A_j)) @ x_prior_mem + ca.sparsify(ca.DM(S_j)) * T_c
         xj[1] = wrap(xj[1])
         x_c = ca.if_else(hit, xj, x_c)
-        P_c = ca.if_else(hit, ca.DM(A_j) @ P_prior @ ca.DM(A_j).T + ca.DM(Q_j), P_c)
-    P_prior = P_c
     x_prior_mem = x_c
     valid_meas = chk["sample_ok"]
     reinit = ca.logic_and(valid_meas, count_prev < 0.5)  # first usable sample after a fault
