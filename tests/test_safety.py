@@ -230,3 +230,32 @@ def _initial_mem(pars, run):
     k = MEM_LABELS.index("duty_a_loaded")
     mem[k:k + 3] = run.Y[0, 6:9]
     return mem
+
+
+def test_dropout_at_full_speed_recovers_or_trips(pars):
+    """Speed mode at 2 pi 50 rad/s el.: a 20-period NaN dropout recovers (current within I_max,
+    the speed loop resumes); 300 periods of the zero vector (an active short circuit at this
+    speed) build 1.39 I_max and latch the over-current trip (docs/safety.md)."""
+    from tscontrol.sim.scenarios import run_speed_scenario
+
+    base = run_speed_scenario(pars, duration=0.36)
+    j = int(round(0.34 / pars.h))
+    short = run_speed_scenario(pars, duration=0.36, faults=[Fault("current", 0.3, 20, NAN)])
+    assert int(short["safe_state"].sum()) == 20 + K - 1
+    assert short.i_s.max() <= pars.I_max and not np.any(short["fault_flags"].astype(int) & 3)
+    assert abs(short["omega_l"][j] - base["omega_l"][j]) < 0.5
+    long = run_speed_scenario(pars, duration=0.36, faults=[Fault("current", 0.3, 300, NAN)])
+    fl = long["fault_flags"].astype(int)
+    assert fl[-1] & FAULT_BITS["over_current"] and long["safe_state"][-1] == 1.0
+    assert 1.3 * pars.I_max < long.i_s.max() < 1.45 * pars.I_max
+
+
+def test_nan_burst_on_the_switched_pwm_plant(pars):
+    run = run_drive_step(pars, -7.3, plant="drive-pwm", faults=[Fault("current", T_FAULT, 5, NAN)])
+    k0 = int(np.flatnonzero(run.t >= T_FAULT - 0.5 * pars.h)[0])
+    safe = np.flatnonzero(run["safe_state"] > 0.5)
+    np.testing.assert_array_equal(safe, np.arange(k0, k0 + 5 + K - 1))
+    duty = run.Y[:, [Y_LABELS.index(c) for c in ("duty_a", "duty_b", "duty_c")]]
+    assert np.all(duty[safe + 1] == 0.5)
+    m = run.metrics()
+    assert m["max_i_s_peak_ratio"] <= 1.0 and m["time_to_band"] < 0.01
