@@ -5,8 +5,10 @@ closed loop to enter the target band and stay in it (``tscontrol.targets``) with
 
 * the STPM optimum for *reaching* the band (``AbstractSTPM.solve(target="band")``),
 * the sampled-time limit ``N* h`` for reaching the band (``sampled_limit(target="band")``),
-* and, because a loop that must *stay* in the band cannot exploit a fly-through of its
-  corner, the same two optima for the exact steady state (``target="point"``).
+* the sampled limit for reaching the band *and staying in it* for ``K_STAY`` samples (an LP
+  on the exact ZOH model, bisection between the two sampled limits): a lower bound for any
+  sampled loop that must stay in the band,
+* and the same two optima for the exact steady state (``target="point"``).
 
 Prints a table (median / p95 / worst gap), the safety counts (|x0| > x0_hat, cases leaving
 the band within 50 ms of entering it, torque-reference sign reversals after the LQR takes
@@ -20,13 +22,64 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 
 import numpy as np
+import scipy.optimize as so
+import scipy.sparse as sp
 
 from tscontrol import DrivePars
 from tscontrol.cases import generate_cases
+from tscontrol.models import abstract_model
 from tscontrol.sim.abstract_loop import simulate_abstract
+from tscontrol.targets import band_halfwidth
+
+#: Samples the "reach and stay" reference must stay in the band (a lower bound for any loop
+#: that stays in it at least this long, so for every loop that passes the 50 ms check).
+K_STAY = 100
+#: Wall-time limit of one "reach and stay" LP [s]; a case whose LP hits it is left out of that row.
+LP_TIME_LIMIT = 5.0
+
+
+def stay_feasible(pars, x_init, x3_ref, d, N, K):
+    """Is there a ZOH control reaching the band at sample N and staying in it up to N+K?"""
+    a = pars.abstract; am = abstract_model(pars)
+    Ad, Bd, Ed = am.Ad, am.Bd, am.Ed
+    xss = np.asarray(am.steady_state(x3_ref, d)).ravel(); hw = band_halfwidth(pars)
+    T = N + K; nu = T; nx = 4 * T
+    # equality: x_{k+1} - Ad x_k - Bd u_k = Ed d (+ Ad x_init for k = 0)
+    I4 = sp.identity(4, format="csr")
+    Sx = sp.kron(sp.identity(T), I4) - sp.kron(sp.eye(T, k=-1), sp.csr_matrix(Ad))
+    Su = -sp.kron(sp.identity(T), sp.csr_matrix(Bd.reshape(4, 1)))
+    Aeq = sp.hstack([Su, Sx]).tocsr()
+    beq = np.tile(Ed * d, T); beq[:4] += Ad @ np.asarray(x_init, float)
+    lb = np.full(nu + nx, -np.inf); ub = np.full(nu + nx, np.inf)
+    lb[:nu] = -a.u_hat; ub[:nu] = a.u_hat
+    X_lb = lb[nu:].reshape(T, 4); X_ub = ub[nu:].reshape(T, 4)
+    X_lb[:, 0] = -a.x0_hat; X_ub[:, 0] = a.x0_hat
+    X_lb[N - 1:, :] = np.maximum(X_lb[N - 1:, :], xss - hw); X_ub[N - 1:, :] = np.minimum(X_ub[N - 1:, :], xss + hw)
+    lb[nu:] = X_lb.ravel(); ub[nu:] = X_ub.ravel()
+    r = so.linprog(np.zeros(nu + nx), A_eq=Aeq, b_eq=beq, bounds=np.column_stack([lb, ub]), method="highs",
+                   options={"time_limit": LP_TIME_LIMIT})
+    if r.status not in (0, 2):  # neither feasible nor proven infeasible (time limit): unknown
+        return None
+    return r.status == 0
+
+def stay_limit(pars, x_init, x3_ref, d, lo, hi, K):
+    """Fewest samples N in (lo, hi] (lo infeasible, hi feasible assumed) to reach and stay K samples."""
+    if not stay_feasible(pars, x_init, x3_ref, d, hi, K):
+        return None
+    while hi - lo > 1:
+        m = (lo + hi) // 2
+        ok = stay_feasible(pars, x_init, x3_ref, d, m, K)
+        if ok is None:
+            return None  # reported as unknown, never guessed
+        if ok:
+            hi = m
+        else:
+            lo = m
+    return hi
 
 
 def main(argv=None):
@@ -64,13 +117,18 @@ def main(argv=None):
                 row[f"stpm_{target}"] = math.nan
                 row[f"stpm_{target}_error"] = str(exc)
             row[f"N_{target}"] = int(sampled_limit(pars, c.x_init, c.x3_ref, c.d, target=target).N)
+        row["N_stay"] = stay_limit(pars, c.x_init, c.x3_ref, c.d, row["N_band"] - 1, row["N_point"], K_STAY)
         t_opt += time.perf_counter() - t0
         rows.append(row)
+        if len(rows) % 20 == 0:
+            print(f"  {len(rows)} cases done", file=sys.stderr, flush=True)
 
     T = np.array([r["T"] for r in rows])
     refs = {
         "STPM, band (reach)": np.array([r["stpm_band"] for r in rows]),
         "N* h, band (reach)": np.array([r["N_band"] * pars.h for r in rows]),
+        f"N* h, reach band and stay {K_STAY} samples": np.array(
+            [r["N_stay"] * pars.h if r["N_stay"] else math.nan for r in rows]),
         "STPM, point": np.array([r["stpm_point"] for r in rows]),
         "N* h, point": np.array([r["N_point"] * pars.h for r in rows]),
     }
