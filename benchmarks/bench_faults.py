@@ -32,6 +32,8 @@ def main(argv=None):
         ("NaN i_a, 5 periods", [Fault("current", t0, 5, NAN)]),
         ("inf i_a, 1 period", [Fault("current", t0, 1, INF)]),
         ("inf theta_enc, 3 periods", [Fault("angle", t0, 3, INF)]),
+        ("encoder glitch +0.2 rad (0.6 rad el.), 1 period", [Fault("angle", t0, 1, 0.2)]),
+        ("encoder slip +0.5 rad from then on", [Fault("angle", t0, 10**6, 0.5)]),
         ("NaN v_dc, 4 periods", [Fault("v_dc", t0, 4, NAN)]),
         ("stale sample, 6 periods", [Fault("stale", t0, 6)]),
         ("stale sample, 60 periods", [Fault("stale", t0, 60)]),
@@ -51,9 +53,9 @@ def main(argv=None):
         k = np.flatnonzero(fl)
         names = sorted({n for f in fl[k] for n in fault_names(f)} - {"recovering"}) if k.size else []
         ttb = m["time_to_band"]
+        ttb_s = f"{1e3 * ttb:.2f}" if math.isfinite(ttb) else "not in band"
         print(f"| {name} | {k[0] if k.size else '-'} | {', '.join(names) or '-'} | {int(run['safe_state'].sum())} "
-              f"| {1e3 * ttb:.2f} | {m['max_i_s_ratio']:.3f} | {np.abs(run.T_e - base.T_e).max():.2f} |"
-              if math.isfinite(ttb) else f"| {name} | ... | not in band |")
+              f"| {ttb_s} | {m['max_i_s_ratio']:.3f} | {np.abs(run.T_e - base.T_e).max():.2f} |")
     print()
     t_f = 0.3
     k = int(round(t_f / pars.h))

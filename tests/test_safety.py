@@ -38,6 +38,7 @@ CASES = {
     "nan_current": (Fault("current", T_FAULT, 5, NAN), "current_sample", 5),
     "inf_current": (Fault("current", T_FAULT, 2, INF), "current_sample", 2),
     "inf_angle": (Fault("angle", T_FAULT, 3, INF), "encoder_sample", 3),
+    "angle_glitch": (Fault("angle", T_FAULT, 1, 0.2), "encoder_sample", 1),  # 0.6 rad el. off the filter
     "nan_v_dc": (Fault("v_dc", T_FAULT, 4, NAN), "dc_link_sample", 4),
     "stale_6": (Fault("stale", T_FAULT, 6), "stale_sample", 6),
     "stale_60": (Fault("stale", T_FAULT, 60), "stale_sample", 60),

@@ -168,10 +168,7 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     mem = ca.fmin(ca.fmax(mem, -1e6), 1e6)
     # --- 0. data and timing checks on the raw inputs (tscontrol.control.safety)
     chk = data_checks(pars, sc, i_abc, theta_enc, v_dc, ref, tick, sample_seq, mem[38], mem[39])
-    valid = chk["valid"]
     count_prev = mem[40]
-    count_next = ca.if_else(valid, ca.fmin(count_prev + 1.0, K), 0.0)
-    safe = count_next < K - 0.5  # also while recovering (valid, fewer than K in a row)
     i_abc, theta_enc, v_dc, ref = chk["i_abc"], chk["theta_enc"], chk["v_dc"], chk["ref"]
     # --- sanitise every input
     i_abc = ca.fmin(ca.fmax(i_abc, -100.0 * pars.I_max), 100.0 * pars.I_max)
@@ -204,7 +201,19 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
         xj[1] = wrap(xj[1])
         x_c = ca.if_else(hit, xj, x_c)
     x_prior_mem = x_c
+    # an encoder angle far from the filter's confident prediction is a glitch (not checked on
+    # the first usable sample after a fault, where the angle is taken from the encoder)
+    bits = chk["bits"]
     valid_meas = chk["sample_ok"]
+    if sc.innovation_max is not None:
+        jump = ca.fabs(wrap(theta_meas - x_prior_mem[1])) > float(sc.innovation_max)
+        confident = P_prior[1, 1] < (0.2 * float(sc.innovation_max)) ** 2
+        glitch = ca.logic_and(ca.logic_and(valid_meas, count_prev > 0.5), ca.logic_and(jump, confident))
+        bits = bits + ca.if_else(glitch, float(FAULT_BITS["encoder_sample"]), 0.0)
+        valid_meas = ca.logic_and(valid_meas, ca.logic_not(glitch))
+    valid = bits < 0.5
+    count_next = ca.if_else(valid, ca.fmin(count_prev + 1.0, K), 0.0)
+    safe = count_next < K - 0.5  # also while recovering (valid, fewer than K in a row)
     reinit = ca.logic_and(valid_meas, count_prev < 0.5)  # first usable sample after a fault
     x_prior = ca.vertcat(x_prior_mem[0], ca.if_else(reinit, theta_meas, x_prior_mem[1]), x_prior_mem[2:5])
     x_upd, _, _, innov = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.0)
@@ -270,7 +279,7 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     if sc.enabled:
         T_e_ref = ca.if_else(latched, 0.0, T_e_ref)
     off = ca.logic_or(latched, safe) if sc.enabled else ca.DM(0)
-    flags = fault + chk["bits"] + ca.if_else(ca.logic_and(valid, safe), float(FAULT_BITS["recovering"]), 0.0)
+    flags = fault + bits + ca.if_else(ca.logic_and(valid, safe), float(FAULT_BITS["recovering"]), 0.0)
     # a fault *event*: a transient fault out of normal operation, or a new trip
     event = ca.logic_or(ca.logic_and(ca.logic_not(valid), count_prev > K - 0.5),
                         fault > mem[37] + 0.5)  # a new trip bit (bits only add)

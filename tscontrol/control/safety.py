@@ -17,7 +17,9 @@ Transient faults (the controller recovers by itself after ``recovery_samples`` v
 * **current sample**: a phase current not finite or ``|i| > current_plausible * I_max``, or
   ``|i_a + i_b + i_c| > current_sum_tolerance * I_max`` (a star-connected machine has no
   zero-sequence current: a broken sensor or a ground fault);
-* **encoder sample**: ``theta_enc`` not finite or ``|theta_enc| > theta_enc_max`` [rad];
+* **encoder sample**: ``theta_enc`` not finite or ``|theta_enc| > theta_enc_max`` [rad], or
+  more than ``innovation_max`` [rad el.] from the Kalman filter's confident prediction (a
+  glitch; checked in ``controller_step``);
 * **dc-link sample**: ``v_dc`` not finite;
 * **reference**: ``ref`` not finite;
 * **stale sample**: ``sample_seq`` equal to the previous one (the ADC / encoder delivered
@@ -85,6 +87,11 @@ class SafetyConfig:
         Largest plausible ``|theta_enc|`` [rad] (pass the angle within a few turns).
     recovery_samples : int
         ``K``: consecutive valid samples before the controller leaves the safe state (>= 1).
+    innovation_max : float or None
+        An encoder angle more than this [rad el.] from the Kalman filter's prediction, while
+        the filter is confident (angle standard deviation below a fifth of it), is an encoder
+        glitch (``encoder_sample``); ``None``: no check.  Normal operation stays below
+        0.015 rad el. (Fig. 5 on drive-pwm, also with +-20 % inertia / stiffness mismatch).
     """
 
     enabled: bool = True
@@ -95,6 +102,7 @@ class SafetyConfig:
     current_sum_tolerance: float = 0.2
     theta_enc_max: float = 1e6
     recovery_samples: int = 8
+    innovation_max: float | None = 0.5
 
 
 def _finite(x, bound=FINITE_BOUND):
