@@ -154,7 +154,7 @@ def main(argv=None):
     print(f"| never settles in the band within {args.duration * 1e3:.0f} ms | {n_inf} |")
     print(f"| max abs x0 > x0_hat | {viol} |")
     print(f"| leaves the band within 50 ms of entering | {leaves} |")
-    print(f"| torque-reference reversals after LQR takeover | {revs} |")
+    print(f"| torque-reference reversals after LQR takeover (increments < 1e-3 x0_hat ignored) | {revs} |")
     g_band = (T - refs["STPM, band (reach)"]) / refs["STPM, band (reach)"]
     g_pt = (T - refs["STPM, point"]) / refs["STPM, point"]
     print("\nworst cases (gap to the STPM band optimum):")
