@@ -46,7 +46,9 @@ class Fault:
         ``"current"``: ``value`` is added to the measured phase-a current (NaN/inf: a
         non-finite sample); ``"angle"``: added to the encoder angle; ``"v_dc"``: added to
         the *measured* dc link (the plant's stays); ``"stale"``: the sample number does not
-        advance (a frozen ADC / encoder sample); ``"skip"``: the controller does not run in
+        advance (a frozen ADC / encoder sample; the simulated values are the current ones,
+        which the controller discards with the stale sample, only the trip checks and the
+        diagnostics see them); ``"skip"``: the controller does not run in
         that period (an overrun; the PWM repeats the loaded duty cycles).
     t : float
         Time of the first faulty period [s] (the run's time axis: 0 is the step).
