@@ -277,3 +277,20 @@ def test_band_aim_moves_only_the_aim_point(pars):
     xs = am.x_ss(2.0, 0.0)
     o = sqtoc_numeric(pars, xs, 0.0, 2.0)
     assert o["lqr_level"] == pytest.approx(0.0, abs=1e-12) and o["mode"] == MODES["lqr"]
+
+
+def test_back_emf_gamma_uses_the_available_voltage(pars):
+    """Back-EMF variant: Gamma's x2 >= 0 branch is the backward trajectory with u = u_hat - omega_m psi_m."""
+    a = pars.abstract
+    am = abstract_model(pars)
+    w_m = 300.0
+    u_up = a.u_hat - w_m * pars.psi_m
+    cfg = SQTOCConfig(back_emf=True, band_aim=0.0)
+    xss = am.x_ss(1.0, 0.0)
+    for t in (3e-4, 6e-4):  # the ramp to -x0_hat takes 0.8 ms here
+        x = np.asarray(am.S(-t, xss, 0.0, u_up)).ravel()  # on the final arc of the slower branch
+        assert x[2] > 0
+        o = sqtoc_numeric(pars, x, 0.0, 1.0, omega_m=w_m, config=cfg)
+        assert o["gamma_x3"] == pytest.approx(x[3], abs=1e-9)
+        o_sym = sqtoc_numeric(pars, x, 0.0, 1.0, config=SQTOCConfig(band_aim=0.0))
+        assert abs(o_sym["gamma_x3"] - x[3]) > 1e-4  # the symmetric Gamma is elsewhere

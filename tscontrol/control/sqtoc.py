@@ -35,6 +35,7 @@ Algorithm (every choice where the paper is silent or slips is explained in
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -114,11 +115,21 @@ def _sanitise(v, big):
 class _Geometry:
     """SX building blocks of the closed-form predictions (eqs. (17)-(20), (43)-(46))."""
 
-    def __init__(self, ap, d, x3_ref):
+    def __init__(self, ap, d, x3_ref, u_up=None, u_dn=None):
         self.ap = ap
         self.d = d
         self.x3_ref = x3_ref
         self.x1_ss = -ap.k_d / ap.omega_c * d
+        # back-EMF variant: Gamma's x2 >= 0 branch ends with u = +u_up, the other with -u_dn
+        self.asym = u_up is not None
+        if self.asym:
+            def with_u(u):
+                ns = SimpleNamespace(**ap.to_dict())
+                ns.u_hat = u
+                ns.r = ap.k_u * u / ap.omega_c
+                return ns
+
+            self.ap_up, self.ap_dn = with_u(u_up), with_u(u_dn)
 
     def S(self, t, x, u):
         """Closed-form response eq. (18) for constant ``u`` over ``t`` (keeps the invariant)."""
@@ -135,9 +146,13 @@ class _Geometry:
         return ca.vertcat(x0t, x1t, x2t, x3t)
 
     def gamma23(self, x2):
+        if self.asym:
+            g_up = gamma_expressions(self.ap_up, x2, self.x3_ref, self.d)[2]
+            g_dn = gamma_expressions(self.ap_dn, x2, self.x3_ref, self.d)[2]
+            return ca.if_else(x2 >= 0, g_up, g_dn)
         return gamma_expressions(self.ap, x2, self.x3_ref, self.d)[2]
 
-    def landing_angle(self, x_e, s):
+    def landing_angle(self, x_e, s, rho_r=None, rho_c=None):
         """Rollback angle from ``x_e`` (u = -s u_hat) to the final-arc circle, eqs. (43)-(45).
 
         The rollback circle is centred ``c_r = (x1_ss, -s r)``, the contraction circle
@@ -145,12 +160,21 @@ class _Geometry:
         the intersections satisfy ``s sin(phi + beta) = (|v|^2 + 3 r^2)/(4 r |v|)``.  The
         first non-negative angle whose landing point lies on Gamma's half of the circle
         (``s (x1 - x1_ss) <= 0``) is returned, or ``_BIG`` if the circles do not meet.
+        With different radii (back-EMF variant: rollback circle centred ``(x1_ss, -s rho_r)``,
+        contraction circle ``(x1_ss, s rho_c)`` of radius ``rho_c``) the right-hand side is
+        ``(|v|^2 + (rho_r + rho_c)^2 - rho_c^2) / (2 (rho_r + rho_c) |v|)``.
         """
         r = self.ap.r
         v1 = x_e[1] - self.x1_ss
-        v2 = x_e[2] + s * r
-        nv = ca.sqrt(v1**2 + v2**2)
-        K = (nv**2 + 3 * r**2) / (4 * r * ca.fmax(nv, 1e-12 * r))
+        if rho_r is None:
+            v2 = x_e[2] + s * r
+            nv = ca.sqrt(v1**2 + v2**2)
+            K = (nv**2 + 3 * r**2) / (4 * r * ca.fmax(nv, 1e-12 * r))
+        else:
+            v2 = x_e[2] + s * rho_r
+            nv = ca.sqrt(v1**2 + v2**2)
+            sr = rho_r + rho_c
+            K = (nv**2 + sr**2 - rho_c**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
         meet = K <= 1.0 + 1e-12
         asK = ca.asin(ca.fmin(K, 1.0))
         beta = ca.atan2(v2, v1)
@@ -171,7 +195,12 @@ class _Geometry:
         """``x_r`` and ``t_r``: rollback with ``u = -s u_hat`` cut at the torque limit, eq. (46)."""
         ap = self.ap
         u_r = -s * u_hat_dir
-        phi_land = self.landing_angle(x_e, s)
+        if self.asym:
+            rho_r = ap.k_u * u_hat_dir / ap.omega_c
+            u_c = ca.if_else(s > 0, self.ap_up.u_hat, self.ap_dn.u_hat)
+            phi_land = self.landing_angle(x_e, s, rho_r, ap.k_u * u_c / ap.omega_c)
+        else:
+            phi_land = self.landing_angle(x_e, s)
         # eq. (46): time until x0 reaches -s x0_hat at rate |u_r|/tau0
         t_c = ap.tau0 * ca.fmax(s * x_e[0] + ap.x0_hat, 0.0) / ca.fmax(ca.fabs(u_r), 1e-9)
         t_r = ca.fmin(phi_land / ap.omega_c, t_c)
@@ -204,20 +233,20 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         x3_aim = _clip(x3_aim, x3_lo, x3_hi)
     else:
         x3_aim = x3_ref
-    geo = _Geometry(ap, d, x3_aim)
-
-    # 1. expansion sign, eq. (33) (sign corrected: below Gamma -> expand upwards)
-    g_now = geo.gamma23(x[2])
-    s = ca.if_else(g_now - x[3] > 0, 1.0, ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0)))
-
     # available actuation (symmetric by default; back-EMF variant: the q-voltage left)
     if config.back_emf:
         v_emf = omega_m * pars.psi_m
         u_up = ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat)
         u_dn = ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat)
+        geo = _Geometry(ap, d, x3_aim, u_up, u_dn)
     else:
         u_up = ap.u_hat
         u_dn = ap.u_hat
+        geo = _Geometry(ap, d, x3_aim)
+
+    # 1. expansion sign, eq. (33) (sign corrected: below Gamma -> expand upwards)
+    g_now = geo.gamma23(x[2])
+    s = ca.if_else(g_now - x[3] > 0, 1.0, ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0)))
     u_e = ca.if_else(s > 0, u_up, -u_dn)
     u_r_mag = ca.if_else(s > 0, u_dn, u_up)  # magnitude of the rollback actuation -u_e
 
