@@ -84,7 +84,10 @@ class SQTOCConfig:
     back_emf : bool
         Back-EMF-aware predictions: the actuation available for raising/lowering the
         torque is ``[-u_hat - omega_m psi_m, u_hat - omega_m psi_m]`` (q-axis voltage left
-        after the back-EMF at the present speed ``omega_m``).  Off by default (the paper).
+        after the back-EMF at the present speed ``omega_m``).  Used consistently by every
+        prediction and by Gamma (its ``x2 >= 0`` branch with ``u_hat - omega_m psi_m``, the
+        other with ``u_hat + omega_m psi_m``).  Off by default (the paper); measured on the
+        averaged drive in ``benchmarks/bench_sqtoc_back_emf.py`` (median -24 % time to band).
     band_aim : float
         [Nm] Beyond the paper: the time-optimal part aims at the nearest point of the ball
         ``|x3 - x3_ref| <= band_aim`` instead of ``x3_ref`` itself (Gamma is built for
