@@ -260,3 +260,22 @@ def test_nan_burst_on_the_switched_pwm_plant(pars):
     assert np.all(duty[safe + 1] == 0.5)
     m = run.metrics()
     assert m["max_i_s_peak_ratio"] <= 1.0 and m["time_to_band"] < 0.01
+
+
+def test_filter_keeps_updating_through_a_dc_link_fault_and_coasts_through_a_current_fault(pars):
+    """A fault that leaves the currents and the angle usable (NaN v_dc) keeps the Kalman
+    measurement update running; a NaN current makes it coast (no update, innovation 0)."""
+    for bad, updates in (((0.0, NAN), True), ((NAN, 560.0), False)):
+        c = Controller(pars)
+        c.reset(x_hat=[50.0, 0.0, 0.0, 50.0, 0.0])
+        theta = 0.0
+        innov = []
+        for k in range(20):
+            theta += 50.0 / pars.p * pars.h * 1.01  # 1 % faster than the filter thinks
+            i_a, v_dc = bad if 5 <= k < 15 else (0.0, 560.0)
+            c.step([i_a, 0.0, 0.0], theta, v_dc, 0.0)
+            if 5 <= k < 15:
+                assert c.safe_state
+                innov.append(c.diag["innovation"])
+                assert c.mem[MEM_LABELS.index("coasting")] == (0.0 if updates else 1.0)
+        assert (np.abs(innov) > 0).all() if updates else np.all(np.array(innov) == 0.0)

@@ -20,23 +20,25 @@ Before all that, the raw inputs are checked (:func:`tscontrol.control.safety.dat
 a non-finite or implausible measurement or reference, a stale sample (``sample_seq`` did not
 advance) or a missed period (``tick`` did not advance by one) puts the controller into the
 **safe state** (zero vector, zero torque reference, ``diag["safe_state"] = 1``, the bits in
-``diag["fault_flags"]``) and holds the memory at its last valid value (no NaN enters it).
-After ``SafetyConfig.recovery_samples`` consecutive valid samples it leaves the safe state;
-the first valid sample re-initialises the Kalman angle from the encoder, the current
-observer from the measured currents and the LQR hysteresis flag.  See ``docs/safety.md``.
+``diag["fault_flags"]``); no invalid value enters the memory (the filter predicts on its
+model through a bad sample).  After ``SafetyConfig.recovery_samples`` consecutive valid
+samples it leaves the safe state; the first usable sample after the filter coasted
+re-initialises the Kalman angle from the encoder and the current observer from the measured
+currents; the LQR hysteresis flag is cleared in the safe state.  See ``docs/safety.md``.
 
 Everything is SX with standard math only, so :func:`controller_step_function` can be
 emitted as C as it is.  Every input (measurements, references, memory) is clipped to a
 wide box first: any input, NaN and inf included, gives finite outputs and duty cycles in
 ``[0, 1]``.
 
-Memory vector (``MEM_LABELS``, 42 entries): the Kalman prior at ``t_k`` (5) and its
+Memory vector (``MEM_LABELS``, 43 entries): the Kalman prior at ``t_k`` (5) and its
 covariance (25, row-major), the duty cycles loaded for the current period (3), the speed
 PI's integrator (1), the SQTOC's LQR hysteresis flag (1), the PTC's prediction of the
 rotor-frame currents at ``t_k`` (2, for the current observer), the latched trip bits of
 :mod:`tscontrol.control.safety` (1: 1 over-current, 2 dc link), the last period counter
 ``tick`` and sample number ``sample_seq`` (-1: none yet), the count of consecutive valid
-samples (saturating at ``recovery_samples``) and the count of faults since the reset.
+samples (saturating at ``recovery_samples``), the count of faults since the reset and
+whether the filter coasted (had no usable measurement) in the last period.
 """
 
 from __future__ import annotations
@@ -63,7 +65,7 @@ MEM_LABELS = (
     ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")
     + tuple(f"P{i}{j}" for i in range(5) for j in range(5))
     + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev", "i_d_pred", "i_q_pred", "fault")
-    + ("last_tick", "last_seq", "valid_count", "fault_count")
+    + ("last_tick", "last_seq", "valid_count", "fault_count", "coasting")
 )
 N_MEM = len(MEM_LABELS)
 DIAG_LABELS = (
@@ -201,20 +203,22 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
         xj[1] = wrap(xj[1])
         x_c = ca.if_else(hit, xj, x_c)
     x_prior_mem = x_c
-    # an encoder angle far from the filter's confident prediction is a glitch (not checked on
-    # the first usable sample after a fault, where the angle is taken from the encoder)
+    # the prior drifted if the filter coasted (no measurement) last period or more periods
+    # were missed than the catch-up covers: then the angle is taken from the encoder
+    drifted = ca.logic_or(mem[42] > 0.5, m_missed > CATCH_UP_PERIODS + 0.5)
+    # an encoder angle far from the filter's confident prediction is a glitch
     bits = chk["bits"]
     valid_meas = chk["sample_ok"]
     if sc.innovation_max is not None:
         jump = ca.fabs(wrap(theta_meas - x_prior_mem[1])) > float(sc.innovation_max)
         confident = P_prior[1, 1] < (0.2 * float(sc.innovation_max)) ** 2
-        glitch = ca.logic_and(ca.logic_and(valid_meas, count_prev > 0.5), ca.logic_and(jump, confident))
+        glitch = ca.logic_and(ca.logic_and(valid_meas, ca.logic_not(drifted)), ca.logic_and(jump, confident))
         bits = bits + ca.if_else(glitch, float(FAULT_BITS["encoder_sample"]), 0.0)
         valid_meas = ca.logic_and(valid_meas, ca.logic_not(glitch))
     valid = bits < 0.5
     count_next = ca.if_else(valid, ca.fmin(count_prev + 1.0, K), 0.0)
     safe = count_next < K - 0.5  # also while recovering (valid, fewer than K in a row)
-    reinit = ca.logic_and(valid_meas, count_prev < 0.5)  # first usable sample after a fault
+    reinit = ca.logic_and(valid_meas, drifted)  # first usable sample after the filter coasted
     x_prior = ca.vertcat(x_prior_mem[0], ca.if_else(reinit, theta_meas, x_prior_mem[1]), x_prior_mem[2:5])
     x_upd, _, _, innov = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.0)
     # an invalid sample: no measurement update (dead reckoning from the prior)
@@ -300,7 +304,7 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     i_pred_mem = pre["i_dq_next"]
     mem_next = ca.vertcat(
         x_mem, P_mem, duty, integ_mem, lqr_mem, i_pred_mem, fault,
-        chk["tick_next"], chk["seq_next"], count_next, fault_count,
+        chk["tick_next"], chk["seq_next"], count_next, fault_count, ca.if_else(valid_meas, 0.0, 1.0),
     )
     diag = ca.vertcat(
         T_e_meas, T_e_next, T_e_ref, out["T_e_ref_lim"], out["T_e_pred"], T_s_ref, mode, lqr_active,
@@ -324,7 +328,7 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     v_dc : measured dc-link voltage [V]
     ref : T_s reference [Nm] (torque mode) or load-speed reference [rad/s el.] (speed mode)
     mode : 0 torque mode, 1 speed mode
-    mem : (42,) controller memory, see ``MEM_LABELS``
+    mem : (43,) controller memory, see ``MEM_LABELS``
     tick : the PWM period counter, an integer in ``[0, 65536)`` advancing by one per period
         (modulo 2^16); a finite negative value switches the missed-period check off
     sample_seq : the ADC/encoder sample sequence number in ``[0, 65536)``, advancing with
@@ -334,7 +338,7 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     -------
     duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period (``0.5, 0.5, 0.5``,
         the zero vector, in the safe state or after a trip)
-    mem_next : (42,) memory for the next call
+    mem_next : (43,) memory for the next call
     diag : diagnostics, see ``DIAG_LABELS`` (``fault_flags``: the bits of
         ``tscontrol.control.safety.FAULT_BITS``; ``safe_state``; ``fault_count``)
     """
