@@ -279,3 +279,27 @@ def test_filter_keeps_updating_through_a_dc_link_fault_and_coasts_through_a_curr
                 innov.append(c.diag["innovation"])
                 assert c.mem[MEM_LABELS.index("coasting")] == (0.0 if updates else 1.0)
         assert (np.abs(innov) > 0).all() if updates else np.all(np.array(innov) == 0.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(kinds=st.lists(st.sampled_from(["ok", "ok", "ok", "nan_i", "inf_theta", "nan_v", "nan_ref", "stale", "skip"]),
+                      min_size=10, max_size=40))
+def test_safe_state_is_on_exactly_until_K_valid_samples_follow_the_last_fault(pars, kinds):
+    c = Controller(pars)
+    c.reset(x_hat=[20.0, 0.0, 0.0, 20.0, 0.0])
+    tick = seq = 100
+    since_fault = K  # valid samples in a row
+    for kind in ["ok"] + kinds:  # (the first call after a reset has no counters to compare with)
+        tick += 2 if kind == "skip" else 1
+        seq += 0 if kind == "stale" else 1
+        i_a = NAN if kind == "nan_i" else 0.1
+        theta = INF if kind == "inf_theta" else 0.0
+        v_dc = NAN if kind == "nan_v" else 560.0
+        ref = NAN if kind == "nan_ref" else -1.0
+        d = c.step([i_a, -0.05, -0.05], theta, v_dc, ref, tick=tick % 65536, sample_seq=seq % 65536)
+        since_fault = 0 if kind != "ok" else min(since_fault + 1, K)
+        assert c.safe_state == (since_fault < K)
+        assert (c.fault == 0) == (since_fault == K)
+        assert not c.latched and np.all(np.isfinite(c.mem))
+        if c.safe_state:
+            assert np.all(d == 0.5) and c.diag["T_e_ref"] == 0.0
