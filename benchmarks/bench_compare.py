@@ -4,7 +4,7 @@ Runs ``--cases`` (default 1000) seeded abstract cases on ``--workers`` local pro
 prints the wall time of the batch and the per-case split between the STPM optimum, the
 sampled-time limit N* h and the closed-loop simulation.
 
-    python benchmarks/bench_compare.py [--cases 1000] [--workers 2] [--no-sampled]
+    python benchmarks/bench_compare.py [--cases 1000] [--workers 2] [--no-sampled] [--stpm-starts 1]
 """
 
 from __future__ import annotations
@@ -25,11 +25,12 @@ def main():
     ap.add_argument("--workers", type=int, default=os.cpu_count())
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-sampled", action="store_true")
+    ap.add_argument("--stpm-starts", type=int, default=2)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         res = run_batch(CompareConfig(n_cases=args.cases, seed=args.seed, workers=args.workers,
-                                      sampled=not args.no_sampled), out_dir=tmp)
+                                      sampled=not args.no_sampled, stpm_starts=args.stpm_starts), out_dir=tmp)
         wall = time.perf_counter() - t0
     ok = [r for r in res.rows if r["status"] == "ok"]
 

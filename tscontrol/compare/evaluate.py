@@ -39,11 +39,11 @@ class InjectedFault(RuntimeError):
     """Raised by the fault-injection hook (tests of the harness's failure handling)."""
 
 
-@lru_cache(maxsize=4)
-def _abstract_stpm(pars: DrivePars):
+@lru_cache(maxsize=8)
+def _abstract_stpm(pars: DrivePars, min_starts: int = 2):
     from tscontrol.optimal import AbstractSTPM
 
-    return AbstractSTPM(pars)
+    return AbstractSTPM(pars, min_starts=min_starts)
 
 
 def _inject(index: int, faults: dict) -> None:
@@ -69,7 +69,8 @@ def evaluate_case(case_data: dict, pars_data: dict, options: dict) -> dict:
         :meth:`tscontrol.params.DrivePars.to_dict` of the *controller's* parameters.
     options : dict
         ``plant`` (abstract | drive-avg | drive-pwm), ``duration`` [s], ``sampled`` (bool),
-        ``drive_optimum`` (bool), ``faults`` (testing hook, see :func:`_inject`).
+        ``drive_optimum`` (bool), ``stpm_starts`` (starts the STPM solves at least, default 2),
+        ``faults`` (testing hook, see :func:`_inject`).
     """
     t_start = time.perf_counter()
     case = Case.from_dict(case_data)
@@ -105,7 +106,7 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
 
     t0 = time.perf_counter()
     try:
-        res = _abstract_stpm(pars).solve(case.x_init, case.x3_ref, case.d, target="band")
+        res = _abstract_stpm(pars, options.get("stpm_starts", 2)).solve(case.x_init, case.x3_ref, case.d, target="band")
         row.update(T_stpm=res.T, stpm_status=res.status, stpm_structure=res.structure)
     except SolverError as exc:
         row.update(T_stpm=math.nan, stpm_status=f"failed: {exc.status}")
@@ -113,7 +114,8 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
     # The optimum to reach x_ss itself: a closed loop must not only reach the band but stay
     # in it, and the band optimum may cross a corner of the box that no control can stay in.
     try:
-        row["T_stpm_point"] = _abstract_stpm(pars).solve(case.x_init, case.x3_ref, case.d, target="point").T
+        row["T_stpm_point"] = _abstract_stpm(pars, options.get("stpm_starts", 2)).solve(
+            case.x_init, case.x3_ref, case.d, target="point").T
     except SolverError:
         row["T_stpm_point"] = math.nan
     if options.get("sampled", True):

@@ -67,6 +67,9 @@ class CompareConfig:
         Run only these case indices (re-run a single case of a batch).
     sampled : bool
         Also compute the sampled-time limit N* h per case.
+    stpm_starts : int
+        Initial guesses the STPM solves at least (it solves more when they disagree); 2 guards
+        against a poor local optimum, 1 halves the STPM time.
     faults : dict
         Fault injection for tests of the harness: ``{"raise": [i], "kill": [i], "sleep": [i]}``.
     """
@@ -81,6 +84,7 @@ class CompareConfig:
     duration: float = 0.08
     only: tuple | None = None
     sampled: bool = True
+    stpm_starts: int = 2
     faults: dict = field(default_factory=dict)
 
     def validate(self) -> None:
@@ -96,6 +100,8 @@ class CompareConfig:
             raise InputError(f"case timeout must be > 0 s, got {self.case_timeout!r}")
         if not (math.isfinite(self.duration) and 0 < self.duration <= 10):
             raise InputError(f"duration must be in (0, 10] s, got {self.duration!r}")
+        if self.stpm_starts not in (1, 2, 3, 4, 5, 6):
+            raise InputError(f"STPM starts must be 1..6, got {self.stpm_starts!r}")
         if self.only is not None:
             bad = [i for i in self.only if not 0 <= i < self.n_cases]
             if bad:
@@ -103,7 +109,8 @@ class CompareConfig:
 
     def batch_key(self) -> dict:
         """What identifies the batch in an output folder (resume refuses a different one)."""
-        return {"seed": self.seed, "plant": self.plant, "mismatch": self.mismatch, "duration": self.duration}
+        return {"seed": self.seed, "plant": self.plant, "mismatch": self.mismatch, "duration": self.duration,
+                "stpm_starts": self.stpm_starts}
 
 
 @dataclass
@@ -324,7 +331,8 @@ def run_batch(config: CompareConfig, pars: DrivePars | None = None, out_dir=None
     done = {r["index"] for r in done_rows}
     todo = [c for c in cases if c.index not in done]
 
-    options = {"plant": config.plant, "duration": config.duration, "sampled": config.sampled, "faults": config.faults}
+    options = {"plant": config.plant, "duration": config.duration, "sampled": config.sampled,
+               "stpm_starts": config.stpm_starts, "faults": config.faults}
     new_rows = []
     bar = None
     if not quiet and todo:
