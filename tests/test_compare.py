@@ -17,6 +17,14 @@ from tscontrol.compare.report import write_report
 from tscontrol.errors import InputError
 
 
+def wait_for_rows(csv_path, n, timeout=120):
+    """Poll until ``cases.csv`` holds ``n`` finished cases (plus its header)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and not (csv_path.exists() and len(csv_path.read_text().splitlines()) >= n + 1):
+        time.sleep(0.05)
+    return csv_path
+
+
 def rows_without_timing(rows):
     return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows]
 
@@ -96,12 +104,7 @@ def test_killed_run_resumes_and_loses_nothing(tmp_path):
     cmd = [sys.executable, "-m", "tscontrol", "compare", "--cases", "10", "--seed", "5", "--workers", "1",
            "--out", str(out), "--quiet", "--no-plots"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    csv_path = out / "cases.csv"
-    deadline = time.time() + 120
-    while time.time() < deadline:
-        if csv_path.exists() and len(csv_path.read_text().splitlines()) >= 4:  # header + 3 cases
-            break
-        time.sleep(0.05)
+    csv_path = wait_for_rows(out / "cases.csv", 3)
     os.killpg(proc.pid, signal.SIGKILL)  # the whole run, workers included, dies at once
     proc.wait()
     with open(csv_path) as fh:
@@ -120,10 +123,7 @@ def test_interrupt_leaves_valid_csv(tmp_path):
     cmd = [sys.executable, "-m", "tscontrol", "compare", "--cases", "30", "--seed", "6", "--workers", "1",
            "--out", str(out), "--quiet", "--no-plots"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    csv_path = out / "cases.csv"
-    deadline = time.time() + 120
-    while time.time() < deadline and not (csv_path.exists() and len(csv_path.read_text().splitlines()) >= 3):
-        time.sleep(0.05)
+    csv_path = wait_for_rows(out / "cases.csv", 2)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err

@@ -20,11 +20,8 @@ def _arcs(durations, controls):
     return durations, (controls.reshape(durations.size, -1) if durations.size else np.zeros((0, 1)))
 
 
-def simulate_lti(A, B, E, x_init, durations, controls, d, n_per_arc: int = 8):
-    """Exact re-simulation of ``x' = A x + B u + E d`` with the matrix exponential.
-
-    Returns ``(t, x)``: ``n_per_arc + 1`` instants per arc (arc ends included).
-    """
+def _augmented(A, B, E):
+    """``(M, nx)``: the matrix whose exponential propagates ``[x, u, d]`` over constant arcs."""
     A = np.asarray(A, float)
     nx = A.shape[0]
     B = np.asarray(B, float).reshape(nx, -1)
@@ -33,6 +30,15 @@ def simulate_lti(A, B, E, x_init, durations, controls, d, n_per_arc: int = 8):
     n = nx + nu + E.shape[1]
     M = np.zeros((n, n))
     M[:nx, :nx], M[:nx, nx : nx + nu], M[:nx, nx + nu :] = A, B, E
+    return M, nx
+
+
+def simulate_lti(A, B, E, x_init, durations, controls, d, n_per_arc: int = 8):
+    """Exact re-simulation of ``x' = A x + B u + E d`` with the matrix exponential.
+
+    Returns ``(t, x)``: ``n_per_arc + 1`` instants per arc (arc ends included).
+    """
+    M, nx = _augmented(A, B, E)
     ts, xs = [0.0], [np.asarray(x_init, float)]
     t0, xk = 0.0, np.asarray(x_init, float)
     dvec = np.atleast_1d(np.asarray(d, float))
@@ -53,14 +59,7 @@ def simulate_lti(A, B, E, x_init, durations, controls, d, n_per_arc: int = 8):
 
 def sample_lti(A, B, E, x_init, durations, controls, d, t):
     """Exact states at the instants ``t`` (sorted or not) of an arc sequence."""
-    A = np.asarray(A, float)
-    nx = A.shape[0]
-    B = np.asarray(B, float).reshape(nx, -1)
-    E = np.asarray(E, float).reshape(nx, -1)
-    nu = B.shape[1]
-    n = nx + nu + E.shape[1]
-    M = np.zeros((n, n))
-    M[:nx, :nx], M[:nx, nx : nx + nu], M[:nx, nx + nu :] = A, B, E
+    M, nx = _augmented(A, B, E)
     durations, controls = _arcs(durations, controls)
     ends = np.concatenate([[0.0], np.cumsum(durations)])
     starts = [np.asarray(x_init, float)]
