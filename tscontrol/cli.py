@@ -27,7 +27,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="tscontrol", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="tscontrol",
+        description="Time-optimal control of the torsional torque in a PMSM two-mass drive: "
+        "STPM reference optima, the SQTOC controller, batch comparison, C code generation.",
+    )
     parser.add_argument("--version", action="version", version=f"tscontrol {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True

@@ -78,7 +78,7 @@ PLANTS = {
 
 
 def add_parser(sub):
-    p = sub.add_parser("simulate", help="closed-loop simulation (SQTOC + LQR on the abstract model)")
+    p = sub.add_parser("simulate", help="closed-loop simulation: SQTOC on the abstract model or the deployed controller on the drive")
     ssub = p.add_subparsers(dest="scenario", metavar="SCENARIO")
     ssub.required = True
     s = ssub.add_parser("step", help="torsional-torque reference step from rest")
