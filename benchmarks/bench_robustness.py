@@ -24,7 +24,15 @@ For each scenario, measured on the plant's true state:
 
 Goal (issue 8): every case converges within 3x the optimal time, no current above 1.05 I_max.
 
-    python benchmarks/bench_robustness.py [--cases 20] [--plant drive-avg] [--seed 0]
+    python benchmarks/bench_robustness.py [--cases 20] [--plant drive-avg] [--seed 0] [--preset robust]
+
+``--preset robust`` runs the opt-in :meth:`ControllerConfig.robust` preset instead of the
+default controller (the default output is unchanged).  ``--nominal N`` prints instead what
+the preset costs on the nominal plant, beside the defaults: the Fig. 4 step's time to band
+(drive-avg and drive-pwm) and the gap of N seeded cases on ``--plant`` to the full-drive STPM
+optimum to the band (as ``tscontrol compare --plant drive-avg`` measures it, 80 ms runs).
+
+    python benchmarks/bench_robustness.py --nominal 50
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ import numpy as np
 
 from tscontrol import DrivePars
 from tscontrol.cases import generate_cases
+from tscontrol.control.controller import ControllerConfig
 from tscontrol.optimal import AbstractSTPM
 from tscontrol.sim.plants import PlantConfig
 from tscontrol.sim.scenarios import run_drive_step
@@ -65,20 +74,62 @@ def scenarios(pars: DrivePars, rng_seed: int):
     return out
 
 
+def nominal_cost(pars: DrivePars, n: int, seed: int, plant: str):
+    """Fig. 4 time to band and the nominal gap of ``n`` cases, default vs robust preset."""
+    from tscontrol.errors import SolverError
+    from tscontrol.optimal.drive import DriveSTPM
+
+    cases = generate_cases(pars, n, seed)
+    dstpm, astpm = DriveSTPM(pars), AbstractSTPM(pars)
+    T_opt = []
+    for c in cases:
+        try:
+            T_opt.append(dstpm.solve_abstract_state(c.x_init, c.x3_ref, c.d, omega_l0=c.omega_l0, target="band").T)
+        except SolverError:
+            T_opt.append(astpm.solve(c.x_init, c.x3_ref, c.d, target="band").T)
+    print(f"nominal plant: Fig. 4 step (0 -> -7.3 Nm) and {n} cases (seed {seed}) on {plant}, gap to the full-drive "
+          "STPM optimum to the band\n")
+    head = (f"{'preset':<10}{'Fig.4 drive-avg [ms]':>22}{'Fig.4 drive-pwm [ms]':>22}{'reach band':>12}"
+            f"{'gap median':>12}{'p95':>9}{'worst':>9}{'ttb median [ms]':>17}")
+    print(head)
+    print("-" * len(head))
+    for name, cc in (("default", None), ("robust", ControllerConfig.robust())):
+        fig4 = [run_drive_step(pars, -7.3, plant=pl, duration=0.025, controller_config=cc).metrics()["time_to_band"]
+                for pl in ("drive-avg", "drive-pwm")]
+        ttb = np.array([run_drive_step(pars, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant=plant, duration=0.08,
+                                       x_init=c.x_init, seed=c.index, controller_config=cc).metrics()["time_to_band"]
+                        for c in cases])
+        ok = np.isfinite(ttb)
+        gap = 100 * (ttb[ok] / np.array(T_opt)[ok] - 1)
+        print(f"{name:<10}{fig4[0] * 1e3:>22.2f}{fig4[1] * 1e3:>22.2f}{int(ok.sum()):>7}/{n:<4}{np.median(gap):>11.2f}%"
+              f"{np.percentile(gap, 95):>8.2f}%{gap.max():>8.2f}%{np.median(ttb[ok]) * 1e3:>17.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--plant", default="drive-avg", choices=("drive-avg", "drive-pwm"))
     ap.add_argument("--duration", type=float, default=0.05)
+    ap.add_argument("--preset", default="default", choices=("default", "robust"),
+                    help="controller configuration: the defaults or ControllerConfig.robust()")
+    ap.add_argument("--settled", action="store_true",
+                    help="add a column: the cases that settle within the run (the medians are over those)")
+    ap.add_argument("--nominal", type=int, default=0, metavar="N",
+                    help="print the nominal cost of the robust preset on N cases instead")
     args = ap.parse_args()
+    if args.nominal > 0:
+        nominal_cost(DrivePars(), args.nominal, args.seed, args.plant)
+        return
+    cc = ControllerConfig.robust() if args.preset == "robust" else None
     pars = DrivePars()
     cases = generate_cases(pars, args.cases, args.seed)
     stpm = {}
-    print(f"{args.cases} cases (seed {args.seed}) per scenario on {args.plant}, {args.duration * 1e3:.0f} ms each\n")
+    print(f"{args.cases} cases (seed {args.seed}) per scenario on {args.plant}, {args.duration * 1e3:.0f} ms each"
+          + (", controller preset ControllerConfig.robust()" if cc is not None else "") + "\n")
     hw = band_halfwidth(pars)
     head = (f"{'scenario':<28}{'reach band':>11}{'settle t/T* median':>20}{'worst':>8}{'|T_s error| worst':>19}"
-            f"{'max |i_s|/I_max':>17}{'within goal':>13}")
+            f"{'max |i_s|/I_max':>17}{'within goal':>13}" + (f"{'settled':>10}" if args.settled else ""))
     print(head)
     print("-" * len(head))
     rows = []
@@ -92,7 +143,7 @@ def main():
             if impact:
                 kw2["load_profile"] = (lambda d0, dd: lambda t: d0 + (dd if t >= 0.002 else 0.0))(c.d, impact)
             run = run_drive_step(pars, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant=args.plant, duration=args.duration,
-                                 plant_pars=pp, x_init=c.x_init, seed=c.index, **kw2)
+                                 plant_pars=pp, x_init=c.x_init, seed=c.index, controller_config=cc, **kw2)
             m = run.metrics()
             d_end = c.d + impact
             X = run.abstract_state()
@@ -116,7 +167,8 @@ def main():
         ok = (fin.size == len(cases)) and np.all(fin <= 3.0) and max(currents) <= 1.05
         rows.append((name, reached, fin, max(currents), ok))
         print(f"{name:<28}{reached:>6}/{len(cases):<4}{np.median(fin) if fin.size else math.nan:>20.2f}"
-              f"{fin.max() if fin.size else math.inf:>8.2f}{max(errors):>19.3f}{max(currents):>17.3f}{'yes' if ok else 'NO':>13}")
+              f"{fin.max() if fin.size else math.inf:>8.2f}{max(errors):>19.3f}{max(currents):>17.3f}{'yes' if ok else 'NO':>13}"
+              + (f"{fin.size:>5}/{len(cases):<4}" if args.settled else ""))
     print(f"\n{time.perf_counter() - t_start:.1f} s in all. t/T*: time to band over the plant's abstract STPM optimum "
           "to the band (the load-impact row: over the optimum without the impact).\n"
           f"Band half-widths: {hw[0]:.3f} Nm (T_e), {hw[1]:.2f} rad/s (x1, x2), {hw[3]:.3f} Nm (T_s).")

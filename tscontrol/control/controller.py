@@ -136,6 +136,41 @@ class ControllerConfig:
         return (self.ptc, self.kalman, self.speed, self.safety, repr(self.sqtoc), id(self.outer), self.ref_margin,
                 self.current_margin, self.current_filter_gain, self.encoder_offset, self.planning_modulation_margin)
 
+    @classmethod
+    def robust(cls, **changes) -> "ControllerConfig":
+        """Opt-in preset for a plant that departs from the model (``docs/deployment.md``).
+
+        The defaults are tuned on the nominal plant; this preset settles about twice as fast
+        under J_m, J_l, c +-20 % and psi_m +-10 % (``benchmarks/bench_robustness.py --preset
+        robust``) at a cost of about 3 % in the nominal median time to band.  It changes:
+
+        * Kalman filter: a shaft-torque random walk ``sigma_Ts_rate=0.25`` (the filter then
+          corrects ``T_s`` directly instead of only through the load estimate, which absorbed
+          the shaft oscillation under inertia or stiffness errors), ``sigma_Te=0.15``,
+          ``sigma_Tl_rate=0.4``;
+        * LQR weights ``q_scale=(1, 0.2, 0.25)``, ``r_frac=0.4`` (shaft-mode damping 0.23 at
+          350 rad/s instead of 0.14 at 338 rad/s; the takeover region is still the computed
+          invariant ellipsoid of :func:`~tscontrol.control.lqr.lqr_design`);
+        * ``current_filter_gain=0.5`` (the current observer: less current noise in ``x0``).
+
+        The numbers were chosen by a random search maximising the worst-case decay rate of
+        the linearised loop, :func:`lqg_decay_rate`, over those eight mismatched plants
+        (49 1/s instead of 16 1/s), with the standard deviation of the LQR's torque
+        reference due to the estimation noise kept under 0.02 Nm (default: 0.006 Nm), then
+        checked on the drive.  The T_s estimate stays biased under an inertia or
+        torque-constant error (unobservable with the encoder and the currents).
+        ``changes`` override fields of the result.
+        """
+        from tscontrol.control.lqr import LQRConfig
+        from tscontrol.control.sqtoc import SQTOCConfig
+
+        base = cls(
+            sqtoc=SQTOCConfig(lqr=LQRConfig(q_scale=(1.0, 0.2, 0.25), r_frac=0.4)),
+            kalman=KalmanConfig(sigma_Te=0.15, sigma_Tl_rate=0.4, sigma_Ts_rate=0.25),
+            current_filter_gain=0.5,
+        )
+        return dataclasses.replace(base, **changes) if changes else base
+
 
 def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
     """The parameters the outer loops plan with: ``I_max`` reduced by ``current_margin``
@@ -483,3 +518,57 @@ def next_counter(last) -> int:
     """The counter after ``last`` modulo 2^16 (0 when ``last < 0``: none yet)."""
     last = float(last)
     return 0 if not last >= 0 else (int(last) + 1) % COUNTER_MODULUS
+
+
+def lqg_decay_rate(pars: DrivePars, config: ControllerConfig | None = None, plant_pars: DrivePars | None = None,
+                   torque_ratio: float = 1.0) -> float:
+    """Slowest decay rate [1/s] of the linearised LQR + Kalman loop on a (mismatched) plant.
+
+    A design aid for the LQR phase (the SQTOC's bang-bang part is not linear): the plant's
+    eq. (1) mechanics with ``plant_pars`` (exact ZOH on the period-mean torque), the torque
+    following the reference with the cascade's delay (``T_e(t_{k+1}) = T_e*_{k-1}``, the
+    dead-beat inner loop of section 4.4), the steady-state Kalman filter of ``config.kalman``
+    designed on ``pars`` (update with the measured angle, predict with the period-mean
+    torque ``(T_e_meas + T_e_next)/2``), and the LQR of ``config.sqtoc.lqr`` on the
+    predicted abstract state, ``T_e* = -K (T_e_next, x2_hat, x3_hat)`` in deviations.
+    ``torque_ratio`` is the measured over the true torque (``psi_m`` of the model over the
+    plant's).  The rigid-body modes (angle, common speed: eigenvalue 1) are left out; the
+    result is ``min(-Re log(lambda))/h`` over the other eigenvalues (negative: unstable).
+    Encoder quantisation, current noise, the current observer and the PTC's own dynamics
+    are not modelled.
+    """
+    import scipy.linalg
+
+    from tscontrol.control.kalman import mechanics_matrices
+    from tscontrol.control.lqr import LQRConfig, lqr_design
+
+    cfg = config or ControllerConfig()
+    pp = plant_pars or pars
+    h = pars.h
+    lcfg = getattr(cfg.sqtoc, "lqr", None) or LQRConfig()
+    K = lqr_design(planning_pars(pars, cfg), lcfg).K
+    kd = kalman_design(pars, cfg.kalman)
+    A, B = mechanics_matrices(pp)
+    M = np.zeros((6, 6))
+    M[:5, :5], M[:5, 5] = A, B
+    Md = scipy.linalg.expm(M * h)
+    Ap, Bp = Md[:4, :4], Md[:4, 5]  # plant without the (constant) load state
+    # loop state: plant (omega_m, theta_m, T_s, omega_l), filter prior (5), T_e*_{k-1}, T_e*_{k-2}
+    n = 11
+    i1, i2 = 9, 10
+    eye = np.eye(n)
+    x_upd = np.zeros((5, n))
+    x_upd[:, 4:9] = np.eye(5)
+    x_upd[:, 1] += kd.K_ss
+    x_upd[:, 5] -= kd.K_ss
+    T_filter = 0.5 * float(torque_ratio) * eye[i2] + 0.5 * eye[i1]
+    x_next = kd.Ad @ x_upd + np.outer(kd.Bd, T_filter)
+    Acl = np.zeros((n, n))
+    Acl[0:4, 0:4] = Ap
+    Acl[0:4, :] += np.outer(Bp, 0.5 * (eye[i1] + eye[i2]))
+    Acl[4:9, :] = x_next
+    Acl[i1, :] = -K[0] * eye[i1] - K[1] * (x_next[0] - x_next[3]) - K[2] * x_next[2]
+    Acl[i2, :] = eye[i1]
+    ev = np.linalg.eigvals(Acl)
+    ev = ev[np.abs(ev - 1.0) > 1e-5]
+    return float(np.min(-np.log(np.abs(ev))) / h)
