@@ -85,14 +85,10 @@ def test_steady_state_is_stationary_for_the_drive(pars):
     am = abstract_model(pars)
     x3_ref, d, w = 3.0, 1.0, 200.0
     xss = am.x_ss(x3_ref, d)
-    # dq currents giving T_e_ss on the MTPA curve (bisection on the amplitude)
-    from tscontrol.params import mtpa_currents, mtpa_torque
+    # dq currents giving T_e_ss on the MTPA curve
+    from tscontrol.params import mtpa_currents_for_torque
 
-    lo, hi = 0.0, pars.I_max
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if mtpa_torque(pars, mid) < xss[0] else (lo, mid)
-    i_d, i_q = mtpa_currents(pars, lo)
+    i_d, i_q = mtpa_currents_for_torque(pars, xss[0])
     v_d = pars.r_s * i_d - w * pars.L_q * i_q
     v_q = pars.r_s * i_q + w * (pars.L_d * i_d + pars.psi_m)
     x = np.array([i_d, i_q, w, 0.3, x3_ref, w])

@@ -44,9 +44,9 @@ def test_reachable_torque_step_in_one_period(pars, ptc, plant, T_from, T_to, ome
     """A step the scaled hexagon can make in one period (at rest u_hat h / tau0 = 1.22 Nm; less
     against the back-EMF) is reached at the end of the first period in which the new duty
     cycles act (two periods after the measurement: computation delay)."""
-    from tscontrol.sim.plants import mtpa_point_for_torque
+    from tscontrol.params import mtpa_currents_for_torque
 
-    i_d, i_q = mtpa_point_for_torque(pars, T_from)
+    i_d, i_q = mtpa_currents_for_torque(pars, T_from)
     x0 = np.array([i_d, i_q, omega, 0.4, 0.0, omega])
     # settle on T_from with the delay in place, then step
     xs, outs = run(pars, ptc, plant, x0, T_from, 20)
@@ -74,7 +74,7 @@ def test_large_step_uses_the_hexagon_boundary(pars, ptc, plant):
 
 def test_mtpa_condition_in_steady_state(pars, ptc, plant):
     """Eq. (48) holds in steady state: e_d ~ 0, i_d < 0 and |i_s| is the MTPA amplitude."""
-    from tscontrol.sim.plants import mtpa_point_for_torque
+    from tscontrol.params import mtpa_currents_for_torque
 
     for T_ref, omega in ((8.0, 0.0), (-12.0, 250.0), (14.0, -300.0)):
         x0 = np.array([0.0, 0.0, omega, 0.0, 0.0, omega])
@@ -84,7 +84,7 @@ def test_mtpa_condition_in_steady_state(pars, ptc, plant):
         e_d = i_d + (pars.L_d - pars.L_q) / pars.psi_m * (i_d**2 - i_q**2)
         assert abs(e_d) < 0.01
         assert torque(pars, x) == pytest.approx(T_ref, abs=0.01)
-        i_d_ref, i_q_ref = mtpa_point_for_torque(pars, T_ref)
+        i_d_ref, i_q_ref = mtpa_currents_for_torque(pars, T_ref)
         assert i_d == pytest.approx(i_d_ref, abs=0.02) and i_d < 0
         assert np.hypot(i_d, i_q) == pytest.approx(np.hypot(i_d_ref, i_q_ref), abs=0.02)
 

@@ -184,13 +184,24 @@ def validate(pars: DrivePars) -> None:
             "I_max",
             pars.I_max,
         )
-    if pars.h * math.sqrt(pars.c * (pars.J_m + pars.J_l) / (pars.J_m * pars.J_l)) >= math.pi:
+    if pars.h * resonance_frequency(pars) >= math.pi:
         raise ParameterError(
             f"parameter 'h' = {pars.h!r} s is at least half the shaft resonance period "
             "(sampling cannot control the resonance)",
             "h",
             pars.h,
         )
+
+
+def resonance_frequency(pars: DrivePars) -> float:
+    """Resonant angular frequency ``omega_c`` of the shaft, eq. (4) [rad/s]."""
+    return math.sqrt(pars.c * (pars.J_m + pars.J_l) / (pars.J_m * pars.J_l))
+
+
+def electromagnetic_torque(pars: DrivePars, i_d, i_q):
+    """Electromagnetic torque eq. (2) [Nm]; plain arithmetic, so floats, numpy arrays and
+    CasADi SX all work (``pars`` may be any object with ``p, psi_m, L_d, L_q``)."""
+    return 1.5 * pars.p * (pars.psi_m * i_q + (pars.L_d - pars.L_q) * i_d * i_q)
 
 
 def mtpa_currents(pars: DrivePars, I_s: float) -> tuple[float, float]:
@@ -208,7 +219,25 @@ def mtpa_currents(pars: DrivePars, I_s: float) -> tuple[float, float]:
 def mtpa_torque(pars: DrivePars, I_s: float) -> float:
     """Electromagnetic torque eq. (2) at the MTPA point of amplitude ``I_s`` [Nm]."""
     i_d, i_q = mtpa_currents(pars, I_s)
-    return 1.5 * pars.p * (pars.psi_m * i_q + (pars.L_d - pars.L_q) * i_d * i_q)
+    return electromagnetic_torque(pars, i_d, i_q)
+
+
+def mtpa_currents_for_torque(pars: DrivePars, T_e: float) -> tuple[float, float]:
+    """MTPA currents ``(i_d, i_q)`` producing torque ``T_e`` [Nm] (bisection on the amplitude)."""
+    target = abs(float(T_e))
+    if target == 0.0:
+        return 0.0, 0.0
+    lo, hi = 0.0, 1.0
+    while mtpa_torque(pars, hi) < target:
+        hi *= 2.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if mtpa_torque(pars, mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    i_d, i_q = mtpa_currents(pars, 0.5 * (lo + hi))
+    return i_d, math.copysign(i_q, T_e)
 
 
 @dataclass(frozen=True)
@@ -263,7 +292,7 @@ class AbstractPars:
     @classmethod
     def from_drive(cls, pars: DrivePars) -> "AbstractPars":
         """The single place where the abstract model's quantities are computed."""
-        omega_c = math.sqrt(pars.c * (pars.J_m + pars.J_l) / (pars.J_m * pars.J_l))  # (4)
+        omega_c = resonance_frequency(pars)  # (4)
         sigma = 1.0 + pars.J_m / pars.J_l  # (10)
         k1 = pars.p / (pars.J_m * omega_c)  # (10)
         tau0 = 2.0 * pars.L_q / (3.0 * pars.p * pars.psi_m)  # (12)

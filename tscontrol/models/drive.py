@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import casadi as ca
 
-from tscontrol.params import DrivePars
+from tscontrol.params import DrivePars, electromagnetic_torque
 
 X_LABELS_AB = ("i_alpha", "i_beta", "omega_m", "theta_m", "T_s", "omega_l")
 X_LABELS_DQ = ("i_d", "i_q", "omega_m", "theta_m", "T_s", "omega_l")
@@ -69,8 +69,8 @@ def rotation(theta):
 
 
 def torque_expr(pars: DrivePars, i_d, i_q):
-    """Electromagnetic torque eq. (2)."""
-    return 1.5 * pars.p * (pars.psi_m * i_q + (pars.L_d - pars.L_q) * i_d * i_q)
+    """Electromagnetic torque eq. (2) (see :func:`tscontrol.params.electromagnetic_torque`)."""
+    return electromagnetic_torque(pars, i_d, i_q)
 
 
 def mechanics_expr(pars: DrivePars, T_e, omega_m, T_s, omega_l, T_l):

@@ -38,7 +38,7 @@ from tscontrol.optimal.result import STPMResult, control_label, merge_arcs
 from tscontrol.optimal.stpm import IPOPT_OK, AbstractSTPM, check_abstract_case, state_ranges
 from tscontrol.optimal.switching import SwitchingTimeProblem
 from tscontrol.optimal.verify import CvodesArcs
-from tscontrol.params import DrivePars, mtpa_currents, mtpa_torque
+from tscontrol.params import DrivePars, electromagnetic_torque, mtpa_currents_for_torque, mtpa_torque
 from tscontrol.targets import band_halfwidth
 
 
@@ -55,24 +55,16 @@ def abstract_of_drive(pars: DrivePars) -> ca.Function:
     """``y(x5) -> (x0, x1, x2, x3)``, eq. (9) applied to the drive state."""
     a = pars.abstract
     x = ca.SX.sym("x", 5)
-    T_e = 1.5 * pars.p * (pars.psi_m * x[1] + (pars.L_d - pars.L_q) * x[0] * x[1])
+    T_e = electromagnetic_torque(pars, x[0], x[1])
     y = ca.vertcat(T_e, a.k1 * (T_e - a.sigma * x[3]), x[2] - x[4], x[3])
     return ca.Function("abstract_of_drive", [x], [y], ["x"], ["y"])
 
 
 def mtpa_for_torque(pars: DrivePars, T_e: float) -> tuple[float, float]:
-    """MTPA currents ``(i_d, i_q)`` [A] that make the torque ``T_e`` [Nm] (bisection on the amplitude)."""
+    """MTPA currents ``(i_d, i_q)`` [A] that make the torque ``T_e`` [Nm], refused beyond ``I_max``."""
     if abs(T_e) > mtpa_torque(pars, pars.I_max) * (1 + 1e-12):
         raise InputError(f"torque {T_e:g} Nm needs more than I_max = {pars.I_max:g} A")
-    lo, hi = 0.0, pars.I_max
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        if mtpa_torque(pars, mid) < abs(T_e):
-            lo = mid
-        else:
-            hi = mid
-    i_d, i_q = mtpa_currents(pars, hi)
-    return i_d, math.copysign(i_q, T_e)
+    return mtpa_currents_for_torque(pars, T_e)
 
 
 def drive_state(pars: DrivePars, x_abstract, omega_l0: float = 0.0) -> np.ndarray:

@@ -36,7 +36,7 @@ import numpy as np
 from tscontrol.errors import InputError
 from tscontrol.models.drive import mechanics_expr, torque_expr
 from tscontrol.models.inverter import CLARKE
-from tscontrol.params import DrivePars, mtpa_currents
+from tscontrol.params import DrivePars, mtpa_currents_for_torque
 
 #: Order of the plant parameter vector ``pp``.
 PLANT_PAR_KEYS = ("p", "r_s", "psi_m", "L_d", "L_q", "J_m", "J_l", "c", "b_s")
@@ -172,29 +172,9 @@ class DrivePlant:
 
     def initial_state(self, T_e=0.0, T_s=0.0, omega_l=0.0, omega_m=None, theta_m=0.0) -> np.ndarray:
         """Drive state with the currents at the MTPA point of torque ``T_e`` [Nm]."""
-        i_d, i_q = mtpa_point_for_torque(self.pars, T_e)
+        i_d, i_q = mtpa_currents_for_torque(self.pars, T_e)
         om = omega_l if omega_m is None else omega_m
         return np.array([i_d, i_q, om, theta_m, T_s, omega_l], float)
-
-
-def mtpa_point_for_torque(pars: DrivePars, T_e: float) -> tuple[float, float]:
-    """MTPA currents ``(i_d, i_q)`` producing torque ``T_e`` (bisection on the amplitude)."""
-    from tscontrol.params import mtpa_torque
-
-    target = abs(float(T_e))
-    if target == 0.0:
-        return 0.0, 0.0
-    lo, hi = 0.0, 1.0
-    while mtpa_torque(pars, hi) < target:
-        hi *= 2.0
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        if mtpa_torque(pars, mid) < target:
-            lo = mid
-        else:
-            hi = mid
-    i_d, i_q = mtpa_currents(pars, 0.5 * (lo + hi))
-    return i_d, float(np.sign(T_e)) * i_q
 
 
 @lru_cache(maxsize=16)

@@ -26,9 +26,9 @@ import numpy as np
 from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE
 from tscontrol.errors import InputError
 from tscontrol.models.inverter import inverter_model
-from tscontrol.params import DrivePars
+from tscontrol.params import DrivePars, electromagnetic_torque, mtpa_currents_for_torque
 from tscontrol.sim.drive_loop import DriveLoop, U_LABELS, Y_LABELS
-from tscontrol.sim.plants import PlantConfig, mtpa_point_for_torque
+from tscontrol.sim.plants import PlantConfig
 from tscontrol.targets import band_halfwidth, time_to_band
 
 PLANTS = ("drive-avg", "drive-pwm")
@@ -163,7 +163,7 @@ class DriveRun:
         """True electromagnetic torque of the plant at ``t_k`` (eq. (2), plant parameters)."""
         P = self.plant_pars
         i_d, i_q = self["i_d"], self["i_q"]
-        return 1.5 * P.p * (P.psi_m * i_q + (P.L_d - P.L_q) * i_d * i_q)
+        return electromagnetic_torque(P, i_d, i_q)
 
     @property
     def i_s(self) -> np.ndarray:
@@ -276,7 +276,7 @@ def _initial_duty(plant_pars: DrivePars, x, v_dc):
 
 
 def _start(loop: DriveLoop, pars, plant_pars, T_e, T_s, omega_m, omega_l, d, v_dc):
-    i_d, i_q = mtpa_point_for_torque(plant_pars, T_e)
+    i_d, i_q = mtpa_currents_for_torque(plant_pars, T_e)
     x = np.array([i_d, i_q, omega_m, 0.0, T_s, omega_l])
     X0 = loop.initial_state(x, x_hat=np.array([omega_m, 0.0, T_s, omega_l, d]))
     X0[6:9] = _initial_duty(plant_pars, x, v_dc)
