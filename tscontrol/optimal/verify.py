@@ -20,6 +20,26 @@ def _arcs(durations, controls):
     return durations, (controls.reshape(durations.size, -1) if durations.size else np.zeros((0, 1)))
 
 
+def _walk(x_init, durations, controls, arc):
+    """Chain the arcs: ``arc(x_start, dt, u) -> (t_rel (n,), x (n, nx))`` gives the sub-step
+    instants after the arc's start and the states there (the last one at ``dt``).
+
+    Returns ``(t, x)`` with the initial state first; zero-length arcs are skipped.
+    """
+    ts, xs = [0.0], [np.asarray(x_init, float)]
+    t0, xk = 0.0, xs[0]
+    durations, controls = _arcs(durations, controls)
+    for dt, u in zip(durations, controls):
+        if dt <= 0:
+            continue
+        t_rel, x = arc(xk, dt, u)
+        ts.extend(t0 + np.asarray(t_rel))
+        xs.extend(x)
+        t0 += dt
+        xk = np.asarray(x[-1])
+    return np.array(ts), np.array(xs)
+
+
 def _augmented(A, B, E):
     """``(M, nx)``: the matrix whose exponential propagates ``[x, u, d]`` over constant arcs."""
     A = np.asarray(A, float)
@@ -39,22 +59,17 @@ def simulate_lti(A, B, E, x_init, durations, controls, d, n_per_arc: int = 8):
     Returns ``(t, x)``: ``n_per_arc + 1`` instants per arc (arc ends included).
     """
     M, nx = _augmented(A, B, E)
-    ts, xs = [0.0], [np.asarray(x_init, float)]
-    t0, xk = 0.0, np.asarray(x_init, float)
     dvec = np.atleast_1d(np.asarray(d, float))
-    durations, controls = _arcs(durations, controls)
-    for dt, u in zip(durations, controls):
-        if dt <= 0:
-            continue
+
+    def arc(xk, dt, u):
         Phi = scipy.linalg.expm(M * (dt / n_per_arc))
-        z = np.concatenate([xk, u, dvec])
-        for j in range(n_per_arc):
+        z, out = np.concatenate([xk, u, dvec]), []
+        for _ in range(n_per_arc):
             z = Phi @ z
-            ts.append(t0 + dt * (j + 1) / n_per_arc)
-            xs.append(z[:nx].copy())
-        t0 += dt
-        xk = z[:nx]
-    return np.array(ts), np.array(xs)
+            out.append(z[:nx].copy())
+        return dt * np.arange(1, n_per_arc + 1) / n_per_arc, out
+
+    return _walk(x_init, durations, controls, arc)
 
 
 def sample_lti(A, B, E, x_init, durations, controls, d, t):
@@ -81,19 +96,13 @@ def sample_lti(A, B, E, x_init, durations, controls, d, t):
 
 def simulate_ivp(rhs, x_init, durations, controls, d, n_per_arc: int = 8, method: str = "DOP853", rtol=1e-11, atol=1e-11):
     """Re-simulation with scipy's adaptive ``solve_ivp``; ``rhs(x, u, d) -> xdot`` (numpy)."""
-    ts, xs = [0.0], [np.asarray(x_init, float)]
-    t0, xk = 0.0, np.asarray(x_init, float)
-    durations, controls = _arcs(durations, controls)
-    for dt, u in zip(durations, controls):
-        if dt <= 0:
-            continue
+
+    def arc(xk, dt, u):
         grid = np.linspace(0.0, dt, n_per_arc + 1)
         sol = solve_ivp(lambda t, x: rhs(x, u, d), (0.0, dt), xk, method=method, t_eval=grid, rtol=rtol, atol=atol)
-        ts.extend(t0 + grid[1:])
-        xs.extend(sol.y.T[1:])
-        t0 += dt
-        xk = sol.y[:, -1]
-    return np.array(ts), np.array(xs)
+        return grid[1:], sol.y.T[1:]
+
+    return _walk(x_init, durations, controls, arc)
 
 
 class CvodesArcs:
@@ -112,15 +121,10 @@ class CvodesArcs:
         self.n_per_arc, self.nu = n_per_arc, nu
 
     def __call__(self, x_init, durations, controls, d):
-        ts, xs = [0.0], [np.asarray(x_init, float)]
-        t0, xk = 0.0, np.asarray(x_init, float)
-        durations, controls = _arcs(durations, controls)
-        for dt, u in zip(durations, controls):
-            if dt <= 0:
-                continue
-            r = np.asarray(self.F(x0=xk, p=np.concatenate([[dt], u, np.atleast_1d(d)]))["xf"]).T
-            ts.extend(t0 + dt * np.arange(1, self.n_per_arc + 1) / self.n_per_arc)
-            xs.extend(r)
-            t0 += dt
-            xk = r[-1]
-        return np.array(ts), np.array(xs)
+        dvec = np.atleast_1d(d)
+
+        def arc(xk, dt, u):
+            r = np.asarray(self.F(x0=xk, p=np.concatenate([[dt], u, dvec]))["xf"]).T
+            return dt * np.arange(1, self.n_per_arc + 1) / self.n_per_arc, r
+
+        return _walk(x_init, durations, controls, arc)
