@@ -1,15 +1,8 @@
 """The Fig. 3 example runs headless and writes its figure."""
 
-import importlib.util
-from pathlib import Path
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "fig3_sqtoc.py"
-
-
-def test_fig3_example_runs(tmp_path):
-    spec = importlib.util.spec_from_file_location("fig3_sqtoc", EXAMPLE)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_fig3_example_runs(tmp_path, load_example):
+    mod = load_example("fig3_sqtoc")
     out = tmp_path / "fig3.png"
     fig = mod.main(str(out))
     assert len(fig.axes) == 2
