@@ -29,6 +29,10 @@ COLUMNS = [
     "time_to_band", "gap", "gap_sampled", "gap_point", "overshoot", "max_x0_ratio", "max_i_s_ratio",
     "hexagon_violation", "sim_time_s", "wall_time_s",
 ]
+#: Columns read back as text and as integers (the rest are floats, or empty when not computed).
+TEXT_COLUMNS = {"plant", "status", "error", "stpm_status", "stpm_structure", "opt_source",
+                "stpm_drive_status", "sampled_status", "plant_factors"}
+INT_COLUMNS = {"seed", "index", "oscillating", "N_star"}
 #: Columns that depend on the machine (excluded when comparing runs for identity).
 TIMING_COLUMNS = {"stpm_time_s", "stpm_drive_time_s", "sampled_time_s", "sim_time_s", "wall_time_s"}
 

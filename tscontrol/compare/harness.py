@@ -21,7 +21,6 @@ retry (``KilledWorker`` after its allowed failures is recorded as ``worker-died`
 from __future__ import annotations
 
 import csv
-import dataclasses
 import glob
 import json
 import math
@@ -37,7 +36,7 @@ import casadi as ca
 
 from tscontrol import __version__
 from tscontrol.cases import generate_cases
-from tscontrol.compare.evaluate import COLUMNS, PLANTS, evaluate_case
+from tscontrol.compare.evaluate import COLUMNS, INT_COLUMNS, PLANTS, TEXT_COLUMNS, evaluate_case
 from tscontrol.errors import InputError
 from tscontrol.params import DrivePars
 
@@ -162,20 +161,15 @@ def read_rows(path: Path) -> list[dict]:
 def _parse_row(raw: dict) -> dict:
     row = {}
     for k, v in raw.items():
-        if k in ("seed", "index", "oscillating") and v != "":
-            row[k] = int(v)
-        elif k in ("plant", "status", "error", "stpm_status", "stpm_structure", "opt_source",
-                   "stpm_drive_status", "sampled_status", "plant_factors"):
+        if k in TEXT_COLUMNS or v == "":
             row[k] = v
-        elif v == "":
-            row[k] = ""
+        elif k in INT_COLUMNS:
+            row[k] = int(v)
         else:
             try:
                 row[k] = float(v)
             except ValueError:
                 row[k] = v
-    if row.get("N_star", "") != "":
-        row["N_star"] = int(row["N_star"])
     return row
 
 

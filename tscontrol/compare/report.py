@@ -13,7 +13,7 @@ import numpy as np
 VIOLATION_TOL = 1e-6
 
 
-def _finite(rows, key):
+def _column(rows, key):
     vals = [r.get(key) for r in rows]
     return np.array([v for v in vals if isinstance(v, (int, float)) and math.isfinite(v)], float)
 
@@ -38,7 +38,6 @@ def summarise(rows, config, pars, versions) -> dict:
     statuses = {}
     for r in rows:
         statuses[r.get("status", "?")] = statuses.get(r.get("status", "?"), 0) + 1
-    ttb = [r.get("time_to_band") for r in ok]
     not_reached = [r for r in ok if not (isinstance(r.get("time_to_band"), float) and math.isfinite(r["time_to_band"]))]
     x0_viol = [r for r in ok if isinstance(r.get("max_x0_ratio"), float) and r["max_x0_ratio"] > 1 + VIOLATION_TOL]
     i_viol = [r for r in ok if isinstance(r.get("max_i_s_ratio"), float) and r["max_i_s_ratio"] > 1 + VIOLATION_TOL]
@@ -65,23 +64,23 @@ def summarise(rows, config, pars, versions) -> dict:
         "versions": versions,
         "n_cases": len(rows),
         "statuses": statuses,
-        "gap": _stats(_finite(gapped, "gap")),
-        "gap_sampled": _stats(_finite(ok, "gap_sampled")),
-        "gap_point": _stats(_finite(ok, "gap_point")),
-        "time_to_band_s": _stats(_finite(ok, "time_to_band")),
-        "T_opt_s": _stats(_finite(ok, "T_opt")),
+        "gap": _stats(_column(gapped, "gap")),
+        "gap_sampled": _stats(_column(ok, "gap_sampled")),
+        "gap_point": _stats(_column(ok, "gap_point")),
+        "time_to_band_s": _stats(_column(ok, "time_to_band")),
+        "T_opt_s": _stats(_column(ok, "T_opt")),
         "n_not_reaching_band": len(not_reached),
         "n_x0_violations": len(x0_viol),
         "n_current_violations": len(i_viol),
         "n_hexagon_violations": len(hex_viol),
         "n_stpm_failures": len(stpm_failed),
-        "max_x0_ratio": float(np.max(_finite(ok, "max_x0_ratio"))) if _finite(ok, "max_x0_ratio").size else None,
-        "max_i_s_ratio": float(np.max(_finite(ok, "max_i_s_ratio"))) if _finite(ok, "max_i_s_ratio").size else None,
-        "stpm_time_s": _stats(_finite(ok, "stpm_time_s")),
-        "sampled_time_s": _stats(_finite(ok, "sampled_time_s")),
-        "stpm_drive_time_s": _stats(_finite(ok, "stpm_drive_time_s")),
-        "sim_time_s": _stats(_finite(ok, "sim_time_s")),
-        "wall_time_s": _stats(_finite(rows, "wall_time_s")),
+        "max_x0_ratio": float(np.max(_column(ok, "max_x0_ratio"))) if _column(ok, "max_x0_ratio").size else None,
+        "max_i_s_ratio": float(np.max(_column(ok, "max_i_s_ratio"))) if _column(ok, "max_i_s_ratio").size else None,
+        "stpm_time_s": _stats(_column(ok, "stpm_time_s")),
+        "sampled_time_s": _stats(_column(ok, "sampled_time_s")),
+        "stpm_drive_time_s": _stats(_column(ok, "stpm_drive_time_s")),
+        "sim_time_s": _stats(_column(ok, "sim_time_s")),
+        "wall_time_s": _stats(_column(rows, "wall_time_s")),
         "worst_cases": worst,
         "failures": failures,
     }
@@ -102,7 +101,7 @@ def format_table(summary: dict) -> str:
     lines = [
         f"tscontrol compare: {summary['n_cases']} cases, seed {cfg['seed']}, plant {cfg['plant']}, "
         f"mismatch {cfg['mismatch']:g}",
-        f"statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(summary["statuses"].items())),
+        "statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(summary["statuses"].items())),
         "",
         f"{'metric':<44}{'median':>12}{'p95':>12}{'worst':>12}",
         f"{'quasi-optimality gap vs STPM optimum':<44}{_pct(g['median']):>12}{_pct(g['p95']):>12}{_pct(g['worst']):>12}",
