@@ -229,7 +229,7 @@ def main(argv=None):
         print(json.dumps(rows, indent=2))
         return 0
     print(f"One simulated second = {round(1 / h)} periods of h = {h * 1e6:.3f} us, full controller in the loop")
-    print(f"| simulator | model | wall time per simulated second [s] | us per period | note |")
+    print("| simulator | model | wall time per simulated second [s] | us per period | note |")
     print("|---|---|---|---|---|")
     for r in rows:
         if "error" in r:

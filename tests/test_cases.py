@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 
 from tscontrol.cases import Case, generate_cases, make_case, step_case
-from tscontrol.models import abstract_model
 from tscontrol.targets import band_halfwidth, time_to_band
 
 
@@ -16,7 +15,6 @@ def test_cases_are_reproducible_one_by_one(pars):
 
 def test_cases_are_consistent_and_reachable(pars):
     a = pars.abstract
-    am = abstract_model(pars)
     cases = generate_cases(pars, 300, seed=1)
     for c in cases:
         x = np.array(c.x_init)

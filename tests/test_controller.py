@@ -69,7 +69,7 @@ def test_controller_object_matches_the_function_and_resets(pars, cfg, fstep):
     assert np.allclose(d1, np.asarray(duty).ravel())
     assert np.allclose(c.mem, np.asarray(mem).ravel())
     assert set(c.diag) == set(DIAG_LABELS)
-    d2 = c.step([1.0, -0.5], 0.3, 560.0, -2.0)  # two phases: i_c = -i_a - i_b
+    c.step([1.0, -0.5], 0.3, 560.0, -2.0)  # accepts two phases: i_c = -i_a - i_b
     c.reset()
     assert np.allclose(c.mem, mem0)
     assert np.allclose(c.step([1.0, -0.5, -0.5], 0.3, 560.0, -2.0), d1)

@@ -1,6 +1,5 @@
 """The deployment examples run headless and write their figures."""
 
-import os
 import runpy
 import sys
 from pathlib import Path
