@@ -138,7 +138,7 @@ def generate_cases(pars: DrivePars, n: int, seed: int = 0, mismatch: float = 0.0
 def step_case(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: float = 0.0, omega_l0: float = 0.0) -> Case:
     """A step from rest at ``x3_from`` to ``x3_ref`` (e.g. Fig. 4: 0 -> -7.3 Nm)."""
     a = pars.abstract
-    a.check_reachable(x3_from, d)
+    a.check_reachable(x3_from, d, name="x3_from")
     a.check_reachable(x3_ref, d)
     x0 = a.sigma * x3_from - (a.sigma - 1.0) * d
     x1 = -a.k_d / a.omega_c * d

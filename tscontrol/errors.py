@@ -44,9 +44,10 @@ class UnreachableReferenceError(InputError):
         The reachable interval of references for this load [Nm].
     """
 
-    def __init__(self, x3_ref, d, x3_min, x3_max):
+    def __init__(self, x3_ref, d, x3_min, x3_max, name="x3_ref"):
+        what = "reference" if name == "x3_ref" else "torsional torque"
         super().__init__(
-            f"unreachable reference x3_ref={x3_ref:g} Nm with load d={d:g} Nm: "
+            f"unreachable {what} {name}={x3_ref:g} Nm with load d={d:g} Nm: "
             f"the reachable references are [{x3_min:.4g}, {x3_max:.4g}] Nm "
             f"(largest magnitude {max(abs(x3_min), abs(x3_max)):.4g} Nm)"
         )

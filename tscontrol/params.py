@@ -331,17 +331,17 @@ class AbstractPars:
             (self.x0_hat + (self.sigma - 1.0) * d) / self.sigma,
         )
 
-    def check_reachable(self, x3_ref: float, d: float = 0.0) -> None:
+    def check_reachable(self, x3_ref: float, d: float = 0.0, name: str = "x3_ref") -> None:
         """Raise :class:`UnreachableReferenceError` unless eq. (14) fits in ``|x0| <= x0_hat``.
 
         A reference ``x3_ref`` with load ``d`` is reachable only if
         ``|sigma x3_ref - (sigma-1) d| <= x0_hat``; non-finite input raises
-        :class:`~tscontrol.errors.InputError`.
+        :class:`~tscontrol.errors.InputError`.  ``name`` labels the value in the message
+        (e.g. ``"x3_from"`` for the torque a step starts from).
         """
-
-        for name, v in (("x3_ref", x3_ref), ("d", d)):
+        for label, v in ((name, x3_ref), ("d", d)):
             if not math.isfinite(v):
-                raise InputError(f"{name} must be finite, got {v!r}")
+                raise InputError(f"{label} must be finite, got {v!r}")
         lo, hi = self.reachable_range(d)
         if not (lo - 1e-12 <= x3_ref <= hi + 1e-12):
-            raise UnreachableReferenceError(x3_ref, d, lo, hi)
+            raise UnreachableReferenceError(x3_ref, d, lo, hi, name=name)

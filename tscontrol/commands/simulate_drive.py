@@ -72,7 +72,7 @@ def run_step_drive(args, pars) -> dict:
 
     _check(args)
     pars.abstract.check_reachable(args.ref, args.load)
-    pars.abstract.check_reachable(args.from_ref, args.load)
+    pars.abstract.check_reachable(args.from_ref, args.load, name="--from-ref")
     run = run_drive_step(pars, args.ref, x3_from=args.from_ref, d=args.load, omega_l0=args.omega_l0,
                          plant=args.plant, duration=args.duration, t_pre=max(0.0, args.t_pre),
                          noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args))

@@ -56,7 +56,7 @@ def run(args) -> int:
     if args.state is not None:
         x_init = np.array(_state(args.state))
     else:
-        a.check_reachable(args.from_ref, args.load)
+        a.check_reachable(args.from_ref, args.load, name="--from-ref")
         x0 = a.sigma * args.from_ref - (a.sigma - 1.0) * args.load
         x_init = np.array([x0, -a.k_d / a.omega_c * args.load, 0.0, args.from_ref])
     if args.model == "abstract":

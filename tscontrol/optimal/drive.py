@@ -265,7 +265,7 @@ def solve_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: fl
                      target: str = "band", **kwargs) -> STPMResult:
     """Drive STPM of a step from rest (steady state) at ``x3_from`` to ``x3_ref`` [Nm]."""
     a = pars.abstract
-    a.check_reachable(x3_from, d)
+    a.check_reachable(x3_from, d, name="x3_from")
     x0 = a.sigma * x3_from - (a.sigma - 1.0) * d
     x_abs = np.array([x0, -a.k_d / a.omega_c * d, 0.0, x3_from])
     return DriveSTPM(pars, **kwargs).solve_abstract_state(x_abs, x3_ref, d, omega_l0=omega_l0, target=target)
