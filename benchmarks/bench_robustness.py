@@ -26,9 +26,10 @@ Goal (issue 8): every case converges within 3x the optimal time, no current abov
 
     python benchmarks/bench_robustness.py [--cases 20] [--plant drive-avg] [--seed 0] [--preset robust]
 
-``--preset robust`` runs the opt-in :meth:`ControllerConfig.robust` preset instead of the
-default controller (the default output is unchanged).  ``--nominal N`` prints instead what
-the preset costs on the nominal plant, beside the defaults: the Fig. 4 step's time to band
+``--preset robust`` / ``--preset adaptive`` run the opt-in :meth:`ControllerConfig.robust`
+or :meth:`ControllerConfig.adaptive` preset instead of the default controller (the default
+output is unchanged).  ``--nominal N`` prints instead what
+the presets cost on the nominal plant, beside the defaults: the Fig. 4 step's time to band
 (drive-avg and drive-pwm) and the gap of N seeded cases on ``--plant`` to the full-drive STPM
 optimum to the band (as ``tscontrol compare --plant drive-avg`` measures it, 80 ms runs).
 
@@ -93,7 +94,7 @@ def nominal_cost(pars: DrivePars, n: int, seed: int, plant: str):
             f"{'gap median':>12}{'p95':>9}{'worst':>9}{'ttb median [ms]':>17}")
     print(head)
     print("-" * len(head))
-    for name, cc in (("default", None), ("robust", ControllerConfig.robust())):
+    for name, cc in (("default", None), ("robust", ControllerConfig.robust()), ("adaptive", ControllerConfig.adaptive())):
         fig4 = [run_drive_step(pars, -7.3, plant=pl, duration=0.025, controller_config=cc).metrics()["time_to_band"]
                 for pl in ("drive-avg", "drive-pwm")]
         ttb = np.array([run_drive_step(pars, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant=plant, duration=0.08,
@@ -111,8 +112,8 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--plant", default="drive-avg", choices=("drive-avg", "drive-pwm"))
     ap.add_argument("--duration", type=float, default=0.05)
-    ap.add_argument("--preset", default="default", choices=("default", "robust"),
-                    help="controller configuration: the defaults or ControllerConfig.robust()")
+    ap.add_argument("--preset", default="default", choices=("default", "robust", "adaptive"),
+                    help="controller configuration: the defaults, ControllerConfig.robust() or .adaptive()")
     ap.add_argument("--settled", action="store_true",
                     help="add a column: the cases that settle within the run (the medians are over those)")
     ap.add_argument("--nominal", type=int, default=0, metavar="N",
@@ -121,12 +122,12 @@ def main():
     if args.nominal > 0:
         nominal_cost(DrivePars(), args.nominal, args.seed, args.plant)
         return
-    cc = ControllerConfig.robust() if args.preset == "robust" else None
+    cc = {"default": None, "robust": ControllerConfig.robust(), "adaptive": ControllerConfig.adaptive()}[args.preset]
     pars = DrivePars()
     cases = generate_cases(pars, args.cases, args.seed)
     stpm = {}
     print(f"{args.cases} cases (seed {args.seed}) per scenario on {args.plant}, {args.duration * 1e3:.0f} ms each"
-          + (", controller preset ControllerConfig.robust()" if cc is not None else "") + "\n")
+          + (f", controller preset ControllerConfig.{args.preset}()" if cc is not None else "") + "\n")
     hw = band_halfwidth(pars)
     head = (f"{'scenario':<28}{'reach band':>11}{'settle t/T* median':>20}{'worst':>8}{'|T_s error| worst':>19}"
             f"{'max |i_s|/I_max':>17}{'within goal':>13}" + (f"{'settled':>10}" if args.settled else ""))

@@ -31,14 +31,18 @@ emitted as C as it is.  Every input (measurements, references, memory) is clippe
 wide box first: any input, NaN and inf included, gives finite outputs and duty cycles in
 ``[0, 1]``.
 
-Memory vector (``MEM_LABELS``, 43 entries): the Kalman prior at ``t_k`` (5) and its
+Memory vector (``MEM_LABELS``, 71 entries): the Kalman prior at ``t_k`` (5) and its
 covariance (25, row-major), the duty cycles loaded for the current period (3), the speed
 PI's integrator (1), the SQTOC's LQR hysteresis flag (1), the PTC's prediction of the
 rotor-frame currents at ``t_k`` (2, for the current observer), the latched trip bits of
 :mod:`tscontrol.control.safety` (1: 1 over-current, 2 dc link), the last period counter
 ``tick`` and sample number ``sample_seq`` (-1: none yet), the count of consecutive valid
-samples (saturating at ``recovery_samples``), the count of faults since the reset and
-whether the filter coasted (had no usable measurement) in the last period.
+samples (saturating at ``recovery_samples``), the count of faults since the reset,
+whether the filter coasted (had no usable measurement) in the last period, the T_s
+reference of the last period (a move of more than the band half-width clears the LQR
+flag: a new reference goes to the time-optimal law), and the adaptive filter's three
+parameter estimates and rows 5-7 of its 8x8 covariance (24, row-major; zero and unused
+unless ``KalmanConfig(adapt=True)``).
 """
 
 from __future__ import annotations
@@ -51,7 +55,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from tscontrol.control.kalman import KalmanConfig, kalman_design, kalman_expressions, wrap
+from tscontrol.control.kalman import (
+    ADAPT_LABELS, N_ADAPT, KalmanConfig, adaptive_initial_covariance, adaptive_predict_expressions,
+    adaptive_update_expressions, kalman_design, kalman_expressions, wrap,
+)
 from tscontrol.control.ptc import PTCConfig, ptc_expressions
 from tscontrol.control.safety import (
     COUNTER_MODULUS, FAULT_BITS, LATCHED_BITS, SafetyConfig, data_checks, fault_names, safety_expressions,
@@ -60,13 +67,21 @@ from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_ex
 from tscontrol.errors import InputError
 from tscontrol.models.drive import torque_expr
 from tscontrol.params import DrivePars
+from tscontrol.targets import band_halfwidth
 
 MEM_LABELS = (
     ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")
     + tuple(f"P{i}{j}" for i in range(5) for j in range(5))
     + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev", "i_d_pred", "i_q_pred", "fault")
-    + ("last_tick", "last_seq", "valid_count", "fault_count", "coasting")
+    + ("last_tick", "last_seq", "valid_count", "fault_count", "coasting", "T_s_ref_prev")
+    # the adaptive filter's parameter estimates and rows 5-7 of its 8x8 covariance (zero and
+    # unused unless KalmanConfig(adapt=True))
+    + tuple(f"{n}_prior" for n in ADAPT_LABELS)
+    + tuple(f"Pa{i}{j}" for i in range(N_ADAPT) for j in range(5 + N_ADAPT))
 )
+#: Index of the adaptive filter's first parameter estimate in the memory.
+MEM_ADAPT = MEM_LABELS.index("a_Jm_prior")
+_MEM_REF_PREV = MEM_LABELS.index("T_s_ref_prev")
 N_MEM = len(MEM_LABELS)
 DIAG_LABELS = (
     "T_e_meas", "T_e_next", "T_e_ref", "T_e_ref_lim", "T_e_pred", "T_s_ref",
@@ -74,7 +89,7 @@ DIAG_LABELS = (
     "omega_m_hat", "theta_m_hat", "T_s_hat", "omega_l_hat", "T_l_hat",
     "v_alpha", "v_beta", "hexagon_margin", "sector", "lambda", "current_limited", "innovation",
     "x0", "x1", "x2", "x3", "pi_saturated", "i_d_meas", "i_q_meas", "fault",
-    "fault_flags", "safe_state", "fault_count",
+    "fault_flags", "safe_state", "fault_count", "a_Jm", "a_Jl", "a_c",
 )
 MODE_TORQUE, MODE_SPEED = 0, 1
 #: Missed periods the filter predicts over before the next update (more: the angle is taken
@@ -171,6 +186,43 @@ class ControllerConfig:
         )
         return dataclasses.replace(base, **changes) if changes else base
 
+    @classmethod
+    def adaptive(cls, **changes) -> "ControllerConfig":
+        """Opt-in preset for a plant whose inertias or stiffness are known to about 20 %.
+
+        The :meth:`robust` preset with the adaptive Kalman filter
+        (``KalmanConfig(adapt=True)``: it estimates the relative errors of ``1/J_m, 1/J_l,
+        c`` on line, see :mod:`tscontrol.control.kalman`) and an LQR that keeps the state
+        once it has it:
+
+        * filter: ``sigma_adapt=0.05`` (prior standard deviation of each relative error;
+          20 % errors are still found, a wider prior lets noise and the inner loop's
+          torque errors move the estimates more on the nominal plant: 0.1 and 0.2 cost more
+          there, ``docs/deployment.md``), ``sigma_Tl_rate=1.0``, the rest as in
+          :meth:`robust`;
+        * LQR weights ``q_scale=(1, 1, 1)``, ``r_frac=0.4``, and ``leave_fraction=1e6``: the
+          LQR does not hand back when a model error carries the state out of the (nominal)
+          invariant region; a new reference still goes back to the time-optimal law (the
+          controller clears the LQR flag when ``T_s_ref`` moves by more than the band
+          half-width).  With the linear filter this choice is worse (its ``T_s`` estimate
+          under mismatch is too poor); with the adaptive one, handing back at ``10 c`` or
+          ``25 c`` settled 140 and 151 of 160 benchmark runs against 158.
+
+        Chosen on 10 cases per scenario of ``benchmarks/bench_robustness.py`` among about
+        twenty variants (``docs/deployment.md``, "Adaptive filter"), measured on 20.
+        ``changes`` override fields of the result.
+        """
+        from tscontrol.control.lqr import LQRConfig
+        from tscontrol.control.sqtoc import SQTOCConfig
+
+        rob = cls.robust()
+        base = dataclasses.replace(
+            rob,
+            sqtoc=SQTOCConfig(lqr=LQRConfig(q_scale=(1.0, 1.0, 1.0), r_frac=0.4, leave_fraction=1e6)),
+            kalman=dataclasses.replace(rob.kalman, adapt=True, sigma_adapt=0.05, sigma_Tl_rate=1.0),
+        )
+        return dataclasses.replace(base, **changes) if changes else base
+
 
 def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
     """The parameters the outer loops plan with: ``I_max`` reduced by ``current_margin``
@@ -255,7 +307,19 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     safe = count_next < K - 0.5  # also while recovering (valid, fewer than K in a row)
     reinit = ca.logic_and(valid_meas, drifted)  # first usable sample after the filter coasted
     x_prior = ca.vertcat(x_prior_mem[0], ca.if_else(reinit, theta_meas, x_prior_mem[1]), x_prior_mem[2:5])
-    x_upd, _, _, innov = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.0)
+    adapt = bool(cfg.kalman.adapt)
+    if adapt:  # the extended filter: 5 states + 3 parameter errors, 8x8 covariance
+        n_z = 5 + N_ADAPT
+        Pa = ca.reshape(mem[MEM_ADAPT + N_ADAPT:MEM_ADAPT + N_ADAPT + N_ADAPT * n_z], n_z, N_ADAPT).T
+        P_z = ca.vertcat(ca.horzcat(P_prior, Pa[:, 0:5].T), Pa)
+        lim = float(cfg.kalman.adapt_limit)
+        z_prior = ca.vertcat(x_prior, ca.fmin(ca.fmax(mem[MEM_ADAPT:MEM_ADAPT + N_ADAPT], -lim), lim))
+        z_upd, P_z_upd, innov = adaptive_update_expressions(pars, cfg.kalman, z_prior, P_z, theta_meas)
+        z_upd = ca.if_else(valid_meas, z_upd, z_prior)
+        P_z_upd = ca.if_else(valid_meas, P_z_upd, P_z)
+        x_upd = z_upd[0:5]
+    else:
+        x_upd, _, _, innov = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.0)
     # an invalid sample: no measurement update (dead reckoning from the prior)
     x_upd = ca.if_else(valid_meas, x_upd, x_prior)
     innov = ca.if_else(valid_meas, innov, 0.0)
@@ -286,6 +350,14 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     P_dr = 0.5 * (P_dr + P_dr.T)
     x_next = ca.if_else(valid_meas, x_next, x_dr)
     P_next = ca.if_else(valid_meas, P_next, P_dr)
+    if adapt:  # the prediction from the posterior, or from the prior through an invalid sample
+        z_next, P_z_next = adaptive_predict_expressions(pars, cfg.kalman, z_upd, P_z_upd, T_mean)
+        x_next, P_next = z_next[0:5], P_z_next[0:5, 0:5]
+        adapt_mem = ca.vertcat(z_next[5:], ca.reshape(P_z_next[5:, :].T, N_ADAPT * n_z, 1))
+        a_hat = z_upd[5:]
+    else:
+        adapt_mem = ca.DM.zeros(N_ADAPT * (6 + N_ADAPT), 1)
+        a_hat = ca.DM.zeros(N_ADAPT, 1)
 
     # 5. abstract state at t_{k+1}, eq. (9)
     om_m1, T_s1, om_l1, d_hat = x_next[0], x_next[2], x_next[3], x_next[4]
@@ -300,7 +372,11 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     # torque mode: the integrator tracks the reference (bumpless switch to speed mode)
     integ_next = ca.if_else(speed_mode, integ_pi, T_s_given)
 
-    # 7. outer controller
+    # 7. outer controller; a new reference (a move of more than the band half-width of T_s
+    # since the last period) always goes back to the time-optimal law, whatever the LQR's
+    # hysteresis says (with the default leave_fraction such a step leaves the region anyway)
+    ref_moved = ca.fabs(T_s_ref - mem[_MEM_REF_PREV]) > float(band_halfwidth(pars)[3])
+    lqr_prev = ca.if_else(ref_moved, 0.0, lqr_prev)
     outer = outer_function(pars, cfg)
     res = outer.call({"x": x_abs, "d": d_lim, "x3_ref": T_s_ref, "lqr_prev": lqr_prev, "omega_m": om_m1})
     T_e_ref = res["T_e_ref"]
@@ -340,12 +416,13 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     mem_next = ca.vertcat(
         x_mem, P_mem, duty, integ_mem, lqr_mem, i_pred_mem, fault,
         chk["tick_next"], chk["seq_next"], count_next, fault_count, ca.if_else(valid_meas, 0.0, 1.0),
+        T_s_ref, adapt_mem,
     )
     diag = ca.vertcat(
         T_e_meas, T_e_next, T_e_ref, out["T_e_ref_lim"], out["T_e_pred"], T_s_ref, mode, lqr_active,
         x_upd, v, hex_margin, out["sector"], out["lambda"], out["current_limited"], innov,
         x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq_meas, ca.if_else(latched, 1.0, 0.0),
-        flags, ca.if_else(off, 1.0, 0.0), fault_count,
+        flags, ca.if_else(off, 1.0, 0.0), fault_count, a_hat,
     )
     return duty, mem_next, diag
 
@@ -363,7 +440,7 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     v_dc : measured dc-link voltage [V]
     ref : T_s reference [Nm] (torque mode) or load-speed reference [rad/s el.] (speed mode)
     mode : 0 torque mode, 1 speed mode
-    mem : (43,) controller memory, see ``MEM_LABELS``
+    mem : (71,) controller memory, see ``MEM_LABELS``
     tick : the PWM period counter, an integer in ``[0, 65536)`` advancing by one per period
         (modulo 2^16); a finite negative value switches the missed-period check off
     sample_seq : the ADC/encoder sample sequence number in ``[0, 65536)``, advancing with
@@ -373,7 +450,7 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     -------
     duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period (``0.5, 0.5, 0.5``,
         the zero vector, in the safe state or after a trip)
-    mem_next : (43,) memory for the next call
+    mem_next : (71,) memory for the next call
     diag : diagnostics, see ``DIAG_LABELS`` (``fault_flags``: the bits of
         ``tscontrol.control.safety.FAULT_BITS``; ``safe_state``; ``fault_count``)
     """
@@ -424,6 +501,11 @@ def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_ha
     mem[40] = max(1, int(cfg.safety.recovery_samples))  # not in the safe state
     if i_dq is not None:
         mem[35:37] = np.asarray(i_dq, float).ravel()
+    if cfg.kalman.adapt:
+        Pz = adaptive_initial_covariance(pars, cfg.kalman)
+        Pz[:5, :5] = P
+        mem[MEM_ADAPT:MEM_ADAPT + N_ADAPT] = 0.0
+        mem[MEM_ADAPT + N_ADAPT:] = Pz[5:, :].ravel()
     return mem
 
 

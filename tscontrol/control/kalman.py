@@ -24,6 +24,28 @@ Tuning (:class:`KalmanConfig`, documented in ``docs/deployment.md``):
   stiffness and damping errors).
 
 One call is *update with the angle measured at t_k, then predict to t_{k+1}*.
+
+Adaptive filter (``KalmanConfig(adapt=True)``, beyond the paper)
+----------------------------------------------------------------
+The linear filter trusts ``J_m, J_l, c``; with the plant 20 % off, its ``T_s`` estimate is
+wrong by about 1 Nm during and after a bang-bang transient, and that, not the SQTOC, is
+what keeps a mismatched drive from settling (``docs/deployment.md``, "Adaptive filter").
+With ``adapt`` the filter is an extended Kalman filter over eight states: the five above
+and three relative parameter errors ``a = (a_Jm, a_Jl, a_c)``, constant but for a small
+random walk, entering as
+
+    omega_m' = p/J_m (1 + a_Jm) (T_e - T_s - b_s/p (omega_m - omega_l))
+    T_s'     = c/p (1 + a_c) (omega_m - omega_l)
+    omega_l' = p/J_l (1 + a_Jl) (T_s + b_s/p (omega_m - omega_l) - T_l)
+
+(``1 + a_Jm`` is the true ``1/J_m`` over the model's).  The motor angle's response to
+``T_e`` fixes all three (its high-frequency gain ``1/J_m``, the anti-resonance
+``sqrt(c/J_l)`` and the resonance); a torque-constant error ``k = psi_true/psi_m`` is the
+same family with ``T_s`` measured in units of ``k`` (``a_Jm = a_Jl = k - 1``,
+``a_c = 1/k - 1``), so the filter then settles the shaft, with a ``T_s`` off by the factor
+``k`` that no motor-side sensor can see.  The mean is propagated by one RK4 step of ``h``
+(``omega h < 0.02``: exact to 1e-10 relative), the covariance with the RK4 step's exact
+Jacobian; the parameter estimates are clipped to ``+-adapt_limit``.
 """
 
 from __future__ import annotations
@@ -38,6 +60,8 @@ import scipy.linalg
 from tscontrol.params import DrivePars
 
 X_LABELS = ("omega_m", "theta_m", "T_s", "omega_l", "T_l")
+#: The adaptive filter's parameter states: relative errors of 1/J_m, 1/J_l and c.
+ADAPT_LABELS = ("a_Jm", "a_Jl", "a_c")
 
 
 @dataclass(frozen=True)
@@ -56,6 +80,16 @@ class KalmanConfig:
         Load-torque random-walk intensity [Nm/s per sqrt(Hz)].
     sigma_Ts_rate : float
         Shaft-torque random-walk intensity [Nm/s per sqrt(Hz)].
+    adapt : bool
+        Estimate the relative errors of ``1/J_m, 1/J_l, c`` too (the extended filter of
+        the module docstring).  Off by default (the paper's filter).
+    sigma_adapt : float
+        Initial standard deviation of each relative parameter error (0.2: the plant's
+        inertias and stiffness known to about 20 %).
+    sigma_adapt_rate : float
+        Random-walk intensity of the parameter errors [1/s per sqrt(Hz)] (0: constants).
+    adapt_limit : float
+        The parameter estimates are kept in ``[-adapt_limit, adapt_limit]``.
     """
 
     encoder_lines: int = 4096
@@ -63,6 +97,10 @@ class KalmanConfig:
     sigma_Te: float = 0.03
     sigma_Tl_rate: float = 0.5
     sigma_Ts_rate: float = 0.0
+    adapt: bool = False
+    sigma_adapt: float = 0.2
+    sigma_adapt_rate: float = 0.0
+    adapt_limit: float = 0.5
 
 
 def mechanics_matrices(pars: DrivePars):
@@ -177,3 +215,80 @@ def kalman_function(pars: DrivePars, config: KalmanConfig | None = None) -> ca.F
     innovation : wrapped angle innovation [rad]
     """
     return _kalman_function(pars, config or KalmanConfig())
+
+
+# --------------------------------------------------------------------------- adaptive (EKF)
+N_ADAPT = len(ADAPT_LABELS)
+
+
+def adaptive_dynamics(pars: DrivePars, z, T_e):
+    """Right-hand side of the 8-state model of the adaptive filter (module docstring)."""
+    p, Jm, Jl, c, b = pars.p, pars.J_m, pars.J_l, pars.c, pars.b_s
+    om_m, T_s, om_l, T_l = z[0], z[2], z[3], z[4]
+    a_m, a_l, a_c = z[5], z[6], z[7]
+    slip = om_m - om_l
+    return ca.vertcat(
+        p / Jm * (1 + a_m) * (T_e - T_s - b / p * slip),
+        om_m,
+        c / p * (1 + a_c) * slip,
+        p / Jl * (1 + a_l) * (T_s + b / p * slip - T_l),
+        0.0, 0.0, 0.0, 0.0,
+    )
+
+
+def adaptive_initial_covariance(pars: DrivePars, cfg: KalmanConfig) -> np.ndarray:
+    """8x8 start covariance: the linear filter's steady state and ``sigma_adapt^2`` on ``a``."""
+    P = np.zeros((5 + N_ADAPT, 5 + N_ADAPT))
+    P[:5, :5] = kalman_design(pars, cfg).P_ss
+    P[5:, 5:] = cfg.sigma_adapt**2 * np.eye(N_ADAPT)
+    return P
+
+
+@lru_cache(maxsize=32)
+def _adaptive_predict_function(pars: DrivePars, cfg: KalmanConfig) -> ca.Function:
+    n = 5 + N_ADAPT
+    z = ca.SX.sym("z", n)
+    P = ca.SX.sym("P", n, n)
+    T_e = ca.SX.sym("T_e")
+    h = pars.h
+    k1 = adaptive_dynamics(pars, z, T_e)
+    k2 = adaptive_dynamics(pars, z + 0.5 * h * k1, T_e)
+    k3 = adaptive_dynamics(pars, z + 0.5 * h * k2, T_e)
+    k4 = adaptive_dynamics(pars, z + h * k3, T_e)
+    z_next = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    F = ca.jacobian(z_next, z)
+    des = kalman_design(pars, cfg)
+    Q = np.zeros((n, n))
+    Q[:5, :5] = des.Q
+    Q[5:, 5:] = (cfg.sigma_adapt_rate**2 * h + 1e-14) * np.eye(N_ADAPT)
+    P_next = F @ P @ F.T + ca.DM(Q)
+    P_next = 0.5 * (P_next + P_next.T)
+    return ca.Function("adaptive_predict", [z, P, T_e], [z_next, P_next], ["z", "P", "T_e"], ["z_next", "P_next"])
+
+
+def adaptive_update_expressions(pars: DrivePars, cfg: KalmanConfig, z, P, theta_meas):
+    """Angle measurement update of the adaptive filter; ``(z_upd, P_upd, innovation)``."""
+    des = kalman_design(pars, cfg)
+    z = ca.fmin(ca.fmax(z, -1e6), 1e6)
+    P = ca.fmin(ca.fmax(P, -1e6), 1e6)
+    innov = wrap(theta_meas - z[1])
+    S = ca.fmax(P[1, 1], 0.0) + des.R
+    K = P[:, 1] / S
+    z_upd = z + K * innov
+    z_upd[1] = wrap(z_upd[1])
+    lim = float(cfg.adapt_limit)
+    for i in range(5, 5 + N_ADAPT):
+        z_upd[i] = ca.fmin(ca.fmax(z_upd[i], -lim), lim)
+    P_upd = P - K @ P[1, :]
+    P_upd = 0.5 * (P_upd + P_upd.T)
+    return z_upd, P_upd, innov
+
+
+def adaptive_predict_expressions(pars: DrivePars, cfg: KalmanConfig, z, P, T_e):
+    """Prediction of the adaptive filter to the next sample: ``(z_next, P_next)``."""
+    z = ca.fmin(ca.fmax(z, -1e6), 1e6)
+    P = ca.fmin(ca.fmax(P, -1e6), 1e6)
+    T_e = ca.fmin(ca.fmax(T_e, -1e4), 1e4)
+    z_next, P_next = _adaptive_predict_function(pars, cfg)(z, P, T_e)
+    z_next[1] = wrap(z_next[1])
+    return z_next, P_next
