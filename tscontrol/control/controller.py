@@ -314,7 +314,8 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
         P_z = ca.vertcat(ca.horzcat(P_prior, Pa[:, 0:5].T), Pa)
         lim = float(cfg.kalman.adapt_limit)
         z_prior = ca.vertcat(x_prior, ca.fmin(ca.fmax(mem[MEM_ADAPT:MEM_ADAPT + N_ADAPT], -lim), lim))
-        z_upd, P_z_upd, innov = adaptive_update_expressions(pars, cfg.kalman, z_prior, P_z, theta_meas)
+        learn = ca.if_else(lqr_prev > 0.5, 0.0, 1.0) if cfg.kalman.adapt_hold_lqr else 1.0
+        z_upd, P_z_upd, innov = adaptive_update_expressions(pars, cfg.kalman, z_prior, P_z, theta_meas, learn)
         z_upd = ca.if_else(valid_meas, z_upd, z_prior)
         P_z_upd = ca.if_else(valid_meas, P_z_upd, P_z)
         x_upd = z_upd[0:5]

@@ -90,6 +90,10 @@ class KalmanConfig:
         Random-walk intensity of the parameter errors [1/s per sqrt(Hz)] (0: constants).
     adapt_limit : float
         The parameter estimates are kept in ``[-adapt_limit, adapt_limit]``.
+    adapt_hold_lqr : bool
+        Hold the parameter estimates while the LQR holds the state (learn only during the
+        time-optimal transients, where the excitation is large), so that a load step near
+        the steady state goes into ``T_l`` and not into the parameters.
     """
 
     encoder_lines: int = 4096
@@ -101,6 +105,7 @@ class KalmanConfig:
     sigma_adapt: float = 0.2
     sigma_adapt_rate: float = 0.0
     adapt_limit: float = 0.5
+    adapt_hold_lqr: bool = False
 
 
 def mechanics_matrices(pars: DrivePars):
@@ -266,20 +271,28 @@ def _adaptive_predict_function(pars: DrivePars, cfg: KalmanConfig) -> ca.Functio
     return ca.Function("adaptive_predict", [z, P, T_e], [z_next, P_next], ["z", "P", "T_e"], ["z_next", "P_next"])
 
 
-def adaptive_update_expressions(pars: DrivePars, cfg: KalmanConfig, z, P, theta_meas):
-    """Angle measurement update of the adaptive filter; ``(z_upd, P_upd, innovation)``."""
+def adaptive_update_expressions(pars: DrivePars, cfg: KalmanConfig, z, P, theta_meas, learn=1.0):
+    """Angle measurement update of the adaptive filter; ``(z_upd, P_upd, innovation)``.
+
+    ``learn`` (0 or 1, may be an expression): with 0 the parameter estimates are held (their
+    gain is zeroed: a Schmidt "consider" update; the covariance then takes the Joseph form,
+    which is right for any gain), with 1 the full EKF update.
+    """
     des = kalman_design(pars, cfg)
     z = ca.fmin(ca.fmax(z, -1e6), 1e6)
     P = ca.fmin(ca.fmax(P, -1e6), 1e6)
+    n = z.shape[0]
     innov = wrap(theta_meas - z[1])
     S = ca.fmax(P[1, 1], 0.0) + des.R
     K = P[:, 1] / S
+    K = ca.vertcat(K[0:5], learn * K[5:])
     z_upd = z + K * innov
     z_upd[1] = wrap(z_upd[1])
     lim = float(cfg.adapt_limit)
     for i in range(5, 5 + N_ADAPT):
         z_upd[i] = ca.fmin(ca.fmax(z_upd[i], -lim), lim)
-    P_upd = P - K @ P[1, :]
+    IKH = ca.DM.eye(n) - ca.horzcat(ca.DM.zeros(n, 1), K, ca.DM.zeros(n, n - 2))
+    P_upd = IKH @ P @ IKH.T + des.R * (K @ K.T)
     P_upd = 0.5 * (P_upd + P_upd.T)
     return z_upd, P_upd, innov
 
