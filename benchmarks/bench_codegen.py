@@ -11,6 +11,11 @@ the same functions from Python through ``casadi.Function`` (CasADi's virtual mac
 and through ``casadi.external`` on the compiled library.
 
     python benchmarks/bench_codegen.py [--calls 1000000] [--batch 1000] [--float] [--opt "-O2 -fno-math-errno"]
+                                       [--preset adaptive]
+
+``--preset robust|adaptive`` builds (b) with ``ControllerConfig.robust()`` or ``.adaptive()``
+(the adaptive Kalman filter's 8x8 covariance step) and records its inputs in that
+controller's own closed loop.
 """
 
 from __future__ import annotations
@@ -29,19 +34,19 @@ from tscontrol import DrivePars, codegen
 K_INPUTS = 4096
 
 
-def fig4_loop_inputs(pars):
+def fig4_loop_inputs(pars, cc=None):
     """Controller inputs recorded along the Fig. 4 step (``run_drive_step(pars, -7.3)``),
     re-run period by period with the Python controller."""
     from tscontrol.control import controller as ctl
     from tscontrol.sim.scenarios import run_drive_step
 
-    run = run_drive_step(pars, -7.3)
+    run = run_drive_step(pars, -7.3, controller_config=cc)
     duty0, x0 = run.Y[0, 6:9], run.Y[0, :6]
-    mem = ctl.initial_memory(pars, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
+    mem = ctl.initial_memory(pars, cc, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
     k = ctl.MEM_LABELS.index("duty_a_loaded")
     mem[k:k + 3] = duty0
     X0 = np.concatenate([x0, duty0, mem])
-    res = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, run.U)
+    res = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars, cc), X0, run.U)
     return res["inputs"]
 
 
@@ -56,18 +61,23 @@ def main():
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--float", action="store_true", help="single-precision build")
     ap.add_argument("--opt", default="-O2", help='optimisation flags of the harness build, e.g. "-O2 -fno-math-errno"')
+    ap.add_argument("--preset", default="default", choices=("default", "robust", "adaptive"),
+                    help="controller configuration of (b)")
     args = ap.parse_args()
+    from tscontrol.control.controller import ControllerConfig
+
+    cc = {"default": None, "robust": ControllerConfig.robust(), "adaptive": ControllerConfig.adaptive()}[args.preset]
     pars = DrivePars()
     rng = np.random.default_rng(2015)
 
     with tempfile.TemporaryDirectory() as tmp:
-        gen = codegen.generate_controller(pars, tmp, float_type=args.float)
+        gen = codegen.generate_controller(pars, tmp, float_type=args.float, controller_config=cc)
         samples = {}
         S = codegen.sqtoc_samples(pars, K_INPUTS, rng)
         samples["sqtoc"] = [tuple(x[:, k] for x in S) for k in range(K_INPUTS)]
         have_b = "controller_step" in gen.functions
         if have_b:
-            rec = fig4_loop_inputs(pars)
+            rec = fig4_loop_inputs(pars, cc)
             samples["controller_step"] = [rec[k % len(rec)] for k in range(K_INPUTS)]
         exe = codegen.build_bench(gen, samples, opt=args.opt)
         c = codegen.run_bench(exe, args.calls, args.batch)
@@ -76,7 +86,7 @@ def main():
         if have_b:
             from tscontrol.control.controller import controller_step_function
 
-            py["controller_step"] = controller_step_function(pars)
+            py["controller_step"] = controller_step_function(pars, cc)
         so = codegen.compile_shared(gen) if not args.float else None
         rows = []
         for name, f in py.items():
@@ -87,7 +97,7 @@ def main():
 
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"CasADi {ca.__version__}, gcc {args.opt}, {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {load}, real type {gen.real}")
+          f"load average {load}, real type {gen.real}, controller preset {args.preset}")
     print("C: ns per call over batches of --batch calls (median, best and worst batch); Python: one call")
     print(f"{'function':<18} {'C median ns':>12} {'C min':>8} {'C max':>8} {'calls':>9} "
           f"{'Python VM ns':>13} {'Python ext ns':>14} {'goal ns':>8}")
