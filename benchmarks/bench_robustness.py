@@ -75,6 +75,61 @@ def scenarios(pars: DrivePars, rng_seed: int):
     return out
 
 
+def evaluate_scenario(pars, cases, plant_of, kw, cc, plant, duration, stpm, pars_of=None):
+    """Run ``cases`` on the scenario's plant; the row's figures as a dict.
+
+    ``pars_of(case_index)`` gives the controller's parameters (default ``pars``: the nominal
+    model; the commissioning benchmark passes the identified ones).  Cases whose reference
+    the plant cannot reach (no optimum: psi_m x0.90 lowers its torque limit) count only for
+    the highest current; ``n`` counts the rest.
+    """
+    hw = band_halfwidth(pars)
+    ratios, currents, errors, reached = [], [], [], 0
+    for c in cases:
+        pp = plant_of(c.index)
+        pc = pars_of(c.index) if pars_of is not None else pars
+        if pp not in stpm:
+            stpm[pp] = AbstractSTPM(pp)
+        try:
+            pc.abstract.check_reachable(c.x3_ref, c.d)
+        except Exception:
+            continue  # the controller's model refuses the reference
+        try:
+            T_opt = stpm[pp].solve(c.x_init, c.x3_ref, c.d, target="band").T
+        except Exception:
+            T_opt = math.nan  # the plant cannot reach it: its current still counts
+        kw2 = dict(kw)
+        impact = kw2.pop("impact", 0.0)
+        if impact:
+            kw2["load_profile"] = (lambda d0, dd: lambda t: d0 + (dd if t >= 0.002 else 0.0))(c.d, impact)
+        run = run_drive_step(pc, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant=plant, duration=duration,
+                             plant_pars=pp, x_init=c.x_init, seed=c.index, controller_config=cc, **kw2)
+        m = run.metrics()
+        currents.append(max(m["max_i_s_ratio"], m.get("max_i_s_peak_ratio", 0.0)))
+        if not math.isfinite(T_opt):
+            continue
+        X = run.abstract_state()
+        x_ss = np.asarray(abstract_model(pp).steady_state(c.x3_ref, c.d + impact)).ravel()
+        x_final = X[-int(0.005 / pars.h):].mean(axis=0)
+        if math.isfinite(time_to_band(run.t, X, x_ss, hw)):
+            reached += 1
+        errors.append(abs(x_final[3] - c.x3_ref))
+        ratios.append(time_to_band(run.t, X, x_final, hw) / T_opt if T_opt > 0 else math.nan)
+    r = np.array(ratios)
+    fin = r[np.isfinite(r)]
+    n = len(r)
+    ok = n > 0 and fin.size == n and np.all(fin <= 3.0) and max(currents) <= 1.05
+    return {"n": n, "reached": reached, "settled": int(fin.size),
+            "median": float(np.median(fin)) if fin.size else math.nan,
+            "worst": float(fin.max()) if fin.size else math.inf,
+            "T_s_error": max(errors) if errors else math.nan, "current": max(currents) if currents else math.nan, "ok": ok}
+
+
+def print_row(name, row, n_cases, settled=True):
+    print(f"{name:<28}{row['reached']:>6}/{row['n']:<4}{row['median']:>20.2f}{row['worst']:>8.2f}{row['T_s_error']:>19.3f}"
+          f"{row['current']:>17.3f}{'yes' if row['ok'] else 'NO':>13}" + (f"{row['settled']:>5}/{row['n']:<4}" if settled else ""))
+
+
 def nominal_cost(pars: DrivePars, n: int, seed: int, plant: str):
     """Fig. 4 time to band and the nominal gap of ``n`` cases, default vs robust preset."""
     from tscontrol.errors import SolverError
@@ -133,43 +188,10 @@ def main():
             f"{'max |i_s|/I_max':>17}{'within goal':>13}" + (f"{'settled':>10}" if args.settled else ""))
     print(head)
     print("-" * len(head))
-    rows = []
     t_start = time.perf_counter()
     for name, plant_of, kw in scenarios(pars, args.seed):
-        ratios, currents, errors, reached = [], [], [], 0
-        for c in cases:
-            pp = plant_of(c.index)
-            kw2 = dict(kw)
-            impact = kw2.pop("impact", 0.0)
-            if impact:
-                kw2["load_profile"] = (lambda d0, dd: lambda t: d0 + (dd if t >= 0.002 else 0.0))(c.d, impact)
-            run = run_drive_step(pars, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant=args.plant, duration=args.duration,
-                                 plant_pars=pp, x_init=c.x_init, seed=c.index, controller_config=cc, **kw2)
-            m = run.metrics()
-            d_end = c.d + impact
-            X = run.abstract_state()
-            x_ss = np.asarray(abstract_model(pp).steady_state(c.x3_ref, d_end)).ravel()
-            n_tail = int(0.005 / pars.h)
-            x_final = X[-n_tail:].mean(axis=0)
-            if math.isfinite(time_to_band(run.t, X, x_ss, hw)):
-                reached += 1
-            settle = time_to_band(run.t, X, x_final, hw)
-            errors.append(abs(x_final[3] - c.x3_ref))
-            if pp not in stpm:
-                stpm[pp] = AbstractSTPM(pp)
-            try:
-                T_opt = stpm[pp].solve(c.x_init, c.x3_ref, c.d, target="band").T
-            except Exception:
-                T_opt = math.nan
-            ratios.append(settle / T_opt if T_opt > 0 else math.nan)
-            currents.append(max(m["max_i_s_ratio"], m.get("max_i_s_peak_ratio", 0.0)))
-        r = np.array(ratios)
-        fin = r[np.isfinite(r)]
-        ok = (fin.size == len(cases)) and np.all(fin <= 3.0) and max(currents) <= 1.05
-        rows.append((name, reached, fin, max(currents), ok))
-        print(f"{name:<28}{reached:>6}/{len(cases):<4}{np.median(fin) if fin.size else math.nan:>20.2f}"
-              f"{fin.max() if fin.size else math.inf:>8.2f}{max(errors):>19.3f}{max(currents):>17.3f}{'yes' if ok else 'NO':>13}"
-              + (f"{fin.size:>5}/{len(cases):<4}" if args.settled else ""))
+        row = evaluate_scenario(pars, cases, plant_of, kw, cc, args.plant, args.duration, stpm)
+        print_row(name, row, len(cases), args.settled)
     print(f"\n{time.perf_counter() - t_start:.1f} s in all. t/T*: time to band over the plant's abstract STPM optimum "
           "to the band (the load-impact row: over the optimum without the impact).\n"
           f"Band half-widths: {hw[0]:.3f} Nm (T_e), {hw[1]:.2f} rad/s (x1, x2), {hw[3]:.3f} Nm (T_s).")
