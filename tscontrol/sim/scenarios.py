@@ -288,7 +288,8 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
                    plant: str = "drive-avg", duration: float = 0.03, plant_pars: DrivePars | None = None,
                    x_init=None, t_pre: float = 0.0, noise_std: float = 0.05, seed: int = 0,
                    controller_config: ControllerConfig | None = None, plant_config: PlantConfig | None = None,
-                   load_profile=None, v_dc_profile=None, faults=(), counter_start: int = 0) -> DriveRun:
+                   load_profile=None, v_dc_profile=None, faults=(), counter_start: int = 0,
+                   ref_profile=None) -> DriveRun:
     """A torsional-torque reference step on the full drive (Fig. 4: ``x3_ref=-7.3``).
 
     Parameters
@@ -317,6 +318,9 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     load_profile, v_dc_profile : callable or None
         ``f(t) -> T_l`` [Nm] and ``f(t) -> v_dc`` [V] instead of the constants ``d`` and
         ``plant_pars.v_dc`` (the controller measures the dc link).
+    ref_profile : callable or None
+        ``f(t) -> T_s*`` [Nm] for ``t >= 0`` instead of the constant ``x3_ref`` (a sequence
+        of steps, e.g. a commissioning run; the metrics still refer to ``x3_ref``).
     faults : sequence of :class:`Fault`
         Faults injected into the measurements, the sample numbers or the controller's runs.
     counter_start : int
@@ -348,6 +352,8 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     U[:, 1] = v_dc if v_dc_profile is None else [v_dc_profile(tk) for tk in t]
     U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
     U[:, 5] = np.where(t < 0, x3_from, x3_ref)
+    if ref_profile is not None:
+        U[:, 5] = [x3_from if tk < 0 else float(ref_profile(tk)) for tk in t]
     U[:, 6] = MODE_TORQUE
     apply_faults(U, t, pars.h, faults, counter_start)
     _, Y = loop.run(X0, U, plant_pars)
