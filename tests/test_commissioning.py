@@ -148,3 +148,26 @@ def test_identified_pars_rescales_the_mechanics_by_the_torque_constant(pars):
     assert got.J_l == pytest.approx(0.9 * pars.J_l)
     assert got.c == pytest.approx(0.9 * 0.8 * pars.c)
     assert got.psi_m == pytest.approx(0.9 * pars.psi_m)
+
+
+def test_cli_commission_writes_the_identified_parameters(tmp_path, capsys):
+    import json
+
+    from tscontrol.cli import main
+
+    out = tmp_path / "identified.toml"
+    assert main(["commission", "--plant-scale", "J_l=1.2,L_q=0.8", "--json", "--save", str(out)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert all(abs(e) < 0.03 for e in rep["relative_error"].values()), rep["relative_error"]
+    got = DrivePars.from_toml(out)
+    assert got.J_l == pytest.approx(rep["identified"]["J_l"]) and got.L_q == pytest.approx(rep["identified"]["L_q"])
+
+
+@pytest.mark.parametrize("argv", [["--plant-scale", "J_x=2"], ["--plant-scale", "c=0"], ["--plant-scale", "h=2"],
+                                  ["--noise", "-1"], ["--plant-params", "/nonexistent/drive.toml"]])
+def test_cli_commission_bad_input_exits_2_with_one_line(argv, capsys):
+    from tscontrol.cli import main
+
+    assert main(["commission", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("tscontrol: error:")

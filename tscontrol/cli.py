@@ -16,7 +16,7 @@ from tscontrol import __version__
 from tscontrol.errors import TscontrolError
 
 #: Command modules under ``tscontrol.commands``, in the order ``--help`` lists them.
-COMMANDS = ["params", "codegen", "compare", "solve", "simulate"]
+COMMANDS = ["params", "codegen", "compare", "solve", "simulate", "commission"]
 
 
 class _Parser(argparse.ArgumentParser):
