@@ -209,7 +209,10 @@ class ControllerConfig:
           ``25 c`` settled 140 and 151 of 160 benchmark runs against 158.
 
         Chosen on 10 cases per scenario of ``benchmarks/bench_robustness.py`` among about
-        twenty variants (``docs/deployment.md``, "Adaptive filter"), measured on 20.
+        twenty variants, then checked by a 70-point random search that found nothing with a
+        clearly better worst case (``docs/deployment.md``, "Adaptive filter"), measured on
+        20.  For a drive that can be commissioned, identifying it
+        (:mod:`tscontrol.sim.commissioning`) and running the defaults is better.
         ``changes`` override fields of the result.
         """
         from tscontrol.control.lqr import LQRConfig
