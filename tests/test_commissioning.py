@@ -171,3 +171,27 @@ def test_cli_commission_bad_input_exits_2_with_one_line(argv, capsys):
     assert main(["commission", *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("tscontrol: error:")
+
+
+def test_the_deployed_filter_takes_the_quantisation_bound_for_a_coarse_encoder(pars):
+    """A 1024-line encoder, a case that ends near standstill (one count per 9 ms): with the
+    uniform-distribution variance q^2/12 its T_s estimate wanders at the band edge; with the
+    bound's (q/2)^2, the deployed choice, it settles within 3x."""
+    import dataclasses
+
+    from tscontrol.sim.commissioning import DEPLOYED_R_SCALE
+
+    pc = PlantConfig(encoder_lines=1024)
+    r = commission(pars, pars, plant_config=pc)
+    assert r.controller_config.kalman.r_scale == DEPLOYED_R_SCALE == 3.0
+    case = generate_cases(pars, 1, 0)[0]
+    uniform = dataclasses.replace(r.controller_config, kalman=dataclasses.replace(r.controller_config.kalman, r_scale=1.0))
+    ratios = []
+    for cc in (uniform, r.controller_config):
+        run = run_drive_step(r.pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, duration=0.05, x_init=case.x_init,
+                             seed=case.index, controller_config=cc, plant_config=pc)
+        X = run.abstract_state()
+        x_final = X[-int(0.005 / pars.h):].mean(axis=0)
+        T_opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target="band").T
+        ratios.append(time_to_band(run.t, X, x_final, band_halfwidth(pars)) / T_opt)
+    assert ratios[0] > 3.0 and ratios[1] <= 3.0, ratios

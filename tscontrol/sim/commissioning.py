@@ -12,7 +12,8 @@ toolbox's plant model (``plant_pars`` is the "real" drive the controller does no
    (:meth:`ControllerConfig.adaptive`); ``L_d, L_q, r_s, psi_m`` from its log by least
    squares (:func:`tscontrol.control.identify.electrical_least_squares`);
 3. **encoder**: its counts per revolution from the smallest angle step in the same log
-   (:func:`encoder_lines_from_log`), for the filter's measurement noise;
+   (:func:`encoder_lines_from_log`), for the filter's measurement noise (deployed with the
+   variance ``(q/2)^2`` of the quantisation error's bound, :data:`DEPLOYED_R_SCALE`);
 4. **mechanics**: the same sequence again, the controller now built on the corrected
    electrical parameters and the encoder's resolution, so its torque and its measurement
    model are right; ``J_m, J_l, c`` from the adaptive filter's final estimates
@@ -44,6 +45,12 @@ from tscontrol.sim.scenarios import DriveRun, run_drive_step
 DEFAULT_LEVELS = (5.0, -5.0, 8.0, -8.0, 3.0, -3.0, 8.0, 8.0, 8.0, 0.0, -8.0, -8.0, 0.0)
 #: Current noise [A rms per phase] the defaults' ``current_filter_gain`` (1.0) was tuned for.
 NOMINAL_CURRENT_NOISE = 0.05
+#: The deployed filter's encoder variance is ``(q/2)^2``, the square of the quantisation
+#: error's bound, instead of the uniform distribution's ``q^2/12``: near standstill the error
+#: is not white but a slowly varying offset of up to ``q/2``.  With ``q^2/12`` one case of
+#: 20 that ends near standstill with a 1024-line encoder settles at 8.5x the optimum; with
+#: ``(q/2)^2`` at 1.7x, and the 4096-line rows do not change (docs/commissioning.md).
+DEPLOYED_R_SCALE = 3.0
 
 
 def encoder_lines_from_log(theta_enc) -> int:
@@ -100,7 +107,7 @@ class CommissioningResult:
         Identified parameters (electrical from the fit, mechanics from the adaptive filter).
     controller_config : ControllerConfig
         The default controller with the current observer gain for the measured noise and
-        the filter set to the measured encoder resolution.
+        the filter set to the measured encoder resolution (variance ``(q/2)^2``).
     encoder_lines : int
         Measured counts per revolution.
     current_noise : float
@@ -186,6 +193,7 @@ def commission(pars: DrivePars, plant_pars: DrivePars | None = None, config: Com
     identified = corrected_mechanics(pars1, a)
     base = ControllerConfig()
     deployed = dataclasses.replace(base, current_filter_gain=gain,
-                                   kalman=dataclasses.replace(base.kalman, encoder_lines=lines))
+                                   kalman=dataclasses.replace(base.kalman, encoder_lines=lines,
+                                                              r_scale=DEPLOYED_R_SCALE))
     return CommissioningResult(pars=identified, controller_config=deployed, current_noise=noise, encoder_lines=lines,
                                electrical=ele, a=a, runs=runs)
