@@ -1,8 +1,6 @@
 """The adaptive Kalman filter (``KalmanConfig(adapt=True)``, ``ControllerConfig.adaptive()``)
 and the LQR's hand-back on a new reference."""
 
-import dataclasses
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -145,4 +143,4 @@ def test_generated_c_of_the_adaptive_controller_matches_python_in_closed_loop(pa
     cf = codegen.CFunction(codegen.compile_shared(gen), gen.functions["controller_step"])
     c = codegen.drive_closed_loop(pars, cf, X0, run.U, plant_pars=plant)
     np.testing.assert_array_equal(c["duty"], py["duty"])
-    assert dataclasses.asdict(cc.kalman)["adapt"] is True
+    assert np.any(np.abs(py["diag"][:, ctl.DIAG_LABELS.index("a_Jm")]) > 0.05)  # the adaptive part is exercised
