@@ -151,6 +151,7 @@ def test_dask_cluster_gives_identical_results(small_batch):
         (["--plant", "moon"], "plant"),
         (["--case-timeout", "-1"], "timeout"),
         (["--scheduler", "tcp://127.0.0.1:1"], "scheduler"),
+        (["--commission"], "drive plant"),
     ],
 )
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, args, words):
@@ -170,3 +171,17 @@ def test_drive_plant_batch_reports_drive_metrics(tmp_path):
         assert abs(r["T_stpm_drive"] / r["T_stpm"] - 1) < 0.1
         assert 0 < r["max_i_s_ratio"] <= 1 + 1e-6 and r["hexagon_violation"] == 0.0
         assert r["gap"] == pytest.approx(r["time_to_band"] / r["T_stpm_drive"] - 1)
+
+
+def test_commissioned_batch_reaches_the_band_that_the_nominal_model_misses(tmp_path):
+    """--mismatch 0.2 on the drive: with the nominal model some cases never reach the band in
+    80 ms; commissioned first (--commission), every case does, with the parameters found to 2 %."""
+    cfg = dict(n_cases=3, seed=0, plant="drive-avg", mismatch=0.2, workers=1, sampled=False)
+    plain = run_batch(CompareConfig(**cfg), out_dir=tmp_path / "plain")
+    comm = run_batch(CompareConfig(**cfg, commission=True), out_dir=tmp_path / "comm")
+    assert any(not math.isfinite(r["time_to_band"]) for r in plain.rows)
+    for r in comm.rows:
+        assert r["status"] == "ok", r["error"]
+        assert math.isfinite(r["time_to_band"]) and r["gap"] < 0.5
+        assert 0 <= r["ident_error_max"] < 0.02 and r["commission_time_s"] > 0
+    assert all(r["ident_error_max"] == "" for r in plain.rows)  # not commissioned: empty

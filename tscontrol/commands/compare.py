@@ -38,6 +38,9 @@ def add_parser(sub):
     p.add_argument("--no-sampled", action="store_true", help="skip the sampled-time limit N* h")
     p.add_argument("--stpm-starts", type=int, default=2, metavar="K",
                    help="initial guesses the STPM solves at least (default 2; 1 halves its time)")
+    p.add_argument("--commission", action="store_true",
+                   help="drive plants: identify each case's plant first (tscontrol commission) and run the default "
+                        "controller on the identified parameters")
     p.add_argument("--no-plots", action="store_true", help="do not write the PNG plots")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -53,7 +56,7 @@ def run(args) -> int:
     config = CompareConfig(
         n_cases=args.cases, seed=args.seed, plant=args.plant, mismatch=args.mismatch, workers=args.workers,
         scheduler=args.scheduler, case_timeout=args.case_timeout, duration=args.duration, only=args.only,
-        sampled=not args.no_sampled, stpm_starts=args.stpm_starts,
+        sampled=not args.no_sampled, stpm_starts=args.stpm_starts, commission=args.commission,
     )
     quiet = args.quiet or args.json or not sys.stderr.isatty()
     result = run_batch(config, pars, out_dir=args.out, quiet=quiet)

@@ -27,14 +27,15 @@ COLUMNS = [
     "T_stpm_drive", "stpm_drive_status", "stpm_drive_time_s",
     "N_star", "T_sampled", "sampled_status", "sampled_time_s",
     "time_to_band", "gap", "gap_sampled", "gap_point", "overshoot", "max_x0_ratio", "max_i_s_ratio",
-    "hexagon_violation", "sim_time_s", "wall_time_s",
+    "hexagon_violation", "sim_time_s", "wall_time_s", "ident_error_max", "commission_time_s",
 ]
 #: Columns read back as text and as integers (the rest are floats, or empty when not computed).
 TEXT_COLUMNS = {"plant", "status", "error", "stpm_status", "stpm_structure", "opt_source",
                 "stpm_drive_status", "sampled_status", "plant_factors"}
 INT_COLUMNS = {"seed", "index", "oscillating", "N_star"}
 #: Columns that depend on the machine (excluded when comparing runs for identity).
-TIMING_COLUMNS = {"stpm_time_s", "stpm_drive_time_s", "sampled_time_s", "sim_time_s", "wall_time_s"}
+TIMING_COLUMNS = {"stpm_time_s", "stpm_drive_time_s", "sampled_time_s", "sim_time_s", "wall_time_s",
+                  "commission_time_s"}
 
 PLANTS = ("abstract", "drive-avg", "drive-pwm")
 
@@ -74,7 +75,8 @@ def evaluate_case(case_data: dict, pars_data: dict, options: dict) -> dict:
     options : dict
         ``plant`` (abstract | drive-avg | drive-pwm), ``duration`` [s], ``sampled`` (bool),
         ``drive_optimum`` (bool), ``stpm_starts`` (starts the STPM solves at least, default 2),
-        ``faults`` (testing hook, see :func:`_inject`).
+        ``commission`` (bool: identify the case's plant first and run the default controller on
+        the identified parameters), ``faults`` (testing hook, see :func:`_inject`).
     """
     t_start = time.perf_counter()
     case = Case.from_dict(case_data)
@@ -195,11 +197,21 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
         except SolverError as exc:
             row.update(T_stpm_drive=math.nan, stpm_drive_status=f"failed: {exc.status}")
         row["stpm_drive_time_s"] = time.perf_counter() - t0
+    plant_pars = case.plant_pars(pars)
+    ctrl_pars, cc = pars, None
+    if options.get("commission"):
+        from tscontrol.sim.commissioning import CommissioningConfig, commission
+
+        t0 = time.perf_counter()
+        res = commission(pars, plant_pars, CommissioningConfig(plant=options["plant"]), seed=case.index)
+        ctrl_pars, cc = res.pars, res.controller_config
+        row["ident_error_max"] = max(abs(v) for v in res.errors(plant_pars).values())
+        row["commission_time_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     run = run_drive_step(
-        pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=options["plant"],
-        duration=options.get("duration", 0.08), plant_pars=case.plant_pars(pars), x_init=case.x_init,
-        seed=case.index,
+        ctrl_pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=options["plant"],
+        duration=options.get("duration", 0.08), plant_pars=plant_pars, x_init=case.x_init,
+        seed=case.index, controller_config=cc, jit=cc is None,  # identified: one controller per case
     )
     row["sim_time_s"] = time.perf_counter() - t0
     m = run.metrics()

@@ -71,6 +71,12 @@ class CompareConfig:
         against a poor local optimum, 1 halves the STPM time.
     faults : dict
         Fault injection for tests of the harness: ``{"raise": [i], "kill": [i], "sleep": [i]}``.
+    commission : bool
+        Drive plants: identify each case's plant first
+        (:func:`tscontrol.sim.commissioning.commission`, from the controller's parameters)
+        and run the default controller on the identified parameters, as a drive is deployed
+        after commissioning.  The columns ``ident_error_max`` and ``commission_time_s``
+        record the largest relative identification error and its cost.
     """
 
     n_cases: int = 50
@@ -85,6 +91,7 @@ class CompareConfig:
     sampled: bool = True
     stpm_starts: int = 2
     faults: dict = field(default_factory=dict)
+    commission: bool = False
 
     def validate(self) -> None:
         if self.plant not in PLANTS:
@@ -99,6 +106,8 @@ class CompareConfig:
             raise InputError(f"case timeout must be > 0 s, got {self.case_timeout!r}")
         if not (math.isfinite(self.duration) and 0 < self.duration <= 10):
             raise InputError(f"duration must be in (0, 10] s, got {self.duration!r}")
+        if self.commission and self.plant == "abstract":
+            raise InputError("commissioning needs a drive plant (--plant drive-avg or drive-pwm)")
         if self.stpm_starts not in (1, 2, 3, 4, 5, 6):
             raise InputError(f"STPM starts must be 1..6, got {self.stpm_starts!r}")
         if self.only is not None:
@@ -108,8 +117,11 @@ class CompareConfig:
 
     def batch_key(self) -> dict:
         """What identifies the batch in an output folder (resume refuses a different one)."""
-        return {"seed": self.seed, "plant": self.plant, "mismatch": self.mismatch, "duration": self.duration,
-                "stpm_starts": self.stpm_starts}
+        key = {"seed": self.seed, "plant": self.plant, "mismatch": self.mismatch, "duration": self.duration,
+               "stpm_starts": self.stpm_starts}
+        if self.commission:
+            key["commission"] = True
+        return key
 
 
 @dataclass
@@ -326,7 +338,7 @@ def run_batch(config: CompareConfig, pars: DrivePars | None = None, out_dir=None
     todo = [c for c in cases if c.index not in done]
 
     options = {"plant": config.plant, "duration": config.duration, "sampled": config.sampled,
-               "stpm_starts": config.stpm_starts, "faults": config.faults}
+               "stpm_starts": config.stpm_starts, "faults": config.faults, "commission": config.commission}
     new_rows = []
     bar = None
     if not quiet and todo:

@@ -133,7 +133,7 @@ class CommissioningResult:
         return {n: getattr(self.pars, n) / getattr(true_pars, n) - 1.0 for n in names}
 
 
-def _sequence_run(pars, plant_pars, cfg, cc, seed, noise_std, plant_config) -> DriveRun:
+def _sequence_run(pars, plant_pars, cfg, cc, seed, noise_std, plant_config, jit=True) -> DriveRun:
     levels = tuple(float(v) for v in cfg.levels)
 
     def profile(t):
@@ -141,7 +141,7 @@ def _sequence_run(pars, plant_pars, cfg, cc, seed, noise_std, plant_config) -> D
 
     return run_drive_step(pars, levels[0], duration=cfg.dwell * len(levels), plant=cfg.plant, plant_pars=plant_pars,
                           controller_config=cc, ref_profile=profile, seed=seed, noise_std=noise_std,
-                          plant_config=plant_config)
+                          plant_config=plant_config, jit=jit)
 
 
 def commission(pars: DrivePars, plant_pars: DrivePars | None = None, config: CommissioningConfig | None = None,
@@ -187,7 +187,8 @@ def commission(pars: DrivePars, plant_pars: DrivePars | None = None, config: Com
     lines = encoder_lines_from_log(run1["theta_enc"])
     cc = dataclasses.replace(cc, kalman=dataclasses.replace(cc.kalman, encoder_lines=lines))
     # 4. mechanics, with the right torque and measurement model
-    run2 = _sequence_run(pars1, plant_pars, cfg, cc, seed + 1, noise_std, plant_config)
+    # (a controller built once for these parameters: the virtual machine is cheaper than a compile)
+    run2 = _sequence_run(pars1, plant_pars, cfg, cc, seed + 1, noise_std, plant_config, jit=False)
     runs.append(run2)
     a = np.array([run2[n][-1] for n in ADAPT_LABELS])
     identified = corrected_mechanics(pars1, a)

@@ -138,10 +138,15 @@ class DriveLoop:
     controller_config, plant_config : configs
     chunk : int
         Periods per compiled call.
+    jit : bool
+        Compile the chunk function with gcc (about 1.5 s once per controller, then cached on
+        disk); ``False`` runs it in CasADi's virtual machine (about 7x slower per simulated
+        second, no compile), the cheaper choice for a controller that runs once, e.g. one
+        built on freshly identified parameters.
     """
 
     def __init__(self, pars: DrivePars, plant: str = "drive-avg", controller_config=None, plant_config=None,
-                 chunk: int = 2048):
+                 chunk: int = 2048, jit: bool = True):
         inverter = {"drive-avg": "avg", "drive-pwm": "pwm"}.get(plant)
         if inverter is None:
             from tscontrol.errors import InputError
@@ -156,7 +161,8 @@ class DriveLoop:
         self.plant_config = pc
         self.chunk = int(chunk)
         self.step_function = loop_step_function(pars, self.controller_config, pc)
-        self._chunk_fn = compile_function(self.step_function.mapaccum("drive_loop_chunk", self.chunk))
+        chunk_fn = self.step_function.mapaccum("drive_loop_chunk", self.chunk)
+        self._chunk_fn = compile_function(chunk_fn) if jit else chunk_fn
 
     def initial_state(self, x_plant, x_hat=None, plant_pars: DrivePars | None = None) -> np.ndarray:
         """Loop state from a plant state (6,), the filter started at the true mechanics."""

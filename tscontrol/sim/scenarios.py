@@ -103,16 +103,16 @@ def apply_faults(U: np.ndarray, t: np.ndarray, h: float, faults=(), counter_star
 
 
 def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | None = None,
-             plant_config: PlantConfig | None = None) -> DriveLoop:
+             plant_config: PlantConfig | None = None, jit: bool = True) -> DriveLoop:
     """The cached compiled loop for this controller and plant model."""
     if plant not in PLANTS:
         raise InputError(f"plant must be one of {PLANTS}, got {plant!r}")
     cc = controller_config or ControllerConfig()
     pc = plant_config or PlantConfig()
-    key = (pars, plant, cc.key(), pc)
+    key = (pars, plant, cc.key(), pc, bool(jit))
     entry = _LOOPS.get(key)
     if entry is None:
-        entry = (DriveLoop(pars, plant, cc, pc), cc)  # holding cc keeps id(cc.outer) unique
+        entry = (DriveLoop(pars, plant, cc, pc, jit=bool(jit)), cc)  # holding cc keeps id(cc.outer) unique
         _LOOPS[key] = entry
     return entry[0]
 
@@ -289,7 +289,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
                    x_init=None, t_pre: float = 0.0, noise_std: float = 0.05, seed: int = 0,
                    controller_config: ControllerConfig | None = None, plant_config: PlantConfig | None = None,
                    load_profile=None, v_dc_profile=None, faults=(), counter_start: int = 0,
-                   ref_profile=None) -> DriveRun:
+                   ref_profile=None, jit: bool = True) -> DriveRun:
     """A torsional-torque reference step on the full drive (Fig. 4: ``x3_ref=-7.3``).
 
     Parameters
@@ -321,6 +321,8 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     ref_profile : callable or None
         ``f(t) -> T_s*`` [Nm] for ``t >= 0`` instead of the constant ``x3_ref`` (a sequence
         of steps, e.g. a commissioning run; the metrics still refer to ``x3_ref``).
+    jit : bool
+        Compiled loop (default) or CasADi's virtual machine (:class:`DriveLoop`).
     faults : sequence of :class:`Fault`
         Faults injected into the measurements, the sample numbers or the controller's runs.
     counter_start : int
@@ -337,7 +339,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
         raise InputError(f"duration must be > 0, got {duration!r}")
     a = pars.abstract
     a.check_reachable(x3_ref, d)
-    loop = get_loop(pars, plant, controller_config, plant_config)
+    loop = get_loop(pars, plant, controller_config, plant_config, jit=jit)
     if x_init is None:
         x_init = np.array([a.sigma * x3_from - (a.sigma - 1) * d, -a.k_d / a.omega_c * d, 0.0, x3_from])
     x_init = np.asarray(x_init, float)
