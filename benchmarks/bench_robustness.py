@@ -95,7 +95,7 @@ def evaluate_scenario(pars, cases, plant_of, kw, cc, plant, duration, stpm, pars
         except Exception:
             continue  # the controller's model refuses the reference
         try:
-            T_opt = stpm[pp].solve(c.x_init, c.x3_ref, c.d, target="band").T
+            T_opt = stpm[pp].solve(c.x_init_for(pars, pp), c.x3_ref, c.d, target="band").T
         except Exception:
             T_opt = math.nan  # the plant cannot reach it: its current still counts
         kw2 = dict(kw)

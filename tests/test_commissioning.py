@@ -51,7 +51,7 @@ def settle_ratio(ctrl_pars, plant, case, cc=None):
                          x_init=case.x_init, seed=case.index, controller_config=cc)
     X = run.abstract_state()
     x_final = X[-int(0.005 / plant.h):].mean(axis=0)
-    T_opt = AbstractSTPM(plant).solve(case.x_init, case.x3_ref, case.d, target="band").T
+    T_opt = AbstractSTPM(plant).solve(case.x_init_for(DrivePars(), plant), case.x3_ref, case.d, target="band").T
     return time_to_band(run.t, X, x_final, band_halfwidth(plant)) / T_opt, abs(x_final[3] - case.x3_ref)
 
 

@@ -90,6 +90,20 @@ class Case:
         """The plant's parameters: ``pars`` with this case's mismatch applied."""
         return pars.scaled(**self.plant_factors) if self.plant_factors else pars
 
+    def x_init_for(self, pars: DrivePars, plant_pars: DrivePars) -> tuple:
+        """The initial state in the abstract coordinates (eq. (9)) of ``plant_pars``.
+
+        ``x_init`` is in the coordinates of ``pars``; the physical state (``T_e = x0``,
+        ``omega_m - omega_l = x2``, ``T_s = x3``) is the same for any plant, and
+        ``x1 = k1 (x0 - sigma x3)`` takes the plant's ``k1`` and ``sigma``.  (An optimum of
+        the plant computed from the nominal ``x1`` would start off its own invariant.)
+        """
+        if plant_pars == pars:
+            return self.x_init
+        a = plant_pars.abstract
+        x0, _, x2, x3 = self.x_init
+        return (x0, a.k1 * (x0 - a.sigma * x3), x2, x3)
+
 
 def make_case(pars: DrivePars, seed: int, index: int, mismatch: float = 0.0) -> Case:
     """Draw case ``index`` of ``seed`` (see the module docstring for the distribution)."""

@@ -106,13 +106,18 @@ def evaluate_case(case_data: dict, pars_data: dict, options: dict) -> dict:
     return row
 
 
-def _optimum(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
-    """STPM optimum to the band (eq. (22) box) and the sampled-time limit N* h."""
+def _optimum(case: Case, pars: DrivePars, options: dict, row: dict, plant_pars: DrivePars | None = None) -> None:
+    """STPM optimum to the band (eq. (22) box) and the sampled-time limit N* h, of the plant
+    (``plant_pars``, default ``pars``: with a mismatch, the optimum of the drive that is
+    actually controlled, from the case's state in that drive's coordinates)."""
     from tscontrol.errors import SolverError
+
+    x_init = case.x_init_for(pars, plant_pars) if plant_pars is not None else case.x_init
+    pars = plant_pars or pars
 
     t0 = time.perf_counter()
     try:
-        res = _abstract_stpm(pars, options.get("stpm_starts", 2)).solve(case.x_init, case.x3_ref, case.d, target="band")
+        res = _abstract_stpm(pars, options.get("stpm_starts", 2)).solve(x_init, case.x3_ref, case.d, target="band")
         row.update(T_stpm=res.T, stpm_status=res.status, stpm_structure=res.structure)
     except SolverError as exc:
         row.update(T_stpm=math.nan, stpm_status=f"failed: {exc.status}")
@@ -121,7 +126,7 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
     # in it, and the band optimum may cross a corner of the box that no control can stay in.
     try:
         row["T_stpm_point"] = _abstract_stpm(pars, options.get("stpm_starts", 2)).solve(
-            case.x_init, case.x3_ref, case.d, target="point").T
+            x_init, case.x3_ref, case.d, target="point").T
     except SolverError:
         row["T_stpm_point"] = math.nan
     if options.get("sampled", True):
@@ -131,7 +136,7 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
         try:
             # no sampled control beats the continuous optimum: N* >= T_stpm / h
             hint = math.ceil(row["T_stpm"] / pars.h) if _finite(row["T_stpm"]) else None
-            s = sampled_limit(pars, case.x_init, case.x3_ref, case.d, target="band", N_hint=hint)
+            s = sampled_limit(pars, x_init, case.x3_ref, case.d, target="band", N_hint=hint)
             row.update(N_star=s.N, T_sampled=s.T, sampled_status=s.status)
         except SolverError as exc:
             row.update(N_star="", T_sampled=math.nan, sampled_status=f"failed: {exc.status}")
@@ -155,7 +160,7 @@ def _finite(v) -> bool:
 def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
     from tscontrol.sim.abstract_loop import simulate_abstract
 
-    _optimum(case, pars, options, row)
+    _optimum(case, pars, options, row, case.plant_pars(pars))
     t0 = time.perf_counter()
     run = simulate_abstract(
         pars, case, duration=options.get("duration", 0.08), plant_pars=case.plant_pars(pars)
@@ -164,7 +169,7 @@ def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) ->
     row.update(
         time_to_band=run.time_to_band(),
         overshoot=run.overshoot(),
-        max_x0_ratio=run.max_abs_x0() / pars.abstract.x0_hat,
+        max_x0_ratio=run.max_abs_x0() / case.plant_pars(pars).abstract.x0_hat,
         T_opt=row["T_stpm"],
         opt_source="abstract STPM",
     )
@@ -188,16 +193,17 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
     from tscontrol.errors import SolverError
     from tscontrol.sim.scenarios import run_drive_step
 
-    _optimum(case, pars, options, row)
+    plant_pars = case.plant_pars(pars)
+    _optimum(case, pars, options, row, plant_pars)
     if options.get("drive_optimum", True):
         t0 = time.perf_counter()
         try:
-            res = _drive_stpm(pars).solve_abstract_state(case.x_init, case.x3_ref, case.d, omega_l0=case.omega_l0, target="band")
+            res = _drive_stpm(plant_pars).solve_abstract_state(case.x_init_for(pars, plant_pars), case.x3_ref, case.d,
+                                                               omega_l0=case.omega_l0, target="band")
             row.update(T_stpm_drive=res.T, stpm_drive_status=res.status)
         except SolverError as exc:
             row.update(T_stpm_drive=math.nan, stpm_drive_status=f"failed: {exc.status}")
         row["stpm_drive_time_s"] = time.perf_counter() - t0
-    plant_pars = case.plant_pars(pars)
     ctrl_pars, cc = pars, None
     if options.get("commission"):
         from tscontrol.sim.commissioning import CommissioningConfig, commission
@@ -219,7 +225,7 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
     row.update(
         time_to_band=m["time_to_band"],
         overshoot=m["overshoot"],
-        max_x0_ratio=m["max_abs_T_e"] / pars.abstract.x0_hat,
+        max_x0_ratio=m["max_abs_T_e"] / plant_pars.abstract.x0_hat,  # the plant's own torque limit
         max_i_s_ratio=m["max_i_s_ratio"],
         hexagon_violation=m["hexagon_violation"],
         T_opt=row["T_stpm_drive"] if use_drive else row["T_stpm"],
