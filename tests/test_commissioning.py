@@ -195,3 +195,15 @@ def test_the_deployed_filter_takes_the_quantisation_bound_for_a_coarse_encoder(p
         T_opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target="band").T
         ratios.append(time_to_band(run.t, X, x_final, band_halfwidth(pars)) / T_opt)
     assert ratios[0] > 3.0 and ratios[1] <= 3.0, ratios
+
+
+def test_a_case_state_in_the_plant_coordinates(pars):
+    """Same physical state (T_e, slip, T_s); x1 on the plant's own invariant."""
+    c = generate_cases(pars, 3, 0, mismatch=0.2)[2]
+    plant = c.plant_pars(pars)
+    x = c.x_init_for(pars, plant)
+    a = plant.abstract
+    assert (x[0], x[2], x[3]) == (c.x_init[0], c.x_init[2], c.x_init[3])
+    assert x[1] == pytest.approx(a.k1 * (x[0] - a.sigma * x[3]), abs=1e-12)
+    assert abs(x[1] - c.x_init[1]) > 1e-3  # the nominal x1 is off the plant's invariant
+    assert c.x_init_for(pars, pars) == c.x_init
