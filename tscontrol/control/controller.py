@@ -346,20 +346,20 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
 
     # 4. Kalman predict with the period-mean torque
     T_mean = 0.5 * (T_e_meas + T_e_next)
-    _, x_next, P_next, _ = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, T_mean)
-    # invalid sample: predict only (eq. (1) mechanics with the predicted torque), P grows by Q
-    x_dr = Ad @ ca.fmin(ca.fmax(x_prior, -1e6), 1e6) + Bd * ca.fmin(ca.fmax(T_mean, -1e4), 1e4)
-    x_dr[1] = wrap(x_dr[1])
-    P_dr = Ad @ ca.fmin(ca.fmax(P_prior, -1e6), 1e6) @ Ad.T + Qk
-    P_dr = 0.5 * (P_dr + P_dr.T)
-    x_next = ca.if_else(valid_meas, x_next, x_dr)
-    P_next = ca.if_else(valid_meas, P_next, P_dr)
     if adapt:  # the prediction from the posterior, or from the prior through an invalid sample
         z_next, P_z_next = adaptive_predict_expressions(pars, cfg.kalman, z_upd, P_z_upd, T_mean)
         x_next, P_next = z_next[0:5], P_z_next[0:5, 0:5]
         adapt_mem = ca.vertcat(z_next[5:], ca.reshape(P_z_next[5:, :].T, N_ADAPT * n_z, 1))
         a_hat = z_upd[5:]
     else:
+        _, x_next, P_next, _ = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, T_mean)
+        # invalid sample: predict only (eq. (1) mechanics with the predicted torque), P grows by Q
+        x_dr = Ad @ ca.fmin(ca.fmax(x_prior, -1e6), 1e6) + Bd * ca.fmin(ca.fmax(T_mean, -1e4), 1e4)
+        x_dr[1] = wrap(x_dr[1])
+        P_dr = Ad @ ca.fmin(ca.fmax(P_prior, -1e6), 1e6) @ Ad.T + Qk
+        P_dr = 0.5 * (P_dr + P_dr.T)
+        x_next = ca.if_else(valid_meas, x_next, x_dr)
+        P_next = ca.if_else(valid_meas, P_next, P_dr)
         adapt_mem = ca.DM.zeros(N_ADAPT * (6 + N_ADAPT), 1)
         a_hat = ca.DM.zeros(N_ADAPT, 1)
 
