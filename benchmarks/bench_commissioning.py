@@ -80,7 +80,7 @@ def main():
 
         cc_of = (single or next(iter(res.values()))).controller_config
         row = evaluate_scenario(pars, cases, plant_of, kw, cc_of, args.plant, args.duration, stpm, pars_of=pars_of)
-        print_row(name, row, len(cases))
+        print_row(name, row)
     hw = band_halfwidth(pars)
     print(f"\n{time.perf_counter() - t1:.1f} s. t/T*: settling time over the plant's abstract STPM optimum to the band; "
           f"band half-widths {hw[0]:.3f} Nm (T_e), {hw[1]:.2f} rad/s, {hw[3]:.3f} Nm (T_s).")

@@ -108,13 +108,11 @@ def evaluate_scenario(pars, cases, plant_of, kw, cc, plant, duration, stpm, pars
         currents.append(max(m["max_i_s_ratio"], m.get("max_i_s_peak_ratio", 0.0)))
         if not math.isfinite(T_opt):
             continue
-        X = run.abstract_state()
         x_ss = np.asarray(abstract_model(pp).steady_state(c.x3_ref, c.d + impact)).ravel()
-        x_final = X[-int(0.005 / pars.h):].mean(axis=0)
-        if math.isfinite(time_to_band(run.t, X, x_ss, hw)):
+        if math.isfinite(time_to_band(run.t, run.abstract_state(), x_ss, hw)):
             reached += 1
-        errors.append(abs(x_final[3] - c.x3_ref))
-        ratios.append(time_to_band(run.t, X, x_final, hw) / T_opt if T_opt > 0 else math.nan)
+        errors.append(abs(run.final_state()[3] - c.x3_ref))
+        ratios.append(run.settle_time(hw) / T_opt if T_opt > 0 else math.nan)
     r = np.array(ratios)
     fin = r[np.isfinite(r)]
     n = len(r)
@@ -125,7 +123,7 @@ def evaluate_scenario(pars, cases, plant_of, kw, cc, plant, duration, stpm, pars
             "T_s_error": max(errors) if errors else math.nan, "current": max(currents) if currents else math.nan, "ok": ok}
 
 
-def print_row(name, row, n_cases, settled=True):
+def print_row(name, row, settled=True):
     print(f"{name:<28}{row['reached']:>6}/{row['n']:<4}{row['median']:>20.2f}{row['worst']:>8.2f}{row['T_s_error']:>19.3f}"
           f"{row['current']:>17.3f}{'yes' if row['ok'] else 'NO':>13}" + (f"{row['settled']:>5}/{row['n']:<4}" if settled else ""))
 
@@ -191,7 +189,7 @@ def main():
     t_start = time.perf_counter()
     for name, plant_of, kw in scenarios(pars, args.seed):
         row = evaluate_scenario(pars, cases, plant_of, kw, cc, args.plant, args.duration, stpm)
-        print_row(name, row, len(cases), args.settled)
+        print_row(name, row, args.settled)
     print(f"\n{time.perf_counter() - t_start:.1f} s in all. t/T*: time to band over the plant's abstract STPM optimum "
           "to the band (the load-impact row: over the optimum without the impact).\n"
           f"Band half-widths: {hw[0]:.3f} Nm (T_e), {hw[1]:.2f} rad/s (x1, x2), {hw[3]:.3f} Nm (T_s).")

@@ -18,15 +18,7 @@ import numpy as np
 from tscontrol import DrivePars
 from tscontrol.sim.commissioning import commission
 from tscontrol.sim.scenarios import run_drive_step
-from tscontrol.targets import band_halfwidth, time_to_band
-
-
-def settle_time(run):
-    """Time after the step from which the true abstract state stays within the band widths
-    around its own final value (the robustness benchmarks' "settle")."""
-    X = run.abstract_state()
-    x_final = X[-int(0.005 / run.pars.h):].mean(axis=0)
-    return time_to_band(run.t, X, x_final, band_halfwidth(run.pars))
+from tscontrol.targets import band_halfwidth
 
 
 def main(argv):
@@ -44,7 +36,7 @@ def main(argv):
     }
     for name, run in (("nominal_model", before), ("identified_model", after)):
         m = run.metrics()
-        report[name] = {"settle_time_ms": round(1e3 * settle_time(run), 3),
+        report[name] = {"settle_time_ms": round(1e3 * run.settle_time(), 3),
                         "time_to_band_ms": round(1e3 * m["time_to_band"], 3),
                         "final_T_s_error_Nm": round(abs(float(np.mean(run["T_s"][-100:])) + 7.3), 4),
                         "max_i_s_ratio": round(m["max_i_s_ratio"], 4)}

@@ -17,7 +17,7 @@ from tscontrol.sim.commissioning import (
 )
 from tscontrol.sim.plants import PlantConfig
 from tscontrol.sim.scenarios import run_drive_step
-from tscontrol.targets import band_halfwidth, time_to_band
+from tscontrol.targets import band_halfwidth
 
 
 @pytest.fixture(scope="module")
@@ -49,10 +49,8 @@ def test_commissioning_finds_every_parameter(result, plant):
 def settle_ratio(ctrl_pars, plant, case, cc=None):
     run = run_drive_step(ctrl_pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, duration=0.05, plant_pars=plant,
                          x_init=case.x_init, seed=case.index, controller_config=cc)
-    X = run.abstract_state()
-    x_final = X[-int(0.005 / plant.h):].mean(axis=0)
     T_opt = AbstractSTPM(plant).solve(case.x_init_for(DrivePars(), plant), case.x3_ref, case.d, target="band").T
-    return time_to_band(run.t, X, x_final, band_halfwidth(plant)) / T_opt, abs(x_final[3] - case.x3_ref)
+    return run.settle_time(band_halfwidth(plant)) / T_opt, abs(run.final_state()[3] - case.x3_ref)
 
 
 def test_the_default_controller_on_the_identified_parameters_settles_like_on_the_nominal_plant(pars, plant, result):
@@ -190,10 +188,8 @@ def test_the_deployed_filter_takes_the_quantisation_bound_for_a_coarse_encoder(p
     for cc in (uniform, r.controller_config):
         run = run_drive_step(r.pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, duration=0.05, x_init=case.x_init,
                              seed=case.index, controller_config=cc, plant_config=pc)
-        X = run.abstract_state()
-        x_final = X[-int(0.005 / pars.h):].mean(axis=0)
         T_opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target="band").T
-        ratios.append(time_to_band(run.t, X, x_final, band_halfwidth(pars)) / T_opt)
+        ratios.append(run.settle_time(band_halfwidth(pars)) / T_opt)
     assert ratios[0] > 3.0 and ratios[1] <= 3.0, ratios
 
 

@@ -28,13 +28,11 @@ def _settle(pars, case, plant_pars, cc):
     """(settle time [s], max |i_s|/I_max, time to the band around the plant's x_ss [s])."""
     run = run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant="drive-avg", duration=0.05,
                          plant_pars=plant_pars, x_init=case.x_init, seed=case.index, controller_config=cc)
-    X = run.abstract_state()
     hw = band_halfwidth(pars)
-    x_final = X[-int(0.005 / pars.h):].mean(axis=0)
     x_ss = np.asarray(abstract_model(plant_pars).steady_state(case.x3_ref, case.d)).ravel()
     m = run.metrics()
-    return (time_to_band(run.t, X, x_final, hw), max(m["max_i_s_ratio"], m.get("max_i_s_peak_ratio", 0.0)),
-            time_to_band(run.t, X, x_ss, hw))
+    return (run.settle_time(hw), max(m["max_i_s_ratio"], m.get("max_i_s_peak_ratio", 0.0)),
+            time_to_band(run.t, run.abstract_state(), x_ss, hw))
 
 
 @pytest.fixture(scope="module")

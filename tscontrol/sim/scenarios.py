@@ -175,6 +175,22 @@ class DriveRun:
         T_e = self.T_e
         return np.column_stack([T_e, a.k1 * (T_e - a.sigma * self["T_s"]), self["omega_m"] - self["omega_l"], self["T_s"]])
 
+    def final_state(self, tail: float = 0.005) -> np.ndarray:
+        """Mean true abstract state (4,) over the last ``tail`` seconds of the run."""
+        return self.abstract_state()[-int(tail / self.pars.h):].mean(axis=0)
+
+    def settle_time(self, halfwidth=None, tail: float = 0.005) -> float:
+        """Time after which the true abstract state stays within ``halfwidth`` (default: the
+        target band's, :func:`tscontrol.targets.band_halfwidth` of the controller's
+        parameters) of its own final value (:meth:`final_state`); ``inf`` if it does not.
+
+        With a plant that is not the model, the state may settle off the reference (a biased
+        T_s estimate); this is "converges" of the robustness benchmarks, and
+        ``metrics()["time_to_band"]`` is "reaches the band around the reference".
+        """
+        hw = band_halfwidth(self.pars) if halfwidth is None else halfwidth
+        return time_to_band(self.t, self.abstract_state(), self.final_state(tail), hw)
+
     def metrics(self) -> dict:
         """Figures of the run (true plant values unless named *estimation*).
 
