@@ -140,6 +140,16 @@ def electrical_least_squares(h: float, i_abc, duty, v_dc, theta, omega, min_spee
                          residual_rms=float(np.sqrt(np.mean(res_v**2))), n=int(use.sum()), condition=max(cd, cq))
 
 
+def electrical_pars(pars: DrivePars, electrical: ElectricalFit) -> DrivePars:
+    """``pars`` with ``L_d, L_q, r_s, psi_m`` from the fit; :class:`InputError` if any of
+    them is not a positive finite number (a log that did not excite the drive)."""
+    vals = dict(L_d=electrical.L_d, L_q=electrical.L_q, r_s=electrical.r_s, psi_m=electrical.psi_m)
+    bad = [f"{n}={v:.4g}" for n, v in vals.items() if not (np.isfinite(v) and v > 0)]
+    if bad:
+        raise InputError("the electrical fit is not physical: " + ", ".join(bad))
+    return pars.replace(**vals)
+
+
 def identified_pars(pars: DrivePars, a, electrical: ElectricalFit | None = None) -> DrivePars:
     """The parameters to deploy: the mechanics from ``a`` (:func:`corrected_mechanics`) and,
     with an electrical fit, ``L_d, L_q, r_s, psi_m`` from it and the mechanics rescaled by
@@ -147,10 +157,6 @@ def identified_pars(pars: DrivePars, a, electrical: ElectricalFit | None = None)
     mech = corrected_mechanics(pars, a)
     if electrical is None:
         return mech
-    e = electrical
-    vals = dict(L_d=e.L_d, L_q=e.L_q, r_s=e.r_s, psi_m=e.psi_m)
-    bad = [f"{n}={v!r}" for n, v in vals.items() if not (np.isfinite(v) and v > 0)]
-    if bad:
-        raise InputError("the electrical fit is not physical: " + ", ".join(bad))
-    k = e.psi_m / pars.psi_m
-    return mech.replace(J_m=mech.J_m * k, J_l=mech.J_l * k, c=mech.c * k, **vals)
+    mech = electrical_pars(mech, electrical)
+    k = electrical.psi_m / pars.psi_m
+    return mech.replace(J_m=mech.J_m * k, J_l=mech.J_l * k, c=mech.c * k)

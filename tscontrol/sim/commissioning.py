@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tscontrol.control.controller import ControllerConfig
-from tscontrol.control.identify import ElectricalFit, corrected_mechanics, electrical_least_squares
+from tscontrol.control.identify import ElectricalFit, corrected_mechanics, electrical_least_squares, electrical_pars
 from tscontrol.control.kalman import ADAPT_LABELS
 from tscontrol.errors import InputError
 from tscontrol.params import DrivePars
@@ -178,11 +178,7 @@ def commission(pars: DrivePars, plant_pars: DrivePars | None = None, config: Com
     run1 = _sequence_run(pars, plant_pars, cfg, cc, seed, noise_std, plant_config)
     runs.append(run1)
     ele = log_fit(run1)
-    vals = dict(L_d=ele.L_d, L_q=ele.L_q, r_s=ele.r_s, psi_m=ele.psi_m)
-    bad = [f"{n}={v:.4g}" for n, v in vals.items() if not (math.isfinite(v) and v > 0)]
-    if bad:
-        raise InputError("commissioning: the electrical fit is not physical (" + ", ".join(bad) + ")")
-    pars1 = pars.replace(**vals)
+    pars1 = electrical_pars(pars, ele)
     # 3. encoder resolution
     lines = encoder_lines_from_log(run1["theta_enc"])
     cc = dataclasses.replace(cc, kalman=dataclasses.replace(cc.kalman, encoder_lines=lines))
