@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from bench_robustness import evaluate_scenario, print_row, scenarios
+from bench_robustness import add_case_options, evaluate_scenario, print_row, scenarios
 from tscontrol import DrivePars
 from tscontrol.cases import generate_cases
 from tscontrol.sim.commissioning import CommissioningConfig, commission
@@ -32,10 +32,7 @@ from tscontrol.targets import band_halfwidth
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", type=int, default=20)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--plant", default="drive-avg", choices=("drive-avg", "drive-pwm"))
-    ap.add_argument("--duration", type=float, default=0.05)
+    add_case_options(ap)
     args = ap.parse_args()
     pars = DrivePars()
     cases = generate_cases(pars, args.cases, args.seed)

@@ -159,12 +159,17 @@ def nominal_cost(pars: DrivePars, n: int, seed: int, plant: str):
               f"{np.percentile(gap, 95):>8.2f}%{gap.max():>8.2f}%{np.median(ttb[ok]) * 1e3:>17.2f}")
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_case_options(ap):
+    """The options every robustness-style benchmark shares: cases, seed, plant, duration."""
     ap.add_argument("--cases", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--plant", default="drive-avg", choices=("drive-avg", "drive-pwm"))
     ap.add_argument("--duration", type=float, default=0.05)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_case_options(ap)
     ap.add_argument("--preset", default="default", choices=("default", "robust", "adaptive"),
                     help="controller configuration: the defaults, ControllerConfig.robust() or .adaptive()")
     ap.add_argument("--settled", action="store_true",
