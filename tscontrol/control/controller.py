@@ -196,10 +196,9 @@ class ControllerConfig:
         once it has it:
 
         * filter: ``sigma_adapt=0.05`` (prior standard deviation of each relative error;
-          20 % errors are still found, a wider prior lets noise and the inner loop's
-          torque errors move the estimates more on the nominal plant: 0.1 and 0.2 cost more
-          there, ``docs/deployment.md``), ``sigma_Tl_rate=1.0``, the rest as in
-          :meth:`robust`;
+          20 % errors are still found; a wider prior lets the estimates wander more on the
+          nominal plant: 0.1 gave a 43 % median gap on 20 nominal cases against 34 %,
+          ``docs/deployment.md``), ``sigma_Tl_rate=1.0``, the rest as in :meth:`robust`;
         * LQR weights ``q_scale=(1, 1, 1)``, ``r_frac=0.4``, and ``leave_fraction=1e6``: the
           LQR does not hand back when a model error carries the state out of the (nominal)
           invariant region; a new reference still goes back to the time-optimal law (the
