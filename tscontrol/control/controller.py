@@ -205,7 +205,7 @@ class ControllerConfig:
           controller clears the LQR flag when ``T_s_ref`` moves by more than the band
           half-width).  With the linear filter this choice is worse (its ``T_s`` estimate
           under mismatch is too poor); with the adaptive one, handing back at ``10 c`` or
-          ``25 c`` settled 140 and 151 of 160 benchmark runs against 158.
+          ``25 c`` settled 140 and 151 of 160 benchmark runs against 158 (with a 0.1 prior).
 
         Chosen on 10 cases per scenario of ``benchmarks/bench_robustness.py`` among about
         twenty variants, then checked by a 70-point random search that found nothing with a
