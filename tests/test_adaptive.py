@@ -122,9 +122,10 @@ def test_adaptive_step_is_finite_for_wild_inputs(pars):
         d = np.asarray(duty).ravel()
         assert np.all((d >= 0) & (d <= 1))
         assert np.all(np.isfinite(np.asarray(mem_next))) and np.all(np.isfinite(np.asarray(diag)))
-    for n in ADAPT_LABELS:  # the estimates stay clipped
-        k = ctl.DIAG_LABELS.index(n)
-        assert abs(float(np.asarray(diag).ravel()[k])) <= ctl.ControllerConfig.adaptive().kalman.adapt_limit
+        lim = ctl.ControllerConfig.adaptive().kalman.adapt_limit
+        for n in ADAPT_LABELS:  # the estimates stay clipped, every call
+            assert abs(float(np.asarray(diag).ravel()[ctl.DIAG_LABELS.index(n)])) <= lim
+            assert abs(float(np.asarray(mem_next).ravel()[ctl.MEM_LABELS.index(f"{n}_prior")])) <= lim + 1e-12
 
 
 @pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
