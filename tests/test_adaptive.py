@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tscontrol import DrivePars, codegen
+from tscontrol.sim.drive_loop import replay
 from tscontrol.cases import generate_cases
 from tscontrol.control import controller as ctl
 from tscontrol.control.kalman import (
@@ -138,10 +139,10 @@ def test_generated_c_of_the_adaptive_controller_matches_python_in_closed_loop(pa
     mem[k:k + 3] = run.Y[0, 6:9]
     X0 = np.concatenate([x0, run.Y[0, 6:9], mem])
     plant = pars.scaled(J_m=0.8)
-    py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars, cc), X0, run.U, plant_pars=plant)
+    py = replay(pars, ctl.controller_step_function(pars, cc), X0, run.U, plant_pars=plant)
     np.testing.assert_allclose(py["x"][:-1], run.Y[:, :6], rtol=1e-9, atol=1e-9)  # same loop as the scenario
     gen = codegen.generate_controller(pars, tmp_path, controller_config=cc)
     cf = codegen.CFunction(codegen.compile_shared(gen), gen.functions["controller_step"])
-    c = codegen.drive_closed_loop(pars, cf, X0, run.U, plant_pars=plant)
+    c = replay(pars, cf, X0, run.U, plant_pars=plant)
     np.testing.assert_array_equal(c["duty"], py["duty"])
     assert np.any(np.abs(py["diag"][:, ctl.DIAG_LABELS.index("a_Jm")]) > 0.05)  # the adaptive part is exercised

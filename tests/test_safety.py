@@ -9,12 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tscontrol import DrivePars, codegen
+from tscontrol import DrivePars
 from tscontrol.control.controller import (
     DIAG_LABELS, MEM_LABELS, N_MEM, Controller, controller_step_function, initial_memory,
 )
 from tscontrol.control.safety import FAULT_BITS, SafetyConfig, fault_names
-from tscontrol.sim.drive_loop import Y_LABELS
+from tscontrol.sim.drive_loop import Y_LABELS, replay
 from tscontrol.sim.scenarios import Fault, run_drive_step
 
 NAN, INF = float("nan"), float("inf")
@@ -214,12 +214,12 @@ def test_any_input_gives_finite_outputs_and_non_finite_ones_the_safe_state(pars,
 
 
 def test_python_loop_memory_stays_finite_and_matches_the_compiled_loop(pars):
-    """The period-by-period loop (codegen.drive_closed_loop, the same U with the faults) gives
+    """The period-by-period loop (tscontrol.sim.drive_loop.replay, the same U with the faults) gives
     the scenario's trajectory, and its memory is finite in every period."""
     faults = [Fault("current", 0.001, 3, NAN), Fault("stale", 0.003, 4), Fault("skip", 0.005, 6, every=2)]
     run = run_drive_step(pars, -7.3, duration=0.012, faults=faults, counter_start=COUNTER_START)
     X0 = np.concatenate([run.Y[0, :6], run.Y[0, 6:9], _initial_mem(pars, run)])
-    py = codegen.drive_closed_loop(pars, controller_step_function(pars), X0, run.U)
+    py = replay(pars, controller_step_function(pars), X0, run.U)
     np.testing.assert_allclose(py["x"][:-1], run.Y[:, :6], rtol=1e-9, atol=1e-9)
     assert np.all(np.isfinite(py["mem"])) and py["mem"].shape[1] == N_MEM
     assert py["mem"][-1, MEM_LABELS.index("fault_count")] == 3

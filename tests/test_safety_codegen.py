@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tscontrol import DrivePars, codegen
+from tscontrol.sim.drive_loop import replay
 from tscontrol.control import controller as ctl
 from tscontrol.control.safety import FAULT_BITS
 from tscontrol.sim.scenarios import Fault, run_drive_step
@@ -50,17 +51,17 @@ def test_fault_run_in_c_equals_python(built, pars):
     k = ctl.MEM_LABELS.index("duty_a_loaded")
     mem[k:k + 3] = run.Y[0, 6:9]
     X0 = np.concatenate([x0, run.Y[0, 6:9], mem])
-    py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, run.U)
+    py = replay(pars, ctl.controller_step_function(pars), X0, run.U)
     i_f, i_s = ctl.DIAG_LABELS.index("fault_flags"), ctl.DIAG_LABELS.index("safe_state")
     assert py["diag"][:, i_s].sum() > 40 and set(np.unique(py["diag"][:, i_f]).astype(int)) >= {
         FAULT_BITS[b] for b in ("current_sample", "encoder_sample", "dc_link_sample", "stale_sample", "missed_period")}
     if not gen.float_type:
-        c = codegen.drive_closed_loop(pars, ca.external("controller_step", str(so)), X0, run.U)
+        c = replay(pars, ca.external("controller_step", str(so)), X0, run.U)
         for key in ("x", "duty", "mem", "diag"):
             np.testing.assert_array_equal(c[key], py[key])
     else:
         cf = codegen.CFunction(so, gen.functions["controller_step"], float_type=True)
-        c = codegen.drive_closed_loop(pars, cf, X0, run.U)
+        c = replay(pars, cf, X0, run.U)
         np.testing.assert_array_equal(c["diag"][:, i_f], py["diag"][:, i_f])
         np.testing.assert_array_equal(c["diag"][:, i_s], py["diag"][:, i_s])
         assert np.all(np.isfinite(c["mem"]))

@@ -19,25 +19,24 @@ and the PWM repeats the duty cycles loaded before; the next call sees ``tick`` j
 The plant parameters ``pp`` are an input, so one compiled loop serves every plant.
 
 The step function is iterated with ``mapaccum`` over chunks of ``chunk`` periods and, when
-a C compiler is available, the chunk function is generated as C, compiled with ``gcc
--O2`` and loaded with ``casadi.external`` (cached on disk by a hash of the source, in
-``$TSCONTROL_CACHE`` or ``~/.cache/tscontrol``).  ``TSCONTROL_JIT=0`` forces CasADi's
-virtual machine.
+a C compiler is available, the chunk function is generated as C, compiled with ``-O2``
+and loaded with ``casadi.external`` (:func:`tscontrol._build.jit_function`: cached on disk
+by a hash of the source, in ``$TSCONTROL_CACHE`` or ``~/.cache/tscontrol``).
+``TSCONTROL_JIT=0`` forces CasADi's virtual machine.
+
+:func:`replay` runs the same loop period by period in Python with any controller step
+(the CasADi Function, the compiled C through ``casadi.external`` or ctypes), so the
+generated C can be compared with the Function in closed loop.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from tscontrol._build import jit_function
 from tscontrol.control.controller import (
     DIAG_LABELS, N_MEM, ControllerConfig, controller_step_function, initial_memory,
 )
@@ -56,39 +55,9 @@ Y_LABELS = (
 N_X = 6 + 3 + N_MEM
 
 
-def _cache_dir() -> Path:
-    d = Path(os.environ.get("TSCONTROL_CACHE", Path.home() / ".cache" / "tscontrol")) / "jit"
-    d.mkdir(parents=True, exist_ok=True)
-    return d
-
-
 def compile_function(f: ca.Function, flags=("-O2",)) -> ca.Function:
-    """``f`` generated as C, compiled with gcc and loaded; ``f`` itself if that is impossible."""
-    if os.environ.get("TSCONTROL_JIT", "1") == "0":
-        return f
-    cc = shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-    if cc is None:
-        return f
-    name = f.name()
-    cg = ca.CodeGenerator(name + ".c", {"with_header": False, "casadi_real": "double"})
-    cg.add(f)
-    src = cg.dump()
-    tag = hashlib.sha1((src + " ".join(flags) + ca.__version__).encode()).hexdigest()[:16]
-    so = _cache_dir() / f"{name}_{tag}.so"
-    if not so.exists():
-        # compile next to the target and rename atomically: parallel workers never load half a file
-        with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
-            c_file = Path(tmp) / (name + ".c")
-            c_file.write_text(src)
-            out = Path(tmp) / "out.so"
-            proc = subprocess.run(
-                [cc, *flags, "-shared", "-fPIC", str(c_file), "-o", str(out), "-lm"],
-                capture_output=True, text=True,
-            )
-            if proc.returncode != 0:
-                return f
-            os.replace(out, so)
-    return ca.external(name, str(so))
+    """``f`` compiled by the one JIT path, :func:`tscontrol._build.jit_function`."""
+    return jit_function(f, flags)
 
 
 def complete_inputs(U) -> np.ndarray:
@@ -206,3 +175,54 @@ class DriveLoop:
             Xin[:] = Xs[n - 1]
             k += n
         return Xin.copy(), Y
+
+
+def replay(pars: DrivePars, controller_step, X0, U, plant_config=None, plant_pars=None) -> dict:
+    """Run the drive loop of :class:`DriveLoop` period by period in Python, with
+    ``controller_step`` in place of the controller.
+
+    ``controller_step(i_abc, theta_enc, v_dc, ref, mode, mem, tick, sample_seq) -> (duty,
+    mem_next, diag)``
+    may be the CasADi ``controller_step`` Function, ``casadi.external`` of the compiled
+    library, or a :class:`tscontrol.codegen.CFunction` (float).  ``X0`` and ``U`` are
+    exactly what :meth:`DriveLoop.run` takes (loop state ``[x_plant (6), duty_loaded (3),
+    mem]`` and rows of :data:`U_LABELS`, faults included, or their first seven columns),
+    so the trajectory can be compared with ``DriveLoop.run`` (e.g. the generated C against
+    the CasADi Function, period by period).
+
+    Returns a dict of arrays: ``x`` (N+1, 6) plant states, ``duty`` (N, 3) duty cycles
+    computed, ``mem`` (N+1, n_mem), ``diag`` (N, n_diag), and the controller's inputs
+    ``inputs`` (list of N tuples) for replaying them (e.g. in a C benchmark).
+    """
+    plant = DrivePlant(pars, plant_config)
+    pp = plant_parameter_vector(plant_pars or pars)
+    X0 = np.asarray(X0, float).ravel()
+    U = complete_inputs(U)
+    x, duty_loaded, mem = X0[0:6].copy(), X0[6:9].copy(), X0[9:].copy()
+    xs, duties, mems, diags, inputs = [x.copy()], [], [mem.copy()], [], []
+    for k in range(U.shape[0]):
+        T_l, v_dc, noise, ref, mode = U[k, 0], U[k, 1], U[k, 2:5], U[k, 5], U[k, 6]
+        tick, seq, theta_err, v_dc_err, skip = U[k, 7], U[k, 8], U[k, 9], U[k, 10], U[k, 11] > 0.5
+        i_abc, theta = plant.measure(x, noise, pp)
+        i_abc = np.asarray(i_abc, float).ravel()
+        theta = float(theta) + float(theta_err)
+        v_meas = float(v_dc) + float(v_dc_err)
+        inputs.append((i_abc, theta, v_meas, float(ref), float(mode), mem.copy(), float(tick), float(seq)))
+        duty, mem_next, diag = controller_step(i_abc, theta, v_meas, float(ref), float(mode), mem, float(tick),
+                                               float(seq))
+        x_next, _, _ = plant.step(x, duty_loaded, float(v_dc), float(T_l), pp)
+        x = np.asarray(x_next, float).ravel()
+        if not skip:  # an overrun: the results never arrive (as in loop_step_function)
+            duty_loaded = np.asarray(duty, float).ravel()
+            mem = np.asarray(mem_next, float).ravel()
+        xs.append(x.copy())
+        duties.append(duty_loaded.copy())
+        mems.append(mem.copy())
+        diags.append(np.asarray(diag, float).ravel())
+    return {
+        "x": np.array(xs),
+        "duty": np.array(duties),
+        "mem": np.array(mems),
+        "diag": np.array(diags),
+        "inputs": inputs,
+    }
