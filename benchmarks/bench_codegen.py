@@ -4,7 +4,7 @@ Generates the controller's C (``tscontrol.codegen.generate_controller``, Table 1
 parameters), compiles the library and a C harness with ``gcc -O2`` (plus the strict
 warning flags), and times ``--calls`` (default 10^6) calls of each function in batches of
 ``--batch``: the median, min and max over the batches of the mean ns per call.  The
-inputs cycle through 4096 recorded ones: SQTOC inputs from ``codegen.sqtoc_samples``
+inputs cycle through 4096 recorded ones: SQTOC inputs from ``tests/sqtoc_inputs.py``
 (every mode), controller-step inputs recorded in the closed loop of the Fig. 4 step
 (``run_drive_step(pars, -7.3)``: 0 -> -7.3 Nm, average-inverter drive plant).  For comparison, the cost of one call of
 the same functions from Python through ``casadi.Function`` (CasADi's virtual machine)
@@ -21,17 +21,28 @@ controller's own closed loop.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import platform
 import tempfile
 import timeit
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from tscontrol import DrivePars, codegen
+from tscontrol.sim.drive_loop import replay
 
 K_INPUTS = 4096
+
+
+def sqtoc_samples(pars, n, rng):
+    """The tests' SQTOC inputs (``tests/sqtoc_inputs.py``, loaded by path: tests are no package)."""
+    spec = importlib.util.spec_from_file_location("sqtoc_inputs", Path(__file__).parents[1] / "tests" / "sqtoc_inputs.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.sqtoc_samples(pars, n, rng)
 
 
 def fig4_loop_inputs(pars, cc=None):
@@ -46,7 +57,7 @@ def fig4_loop_inputs(pars, cc=None):
     k = ctl.MEM_LABELS.index("duty_a_loaded")
     mem[k:k + 3] = duty0
     X0 = np.concatenate([x0, duty0, mem])
-    res = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars, cc), X0, run.U)
+    res = replay(pars, ctl.controller_step_function(pars, cc), X0, run.U)
     return res["inputs"]
 
 
@@ -73,7 +84,7 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         gen = codegen.generate_controller(pars, tmp, float_type=args.float, controller_config=cc)
         samples = {}
-        S = codegen.sqtoc_samples(pars, K_INPUTS, rng)
+        S = sqtoc_samples(pars, K_INPUTS, rng)
         samples["sqtoc"] = [tuple(x[:, k] for x in S) for k in range(K_INPUTS)]
         have_b = "controller_step" in gen.functions
         if have_b:

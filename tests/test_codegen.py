@@ -17,6 +17,7 @@ import pytest
 
 from tscontrol import DrivePars, __version__
 from tscontrol import codegen
+from tscontrol.codegen import MATH_FUNCTIONS, postprocess
 from tscontrol.models import abstract_model, gamma_curve, inverter_model
 
 pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
@@ -88,7 +89,7 @@ def test_no_heap_stdio_or_file_symbols(built):
     _, gen, objs, _ = built
     lib_objs = [o for o in objs if o.stem in (codegen.CASADI_NAME, codegen.WRAPPER_NAME)]
     assert len(lib_objs) == 2
-    allowed_libm = set(codegen._MATH_FUNCTIONS) | {m + "f" for m in codegen._MATH_FUNCTIONS} | {"sincos", "sincosf"}
+    allowed_libm = set(MATH_FUNCTIONS) | {m + "f" for m in MATH_FUNCTIONS} | {"sincos", "sincosf"}
     for o in lib_objs:
         syms = codegen.undefined_symbols(o)
         assert not syms & codegen.FORBIDDEN_SYMBOLS, (o, syms & codegen.FORBIDDEN_SYMBOLS)
@@ -179,7 +180,7 @@ def test_params_hash():
 
 def test_float_postprocess_leaves_comments_and_names_alone():
     src = "/* 0.5 sin(x) */ a=0.5; b=1e-3; c=2.E+1; d=sin(a)+casadi_fmax(a,b)+fabs (b); e=x12; s=\"1.5\";"
-    out = codegen._float_code(src)
+    out = postprocess.float_code(src)
     assert out.startswith("/* 0.5 sin(x) */")
     assert "a=0.5f;" in out and "b=1e-3f;" in out and "c=2.E+1f;" in out
     assert "sinf(a)" in out and "casadi_fmax(a,b)" in out and "fabsf (b)" in out
@@ -188,7 +189,7 @@ def test_float_postprocess_leaves_comments_and_names_alone():
 
 def test_unused_parameters_are_marked():
     src = "static int f(const double** arg, double* w, int mem) {\n  return arg[0][0] > 0;\n}\nvoid g(int mem) {\n}\n"
-    out = codegen._mark_unused_parameters(src)
+    out = postprocess.mark_unused_parameters(src)
     assert "(void)w;" in out and "(void)mem;" in out and "(void)arg;" not in out
     assert out.count("(void)mem;") == 2
 
@@ -217,6 +218,6 @@ def test_sparse_ports_are_densified(tmp_path):
 
 def test_float_postprocess_keeps_tiny_guards_nonzero():
     notes = []
-    out = codegen._float_code("a=1.0000000000000000e-300; b=1e+300; c=1e-30;", notes)
+    out = postprocess.float_code("a=1.0000000000000000e-300; b=1e+300; c=1e-30;", notes)
     assert "a=1.17549435e-38f;" in out and "b=3.40282347e+38f;" in out and "c=1e-30f;" in out
     assert len(notes) == 2 and all(n.startswith("float:") for n in notes)

@@ -16,6 +16,9 @@ import numpy as np
 import pytest
 
 from tscontrol import DrivePars, codegen
+from tscontrol.codegen.controller import _upper_ident
+from tscontrol.sim.drive_loop import replay
+from sqtoc_inputs import sqtoc_samples
 from tscontrol.cli import main as cli_main
 
 pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
@@ -48,7 +51,7 @@ def fig4(pars):
 
     run = run_drive_step(pars, -7.3)
     X0 = fig4_initial_state(pars, run)
-    py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, run.U)
+    py = replay(pars, ctl.controller_step_function(pars), X0, run.U)
     # the period-by-period loop is the scenario's compiled loop
     np.testing.assert_allclose(py["x"][:-1], run.Y[:, :6], rtol=1e-9, atol=1e-9)
     return X0, run.U, py
@@ -108,7 +111,7 @@ def test_generates_both_functions_with_banners(built, pars):
         assert gen.params_hash in head and "CasADi " + ca.__version__ in head
     h = gen.wrapper_header.read_text()
     for name, code in sqtoc.MODES.items():
-        assert f"#define TSC_SQTOC_MODE_{codegen._upper_ident(name)} {code}" in h
+        assert f"#define TSC_SQTOC_MODE_{_upper_ident(name)} {code}" in h
     assert f"#define TSC_N_MEM {ctl.N_MEM}" in h
     assert "int tsc_controller_isr(" in h and "int tsc_sqtoc(" in h
     assert json.loads(gen.manifest.read_text())["params_sha256"] == gen.params_hash
@@ -138,7 +141,7 @@ def test_work_sizes(built, pars):
 def test_sqtoc_equivalence_over_every_mode(built, pars):
     gen, _, so = built
     f = sqtoc.sqtoc_function(pars)
-    X = codegen.sqtoc_samples(pars, N_RANDOM, np.random.default_rng(11))
+    X = sqtoc_samples(pars, N_RANDOM, np.random.default_rng(11))
     # the Python SQTOC itself (all outputs); the C has its first three, T_e_ref, mode, lqr_active
     want = as_list(f.map(N_RANDOM)(*X))[:3]
     modes = set(np.round(want[f.index_out("mode")].ravel()).astype(int))
@@ -234,12 +237,12 @@ def test_fig4_closed_loop_with_compiled_controller(built, pars, fig4):
     X0, U, py = fig4
     if not gen.float_type:
         ext = ca.external("controller_step", str(so))
-        c = codegen.drive_closed_loop(pars, ext, X0, U)
+        c = replay(pars, ext, X0, U)
         np.testing.assert_array_equal(c["x"], py["x"])
         np.testing.assert_array_equal(c["duty"], py["duty"])
     else:
         cf = codegen.CFunction(so, gen.functions["controller_step"], float_type=True)
-        c = codegen.drive_closed_loop(pars, cf, X0, U)
+        c = replay(pars, cf, X0, U)
         from tscontrol.targets import band_halfwidth
 
         x3_ref = U[-1, 5]
