@@ -16,13 +16,13 @@ cached, so a harness running thousands of cases pays the construction once.
 from __future__ import annotations
 
 import math
-import shutil
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
+from tscontrol._build import have_compiler, jit_function  # noqa: F401  (have_compiler: used by benchmarks)
 from tscontrol.cases import Case
 from tscontrol.control.sqtoc import MODES, SQTOCConfig, sqtoc_function
 from tscontrol.errors import InputError
@@ -138,11 +138,6 @@ class AbstractRun:
         }
 
 
-def have_compiler() -> bool:
-    """Whether a C compiler for CasADi's JIT (``compiler="shell"``) is on the PATH."""
-    return shutil.which("gcc") is not None or shutil.which("cc") is not None
-
-
 @lru_cache(maxsize=64)
 def step_function(
     pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, jit: bool = False, compensate: bool = True
@@ -183,8 +178,8 @@ def step_function(
     x_next = plant(x, u, d)
     z_next = ca.vertcat(x_next, T_new, act)
     y = ca.vertcat(T_apply, u, mode, act)
-    opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}} if jit else {}
-    return ca.Function("abstract_loop_step", [z, p], [z_next, y], ["z", "p"], ["z_next", "y"], opts)
+    f = ca.Function("abstract_loop_step", [z, p], [z_next, y], ["z", "p"], ["z_next", "y"])
+    return jit_function(f) if jit else f
 
 
 @lru_cache(maxsize=64)
@@ -194,8 +189,9 @@ def loop_function(
 ) -> ca.Function:
     """The loop over ``n_steps`` periods: ``(z0, p) -> (Z, Y)`` (cached).
 
-    ``jit=True`` compiles the step with CasADi's JIT (gcc, about 0.5 s once per
-    parameter set and config): about 2x faster per period than the SX virtual machine.
+    ``jit=True`` compiles the step (:func:`tscontrol._build.jit_function`, about 0.5 s once
+    per parameter set and config, then cached on disk): about 2x faster per period than the
+    SX virtual machine.
     """
     step = step_function(pars, plant_pars, config, delay, jit, compensate)
     # mapaccum wants the parameter repeated per step: wrap so that p is broadcast.
@@ -242,7 +238,7 @@ def simulate_abstract(
     plant_pars : DrivePars, optional
         Plant parameters (model mismatch); default: the case's plant or ``pars``.
     jit : bool, optional
-        Compile the step with gcc (CasADi JIT).  Default: only for runs of at least
+        Compile the step (:func:`tscontrol._build.jit_function`).  Default: only for runs of at least
         ``JIT_MIN_DURATION`` seconds and when a compiler is present.
     """
     config = config or SQTOCConfig()
