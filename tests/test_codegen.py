@@ -17,7 +17,7 @@ import pytest
 
 from tscontrol import DrivePars, __version__
 from tscontrol import codegen
-from tscontrol.codegen import MATH_FUNCTIONS, postprocess
+from tscontrol.codegen import MATH_FUNCTIONS
 from tscontrol.models import abstract_model, gamma_curve, inverter_model
 
 pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
@@ -178,22 +178,6 @@ def test_params_hash():
     assert codegen.params_hash(p, config={"q": 1.0}) != h
 
 
-def test_float_postprocess_leaves_comments_and_names_alone():
-    src = "/* 0.5 sin(x) */ a=0.5; b=1e-3; c=2.E+1; d=sin(a)+casadi_fmax(a,b)+fabs (b); e=x12; s=\"1.5\";"
-    out = postprocess.float_code(src)
-    assert out.startswith("/* 0.5 sin(x) */")
-    assert "a=0.5f;" in out and "b=1e-3f;" in out and "c=2.E+1f;" in out
-    assert "sinf(a)" in out and "casadi_fmax(a,b)" in out and "fabsf (b)" in out
-    assert "e=x12;" in out and 's="1.5";' in out
-
-
-def test_unused_parameters_are_marked():
-    src = "static int f(const double** arg, double* w, int mem) {\n  return arg[0][0] > 0;\n}\nvoid g(int mem) {\n}\n"
-    out = postprocess.mark_unused_parameters(src)
-    assert "(void)w;" in out and "(void)mem;" in out and "(void)arg;" not in out
-    assert out.count("(void)mem;") == 2
-
-
 def test_rejects_bad_function_sets(tmp_path):
     from tscontrol.errors import InputError
 
@@ -214,10 +198,3 @@ def test_sparse_ports_are_densified(tmp_path):
     cf = codegen.CFunction(so, gen.functions["sparse_out"])
     (y,) = cf([1.0, 5.0, 3.0])
     np.testing.assert_array_equal(y, [1.0, 0.0, 6.0])
-
-
-def test_float_postprocess_keeps_tiny_guards_nonzero():
-    notes = []
-    out = postprocess.float_code("a=1.0000000000000000e-300; b=1e+300; c=1e-30;", notes)
-    assert "a=1.17549435e-38f;" in out and "b=3.40282347e+38f;" in out and "c=1e-30f;" in out
-    assert len(notes) == 2 and all(n.startswith("float:") for n in notes)

@@ -25,7 +25,7 @@ import numpy as np
 
 from tscontrol._build import compiler, run as _run
 from tscontrol.codegen._templates import render
-from tscontrol.codegen.generate import WRAPPER_NAME, FunctionInfo, GeneratedCode, c_real_literal
+from tscontrol.codegen.generate import FORBIDDEN_SYMBOLS, WRAPPER_NAME, FunctionInfo, GeneratedCode, c_real_literal
 from tscontrol.errors import InputError, TscontrolError
 
 def _compiler() -> str:
@@ -39,15 +39,6 @@ __all__ = [
     "FORBIDDEN_SYMBOLS", "CFunction", "bench_harness_source", "build_bench", "compile_objects", "compile_shared",
     "compiler", "relative_difference", "run_bench", "undefined_symbols",
 ]
-
-#: Symbols the generated objects must not reference (heap, stdio, files, process exit).
-FORBIDDEN_SYMBOLS = frozenset(
-    """malloc calloc realloc free aligned_alloc posix_memalign memalign valloc
-    printf fprintf sprintf snprintf vprintf vfprintf vsprintf vsnprintf puts fputs putchar
-    fputc putc fwrite fread fopen fdopen freopen fclose fflush fseek ftell rewind fgets
-    fgetc getc scanf fscanf sscanf perror remove rename tmpfile open close read write
-    exit abort atexit _exit system getenv""".split()
-)
 
 
 def compile_objects(gen: GeneratedCode, build_dir=None, extra_flags=()) -> list[Path]:

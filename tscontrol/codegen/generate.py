@@ -54,6 +54,15 @@ CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
 #: Extra flags for the ``float`` variant.
 CFLAGS_FLOAT = ("-Wdouble-promotion", "-Wfloat-conversion")
 
+#: Symbols the generated objects must not reference (heap, stdio, files, process exit).
+FORBIDDEN_SYMBOLS = frozenset(
+    """malloc calloc realloc free aligned_alloc posix_memalign memalign valloc
+    printf fprintf sprintf snprintf vprintf vfprintf vsprintf vsnprintf puts fputs putchar
+    fputc putc fwrite fread fopen fdopen freopen fclose fflush fseek ftell rewind fgets
+    fgetc getc scanf fscanf sscanf perror remove rename tmpfile open close read write
+    exit abort atexit _exit system getenv""".split()
+)
+
 _C_KEYWORDS = frozenset(
     """auto break case char const continue default do double else enum extern float for
     goto if inline int long register restrict return short signed sizeof static struct
@@ -309,7 +318,7 @@ def generate(
             raise TscontrolError(f"codegen: CasADi's C for {n} reports work sizes {need}, more than {i}")
 
     notes = []
-    body = postprocess(source.read_text(), float_type, notes)
+    body = postprocess(source.read_text(), float_type, notes, header=header.name)
     source.write_text(
         banner(source.name, "CasADi-generated functions (post-processed, see docs/codegen.md)")
         + "".join(f"/* note: {n} */\n" for n in notes if n.startswith("float:"))
@@ -518,7 +527,12 @@ def _makefile(real, phash, float_type, description) -> str:
         "Makefile", "build the generated controller", real, phash, {}, description, comment=("#", "#", "")
     )
     head = _block(line for line in head.splitlines() if "Functions:" not in line)
+    words, lines = sorted(FORBIDDEN_SYMBOLS), [""]
+    for w in words:  # the list as continued lines of at most about 80 characters
+        if len(lines[-1]) + len(w) > 80:
+            lines.append("")
+        lines[-1] += (" " if lines[-1] else "") + w
     return render(
         "Makefile", BANNER=head, CFLAGS=" ".join(CFLAGS + (CFLAGS_FLOAT if float_type else ())),
-        CASADI_NAME=CASADI_NAME, WRAPPER_NAME=WRAPPER_NAME,
+        CASADI_NAME=CASADI_NAME, WRAPPER_NAME=WRAPPER_NAME, FORBIDDEN=" \\\n  ".join(lines),
     )

@@ -1,8 +1,13 @@
 """The C post-processing of CasADi's output: text in, text out.
 
-CasADi writes C that ``gcc -std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
-``float``, ``-Wdouble-promotion -Wfloat-conversion``) rejects.  :func:`postprocess` fixes
-that without switching any warning off:
+CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
+``float``, ``-Wdouble-promotion -Wfloat-conversion``) rejects, with gcc or clang.
+:func:`postprocess` fixes that without switching any warning off:
+
+* :func:`include_own_header` and :func:`static_helpers`: every function has a prototype
+  (clang ``-Wmissing-prototypes``, outside the strict flags);
+* :func:`explicit_truth_values`: a real used as a truth value is compared with ``0.``
+  (clang ``-Wfloat-conversion``: real to ``_Bool``);
 
 * :func:`mark_unused_parameters`: parameters that a generated function does not use
   (``iw``, ``w``, ``mem``, ...) are marked ``(void)name;`` at the top of its body
@@ -119,8 +124,17 @@ def _matching_brace(text: str, i: int) -> int:
     raise TscontrolError("codegen: unbalanced braces in CasADi output")
 
 
+_DECLARATIONS = re.compile(
+    r"(?:\n[ \t]*(?:const[ \t]+)?(?:casadi_real|casadi_int|int|double|float)\b[\w \t,*]*;[ \t]*(?=\n))+"
+)
+
+
 def mark_unused_parameters(text: str) -> str:
-    """Insert ``(void)p;`` for every parameter a function definition never uses."""
+    """Insert ``(void)p;`` for every parameter a function definition never uses.
+
+    The marks go after the declarations (without initialiser) that open the body, so the
+    body still declares before it states.
+    """
     edits = []
     for m in _FUNC_DEF.finditer(text):
         params = m.group(2).strip()
@@ -137,18 +151,95 @@ def mark_unused_parameters(text: str) -> str:
         body_code = re.sub(r"/\*.*?\*/", " ", body, flags=re.S)
         unused = [n for n in names if not re.search(rf"\b{re.escape(n)}\b", body_code)]
         if unused:
-            edits.append((open_brace + 1, "\n" + "".join(f"  (void){n};\n" for n in unused)))
+            # after the leading declarations: C89-style code (clang -Wdeclaration-after-statement)
+            decls = _DECLARATIONS.match(text, open_brace + 1)
+            at = decls.end() if decls else open_brace + 1
+            edits.append((at, "\n" + "".join(f"  (void){n};\n" for n in unused)))
     for at, ins in reversed(edits):
         # keep a one-line body such as "{ }" readable: the insertion starts on a new line
         text = text[:at] + ins.rstrip("\n") + ("\n" if text[at] != "\n" else "") + text[at:]
     return text
 
 
-def postprocess(text: str, float_type: bool, notes: list | None = None) -> str:
-    """CasADi's C ``text`` as the strict flags accept it (see the module docstring).
+# CasADi's SX code uses a real as a truth value in four shapes (if_else_zero, not, and, or);
+# the operands are its work variables a0, a01, a001, ...
+_REAL_TRUTH = re.compile(
+    r"\((?P<c>a\d+)\?"
+    r"|\(!(?P<n>a\d+)\)"
+    r"|\((?P<l>a\d+)(?P<op>&&|\|\|)(?P<r>a\d+)\)"
+)
 
-    Changes of constants that do not fit the ``float`` range are appended to ``notes``.
+
+def explicit_truth_values(text: str) -> str:
+    """Write CasADi's real-valued truth tests as comparisons with ``0.``.
+
+    ``(a?b:0)``, ``(!a)``, ``(a&&b)`` and ``(a||b)`` on ``casadi_real`` work variables
+    convert a real to ``_Bool``, which clang's ``-Wfloat-conversion`` rejects (gcc's does
+    not).  They become ``(a!=0.?b:0)``, ``(a==0.)``, ``(a!=0.&&b!=0.)`` and
+    ``(a!=0.||b!=0.)``: the same value for every real, NaN included (NaN is true, as
+    ``NaN!=0.``), and a comparison with a literal, which ``-Wfloat-equal`` accepts.
+    Comments and string literals are left untouched.
     """
+
+    def sub(m):
+        if m.group("c"):
+            return f"({m.group('c')}!=0.?"
+        if m.group("n"):
+            return f"({m.group('n')}==0.)"
+        return f"({m.group('l')}!=0.{m.group('op')}{m.group('r')}!=0.)"
+
+    return _outside_comments(text, lambda code: _REAL_TRUTH.sub(sub, code))
+
+
+_HELPER_DEF = re.compile(r"^casadi_real (casadi_\w+)\(", re.M)
+
+
+def static_helpers(text: str) -> str:
+    """Make CasADi's inline helpers (``casadi_real casadi_fmin(...) {``) ``static``.
+
+    They are internal to the file (prefixed by a macro), and external linkage without a
+    prototype is what clang's ``-Wmissing-prototypes`` reports.  A helper that nothing else
+    references stays as it is (``static`` would make it ``-Wunused-function``).
+    """
+
+    def sub(m):
+        uses = len(re.findall(rf"\b{re.escape(m.group(1))}\b", text))
+        return "static " + m.group(0) if uses > 1 else m.group(0)
+
+    return _HELPER_DEF.sub(sub, text)
+
+
+def include_own_header(text: str, header: str) -> str:
+    """Include ``header`` after ``#include <math.h>``: the exported functions then have
+    prototypes (clang ``-Wmissing-prototypes``), and the compiler checks them against it."""
+    anchor = "#include <math.h>\n"
+    if anchor not in text:
+        raise TscontrolError("codegen: no '#include <math.h>' in CasADi output")
+    return text.replace(anchor, anchor + f'#include "{header}"\n', 1)
+
+
+def _outside_comments(text: str, fn) -> str:
+    """``fn`` applied to the code between comments and string literals."""
+    out, pos = [], 0
+    for m in re.finditer(r"/\*.*?\*/|//[^\n]*|\"(?:\\.|[^\"\\\n])*\"|'(?:\\.|[^'\\\n])*'", text, re.S):
+        out += [fn(text[pos : m.start()]), m.group(0)]
+        pos = m.end()
+    out.append(fn(text[pos:]))
+    return "".join(out)
+
+
+def postprocess(text: str, float_type: bool, notes: list | None = None, header: str | None = None) -> str:
+    """CasADi's C ``text`` as the strict flags accept it, with gcc and clang (see the module
+    docstring).
+
+    ``header``: for a source file, the name of its CasADi header, included by
+    :func:`include_own_header`.  Changes of constants that do not fit the ``float`` range
+    are appended to ``notes``.
+    """
+    if header is not None:
+        text = include_own_header(text, header)
+        text = static_helpers(text)
+    text = explicit_truth_values(text)
     text = mark_unused_parameters(text)
     if float_type:
         text = float_code(text, notes)

@@ -12,7 +12,9 @@ static volatile unsigned int adc_sequence;         /* the ADC's conversion numbe
 
 static tsc_controller ctrl;   /* static: nothing on the interrupt's stack */
 
-/* The PWM interrupt, once per period h = @H@ s, at the centre of the zero vector. */
+/* The PWM interrupt, once per period h = @H@ s, at the centre of the zero vector
+   (external: the vector table calls it). */
+void pwm_period_isr(void);
 void pwm_period_isr(void) {
   tsc_real i_abc[3], duty[3];
   int k;

@@ -1,0 +1,128 @@
+"""The C post-processing of CasADi's output (``tscontrol.codegen.postprocess``) and the
+template substitution, on small C strings; the rewritten truth tests also compiled and
+run against the original expressions on special values (NaN, signed zeros, infinities)."""
+
+import subprocess
+
+import pytest
+
+from tscontrol.codegen import _templates, postprocess
+from tscontrol.codegen.build import compiler
+from tscontrol.errors import TscontrolError
+
+
+def test_float_postprocess_leaves_comments_and_names_alone():
+    src = "/* 0.5 sin(x) */ a=0.5; b=1e-3; c=2.E+1; d=sin(a)+casadi_fmax(a,b)+fabs (b); e=x12; s=\"1.5\";"
+    out = postprocess.float_code(src)
+    assert out.startswith("/* 0.5 sin(x) */")
+    assert "a=0.5f;" in out and "b=1e-3f;" in out and "c=2.E+1f;" in out
+    assert "sinf(a)" in out and "casadi_fmax(a,b)" in out and "fabsf (b)" in out
+    assert "e=x12;" in out and 's="1.5";' in out
+
+
+def test_float_postprocess_keeps_tiny_guards_nonzero():
+    notes = []
+    out = postprocess.float_code("a=1.0000000000000000e-300; b=1e+300; c=1e-30;", notes)
+    assert "a=1.17549435e-38f;" in out and "b=3.40282347e+38f;" in out and "c=1e-30f;" in out
+    assert len(notes) == 2 and all(n.startswith("float:") for n in notes)
+
+
+def test_unused_parameters_are_marked():
+    src = "static int f(const double** arg, double* w, int mem) {\n  return arg[0][0] > 0;\n}\nvoid g(int mem) {\n}\n"
+    out = postprocess.mark_unused_parameters(src)
+    assert "(void)w;" in out and "(void)mem;" in out and "(void)arg;" not in out
+    assert out.count("(void)mem;") == 2
+
+
+def test_unused_parameter_marks_follow_the_declarations():
+    src = ("static int f(const casadi_real** arg, casadi_real* w, int mem) {\n"
+           "  casadi_real a0, a1;\n  casadi_int i;\n  a0=arg[0][0];\n  return 0;\n}\n")
+    out = postprocess.mark_unused_parameters(src)
+    assert "  casadi_int i;\n  (void)w;\n  (void)mem;\n  a0=arg[0][0];" in out
+    # a declaration with an initialiser is a statement boundary the marks do not cross
+    src2 = "int g(int a, int b) {\n  int c = a;\n  return c;\n}\n"
+    assert "int g(int a, int b) {\n  (void)b;\n  int c = a;" in postprocess.mark_unused_parameters(src2)
+
+
+def test_truth_values_become_comparisons():
+    src = ("  a01=(a01?a02:0);\n  a04=(!a04);\n  a05=(a05&&a06);\n  a07=(a07||a08);\n"
+           "  a0=arg[0]? arg[0][0] : 0;\n  if (res[0]!=0) res[0][0]=a1;\n  /* (a01?a02:0) (!a04) */\n")
+    out = postprocess.explicit_truth_values(src)
+    assert "a01=(a01!=0.?a02:0);" in out
+    assert "a04=(a04==0.);" in out
+    assert "a05=(a05!=0.&&a06!=0.);" in out
+    assert "a07=(a07!=0.||a08!=0.);" in out
+    # pointer tests, other code and comments are left alone
+    assert "a0=arg[0]? arg[0][0] : 0;" in out and "if (res[0]!=0) res[0][0]=a1;" in out
+    assert "/* (a01?a02:0) (!a04) */" in out
+    # in float, the literal gets its suffix like every other
+    assert "(a01!=0.f?a02:0)" in postprocess.float_code(out)
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler")
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_truth_value_rewrite_keeps_every_value(tmp_path, real):
+    """Compiled and run: the rewritten expressions equal the original ones on special values."""
+    exprs = ["(a1?a2:0)", "(!a1)", "(a1&&a2)", "(a1||a2)"]
+    rewritten = [postprocess.explicit_truth_values(e) for e in exprs]
+    assert all(r != e for r, e in zip(rewritten, exprs))
+    if real == "float":
+        rewritten = [postprocess.float_code(r) for r in rewritten]
+    checks = "\n".join(
+        f"      r = {e}; s = {r}; if (!(r == s || (r != r && s != s))) bad++;" for e, r in zip(exprs, rewritten)
+    )
+    src = f"""#include <math.h>
+#include <stdio.h>
+typedef {real} casadi_real;
+int main(void) {{
+  casadi_real v[9];
+  int i, j, bad = 0;
+  v[0] = 0; v[1] = (casadi_real)(-0.0); v[2] = 1; v[3] = (casadi_real)(-2.5); v[4] = (casadi_real)NAN;
+  v[5] = (casadi_real)INFINITY; v[6] = -v[5]; v[7] = (casadi_real)1e-30; v[8] = 3;
+  for (i = 0; i < 9; ++i)
+    for (j = 0; j < 9; ++j) {{
+      casadi_real a1 = v[i], a2 = v[j], r, s;
+{checks}
+    }}
+  printf("%d\\n", bad);
+  return bad != 0;
+}}
+"""
+    c = tmp_path / "t.c"
+    c.write_text(src)
+    exe = tmp_path / "t"
+    subprocess.run([compiler(), "-std=c99", "-O2", "-o", str(exe), str(c), "-lm"], check=True)
+    proc = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "0", proc.stdout
+
+
+def test_helpers_become_static_when_used():
+    src = ("casadi_real casadi_fmin(casadi_real x, casadi_real y) {\n  return x<y ? x : y;\n}\n"
+           "casadi_real casadi_sq(casadi_real x) { return x*x;}\n"
+           "static void casadi_f0(casadi_real* r) { r[0] = casadi_fmin(r[1], r[2]); }\n")
+    out = postprocess.static_helpers(src)
+    assert out.startswith("static casadi_real casadi_fmin(")
+    assert "\ncasadi_real casadi_sq(" in out  # unused: static would be -Wunused-function
+
+
+def test_own_header_is_included_after_math_h():
+    src = "/* x */\n#include <math.h>\n\nint f(void) { return 0; }\n"
+    out = postprocess.include_own_header(src, "gen.h")
+    assert out == '/* x */\n#include <math.h>\n#include "gen.h"\n\nint f(void) { return 0; }\n'
+    with pytest.raises(TscontrolError):
+        postprocess.include_own_header("int f(void);\n", "gen.h")
+
+
+def test_template_render_blocks_and_inline_markers(monkeypatch):
+    monkeypatch.setattr(_templates, "load", lambda name: "a @X@ b\n@BLOCK@\nend @X@\n")
+    assert _templates.render("t", X="1", BLOCK="") == "a 1 b\nend 1\n"
+    assert _templates.render("t", X="1", BLOCK="l1\nl2\n") == "a 1 b\nl1\nl2\nend 1\n"
+    # a value is never scanned for markers
+    assert _templates.render("t", X="@BLOCK@", BLOCK="") == "a @BLOCK@ b\nend @BLOCK@\n"
+    with pytest.raises(TscontrolError, match="missing"):
+        _templates.render("t", X="1")
+    with pytest.raises(TscontrolError, match="unused"):
+        _templates.render("t", X="1", BLOCK="", Y="2")
+    with pytest.raises(TscontrolError, match="newline"):
+        _templates.render("t", X="1", BLOCK="no newline")
+
