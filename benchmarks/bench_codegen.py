@@ -39,7 +39,8 @@ K_INPUTS = 4096
 
 def sqtoc_samples(pars, n, rng):
     """The tests' SQTOC inputs (``tests/sqtoc_inputs.py``, loaded by path: tests are no package)."""
-    spec = importlib.util.spec_from_file_location("sqtoc_inputs", Path(__file__).parents[1] / "tests" / "sqtoc_inputs.py")
+    path = Path(__file__).resolve().parents[1] / "tests" / "sqtoc_inputs.py"
+    spec = importlib.util.spec_from_file_location("sqtoc_inputs", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod.sqtoc_samples(pars, n, rng)

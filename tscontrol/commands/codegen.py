@@ -26,7 +26,8 @@ def add_parser(sub):
     p.add_argument(
         "--check",
         action="store_true",
-        help="also compile with the strict flags (gcc) and check that no heap/stdio/file symbol is referenced",
+        help="also compile with the strict flags ($CC, else gcc, else cc) and check that no heap/stdio/file "
+        "symbol is referenced",
     )
     return p
 
