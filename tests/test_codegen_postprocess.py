@@ -126,3 +126,43 @@ def test_template_render_blocks_and_inline_markers(monkeypatch):
     with pytest.raises(TscontrolError, match="newline"):
         _templates.render("t", X="1", BLOCK="no newline")
 
+
+
+def test_codegen_and_the_build_module_import_no_simulator():
+    """Layer direction: the generator and the shared compiler check import nothing from
+    ``tscontrol.sim``, ``compare`` or ``cli`` (checked in a fresh interpreter)."""
+    import sys
+
+    code = (
+        "import sys, tscontrol; a = set(sys.modules); import tscontrol._build; "
+        "print(sorted(m for m in set(sys.modules) - a if m.startswith('tscontrol')));"
+        "import tscontrol.codegen; "
+        "print(sorted(m for m in sys.modules if m.split('.')[:2] in (['tscontrol', 'sim'], ['tscontrol', 'compare'],"
+        " ['tscontrol', 'cli'])))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    build_imports, upward = proc.stdout.splitlines()
+    assert build_imports == "['tscontrol._build']", build_imports
+    assert upward == "[]", upward
+
+
+def test_no_upward_import_anywhere_in_codegen_sources():
+    """Also imports inside functions: none of ``tscontrol.codegen`` or ``tscontrol._build``
+    names ``tscontrol.sim``, ``compare`` or ``cli`` (the drive replay lives in sim)."""
+    import ast
+    from pathlib import Path
+
+    import tscontrol
+
+    root = Path(tscontrol.__file__).parent
+    bad = []
+    for path in [root / "_build.py", *sorted((root / "codegen").glob("*.py"))]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            mods = []
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                mods = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            bad += [(path.name, m) for m in mods
+                    if m.split(".")[:2] in (["tscontrol", "sim"], ["tscontrol", "compare"], ["tscontrol", "cli"])]
+    assert not bad, bad
