@@ -31,12 +31,17 @@ def standin_outer(pars, k3=2.0, zeta=0.5):
 
 @pytest.fixture(scope="module")
 def cfg(pars):
-    return ControllerConfig(outer=standin_outer(pars))
+    return ControllerConfig()
 
 
 @pytest.fixture(scope="module")
-def fstep(pars, cfg):
-    return controller_step_function(pars, cfg)
+def outer(pars):
+    return standin_outer(pars)
+
+
+@pytest.fixture(scope="module")
+def fstep(pars, cfg, outer):
+    return controller_step_function(pars, cfg, outer)
 
 
 def test_signature(fstep):
@@ -61,8 +66,8 @@ def test_duty_in_unit_interval_and_outputs_finite_for_any_finite_input(fstep, i_
     assert np.all(np.isfinite(np.asarray(mem_next))) and np.all(np.isfinite(np.asarray(diag)))
 
 
-def test_controller_object_matches_the_function_and_resets(pars, cfg, fstep):
-    c = Controller(pars, cfg)
+def test_controller_object_matches_the_function_and_resets(pars, cfg, outer, fstep):
+    c = Controller(pars, cfg, outer=outer)
     mem0 = c.mem.copy()
     d1 = c.step([1.0, -0.5, -0.5], 0.3, 560.0, -2.0)
     duty, mem, diag = fstep([1.0, -0.5, -0.5], 0.3, 560.0, -2.0, 0, mem0, 0, 0)
@@ -83,10 +88,10 @@ def test_initial_memory_from_the_encoder(pars, cfg):
     assert np.allclose(mem[30:33], 0.5)
 
 
-def test_controller_object_drives_a_hand_written_plant_loop(pars, cfg):
+def test_controller_object_drives_a_hand_written_plant_loop(pars, cfg, outer):
     """The documented use: the object in a loop around a plant that is not the compiled loop."""
     plant = DrivePlant(pars, PlantConfig("avg"))
-    ctrl = Controller(pars, cfg, mode="torque")
+    ctrl = Controller(pars, cfg, mode="torque", outer=outer)
     x = np.zeros(6)
     duty_loaded = np.full(3, 0.5)
     rng = np.random.default_rng(3)
@@ -101,10 +106,10 @@ def test_controller_object_drives_a_hand_written_plant_loop(pars, cfg):
     assert abs(ctrl.diag["T_s_hat"] - x[4]) < 0.3
 
 
-def test_compiled_loop_equals_the_object_loop(pars, cfg):
+def test_compiled_loop_equals_the_object_loop(pars, cfg, outer):
     """The compiled closed loop (one CasADi step over plant + controller) and the Python loop
     with the object give the same trajectory."""
-    loop = DriveLoop(pars, "drive-avg", cfg, chunk=64)
+    loop = DriveLoop(pars, "drive-avg", cfg, chunk=64, outer=outer)
     N = 150
     U = np.zeros((N, 7))
     U[:, 1] = 560.0
@@ -113,7 +118,7 @@ def test_compiled_loop_equals_the_object_loop(pars, cfg):
     x0 = np.zeros(6)
     _, Y = loop.run(loop.initial_state(x0), U)
     plant = DrivePlant(pars, PlantConfig("avg"))
-    ctrl = Controller(pars, cfg)
+    ctrl = Controller(pars, cfg, outer=outer)
     ctrl.reset(x_hat=np.zeros(5))
     x, duty_loaded = x0.copy(), np.full(3, 0.5)
     for k in range(N):

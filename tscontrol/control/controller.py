@@ -50,7 +50,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -59,38 +59,58 @@ from tscontrol.control.kalman import (
     ADAPT_LABELS, N_ADAPT, KalmanConfig, adaptive_initial_covariance, adaptive_predict_expressions,
     adaptive_update_expressions, kalman_design, kalman_expressions, wrap,
 )
+from tscontrol.control.layout import Layout
 from tscontrol.control.ptc import PTCConfig, ptc_expressions
+from tscontrol.control.lqr import LQRConfig
 from tscontrol.control.safety import (
     COUNTER_MODULUS, FAULT_BITS, LATCHED_BITS, SafetyConfig, data_checks, fault_names, safety_expressions,
 )
 from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
+from tscontrol.control.sqtoc import SQTOCConfig, sqtoc_function
 from tscontrol.errors import InputError
 from tscontrol.models.drive import torque_expr
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth
 
-MEM_LABELS = (
-    ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")
-    + tuple(f"P{i}{j}" for i in range(5) for j in range(5))
-    + ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded", "pi_integrator", "lqr_prev", "i_d_pred", "i_q_pred", "fault")
-    + ("last_tick", "last_seq", "valid_count", "fault_count", "coasting", "T_s_ref_prev")
+#: The controller memory (see the module docstring): one name per field, read and written
+#: by name in SX (:func:`controller_expressions`) and numpy (:func:`initial_memory`).
+MEM_LAYOUT = Layout([
+    ("x_prior", 5, ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")),
+    ("P_prior", 25, tuple(f"P{i}{j}" for i in range(5) for j in range(5))),  # row-major
+    ("duty_loaded", 3, ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded")),
+    ("pi_integrator", 1),
+    ("lqr_prev", 1),
+    ("i_dq_pred", 2, ("i_d_pred", "i_q_pred")),
+    ("fault", 1),
+    ("last_tick", 1),
+    ("last_seq", 1),
+    ("valid_count", 1),
+    ("fault_count", 1),
+    ("coasting", 1),
+    ("T_s_ref_prev", 1),
     # the adaptive filter's parameter estimates and rows 5-7 of its 8x8 covariance (zero and
     # unused unless KalmanConfig(adapt=True))
-    + tuple(f"{n}_prior" for n in ADAPT_LABELS)
-    + tuple(f"Pa{i}{j}" for i in range(N_ADAPT) for j in range(5 + N_ADAPT))
-)
+    ("a_prior", N_ADAPT, tuple(f"{n}_prior" for n in ADAPT_LABELS)),
+    ("Pa_prior", N_ADAPT * (5 + N_ADAPT), tuple(f"Pa{i}{j}" for i in range(N_ADAPT) for j in range(5 + N_ADAPT))),
+])
+MEM_LABELS = MEM_LAYOUT.labels
 #: Index of the adaptive filter's first parameter estimate in the memory.
-MEM_ADAPT = MEM_LABELS.index("a_Jm_prior")
-_MEM_REF_PREV = MEM_LABELS.index("T_s_ref_prev")
-N_MEM = len(MEM_LABELS)
-DIAG_LABELS = (
-    "T_e_meas", "T_e_next", "T_e_ref", "T_e_ref_lim", "T_e_pred", "T_s_ref",
-    "sqtoc_mode", "lqr_active",
-    "omega_m_hat", "theta_m_hat", "T_s_hat", "omega_l_hat", "T_l_hat",
-    "v_alpha", "v_beta", "hexagon_margin", "sector", "lambda", "current_limited", "innovation",
-    "x0", "x1", "x2", "x3", "pi_saturated", "i_d_meas", "i_q_meas", "fault",
-    "fault_flags", "safe_state", "fault_count", "a_Jm", "a_Jl", "a_c",
-)
+MEM_ADAPT = MEM_LAYOUT.index("a_prior")
+N_MEM = MEM_LAYOUT.size
+#: The diagnostics output of :func:`controller_step_function`.
+DIAG_LAYOUT = Layout([
+    ("T_e_meas", 1), ("T_e_next", 1), ("T_e_ref", 1), ("T_e_ref_lim", 1), ("T_e_pred", 1), ("T_s_ref", 1),
+    ("sqtoc_mode", 1), ("lqr_active", 1),
+    ("x_hat", 5, ("omega_m_hat", "theta_m_hat", "T_s_hat", "omega_l_hat", "T_l_hat")),
+    ("v_ab", 2, ("v_alpha", "v_beta")),
+    ("hexagon_margin", 1), ("sector", 1), ("lam", 1, ("lambda",)), ("current_limited", 1), ("innovation", 1),
+    ("x_abs", 4, ("x0", "x1", "x2", "x3")),
+    ("pi_saturated", 1),
+    ("i_dq_meas", 2, ("i_d_meas", "i_q_meas")),
+    ("fault", 1), ("fault_flags", 1), ("safe_state", 1), ("fault_count", 1),
+    ("a_hat", N_ADAPT, ADAPT_LABELS),
+])
+DIAG_LABELS = DIAG_LAYOUT.labels
 MODE_TORQUE, MODE_SPEED = 0, 1
 #: Missed periods the filter predicts over before the next update (more: the angle is taken
 #: from the encoder when the safe state ends).
@@ -104,12 +124,9 @@ class ControllerConfig:
     Parameters
     ----------
     ptc, kalman, speed : sub-configs
-    sqtoc : object
-        Passed to ``sqtoc_function(pars, config=...)`` unchanged.
-    outer : casadi.Function or None
-        Replaces the SQTOC by any Function with the SQTOC's signature (inputs
-        ``x, d, x3_ref, lqr_prev, omega_m``; outputs beginning ``T_e_ref, mode,
-        lqr_active``); for tests and experiments.
+    sqtoc : SQTOCConfig
+        The outer law's tuning (:func:`~tscontrol.control.sqtoc.sqtoc_function`); a
+        different outer law is an argument of :func:`controller_step_function`, not a config.
     ref_margin : float
         Torque-mode references are clipped to this fraction of the reachable range.
     current_margin : float
@@ -139,17 +156,12 @@ class ControllerConfig:
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     speed: SpeedPIConfig = field(default_factory=SpeedPIConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    sqtoc: Any = None
-    outer: Any = field(default=None, compare=False, hash=False)
+    sqtoc: SQTOCConfig = field(default_factory=SQTOCConfig)
     ref_margin: float = 0.98
     current_margin: float = 0.98
     current_filter_gain: float = 1.0
     encoder_offset: float = 0.0
     planning_modulation_margin: float | None = None
-
-    def key(self):
-        return (self.ptc, self.kalman, self.speed, self.safety, repr(self.sqtoc), id(self.outer), self.ref_margin,
-                self.current_margin, self.current_filter_gain, self.encoder_offset, self.planning_modulation_margin)
 
     @classmethod
     def robust(cls, **changes) -> "ControllerConfig":
@@ -176,9 +188,6 @@ class ControllerConfig:
         torque-constant error (unobservable with the encoder and the currents).
         ``changes`` override fields of the result.
         """
-        from tscontrol.control.lqr import LQRConfig
-        from tscontrol.control.sqtoc import SQTOCConfig
-
         base = cls(
             sqtoc=SQTOCConfig(lqr=LQRConfig(q_scale=(1.0, 0.2, 0.25), r_frac=0.4)),
             kalman=KalmanConfig(sigma_Te=0.15, sigma_Tl_rate=0.4, sigma_Ts_rate=0.25),
@@ -214,9 +223,6 @@ class ControllerConfig:
         (:mod:`tscontrol.sim.commissioning`) and running the defaults is better.
         ``changes`` override fields of the result.
         """
-        from tscontrol.control.lqr import LQRConfig
-        from tscontrol.control.sqtoc import SQTOCConfig
-
         rob = cls.robust()
         base = dataclasses.replace(
             rob,
@@ -238,52 +244,115 @@ def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
 
 
 def outer_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
-    """The outer (T_s) controller: ``cfg.outer`` or the SQTOC."""
-    if cfg.outer is not None:
-        return cfg.outer
-    try:
-        from tscontrol.control.sqtoc import sqtoc_function
-    except ImportError as exc:  # pragma: no cover - only before the SQTOC exists
-        raise InputError(f"the SQTOC is not available ({exc}); pass ControllerConfig(outer=...)") from None
-    pp = planning_pars(pars, cfg)
-    return sqtoc_function(pp, config=cfg.sqtoc) if cfg.sqtoc is not None else sqtoc_function(pp)
+    """The SQTOC of ``cfg.sqtoc`` on the planning parameters (:func:`planning_pars`)."""
+    return sqtoc_function(planning_pars(pars, cfg), config=cfg.sqtoc)
 
 
-def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem,
-                           tick=-1.0, sample_seq=-1.0):
-    a = planning_pars(pars, cfg).abstract
-    ptc_cfg = dataclasses.replace(cfg.ptc, I_lim_fraction=cfg.ptc.I_lim_fraction * cfg.current_margin)
-    lines = float(cfg.kalman.encoder_lines)
-    sc = cfg.safety
-    K = float(max(1, int(sc.recovery_samples)))
-    mem = ca.fmin(ca.fmax(mem, -1e6), 1e6)
-    # --- 0. data and timing checks on the raw inputs (tscontrol.control.safety)
-    chk = data_checks(pars, sc, i_abc, theta_enc, v_dc, ref, tick, sample_seq, mem[38], mem[39])
-    count_prev = mem[40]
+def _ptc_config(cfg: ControllerConfig) -> PTCConfig:
+    """The PTC's config with the cascade's current margin."""
+    return dataclasses.replace(cfg.ptc, I_lim_fraction=cfg.ptc.I_lim_fraction * cfg.current_margin)
+
+
+def _recovery_count(cfg: ControllerConfig) -> float:
+    """``K``: consecutive valid samples that end the safe state."""
+    return float(max(1, int(cfg.safety.recovery_samples)))
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """Stage 0 (:func:`checks_stage`): the raw inputs checked and boxed (SX).
+
+    ``i_abc`` [A], ``theta_enc`` [rad], ``v_dc`` [V], ``ref`` (T_s [Nm] or omega_l [rad/s
+    el.]); ``speed_mode`` (bool SX); ``bits``: the fault bits of the data checks;
+    ``sample_ok``: the currents and the angle are usable; ``missed_periods``: periods
+    missed since the last call; ``tick_next``, ``seq_next``: the counters to remember.
+    """
+
+    i_abc: ca.SX
+    theta_enc: ca.SX
+    v_dc: ca.SX
+    ref: ca.SX
+    speed_mode: ca.SX
+    bits: ca.SX
+    sample_ok: ca.SX
+    missed_periods: ca.SX
+    tick_next: ca.SX
+    seq_next: ca.SX
+
+
+def checks_stage(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick,
+                 sample_seq) -> Inputs:
+    """Data and timing checks on the raw inputs (:func:`tscontrol.control.safety.data_checks`),
+    then every input clipped to a wide box (NaN and inf included: finite outputs)."""
+    M = MEM_LAYOUT
+    chk = data_checks(pars, cfg.safety, i_abc, theta_enc, v_dc, ref, tick, sample_seq, M.get(mem, "last_tick"),
+                      M.get(mem, "last_seq"))
     i_abc, theta_enc, v_dc, ref = chk["i_abc"], chk["theta_enc"], chk["v_dc"], chk["ref"]
-    # --- sanitise every input
-    i_abc = ca.fmin(ca.fmax(i_abc, -100.0 * pars.I_max), 100.0 * pars.I_max)
-    theta_enc = ca.fmin(ca.fmax(theta_enc, -1e6), 1e6)
-    v_dc = ca.fmin(ca.fmax(v_dc, 1.0), 1e5)
-    ref = ca.fmin(ca.fmax(ref, -1e6), 1e6)
-    speed_mode = mode_sel > 0.5
-    x_prior_mem = mem[0:5]
-    P_prior = ca.reshape(mem[5:30], 5, 5).T
-    duty_loaded = ca.fmin(ca.fmax(mem[30:33], 0.0), 1.0)
-    integ = mem[33]
-    lqr_prev = ca.if_else(mem[34] > 0.5, 1.0, 0.0)
+    return Inputs(
+        i_abc=ca.fmin(ca.fmax(i_abc, -100.0 * pars.I_max), 100.0 * pars.I_max),
+        theta_enc=ca.fmin(ca.fmax(theta_enc, -1e6), 1e6),
+        v_dc=ca.fmin(ca.fmax(v_dc, 1.0), 1e5),
+        ref=ca.fmin(ca.fmax(ref, -1e6), 1e6),
+        speed_mode=mode_sel > 0.5,
+        bits=chk["bits"], sample_ok=chk["sample_ok"], missed_periods=chk["missed_periods"],
+        tick_next=chk["tick_next"], seq_next=chk["seq_next"],
+    )
 
-    # 1. Kalman update with the angle measured now (after a fault: the prior's angle from the encoder)
-    theta_meas = wrap(pars.p * (theta_enc + math.pi / lines) + float(cfg.encoder_offset))
-    # after missed periods: the prior is that of the first missed sample; predict its mean over
-    # the missed periods (up to CATCH_UP_PERIODS) with the torque of the PTC's current
-    # prediction (the covariance is not propagated over them: a few periods of Q)
+
+@dataclass(frozen=True)
+class Estimate:
+    """Stage 1 (:func:`estimate_stage`): the Kalman update at ``t_k`` (SX).
+
+    ``theta_meas``: the electrical angle measured [rad el.]; ``x_prior`` (5,), ``P_prior``
+    (5x5): the prior (after the catch-up over missed periods and a re-initialised angle);
+    ``x_upd`` (5,): the posterior (``omega_m, theta_m, T_s, omega_l, T_l``); ``innov``
+    [rad el.]; ``valid_meas``: the measurement entered the filter; ``valid``: no fault bit;
+    ``bits``: the fault bits with the encoder glitch; ``count_next``: consecutive valid
+    samples; ``safe``: the safe state applies; ``reinit``: first usable sample after the
+    filter coasted; ``lqr_prev``: the LQR flag of the memory (0/1); adaptive filter only:
+    ``z_upd`` (8,), ``P_z_upd`` (8x8), else ``None``.
+    """
+
+    theta_meas: ca.SX
+    x_prior: ca.SX
+    P_prior: ca.SX
+    x_upd: ca.SX
+    innov: ca.SX
+    valid_meas: ca.SX
+    valid: ca.SX
+    bits: ca.SX
+    count_next: ca.SX
+    safe: ca.SX
+    reinit: ca.SX
+    lqr_prev: ca.SX
+    z_upd: ca.SX | None = None
+    P_z_upd: ca.SX | None = None
+
+
+def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem) -> Estimate:
+    """Kalman update with the angle measured now (eq. (1) mechanics, :mod:`tscontrol.control.kalman`).
+
+    After missed periods the prior (that of the first missed sample) is predicted over them
+    (up to :data:`CATCH_UP_PERIODS`) with the torque of the PTC's current prediction (the
+    covariance is not propagated over them: a few periods of Q).  An encoder angle far from
+    the filter's confident prediction is a glitch; after the filter coasted, the angle is
+    taken from the encoder.  An invalid sample gets no measurement update.
+    """
+    M = MEM_LAYOUT
+    sc = cfg.safety
+    K = _recovery_count(cfg)
+    lines = float(cfg.kalman.encoder_lines)
+    count_prev = M.get(mem, "valid_count")
+    P_prior = ca.reshape(M.get(mem, "P_prior"), 5, 5).T
+    lqr_prev = ca.if_else(M.get(mem, "lqr_prev") > 0.5, 1.0, 0.0)
+    x_prior_mem = M.get(mem, "x_prior")
+    theta_meas = wrap(pars.p * (inp.theta_enc + math.pi / lines) + float(cfg.encoder_offset))
     des = kalman_design(pars, cfg.kalman)
-    Ad, Bd, Qk = ca.sparsify(ca.DM(des.Ad)), ca.sparsify(ca.DM(des.Bd)), ca.DM(des.Q)
-    T_c = ca.fmin(ca.fmax(torque_expr(pars, mem[35], mem[36]), -1e4), 1e4)
+    i_pred = M.get(mem, "i_dq_pred")
+    T_c = ca.fmin(ca.fmax(torque_expr(pars, i_pred[0], i_pred[1]), -1e4), 1e4)
     x_c = x_prior_mem
     A_j, S_j = np.eye(5), np.zeros((5, 1))
-    m_missed = chk["missed_periods"]
+    m_missed = inp.missed_periods
     for j in range(1, CATCH_UP_PERIODS + 1):
         S_j = des.Ad @ S_j + np.asarray(des.Bd).reshape(5, 1)
         A_j = des.Ad @ A_j
@@ -294,10 +363,9 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     x_prior_mem = x_c
     # the prior drifted if the filter coasted (no measurement) last period or more periods
     # were missed than the catch-up covers: then the angle is taken from the encoder
-    drifted = ca.logic_or(mem[42] > 0.5, m_missed > CATCH_UP_PERIODS + 0.5)
-    # an encoder angle far from the filter's confident prediction is a glitch
-    bits = chk["bits"]
-    valid_meas = chk["sample_ok"]
+    drifted = ca.logic_or(M.get(mem, "coasting") > 0.5, m_missed > CATCH_UP_PERIODS + 0.5)
+    bits = inp.bits
+    valid_meas = inp.sample_ok
     if sc.innovation_max is not None:
         jump = ca.fabs(wrap(theta_meas - x_prior_mem[1])) > float(sc.innovation_max)
         confident = P_prior[1, 1] < (0.2 * float(sc.innovation_max)) ** 2
@@ -309,13 +377,13 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     safe = count_next < K - 0.5  # also while recovering (valid, fewer than K in a row)
     reinit = ca.logic_and(valid_meas, drifted)  # first usable sample after the filter coasted
     x_prior = ca.vertcat(x_prior_mem[0], ca.if_else(reinit, theta_meas, x_prior_mem[1]), x_prior_mem[2:5])
-    adapt = bool(cfg.kalman.adapt)
-    if adapt:  # the extended filter: 5 states + 3 parameter errors, 8x8 covariance
+    z_upd = P_z_upd = None
+    if cfg.kalman.adapt:  # the extended filter: 5 states + 3 parameter errors, 8x8 covariance
         n_z = 5 + N_ADAPT
-        Pa = ca.reshape(mem[MEM_ADAPT + N_ADAPT:MEM_ADAPT + N_ADAPT + N_ADAPT * n_z], n_z, N_ADAPT).T
+        Pa = ca.reshape(M.get(mem, "Pa_prior"), n_z, N_ADAPT).T
         P_z = ca.vertcat(ca.horzcat(P_prior, Pa[:, 0:5].T), Pa)
         lim = float(cfg.kalman.adapt_limit)
-        z_prior = ca.vertcat(x_prior, ca.fmin(ca.fmax(mem[MEM_ADAPT:MEM_ADAPT + N_ADAPT], -lim), lim))
+        z_prior = ca.vertcat(x_prior, ca.fmin(ca.fmax(M.get(mem, "a_prior"), -lim), lim))
         learn = ca.if_else(lqr_prev > 0.5, 0.0, 1.0) if cfg.kalman.adapt_hold_lqr else 1.0
         z_upd, P_z_upd, innov = adaptive_update_expressions(pars, cfg.kalman, z_prior, P_z, theta_meas, learn)
         z_upd = ca.if_else(valid_meas, z_upd, z_prior)
@@ -326,114 +394,280 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     # an invalid sample: no measurement update (dead reckoning from the prior)
     x_upd = ca.if_else(valid_meas, x_upd, x_prior)
     innov = ca.if_else(valid_meas, innov, 0.0)
-    omega_m, theta_m = x_upd[0], x_upd[1]
+    return Estimate(theta_meas=theta_meas, x_prior=x_prior, P_prior=P_prior, x_upd=x_upd, innov=innov,
+                    valid_meas=valid_meas, valid=valid, bits=bits, count_next=count_next, safe=safe,
+                    reinit=reinit, lqr_prev=lqr_prev, z_upd=z_upd, P_z_upd=P_z_upd)
 
-    # 2. currents
+
+@dataclass(frozen=True)
+class Currents:
+    """Stage 2 (:func:`currents_stage`): the rotor-frame currents (SX).
+
+    ``i_dq_meas`` (2,) [A]: Clarke and Park of the measurement with the estimated angle;
+    ``i_dq`` (2,) [A]: the currents the cascade uses (the current observer's output, or the
+    PTC's prediction through an invalid sample); ``T_e_meas`` [Nm]: their torque, eq. (2).
+    """
+
+    i_dq_meas: ca.SX
+    i_dq: ca.SX
+    T_e_meas: ca.SX
+
+
+def currents_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, mem) -> Currents:
+    """Phase currents -> Clarke -> Park with the estimated angle, then the current observer
+    ``i = i_pred + g (i_meas - i_pred)`` (``g = current_filter_gain``)."""
+    i_abc = inp.i_abc
+    theta_m = est.x_upd[1]
     i_al = (2.0 * i_abc[0] - i_abc[1] - i_abc[2]) / 3.0
     i_be = (i_abc[1] - i_abc[2]) / math.sqrt(3.0)
     c, s = ca.cos(theta_m), ca.sin(theta_m)
     i_dq_meas = ca.vertcat(c * i_al + s * i_be, -s * i_al + c * i_be)
     g = float(cfg.current_filter_gain)
-    i_obs = ca.if_else(reinit, i_dq_meas, mem[35:37])  # the observer restarts from the measurement
+    i_pred = MEM_LAYOUT.get(mem, "i_dq_pred")
+    i_obs = ca.if_else(est.reinit, i_dq_meas, i_pred)  # the observer restarts from the measurement
     i_dq = i_dq_meas if g >= 1.0 else i_obs + g * (i_dq_meas - i_obs)
-    i_dq = ca.if_else(valid_meas, i_dq, mem[35:37])  # invalid sample: the PTC's own prediction
-    T_e_meas = torque_expr(pars, i_dq[0], i_dq[1])
+    i_dq = ca.if_else(est.valid_meas, i_dq, i_pred)  # invalid sample: the PTC's own prediction
+    return Currents(i_dq_meas=i_dq_meas, i_dq=i_dq, T_e_meas=torque_expr(pars, i_dq[0], i_dq[1]))
 
-    # 3. delay compensation (the PTC's own first stage)
-    pre = ptc_expressions(pars, ptc_cfg, i_dq, omega_m, theta_m, duty_loaded, 0.0, v_dc)
+
+@dataclass(frozen=True)
+class Prediction:
+    """Stage 3 (:func:`prediction_stage`): the state at ``t_{k+1}`` (SX).
+
+    ``ptc``: the outputs of the PTC's delay compensation (``T_e_next`` [Nm],
+    ``i_dq_next`` (2,) [A], ...); ``x_next`` (5,), ``P_next`` (5x5): the filter's prior for
+    ``t_{k+1}``; ``x_abs`` (4,): the abstract state of eq. (9) at ``t_{k+1}``; ``d_hat``
+    [Nm]: the load estimate; ``adapt_mem`` (27,), ``a_hat`` (3,): the adaptive filter's
+    memory and parameter estimates (zeros without it).
+    """
+
+    ptc: dict
+    x_next: ca.SX
+    P_next: ca.SX
+    x_abs: ca.SX
+    d_hat: ca.SX
+    adapt_mem: ca.SX
+    a_hat: ca.SX
+
+
+def prediction_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents,
+                     mem) -> Prediction:
+    """PTC delay compensation (currents and torque at ``t_{k+1}`` under the duty cycles loaded
+    for ``[t_k, t_{k+1}]``), Kalman predict with the period-mean torque, and the abstract
+    state eq. (9) at ``t_{k+1}`` on the planning parameters."""
+    a = planning_pars(pars, cfg).abstract
+    omega_m, theta_m = est.x_upd[0], est.x_upd[1]
+    duty_loaded = ca.fmin(ca.fmax(MEM_LAYOUT.get(mem, "duty_loaded"), 0.0), 1.0)
+    pre = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc)
     T_e_next = pre["T_e_next"]
-
-    # 4. Kalman predict with the period-mean torque
-    T_mean = 0.5 * (T_e_meas + T_e_next)
-    if adapt:  # the prediction from the posterior, or from the prior through an invalid sample
-        z_next, P_z_next = adaptive_predict_expressions(pars, cfg.kalman, z_upd, P_z_upd, T_mean)
+    T_mean = 0.5 * (cur.T_e_meas + T_e_next)
+    x_prior, P_prior = est.x_prior, est.P_prior
+    if cfg.kalman.adapt:  # the prediction from the posterior, or from the prior through an invalid sample
+        n_z = 5 + N_ADAPT
+        z_next, P_z_next = adaptive_predict_expressions(pars, cfg.kalman, est.z_upd, est.P_z_upd, T_mean)
         x_next, P_next = z_next[0:5], P_z_next[0:5, 0:5]
         adapt_mem = ca.vertcat(z_next[5:], ca.reshape(P_z_next[5:, :].T, N_ADAPT * n_z, 1))
-        a_hat = z_upd[5:]
+        a_hat = est.z_upd[5:]
     else:
-        _, x_next, P_next, _ = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, T_mean)
+        des = kalman_design(pars, cfg.kalman)
+        Ad, Bd, Qk = ca.sparsify(ca.DM(des.Ad)), ca.sparsify(ca.DM(des.Bd)), ca.DM(des.Q)
+        _, x_next, P_next, _ = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, est.theta_meas, T_mean)
         # invalid sample: predict only (eq. (1) mechanics with the predicted torque), P grows by Q
         x_dr = Ad @ ca.fmin(ca.fmax(x_prior, -1e6), 1e6) + Bd * ca.fmin(ca.fmax(T_mean, -1e4), 1e4)
         x_dr[1] = wrap(x_dr[1])
         P_dr = Ad @ ca.fmin(ca.fmax(P_prior, -1e6), 1e6) @ Ad.T + Qk
         P_dr = 0.5 * (P_dr + P_dr.T)
-        x_next = ca.if_else(valid_meas, x_next, x_dr)
-        P_next = ca.if_else(valid_meas, P_next, P_dr)
+        x_next = ca.if_else(est.valid_meas, x_next, x_dr)
+        P_next = ca.if_else(est.valid_meas, P_next, P_dr)
         adapt_mem = ca.DM.zeros(N_ADAPT * (6 + N_ADAPT), 1)
         a_hat = ca.DM.zeros(N_ADAPT, 1)
-
-    # 5. abstract state at t_{k+1}, eq. (9)
     om_m1, T_s1, om_l1, d_hat = x_next[0], x_next[2], x_next[3], x_next[4]
     x_abs = ca.vertcat(T_e_next, a.k1 * (T_e_next - a.sigma * T_s1), om_m1 - om_l1, T_s1)
+    return Prediction(ptc=pre, x_next=x_next, P_next=P_next, x_abs=x_abs, d_hat=d_hat, adapt_mem=adapt_mem,
+                      a_hat=a_hat)
 
-    # 6. T_s reference
-    T_s_pi, integ_pi, sat = speed_pi_expressions(planning_pars(pars, cfg), cfg.speed, ref, om_l1, integ, d_hat)
-    d_lim = ca.fmin(ca.fmax(d_hat, -10 * a.x0_hat), 10 * a.x0_hat)
-    lo, hi = reachable_limits(planning_pars(pars, cfg), d_lim, cfg.ref_margin)
-    T_s_given = ca.fmin(ca.fmax(ref, lo), hi)
-    T_s_ref = ca.if_else(speed_mode, T_s_pi, T_s_given)
+
+@dataclass(frozen=True)
+class Reference:
+    """Stage 4 (:func:`reference_stage`): the T_s reference (SX).
+
+    ``T_s_ref`` [Nm]; ``integ_next`` [Nm]: the speed PI's integrator for the next period;
+    ``saturated``: the PI's output limit is active; ``d_lim`` [Nm]: the load estimate the
+    outer law plans with.
+    """
+
+    T_s_ref: ca.SX
+    integ_next: ca.SX
+    saturated: ca.SX
+    d_lim: ca.SX
+
+
+def reference_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, pred: Prediction, mem) -> Reference:
+    """The T_s reference: given (torque mode) or from the speed PI (speed mode), limited to the
+    references reachable with the load estimate, eq. (14)."""
+    pp = planning_pars(pars, cfg)
+    a = pp.abstract
+    T_s_pi, integ_pi, sat = speed_pi_expressions(pp, cfg.speed, inp.ref, pred.x_next[3],
+                                                 MEM_LAYOUT.get(mem, "pi_integrator"), pred.d_hat)
+    d_lim = ca.fmin(ca.fmax(pred.d_hat, -10 * a.x0_hat), 10 * a.x0_hat)
+    lo, hi = reachable_limits(pp, d_lim, cfg.ref_margin)
+    T_s_given = ca.fmin(ca.fmax(inp.ref, lo), hi)
+    T_s_ref = ca.if_else(inp.speed_mode, T_s_pi, T_s_given)
     # torque mode: the integrator tracks the reference (bumpless switch to speed mode)
-    integ_next = ca.if_else(speed_mode, integ_pi, T_s_given)
+    integ_next = ca.if_else(inp.speed_mode, integ_pi, T_s_given)
+    return Reference(T_s_ref=T_s_ref, integ_next=integ_next, saturated=sat, d_lim=d_lim)
 
-    # 7. outer controller; a new reference (a move of more than the band half-width of T_s
-    # since the last period) always goes back to the time-optimal law, whatever the LQR's
-    # hysteresis says (with the default leave_fraction such a step leaves the region anyway)
-    ref_moved = ca.fabs(T_s_ref - mem[_MEM_REF_PREV]) > float(band_halfwidth(pars)[3])
-    lqr_prev = ca.if_else(ref_moved, 0.0, lqr_prev)
-    outer = outer_function(pars, cfg)
-    res = outer.call({"x": x_abs, "d": d_lim, "x3_ref": T_s_ref, "lqr_prev": lqr_prev, "omega_m": om_m1})
+
+@dataclass(frozen=True)
+class OuterLaw:
+    """Stage 5 (:func:`outer_stage`): the outer law's torque reference for ``t_{k+2}`` (SX).
+
+    ``T_e_ref`` [Nm] (finite; zero in the safe state), ``mode`` (the SQTOC's mode),
+    ``lqr_active`` (0/1).
+    """
+
+    T_e_ref: ca.SX
+    mode: ca.SX
+    lqr_active: ca.SX
+
+
+def outer_stage(pars: DrivePars, cfg: ControllerConfig, outer: ca.Function, est: Estimate, pred: Prediction,
+                ref: Reference, mem) -> OuterLaw:
+    """The outer law (the SQTOC, or ``outer``) on the predicted abstract state.
+
+    A new reference (a move of more than the band half-width of T_s since the last period)
+    always goes back to the time-optimal law, whatever the LQR's hysteresis says (with the
+    default ``leave_fraction`` such a step leaves the region anyway).
+    """
+    ref_moved = ca.fabs(ref.T_s_ref - MEM_LAYOUT.get(mem, "T_s_ref_prev")) > float(band_halfwidth(pars)[3])
+    lqr_prev = ca.if_else(ref_moved, 0.0, est.lqr_prev)
+    res = outer.call({"x": pred.x_abs, "d": ref.d_lim, "x3_ref": ref.T_s_ref, "lqr_prev": lqr_prev,
+                      "omega_m": pred.x_next[0]})
     T_e_ref = res["T_e_ref"]
     T_e_ref = ca.if_else(ca.fabs(T_e_ref) <= 1e6, T_e_ref, 0.0)  # also catches NaN
-    if sc.enabled:
-        T_e_ref = ca.if_else(safe, 0.0, T_e_ref)  # the safe state: zero torque reference
-    mode = res["mode"]
-    lqr_active = res["lqr_active"]
+    if cfg.safety.enabled:
+        T_e_ref = ca.if_else(est.safe, 0.0, T_e_ref)  # the safe state: zero torque reference
+    return OuterLaw(T_e_ref=T_e_ref, mode=res["mode"], lqr_active=res["lqr_active"])
 
-    # 8. PTC
-    out = ptc_expressions(pars, ptc_cfg, i_dq, omega_m, theta_m, duty_loaded, T_e_ref, v_dc)
-    # 9. protection: over-current / dc-link trips latch a fault -> zero vector (active short circuit)
-    duty, fault = safety_expressions(pars, sc, i_abc, ca.norm_2(i_dq_meas), v_dc, mem[37], out["duty"], safe)
+
+@dataclass(frozen=True)
+class Protection:
+    """Stage 6 (:func:`protection_stage`): the PTC's duty cycles after the protection (SX).
+
+    ``duty`` (3,): for ``[t_{k+1}, t_{k+2}]`` (the zero vector after a trip or in the safe
+    state); ``ptc``: the PTC's outputs; ``T_e_ref`` [Nm]: the reference (zero after a trip);
+    ``fault``: the latched trip bits; ``latched``, ``off`` (bool SX): a trip is latched /
+    the inverter is off; ``flags``: the fault bit field; ``fault_count``: fault events since
+    the reset; ``hexagon_margin`` [V]: the PTC voltage's distance to the hexagon's boundary.
+    """
+
+    duty: ca.SX
+    ptc: dict
+    T_e_ref: ca.SX
+    fault: ca.SX
+    latched: ca.SX
+    off: ca.SX
+    flags: ca.SX
+    fault_count: ca.SX
+    hexagon_margin: ca.SX
+
+
+def protection_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents,
+                     law: OuterLaw, mem) -> Protection:
+    """The PTC (duty cycles for ``[t_{k+1}, t_{k+2}]``), then the protection
+    (:mod:`tscontrol.control.safety`): over-current or dc-link trips latch a fault and the
+    duty cycles become the zero vector (active short circuit)."""
+    M = MEM_LAYOUT
+    sc = cfg.safety
+    K = _recovery_count(cfg)
+    omega_m, theta_m = est.x_upd[0], est.x_upd[1]
+    duty_loaded = ca.fmin(ca.fmax(M.get(mem, "duty_loaded"), 0.0), 1.0)
+    out = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, law.T_e_ref, inp.v_dc)
+    fault_prev = M.get(mem, "fault")
+    duty, fault = safety_expressions(pars, sc, inp.i_abc, ca.norm_2(cur.i_dq_meas), inp.v_dc, fault_prev,
+                                     out["duty"], est.safe)
     latched = fault > 0.5
+    T_e_ref = law.T_e_ref
     if sc.enabled:
         T_e_ref = ca.if_else(latched, 0.0, T_e_ref)
-    off = ca.logic_or(latched, safe) if sc.enabled else ca.DM(0)
-    flags = fault + bits + ca.if_else(ca.logic_and(valid, safe), float(FAULT_BITS["recovering"]), 0.0)
+    off = ca.logic_or(latched, est.safe) if sc.enabled else ca.DM(0)
+    flags = fault + est.bits + ca.if_else(ca.logic_and(est.valid, est.safe), float(FAULT_BITS["recovering"]), 0.0)
     # a fault *event*: a transient fault out of normal operation, or a new trip
-    event = ca.logic_or(ca.logic_and(ca.logic_not(valid), count_prev > K - 0.5),
-                        fault > mem[37] + 0.5)  # a new trip bit (bits only add)
-    fault_count = mem[41] + ca.if_else(event, 1.0, 0.0)
+    event = ca.logic_or(ca.logic_and(ca.logic_not(est.valid), M.get(mem, "valid_count") > K - 0.5),
+                        fault > fault_prev + 0.5)  # a new trip bit (bits only add)
+    fault_count = M.get(mem, "fault_count") + ca.if_else(event, 1.0, 0.0)
     v = out["v_ab"]
     normals = [(math.cos(math.pi / 6 + k * math.pi / 3), math.sin(math.pi / 6 + k * math.pi / 3)) for k in range(6)]
     proj = -1e9
     for nx, ny in normals:
         proj = ca.fmax(proj, nx * v[0] + ny * v[1])
-    hex_margin = v_dc / math.sqrt(3.0) - proj
+    hex_margin = inp.v_dc / math.sqrt(3.0) - proj
+    return Protection(duty=duty, ptc=out, T_e_ref=T_e_ref, fault=fault, latched=latched, off=off, flags=flags,
+                      fault_count=fault_count, hexagon_margin=hex_margin)
 
-    # memory: an invalid sample never enters it (the filter and the current prediction run on
-    # the model alone); the safe state freezes the PI and clears the LQR latch
-    x_mem = x_next
-    P_mem = ca.reshape(P_next.T, 25, 1)
-    integ_mem = ca.if_else(off, integ, integ_next)
-    lqr_mem = ca.if_else(ca.logic_and(lqr_active > 0.5, ca.logic_not(off)), 1.0, 0.0)
-    i_pred_mem = pre["i_dq_next"]
-    mem_next = ca.vertcat(
-        x_mem, P_mem, duty, integ_mem, lqr_mem, i_pred_mem, fault,
-        chk["tick_next"], chk["seq_next"], count_next, fault_count, ca.if_else(valid_meas, 0.0, 1.0),
-        T_s_ref, adapt_mem,
+
+def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem,
+                           tick=-1.0, sample_seq=-1.0, outer: ca.Function | None = None):
+    """The whole controller of one period as SX expressions: the stages composed.
+
+    Parameters
+    ----------
+    pars : DrivePars
+    cfg : ControllerConfig
+    i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq : SX
+        The inputs of :func:`controller_step_function` (``mem`` laid out as
+        :data:`MEM_LAYOUT`).
+    outer : casadi.Function or None
+        The outer law (default: the SQTOC of ``cfg.sqtoc``, :func:`outer_function`).
+
+    Returns
+    -------
+    duty : SX (3,)
+    mem_next : SX (N_MEM,), laid out as :data:`MEM_LAYOUT`
+    diag : SX, laid out as :data:`DIAG_LAYOUT`
+
+    Notes
+    -----
+    The stages, in the order of the module docstring: :func:`checks_stage`,
+    :func:`estimate_stage`, :func:`currents_stage`, :func:`prediction_stage`,
+    :func:`reference_stage`, :func:`outer_stage`, :func:`protection_stage`.  An invalid
+    sample never enters the memory (the filter and the current prediction run on the model
+    alone); the safe state freezes the PI and clears the LQR latch.
+    """
+    outer = outer_function(pars, cfg) if outer is None else outer
+    mem = ca.fmin(ca.fmax(mem, -1e6), 1e6)
+    inp = checks_stage(pars, cfg, i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq)
+    est = estimate_stage(pars, cfg, inp, mem)
+    cur = currents_stage(pars, cfg, inp, est, mem)
+    pred = prediction_stage(pars, cfg, inp, est, cur, mem)
+    rf = reference_stage(pars, cfg, inp, pred, mem)
+    law = outer_stage(pars, cfg, outer, est, pred, rf, mem)
+    prot = protection_stage(pars, cfg, inp, est, cur, law, mem)
+    off = prot.off
+    mem_next = MEM_LAYOUT.pack(
+        x_prior=pred.x_next, P_prior=ca.reshape(pred.P_next.T, 25, 1), duty_loaded=prot.duty,
+        pi_integrator=ca.if_else(off, MEM_LAYOUT.get(mem, "pi_integrator"), rf.integ_next),
+        lqr_prev=ca.if_else(ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)), 1.0, 0.0),
+        i_dq_pred=pred.ptc["i_dq_next"], fault=prot.fault, last_tick=inp.tick_next, last_seq=inp.seq_next,
+        valid_count=est.count_next, fault_count=prot.fault_count,
+        coasting=ca.if_else(est.valid_meas, 0.0, 1.0), T_s_ref_prev=rf.T_s_ref,
+        a_prior=pred.adapt_mem[:N_ADAPT], Pa_prior=pred.adapt_mem[N_ADAPT:],
     )
-    diag = ca.vertcat(
-        T_e_meas, T_e_next, T_e_ref, out["T_e_ref_lim"], out["T_e_pred"], T_s_ref, mode, lqr_active,
-        x_upd, v, hex_margin, out["sector"], out["lambda"], out["current_limited"], innov,
-        x_abs, ca.if_else(speed_mode, sat, 0.0), i_dq_meas, ca.if_else(latched, 1.0, 0.0),
-        flags, ca.if_else(off, 1.0, 0.0), fault_count, a_hat,
+    out = prot.ptc
+    diag = DIAG_LAYOUT.pack(
+        T_e_meas=cur.T_e_meas, T_e_next=pred.ptc["T_e_next"], T_e_ref=prot.T_e_ref, T_e_ref_lim=out["T_e_ref_lim"],
+        T_e_pred=out["T_e_pred"], T_s_ref=rf.T_s_ref, sqtoc_mode=law.mode, lqr_active=law.lqr_active,
+        x_hat=est.x_upd, v_ab=out["v_ab"], hexagon_margin=prot.hexagon_margin, sector=out["sector"],
+        lam=out["lambda"], current_limited=out["current_limited"], innovation=est.innov, x_abs=pred.x_abs,
+        pi_saturated=ca.if_else(inp.speed_mode, rf.saturated, 0.0), i_dq_meas=cur.i_dq_meas,
+        fault=ca.if_else(prot.latched, 1.0, 0.0), fault_flags=prot.flags, safe_state=ca.if_else(off, 1.0, 0.0),
+        fault_count=prot.fault_count, a_hat=pred.a_hat,
     )
-    return duty, mem_next, diag
+    return prot.duty, mem_next, diag
 
 
-_CACHE: dict = {}
-
-
-def controller_step_function(pars: DrivePars, config: ControllerConfig | None = None) -> ca.Function:
+def controller_step_function(pars: DrivePars, config: ControllerConfig | None = None,
+                             outer: ca.Function | None = None) -> ca.Function:
     """The whole controller of one period, ``"controller_step"`` (pure SX).
 
     Inputs
@@ -449,6 +683,10 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     sample_seq : the ADC/encoder sample sequence number in ``[0, 65536)``, advancing with
         every new conversion; a finite negative value switches the stale-sample check off
 
+    ``outer``: an outer law to use instead of the SQTOC, any Function with the SQTOC's
+    signature (inputs ``x, d, x3_ref, lqr_prev, omega_m``; outputs beginning ``T_e_ref,
+    mode, lqr_active``), for tests and experiments (not cached).
+
     Outputs
     -------
     duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period (``0.5, 0.5, 0.5``,
@@ -458,22 +696,23 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
         ``tscontrol.control.safety.FAULT_BITS``; ``safe_state``; ``fault_count``)
     """
     cfg = config or ControllerConfig()
-    key = (pars, cfg.key())
-    entry = _CACHE.get(key)
-    if entry is None:
-        syms = dict(
-            i_abc=ca.SX.sym("i_abc", 3), theta_enc=ca.SX.sym("theta_enc"), v_dc=ca.SX.sym("v_dc"),
-            ref=ca.SX.sym("ref"), mode=ca.SX.sym("mode"), mem=ca.SX.sym("mem", N_MEM),
-            tick=ca.SX.sym("tick"), sample_seq=ca.SX.sym("sample_seq"),
-        )
-        duty, mem_next, diag = controller_expressions(pars, cfg, *syms.values())
-        outs = ca.cse([duty, mem_next, diag])
-        f = ca.Function(
-            "controller_step", list(syms.values()), outs, list(syms), ["duty", "mem_next", "diag"]
-        )
-        entry = (f, cfg.outer)  # holding the outer Function keeps its id unique
-        _CACHE[key] = entry
-    return entry[0]
+    return _step_function(pars, cfg) if outer is None else _build_step_function(pars, cfg, outer)
+
+
+@lru_cache(maxsize=None)
+def _step_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
+    return _build_step_function(pars, cfg, None)
+
+
+def _build_step_function(pars: DrivePars, cfg: ControllerConfig, outer) -> ca.Function:
+    syms = dict(
+        i_abc=ca.SX.sym("i_abc", 3), theta_enc=ca.SX.sym("theta_enc"), v_dc=ca.SX.sym("v_dc"),
+        ref=ca.SX.sym("ref"), mode=ca.SX.sym("mode"), mem=ca.SX.sym("mem", N_MEM),
+        tick=ca.SX.sym("tick"), sample_seq=ca.SX.sym("sample_seq"),
+    )
+    duty, mem_next, diag = controller_expressions(pars, cfg, *syms.values(), outer=outer)
+    outs = ca.cse([duty, mem_next, diag])
+    return ca.Function("controller_step", list(syms.values()), outs, list(syms), ["duty", "mem_next", "diag"])
 
 
 def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_hat=None, theta_enc=None,
@@ -487,28 +726,30 @@ def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_ha
     """
     cfg = config or ControllerConfig()
     des = kalman_design(pars, cfg.kalman)
-    mem = np.zeros(N_MEM)
+    M = MEM_LAYOUT
+    mem = M.zeros()
     P = des.P_ss.copy()
     if x_hat is not None:
-        mem[0:5] = np.asarray(x_hat, float)
-        mem[1] = math.atan2(math.sin(mem[1]), math.cos(mem[1]))
+        x0 = np.asarray(x_hat, float).ravel()
+        M.set(mem, "x_prior", np.r_[x0[0], math.atan2(math.sin(x0[1]), math.cos(x0[1])), x0[2:5]])
     else:
         th = 0.0 if theta_enc is None else (pars.p * (float(theta_enc) + math.pi / cfg.kalman.encoder_lines)
                                             + cfg.encoder_offset)
-        mem[1] = math.atan2(math.sin(th), math.cos(th))
+        M.set(mem, "x_prior", np.r_[0.0, math.atan2(math.sin(th), math.cos(th)), 0.0, 0.0, 0.0])
         if theta_enc is None:
             P[1, 1] += math.pi**2
-    mem[5:30] = P.ravel()
-    mem[30:33] = 0.5
-    mem[38:40] = -1.0  # no period counter / sample number seen yet
-    mem[40] = max(1, int(cfg.safety.recovery_samples))  # not in the safe state
+    M.set(mem, "P_prior", P.ravel())
+    M.set(mem, "duty_loaded", 0.5)
+    M.set(mem, "last_tick", -1.0)  # no period counter / sample number seen yet
+    M.set(mem, "last_seq", -1.0)
+    M.set(mem, "valid_count", max(1, int(cfg.safety.recovery_samples)))  # not in the safe state
     if i_dq is not None:
-        mem[35:37] = np.asarray(i_dq, float).ravel()
+        M.set(mem, "i_dq_pred", i_dq)
     if cfg.kalman.adapt:
         Pz = adaptive_initial_covariance(pars, cfg.kalman)
         Pz[:5, :5] = P
-        mem[MEM_ADAPT:MEM_ADAPT + N_ADAPT] = 0.0
-        mem[MEM_ADAPT + N_ADAPT:] = Pz[5:, :].ravel()
+        M.set(mem, "a_prior", 0.0)
+        M.set(mem, "Pa_prior", Pz[5:, :].ravel())
     return mem
 
 
@@ -532,15 +773,18 @@ class Controller:
     config : ControllerConfig
     mode : {"torque", "speed"}
         ``ref`` is the T_s reference [Nm] or the load-speed reference [rad/s el.].
+    outer : casadi.Function or None
+        An outer law instead of the SQTOC (see :func:`controller_step_function`).
     """
 
-    def __init__(self, pars: DrivePars, config: ControllerConfig | None = None, mode: str = "torque"):
+    def __init__(self, pars: DrivePars, config: ControllerConfig | None = None, mode: str = "torque",
+                 outer: ca.Function | None = None):
         if mode not in ("torque", "speed"):
             raise InputError(f"mode must be 'torque' or 'speed', got {mode!r}")
         self.pars = pars
         self.config = config or ControllerConfig()
         self.mode = mode
-        self.function = controller_step_function(pars, self.config)
+        self.function = controller_step_function(pars, self.config, outer)
         self.diag = None
         self.reset()
 
@@ -563,9 +807,9 @@ class Controller:
         if i.size != 3:
             raise InputError(f"i_abc must be 2 or 3 phase currents, got {i_abc!r}")
         if tick is None:
-            tick = next_counter(self.mem[MEM_LABELS.index("last_tick")])
+            tick = next_counter(MEM_LAYOUT.get(self.mem, "last_tick"))
         if sample_seq is None:
-            sample_seq = next_counter(self.mem[MEM_LABELS.index("last_seq")])
+            sample_seq = next_counter(MEM_LAYOUT.get(self.mem, "last_seq"))
         mode = MODE_SPEED if self.mode == "speed" else MODE_TORQUE
         duty, mem, diag = self.function(i, float(theta_enc), float(v_dc), float(ref), mode, self.mem,
                                         float(tick), float(sample_seq))
@@ -596,7 +840,7 @@ class Controller:
     @property
     def fault_count(self) -> int:
         """Fault events since the last :meth:`reset` (entries into the safe state, new trips)."""
-        return int(round(self.mem[MEM_LABELS.index("fault_count")]))
+        return int(round(MEM_LAYOUT.get(self.mem, "fault_count")))
 
 
 def next_counter(last) -> int:
@@ -630,7 +874,7 @@ def lqg_decay_rate(pars: DrivePars, config: ControllerConfig | None = None, plan
     cfg = config or ControllerConfig()
     pp = plant_pars or pars
     h = pars.h
-    lcfg = getattr(cfg.sqtoc, "lqr", None) or LQRConfig()
+    lcfg = cfg.sqtoc.lqr
     K = lqr_design(planning_pars(pars, cfg), lcfg).K
     kd = kalman_design(pars, cfg.kalman)
     A, B = mechanics_matrices(pp)

@@ -107,10 +107,12 @@ def complete_inputs(U) -> np.ndarray:
     return U
 
 
-def loop_step_function(pars: DrivePars, ctrl_config: ControllerConfig, plant_config: PlantConfig) -> ca.Function:
-    """``loop_step(X, u, pp) -> (X_next, y)``: one period of plant + controller."""
+def loop_step_function(pars: DrivePars, ctrl_config: ControllerConfig, plant_config: PlantConfig,
+                       outer: ca.Function | None = None) -> ca.Function:
+    """``loop_step(X, u, pp) -> (X_next, y)``: one period of plant + controller (``outer``: an
+    outer law instead of the SQTOC, see :func:`~tscontrol.control.controller.controller_step_function`)."""
     plant = DrivePlant(pars, plant_config)
-    ctrl = controller_step_function(pars, ctrl_config)
+    ctrl = controller_step_function(pars, ctrl_config, outer)
     X = ca.SX.sym("X", N_X)
     u = ca.SX.sym("u", len(U_LABELS))
     pp = ca.SX.sym("pp", len(plant.pp))
@@ -143,10 +145,12 @@ class DriveLoop:
         disk); ``False`` runs it in CasADi's virtual machine (about 7x slower per simulated
         second, no compile), the cheaper choice for a controller that runs once, e.g. one
         built on freshly identified parameters.
+    outer : casadi.Function or None
+        An outer law instead of the SQTOC (tests, experiments).
     """
 
     def __init__(self, pars: DrivePars, plant: str = "drive-avg", controller_config=None, plant_config=None,
-                 chunk: int = 2048, jit: bool = True):
+                 chunk: int = 2048, jit: bool = True, outer: ca.Function | None = None):
         inverter = {"drive-avg": "avg", "drive-pwm": "pwm"}.get(plant)
         if inverter is None:
             from tscontrol.errors import InputError
@@ -160,7 +164,7 @@ class DriveLoop:
             pc = dataclasses.replace(pc, inverter=inverter)
         self.plant_config = pc
         self.chunk = int(chunk)
-        self.step_function = loop_step_function(pars, self.controller_config, pc)
+        self.step_function = loop_step_function(pars, self.controller_config, pc, outer)
         chunk_fn = self.step_function.mapaccum("drive_loop_chunk", self.chunk)
         self._chunk_fn = compile_function(chunk_fn) if jit else chunk_fn
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -32,7 +33,6 @@ from tscontrol.sim.plants import PlantConfig
 from tscontrol.targets import band_halfwidth, time_to_band
 
 PLANTS = ("drive-avg", "drive-pwm")
-_LOOPS: dict = {}
 FAULT_KINDS = ("current", "angle", "v_dc", "stale", "skip")
 
 
@@ -107,14 +107,12 @@ def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | 
     """The cached compiled loop for this controller and plant model."""
     if plant not in PLANTS:
         raise InputError(f"plant must be one of {PLANTS}, got {plant!r}")
-    cc = controller_config or ControllerConfig()
-    pc = plant_config or PlantConfig()
-    key = (pars, plant, cc.key(), pc, bool(jit))
-    entry = _LOOPS.get(key)
-    if entry is None:
-        entry = (DriveLoop(pars, plant, cc, pc, jit=bool(jit)), cc)  # holding cc keeps id(cc.outer) unique
-        _LOOPS[key] = entry
-    return entry[0]
+    return _get_loop(pars, plant, controller_config or ControllerConfig(), plant_config or PlantConfig(), bool(jit))
+
+
+@lru_cache(maxsize=None)
+def _get_loop(pars: DrivePars, plant: str, cc: ControllerConfig, pc: PlantConfig, jit: bool) -> DriveLoop:
+    return DriveLoop(pars, plant, cc, pc, jit=jit)
 
 
 @dataclass
