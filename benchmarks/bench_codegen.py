@@ -41,12 +41,7 @@ def fig4_loop_inputs(pars, cc=None):
     from tscontrol.sim.scenarios import run_drive_step
 
     run = run_drive_step(pars, -7.3, controller_config=cc)
-    duty0, x0 = run.Y[0, 6:9], run.Y[0, :6]
-    mem = ctl.initial_memory(pars, cc, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
-    k = ctl.MEM_LABELS.index("duty_a_loaded")
-    mem[k:k + 3] = duty0
-    X0 = np.concatenate([x0, duty0, mem])
-    res = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars, cc), X0, run.U)
+    res = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars, cc), run.X0, run.U)
     return res["inputs"]
 
 

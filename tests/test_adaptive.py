@@ -65,9 +65,9 @@ def test_memory_layout_and_initial_covariance(pars):
     cfg = ctl.ControllerConfig.adaptive()
     mem = ctl.initial_memory(pars, cfg, x_hat=np.zeros(5))
     assert ctl.MEM_LABELS[ctl.MEM_ADAPT:ctl.MEM_ADAPT + 3] == tuple(f"{n}_prior" for n in ADAPT_LABELS)
-    Pa = mem[ctl.MEM_ADAPT + 3:].reshape(3, 8)
+    Pa = ctl.MEM_LAYOUT.get(mem, "Pa_prior").reshape(3, 8)
     np.testing.assert_allclose(Pa[:, 5:], cfg.kalman.sigma_adapt**2 * np.eye(3))
-    assert np.all(Pa[:, :5] == 0) and np.all(mem[ctl.MEM_ADAPT:ctl.MEM_ADAPT + 3] == 0)
+    assert np.all(Pa[:, :5] == 0) and np.all(ctl.MEM_LAYOUT.get(mem, "a_prior") == 0)
     # the linear filter leaves the block at zero
     assert np.all(ctl.initial_memory(pars, x_hat=np.zeros(5))[ctl.MEM_ADAPT:] == 0)
 
@@ -132,11 +132,7 @@ def test_adaptive_step_is_finite_for_wild_inputs(pars):
 def test_generated_c_of_the_adaptive_controller_matches_python_in_closed_loop(pars, tmp_path):
     cc = ctl.ControllerConfig.adaptive()
     run = run_drive_step(pars, -7.3, duration=0.015, controller_config=cc, plant_pars=pars.scaled(J_m=0.8))
-    x0 = run.Y[0, :6]
-    mem = ctl.initial_memory(pars, cc, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
-    k = ctl.MEM_LABELS.index("duty_a_loaded")
-    mem[k:k + 3] = run.Y[0, 6:9]
-    X0 = np.concatenate([x0, run.Y[0, 6:9], mem])
+    X0 = run.X0
     plant = pars.scaled(J_m=0.8)
     py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars, cc), X0, run.U, plant_pars=plant)
     np.testing.assert_allclose(py["x"][:-1], run.Y[:, :6], rtol=1e-9, atol=1e-9)  # same loop as the scenario

@@ -47,21 +47,11 @@ def fig4(pars):
     from tscontrol.sim.scenarios import run_drive_step
 
     run = run_drive_step(pars, -7.3)
-    X0 = fig4_initial_state(pars, run)
+    X0 = run.X0
     py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, run.U)
     # the period-by-period loop is the scenario's compiled loop
     np.testing.assert_allclose(py["x"][:-1], run.Y[:, :6], rtol=1e-9, atol=1e-9)
     return X0, run.U, py
-
-
-def fig4_initial_state(pars, run):
-    """Loop state at t_0 of a step run from rest (plant state and loaded duty from the log)."""
-    duty0 = run.Y[0, 6:9]
-    x0 = run.Y[0, :6]
-    mem = ctl.initial_memory(pars, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
-    k = ctl.MEM_LABELS.index("duty_a_loaded")
-    mem[k:k + 3] = duty0
-    return np.concatenate([x0, duty0, mem])
 
 
 def controller_inputs(pars, fig4, n, rng):
@@ -75,11 +65,10 @@ def controller_inputs(pars, fig4, n, rng):
         i_abc, theta, v_dc, ref, mode, mem, tick, seq = rec[k % len(rec)]
         mem = mem.copy()
         if k % 2:  # random prior of the mechanics: reaches every SQTOC mode
-            mem[0] = rng.uniform(-300, 300)
-            mem[1] = rng.uniform(-np.pi, np.pi)
-            mem[2] = rng.uniform(-1.5, 1.5) * a.x0_hat / a.sigma
-            mem[3] = mem[0] + rng.normal() * 20
-            mem[4] = rng.uniform(-3, 3)
+            omega_m = rng.uniform(-300, 300)
+            theta_m = rng.uniform(-np.pi, np.pi)
+            T_s = rng.uniform(-1.5, 1.5) * a.x0_hat / a.sigma
+            ctl.MEM_LAYOUT.set(mem, "x_prior", [omega_m, theta_m, T_s, omega_m + rng.normal() * 20, rng.uniform(-3, 3)])
             mem[ctl.MEM_LABELS.index("pi_integrator")] = rng.uniform(-5, 5)
             mem[ctl.MEM_LABELS.index("lqr_prev")] = float(rng.uniform() < 0.5)
             i_abc = rng.uniform(-20, 20, 3)

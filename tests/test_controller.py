@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tscontrol.control.controller import (
-    DIAG_LABELS, MEM_LABELS, N_MEM, Controller, ControllerConfig, controller_step_function, initial_memory,
+    DIAG_LABELS, MEM_LABELS, MEM_LAYOUT, N_MEM, Controller, ControllerConfig, controller_step_function, initial_memory,
     planning_pars,
 )
 from tscontrol.sim.drive_loop import DriveLoop, Y_LABELS
@@ -85,7 +85,7 @@ def test_controller_object_matches_the_function_and_resets(pars, cfg, outer, fst
 def test_initial_memory_from_the_encoder(pars, cfg):
     mem = initial_memory(pars, cfg, theta_enc=0.5)
     assert mem[MEM_LABELS.index("theta_m_prior")] == pytest.approx(np.angle(np.exp(1j * pars.p * (0.5 + np.pi / 4096))))
-    assert np.allclose(mem[30:33], 0.5)
+    assert np.allclose(MEM_LAYOUT.get(mem, "duty_loaded"), 0.5)
 
 
 def test_controller_object_drives_a_hand_written_plant_loop(pars, cfg, outer):

@@ -218,19 +218,10 @@ def test_python_loop_memory_stays_finite_and_matches_the_compiled_loop(pars):
     the scenario's trajectory, and its memory is finite in every period."""
     faults = [Fault("current", 0.001, 3, NAN), Fault("stale", 0.003, 4), Fault("skip", 0.005, 6, every=2)]
     run = run_drive_step(pars, -7.3, duration=0.012, faults=faults, counter_start=COUNTER_START)
-    X0 = np.concatenate([run.Y[0, :6], run.Y[0, 6:9], _initial_mem(pars, run)])
-    py = codegen.drive_closed_loop(pars, controller_step_function(pars), X0, run.U)
+    py = codegen.drive_closed_loop(pars, controller_step_function(pars), run.X0, run.U)
     np.testing.assert_allclose(py["x"][:-1], run.Y[:, :6], rtol=1e-9, atol=1e-9)
     assert np.all(np.isfinite(py["mem"])) and py["mem"].shape[1] == N_MEM
     assert py["mem"][-1, MEM_LABELS.index("fault_count")] == 3
-
-
-def _initial_mem(pars, run):
-    x0 = run.Y[0, :6]
-    mem = initial_memory(pars, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
-    k = MEM_LABELS.index("duty_a_loaded")
-    mem[k:k + 3] = run.Y[0, 6:9]
-    return mem
 
 
 def test_dropout_at_full_speed_recovers_or_trips(pars):

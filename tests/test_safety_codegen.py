@@ -45,11 +45,7 @@ def test_fault_run_in_c_equals_python(built, pars):
     faults = [Fault("current", 0.001, 4, NAN), Fault("angle", 0.003, 2, INF), Fault("v_dc", 0.005, 3, NAN),
               Fault("stale", 0.007, 5), Fault("skip", 0.009, 8, every=2)]
     run = run_drive_step(pars, -7.3, duration=0.015, faults=faults, counter_start=65530)
-    x0 = run.Y[0, :6]
-    mem = ctl.initial_memory(pars, x_hat=np.array([x0[2], 0.0, x0[4], x0[5], run.d]))
-    k = ctl.MEM_LABELS.index("duty_a_loaded")
-    mem[k:k + 3] = run.Y[0, 6:9]
-    X0 = np.concatenate([x0, run.Y[0, 6:9], mem])
+    X0 = run.X0
     py = codegen.drive_closed_loop(pars, ctl.controller_step_function(pars), X0, run.U)
     i_f, i_s = ctl.DIAG_LABELS.index("fault_flags"), ctl.DIAG_LABELS.index("safe_state")
     assert py["diag"][:, i_s].sum() > 40 and set(np.unique(py["diag"][:, i_f]).astype(int)) >= {

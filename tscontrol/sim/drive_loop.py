@@ -39,21 +39,35 @@ import casadi as ca
 import numpy as np
 
 from tscontrol.control.controller import (
-    DIAG_LABELS, N_MEM, ControllerConfig, controller_step_function, initial_memory,
+    DIAG_LAYOUT, MEM_LAYOUT, ControllerConfig, controller_step_function, initial_memory,
 )
+from tscontrol.control.layout import Layout
 from tscontrol.control.safety import COUNTER_MODULUS
 from tscontrol.params import DrivePars
 from tscontrol.sim.plants import DrivePlant, PlantConfig, X_LABELS, plant_parameter_vector
 
-U_LABELS = ("T_l", "v_dc", "noise_a", "noise_b", "noise_c", "ref", "mode",
-            "tick", "sample_seq", "theta_error", "v_dc_error", "skip")
+#: The per-period inputs of the loop (one row of ``U``).
+U_LAYOUT = Layout([
+    ("T_l", 1), ("v_dc", 1), ("noise", 3, ("noise_a", "noise_b", "noise_c")), ("ref", 1), ("mode", 1),
+    ("tick", 1), ("sample_seq", 1), ("theta_error", 1), ("v_dc_error", 1), ("skip", 1),
+])
+U_LABELS = U_LAYOUT.labels
 #: The first seven columns; a ``U`` with only these gets consistent counters (no faults).
-N_U_BASIC = 7
-Y_LABELS = (
-    tuple(X_LABELS) + ("duty_a", "duty_b", "duty_c", "i_a_meas", "i_b_meas", "i_c_meas", "theta_enc",
-                       "i_s_peak", "i_alpha_mean", "i_beta_mean") + tuple(DIAG_LABELS)
-)
-N_X = 6 + 3 + N_MEM
+N_U_BASIC = U_LAYOUT.index("tick")
+#: The loop state ``X``: plant state, the duty cycles loaded for the current period, the
+#: controller memory (its fields are ``"mem.<name>"``, e.g. ``"mem.duty_loaded"``).
+LOOP_LAYOUT = Layout([
+    ("x_plant", len(X_LABELS), X_LABELS), ("duty_loaded", 3, ("duty_a", "duty_b", "duty_c")), ("mem", MEM_LAYOUT),
+])
+#: The per-period log (one row of ``Y``): plant state at ``t_k``, duty applied in
+#: ``[t_k, t_{k+1}]``, the measurements, the plant's peak and mean currents, the diagnostics.
+Y_LAYOUT = Layout([
+    ("x_plant", len(X_LABELS), X_LABELS), ("duty", 3, ("duty_a", "duty_b", "duty_c")),
+    ("i_abc_meas", 3, ("i_a_meas", "i_b_meas", "i_c_meas")), ("theta_enc", 1), ("i_s_peak", 1),
+    ("i_mean", 2, ("i_alpha_mean", "i_beta_mean")), ("diag", DIAG_LAYOUT),
+])
+Y_LABELS = Y_LAYOUT.labels
+N_X = LOOP_LAYOUT.size
 
 
 def _cache_dir() -> Path:
@@ -102,7 +116,7 @@ def complete_inputs(U) -> np.ndarray:
     if U.shape[1] == N_U_BASIC:
         full = np.zeros((U.shape[0], len(U_LABELS)))
         full[:, :N_U_BASIC] = U
-        full[:, 7] = full[:, 8] = np.arange(U.shape[0]) % COUNTER_MODULUS
+        full[:, U_LAYOUT.index("tick")] = full[:, U_LAYOUT.index("sample_seq")] = np.arange(U.shape[0]) % COUNTER_MODULUS
         U = full
     return U
 
@@ -116,17 +130,48 @@ def loop_step_function(pars: DrivePars, ctrl_config: ControllerConfig, plant_con
     X = ca.SX.sym("X", N_X)
     u = ca.SX.sym("u", len(U_LABELS))
     pp = ca.SX.sym("pp", len(plant.pp))
-    x, duty_loaded, mem = X[0:6], X[6:9], X[9:]
-    T_l, v_dc, noise, ref, mode = u[0], u[1], u[2:5], u[5], u[6]
-    tick, seq, theta_err, v_dc_err, skip = u[7], u[8], u[9], u[10], u[11] > 0.5
+    L, UL = LOOP_LAYOUT, U_LAYOUT
+    x, duty_loaded, mem = L.get(X, "x_plant"), L.get(X, "duty_loaded"), L.get(X, "mem")
+    T_l, v_dc, noise, ref, mode = (UL.get(u, n) for n in ("T_l", "v_dc", "noise", "ref", "mode"))
+    tick, seq, theta_err, v_dc_err = (UL.get(u, n) for n in ("tick", "sample_seq", "theta_error", "v_dc_error"))
+    skip = UL.get(u, "skip") > 0.5
     i_abc, theta_enc = plant.measure(x, noise, pp)
     theta_enc = theta_enc + theta_err
     duty, mem_next, diag = ctrl(i_abc, theta_enc, v_dc + v_dc_err, ref, mode, mem, tick, seq)
     x_next, i_mean, peak = plant.step(x, duty_loaded, v_dc, T_l, pp)
     # an overrun: the controller's results never arrive; the PWM repeats the loaded duty cycles
-    X_next = ca.vertcat(x_next, ca.if_else(skip, duty_loaded, duty), ca.if_else(skip, mem, mem_next))
-    y = ca.vertcat(x, duty_loaded, i_abc, theta_enc, peak, i_mean, diag)
+    X_next = L.pack(x_plant=x_next, duty_loaded=ca.if_else(skip, duty_loaded, duty),
+                    mem=ca.if_else(skip, mem, mem_next))
+    y = Y_LAYOUT.pack(x_plant=x, duty=duty_loaded, i_abc_meas=i_abc, theta_enc=theta_enc, i_s_peak=peak,
+                      i_mean=i_mean, diag=diag)
     return ca.Function("loop_step", [X, u, pp], [X_next, y], ["X", "u", "pp"], ["X_next", "y"])
+
+
+def initial_loop_state(pars: DrivePars, controller_config: ControllerConfig | None, x_plant, x_hat=None,
+                       duty=None) -> np.ndarray:
+    """The loop state at ``t_0`` (:data:`LOOP_LAYOUT`) from a plant state.
+
+    Parameters
+    ----------
+    pars : DrivePars
+        The controller's parameters.
+    controller_config : ControllerConfig or None
+    x_plant : (6,)
+        Plant state ``i_d, i_q, omega_m, theta_m, T_s, omega_l`` (:data:`X_LABELS`).
+    x_hat : (5,) or None
+        The filter's start (``omega_m, theta_m, T_s, omega_l, T_l``); default: the true
+        mechanics and no load.  The current observer starts at the plant's ``i_dq``.
+    duty : (3,) or None
+        The duty cycles loaded for the first period (default ``0.5``: the zero vector),
+        in the loop state and in the controller's memory.
+    """
+    x_plant = np.asarray(x_plant, float).ravel()
+    if x_hat is None:
+        x_hat = np.append(x_plant[X_LABELS.index("omega_m"):], 0.0)
+    mem = initial_memory(pars, controller_config, x_hat=x_hat, i_dq=x_plant[:2])
+    duty = 0.5 * np.ones(3) if duty is None else np.asarray(duty, float).ravel()
+    MEM_LAYOUT.set(mem, "duty_loaded", duty)
+    return LOOP_LAYOUT.pack(x_plant=x_plant, duty_loaded=duty, mem=mem)
 
 
 class DriveLoop:
@@ -168,13 +213,9 @@ class DriveLoop:
         chunk_fn = self.step_function.mapaccum("drive_loop_chunk", self.chunk)
         self._chunk_fn = compile_function(chunk_fn) if jit else chunk_fn
 
-    def initial_state(self, x_plant, x_hat=None, plant_pars: DrivePars | None = None) -> np.ndarray:
-        """Loop state from a plant state (6,), the filter started at the true mechanics."""
-        x_plant = np.asarray(x_plant, float)
-        if x_hat is None:
-            x_hat = np.array([x_plant[2], x_plant[3], x_plant[4], x_plant[5], 0.0])
-        mem = initial_memory(self.pars, self.controller_config, x_hat=x_hat, i_dq=x_plant[:2])
-        return np.concatenate([x_plant, 0.5 * np.ones(3), mem])
+    def initial_state(self, x_plant, x_hat=None, plant_pars: DrivePars | None = None, duty=None) -> np.ndarray:
+        """Loop state from a plant state (6,), see :func:`initial_loop_state`."""
+        return initial_loop_state(self.pars, self.controller_config, x_plant, x_hat=x_hat, duty=duty)
 
     def run(self, X0, U, plant_pars: DrivePars | None = None):
         """Run ``U.shape[0]`` periods from ``X0``; returns ``(X_final, Y)`` with ``Y`` (N, ny).

@@ -28,7 +28,7 @@ from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQ
 from tscontrol.errors import InputError
 from tscontrol.models.inverter import inverter_model
 from tscontrol.params import DrivePars, electromagnetic_torque, mtpa_currents_for_torque
-from tscontrol.sim.drive_loop import DriveLoop, U_LABELS, Y_LABELS
+from tscontrol.sim.drive_loop import DriveLoop, U_LABELS, U_LAYOUT, Y_LABELS
 from tscontrol.sim.plants import PlantConfig
 from tscontrol.targets import band_halfwidth, time_to_band
 
@@ -134,6 +134,10 @@ class DriveRun:
         Final T_s reference and load of a step (``kind="step"``).
     t_step : float
         Time of the reference step [s].
+    X0 : (N_X,) or None
+        The loop state at ``t[0]`` the run started from
+        (:data:`~tscontrol.sim.drive_loop.LOOP_LAYOUT`): a period-by-period re-run of
+        ``U`` from it reproduces ``Y``.
     """
 
     kind: str
@@ -148,6 +152,7 @@ class DriveRun:
     d: float = 0.0
     t_step: float = 0.0
     info: dict = field(default_factory=dict)
+    X0: np.ndarray | None = None
 
     def __getitem__(self, label: str) -> np.ndarray:
         if label in Y_LABELS:
@@ -292,10 +297,8 @@ def _initial_duty(plant_pars: DrivePars, x, v_dc):
 def _start(loop: DriveLoop, pars, plant_pars, T_e, T_s, omega_m, omega_l, d, v_dc):
     i_d, i_q = mtpa_currents_for_torque(plant_pars, T_e)
     x = np.array([i_d, i_q, omega_m, 0.0, T_s, omega_l])
-    X0 = loop.initial_state(x, x_hat=np.array([omega_m, 0.0, T_s, omega_l, d]))
-    X0[6:9] = _initial_duty(plant_pars, x, v_dc)
-    X0[9 + 30:9 + 33] = X0[6:9]
-    return X0
+    return loop.initial_state(x, x_hat=np.array([omega_m, 0.0, T_s, omega_l, d]),
+                              duty=_initial_duty(plant_pars, x, v_dc))
 
 
 def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: float = 0.0, omega_l0: float = 0.0,
@@ -363,18 +366,18 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     n_pre = int(round(t_pre / pars.h))
     N = n_pre + int(math.ceil(duration / pars.h))
     t = (np.arange(N) - n_pre) * pars.h
-    U = np.zeros((N, len(U_LABELS)))
-    U[:, 0] = d if load_profile is None else [load_profile(tk) for tk in t]
-    U[:, 1] = v_dc if v_dc_profile is None else [v_dc_profile(tk) for tk in t]
-    U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
-    U[:, 5] = np.where(t < 0, x3_from, x3_ref)
+    U = np.zeros((N, U_LAYOUT.size))
+    U[:, U_LAYOUT.index("T_l")] = d if load_profile is None else [load_profile(tk) for tk in t]
+    U[:, U_LAYOUT.index("v_dc")] = v_dc if v_dc_profile is None else [v_dc_profile(tk) for tk in t]
+    U[:, U_LAYOUT.slice("noise")] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
+    U[:, U_LAYOUT.index("ref")] = np.where(t < 0, x3_from, x3_ref)
     if ref_profile is not None:
-        U[:, 5] = [x3_from if tk < 0 else float(ref_profile(tk)) for tk in t]
-    U[:, 6] = MODE_TORQUE
+        U[:, U_LAYOUT.index("ref")] = [x3_from if tk < 0 else float(ref_profile(tk)) for tk in t]
+    U[:, U_LAYOUT.index("mode")] = MODE_TORQUE
     apply_faults(U, t, pars.h, faults, counter_start)
     _, Y = loop.run(X0, U, plant_pars)
     return DriveRun("step", plant, pars, plant_pars, t, Y, U, x3_ref=float(x3_ref), x3_from=x3_from, d=float(d),
-                    t_step=0.0, info={"noise_std": noise_std, "seed": seed})
+                    t_step=0.0, info={"noise_std": noise_std, "seed": seed}, X0=X0)
 
 
 def run_speed_scenario(pars: DrivePars, plant: str = "drive-avg", duration: float = 1.0,
@@ -393,18 +396,18 @@ def run_speed_scenario(pars: DrivePars, plant: str = "drive-avg", duration: floa
         raise InputError(f"duration must be > 0, got {duration!r}")
     loop = get_loop(pars, plant, controller_config, plant_config)
     v_dc = plant_pars.v_dc
-    X0 = _start(loop, pars, plant_pars, 0.0, 0.0, 0.0, 0.0, 0.0, v_dc)
-    X0[9 + 33] = 0.0  # PI integrator
+    X0 = _start(loop, pars, plant_pars, 0.0, 0.0, 0.0, 0.0, 0.0, v_dc)  # the PI integrator starts at 0
     N = int(math.ceil(duration / pars.h))
     t = np.arange(N) * pars.h
-    U = np.zeros((N, len(U_LABELS)))
-    U[:, 0] = np.where(t >= t_load, T_load, 0.0)
-    U[:, 1] = v_dc
-    U[:, 2:5] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
-    U[:, 5] = np.where(t < t_start, 0.0, np.where(t < t_reverse, omega_ref, -omega_ref))
-    U[:, 6] = MODE_SPEED
+    U = np.zeros((N, U_LAYOUT.size))
+    U[:, U_LAYOUT.index("T_l")] = np.where(t >= t_load, T_load, 0.0)
+    U[:, U_LAYOUT.index("v_dc")] = v_dc
+    U[:, U_LAYOUT.slice("noise")] = np.random.default_rng(seed).normal(0.0, noise_std, (N, 3)) if noise_std > 0 else 0.0
+    U[:, U_LAYOUT.index("ref")] = np.where(t < t_start, 0.0, np.where(t < t_reverse, omega_ref, -omega_ref))
+    U[:, U_LAYOUT.index("mode")] = MODE_SPEED
     apply_faults(U, t, pars.h, faults, counter_start)
     _, Y = loop.run(X0, U, plant_pars)
     phases = {"startup": (t_start, t_reverse), "reversal": (t_reverse, t_load), "load": (t_load, duration)}
     return DriveRun("speed", plant, pars, plant_pars, t, Y, U, t_step=t_start,
-                    info={"phases": phases, "omega_ref": omega_ref, "T_load": T_load, "noise_std": noise_std, "seed": seed})
+                    info={"phases": phases, "omega_ref": omega_ref, "T_load": T_load, "noise_std": noise_std, "seed": seed},
+                    X0=X0)
