@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
 from tscontrol import DrivePars  # noqa: E402
+from tscontrol.models.abstract import steady_state  # noqa: E402
 from tscontrol.optimal import AbstractSTPM  # noqa: E402
 from tscontrol.optimal.plot import plot_stpm  # noqa: E402
 
@@ -30,8 +31,8 @@ def main(argv=None):
     a = pars.abstract
     d, x3_from, x3_ref = 1.0, 3.0, -6.0
     # steady state at x3_from, then a shaft oscillation of 20 rad/s in the x1x2 plane
-    x0 = a.sigma * x3_from - (a.sigma - 1.0) * d
-    x1 = -a.k_d / a.omega_c * d + 20.0 * np.cos(2.0)
+    x0, x1_ss, _, _ = steady_state(a, x3_from, d)
+    x1 = x1_ss + 20.0 * np.cos(2.0)
     x2 = 20.0 * np.sin(2.0)
     x_init = np.array([x0, x1, x2, (x0 - x1 / a.k1) / a.sigma])
     res = AbstractSTPM(pars).solve(x_init, x3_ref, d, target="point")

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tscontrol.models.abstract import abstract_state, steady_state
 from tscontrol.params import DrivePars
 
 MISMATCH_KEYS = ("J_m", "J_l", "c", "L_q", "psi_m")
@@ -100,9 +101,9 @@ class Case:
         """
         if plant_pars == pars:
             return self.x_init
-        a = plant_pars.abstract
         x0, _, x2, x3 = self.x_init
-        return (x0, a.k1 * (x0 - a.sigma * x3), x2, x3)
+        T_e, x1, _, T_s = abstract_state(plant_pars.abstract, x0, x2, x3, 0.0)
+        return (T_e, x1, x2, T_s)
 
 
 def make_case(pars: DrivePars, seed: int, index: int, mismatch: float = 0.0) -> Case:
@@ -113,9 +114,7 @@ def make_case(pars: DrivePars, seed: int, index: int, mismatch: float = 0.0) -> 
     lo, hi = a.reachable_range(d)
     mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * RANGE_SHRINK
     x3_from = rng.uniform(mid - half, mid + half)
-    x0 = a.sigma * x3_from - (a.sigma - 1.0) * d
-    x1 = -a.k_d / a.omega_c * d
-    x2 = 0.0
+    x0, x1, x2, _ = steady_state(a, x3_from, d)
     oscillating = bool(rng.uniform() < 0.5)
     if oscillating:
         amp = rng.uniform(0.0, OSC_AMPLITUDE_MAX)
@@ -154,6 +153,5 @@ def step_case(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: float = 0
     a = pars.abstract
     a.check_reachable(x3_from, d, name="x3_from")
     a.check_reachable(x3_ref, d)
-    x0 = a.sigma * x3_from - (a.sigma - 1.0) * d
-    x1 = -a.k_d / a.omega_c * d
-    return Case(seed=-1, index=-1, x_init=(x0, x1, 0.0, float(x3_from)), x3_ref=float(x3_ref), d=float(d), omega_l0=float(omega_l0))
+    x0, x1, x2, _ = steady_state(a, x3_from, d)
+    return Case(seed=-1, index=-1, x_init=(x0, x1, x2, float(x3_from)), x3_ref=float(x3_ref), d=float(d), omega_l0=float(omega_l0))

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from tscontrol.errors import InputError
+from tscontrol.models.abstract import x_ss
 
 DRIVE_PLANTS = ("drive-avg", "drive-pwm")
 
@@ -78,8 +79,7 @@ def run_step_drive(args, pars) -> dict:
                          noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args))
     m = run.metrics()
     a = pars.abstract
-    x_init = np.array([a.sigma * args.from_ref - (a.sigma - 1) * args.load, -a.k_d / a.omega_c * args.load, 0.0,
-                       args.from_ref])
+    x_init = x_ss(a, args.from_ref, args.load)
     if args.no_optimal:
         (T_abs, st_abs), (T_drv, st_drv) = (None, "skipped"), (None, "skipped")
     else:

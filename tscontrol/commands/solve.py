@@ -8,6 +8,7 @@ import numpy as np
 
 from tscontrol.commands import add_params_option, load_params
 from tscontrol.errors import InputError
+from tscontrol.models.abstract import x_ss
 
 
 def _state(text):
@@ -57,8 +58,7 @@ def run(args) -> int:
         x_init = np.array(_state(args.state))
     else:
         a.check_reachable(args.from_ref, args.load, name="--from-ref")
-        x0 = a.sigma * args.from_ref - (a.sigma - 1.0) * args.load
-        x_init = np.array([x0, -a.k_d / a.omega_c * args.load, 0.0, args.from_ref])
+        x_init = x_ss(a, args.from_ref, args.load)
     if args.model == "abstract":
         from tscontrol.optimal import AbstractSTPM
 

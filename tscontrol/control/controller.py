@@ -68,7 +68,9 @@ from tscontrol.control.safety import (
 from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
 from tscontrol.control.sqtoc import SQTOCConfig, sqtoc_function
 from tscontrol.errors import InputError
-from tscontrol.models.drive import torque_expr
+from tscontrol.models.abstract import abstract_state
+from tscontrol.models.drive import park, torque_expr
+from tscontrol.models.inverter import clarke, hexagon_projection
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth
 
@@ -416,12 +418,7 @@ class Currents:
 def currents_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, mem) -> Currents:
     """Phase currents -> Clarke -> Park with the estimated angle, then the current observer
     ``i = i_pred + g (i_meas - i_pred)`` (``g = current_filter_gain``)."""
-    i_abc = inp.i_abc
-    theta_m = est.x_upd[1]
-    i_al = (2.0 * i_abc[0] - i_abc[1] - i_abc[2]) / 3.0
-    i_be = (i_abc[1] - i_abc[2]) / math.sqrt(3.0)
-    c, s = ca.cos(theta_m), ca.sin(theta_m)
-    i_dq_meas = ca.vertcat(c * i_al + s * i_be, -s * i_al + c * i_be)
+    i_dq_meas = ca.vertcat(*park(*clarke(inp.i_abc), est.x_upd[1]))
     g = float(cfg.current_filter_gain)
     i_pred = MEM_LAYOUT.get(mem, "i_dq_pred")
     i_obs = ca.if_else(est.reinit, i_dq_meas, i_pred)  # the observer restarts from the measurement
@@ -482,7 +479,7 @@ def prediction_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: E
         adapt_mem = ca.DM.zeros(N_ADAPT * (6 + N_ADAPT), 1)
         a_hat = ca.DM.zeros(N_ADAPT, 1)
     om_m1, T_s1, om_l1, d_hat = x_next[0], x_next[2], x_next[3], x_next[4]
-    x_abs = ca.vertcat(T_e_next, a.k1 * (T_e_next - a.sigma * T_s1), om_m1 - om_l1, T_s1)
+    x_abs = ca.vertcat(*abstract_state(a, T_e_next, om_m1, T_s1, om_l1))
     return Prediction(ptc=pre, x_next=x_next, P_next=P_next, x_abs=x_abs, d_hat=d_hat, adapt_mem=adapt_mem,
                       a_hat=a_hat)
 
@@ -596,12 +593,7 @@ def protection_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: E
     event = ca.logic_or(ca.logic_and(ca.logic_not(est.valid), M.get(mem, "valid_count") > K - 0.5),
                         fault > fault_prev + 0.5)  # a new trip bit (bits only add)
     fault_count = M.get(mem, "fault_count") + ca.if_else(event, 1.0, 0.0)
-    v = out["v_ab"]
-    normals = [(math.cos(math.pi / 6 + k * math.pi / 3), math.sin(math.pi / 6 + k * math.pi / 3)) for k in range(6)]
-    proj = -1e9
-    for nx, ny in normals:
-        proj = ca.fmax(proj, nx * v[0] + ny * v[1])
-    hex_margin = inp.v_dc / math.sqrt(3.0) - proj
+    hex_margin = inp.v_dc / math.sqrt(3.0) - hexagon_projection(out["v_ab"], -1e9)
     return Protection(duty=duty, ptc=out, T_e_ref=T_e_ref, fault=fault, latched=latched, off=off, flags=flags,
                       fault_count=fault_count, hexagon_margin=hex_margin)
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tscontrol.errors import InputError
+from tscontrol.models.drive import park
 from tscontrol.models.inverter import CLARKE
 from tscontrol.params import DrivePars
 
@@ -109,14 +110,10 @@ def electrical_least_squares(h: float, i_abc, duty, v_dc, theta, omega, min_spee
     i_ab = i_abc @ CLARKE.T * (2.0 / 3.0)
     v_ab = (duty @ CLARKE.T) * (2.0 / 3.0) * v_dc[:, None]
 
-    def park(x, th):
-        c, s = np.cos(th), np.sin(th)
-        return np.column_stack([c * x[:, 0] + s * x[:, 1], -s * x[:, 0] + c * x[:, 1]])
-
-    i_dq = park(i_ab, theta)
+    i_dq = np.column_stack(park(i_ab[:, 0], i_ab[:, 1], theta))
     k = np.arange(N - 1)
     th_mid = theta[k] + 0.5 * h * omega[k]
-    v = park(v_ab[k], th_mid)
+    v = np.column_stack(park(v_ab[k, 0], v_ab[k, 1], th_mid))
     w = 0.5 * (omega[k] + omega[k + 1])
     di = (i_dq[k + 1] - i_dq[k]) / h
     im = 0.5 * (i_dq[k] + i_dq[k + 1])

@@ -57,6 +57,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from tscontrol.models.drive import mechanics_expr
 from tscontrol.params import DrivePars
 
 X_LABELS = ("omega_m", "theta_m", "T_s", "omega_l", "T_l")
@@ -109,19 +110,13 @@ class KalmanConfig:
 
 
 def mechanics_matrices(pars: DrivePars):
-    """Continuous ``A`` (5x5) and ``B`` (5,) of the filter model."""
-    p, Jm, Jl, c, b = pars.p, pars.J_m, pars.J_l, pars.c, pars.b_s
-    A = np.array(
-        [
-            [-b / Jm, 0, -p / Jm, b / Jm, 0],
-            [1, 0, 0, 0, 0],
-            [c / p, 0, 0, -c / p, 0],
-            [b / Jl, 0, p / Jl, -b / Jl, -p / Jl],
-            [0, 0, 0, 0, 0],
-        ],
-        float,
-    )
-    B = np.array([p / Jm, 0, 0, 0, 0], float)
+    """Continuous ``A`` (5x5) and ``B`` (5,) of the filter model: the Jacobians of the eq. (1)
+    mechanics (:func:`tscontrol.models.drive.mechanics_expr`) with a constant load torque."""
+    z = ca.SX.sym("z", 5)
+    T_e = ca.SX.sym("T_e")
+    f = ca.vertcat(mechanics_expr(pars, T_e, z[0], z[2], z[3], z[4]), 0.0)
+    A = np.array(ca.evalf(ca.jacobian(f, z)), dtype=float)
+    B = np.array(ca.evalf(ca.jacobian(f, T_e)), dtype=float).ravel()
     return A, B
 
 

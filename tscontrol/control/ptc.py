@@ -57,7 +57,7 @@ import casadi as ca
 import numpy as np
 
 from tscontrol.models.drive import torque_expr
-from tscontrol.models.inverter import CLARKE
+from tscontrol.models.inverter import hexagon_projection, inverter_voltage, svm_duty
 from tscontrol.params import DrivePars, mtpa_torque
 
 PTC_INPUTS = ["i_dq", "omega_m", "theta_m", "duty_prev", "T_e_ref", "v_dc"]
@@ -134,21 +134,10 @@ def hexagon_vertices(scale: float) -> np.ndarray:
 
 def scale_into_hexagon(v, v_dc, scale):
     """Scale ``v`` towards the origin until it lies in the hexagon of inner radius ``scale v_dc/sqrt(3)``."""
-    normals = [(np.cos(np.pi / 6 + k * np.pi / 3), np.sin(np.pi / 6 + k * np.pi / 3)) for k in range(6)]
-    proj = 0.0
-    for nx, ny in normals:
-        proj = ca.fmax(proj, nx * v[0] + ny * v[1])
+    proj = hexagon_projection(v, 0.0)
     r_in = scale * v_dc / np.sqrt(3.0)
     k = ca.fmin(1.0, _safe_div(r_in, proj))
     return k * v
-
-
-def svm_duty(v_ab, v_dc):
-    """Centred SVM (min-max injection), clipped to [0, 1]."""
-    v_abc = ca.DM(CLARKE.T) @ v_ab
-    v0 = 0.5 * (ca.mmax(v_abc) + ca.mmin(v_abc))
-    d = 0.5 + (v_abc - v0) / v_dc
-    return ca.fmin(ca.fmax(d, 0.0), 1.0)
 
 
 def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, duty_prev, T_e_ref, v_dc):
@@ -168,7 +157,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     T_ref = ca.fmin(ca.fmax(T_e_ref, -T_max), T_max)
 
     # 1. delay compensation: currents at t_{k+1} under the voltage already loaded
-    v_prev = 2.0 / 3.0 * v_dc * ca.DM(CLARKE) @ duty_prev
+    v_prev = inverter_voltage(duty_prev, v_dc)
     i1 = predict_currents(pars, i_dq, omega_m, theta_m, v_prev, h, n)
     T_e1 = torque_expr(pars, i1[0], i1[1])
 

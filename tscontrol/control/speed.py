@@ -30,6 +30,7 @@ from functools import lru_cache
 
 import casadi as ca
 
+from tscontrol.models.abstract import reachable_limits as abstract_reachable_limits
 from tscontrol.params import DrivePars
 
 
@@ -50,11 +51,9 @@ def pi_gains(pars: DrivePars, cfg: SpeedPIConfig) -> tuple[float, float]:
 
 
 def reachable_limits(pars: DrivePars, d, margin: float = 1.0):
-    """SX/float bounds ``(lo, hi)`` of the holdable T_s references with load ``d``, eq. (14)."""
-    a = pars.abstract
-    lo = (-margin * a.x0_hat + (a.sigma - 1.0) * d) / a.sigma
-    hi = (margin * a.x0_hat + (a.sigma - 1.0) * d) / a.sigma
-    return lo, hi
+    """SX/float bounds ``(lo, hi)`` of the holdable T_s references with load ``d``, eq. (14)
+    (:func:`tscontrol.models.abstract.reachable_limits` on ``pars.abstract``)."""
+    return abstract_reachable_limits(pars.abstract, d, margin)
 
 
 def speed_pi_expressions(pars: DrivePars, cfg: SpeedPIConfig, omega_ref, omega_l, integ, d):

@@ -43,6 +43,7 @@ import casadi as ca
 import numpy as np
 
 from tscontrol.control.lqr import LQRConfig, lqr_design
+from tscontrol.models.abstract import closed_form_response, reachable_limits, steady_state
 from tscontrol.models.gamma import gamma_expressions
 from tscontrol.params import DrivePars
 
@@ -122,7 +123,7 @@ class _Geometry:
         self.ap = ap
         self.d = d
         self.x3_ref = x3_ref
-        self.x1_ss = -ap.k_d / ap.omega_c * d
+        self.x1_ss = steady_state(ap, x3_ref, d)[1]
         # back-EMF variant: Gamma's x2 >= 0 branch ends with u = +u_up, the other with -u_dn
         self.asym = u_up is not None
         if self.asym:
@@ -136,17 +137,7 @@ class _Geometry:
 
     def S(self, t, x, u):
         """Closed-form response eq. (18) for constant ``u`` over ``t`` (keeps the invariant)."""
-        ap = self.ap
-        w = ap.omega_c
-        c2 = ap.k_u / w * u
-        y1 = x[1] - self.x1_ss
-        y2 = x[2] - c2
-        cs, sn = ca.cos(w * t), ca.sin(w * t)
-        x0t = x[0] + u / ap.tau0 * t
-        x1t = self.x1_ss + cs * y1 - sn * y2
-        x2t = c2 + sn * y1 + cs * y2
-        x3t = x[3] + (x0t - x[0]) / ap.sigma - (x1t - x[1]) / (ap.k1 * ap.sigma)
-        return ca.vertcat(x0t, x1t, x2t, x3t)
+        return ca.vertcat(*closed_form_response(self.ap, t, x, self.d, u))
 
     def gamma23(self, x2):
         if self.asym:
@@ -222,13 +213,12 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     )
     d = _clip(_sanitise(d, big_T), -10.0 * ap.x0_hat, 10.0 * ap.x0_hat)
     # references beyond the holdable range are clipped to it (eq. (14))
-    x3_lo = (-ap.x0_hat + (ap.sigma - 1.0) * d) / ap.sigma
-    x3_hi = (ap.x0_hat + (ap.sigma - 1.0) * d) / ap.sigma
+    x3_lo, x3_hi = reachable_limits(ap, d)
     x3_ref = _clip(_sanitise(x3_ref, big_T), x3_lo, x3_hi)
     lqr_prev = ca.if_else(lqr_prev > 0.5, 1.0, 0.0)
     omega_m = _sanitise(omega_m, 1e5)
 
-    x0_ss = ap.sigma * x3_ref - (ap.sigma - 1.0) * d
+    x0_ss = steady_state(ap, x3_ref, d)[0]
     # aim point of the time-optimal part: the reference itself, or (band_aim > 0) the
     # nearest point of the ball |x3 - x3_ref| <= band_aim
     if config.band_aim > 0:

@@ -88,6 +88,70 @@ class AbstractModel:
         return np.asarray(self.steady_state(x3_ref, d)).ravel()
 
 
+def _is_casadi(*values) -> bool:
+    return any(isinstance(v, (ca.SX, ca.MX, ca.DM)) for v in values)
+
+
+def steady_state(ap: AbstractPars, x3_ref, d=0.0):
+    """The steady state of eq. (14) holding ``x3_ref`` [Nm] against the load ``d`` [Nm].
+
+    Returns the four components ``(x0_ss, x1_ss, 0.0, x3_ref)``: ``x0_ss = sigma x3_ref -
+    (sigma - 1) d`` [Nm] and ``x1_ss = -k_d d/omega_c`` [rad/s el.], the centre of the x1x2
+    circles.  Floats, numpy arrays and SX alike; the one definition behind :func:`x_ss`
+    and :func:`x_ss_sx` (no reachability check: see ``AbstractPars.check_reachable``).
+    """
+    x0 = ap.sigma * x3_ref - (ap.sigma - 1.0) * d
+    x1 = -ap.k_d / ap.omega_c * d
+    return x0, x1, 0.0, x3_ref
+
+
+def x_ss(ap: AbstractPars, x3_ref: float, d: float = 0.0) -> np.ndarray:
+    """The steady state eq. (14) as a numpy array (4,) (see :func:`steady_state`)."""
+    return np.array(steady_state(ap, x3_ref, d), dtype=float)
+
+
+def x_ss_sx(ap: AbstractPars, x3_ref, d) -> ca.SX:
+    """The steady state eq. (14) as a CasADi column (4,) (see :func:`steady_state`)."""
+    return ca.vertcat(*steady_state(ap, x3_ref, d))
+
+
+def reachable_limits(ap: AbstractPars, d, margin: float = 1.0):
+    """Bounds ``(lo, hi)`` [Nm] of the T_s references holdable with load ``d``, eq. (14):
+    ``|sigma x3 - (sigma - 1) d| <= margin x0_hat``.  Floats or SX."""
+    lo = (-margin * ap.x0_hat + (ap.sigma - 1.0) * d) / ap.sigma
+    hi = (margin * ap.x0_hat + (ap.sigma - 1.0) * d) / ap.sigma
+    return lo, hi
+
+
+def abstract_state(ap: AbstractPars, T_e, omega_m, T_s, omega_l):
+    """The abstract state eq. (9) ``(T_e, k1 (T_e - sigma T_s), omega_m - omega_l, T_s)`` as a
+    tuple (floats, numpy arrays or SX)."""
+    return T_e, ap.k1 * (T_e - ap.sigma * T_s), omega_m - omega_l, T_s
+
+
+def closed_form_response(ap: AbstractPars, t, x, d, u):
+    """The exact response eqs. (17)-(19) of eq. (11) to constant ``u`` [V] and ``d`` [Nm] after ``t`` [s].
+
+    ``x`` (4,) or (4, K) is the state at 0; ``t`` may be negative (backward time).  The
+    x1x2 part rotates at ``omega_c`` about the centre eq. (20) ``(x1_ss, k_u u/omega_c)``;
+    x3 follows from the invariant ``x1 - k1 (x0 - sigma x3)`` carried along from ``x``
+    (so a state off the invariant manifold is propagated exactly too).  Returns the four
+    components as a tuple; SX (or MX) when any input is CasADi, numpy otherwise.
+    """
+    cos, sin = (ca.cos, ca.sin) if _is_casadi(t, x, d, u) else (np.cos, np.sin)
+    w = ap.omega_c
+    x1_ss = -ap.k_d / w * d
+    c2 = ap.k_u / w * u
+    y1 = x[1] - x1_ss
+    y2 = x[2] - c2
+    cs, sn = cos(w * t), sin(w * t)
+    x0t = x[0] + u / ap.tau0 * t
+    x1t = x1_ss + cs * y1 - sn * y2
+    x2t = c2 + sn * y1 + cs * y2
+    x3t = x[3] + (x0t - x[0]) / ap.sigma - (x1t - x[1]) / (ap.k1 * ap.sigma)
+    return x0t, x1t, x2t, x3t
+
+
 def zoh(A, B, h, split=False):
     """Exact zero-order-hold discretisation via the augmented matrix exponential.
 
@@ -128,7 +192,7 @@ def abstract_model(pars: DrivePars) -> AbstractModel:
     """Build the abstract two-mass model eq. (11) for ``pars`` (cached per parameter set)."""
     ap = pars.abstract
     A, B, E = abstract_matrices(ap)
-    w, k1, sigma = ap.omega_c, ap.k1, ap.sigma
+    w = ap.omega_c
 
     x = ca.SX.sym("x", 4)
     u = ca.SX.sym("u")
@@ -143,18 +207,8 @@ def abstract_model(pars: DrivePars) -> AbstractModel:
     )
     f = ca.Function("f_abstract", [x, u, d], [xdot], ["x", "u", "d"], ["xdot"])
 
-    # Closed-form step response, eqs. (17)-(19).
-    Ac = ap.k_d / w * d + x[1]
-    Bc = ap.k_u / w * u - x[2]
-    x0t = u / ap.tau0 * t + x[0]
-    x1t = Ac * ca.cos(w * t) + Bc * ca.sin(w * t) - ap.k_d / w * d
-    x2t = Ac * ca.sin(w * t) - Bc * ca.cos(w * t) + ap.k_u / w * u
-    # x3 from the invariant x1 = k1 (x0 - sigma x3) carried along from x(0), so that a
-    # state off the invariant manifold is propagated exactly too.
-    inv0 = x[1] - k1 * (x[0] - sigma * x[3])
-    x3t = (x0t - (x1t - inv0) / k1) / sigma
     S = ca.Function(
-        "S_abstract", [t, x, d, u], [ca.vertcat(x0t, x1t, x2t, x3t)], ["t", "x0", "d", "u"], ["x"]
+        "S_abstract", [t, x, d, u], [ca.vertcat(*closed_form_response(ap, t, x, d, u))], ["t", "x0", "d", "u"], ["x"]
     )
 
     Ad, Bd, Ed = zoh(A, np.column_stack([B, E]), pars.h, split=True)
@@ -167,14 +221,13 @@ def abstract_model(pars: DrivePars) -> AbstractModel:
     )
 
     x3_ref = ca.SX.sym("x3_ref")
-    x_ss = ca.vertcat(sigma * x3_ref - (sigma - 1.0) * d, -ap.k_d / w * d, 0.0, x3_ref)
-    steady_state = ca.Function("x_ss", [x3_ref, d], [x_ss], ["x3_ref", "d"], ["x_ss"])
+    steady = ca.Function("x_ss", [x3_ref, d], [x_ss_sx(ap, x3_ref, d)], ["x3_ref", "d"], ["x_ss"])
 
     T_e, omega_m, T_s, omega_l = (ca.SX.sym(n) for n in ("T_e", "omega_m", "T_s", "omega_l"))
     to_abstract = ca.Function(
         "to_abstract",
         [T_e, omega_m, T_s, omega_l],
-        [ca.vertcat(T_e, k1 * (T_e - sigma * T_s), omega_m - omega_l, T_s)],
+        [ca.vertcat(*abstract_state(ap, T_e, omega_m, T_s, omega_l))],
         ["T_e", "omega_m", "T_s", "omega_l"],
         ["x"],
     )
@@ -186,7 +239,7 @@ def abstract_model(pars: DrivePars) -> AbstractModel:
         ["T_e", "omega_m", "T_s"],
     )
     centre = ca.Function(
-        "circle_centre", [u, d], [-ap.k_d / w * d, ap.k_u / w * u], ["u", "d"], ["c1", "c2"]
+        "circle_centre", [u, d], [steady_state(ap, 0.0, d)[1], ap.k_u / w * u], ["u", "d"], ["c1", "c2"]
     )
     return AbstractModel(
         pars=pars,
@@ -200,7 +253,7 @@ def abstract_model(pars: DrivePars) -> AbstractModel:
         f=f,
         S=S,
         step=step,
-        steady_state=steady_state,
+        steady_state=steady,
         to_abstract=to_abstract,
         from_abstract=from_abstract,
         centre=centre,

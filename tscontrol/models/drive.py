@@ -23,7 +23,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import math
+
 import casadi as ca
+import numpy as np
 
 from tscontrol.params import DrivePars, electromagnetic_torque
 
@@ -66,6 +69,28 @@ def rotation(theta):
     """``T(theta)`` of eq. (1)."""
     c, s = ca.cos(theta), ca.sin(theta)
     return ca.vertcat(ca.horzcat(c, -s), ca.horzcat(s, c))
+
+
+def _cos_sin(theta):
+    if isinstance(theta, (ca.SX, ca.MX, ca.DM)):
+        return ca.cos(theta), ca.sin(theta)
+    if isinstance(theta, np.ndarray):
+        return np.cos(theta), np.sin(theta)
+    return math.cos(theta), math.sin(theta)
+
+
+def park(x_alpha, x_beta, theta):
+    """Park transformation ``T(theta)^-1``: the rotor-frame components ``(x_d, x_q)`` of a
+    stationary-frame vector at the electrical angle ``theta`` [rad el.] (SX, numpy or floats)."""
+    c, s = _cos_sin(theta)
+    return c * x_alpha + s * x_beta, -s * x_alpha + c * x_beta
+
+
+def inverse_park(x_d, x_q, theta):
+    """Inverse Park transformation ``T(theta)``: the stationary-frame components
+    ``(x_alpha, x_beta)`` of a rotor-frame vector (SX, numpy or floats)."""
+    c, s = _cos_sin(theta)
+    return c * x_d - s * x_q, s * x_d + c * x_q
 
 
 def torque_expr(pars: DrivePars, i_d, i_q):

@@ -31,6 +31,7 @@ from functools import lru_cache
 
 import casadi as ca
 
+from tscontrol.models.abstract import steady_state
 from tscontrol.params import AbstractPars, DrivePars
 
 
@@ -76,8 +77,7 @@ def gamma_expressions(ap: AbstractPars, x2, x3_ref, d):
     Returns ``(x0, x1, x3, t_go)``.
     """
     w, k1, sigma = ap.omega_c, ap.k1, ap.sigma
-    x0_ss = sigma * x3_ref - (sigma - 1.0) * d
-    x1_ss = -ap.k_d / w * d
+    x0_ss, x1_ss, _, _ = steady_state(ap, x3_ref, d)
     s = ca.if_else(x2 >= 0, 1.0, -1.0)
     theta_b, x2_b, y1_b, r_b = _branch(ap, s, x0_ss)
     ax2 = ca.fabs(x2)
@@ -131,8 +131,7 @@ def gamma_curve(pars: DrivePars) -> GammaCurve:
     )
 
     w = ap.omega_c
-    x0_ss = ap.sigma * x3_ref - (ap.sigma - 1.0) * d
-    x1_ss = -ap.k_d / w * d
+    x0_ss, x1_ss, _, _ = steady_state(ap, x3_ref, d)
     outs = []
     pts = []
     for s in (-1.0, 1.0):  # '+' branch (hold at +x0_hat) has s = -1

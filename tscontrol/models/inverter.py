@@ -8,6 +8,7 @@ multiples of 60 degrees and inner radius ``v_dc/sqrt(3)``.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -16,6 +17,9 @@ import numpy as np
 
 #: Clarke matrix of eq. (5) without the 2/3 v_dc factor.
 CLARKE = np.array([[1.0, -0.5, -0.5], [0.0, np.sqrt(3) / 2, -np.sqrt(3) / 2]])
+#: Outward unit normals (6, 2) of the hexagon's edges, at 30 + k 60 degrees; the edges lie at
+#: the distance ``v_dc/sqrt(3)`` from the origin.
+HEXAGON_NORMALS = np.array([[np.cos(np.pi / 6 + k * np.pi / 3), np.sin(np.pi / 6 + k * np.pi / 3)] for k in range(6)])
 #: The eight switching states (a, b, c); 000 and 111 both give the zero vector.
 SWITCH_STATES = np.array(list(itertools.product((0, 1), repeat=3)), dtype=float)
 
@@ -31,6 +35,37 @@ def active_states() -> np.ndarray:
     return np.array(
         [[1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 1, 1], [0, 0, 1], [1, 0, 1]], dtype=float
     )
+
+
+def clarke(x_abc):
+    """Amplitude-invariant Clarke transform ``(x_alpha, x_beta)`` of three phase values
+    (``2/3 CLARKE x_abc``, eq. (5)); SX or floats."""
+    return (2.0 * x_abc[0] - x_abc[1] - x_abc[2]) / 3.0, (x_abc[1] - x_abc[2]) / math.sqrt(3.0)
+
+
+def inverter_voltage(duty, v_dc):
+    """The period-mean stator voltage ``v_ab`` (2,) [V] of the duty cycles (3,), eq. (5) (SX)."""
+    return 2.0 / 3.0 * v_dc * ca.DM(CLARKE) @ duty
+
+
+def hexagon_projection(v_ab, floor=None):
+    """The largest projection ``max_k n_k . v_ab`` [V] on the six edge normals
+    :data:`HEXAGON_NORMALS` (SX); with ``floor``, at least ``floor``.  ``v_ab`` is inside
+    the hexagon of inner radius ``r`` when this is at most ``r``."""
+    proj = floor
+    for nx, ny in HEXAGON_NORMALS:
+        p = float(nx) * v_ab[0] + float(ny) * v_ab[1]
+        proj = p if proj is None else ca.fmax(proj, p)
+    return proj
+
+
+def svm_duty(v_ab, v_dc):
+    """Centred space-vector modulation (min-max zero-sequence injection) of ``v_ab`` [V],
+    duty cycles (3,) clipped to [0, 1] (SX): the exact inverse of eq. (5) inside the hexagon."""
+    v_abc = ca.DM(CLARKE.T) @ v_ab
+    v0 = 0.5 * (ca.mmax(v_abc) + ca.mmin(v_abc))
+    dd = 0.5 + (v_abc - v0) / v_dc
+    return ca.fmin(ca.fmax(dd, 0.0), 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,17 +97,8 @@ def inverter_model() -> InverterModel:
     duty = ca.SX.sym("duty", 3)
     v_dc = ca.SX.sym("v_dc")
     v = ca.SX.sym("v_ab", 2)
-    voltage = ca.Function(
-        "vsi_voltage", [duty, v_dc], [2.0 / 3.0 * v_dc * ca.DM(CLARKE) @ duty], ["duty", "v_dc"], ["v_ab"]
-    )
-    normals = ca.DM([[np.cos(np.pi / 6 + k * np.pi / 3), np.sin(np.pi / 6 + k * np.pi / 3)] for k in range(6)])
-    proj = normals @ v
-    margin = v_dc / np.sqrt(3.0) - ca.mmax(proj)
+    voltage = ca.Function("vsi_voltage", [duty, v_dc], [inverter_voltage(duty, v_dc)], ["duty", "v_dc"], ["v_ab"])
+    margin = v_dc / np.sqrt(3.0) - hexagon_projection(v)
     hexagon_margin = ca.Function("hexagon_margin", [v, v_dc], [margin], ["v_ab", "v_dc"], ["margin"])
-    # inverse Clarke (phase voltages), then centre them in the carrier range
-    v_abc = ca.DM(CLARKE.T) @ v
-    v0 = 0.5 * (ca.mmax(v_abc) + ca.mmin(v_abc))
-    dd = 0.5 + (v_abc - v0) / v_dc
-    dd = ca.fmin(ca.fmax(dd, 0.0), 1.0)
-    duty_f = ca.Function("svm_duty", [v, v_dc], [dd], ["v_ab", "v_dc"], ["duty"])
+    duty_f = ca.Function("svm_duty", [v, v_dc], [svm_duty(v, v_dc)], ["v_ab", "v_dc"], ["duty"])
     return InverterModel(voltage=voltage, hexagon_margin=hexagon_margin, duty=duty_f)

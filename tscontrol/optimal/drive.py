@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from tscontrol.errors import InputError, SolverError
+from tscontrol.models.abstract import abstract_state, x_ss
 from tscontrol.models.drive import drive_model
 from tscontrol.optimal.flows import rk4_flow
 from tscontrol.optimal.result import STPMResult, control_label, merge_arcs
@@ -56,7 +57,7 @@ def abstract_of_drive(pars: DrivePars) -> ca.Function:
     a = pars.abstract
     x = ca.SX.sym("x", 5)
     T_e = electromagnetic_torque(pars, x[0], x[1])
-    y = ca.vertcat(T_e, a.k1 * (T_e - a.sigma * x[3]), x[2] - x[4], x[3])
+    y = ca.vertcat(*abstract_state(a, T_e, x[2], x[3], x[4]))
     return ca.Function("abstract_of_drive", [x], [y], ["x"], ["y"])
 
 
@@ -266,6 +267,5 @@ def solve_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: fl
     """Drive STPM of a step from rest (steady state) at ``x3_from`` to ``x3_ref`` [Nm]."""
     a = pars.abstract
     a.check_reachable(x3_from, d, name="x3_from")
-    x0 = a.sigma * x3_from - (a.sigma - 1.0) * d
-    x_abs = np.array([x0, -a.k_d / a.omega_c * d, 0.0, x3_from])
+    x_abs = x_ss(a, x3_from, d)
     return DriveSTPM(pars, **kwargs).solve_abstract_state(x_abs, x3_ref, d, omega_l0=omega_l0, target=target)

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from tscontrol.errors import InfeasibleTargetError, InputError, SolverError
-from tscontrol.models.abstract import abstract_model
+from tscontrol.models.abstract import abstract_model, closed_form_response
 from tscontrol.optimal.flows import abstract_flow
 from tscontrol.optimal.result import ZERO_ARC, STPMResult, control_label, merge_arcs
 from tscontrol.optimal.switching import SwitchingTimeProblem
@@ -54,16 +54,7 @@ def control_pattern(sign: float, n_arcs: int) -> np.ndarray:
 
 def _S_np(t, x, d, u, a):
     """Vectorised closed form eq. (18): ``x`` (4, K), ``t`` and ``u`` broadcastable to (K,)."""
-    w = a.omega_c
-    A = a.k_d / w * d + x[1]
-    B = a.k_u / w * u - x[2]
-    c, s = np.cos(w * t), np.sin(w * t)
-    x0 = u / a.tau0 * t + x[0]
-    x1 = A * c + B * s - a.k_d / w * d
-    x2 = A * s - B * c + a.k_u / w * u
-    inv = x[1] - a.k1 * (x[0] - a.sigma * x[3])
-    x3 = (x0 - (x1 - inv) / a.k1) / a.sigma
-    return np.array([x0, x1, x2, x3])
+    return np.array(closed_form_response(a, t, x, d, u))
 
 
 def check_abstract_case(pars: DrivePars, x_init, x3_ref: float, d: float, target: str) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 from tscontrol.cases import Case
 from tscontrol.control.sqtoc import MODES, SQTOCConfig, sqtoc_function
 from tscontrol.errors import InputError
-from tscontrol.models.abstract import abstract_model
+from tscontrol.models.abstract import abstract_model, abstract_state
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth, in_band, time_to_band
 
@@ -163,7 +163,8 @@ def step_function(
         # x1 is a derived coordinate (eq. (9)); the controller forms it with its own k1, sigma
         # from the physical T_e and T_s, as an observer of the real drive would
         ac = pars.abstract
-        x_obs = ca.vertcat(x[0], ac.k1 * (x[0] - ac.sigma * x[3]), x[2], x[3])
+        T_e, x1, _, T_s = abstract_state(ac, x[0], x[2], x[3], 0.0)  # x2 is the speed difference itself
+        x_obs = ca.vertcat(T_e, x1, x[2], T_s)
     else:
         x_obs = x
     if delay and compensate:

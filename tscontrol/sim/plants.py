@@ -34,8 +34,8 @@ import casadi as ca
 import numpy as np
 
 from tscontrol.errors import InputError
-from tscontrol.models.drive import mechanics_expr, torque_expr
-from tscontrol.models.inverter import CLARKE
+from tscontrol.models.drive import inverse_park, mechanics_expr, torque_expr
+from tscontrol.models.inverter import CLARKE, inverter_voltage
 from tscontrol.params import DrivePars, mtpa_currents_for_torque
 
 #: Order of the plant parameter vector ``pp``.
@@ -186,20 +186,19 @@ def _plant_functions(h: float, cfg: PlantConfig):
     pp = ca.SX.sym("pp", len(PLANT_PAR_KEYS))
     P = _sym_pars(pp)
     n = int(cfg.substeps)
-    clarke = ca.DM(CLARKE)
 
     def i_norm(z):
         return ca.sqrt(z[0] ** 2 + z[1] ** 2)
 
     z = ca.vertcat(x, 0.0, 0.0)
     if cfg.inverter == "avg":
-        v_ab = 2.0 / 3.0 * v_dc * clarke @ duty
+        v_ab = inverter_voltage(duty, v_dc)
         z = _rk4(_aug_rhs(P, v_ab, T_l), z, h, n)
         peak = ca.fmax(i_norm(x), i_norm(z))
     else:
         peak = i_norm(x)
         for dt, s in pwm_segments(duty, h):
-            v_ab = 2.0 / 3.0 * v_dc * clarke @ s
+            v_ab = inverter_voltage(s, v_dc)
             z = _rk4(_aug_rhs(P, v_ab, T_l), z, dt, n)
             peak = ca.fmax(peak, i_norm(z))
     step = ca.Function(
@@ -211,9 +210,8 @@ def _plant_functions(h: float, cfg: PlantConfig):
     )
 
     noise = ca.SX.sym("noise", 3)
-    c, s = ca.cos(x[3]), ca.sin(x[3])
-    i_ab = ca.vertcat(c * x[0] - s * x[1], s * x[0] + c * x[1])
-    i_abc = clarke.T @ i_ab + noise
+    i_ab = ca.vertcat(*inverse_park(x[0], x[1], x[3]))
+    i_abc = ca.DM(CLARKE.T) @ i_ab + noise
     N = float(cfg.encoder_lines)
     theta_mech = (x[3] - float(cfg.encoder_offset)) / P.p
     counts = ca.floor(theta_mech * N / (2 * np.pi))

@@ -26,6 +26,8 @@ import numpy as np
 
 from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE
 from tscontrol.errors import InputError
+from tscontrol.models.abstract import abstract_state, x_ss
+from tscontrol.models.drive import inverse_park
 from tscontrol.models.inverter import inverter_model
 from tscontrol.params import DrivePars, electromagnetic_torque, mtpa_currents_for_torque
 from tscontrol.sim.drive_loop import DriveLoop, U_LABELS, U_LAYOUT, Y_LABELS
@@ -176,7 +178,7 @@ class DriveRun:
         """True abstract state (N, 4) of eq. (9) of the plant (its own ``k1, sigma``)."""
         a = self.plant_pars.abstract
         T_e = self.T_e
-        return np.column_stack([T_e, a.k1 * (T_e - a.sigma * self["T_s"]), self["omega_m"] - self["omega_l"], self["T_s"]])
+        return np.column_stack(abstract_state(a, T_e, self["omega_m"], self["T_s"], self["omega_l"]))
 
     def final_state(self, tail: float = 0.005) -> np.ndarray:
         """Mean true abstract state (4,) over the last ``tail`` seconds of the run."""
@@ -289,8 +291,7 @@ def _initial_duty(plant_pars: DrivePars, x, v_dc):
     i_d, i_q, w, th = x[0], x[1], x[2], x[3]
     v_d = P.r_s * i_d - w * P.L_q * i_q
     v_q = P.r_s * i_q + w * (P.L_d * i_d + P.psi_m)
-    thm = th + 0.5 * w * P.h
-    v_ab = [math.cos(thm) * v_d - math.sin(thm) * v_q, math.sin(thm) * v_d + math.cos(thm) * v_q]
+    v_ab = list(inverse_park(v_d, v_q, th + 0.5 * w * P.h))
     return np.asarray(inverter_model().duty(v_ab, v_dc)).ravel()
 
 
@@ -358,7 +359,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     a.check_reachable(x3_ref, d)
     loop = get_loop(pars, plant, controller_config, plant_config, jit=jit)
     if x_init is None:
-        x_init = np.array([a.sigma * x3_from - (a.sigma - 1) * d, -a.k_d / a.omega_c * d, 0.0, x3_from])
+        x_init = x_ss(a, x3_from, d)
     x_init = np.asarray(x_init, float)
     x3_from = float(x_init[3])
     v_dc = plant_pars.v_dc
