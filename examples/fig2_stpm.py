@@ -38,7 +38,7 @@ def main(argv=None):
     res = AbstractSTPM(pars).solve(x_init, x3_ref, d, target="point")
     print(f"T = {res.T * 1e3:.4f} ms, structure {res.structure}, status {res.status}, "
           f"terminal error {res.terminal_error:.1e}, {res.solve_time * 1e3:.1f} ms")
-    fig, _ = plot_stpm(res, pars)
+    fig = plot_stpm(res, pars)
     fig.savefig(args.out, dpi=110)
     print(f"wrote {args.out}")
     return res

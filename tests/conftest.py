@@ -1,10 +1,15 @@
 import importlib.util
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tscontrol import DrivePars
+
+# headless figures: the library never selects a matplotlib backend, the tests do (matplotlib is
+# imported later, by the plotting code under test)
+os.environ["MPLBACKEND"] = "Agg"
 
 
 @pytest.fixture(scope="session")

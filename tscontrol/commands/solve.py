@@ -88,7 +88,7 @@ def run(args) -> int:
         matplotlib.use("Agg")
         from tscontrol.optimal.plot import plot_stpm
 
-        fig, _ = plot_stpm(res, pars)
+        fig = plot_stpm(res, pars)
         fig.savefig(args.plot, dpi=110)
     if args.json:
         print(json.dumps(out, indent=2))

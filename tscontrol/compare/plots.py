@@ -1,4 +1,8 @@
-"""Plots of a batch (matplotlib, Agg backend; imported only when plots are written)."""
+"""Plots of a batch (matplotlib; imported only when plots are written, no backend selected here).
+
+Every function takes an optional ``ax`` (one Axes) or ``axs`` (several), drawn into if given,
+else created, and returns the figure.
+"""
 
 from __future__ import annotations
 
@@ -9,32 +13,27 @@ import numpy as np
 
 
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     return plt
 
 
 def gap_histogram(rows, ax=None):
-    plt = _plt()
-    fig = None
+    """Histogram of the quasi-optimality gaps [%] of the ``ok`` rows; returns the figure."""
     if ax is None:
-        fig, ax = plt.subplots(figsize=(5, 3.2))
+        _, ax = _plt().subplots(figsize=(5, 3.2))
     gaps = [100 * r["gap"] for r in rows if r.get("status") == "ok" and isinstance(r.get("gap"), float) and math.isfinite(r["gap"])]
     ax.hist(gaps, bins=min(40, max(5, len(gaps) // 3)), color="tab:blue", alpha=0.8)
     ax.set_xlabel("quasi-optimality gap [%]")
     ax.set_ylabel("cases")
     ax.set_title("SQTOC time to band vs STPM optimum")
-    return fig or ax.figure
+    return ax.figure
 
 
 def gap_vs_step(rows, ax=None):
-    plt = _plt()
-    fig = None
+    """The gap [%] against the size of the step, from rest and with the shaft oscillating; returns the figure."""
     if ax is None:
-        fig, ax = plt.subplots(figsize=(5, 3.2))
+        _, ax = _plt().subplots(figsize=(5, 3.2))
     ok = [r for r in rows if r.get("status") == "ok" and isinstance(r.get("gap"), float) and math.isfinite(r["gap"])]
     osc = np.array([bool(r["oscillating"]) for r in ok])
     step = np.array([r["step"] for r in ok])
@@ -45,12 +44,14 @@ def gap_vs_step(rows, ax=None):
         ax.legend(fontsize=8)
     ax.set_xlabel("torsional-torque step x3* - x3(0) [Nm]")
     ax.set_ylabel("gap [%]")
-    return fig or ax.figure
+    return ax.figure
 
 
 def worst_case(result, axs=None):
-    """The worst case's closed-loop trajectory beside its STPM optimum (abstract model)."""
-    plt = _plt()
+    """The worst case's closed-loop trajectory beside its STPM optimum (abstract model).
+
+    ``axs``: two Axes (T_s, T_e), optional.  Returns the figure, or ``None`` without a worst case.
+    """
     from tscontrol.cases import make_case
     from tscontrol.params import DrivePars
 
@@ -75,9 +76,8 @@ def worst_case(result, axs=None):
                               duration=result.config.duration, plant_pars=case.plant_pars(pars),
                               x_init=case.x_init, seed=case.index)
         t_run, x_run = drun.t, drun.abstract_state()
-    fig = None
     if axs is None:
-        fig, axs = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+        _, axs = _plt().subplots(2, 1, figsize=(6, 5), sharex=True)
     t_end = 1e3 * min(result.config.duration, 3 * max(w["time_to_band"], w["T_opt"]))
     label = "SQTOC" if result.config.plant == "abstract" else f"SQTOC on {result.config.plant}"
     axs[0].plot(1e3 * t_run, x_run[:, 3], label=f"{label} T_s")
@@ -94,7 +94,7 @@ def worst_case(result, axs=None):
     axs[1].set_ylabel("T_e [Nm]")
     axs[1].set_xlabel("t [ms]")
     axs[1].set_xlim(0, t_end)
-    return fig or axs[0].figure
+    return axs[0].figure
 
 
 def write_plots(result, out: Path) -> list[Path]:

@@ -23,28 +23,32 @@ def _phase_labels(res):
     return labels
 
 
-def plot_stpm(res, pars, fig=None, n: int = 600, title: str | None = None):
+def plot_stpm(res, pars, axs=None, n: int = 600, title: str | None = None):
     """Fig. 2: x(t) with the x0 limit, the x1x2 plane and the x2x3 plane, phases e / r / c / ss.
 
     Parameters
     ----------
     res : STPMResult
     pars : DrivePars
-    fig : matplotlib Figure, optional
+    axs : three matplotlib Axes (time, x1x2, x2x3), optional
+        Drawn into if given, else created in a new figure.
+    n : int
+        Samples of the trajectory.
+    title : str, optional
 
     Returns
     -------
-    fig, axes : Figure and the three Axes (time, x1x2, x2x3)
+    matplotlib.figure.Figure
     """
-    import matplotlib.pyplot as plt
-
     a = pars.abstract
-    if fig is None:
+    if axs is None:
+        import matplotlib.pyplot as plt
+
         fig = plt.figure(figsize=(10, 8), constrained_layout=True)
-    gs = fig.add_gridspec(2, 2)
-    ax_t = fig.add_subplot(gs[0, :])
-    ax12 = fig.add_subplot(gs[1, 0])
-    ax23 = fig.add_subplot(gs[1, 1])
+        gs = fig.add_gridspec(2, 2)
+        axs = (fig.add_subplot(gs[0, :]), fig.add_subplot(gs[1, 0]), fig.add_subplot(gs[1, 1]))
+    ax_t, ax12, ax23 = axs
+    fig = ax_t.figure
     t, X = res.trajectory(n)
     t_ss = max(res.T * 0.25, 1e-3)
     t_tail = np.linspace(res.T, res.T + t_ss, 50)
@@ -78,4 +82,4 @@ def plot_stpm(res, pars, fig=None, n: int = 600, title: str | None = None):
         ax.grid(alpha=0.3)
     ax12.set_title("x1 x2 plane")
     ax23.set_title("x2 x3 plane")
-    return fig, (ax_t, ax12, ax23)
+    return fig

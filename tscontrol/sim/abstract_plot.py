@@ -7,24 +7,33 @@ import numpy as np
 from tscontrol.control.sqtoc import MODES
 
 
-def plot_run(run, fig=None, title: str | None = None):
+def plot_run(run, axs=None, title: str | None = None):
     """Time plots of an :class:`~tscontrol.sim.abstract_loop.AbstractRun` and its x1x2 / x2x3 planes.
 
-    Returns the figure (the library never calls ``plt.show()``).
+    Parameters
+    ----------
+    run : AbstractRun
+    axs : four matplotlib Axes (torques, SQTOC mode, x1x2, x2x3), optional
+        Drawn into if given, else created in a new figure.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure (the library never calls ``plt.show()``)
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
     from tscontrol.models.gamma import gamma_curve
 
     a = run.pars.abstract
-    if fig is None:
+    if axs is None:
+        import matplotlib.pyplot as plt
+
         fig = plt.figure(figsize=(10, 6.5))
-    gs = fig.add_gridspec(3, 2, height_ratios=[1, 1, 1.3])
+        gs = fig.add_gridspec(3, 2, height_ratios=[1, 1, 1.3])
+        ax0 = fig.add_subplot(gs[0, :])
+        axs = (ax0, fig.add_subplot(gs[1, :], sharex=ax0), fig.add_subplot(gs[2, 0]), fig.add_subplot(gs[2, 1]))
+    ax0, ax1, ax2, ax3 = axs
+    fig = ax0.figure
     t_ms = run.t * 1e3
-    ax0 = fig.add_subplot(gs[0, :])
     ax0.plot(t_ms, run.x[:, 0], label="T_e = x0")
     ax0.step(t_ms[:-1], run.T_e_ref, where="post", lw=0.8, label="T_e*")
     ax0.plot(t_ms, run.x[:, 3], label="T_s = x3")
@@ -33,16 +42,13 @@ def plot_run(run, fig=None, title: str | None = None):
         ax0.axhline(s * a.x0_hat, color="r", ls="--", lw=0.8)
     ax0.set_ylabel("Nm")
     ax0.legend(loc="best", fontsize=8)
-    ax1 = fig.add_subplot(gs[1, :], sharex=ax0)
     ax1.step(t_ms[:-1], run.mode, where="post")
     ax1.set_yticks(list(MODES.values()), list(MODES.keys()), fontsize=7)
     ax1.set_xlabel("t [ms]")
-    ax2 = fig.add_subplot(gs[2, 0])
     ax2.plot(run.x[:, 1], run.x[:, 2])
     ax2.plot(run.x[0, 1], run.x[0, 2], "o", run.x_ss[1], run.x_ss[2], "x")
     ax2.set_xlabel("x1 [rad/s]")
     ax2.set_ylabel("x2 [rad/s]")
-    ax3 = fig.add_subplot(gs[2, 1])
     ax3.plot(run.x[:, 2], run.x[:, 3], label="SQTOC")
     g = gamma_curve(run.pars)
     x2s = np.linspace(-1.2 * np.max(np.abs(run.x[:, 2])) - 1, 1.2 * np.max(np.abs(run.x[:, 2])) + 1, 400)

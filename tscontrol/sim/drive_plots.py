@@ -1,7 +1,8 @@
 """Figures of drive runs like the paper's Fig. 4 (T_s step) and Fig. 5 (speed test).
 
-Imported lazily by the CLI and the examples (matplotlib is not imported by the core).
-Every function takes optional ``axes`` and returns the figure.
+Imported lazily by the CLI and the examples (matplotlib is not imported by the core, and
+no backend is selected here).  Every function takes optional ``axs`` (drawn into if given,
+else created) and returns the figure.
 """
 
 from __future__ import annotations
@@ -9,23 +10,21 @@ from __future__ import annotations
 import math
 
 
-
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     return plt
 
 
-def plot_step(run, axes=None, title=None):
-    """Fig. 4: torques (T_e, T_e*, T_s, T_s*, estimate), speeds, currents and duty cycles."""
-    plt = _plt()
-    if axes is None:
-        fig, axes = plt.subplots(4, 1, figsize=(7.5, 8.0), sharex=True)
-    else:
-        fig = axes[0].figure
+def plot_step(run, axs=None, title=None):
+    """Fig. 4: torques (T_e, T_e*, T_s, T_s*, estimate), speeds, currents and duty cycles.
+
+    ``axs``: four matplotlib Axes (torques, T_s, speeds, currents), optional.  Returns the figure.
+    """
+    if axs is None:
+        fig, axs = _plt().subplots(4, 1, figsize=(7.5, 8.0), sharex=True)
+    axes = axs
+    fig = axes[0].figure
     t = (run.t - run.t_step) * 1e3
     ax = axes[0]
     ax.plot(t, run.T_e, label="$T_e$", lw=1.0)
@@ -65,13 +64,15 @@ def plot_step(run, axes=None, title=None):
     return fig
 
 
-def plot_speed(run, axes=None, title=None):
-    """Fig. 5: load speed and reference, torques, current."""
-    plt = _plt()
-    if axes is None:
-        fig, axes = plt.subplots(3, 1, figsize=(7.5, 7.0), sharex=True)
-    else:
-        fig = axes[0].figure
+def plot_speed(run, axs=None, title=None):
+    """Fig. 5: load speed and reference, torques, current.
+
+    ``axs``: three matplotlib Axes (speeds, torques, current), optional.  Returns the figure.
+    """
+    if axs is None:
+        fig, axs = _plt().subplots(3, 1, figsize=(7.5, 7.0), sharex=True)
+    axes = axs
+    fig = axes[0].figure
     t = run.t
     ax = axes[0]
     ax.plot(t, run["ref"], "k--", lw=0.8, label=r"$\omega_l^*$")
