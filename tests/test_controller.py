@@ -156,3 +156,23 @@ def test_over_current_and_dc_link_trips_latch_the_zero_vector(pars, cfg, fstep):
     duty, _, diag = fstep([0.0, 0.0, 0.0], 0.0, 560.0, -7.3, 0, initial_memory(pars, cfg, x_hat=np.zeros(5)), -1, -1)
     assert dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))["fault"] == 0.0
     assert not np.allclose(np.asarray(duty).ravel(), 0.5)  # healthy: it modulates
+
+
+def test_configs_are_plain_data_and_cache_by_value(pars, outer):
+    """Equal configs share one step Function (lru_cache on (pars, cfg)); an outer law is an
+    argument, never part of the config, and is not cached."""
+    import dataclasses
+
+    from tscontrol.control.sqtoc import SQTOCConfig
+
+    assert isinstance(ControllerConfig().sqtoc, SQTOCConfig)
+    assert "outer" not in {f.name for f in dataclasses.fields(ControllerConfig)}
+    assert hash(ControllerConfig.adaptive()) == hash(ControllerConfig.adaptive())
+    f1 = controller_step_function(pars, ControllerConfig.robust())
+    assert controller_step_function(pars, ControllerConfig.robust()) is f1
+    assert controller_step_function(pars, ControllerConfig()) is not f1
+    g = controller_step_function(pars, ControllerConfig(), outer)
+    assert g is not controller_step_function(pars, ControllerConfig())
+    x = [1.0, -0.5, -0.5], 0.1, 560.0, -3.0, 0, initial_memory(pars, x_hat=np.zeros(5)), -1, -1
+    assert float(g(*x)[2][DIAG_LABELS.index("T_e_ref")]) != float(controller_step_function(pars)(*x)[2][
+        DIAG_LABELS.index("T_e_ref")])
