@@ -60,8 +60,8 @@ from tscontrol.control.kalman import (
     adaptive_update_expressions, kalman_design, kalman_expressions, wrap,
 )
 from tscontrol.control.layout import Layout
-from tscontrol.control.ptc import PTCConfig, ptc_expressions
 from tscontrol.control.lqr import LQRConfig
+from tscontrol.control.ptc import PTCConfig, ptc_expressions
 from tscontrol.control.safety import (
     COUNTER_MODULUS, FAULT_BITS, LATCHED_BITS, SafetyConfig, data_checks, fault_names, safety_expressions,
 )
