@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tscontrol.control.controller import (
-    DIAG_LABELS, MEM_LABELS, N_MEM, Controller, ControllerConfig, controller_step_function, initial_memory,
+    DIAG_LABELS, MEM_LABELS, MEM_LAYOUT, N_MEM, Controller, ControllerConfig, controller_step_function, initial_memory,
     planning_pars,
 )
 from tscontrol.sim.drive_loop import DriveLoop, Y_LABELS
@@ -31,12 +31,17 @@ def standin_outer(pars, k3=2.0, zeta=0.5):
 
 @pytest.fixture(scope="module")
 def cfg(pars):
-    return ControllerConfig(outer=standin_outer(pars))
+    return ControllerConfig()
 
 
 @pytest.fixture(scope="module")
-def fstep(pars, cfg):
-    return controller_step_function(pars, cfg)
+def outer(pars):
+    return standin_outer(pars)
+
+
+@pytest.fixture(scope="module")
+def fstep(pars, cfg, outer):
+    return controller_step_function(pars, cfg, outer)
 
 
 def test_signature(fstep):
@@ -61,8 +66,8 @@ def test_duty_in_unit_interval_and_outputs_finite_for_any_finite_input(fstep, i_
     assert np.all(np.isfinite(np.asarray(mem_next))) and np.all(np.isfinite(np.asarray(diag)))
 
 
-def test_controller_object_matches_the_function_and_resets(pars, cfg, fstep):
-    c = Controller(pars, cfg)
+def test_controller_object_matches_the_function_and_resets(pars, cfg, outer, fstep):
+    c = Controller(pars, cfg, outer=outer)
     mem0 = c.mem.copy()
     d1 = c.step([1.0, -0.5, -0.5], 0.3, 560.0, -2.0)
     duty, mem, diag = fstep([1.0, -0.5, -0.5], 0.3, 560.0, -2.0, 0, mem0, 0, 0)
@@ -80,13 +85,13 @@ def test_controller_object_matches_the_function_and_resets(pars, cfg, fstep):
 def test_initial_memory_from_the_encoder(pars, cfg):
     mem = initial_memory(pars, cfg, theta_enc=0.5)
     assert mem[MEM_LABELS.index("theta_m_prior")] == pytest.approx(np.angle(np.exp(1j * pars.p * (0.5 + np.pi / 4096))))
-    assert np.allclose(mem[30:33], 0.5)
+    assert np.allclose(MEM_LAYOUT.get(mem, "duty_loaded"), 0.5)
 
 
-def test_controller_object_drives_a_hand_written_plant_loop(pars, cfg):
+def test_controller_object_drives_a_hand_written_plant_loop(pars, cfg, outer):
     """The documented use: the object in a loop around a plant that is not the compiled loop."""
     plant = DrivePlant(pars, PlantConfig("avg"))
-    ctrl = Controller(pars, cfg, mode="torque")
+    ctrl = Controller(pars, cfg, mode="torque", outer=outer)
     x = np.zeros(6)
     duty_loaded = np.full(3, 0.5)
     rng = np.random.default_rng(3)
@@ -101,10 +106,10 @@ def test_controller_object_drives_a_hand_written_plant_loop(pars, cfg):
     assert abs(ctrl.diag["T_s_hat"] - x[4]) < 0.3
 
 
-def test_compiled_loop_equals_the_object_loop(pars, cfg):
+def test_compiled_loop_equals_the_object_loop(pars, cfg, outer):
     """The compiled closed loop (one CasADi step over plant + controller) and the Python loop
     with the object give the same trajectory."""
-    loop = DriveLoop(pars, "drive-avg", cfg, chunk=64)
+    loop = DriveLoop(pars, "drive-avg", cfg, chunk=64, outer=outer)
     N = 150
     U = np.zeros((N, 7))
     U[:, 1] = 560.0
@@ -113,7 +118,7 @@ def test_compiled_loop_equals_the_object_loop(pars, cfg):
     x0 = np.zeros(6)
     _, Y = loop.run(loop.initial_state(x0), U)
     plant = DrivePlant(pars, PlantConfig("avg"))
-    ctrl = Controller(pars, cfg)
+    ctrl = Controller(pars, cfg, outer=outer)
     ctrl.reset(x_hat=np.zeros(5))
     x, duty_loaded = x0.copy(), np.full(3, 0.5)
     for k in range(N):
@@ -151,3 +156,23 @@ def test_over_current_and_dc_link_trips_latch_the_zero_vector(pars, cfg, fstep):
     duty, _, diag = fstep([0.0, 0.0, 0.0], 0.0, 560.0, -7.3, 0, initial_memory(pars, cfg, x_hat=np.zeros(5)), -1, -1)
     assert dict(zip(DIAG_LABELS, np.asarray(diag).ravel()))["fault"] == 0.0
     assert not np.allclose(np.asarray(duty).ravel(), 0.5)  # healthy: it modulates
+
+
+def test_configs_are_plain_data_and_cache_by_value(pars, outer):
+    """Equal configs share one step Function (lru_cache on (pars, cfg)); an outer law is an
+    argument, never part of the config, and is not cached."""
+    import dataclasses
+
+    from tscontrol.control.sqtoc import SQTOCConfig
+
+    assert isinstance(ControllerConfig().sqtoc, SQTOCConfig)
+    assert "outer" not in {f.name for f in dataclasses.fields(ControllerConfig)}
+    assert hash(ControllerConfig.adaptive()) == hash(ControllerConfig.adaptive())
+    f1 = controller_step_function(pars, ControllerConfig.robust())
+    assert controller_step_function(pars, ControllerConfig.robust()) is f1
+    assert controller_step_function(pars, ControllerConfig()) is not f1
+    g = controller_step_function(pars, ControllerConfig(), outer)
+    assert g is not controller_step_function(pars, ControllerConfig())
+    x = [1.0, -0.5, -0.5], 0.1, 560.0, -3.0, 0, initial_memory(pars, x_hat=np.zeros(5)), -1, -1
+    assert float(g(*x)[2][DIAG_LABELS.index("T_e_ref")]) != float(controller_step_function(pars)(*x)[2][
+        DIAG_LABELS.index("T_e_ref")])
