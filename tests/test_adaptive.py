@@ -128,7 +128,7 @@ def test_adaptive_step_is_finite_for_wild_inputs(pars):
             assert abs(float(np.asarray(mem_next).ravel()[ctl.MEM_LABELS.index(f"{n}_prior")])) <= lim + 1e-12
 
 
-@pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
+@pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler (apt install gcc)")
 def test_generated_c_of_the_adaptive_controller_matches_python_in_closed_loop(pars, tmp_path):
     cc = ctl.ControllerConfig.adaptive()
     run = run_drive_step(pars, -7.3, duration=0.015, controller_config=cc, plant_pars=pars.scaled(J_m=0.8))

@@ -19,7 +19,7 @@ from tscontrol import DrivePars, __version__
 from tscontrol import codegen
 from tscontrol.models import abstract_model, gamma_curve, inverter_model
 
-pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
+pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler (apt install gcc)")
 
 N_RANDOM = 10_000
 
@@ -150,7 +150,7 @@ def test_equivalence_with_casadi(built):
         assert all(rel <= 1e-12 for rel, _ in worst.values()), worst
 
 
-@pytest.mark.skipif(shutil.which("make") is None, reason="no make")
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make (apt install make)")
 def test_makefile_builds_and_example_runs(built):
     _, gen, _, _ = built
     subprocess.run(["make", "-s", "clean"], cwd=gen.out_dir, check=True, capture_output=True)

@@ -12,7 +12,7 @@ from tscontrol.control import controller as ctl
 from tscontrol.control.safety import FAULT_BITS
 from tscontrol.sim.scenarios import Fault, run_drive_step
 
-pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
+pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler (apt install gcc)")
 NAN, INF = float("nan"), float("inf")
 
 
