@@ -206,17 +206,32 @@ def test_landing_angle_eqs_43_45(pars):
     assert n_land >= 5
 
 
-def test_rollback_cut_at_torque_limit_eq_46(pars):
-    """When x0 reaches -sgn(u_e) x0_hat before landing, x_r sits exactly on the limit."""
+@pytest.mark.parametrize("x3_ref", [3.0, -3.0])
+def test_rollback_cut_at_torque_limit_eq_46(pars, x3_ref):
+    """When x0 reaches -sgn(u_e) x0_hat before landing, x_r sits exactly on the limit.
+
+    At rest with the torque already at 95 % of the limit against the step, the rollback
+    (u = -u_e) reaches the opposite limit after t_c of eq. (46), before it lands on Gamma:
+    t_r is cut to t_c and x_r[0] = -sgn(u_e) x0_hat.
+    """
     a = pars.abstract
     am = abstract_model(pars)
-    x = am.x_ss(0.0, 0.0)
-    o = sqtoc_numeric(pars, x, 0.0, -7.3)
+    x = np.asarray(am.x_ss(0.0, 0.0), float).ravel()
+    x[0] = -0.95 * np.sign(x3_ref) * a.x0_hat
+    o = sqtoc_numeric(pars, x, 0.0, x3_ref)
     s = np.sign(o["u_e"])
+    assert s == np.sign(x3_ref)
+    # eq. (46) at the expansion prediction x_e, rollback at the rate u_hat / tau0
     t_c = a.tau0 * (s * o["x_e"][0] + a.x0_hat) / a.u_hat
-    assert o["t_r"] <= t_c + 1e-12
-    if o["t_r"] == pytest.approx(t_c):
-        assert o["x_r"][0] == pytest.approx(-s * a.x0_hat)
+    # uncut, the rollback would run until it lands on the final-arc circle (eqs. (43)-(45))
+    geo = _Geometry(a, 0.0, x3_ref - s * SQTOCConfig().band_aim)
+    t_land = float(ca.Function("t", [], [geo.landing_angle(ca.DM(o["x_e"]), s)])()["o0"]) / a.omega_c
+    assert 0.0 < t_c < 0.9 * t_land  # the cut applies on this input
+    assert o["t_r"] == pytest.approx(t_c, rel=1e-12)
+    assert o["x_r"][0] == pytest.approx(-s * a.x0_hat, rel=1e-12)
+    # and x_r is the closed-form rollback eq. (18) over t_c
+    np.testing.assert_allclose(o["x_r"], np.asarray(geo.S(t_c, ca.DM(o["x_e"]), -s * a.u_hat)).ravel(),
+                               rtol=1e-12, atol=1e-12 * a.r)
 
 
 def test_back_emf_variant(pars):
