@@ -1,5 +1,7 @@
 """Compiled closed loop on the sampled abstract model and the quasi-optimality on a few cases."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -82,7 +84,26 @@ def test_model_mismatch_and_helpers(pars):
     assert set(times) == set(MODES)
     assert sum(times.values()) == pytest.approx(len(run.mode) * pars.h)
     assert sum(run.mode_fractions().values()) == pytest.approx(1.0)
-    assert run.overshoot() >= 0
+    # overshoot() on trajectories whose overshoot is known in closed form: the step response
+    # of a second-order lag, A (1 - e^(-zeta w t) (cos(w_d t) + zeta/sqrt(1-zeta^2) sin(w_d t))),
+    # peaks at t_p = pi/w_d with overshoot |A| exp(-zeta pi/sqrt(1-zeta^2))
+    zeta, w = 0.3, 2000.0
+    w_d = w * np.sqrt(1 - zeta**2)
+    t = np.linspace(0.0, 3 * np.pi / w_d, 301)  # t_p = t[100] is a sample
+    env = np.exp(-zeta * w * t) * (np.cos(w_d * t) + zeta / np.sqrt(1 - zeta**2) * np.sin(w_d * t))
+    known = np.exp(-zeta * np.pi / np.sqrt(1 - zeta**2))  # 0.3723 of the step
+    for x3_from, x3_to in ((0.0, 5.0), (2.0, -7.3)):
+        step = x3_to - x3_from
+        xs = np.zeros((t.size, 4))
+        xs[:, 3] = x3_from + step * (1 - env)
+        synthetic = dataclasses.replace(run, t=t, x=xs, x3_ref=x3_to)
+        assert synthetic.overshoot() == pytest.approx(abs(step) * known, rel=1e-12)
+        # a monotone (first-order) approach never overshoots
+        xs[:, 3] = x3_from + step * (1 - np.exp(-w * t))
+        assert dataclasses.replace(run, t=t, x=xs, x3_ref=x3_to).overshoot() == 0.0
+        # no step (x3 starts at the reference): the largest deviation either way
+        xs[:, 3] = x3_to - 0.5 * np.sin(np.pi * np.arange(t.size) / 100) ** 2
+        assert dataclasses.replace(run, t=t, x=xs, x3_ref=x3_to).overshoot() == pytest.approx(0.5, rel=1e-12)
     d = run.to_dict()
     assert {"time_to_band", "max_abs_x0", "overshoot", "modes"} <= set(d)
 
