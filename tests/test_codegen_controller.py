@@ -17,10 +17,10 @@ import pytest
 
 from tscontrol import DrivePars, codegen
 from tscontrol.cli import main as cli_main
+from tscontrol.control import controller as ctl
+from tscontrol.control import sqtoc
 
-pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler")
-sqtoc = pytest.importorskip("tscontrol.control.sqtoc")
-ctl = pytest.importorskip("tscontrol.control.controller")
+pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler (apt install gcc)")
 
 N_RANDOM = 10_000
 
@@ -160,6 +160,10 @@ def test_sqtoc_equivalence_over_every_mode(built, pars):
               f"median {np.median(err):.3g}, p99 {np.quantile(err, 0.99):.3g}, max {err.max():.3g} Nm")
         # near a switching surface one float rounding may flip the bang-bang decision
         assert agree >= 0.99
+        # float rounding only (measured: p99 1.2e-6 Nm, max 3.9e-4 Nm); 3-4 significant
+        # digits in the literals are far beyond either bound
+        assert np.quantile(err, 0.99) < 1e-5
+        assert err.max() < 2e-3
 
 
 def test_controller_step_equivalence(built, pars, fig4):
@@ -181,6 +185,9 @@ def test_controller_step_equivalence(built, pars, fig4):
         print(f"float controller_step: |duty error| median {np.median(err):.3g}, "
               f"p99 {np.quantile(err, 0.99):.3g}, max {err.max():.3g}")
         assert np.all((duty >= 0) & (duty <= 1))
+        # float rounding only (measured: p99 1.3e-6, max 3.5e-5)
+        assert np.quantile(err, 0.99) < 1e-5
+        assert err.max() < 1e-4
 
 
 def test_tsc_controller_layer_matches_python_controller(built, pars, fig4):
@@ -250,15 +257,20 @@ def test_fig4_closed_loop_with_compiled_controller(built, pars, fig4):
         i_T = ctl.DIAG_LABELS.index("T_e_ref")
         dT_e = np.abs(c["diag"][:, i_T] - py["diag"][:, i_T])
         print(f"float closed loop (Fig. 4, {len(U)} periods): max |T_s - T_s(double)| = {dT_s:.3g} Nm, "
+              f"max |T_e_ref - T_e_ref(double)| = {dT_e.max():.3g} Nm, p99 {np.quantile(dT_e, 0.99):.3g} Nm, "
               f"T_e_ref differs by > 0.1 Nm in {int(np.sum(dT_e > 0.1))} periods; max |T_s - x3_ref| "
               f"over the last third: float {dev_f:.3g} Nm, double {dev_d:.3g} Nm")
         # the trajectories part where a discrete decision (LQR exit, bang-bang sign) flips on
         # a rounding; the float controller still holds T_s in the target band
         assert dev_f <= band_halfwidth(pars)[3]
+        # and it follows the double loop up to float rounding (measured: max |dT_s| 6.0e-4 Nm,
+        # max |dT_e_ref| 3.4e-3 Nm; literals rounded to 4 digits give 0.22 Nm and 5.1 Nm)
+        assert dT_s < 1e-3
+        assert dT_e.max() < 1e-2
 
 
 # ------------------------------------------------------------------ example, Makefile, CLI
-@pytest.mark.skipif(shutil.which("make") is None, reason="no make")
+@pytest.mark.skipif(shutil.which("make") is None, reason="no make (apt install make)")
 def test_example_runs(built):
     gen, _, _ = built
     subprocess.run(["make", "-s", "clean"], cwd=gen.out_dir, check=True, capture_output=True)
