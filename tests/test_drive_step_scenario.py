@@ -102,3 +102,10 @@ def test_encoder_offset_commissioned(pars):
                        controller_config=ControllerConfig(encoder_offset=1.0)).metrics()
     assert m["time_to_band"] == pytest.approx(ref["time_to_band"], abs=3 * pars.h)
     assert m["max_i_s_ratio"] <= 1.0
+    assert m["max_T_s_estimation_error"] < 0.1  # measured 0.018 Nm (aligned: 0.028 Nm)
+    # negative control: the plant has the offset, the controller does not -> the field is
+    # 1 rad off, the step never reaches the band and the Kalman filter loses T_s
+    # (measured: time to band inf, T_s estimation error 4.6 Nm)
+    bad = run_drive_step(pars, -7.3, duration=0.02, plant_config=PlantConfig(encoder_offset=1.0)).metrics()
+    assert not bad["time_to_band"] < 2 * ref["time_to_band"]
+    assert bad["max_T_s_estimation_error"] > 1.0
