@@ -1,21 +1,23 @@
 """Property-based tests over a state box far larger than normal operation (issue 8).
 
 The online functions must never produce a non-finite or out-of-range output, whatever the
-state, and the STPM must either verify its answer or raise its documented exception.
+state, and the STPM must raise its documented exception on an invalid case and verify its
+answer on a valid one.
 """
 
 import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from tscontrol import DrivePars, TscontrolError
+from tscontrol import DrivePars
 from tscontrol.control.controller import Controller
 from tscontrol.control.kalman import kalman_function
 from tscontrol.control.ptc import ptc_function
 from tscontrol.control.sqtoc import MODES, sqtoc_function
+from tscontrol.errors import InfeasibleTargetError, SolverError, UnreachableReferenceError
 
 PARS = DrivePars()
 A = PARS.abstract
@@ -102,23 +104,48 @@ def stpm():
     return AbstractSTPM(PARS)
 
 
+@pytest.fixture(scope="module")
+def stpm_11_arcs():
+    from tscontrol.optimal import AbstractSTPM
+
+    return AbstractSTPM(PARS, n_arcs=11)
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     x0=num(-1.2 * A.x0_hat, 1.2 * A.x0_hat), osc=num(0, 120), phase=num(0, 2 * math.pi),
     x3_ref=num(-15, 15), d=num(-6, 6), target=st.sampled_from(["band", "point"]),
 )
-def test_stpm_verifies_or_raises(stpm, x0, osc, phase, x3_ref, d, target):
-    """Never a silent wrong answer: a returned solution re-simulates onto the target."""
+def test_stpm_verifies_or_raises(stpm, stpm_11_arcs, x0, osc, phase, x3_ref, d, target):
+    """Invalid cases raise their documented error; valid ones give a solution that
+    re-simulates onto the target (never a silent wrong answer, never an error)."""
     from tscontrol.models import abstract_model
     from tscontrol.targets import band_halfwidth
 
     x1 = -A.k_d / A.omega_c * d + osc * math.cos(phase)
     x2 = osc * math.sin(phase)
-    x3 = (x0 - x1 / A.k1) / A.sigma
+    x3 = (x0 - x1 / A.k1) / A.sigma  # on the invariant manifold of eq. (11)
+    # the two ways this box leaves the documented domain, decided here from eq. (14) and the
+    # torque limit (not by the solver); a sliver around each boundary is left out
+    x0_ss = A.sigma * x3_ref - (A.sigma - 1.0) * d
+    assume(abs(abs(x0_ss) - A.x0_hat) > 1e-9 * A.x0_hat and abs(abs(x0) - A.x0_hat) > 1e-6 * A.x0_hat)
+    if abs(x0_ss) > A.x0_hat:
+        with pytest.raises(UnreachableReferenceError):
+            stpm.solve([x0, x1, x2, x3], x3_ref, d, target=target)
+        return
+    if abs(x0) > A.x0_hat:
+        with pytest.raises(InfeasibleTargetError):
+            stpm.solve([x0, x1, x2, x3], x3_ref, d, target=target)
+        return
+    # a valid case: a verified solution.  The default 7 arcs are too few for some strongly
+    # oscillating starts (measured: SolverError, Infeasible_Problem_Detected, on 13 of 800
+    # uniform valid cases of this box, all with osc 64-120 rad/s); such a case is feasible
+    # all the same (11 arcs verified each of the 13), so the STPM with 11 arcs must verify
+    # it: any exception there fails the test.
     try:
         res = stpm.solve([x0, x1, x2, x3], x3_ref, d, target=target)
-    except TscontrolError:
-        return
+    except SolverError:
+        res = stpm_11_arcs.solve([x0, x1, x2, x3], x3_ref, d, target=target)
     assert res.success and res.T >= 0  # T = 0 when the start is already on the target
     # independent re-simulation with the closed-form flow, arc by arc
     am = abstract_model(PARS)
