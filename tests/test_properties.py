@@ -5,6 +5,7 @@ state, and the STPM must raise its documented exception on an invalid case and v
 answer on a valid one.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -104,11 +105,11 @@ def stpm():
     return AbstractSTPM(PARS)
 
 
-@pytest.fixture(scope="module")
-def stpm_11_arcs():
+@functools.lru_cache(maxsize=None)
+def stpm_with_arcs(n_arcs):
     from tscontrol.optimal import AbstractSTPM
 
-    return AbstractSTPM(PARS, n_arcs=11)
+    return AbstractSTPM(PARS, n_arcs=n_arcs)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -116,7 +117,7 @@ def stpm_11_arcs():
     x0=num(-1.2 * A.x0_hat, 1.2 * A.x0_hat), osc=num(0, 120), phase=num(0, 2 * math.pi),
     x3_ref=num(-15, 15), d=num(-6, 6), target=st.sampled_from(["band", "point"]),
 )
-def test_stpm_verifies_or_raises(stpm, stpm_11_arcs, x0, osc, phase, x3_ref, d, target):
+def test_stpm_verifies_or_raises(stpm, x0, osc, phase, x3_ref, d, target):
     """Invalid cases raise their documented error; valid ones give a solution that
     re-simulates onto the target (never a silent wrong answer, never an error)."""
     from tscontrol.models import abstract_model
@@ -139,13 +140,18 @@ def test_stpm_verifies_or_raises(stpm, stpm_11_arcs, x0, osc, phase, x3_ref, d, 
         return
     # a valid case: a verified solution.  The default 7 arcs are too few for some strongly
     # oscillating starts (measured: SolverError, Infeasible_Problem_Detected, on 13 of 800
-    # uniform valid cases of this box, all with osc 64-120 rad/s); such a case is feasible
-    # all the same (11 arcs verified each of the 13), so the STPM with 11 arcs must verify
-    # it: any exception there fails the test.
-    try:
-        res = stpm.solve([x0, x1, x2, x3], x3_ref, d, target=target)
-    except SolverError:
-        res = stpm_11_arcs.solve([x0, x1, x2, x3], x3_ref, d, target=target)
+    # uniform valid cases of this box, all with osc 64-120 rad/s; 11 arcs verified each of
+    # the 13, and one hypothesis found, osc 118 rad/s, needs 15).  Such a case is feasible
+    # all the same, so the STPM with more arcs must verify it: a SolverError with 21 arcs,
+    # or any other exception, fails the test.
+    for n_arcs in (None, 11, 15, 21):
+        solver = stpm if n_arcs is None else stpm_with_arcs(n_arcs)
+        try:
+            res = solver.solve([x0, x1, x2, x3], x3_ref, d, target=target)
+            break
+        except SolverError:
+            if n_arcs == 21:
+                raise
     assert res.success and res.T >= 0  # T = 0 when the start is already on the target
     # independent re-simulation with the closed-form flow, arc by arc
     am = abstract_model(PARS)
