@@ -110,6 +110,24 @@ def test_over_current_is_pulled_back(pars, ptc, plant):
     assert np.hypot(*xs[-1][:2]) <= pars.I_max * (1 + 1e-3)
 
 
+def test_the_current_limit_acts_exactly_beyond_I_lim(pars, ptc):
+    """Over 20,000 random operating points: a prediction the limit left alone lies in the
+    I_lim disc, and a limited one lies on its circle (or beyond it, approached, when the
+    circle cannot be reached in one period): the limit acts exactly at I_lim."""
+    rng = np.random.default_rng(3)
+    n = 20_000
+    out = ptc.map(n)(
+        rng.uniform(-15, 15, (2, n)), rng.uniform(-500, 500, n), rng.uniform(-10, 10, n),
+        rng.uniform(0.2, 0.8, (3, n)), rng.uniform(-20, 20, n), rng.uniform(400, 700, n),
+    )
+    o = dict(zip(ptc.name_out(), out))
+    i_s = np.hypot(*np.asarray(o["i_dq_pred"]))
+    limited = np.asarray(o["current_limited"]).ravel() == 1.0
+    assert 0.05 < limited.mean() < 0.5  # measured 0.118: the branch runs
+    assert i_s[~limited].max() <= pars.I_max * (1 + 1e-9)
+    assert i_s[limited].min() >= pars.I_max * (1 - 1e-9)
+
+
 finite = st.floats(-1e9, 1e9, allow_nan=False)
 
 
