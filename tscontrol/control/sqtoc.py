@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
+import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -43,8 +44,10 @@ import casadi as ca
 import numpy as np
 
 from tscontrol.control.lqr import LQRConfig, lqr_design
-from tscontrol.models.gamma import gamma_expressions
+from tscontrol.models.gamma import gamma_expressions, settle_gamma_expressions
+from tscontrol.errors import InputError
 from tscontrol.params import DrivePars
+from tscontrol.targets import band_halfwidth
 
 #: Mode codes of the ``mode`` output.
 MODES = {
@@ -54,6 +57,7 @@ MODES = {
     "rollback": 3,    # u = -u_e (possibly cut at the torque limit)
     "reversal": 4,    # u_e = u_r case: x2 increases the x3 error, T_e* = sgn(u_e) x0_hat
     "lqr": 5,         # the LQR of section 4.3 is active
+    "capture": 6,     # settle-aware: the reference that puts the next state in the capsule
 }
 
 #: Names of the outputs after ``T_e_ref, mode, lqr_active``.
@@ -104,6 +108,37 @@ class SQTOCConfig:
     reversal: bool = True
     back_emf: bool = False
     band_aim: float = 0.05
+    settle_share: float = 0.0
+    capture_share: float = 0.95
+    capture_periods: float = 5.0
+    capture_slew_periods: float = 3.0
+    capture_rest: float = 0.05
+
+    def __post_init__(self):
+        checks = {
+            "band_aim": self.band_aim >= 0,
+            "settle_share": 0 <= self.settle_share < 1,
+            "capture_share": 0 < self.capture_share < 1,
+            "capture_periods": self.capture_periods >= 0,
+            "capture_slew_periods": self.capture_slew_periods > 0,
+            "capture_rest": self.capture_rest >= 0,
+        }
+        for name, ok in checks.items():
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and ok):
+                raise InputError(f"SQTOCConfig.{name} = {v!r} is out of range")
+
+    @classmethod
+    def paper(cls, **changes) -> "SQTOCConfig":
+        """The paper's SQTOC (section 4): aim at ``x3_ref`` itself, no settle capture."""
+        return dataclasses.replace(cls(band_aim=0.0, settle_share=0.0), **changes)
+
+    @classmethod
+    def settle(cls, **changes) -> "SQTOCConfig":
+        """The settle-aware SQTOC (beyond the paper, ``docs/sqtoc.md``): Gamma ends on the
+        swing entry at ``settle_share = 0.9`` of the band, and the swing capture holds the
+        torque whose free swing peaks at ``x3_ref``."""
+        return dataclasses.replace(cls(band_aim=0.0, settle_share=0.9), **changes)
 
 
 def _clip(v, lo, hi):
@@ -118,8 +153,9 @@ def _sanitise(v, big):
 class _Geometry:
     """SX building blocks of the closed-form predictions (eqs. (17)-(20), (43)-(46))."""
 
-    def __init__(self, ap, d, x3_ref, u_up=None, u_dn=None):
+    def __init__(self, ap, d, x3_ref, u_up=None, u_dn=None, delta=None):
         self.ap = ap
+        self.delta = delta
         self.d = d
         self.x3_ref = x3_ref
         self.x1_ss = -ap.k_d / ap.omega_c * d
@@ -148,12 +184,17 @@ class _Geometry:
         x3t = x[3] + (x0t - x[0]) / ap.sigma - (x1t - x[1]) / (ap.k1 * ap.sigma)
         return ca.vertcat(x0t, x1t, x2t, x3t)
 
+    def _gamma(self, ap, x2):
+        if self.delta is None:
+            return gamma_expressions(ap, x2, self.x3_ref, self.d)[2]
+        return settle_gamma_expressions(ap, x2, self.x3_ref, self.d, self.delta)[2]
+
     def gamma23(self, x2):
         if self.asym:
-            g_up = gamma_expressions(self.ap_up, x2, self.x3_ref, self.d)[2]
-            g_dn = gamma_expressions(self.ap_dn, x2, self.x3_ref, self.d)[2]
+            g_up = self._gamma(self.ap_up, x2)
+            g_dn = self._gamma(self.ap_dn, x2)
             return ca.if_else(x2 >= 0, g_up, g_dn)
-        return gamma_expressions(self.ap, x2, self.x3_ref, self.d)[2]
+        return self._gamma(self.ap, x2)
 
     def landing_angle(self, x_e, s, rho_r=None, rho_c=None):
         """Rollback angle from ``x_e`` (u = -s u_hat) to the final-arc circle, eqs. (43)-(45).
@@ -169,7 +210,21 @@ class _Geometry:
         """
         r = self.ap.r
         v1 = x_e[1] - self.x1_ss
-        if rho_r is None:
+        if self.delta is not None:
+            # settle-aware: the contraction circle centred (x1_ss, s rho_c) has radius
+            # rho_c - k1 delta (it ends on the swing entry x_T); where it cannot be reached
+            # (the last samples before x_T), the circle through x_ss decides, as without
+            rho_r = r if rho_r is None else rho_r
+            rho_c = r if rho_c is None else rho_c
+            rho_f = rho_c - self.ap.k1 * self.delta
+            v2 = x_e[2] + s * rho_r
+            nv = ca.sqrt(v1**2 + v2**2)
+            sr = rho_r + rho_c
+            K = (nv**2 + sr**2 - rho_f**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
+            K0 = (nv**2 + sr**2 - rho_c**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
+            best = self._first_landing(v1, v2, K, s)
+            return ca.if_else(best < _BIG, best, self._first_landing(v1, v2, K0, s))
+        elif rho_r is None:
             v2 = x_e[2] + s * r
             nv = ca.sqrt(v1**2 + v2**2)
             K = (nv**2 + 3 * r**2) / (4 * r * ca.fmax(nv, 1e-12 * r))
@@ -178,6 +233,11 @@ class _Geometry:
             nv = ca.sqrt(v1**2 + v2**2)
             sr = rho_r + rho_c
             K = (nv**2 + sr**2 - rho_c**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
+        return self._first_landing(v1, v2, K, s)
+
+    def _first_landing(self, v1, v2, K, s):
+        """First non-negative rollback angle landing on Gamma's half (``_BIG``: none)."""
+        r = self.ap.r
         meet = K <= 1.0 + 1e-12
         asK = ca.asin(ca.fmin(K, 1.0))
         beta = ca.atan2(v2, v1)
@@ -229,9 +289,18 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     omega_m = _sanitise(omega_m, 1e5)
 
     x0_ss = ap.sigma * x3_ref - (ap.sigma - 1.0) * d
+    lq = lqr_design(pars, config.lqr)
+    c_safe = lq.c_expr(x0_ss)
+    c_in = config.lqr.enter_fraction * c_safe
+    c_out = config.lqr.leave_fraction * c_safe
+    delta = None
+    if config.settle_share > 0:
+        # settle-aware: steer to the swing entry x_T(delta) inside the certified capsule
+        hw3 = float(band_halfwidth(pars)[3])
+        delta = config.settle_share * hw3 * ap.sigma
     # aim point of the time-optimal part: the reference itself, or (band_aim > 0) the
     # nearest point of the ball |x3 - x3_ref| <= band_aim
-    if config.band_aim > 0:
+    if config.band_aim > 0 and delta is None:
         x3_aim = x3_ref - _clip(x3_ref - x[3], -config.band_aim, config.band_aim)
         x3_aim = _clip(x3_aim, x3_lo, x3_hi)
     else:
@@ -241,11 +310,11 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         v_emf = omega_m * pars.psi_m
         u_up = ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat)
         u_dn = ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat)
-        geo = _Geometry(ap, d, x3_aim, u_up, u_dn)
+        geo = _Geometry(ap, d, x3_aim, u_up, u_dn, delta)
     else:
         u_up = ap.u_hat
         u_dn = ap.u_hat
-        geo = _Geometry(ap, d, x3_aim)
+        geo = _Geometry(ap, d, x3_aim, delta=delta)
 
     # 1. expansion sign, eq. (33) (sign corrected: below Gamma -> expand upwards)
     g_now = geo.gamma23(x[2])
@@ -305,16 +374,40 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         mode_sq = ca.if_else(away, MODES["reversal"], mode_sq)
         alpha = ca.if_else(away, ae, alpha)
 
-    # 6. LQR takeover with hysteresis
-    lq = lqr_design(pars, config.lqr)
+    # 6. settle-aware swing capture (beyond the paper, docs/sqtoc.md): inside the band and
+    # moving towards x3_ref, hold the torque whose free swing (u = 0) peaks exactly at
+    # x3_ref as x2 reaches 0; the swing stays in the band by construction
+    swing = ca.SX(0.0)
+    if delta is not None:
+        dlt = x3_ref - x[3]
+        s_m = ca.if_else(dlt >= 0, 1.0, -1.0)
+        q = x[2] / (ap.k1 * ap.sigma)
+        A = (dlt**2 + q**2) / (2.0 * ca.fmax(ca.fabs(dlt), 1e-9 * hw3))
+        T_sw = x0_ss - ap.sigma * s_m * A
+        # the swing enters the band within n_enter periods: with sin(psi) = 1 - |dlt|/A now
+        # and 1 - hw3/A at the band edge, sin(psi + omega_c n h) >= 1 - hw3/A
+        a_now = ca.fmin(ca.fmax(1.0 - ca.fabs(dlt) / A, -1.0), 1.0)
+        wt = ap.omega_c * config.capture_periods * h
+        ahead = a_now * math.cos(wt) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * math.sin(wt)
+        ahead = ca.if_else(ca.asin(a_now) + wt >= math.pi / 2, 1.0, ahead)
+        enters = ca.logic_or(ca.fabs(dlt) <= hw3, ahead >= 1.0 - hw3 / A)
+        rest = config.capture_rest * ap.k1 * ap.sigma * hw3  # |x2| of "at rest" [rad/s]
+        swing = ca.logic_and(s_m * x[2] >= -rest, enters)
+        swing = ca.logic_and(swing, A <= config.capture_share * hw3)
+        swing = ca.logic_and(swing, ca.fabs(T_sw - x[0]) <= config.capture_slew_periods * lq.slew_bound)
+        swing = ca.logic_and(swing, ca.fabs(dlt) > 1e-3 * hw3)
+        T_sq = ca.if_else(swing, T_sw, T_sq)
+        mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
+
+    # 7. LQR takeover with hysteresis
     e = ca.vertcat(x[0] - x0_ss, x[2], x[3] - x3_ref)
     P = ca.DM(lq.P)
     level = ca.mtimes([e.T, P, e])
-    c_safe = lq.c_expr(x0_ss)
-    c_in = config.lqr.enter_fraction * c_safe
-    c_out = config.lqr.leave_fraction * c_safe
+    enter = level <= c_in
+    if delta is not None:
+        enter = ca.logic_and(enter, ca.logic_not(swing))
     if config.use_lqr:
-        active = ca.if_else(lqr_prev > 0.5, level <= c_out, level <= c_in)
+        active = ca.if_else(lqr_prev > 0.5, level <= c_out, enter)
     else:
         active = ca.SX(0.0)
     T_lqr = x0_ss - ca.mtimes(ca.DM(lq.K).reshape((1, 3)), e)

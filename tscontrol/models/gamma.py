@@ -111,6 +111,69 @@ def gamma_expressions(ap: AbstractPars, x2, x3_ref, d):
     return x0, x1, x3, t_go
 
 
+def settle_gamma_expressions(ap: AbstractPars, x2, x3_ref, d, delta):
+    """Gamma ending on the *swing entry* ``x_T`` instead of ``x_ss`` (beyond the paper).
+
+    The settle-aware SQTOC (``SQTOCConfig(settle_share > 0)``, ``docs/sqtoc.md``) steers to
+    the state from which a free swing (``u = 0``, ``x0`` held at ``x0_ss - s delta``) rises
+    to ``x3_ref`` exactly as ``x2`` reaches 0: on the branch ``s = sgn(x2)``
+
+        ``x_T = (x0_ss - s delta, x1_ss, s k1 delta, x3_ref - s delta/sigma)``.
+
+    The contraction (``u = s u_hat`` backwards from ``x_T`` until ``x0 = -s x0_hat``, then
+    ``u = 0``) follows the circle centred ``(x1_ss, s r)`` of radius ``rho = r - k1 delta``;
+    for ``|x2| < k1 delta`` the curve is the swing itself.  ``delta = 0`` is
+    :func:`gamma_expressions`.  Returns ``(x0, x1, x3, t_go)`` (``t_go``: time to ``x_T``).
+    """
+    w, k1, sigma = ap.omega_c, ap.k1, ap.sigma
+    x0_ss = sigma * x3_ref - (sigma - 1.0) * d
+    x1_ss = -ap.k_d / w * d
+    s = ca.if_else(x2 >= 0, 1.0, -1.0)
+    ax2 = ca.fabs(x2)
+    r = ap.r
+    x2_T = k1 * delta
+    rho = r - x2_T
+    x0_T = x0_ss - s * delta
+    x3_T = x3_ref - s * delta / sigma
+    # junction with the hold at x0 = -s x0_hat
+    theta_b = ap.omega_c * ap.tau0 * (ap.x0_hat + s * x0_T) / ap.u_hat
+    theta_b = ca.fmin(ca.fmax(theta_b, 0.0), ca.pi)
+    x2_b = s * (r - rho * ca.cos(theta_b))
+    y1_b = -s * rho * ca.sin(theta_b)
+    r_b = ca.sqrt(y1_b**2 + x2_b**2)
+    # final arc
+    cth = ca.fmin(ca.fmax((r - ax2) / rho, -1.0), 1.0)
+    theta = ca.acos(cth)
+    x0_f = x0_T - s * ap.u_hat * theta / (w * ap.tau0)
+    x1_f = x1_ss - s * rho * ca.sin(theta)
+    x3_f = x3_T - s / (ap.tau3 * w) * (r * theta - rho * ca.sin(theta))
+    t_f = theta / w
+    # the swing (|x2| < k1 delta): x0 = x0_T, rises to x3_ref at x2 = 0
+    q = ca.fmin(ax2 / ca.fmax(x2_T, 1e-12 * r), 1.0)
+    x3_w = x3_T + s * delta / sigma * ca.sqrt(ca.fmax(1.0 - q**2, 0.0))
+    x1_w = x1_ss - s * x2_T * ca.sqrt(ca.fmax(1.0 - q**2, 0.0))
+    t_w = -ca.asin(ca.sqrt(ca.fmax(1.0 - q**2, 0.0))) / w
+    # hold arc, extended by its tip value
+    ax2c = ca.fmin(ax2, r_b)
+    y1_h = -s * ca.sqrt(ca.fmax(r_b**2 - ax2c**2, 0.0))
+    x0_h = -s * ap.x0_hat
+    x1_h = x1_ss + y1_h
+    x3_h = (x0_h - x1_h / k1) / sigma
+    q2 = s * ax2c
+    cross = y1_h * x2_b - q2 * y1_b
+    dot = y1_h * y1_b + q2 * x2_b
+    ang = ca.atan2(cross, dot)
+    ang = ca.if_else(ang < 0, ang + 2 * ca.pi, ang)
+    t_h = theta_b / w + ang / w
+    on_swing = ax2 < x2_T
+    on_final = ax2 <= ca.fabs(x2_b)
+    x0 = ca.if_else(on_swing, x0_T, ca.if_else(on_final, x0_f, x0_h))
+    x1 = ca.if_else(on_swing, x1_w, ca.if_else(on_final, x1_f, x1_h))
+    x3 = ca.if_else(on_swing, x3_w, ca.if_else(on_final, x3_f, x3_h))
+    t_go = ca.if_else(on_swing, t_w, ca.if_else(on_final, t_f, t_h))
+    return x0, x1, x3, t_go
+
+
 @lru_cache(maxsize=32)
 def gamma_curve(pars: DrivePars) -> GammaCurve:
     """Build the Gamma curve Functions for ``pars`` (cached per parameter set)."""

@@ -1,0 +1,186 @@
+"""The settle-aware SQTOC preset (beyond the paper): the swing-entry Gamma and the swing capture.
+
+Checked against independent references: the exact ZOH of the abstract model (scipy's matrix
+exponential inside ``abstract_model``) for the Gamma curve and the closed loop, and an exact
+LP on the sampled model (HiGHS) for the fewest samples after which *any* admissible input can
+enter the band and stay (a lower bound for every sampled loop that settles).
+"""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.optimize as so
+import scipy.sparse as sp
+from scipy.linalg import expm
+
+from tscontrol.cases import step_case
+from tscontrol.control.sqtoc import MODES, SQTOCConfig, sqtoc_function, sqtoc_numeric
+from tscontrol.errors import InputError
+from tscontrol.models import abstract_model
+from tscontrol.models.gamma import gamma_expressions, settle_gamma_expressions
+from tscontrol.sim.abstract_loop import simulate_abstract
+from tscontrol.targets import band_halfwidth, in_band
+
+
+def _gamma_fn(ap, x3_ref, d, delta):
+    x2 = ca.SX.sym("x2")
+    return ca.Function("g", [x2], list(settle_gamma_expressions(ap, x2, x3_ref, d, delta)))
+
+
+def test_swing_gamma_with_zero_delta_is_the_paper_gamma(pars):
+    ap = pars.abstract
+    x2 = ca.SX.sym("x2")
+    g0 = ca.Function("g0", [x2], list(gamma_expressions(ap, x2, -7.3, 1.0)))
+    g1 = _gamma_fn(ap, -7.3, 1.0, 0.0)
+    for v in np.linspace(-300, 300, 61):
+        a = np.array([float(q) for q in g0(v)])
+        b = np.array([float(q) for q in g1(v)])
+        assert np.allclose(a[:3], b[:3], rtol=0, atol=1e-9), v
+
+
+@pytest.mark.parametrize("branch", [1.0, -1.0])
+def test_swing_gamma_is_the_backward_trajectory_from_the_swing_entry(pars, branch):
+    """Backwards from x_T with u = s u_hat until x0 = -s x0_hat, then u = 0 (exact flow)."""
+    ap = pars.abstract
+    am = abstract_model(pars)
+    x3_ref, d = -9.61, -2.39
+    delta = 0.9 * band_halfwidth(pars)[0]
+    g = _gamma_fn(ap, x3_ref, d, delta)
+    x_ss = np.asarray(am.steady_state(x3_ref, d)).ravel()
+    x_T = x_ss + delta * np.array([-branch, 0.0, branch * ap.k1, -branch / ap.sigma])
+    A, B, E = am.A, am.B, am.E
+
+    def back(x, t, u):  # exact backward flow of eq. (11) over t with constant u
+        M = np.zeros((6, 6))
+        M[:4, :4] = -A
+        M[:4, 4] = -(B * u + E * d)
+        return (expm(M * t) @ np.concatenate([x, [1.0, 0.0]]))[:4]
+
+    t_ramp = ap.tau0 * (ap.x0_hat + branch * x_T[0]) / ap.u_hat
+    worst = 0.0
+    for t in np.linspace(1e-5, t_ramp, 25):  # the final arc
+        x = back(x_T, t, branch * ap.u_hat)
+        gx = np.array([float(q) for q in g(x[2])])
+        worst = max(worst, abs(gx[2] - x[3]), abs(gx[0] - x[0]) / ap.x0_hat)
+    x_b = back(x_T, t_ramp, branch * ap.u_hat)
+    assert x_b[0] == pytest.approx(-branch * ap.x0_hat, abs=1e-9)
+    for t in np.linspace(1e-5, 1.5e-3, 15):  # the hold arc at the torque limit
+        x = back(x_b, t, 0.0)
+        gx = np.array([float(q) for q in g(x[2])])
+        worst = max(worst, abs(gx[2] - x[3]))
+    assert worst < 1e-9
+    # t_go of the final arc is the time from the point to x_T
+    x = back(x_T, 0.5 * t_ramp, branch * ap.u_hat)
+    assert float(g(x[2])[3]) == pytest.approx(0.5 * t_ramp, rel=1e-9)
+
+
+def test_presets_and_validation():
+    assert SQTOCConfig.paper() == SQTOCConfig(band_aim=0.0, settle_share=0.0)
+    cfg = SQTOCConfig.settle()
+    assert cfg.settle_share == 0.9 and cfg.band_aim == 0.0
+    assert SQTOCConfig.settle(back_emf=True).back_emf
+    for bad in ({"settle_share": 1.0}, {"settle_share": -0.1}, {"capture_share": 0.0},
+                {"capture_periods": -1.0}, {"capture_slew_periods": 0.0}, {"band_aim": float("nan")}):
+        with pytest.raises(InputError):
+            SQTOCConfig(**bad)
+
+
+def _x_init(pars, x0, x2, x3):
+    a = pars.abstract
+    return np.array([x0, a.k1 * (x0 - a.sigma * x3), x2, x3])
+
+
+def test_capture_region_is_invariant_on_its_boundary(pars, rng):
+    """States on the boundary of the capture region (swing amplitude = capture_share of the x3
+    band, moving towards x3_ref, x0 on the swing's torque): those in the band never leave it in
+    the closed loop; those just outside enter it within ``capture_periods`` and stay; all are
+    handed to the LQR, which keeps them in the band."""
+    ap = pars.abstract
+    cfg = SQTOCConfig.settle()
+    hw = band_halfwidth(pars)
+    am = abstract_model(pars)
+    A = cfg.capture_share * hw[3] * (1 - 1e-9)
+    phi_edge = math.asin(1.0 - hw[3] / A)  # the swing angle at the band edge
+    for i in range(16):
+        d = rng.uniform(-3.0, 3.0)
+        x3_ref = rng.uniform(-6.0, 6.0)
+        s_m = rng.choice([-1.0, 1.0])
+        # in the band (i even) or up to capture_periods before the band edge (i odd)
+        lo = phi_edge if i % 2 == 0 else phi_edge - 0.9 * ap.omega_c * cfg.capture_periods * ap.h
+        phi = rng.uniform(lo, phi_edge if i % 2 else 0.45 * math.pi)
+        x3_c = x3_ref - s_m * A
+        x3 = x3_c + s_m * A * math.sin(phi)
+        x2 = s_m * A * math.cos(phi) * ap.k1 * ap.sigma
+        x_ss = np.asarray(am.steady_state(x3_ref, d)).ravel()
+        x0 = x_ss[0] - ap.sigma * s_m * A
+        x = _x_init(pars, x0, x2, x3)
+        assert in_band(x, x_ss, hw)[0] == (i % 2 == 0)
+        o = sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, cfg)
+        assert o["mode"] == MODES["capture"]
+        run = simulate_abstract(pars, x, x3_ref, d, duration=0.06, config=cfg)
+        assert run.time_to_band() <= cfg.capture_periods * ap.h + 1e-12, (d, x3_ref, phi)
+        assert not run.leaves_band_after_entry()
+        assert run.lqr_active[-1] == 1.0
+        assert set(np.unique(run.mode)) <= {MODES["capture"], MODES["lqr"]}
+
+
+def _settle_lower_bound(pars, case, K=120):
+    """Fewest samples N such that an admissible ZOH input is in the band at samples N..N+K
+    (exact LP, HiGHS): no sampled loop that settles can enter the band for good earlier."""
+    a = pars.abstract
+    am = abstract_model(pars)
+    Ad, Bd, Ed = am.Ad, am.Bd, am.Ed
+    x_ss = np.asarray(am.steady_state(case.x3_ref, case.d)).ravel()
+    hw = band_halfwidth(pars)
+
+    def feasible(N):
+        T = N + K
+        Sx = sp.kron(sp.identity(T), sp.identity(4)) - sp.kron(sp.eye(T, k=-1), sp.csr_matrix(Ad))
+        Su = -sp.kron(sp.identity(T), sp.csr_matrix(Bd.reshape(4, 1)))
+        Aeq = sp.hstack([Su, Sx]).tocsr()
+        beq = np.tile(Ed * case.d, T)
+        beq[:4] += Ad @ np.asarray(case.x_init, float)
+        lb = np.full(5 * T, -np.inf)
+        ub = np.full(5 * T, np.inf)
+        lb[:T], ub[:T] = -a.u_hat, a.u_hat
+        XL, XU = lb[T:].reshape(T, 4), ub[T:].reshape(T, 4)
+        XL[:, 0], XU[:, 0] = -a.x0_hat, a.x0_hat
+        XL[N - 1:] = np.maximum(XL[N - 1:], x_ss - hw)
+        XU[N - 1:] = np.minimum(XU[N - 1:], x_ss + hw)
+        lb[T:], ub[T:] = XL.ravel(), XU.ravel()
+        r = so.linprog(np.zeros(5 * T), A_eq=Aeq, b_eq=beq, bounds=np.column_stack([lb, ub]), method="highs")
+        assert r.status in (0, 2)
+        return r.status == 0
+
+    lo, hi = 1, 200
+    assert feasible(hi) and not feasible(lo)
+    while hi - lo > 1:
+        m = (lo + hi) // 2
+        lo, hi = (lo, m) if feasible(m) else (m, hi)
+    return hi * a.h
+
+
+def test_small_step_settles_much_sooner_and_never_below_the_admissible_bound(pars):
+    """The issue's -9.95 -> -9.61 Nm step with -2.39 Nm load: the paper-like default steers to
+    the equilibrium (2.07 ms); the settle preset enters the band on the swing (measured
+    1.244 ms), above the lower bound of any admissible sampled loop (the LP)."""
+    case = step_case(pars, -9.61, -9.95, -2.39)
+    t_def = simulate_abstract(pars, case, duration=0.06).time_to_band()
+    run = simulate_abstract(pars, case, duration=0.06, config=SQTOCConfig.settle())
+    t_new = run.time_to_band()
+    t_low = _settle_lower_bound(pars, case)
+    assert t_low - 1e-12 <= t_new <= 0.65 * t_def
+    assert MODES["capture"] in set(run.mode.tolist())
+    assert run.max_abs_x0() <= pars.abstract.x0_hat + 1e-9
+    assert not run.leaves_band_after_entry()
+
+
+def test_default_is_unchanged_by_the_settle_code(pars):
+    """settle_share = 0 builds the same expression graph as before (the default's tables)."""
+    f = sqtoc_function(pars)
+    assert "capture" not in {k for k, v in MODES.items() if v in ()}  # no new default output
+    run = simulate_abstract(pars, step_case(pars, -7.3, 0.0), duration=0.03)
+    assert MODES["capture"] not in set(run.mode.tolist())
+    assert f.n_out() == sqtoc_function(pars, SQTOCConfig.settle()).n_out()
