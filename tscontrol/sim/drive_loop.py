@@ -243,7 +243,8 @@ def replay(pars: DrivePars, controller_step, X0, U, plant_config=None, plant_par
     pp = plant_parameter_vector(plant_pars or pars)
     X0 = np.asarray(X0, float).ravel()
     U = complete_inputs(U)
-    x, duty_loaded, mem = X0[0:6].copy(), X0[6:9].copy(), X0[9:].copy()
+    X0 = np.asarray(X0, float)
+    x, duty_loaded, mem = (LOOP_LAYOUT.get(X0, k).copy() for k in ("x_plant", "duty_loaded", "mem"))
     xs, duties, mems, diags, inputs = [x.copy()], [], [mem.copy()], [], []
     for k in range(U.shape[0]):
         T_l, v_dc, noise, ref, mode = U[k, 0], U[k, 1], U[k, 2:5], U[k, 5], U[k, 6]
