@@ -18,15 +18,33 @@ The STPM's target set (eq. (22)) for "reaching the band" is this box, and a clos
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from tscontrol.errors import InputError
 from tscontrol.params import DrivePars
 
 BAND_FRACTION = 0.01
 
 
+def check_band_fraction(fraction) -> float:
+    """``fraction`` as a float; :class:`~tscontrol.errors.InputError` unless finite and > 0."""
+    try:
+        f = float(fraction)
+    except (TypeError, ValueError):
+        raise InputError(f"band fraction must be a number, got {fraction!r}") from None
+    if not (math.isfinite(f) and f > 0.0):
+        raise InputError(f"band fraction must be finite and > 0, got {fraction!r}")
+    return f
+
+
 def band_halfwidth(pars: DrivePars, fraction: float = BAND_FRACTION) -> np.ndarray:
-    """Half-widths (4,) of the target box around ``x_ss``."""
+    """Half-widths (4,) of the target box around ``x_ss``: ``fraction`` of each natural range.
+
+    Raises :class:`~tscontrol.errors.InputError` for a fraction that is not finite and > 0.
+    """
+    fraction = check_band_fraction(fraction)
     a = pars.abstract
     ranges = np.array([2 * a.x0_hat, 2 * a.r, 2 * a.r, 2 * a.x0_hat / a.sigma])
     return fraction * ranges

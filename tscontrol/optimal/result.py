@@ -52,7 +52,8 @@ class STPMResult:
     Attributes
     ----------
     T : float
-        Minimum time to the target [s], eq. (28).
+        Minimum time to the target [s], eq. (28); for the ``"settle"`` target the entry time:
+        the least time after which the state stays in the band for good.
     durations : ndarray (k,)
         Durations of the effective arcs [s] (zero-length arcs dropped, equal neighbours merged).
     controls : ndarray (k,) or (k, 2)
@@ -77,7 +78,7 @@ class STPMResult:
         Wall time of the whole call (all starts and verifications) [s].
     n_starts_tried : int
     target : str
-        ``"band"`` or ``"point"``.
+        ``"band"``, ``"point"`` or ``"settle"``.
     model : str
         ``"abstract"`` or ``"drive"``.
     x_init, x_final : ndarray
@@ -90,6 +91,12 @@ class STPMResult:
         Ipopt iterations of the accepted start.
     verification : str
         How the result was re-simulated (e.g. ``"expm"``, ``"DOP853"``, ``"cvodes"``).
+    tail_durations, tail_controls : ndarray (j,), (j,) or (j, 2)
+        ``"settle"`` only (empty otherwise): the tail arcs after ``T`` that keep the state in
+        the band and end on ``x_ss`` [s], [V].  ``x_final`` is the state at the tail's end.
+    band_excess : float
+        ``"settle"`` only: the worst excess of the re-simulated tail over the band on the
+        fine verification grid, relative to the half-width (0 if it stays inside).
     """
 
     T: float
@@ -112,23 +119,50 @@ class STPMResult:
     raw_controls: np.ndarray
     iterations: int = 0
     verification: str = ""
+    tail_durations: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tail_controls: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    band_excess: float = 0.0
     _sampler: Callable | None = field(default=None, repr=False, compare=False)
 
+    @property
+    def T_total(self) -> float:
+        """``T`` plus the tail [s] (``T`` for the band and point targets)."""
+        return self.T + float(np.sum(self.tail_durations))
+
+    def _all_arcs(self):
+        d = np.concatenate([np.asarray(self.durations, float), np.asarray(self.tail_durations, float)])
+        c = np.asarray(self.controls)
+        if len(self.tail_durations):
+            tc = np.asarray(self.tail_controls)
+            c = np.concatenate([c.reshape(len(self.durations), -1), tc.reshape(len(self.tail_durations), -1)])
+            c = c.ravel() if c.shape[1] == 1 else c
+        return d, c
+
     def sample(self, t) -> np.ndarray:
-        """Abstract state (len(t), 4) at times ``t`` [s] in ``[0, T]`` (exact re-simulation)."""
-        t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, self.T)
+        """Abstract state (len(t), 4) at times ``t`` [s] in ``[0, T_total]`` (exact re-simulation)."""
+        t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, self.T_total)
         return self._sampler(t)
 
     def trajectory(self, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
-        """``(t (n',), x (n', 4))``: ``n`` uniform instants plus every switching instant."""
-        t = np.union1d(np.linspace(0.0, self.T, n), self.switch_times)
+        """``(t (n',), x (n', 4))``: ``n`` uniform instants plus every switching instant
+        (over the entry and, for ``"settle"``, the tail)."""
+        if not len(self.tail_durations):
+            t = np.union1d(np.linspace(0.0, self.T, n), self.switch_times)
+            return t, self.sample(t)
+        d, _ = self._all_arcs()
+        t = np.union1d(np.linspace(0.0, self.T_total, n), np.cumsum(d)[:-1])
         return t, self.sample(t)
 
     def control_at(self, t) -> np.ndarray:
-        """The control applied at times ``t`` [s] (piecewise constant, right-continuous)."""
+        """The control applied at times ``t`` [s] (piecewise constant, right-continuous;
+        over the entry and the tail)."""
         t = np.atleast_1d(np.asarray(t, float))
-        idx = np.searchsorted(self.switch_times, t, side="right")
-        return np.asarray(self.controls)[np.minimum(idx, len(self.durations) - 1)]
+        if not len(self.tail_durations):
+            idx = np.searchsorted(self.switch_times, t, side="right")
+            return np.asarray(self.controls)[np.minimum(idx, len(self.durations) - 1)]
+        d, c = self._all_arcs()
+        idx = np.searchsorted(np.cumsum(d)[:-1], t, side="right")
+        return np.asarray(c)[np.minimum(idx, len(d) - 1)]
 
     def to_dict(self) -> dict:
         """Plain-data summary (JSON-serialisable)."""
@@ -152,6 +186,9 @@ class STPMResult:
             "x_init": [float(v) for v in self.x_init],
             "x_final": [float(v) for v in self.x_final],
             "x_ss": [float(v) for v in self.x_ss],
+            **({"T_total": self.T_total, "tail_durations": [float(v) for v in self.tail_durations],
+                "tail_controls": np.asarray(self.tail_controls).tolist(), "band_excess": self.band_excess}
+               if self.target == "settle" else {}),
         }
 
 
@@ -189,7 +226,78 @@ class SampledLimitResult:
     target: str
     n_lp: int
     solve_time: float
+    #: ``"settle"`` only: the lower bound of the bracket (see :class:`SettleBracketResult`).
+    N_lower: int | None = None
+    M: int | None = None
+
+    @property
+    def T_lower(self) -> float | None:
+        """``N_lower h`` [s] (``"settle"`` only)."""
+        return None if self.N_lower is None else self.N_lower * self.h
 
     def to_dict(self) -> dict:
-        return {"N": self.N, "h": self.h, "T": self.T, "status": self.status, "target": self.target,
-                "n_lp": self.n_lp, "solve_time": self.solve_time, "u": [float(v) for v in self.u]}
+        out = {"N": self.N, "h": self.h, "T": self.T, "status": self.status, "target": self.target,
+               "n_lp": self.n_lp, "solve_time": self.solve_time, "u": [float(v) for v in self.u]}
+        if self.target == "settle":
+            out.update(N_lower=self.N_lower, T_lower=self.T_lower, M=self.M)
+        return out
+
+
+@dataclass
+class SettleBracketResult:
+    """The sampled settle limit, bracketed by two exact LPs (HiGHS).
+
+    With ZOH samples of period ``h``, ``|u_k| <= u_hat`` and ``|x0_k| <= x0_hat`` at every
+    sample:
+
+    * lower: the fewest ``N`` after which an admissible input keeps the state in the band
+      at the samples ``N, ..., N + M`` (a relaxation: staying ``M`` samples is necessary
+      to stay for good);
+    * upper: the same and ``x_{N+M} = x_ss`` (an equilibrium: the state can stay for good),
+      the admissible value.
+
+    Attributes
+    ----------
+    N_lower, N_upper : int
+        Each certified: ``N - 1`` infeasible, ``N`` feasible.
+    h : float
+        Sampling period [s].
+    M : int
+        Samples the state must stay in the band after ``N``.
+    T_lower, T_upper : float
+        ``N_lower h``, ``N_upper h`` [s].
+    u_lower, u_upper : ndarray (N + M,)
+        Feasible input sequences [V] of the two LPs.
+    x_lower, x_upper : ndarray (N + M + 1, 4)
+        Their sampled trajectories (exact ZOH).
+    status : str
+        ``"Optimal"``.
+    n_lp : int
+    solve_time : float
+        [s].
+    """
+
+    N_lower: int
+    N_upper: int
+    h: float
+    M: int
+    u_lower: np.ndarray
+    x_lower: np.ndarray
+    u_upper: np.ndarray
+    x_upper: np.ndarray
+    status: str
+    n_lp: int
+    solve_time: float
+
+    @property
+    def T_lower(self) -> float:
+        return self.N_lower * self.h
+
+    @property
+    def T_upper(self) -> float:
+        return self.N_upper * self.h
+
+    def to_dict(self) -> dict:
+        return {"N_lower": self.N_lower, "N_upper": self.N_upper, "h": self.h, "M": self.M,
+                "T_lower": self.T_lower, "T_upper": self.T_upper, "status": self.status, "n_lp": self.n_lp,
+                "solve_time": self.solve_time}

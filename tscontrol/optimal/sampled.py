@@ -15,6 +15,16 @@ sooner, and ``N* h >= T_STPM`` (a sampled control is one admissible continuous o
 Feasibility is monotone in ``N`` for the point target (``x_ss`` is an equilibrium).  For the
 band, reaching the box at ``N`` does not imply reaching it at ``N + 1`` in general, so after
 the bisection the ``n_check`` values below ``N*`` are confirmed infeasible as well.
+
+The settle target (:meth:`SampledLimit.settle_bracket`) is bracketed by two LPs over
+``N + M`` samples: in the band at the samples ``N .. N + M`` (lower bound: staying ``M``
+samples is necessary to stay for good), and the same ending on ``x_ss`` (upper bound,
+admissible: from the equilibrium ``x_ss`` the state stays for good with ``u = 0``).  The
+upper LP is monotone in ``N`` (append one hold sample at the equilibrium); the lower one
+is guarded like the band target.  ``M = 120`` by default: about the longest time to band
+of a large step (``N* <= ~140`` samples on Table 1), so the state is held in the band
+for at least as long as it took to get there; ``docs/references.md`` shows how the bracket
+tightens with ``M``.
 """
 
 from __future__ import annotations
@@ -27,10 +37,13 @@ from scipy.optimize import linprog
 
 from tscontrol.errors import InputError, SolverError
 from tscontrol.models.abstract import abstract_model
-from tscontrol.optimal.result import SampledLimitResult
+from tscontrol.optimal.result import SampledLimitResult, SettleBracketResult
 from tscontrol.optimal.stpm import check_abstract_case, geometric_guesses, state_ranges
 from tscontrol.params import DrivePars
-from tscontrol.targets import band_halfwidth
+from tscontrol.targets import BAND_FRACTION, band_halfwidth
+
+#: Default number of samples the settle bracket holds the state in the band.
+SETTLE_M = 120
 
 
 class SampledLimit:
@@ -44,10 +57,13 @@ class SampledLimit:
     N_max : int
         Largest number of samples searched (default: 0.2 s worth).
     n_check : int
-        Extra values below ``N*`` confirmed infeasible (band target).
+        Extra values below ``N*`` confirmed infeasible (band target, settle lower bound).
+    band : float
+        Band half-width as a fraction of each natural range (default 1 %).
     """
 
-    def __init__(self, pars: DrivePars, h: float | None = None, N_max: int | None = None, n_check: int = 2):
+    def __init__(self, pars: DrivePars, h: float | None = None, N_max: int | None = None, n_check: int = 2,
+                 band: float = BAND_FRACTION):
         self.pars, self.a = pars, pars.abstract
         self.h = float(pars.h if h is None else h)
         if not self.h > 0:
@@ -57,7 +73,8 @@ class SampledLimit:
         self.N_max = int(N_max or np.ceil(0.2 / self.h))
         self.n_check = int(n_check)
         self.ranges = state_ranges(pars)
-        self.halfwidth = band_halfwidth(pars)
+        self.band = band
+        self.halfwidth = band_halfwidth(pars, band)
         # powers Ad^j Bd and sums of Ad^j Ed, grown on demand
         self._AB = [self.Bd.copy()]
         self._P = [np.eye(4)]
@@ -68,6 +85,142 @@ class SampledLimit:
             self._P.append(self.Ad @ self._P[-1])
             self._AB.append(self.Ad @ self._AB[-1])
             self._sumE.append(self._sumE[-1] + self._P[-2] @ self.Ed)
+
+    def _settle_lp(self, N, M, x_init, d, x_ss, end):
+        """Feasibility LP of the settle bracket (``end``: the upper LP); scaled ``u`` (N+M,) or None.
+
+        Samples ``k = N .. N+M`` in the band, ``|x0_k| <= x0_hat`` at ``k = 1 .. N+M``,
+        ``|u_k| <= u_hat``; with ``end``, ``x_{N+M} = x_ss`` on ``(x0, x2, x3)``.  Written in
+        state-space form (the sampled states are variables, the ZOH step ``Ad, Bd, Ed``
+        built once per solver is the only model data): sparse, so HiGHS solves the
+        ``N + M``-sample problem in milliseconds, and the band is a set of variable bounds.
+        """
+        a = self.a
+        L = N + M
+        hw, R = self.halfwidth, self.ranges
+        if N == 0 and np.any(np.abs(x_init - x_ss) > hw):
+            return None
+        As = self.Ad * (R[None, :] / R[:, None])  # R^-1 Ad R
+        Bs = self.Bd * a.u_hat / R
+        # variables z = [v (L), y_1 .. y_L (4 L)], x_k = R y_k, u_k = u_hat v_k
+        A_eq = sp.hstack([
+            sp.kron(sp.eye(L), -Bs.reshape(4, 1)),
+            sp.eye(4 * L) - sp.kron(sp.eye(L, k=-1), As),
+        ], format="csr")
+        b_eq = np.tile(self.Ed * d / R, L)
+        b_eq[:4] += As @ (x_init / R)
+        lo = np.full((L, 4), -np.inf)
+        hi = np.full((L, 4), np.inf)
+        lo[:, 0], hi[:, 0] = -a.x0_hat / R[0], a.x0_hat / R[0]
+        k0 = max(N, 1) - 1  # row of x_max(N,1)
+        lo[k0:] = np.maximum(lo[k0:], (x_ss - hw) / R)
+        hi[k0:] = np.minimum(hi[k0:], (x_ss + hw) / R)
+        if end:
+            for r_ in (0, 2, 3):
+                lo[-1, r_] = hi[-1, r_] = x_ss[r_] / R[r_]
+        if np.any(lo > hi):
+            return None
+        bounds = [(-1.0, 1.0)] * L + list(zip(lo.ravel(), hi.ravel()))
+        r = linprog(np.zeros(5 * L), A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
+        if r.status == 0:
+            return r.x[:L]
+        if r.status == 2:
+            return None
+        raise SolverError(f"HiGHS failed on the N={N}, M={M} settle LP: {r.message}", status=f"highs:{r.status}")
+
+    def _fewest(self, lp, N_hint, lo=0, guard=False):
+        """Fewest ``N`` with ``lp(N)`` feasible: grow from ``N_hint``, bisect; ``guard`` checks
+        ``n_check`` values below for non-monotone feasibility.  ``lo`` is known infeasible
+        (or -1 if nothing is known)."""
+        hi = max(lo + 1, int(N_hint or 1))
+        if lp(hi) is not None:
+            step = 1
+            while hi - step > lo and lp(hi - step) is not None:
+                hi -= step
+                step *= 2
+            lo = max(hi - step, lo)
+        else:
+            step = 1
+            while lp(hi) is None:
+                if hi >= self.N_max:
+                    raise SolverError(
+                        f"settle target not reached within N_max={self.N_max} samples ({self.N_max * self.h:.3g} s)",
+                        status="Infeasible up to N_max",
+                    )
+                lo, hi = hi, min(hi + step, self.N_max)
+                step *= 2
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if lp(mid) is None:
+                lo = mid
+            else:
+                hi = mid
+        if guard:
+            for N in range(hi - 2, max(hi - 2 - self.n_check, -1), -1):
+                if lp(N) is not None:
+                    hi = N
+        return hi
+
+    def settle_bracket(self, x_init, x3_ref: float, d: float = 0.0, M: int = SETTLE_M,
+                       N_hint: int | None = None) -> SettleBracketResult:
+        """The sampled settle limit bracketed by two exact LPs (module docstring).
+
+        Parameters
+        ----------
+        x_init : array (4,)
+        x3_ref, d : float
+            Reference and load torque [Nm].
+        M : int
+            Samples the state must stay in the band after ``N`` (default 120).
+        N_hint : int, optional
+            Where the upper search starts (e.g. ``ceil(T_settle / h)`` of the STPM); the
+            bracket is certified either way.
+
+        Raises
+        ------
+        InputError
+            ``M < 1``.
+        UnreachableReferenceError, InfeasibleTargetError
+            As :meth:`solve` with the point target (the upper LP ends on ``x_ss``).
+        SolverError
+            No admissible input settles within ``N_max`` samples, or HiGHS failed.
+        """
+        t0 = time.perf_counter()
+        if int(M) != M or M < 1:
+            raise InputError(f"M must be an integer >= 1, got {M!r}")
+        M = int(M)
+        x_init = check_abstract_case(self.pars, x_init, x3_ref, d, "settle", self.band)
+        x_ss = self.am.x_ss(x3_ref, d)
+        cache = {True: {}, False: {}}
+
+        def lp_of(end):
+            def lp(N):
+                if N < 0:
+                    return None
+                if N not in cache[end]:
+                    cache[end][N] = self._settle_lp(N, M, x_init, d, x_ss, end)
+                return cache[end][N]
+            return lp
+
+        up, low = lp_of(True), lp_of(False)
+        if not N_hint:
+            N_hint = max(1, int(np.ceil(np.sum(geometric_guesses(self.pars, x_init, x3_ref, d)[0][1]) / self.h)))
+        N_up = 0 if up(0) is not None else self._fewest(up, N_hint, lo=0)
+        N_lo = 0 if low(0) is not None else self._fewest(low, N_up, lo=0, guard=True)
+        N_lo = min(N_lo, N_up)
+
+        def traj(u):
+            x = [x_init]
+            for uk in u:
+                x.append(self.Ad @ x[-1] + self.Bd * uk + self.Ed * d)
+            return np.array(x)
+
+        u_up, u_lo = up(N_up) * self.a.u_hat, low(N_lo) * self.a.u_hat
+        return SettleBracketResult(
+            N_lower=int(N_lo), N_upper=int(N_up), h=self.h, M=M, u_lower=u_lo, x_lower=traj(u_lo),
+            u_upper=u_up, x_upper=traj(u_up), status="Optimal", n_lp=len(cache[True]) + len(cache[False]),
+            solve_time=time.perf_counter() - t0,
+        )
 
     def _lp(self, N, x_init, d, x_ss, target):
         """Feasibility LP for ``N`` samples; returns the scaled ``u`` (N,) or None."""
@@ -117,7 +270,9 @@ class SampledLimit:
         contraction guess of :func:`tscontrol.optimal.stpm.geometric_guesses`.
         """
         t0 = time.perf_counter()
-        x_init = check_abstract_case(self.pars, x_init, x3_ref, d, target)
+        if target == "settle":
+            raise InputError("the settle target is bracketed by SampledLimit.settle_bracket (or sampled_limit)")
+        x_init = check_abstract_case(self.pars, x_init, x3_ref, d, target, self.band)
         x_ss = self.am.x_ss(x3_ref, d)
         dev = np.abs(x_init - x_ss)
         if target == "band" and np.all(dev <= self.halfwidth) or target == "point" and np.all(dev[[0, 2, 3]] <= 1e-12):
@@ -175,7 +330,7 @@ _CACHE: dict = {}
 
 
 def sampled_limit(pars: DrivePars, x_init, x3_ref: float, d: float = 0.0, target: str = "band", h: float | None = None,
-                  N_hint: int | None = None) -> SampledLimitResult:
+                  N_hint: int | None = None, band: float = BAND_FRACTION, M: int = SETTLE_M) -> SampledLimitResult:
     """``N*``: the fewest ZOH samples of period ``h`` (default ``pars.h``) to reach the target.
 
     Uses a cached :class:`SampledLimit` per ``(pars, h)``.

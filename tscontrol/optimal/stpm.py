@@ -11,7 +11,10 @@ flow, so the problem has no discretisation error:
   ends only, exactly (and linear in the durations);
 * target ``"point"``: ``x(T) = x_ss`` (eq. (14)), imposed on ``(x0, x2, x3)`` because
   ``x1 - k1 (x0 - sigma x3)`` is invariant; ``"band"``: the box of
-  :func:`tscontrol.targets.band_halfwidth` around ``x_ss`` (eq. (22)).
+  :func:`tscontrol.targets.band_halfwidth` around ``x_ss`` (eq. (22)); ``"settle"``: the
+  least entry time into the band after which the state stays in it for good, certified by
+  tail arcs that stay in the band and end on ``x_ss`` (:mod:`tscontrol.optimal.settle`,
+  ``docs/references.md``).
 
 Robust solving: each solve starts from geometric guesses (the expansion / hold /
 rollback / hold / contraction pattern of section 3, both signs, hold times and turning
@@ -32,12 +35,16 @@ from tscontrol.errors import InfeasibleTargetError, InputError, SolverError
 from tscontrol.models.abstract import abstract_model
 from tscontrol.optimal.flows import abstract_flow
 from tscontrol.optimal.result import ZERO_ARC, STPMResult, control_label, merge_arcs
+from tscontrol.optimal.settle import SettleProblem
 from tscontrol.optimal.switching import SwitchingTimeProblem
 from tscontrol.optimal.verify import sample_lti, simulate_ivp, simulate_lti
 from tscontrol.params import DrivePars
-from tscontrol.targets import band_halfwidth
+from tscontrol.targets import BAND_FRACTION, band_halfwidth
 
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+TARGETS = ("band", "point", "settle")
+#: Default bound of the settle tail, in samples of ``h`` (the sampled bracket's default M).
+SETTLE_TAIL_SAMPLES = 120
 
 
 def state_ranges(pars: DrivePars) -> np.ndarray:
@@ -66,17 +73,19 @@ def _S_np(t, x, d, u, a):
     return np.array([x0, x1, x2, x3])
 
 
-def check_abstract_case(pars: DrivePars, x_init, x3_ref: float, d: float, target: str) -> np.ndarray:
+def check_abstract_case(pars: DrivePars, x_init, x3_ref: float, d: float, target: str,
+                        band: float = BAND_FRACTION) -> np.ndarray:
     """Validate one abstract case; returns ``x_init`` as an array (4,).
 
-    Raises :class:`~tscontrol.errors.InputError` for malformed input,
-    :class:`~tscontrol.errors.UnreachableReferenceError` for a reference that cannot be
-    held, and :class:`~tscontrol.errors.InfeasibleTargetError` for an initial torque beyond
-    the limit or an initial state off the invariant manifold by more than the target allows.
+    Raises :class:`~tscontrol.errors.InputError` for malformed input (also a band fraction
+    that is not finite and > 0), :class:`~tscontrol.errors.UnreachableReferenceError` for a
+    reference that cannot be held, and :class:`~tscontrol.errors.InfeasibleTargetError` for
+    an initial torque beyond the limit or an initial state off the invariant manifold by more
+    than the target allows (``"settle"`` ends on ``x_ss``: as strict as ``"point"``).
     """
     a = pars.abstract
-    if target not in ("band", "point"):
-        raise InputError(f"target must be 'band' or 'point', got {target!r}")
+    if target not in TARGETS:
+        raise InputError(f"target must be 'band', 'point' or 'settle', got {target!r}")
     x_init = np.asarray(x_init, float).ravel()
     if x_init.shape != (4,) or not np.all(np.isfinite(x_init)):
         raise InputError(f"x_init must be 4 finite numbers, got {x_init!r}")
@@ -86,8 +95,8 @@ def check_abstract_case(pars: DrivePars, x_init, x3_ref: float, d: float, target
             f"initial torque x0={x_init[0]:g} Nm is beyond the limit x0_hat={a.x0_hat:.4g} Nm"
         )
     inv = x_init[1] - a.k1 * (x_init[0] - a.sigma * x_init[3])
-    hw = band_halfwidth(pars)
-    slack = 1e-7 * state_ranges(pars)[1] if target == "point" else hw[1] + a.k1 * (hw[0] + a.sigma * hw[3])
+    hw = band_halfwidth(pars, band)
+    slack = 1e-7 * state_ranges(pars)[1] if target != "band" else hw[1] + a.k1 * (hw[0] + a.sigma * hw[3])
     if abs(inv) > slack:
         raise InfeasibleTargetError(
             f"x1 - k1 (x0 - sigma x3) = {inv:.4g} rad/s is invariant and must be within {slack:.3g} "
@@ -161,6 +170,20 @@ class AbstractSTPM:
         Acceptance tolerances of the verification (scaled, see :class:`STPMResult`).
     solver_options : dict, optional
         Extra ``nlpsol`` options for Ipopt.
+    band : float
+        Band half-width as a fraction of each state's natural range
+        (:func:`tscontrol.targets.band_halfwidth`, default 1 %).
+    n_tail, n_sub_tail : int
+        ``"settle"``: tail arcs (free controls and durations) and extra band sub-nodes per
+        tail arc (default 4 and 2).
+    tail_max : float, optional
+        ``"settle"``: bound of the tail's total duration [s] (default
+        ``SETTLE_TAIL_SAMPLES h``, the horizon of the sampled bracket).
+    band_tol : float
+        ``"settle"``: accepted excess of the re-simulated tail over the band on the fine
+        grid, relative to the half-width.
+    n_verify : int
+        ``"settle"``: fine-grid points per tail arc of the verification.
     """
 
     def __init__(
@@ -174,15 +197,29 @@ class AbstractSTPM:
         terminal_tol: float = 1e-6,
         path_tol: float = 1e-7,
         solver_options: dict | None = None,
+        band: float = BAND_FRACTION,
+        n_tail: int = 4,
+        n_sub_tail: int = 2,
+        tail_max: float | None = None,
+        band_tol: float = 1e-5,
+        n_verify: int = 64,
     ):
         if n_arcs < 3:
             raise InputError(f"n_arcs must be >= 3, got {n_arcs}")
+        if n_tail < 1 or n_sub_tail < 0:
+            raise InputError(f"n_tail must be >= 1 and n_sub_tail >= 0, got {n_tail}, {n_sub_tail}")
         self.pars, self.a = pars, pars.abstract
+        self.band = band
+        self.n_tail, self.n_sub_tail, self.band_tol, self.n_verify = int(n_tail), int(n_sub_tail), band_tol, int(n_verify)
+        self.tail_max = float(SETTLE_TAIL_SAMPLES * pars.h if tail_max is None else tail_max)
+        if not (np.isfinite(self.tail_max) and self.tail_max > 0):
+            raise InputError(f"tail_max must be finite and > 0, got {tail_max!r}")
+        self._solver_options = solver_options
         self.am = abstract_model(pars)
         self.n_arcs, self.min_starts, self.max_starts = int(n_arcs), int(min_starts), int(max_starts)
         self.verify_method, self.terminal_tol, self.path_tol = verify, terminal_tol, path_tol
         self.ranges = state_ranges(pars)
-        self.halfwidth = band_halfwidth(pars)
+        self.halfwidth = band_halfwidth(pars, band)
         a = self.a
         x = ca.SX.sym("x", 4)
         path = ca.Function("x0", [x], [x[0]])
@@ -210,7 +247,25 @@ class AbstractSTPM:
         }
 
     def _check(self, x_init, x3_ref, d, target):
-        return check_abstract_case(self.pars, x_init, x3_ref, d, target)
+        return check_abstract_case(self.pars, x_init, x3_ref, d, target, self.band)
+
+    @property
+    def settle_problem(self) -> SettleProblem:
+        """The settle NLP (built on first use)."""
+        if getattr(self, "_settle", None) is None:
+            a = self.a
+            x = ca.SX.sym("x", 4)
+            self._settle = SettleProblem(
+                abstract_flow(self.am), self.n_arcs, self.n_tail,
+                band_map=ca.Function("y_band", [x], [x]),
+                target_map=ca.Function("y_point", [x], [ca.vertcat(x[0], x[2], x[3])]),
+                u_lb=[-a.u_hat], u_ub=[a.u_hat], u_scale=[a.u_hat],
+                path=ca.Function("x0", [x], [x[0]]), path_lb=[-a.x0_hat], path_ub=[a.x0_hat], path_scale=[a.x0_hat],
+                n_sub=0, n_sub_tail=self.n_sub_tail, y_scale=self.ranges, z_scale=self.ranges[[0, 2, 3]],
+                t_scale=1.0 / a.omega_c, dt_max=8 * np.pi / a.omega_c, tail_max=self.tail_max,
+                solver_options=self._solver_options, name="stpm_abstract_settle",
+            )
+        return self._settle
 
     def _target_error(self, x_end, x_ss, target):
         dev = np.abs(x_end - x_ss)
@@ -297,7 +352,10 @@ class AbstractSTPM:
             Torsional-torque reference [Nm].
         d : float
             Load torque [Nm].
-        target : {"band", "point"}
+        target : {"band", "point", "settle"}
+            ``"settle"``: ``T`` is the least time after which the state stays in the band
+            for good, the tail that proves it in ``tail_durations`` / ``tail_controls``
+            (see :meth:`solve_settle`).
 
         Raises
         ------
@@ -308,6 +366,8 @@ class AbstractSTPM:
         SolverError
             No start produced a verified solution.
         """
+        if target == "settle":
+            return self.solve_settle(x_init, x3_ref, d)
         t_start = time.perf_counter()
         x_init = self._check(x_init, x3_ref, d, target)
         x_ss = self.am.x_ss(x3_ref, d)
@@ -368,6 +428,215 @@ class AbstractSTPM:
         res = self._result(pol.durations, ctrl * self.a.u_hat, x_init, d, x_ss, target, pol.status,
                            pol.iterations, tried, t_start)
         return res if res.success else None
+
+    # ------------------------------------------------------------ settle
+    def _simulate(self, x_start, durations, controls, d, n_per_arc):
+        A, B, E = self.am.A, self.am.B, self.am.E
+        if self.verify_method == "expm":
+            return simulate_lti(A, B, E, x_start, durations, controls, d, n_per_arc=n_per_arc)
+        rhs = lambda x, u, dd: A @ x + B * u[0] + E * dd  # noqa: E731
+        return simulate_ivp(rhs, x_start, durations, controls, d, n_per_arc=max(n_per_arc, 4), method=self.verify_method)
+
+    def verify_settle(self, durations, controls, tail_durations, tail_controls, x_init, d, x_ss):
+        """Independent fine-grid re-simulation of an entry + tail (settle) trajectory.
+
+        Parameters
+        ----------
+        durations, controls : array (k,)
+            Entry arcs [s], [V].
+        tail_durations, tail_controls : array (j,)
+            Tail arcs [s], [V].
+        x_init : array (4,)
+        d : float
+        x_ss : array (4,)
+
+        Returns
+        -------
+        terminal_error : float
+            Distance of the tail's end from ``x_ss``, scaled by the natural ranges.
+        x0_violation : float
+            ``max |x0| / x0_hat - 1`` over entry and tail (0 if none; exact: x0 is linear on arcs).
+        band_excess : float
+            Worst excess over the band from ``T`` to the tail's end, relative to the
+            half-width, on ``n_verify`` points per tail arc (0 if inside).
+        x_end : array (4,)
+        """
+        _, Xe = self._simulate(x_init, durations, controls, d, 1)
+        _, Xt = self._simulate(Xe[-1], tail_durations, tail_controls, d, self.n_verify)
+        excess = float(max(0.0, np.max((np.abs(Xt - x_ss) - self.halfwidth) / self.halfwidth)))
+        x0_max = max(np.max(np.abs(Xe[:, 0])), np.max(np.abs(Xt[:, 0])))
+        viol = float(max(0.0, x0_max / self.a.x0_hat - 1.0))
+        term = float(np.max(np.abs(Xt[-1] - x_ss) / self.ranges))
+        return term, viol, excess, Xt[-1]
+
+    def _settle_result(self, raw, x_init, d, x_ss, tried, t_start):
+        a = self.a
+        durations, controls = merge_arcs(raw.durations, raw.controls)
+        tail_d, tail_u = merge_arcs(raw.tail_durations, raw.tail_controls)
+        controls, tail_u = controls.ravel(), tail_u.ravel()
+        term, viol, excess, x_end = self.verify_settle(durations, controls, tail_d, tail_u, x_init, d, x_ss)
+        A, B, E = self.am.A, self.am.B, self.am.E
+        all_d, all_u = np.concatenate([durations, tail_d]), np.concatenate([controls, tail_u])
+        return STPMResult(
+            T=float(np.sum(durations)),
+            durations=durations,
+            controls=controls,
+            switch_times=np.cumsum(durations)[:-1],
+            structure=", ".join(control_label(u, a.u_hat) for u in controls) or "(none)",
+            status=raw.status,
+            success=raw.status in IPOPT_OK and term <= self.terminal_tol and viol <= self.path_tol
+            and excess <= self.band_tol,
+            terminal_error=term,
+            max_constraint_violation=viol,
+            solve_time=time.perf_counter() - t_start,
+            n_starts_tried=tried,
+            target="settle",
+            model="abstract",
+            x_init=np.asarray(x_init, float),
+            x_final=x_end,
+            x_ss=x_ss,
+            raw_durations=np.asarray(raw.durations, float),
+            raw_controls=np.asarray(raw.controls, float).ravel(),
+            iterations=raw.iterations,
+            verification=self.verify_method,
+            tail_durations=tail_d,
+            tail_controls=tail_u,
+            band_excess=excess,
+            _sampler=lambda t: sample_lti(A, B, E, x_init, all_d, all_u, d, t),
+        )
+
+    def _split_tail(self, durations, controls):
+        """``n_tail`` arcs (durations, controls) from a list of tail pieces (longest split first)."""
+        K = self.n_tail
+        pieces = [(float(dt), float(u)) for dt, u in zip(durations, controls) if dt > ZERO_ARC]
+        if not pieces:
+            return np.full(K, self.tail_max / (2 * K)), np.zeros(K)
+        while len(pieces) < K:
+            i = max(range(len(pieces)), key=lambda j: pieces[j][0])
+            dt, u = pieces[i]
+            pieces[i : i + 1] = [(dt / 2, u), (dt / 2, u)]
+        while len(pieces) > K:  # merge the two shortest neighbours
+            i = min(range(len(pieces) - 1), key=lambda j: pieces[j][0] + pieces[j + 1][0])
+            (d1, u1), (d2, u2) = pieces[i], pieces[i + 1]
+            pieces[i : i + 2] = [(d1 + d2, (d1 * u1 + d2 * u2) / (d1 + d2))]
+        dt, u = (np.array(v) for v in zip(*pieces))
+        scale = min(1.0, 0.999 * self.tail_max / max(np.sum(dt), 1e-300))
+        return dt * scale, u
+
+    def _settle_starts(self, x_init, x3_ref, d, x_ss):
+        """Starts ``[(label, entry dt (m,), entry u (m,), tail dt (K,), tail u (K,))]``.
+
+        * ``"point"``: the point optimum cut at its last entry into the band; the rest of it
+          is the tail (feasible: it stays in the band and ends on ``x_ss``);
+        * ``"band"``: the band optimum's arcs, a resting tail;
+        * ``"geometric"``: the first geometric guess, a resting tail (only if neither
+          optimum is available).
+        """
+        starts = []
+        rest = self._split_tail([], [])
+        for tg in ("point", "band"):
+            try:
+                ref = self.solve(x_init, x3_ref, d, target=tg)
+            except SolverError:
+                continue
+            if ref.T == 0.0 or len(ref.raw_durations) != self.n_arcs:
+                continue
+            rd, ru = ref.raw_durations, ref.raw_controls
+            if tg == "band":
+                starts.append((tg, rd, ru, *rest))
+                continue
+            t, X = [0.0], [x_init[:, None]]
+            xk, t0 = x_init, 0.0
+            for dt, u in zip(rd, ru):  # the closed form eq. (18), 200 points per arc
+                tau = np.linspace(0.0, dt, 201)[1:]
+                Xa = _S_np(tau, np.repeat(xk[:, None], tau.size, axis=1), d, u, self.a)
+                t.extend(t0 + tau)
+                X.append(Xa)
+                xk, t0 = Xa[:, -1], t0 + dt
+            t, X = np.array(t), np.hstack(X).T
+            inside = np.all(np.abs(X - x_ss) <= self.halfwidth, axis=1)
+            out = np.flatnonzero(~inside)
+            t_e = float(t[min(out[-1] + 1, t.size - 1)]) if out.size else 0.0
+            ends = np.cumsum(rd)
+            entry = np.minimum(rd, np.maximum(t_e - (ends - rd), 0.0))
+            starts.append((tg, entry, ru, *self._split_tail(rd - entry, ru)))
+        if not starts:
+            ctrl, dt0 = self._starts(x_init, x3_ref, d)[0]
+            starts.append(("geometric", dt0, ctrl * self.a.u_hat, *rest))
+        return starts
+
+    def solve_settle(self, x_init, x3_ref: float, d: float = 0.0) -> STPMResult:
+        """Least time ``T`` after which the state stays in the band for good (target ``"settle"``).
+
+        The entry arcs (the prescribed sequence of eq. (26), durations minimised) reach the
+        band at ``T``; ``n_tail`` tail arcs with free controls ``|u| <= u_hat`` and free
+        durations (total ``<= tail_max``, not in the objective) stay in the band at their
+        sub-nodes and end on ``x_ss`` (on ``(x0, x2, x3)`` as for ``"point"``), which is an
+        equilibrium: from there the state stays for good.  ``|x0| <= x0_hat`` everywhere.
+        Starts: the point optimum cut at its last band entry, and the band optimum; the
+        best verified one is returned.  Verification (:meth:`verify_settle`) re-simulates
+        the whole trajectory on a fine grid and rejects a tail that leaves the band by more
+        than ``band_tol`` (relative to the half-width) or does not end on ``x_ss``.
+
+        A state already in the band that can stay there gives ``T = 0`` exactly.
+
+        Raises
+        ------
+        UnreachableReferenceError, InfeasibleTargetError
+            As :meth:`solve` (the settle target ends on ``x_ss``: an initial state off the
+            invariant manifold cannot reach it).
+        SolverError
+            No start produced a verified entry + tail (the status of the last start).
+        """
+        t_start = time.perf_counter()
+        x_init = self._check(x_init, x3_ref, d, "settle")
+        x_ss = self.am.x_ss(x3_ref, d)
+        prob = self.settle_problem
+        u_hat, m = self.a.u_hat, self.n_arcs
+        args = (x_init, d, x_ss, self.halfwidth, x_ss[[0, 2, 3]])
+        best, tried, last_status, best_residual = None, 0, "not started", np.inf
+
+        def consider(res):
+            nonlocal best, best_residual, last_status
+            last_status = res.status
+            best_residual = min(best_residual, max(res.terminal_error, res.max_constraint_violation,
+                                                   res.band_excess * self.band_tol))
+            if res.success and (best is None or res.T < best.T):
+                best = res
+
+        starts = self._settle_starts(x_init, x3_ref, d, x_ss)
+        if np.all(np.abs(x_init - x_ss) <= self.halfwidth):  # in the band: can it stay?
+            ctrl = control_pattern(1.0, m) * u_hat
+            for label, _, _, tdt, tu in starts or [("rest", None, None, *self._split_tail([], []))]:
+                tried += 1
+                raw = prob.solve(*args, np.zeros(m), ctrl, tdt, tu, fix_entry_zero=np.ones(m, bool))
+                consider(self._settle_result(raw, x_init, d, x_ss, tried, t_start))
+                if best is not None:
+                    break
+            if best is not None:
+                best.n_starts_tried, best.solve_time = tried, time.perf_counter() - t_start
+                return best
+        for label, dt0, u0, tdt, tu in starts[: self.max_starts]:
+            tried += 1
+            raw = prob.solve(*args, dt0, u0, tdt, tu)
+            res = self._settle_result(raw, x_init, d, x_ss, tried, t_start)
+            margin = 0.0
+            for _ in range(2):  # the band failed only between the tail sub-nodes: tighten them and re-solve
+                if res.success or res.status not in IPOPT_OK or res.terminal_error > self.terminal_tol \
+                        or res.max_constraint_violation > self.path_tol:
+                    break
+                margin = min(0.5, margin + 2.0 * res.band_excess)
+                raw = prob.solve(*args, raw.durations, u0, raw.tail_durations, raw.tail_controls.ravel(), margin=margin)
+                res = self._settle_result(raw, x_init, d, x_ss, tried, t_start)
+            consider(res)
+        if best is None:
+            raise SolverError(
+                f"settle STPM found no verified entry + tail in {tried} starts (x3_ref={x3_ref:g}, d={d:g})",
+                status=last_status,
+                residual=best_residual,
+            )
+        best.n_starts_tried, best.solve_time = tried, time.perf_counter() - t_start
+        return best
 
     # ------------------------------------------------------------ the paper's way
     def solve_cobyla(self, x_init, x3_ref: float, d: float = 0.0, target: str = "band", maxiter: int = 20000,
