@@ -134,7 +134,8 @@ class STPMResult:
         c = np.asarray(self.controls)
         if len(self.tail_durations):
             tc = np.asarray(self.tail_controls)
-            c = np.concatenate([c.reshape(len(self.durations), -1), tc.reshape(len(self.tail_durations), -1)])
+            tc = tc.reshape(len(self.tail_durations), -1)
+            c = np.concatenate([c.reshape(len(self.durations), tc.shape[1]), tc])
             c = c.ravel() if c.shape[1] == 1 else c
         return d, c
 

@@ -97,31 +97,34 @@ class SampledLimit:
         """
         a = self.a
         L = N + M
-        hw, R = self.halfwidth, self.ranges
+        hw = self.halfwidth
         if N == 0 and np.any(np.abs(x_init - x_ss) > hw):
             return None
-        As = self.Ad * (R[None, :] / R[:, None])  # R^-1 Ad R
-        Bs = self.Bd * a.u_hat / R
-        # variables z = [v (L), y_1 .. y_L (4 L)], x_k = R y_k, u_k = u_hat v_k
+        # variables z = [v (L), y_1 .. y_L (4 L)]: u_k = u_hat v_k, x_k = x_ss + hw * y_k (the band is |y| <= 1;
+        # x_ss is an equilibrium with u = 0, so the deviation obeys y_{k+1} = As y_k + Bs v_k exactly)
+        As = self.Ad * (hw[None, :] / hw[:, None])
+        Bs = self.Bd * a.u_hat / hw
         A_eq = sp.hstack([
             sp.kron(sp.eye(L), -Bs.reshape(4, 1)),
             sp.eye(4 * L) - sp.kron(sp.eye(L, k=-1), As),
         ], format="csr")
-        b_eq = np.tile(self.Ed * d / R, L)
-        b_eq[:4] += As @ (x_init / R)
+        b_eq = np.zeros(4 * L)
+        b_eq[:4] = As @ ((x_init - x_ss) / hw) + (self.Ad @ x_ss + self.Ed * d - x_ss) / hw
         lo = np.full((L, 4), -np.inf)
         hi = np.full((L, 4), np.inf)
-        lo[:, 0], hi[:, 0] = -a.x0_hat / R[0], a.x0_hat / R[0]
-        k0 = max(N, 1) - 1  # row of x_max(N,1)
-        lo[k0:] = np.maximum(lo[k0:], (x_ss - hw) / R)
-        hi[k0:] = np.minimum(hi[k0:], (x_ss + hw) / R)
+        lo[:, 0], hi[:, 0] = (-a.x0_hat - x_ss[0]) / hw[0], (a.x0_hat - x_ss[0]) / hw[0]
+        k0 = max(N, 1) - 1  # row of sample max(N, 1)
+        lo[k0:] = np.maximum(lo[k0:], -1.0)
+        hi[k0:] = np.minimum(hi[k0:], 1.0)
         if end:
-            for r_ in (0, 2, 3):
-                lo[-1, r_] = hi[-1, r_] = x_ss[r_] / R[r_]
+            lo[-1, [0, 2, 3]] = hi[-1, [0, 2, 3]] = 0.0
         if np.any(lo > hi):
             return None
         bounds = [(-1.0, 1.0)] * L + list(zip(lo.ravel(), hi.ravel()))
-        r = linprog(np.zeros(5 * L), A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
+        for method in ("highs", "highs-ipm"):  # the dual simplex first; interior point if it cannot decide
+            r = linprog(np.zeros(5 * L), A_eq=A_eq, b_eq=b_eq, bounds=bounds, method=method)
+            if r.status in (0, 2):
+                break
         if r.status == 0:
             return r.x[:L]
         if r.status == 2:
@@ -132,7 +135,7 @@ class SampledLimit:
         """Fewest ``N`` with ``lp(N)`` feasible: grow from ``N_hint``, bisect; ``guard`` checks
         ``n_check`` values below for non-monotone feasibility.  ``lo`` is known infeasible
         (or -1 if nothing is known)."""
-        hi = max(lo + 1, int(N_hint or 1))
+        hi = min(max(lo + 1, int(N_hint or 1)), self.N_max)
         if lp(hi) is not None:
             step = 1
             while hi - step > lo and lp(hi - step) is not None:
@@ -333,10 +336,18 @@ def sampled_limit(pars: DrivePars, x_init, x3_ref: float, d: float = 0.0, target
                   N_hint: int | None = None, band: float = BAND_FRACTION, M: int = SETTLE_M) -> SampledLimitResult:
     """``N*``: the fewest ZOH samples of period ``h`` (default ``pars.h``) to reach the target.
 
-    Uses a cached :class:`SampledLimit` per ``(pars, h)``.
+    Uses a cached :class:`SampledLimit` per ``(pars, h, band)``.  ``target="settle"`` returns
+    the admissible (upper) value of :meth:`SampledLimit.settle_bracket` (``N``, ``u`` over
+    ``N + M`` samples, ``x``) with the lower bound in ``N_lower`` / ``T_lower``.
     """
-    key = (pars, h)
+    key = (pars, h, band)
     solver = _CACHE.get(key)
     if solver is None:
-        solver = _CACHE[key] = SampledLimit(pars, h)
+        solver = _CACHE[key] = SampledLimit(pars, h, band=band)
+    if target == "settle":
+        b = solver.settle_bracket(x_init, x3_ref, d, M=M, N_hint=N_hint)
+        return SampledLimitResult(
+            N=b.N_upper, h=b.h, T=b.T_upper, u=b.u_upper, x=b.x_upper, status=b.status, target="settle",
+            n_lp=b.n_lp, solve_time=b.solve_time, N_lower=b.N_lower, M=b.M,
+        )
     return solver.solve(x_init, x3_ref, d, target, N_hint=N_hint)

@@ -635,8 +635,29 @@ class AbstractSTPM:
                 status=last_status,
                 residual=best_residual,
             )
+        polished = self._polish_settle(best, args, x_init, d, x_ss, tried, t_start)
+        if polished is not None and polished.T <= best.T * (1 + 1e-7):
+            best = polished
         best.n_starts_tried, best.solve_time = tried, time.perf_counter() - t_start
         return best
+
+    def _polish_settle(self, res, args, x_init, d, x_ss, tried, t_start):
+        """As :meth:`_polish` for the entry arcs of a settle solution (None if nothing to pin or it fails)."""
+        raw_d, raw_u = res.raw_durations, res.raw_controls
+        T = float(np.sum(raw_d))
+        if T == 0.0:
+            return None
+        live = raw_d > ZERO_ARC
+        x0_start = x_init[0] + np.concatenate([[0.0], np.cumsum(raw_u * raw_d)[:-1]]) / self.a.tau0
+        off_limit = (raw_u == 0.0) & (np.abs(x0_start) < self.a.x0_hat * (1 - 1e-6))
+        remnant = live & ((raw_d < 1e-6 * T) | off_limit)
+        if not remnant.any():
+            return None
+        fix = remnant | ~live
+        tail_d, tail_u = self._split_tail(res.tail_durations, res.tail_controls)
+        raw = self.settle_problem.solve(*args, np.where(fix, 0.0, raw_d), raw_u, tail_d, tail_u, fix_entry_zero=fix)
+        out = self._settle_result(raw, x_init, d, x_ss, tried, t_start)
+        return out if out.success else None
 
     # ------------------------------------------------------------ the paper's way
     def solve_cobyla(self, x_init, x3_ref: float, d: float = 0.0, target: str = "band", maxiter: int = 20000,

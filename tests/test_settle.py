@@ -1,0 +1,244 @@
+"""The settle target: enter the band and stay in it for good (STPM, sampled bracket, CLI)."""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from tscontrol.cases import step_case
+from tscontrol.cli import main
+from tscontrol.errors import InfeasibleTargetError, InputError, SolverError, UnreachableReferenceError
+from tscontrol.optimal import AbstractSTPM, SampledLimit, sampled_limit
+from tscontrol.targets import band_halfwidth
+
+#: The four table rows of issue 12: (x3_from, x3_ref, d), sampled (lower, admissible) [ms] with M = 120.
+ISSUE_ROWS = [
+    ((0.0, -7.3, 0.0), (5.116, 5.162)),
+    ((-9.95, -9.61, -2.39), (0.968, 1.106)),
+    ((-8.875, -8.109, 2.45), (2.166, 2.397)),
+    ((0.116, -0.490, -2.84), (1.613, 1.705)),
+]
+
+
+@pytest.fixture(scope="module")
+def stpm(pars):
+    return AbstractSTPM(pars)
+
+
+@pytest.fixture(scope="module")
+def sampled(pars):
+    return SampledLimit(pars)
+
+
+def _case(pars, row):
+    x3_from, x3_ref, d = row
+    return step_case(pars, x3_ref, x3_from=x3_from, d=d)
+
+
+def _in_band_after_T(res, hw, n=3000):
+    t, X = res.trajectory(n)
+    after = t >= res.T
+    return np.max((np.abs(X[after] - res.x_ss) - hw) / hw)
+
+
+@pytest.mark.parametrize("row, bracket", ISSUE_ROWS)
+def test_issue_rows_settle_lies_in_the_bracket(stpm, sampled, pars, row, bracket):
+    """The issue's bracket is reproduced (to its 3 decimals) and the continuous settle T lies in it."""
+    c = _case(pars, row)
+    res = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    b = sampled.settle_bracket(c.x_init, c.x3_ref, c.d, N_hint=math.ceil(res.T / pars.h))
+    assert (round(b.T_lower * 1e3, 3), round(b.T_upper * 1e3, 3)) == bracket
+    assert b.T_lower <= res.T <= b.T_upper
+    # the settle reference sits between reaching the band and reaching x_ss
+    band = stpm.solve(c.x_init, c.x3_ref, c.d, target="band")
+    point = stpm.solve(c.x_init, c.x3_ref, c.d, target="point")
+    assert band.T < res.T < point.T
+    # the whole trajectory: in the band from T on, on x_ss at the end, |x0| <= x0_hat throughout
+    hw = band_halfwidth(pars)
+    assert res.success and res.band_excess <= stpm.band_tol
+    assert _in_band_after_T(res, hw) <= 1e-5
+    t, X = res.trajectory(2000)
+    assert t[-1] == pytest.approx(res.T_total) and res.T_total > res.T
+    assert np.all(np.abs(X[:, 0]) <= pars.abstract.x0_hat * (1 + 1e-9))
+    assert np.allclose(X[-1], res.x_ss, atol=1e-6 * 2 * pars.abstract.r)
+    # the band is left before T (T is the last entry, not a first touch)
+    before = t < res.T * (1 - 1e-3)
+    assert np.any(np.any(np.abs(X[before] - res.x_ss) > hw, axis=1))
+
+
+def test_bracket_certificates_and_the_lp_trajectories(sampled, pars):
+    """N-1 infeasible, N feasible for both LPs; the LP inputs are admissible and do what they claim."""
+    c = _case(pars, ISSUE_ROWS[1][0])
+    x_init, x_ss = np.array(c.x_init), sampled.am.x_ss(c.x3_ref, c.d)
+    b = sampled.settle_bracket(c.x_init, c.x3_ref, c.d)
+    M, hw, a = b.M, band_halfwidth(pars), pars.abstract
+    for N, end in ((b.N_lower, False), (b.N_upper, True)):
+        assert sampled._settle_lp(N - 1, M, x_init, c.d, x_ss, end) is None
+        assert sampled._settle_lp(N, M, x_init, c.d, x_ss, end) is not None
+    assert b.N_lower <= b.N_upper
+    for N, u, x, end in ((b.N_lower, b.u_lower, b.x_lower, False), (b.N_upper, b.u_upper, b.x_upper, True)):
+        assert u.shape == (N + M,) and x.shape == (N + M + 1, 4)
+        assert np.all(np.abs(u) <= a.u_hat * (1 + 1e-9))
+        assert np.all(np.abs(x[:, 0]) <= a.x0_hat * (1 + 1e-7))
+        assert np.all(np.abs(x[N:] - x_ss) <= hw * (1 + 1e-6))
+        if end:
+            assert np.allclose(x[-1, [0, 2, 3]], x_ss[[0, 2, 3]], atol=1e-6 * hw[[0, 2, 3]])
+    # sampled_limit(target="settle") is the admissible value with the lower bound attached
+    s = sampled_limit(pars, c.x_init, c.x3_ref, c.d, target="settle")
+    assert (s.N, s.N_lower, s.M, s.T) == (b.N_upper, b.N_lower, M, b.T_upper)
+    assert s.to_dict()["T_lower"] == pytest.approx(b.T_lower)
+
+
+def test_settle_between_the_bounds_as_h_is_halved(pars):
+    """With the stay horizon fixed in time (M h = the tail bound), the settle optimum stays within
+    one sample of the bracket for h, h/2, h/4, and the admissible value closes on it like h."""
+    c = _case(pars, ISSUE_ROWS[3][0])
+    T = AbstractSTPM(pars).solve(c.x_init, c.x3_ref, c.d, target="settle").T
+    widths = []
+    for k in range(3):
+        p = dataclasses.replace(pars, h=pars.h / 2**k)
+        b = SampledLimit(p).settle_bracket(c.x_init, c.x3_ref, c.d, M=120 * 2**k, N_hint=math.ceil(T / p.h))
+        assert b.T_lower - p.h <= T <= b.T_upper + p.h
+        assert b.T_upper - T < 1.5 * p.h
+        widths.append(b.T_upper - b.T_lower)
+    assert widths[2] <= widths[0] + 1e-12
+
+
+def test_band_wider_than_the_step_gives_zero(pars):
+    """From rest 0.6 Nm off the reference, a 5 % band holds the start: T = 0 exactly, for every target."""
+    c = step_case(pars, 0.6, x3_from=0.0)
+    wide = AbstractSTPM(pars, band=0.05)
+    res = wide.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    assert res.T == 0.0 and res.structure == "(none)" and res.success
+    assert res.T_total > 0 and np.allclose(res.x_final, res.x_ss, atol=1e-6 * 2 * pars.abstract.r)
+    assert _in_band_after_T(res, band_halfwidth(pars, 0.05)) <= 1e-5
+    assert wide.solve(c.x_init, c.x3_ref, c.d, target="band").T == 0.0
+    b = SampledLimit(pars, band=0.05).settle_bracket(c.x_init, c.x3_ref, c.d)
+    assert b.N_lower == b.N_upper == 0
+    # the default 1 % band does not hold it: the same step takes time
+    assert AbstractSTPM(pars).solve(c.x_init, c.x3_ref, c.d, target="settle").T > 0
+
+
+def test_in_the_band_but_unable_to_stay_is_not_zero(stpm, pars):
+    """A state inside the band that oscillates out of it has T > 0."""
+    a = pars.abstract
+    x_ss = stpm.am.x_ss(1.0, 0.0)
+    hw = band_halfwidth(pars)
+    x = x_ss.copy()
+    x[2] = 0.9 * hw[2]  # in the band, but swinging with speed difference
+    x[1] = x_ss[1]
+    x[3] = (x[0] - x[1] / a.k1) / a.sigma
+    assert np.all(np.abs(x - x_ss) <= hw)
+    res = stpm.solve(x, 1.0, 0.0, target="settle")
+    assert res.success
+    t, X = res.trajectory(1000)
+    assert _in_band_after_T(res, hw) <= 1e-5
+
+
+def test_a_tail_that_leaves_the_band_is_rejected(stpm, pars):
+    """The band optimum's arcs followed by an overshooting tail: verification reports the excess and
+    the missed end point, and such a solution is not a success."""
+    c = _case(pars, ISSUE_ROWS[0][0])
+    x_init, x_ss = np.array(c.x_init), stpm.am.x_ss(c.x3_ref, c.d)
+    band = stpm.solve(c.x_init, c.x3_ref, c.d, target="band")
+    u_hat = pars.abstract.u_hat
+    tail_d, tail_u = np.array([2e-4, 1e-3]), np.array([-u_hat, 0.0])  # keeps pushing past the band
+    term, viol, excess, _ = stpm.verify_settle(band.durations, band.controls, tail_d, tail_u, x_init, c.d, x_ss)
+    assert excess > 1.0 and term > stpm.terminal_tol
+    # the accepted solution passes the same check
+    res = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    term, viol, excess, _ = stpm.verify_settle(res.durations, res.controls, res.tail_durations, res.tail_controls,
+                                               x_init, c.d, x_ss)
+    assert excess <= stpm.band_tol and term <= stpm.terminal_tol and viol == 0.0
+    # a tail that stays in the band only at coarse instants is caught between them
+    from tscontrol.optimal.settle import RawSettle
+
+    bad = RawSettle(durations=band.raw_durations, controls=band.raw_controls, tail_durations=tail_d,
+                    tail_controls=tail_u, status="Solve_Succeeded", success=True, iterations=0, solve_time=0.0)
+    assert not stpm._settle_result(bad, x_init, c.d, x_ss, 1, 0.0).success
+
+
+def test_no_verified_settle_raises_with_the_status(pars):
+    weak = AbstractSTPM(pars, solver_options={"ipopt.max_iter": 1})
+    c = _case(pars, ISSUE_ROWS[0][0])
+    with pytest.raises(SolverError) as err:
+        weak.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    assert err.value.status != "not started"
+
+
+def test_settle_bad_input(stpm, pars):
+    for bad in (0.0, -0.01, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="band fraction"):
+            AbstractSTPM(pars, band=bad)
+        with pytest.raises(InputError, match="band fraction"):
+            SampledLimit(pars, band=bad)
+        with pytest.raises(InputError, match="band fraction"):
+            band_halfwidth(pars, bad)
+    with pytest.raises(UnreachableReferenceError):
+        stpm.solve(np.zeros(4), 12.0, 0.0, target="settle")
+    with pytest.raises(InfeasibleTargetError, match="invariant"):
+        stpm.solve([0.0, 1.0, 0.0, 0.0], 1.0, 0.0, target="settle")  # in the band's slack, not on x_ss's manifold
+    with pytest.raises(InputError, match="target"):
+        stpm.solve(np.zeros(4), 1.0, 0.0, target="stay")
+    s = SampledLimit(pars)
+    with pytest.raises(InputError, match="M must"):
+        s.settle_bracket(np.zeros(4), 1.0, 0.0, M=0)
+    with pytest.raises(UnreachableReferenceError):
+        s.settle_bracket(np.zeros(4), -30.0, 0.0)
+    with pytest.raises(InputError, match="settle_bracket"):
+        s.solve(np.zeros(4), 1.0, 0.0, target="settle")
+    with pytest.raises(SolverError, match="N_max"):
+        SampledLimit(pars, N_max=5).settle_bracket(step_case(pars, -7.3).x_init, -7.3, 0.0)
+
+
+def test_band_and_point_untouched_by_the_band_option(pars, stpm):
+    """The default band fraction gives the very same band optimum as before (same NLP, same half-width)."""
+    c = _case(pars, ISSUE_ROWS[2][0])
+    r1 = stpm.solve(c.x_init, c.x3_ref, c.d, target="band")
+    r2 = AbstractSTPM(pars, band=0.01).solve(c.x_init, c.x3_ref, c.d, target="band")
+    assert r1.T == r2.T and np.array_equal(r1.durations, r2.durations)
+    assert "tail_durations" not in r1.to_dict() and r1.T_total == r1.T
+    wider = AbstractSTPM(pars, band=0.02).solve(c.x_init, c.x3_ref, c.d, target="band")
+    assert wider.T < r1.T
+
+
+# ----------------------------------------------------------------- CLI
+def _run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_settle_json_and_text(capsys, pars):
+    code, out, _ = _run(capsys, "solve", "--ref", "-0.49", "--from-ref", "0.116", "--load", "-2.84",
+                        "--target", "settle", "--sampled", "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert d["target"] == "settle" and d["success"]
+    assert d["T_total"] == pytest.approx(d["T"] + sum(d["tail_durations"]))
+    assert d["sampled"]["T_lower"] <= d["T"] <= d["sampled"]["T"]
+    assert (d["sampled"]["N_lower"], d["N"], d["sampled"]["M"]) == (35, 37, 120)
+    code, out, _ = _run(capsys, "solve", "--ref", "-7.3", "--target", "settle", "--sampled")
+    assert code == 0
+    assert "entry into the band for good" in out and "tail:" in out and "lower 111 samples" in out
+    code, out, _ = _run(capsys, "solve", "--ref", "2", "--band", "0.02", "--json")
+    assert code == 0 and json.loads(out)["target"] == "band"
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--ref", "1", "--band", "0"], "--band"),
+        (["--ref", "1", "--band", "-0.1"], "--band"),
+        (["--ref", "1", "--band", "nan"], "--band"),
+        (["--ref", "12", "--target", "settle"], "unreachable reference"),
+        (["--ref", "1", "--state", "0,1,0,0", "--target", "settle"], "invariant"),
+        (["--ref", "1", "--target", "settle", "--sampled", "--stay-samples", "0"], "--stay-samples"),
+    ],
+)
+def test_cli_settle_bad_input_exits_2_with_one_line(capsys, argv, needle):
+    code, out, err = _run(capsys, "solve", *argv)
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and needle in err
