@@ -204,6 +204,37 @@ def test_band_and_point_untouched_by_the_band_option(pars, stpm):
     assert wider.T < r1.T
 
 
+# ----------------------------------------------------------------- drive
+def test_drive_settle_fig4(pars, stpm):
+    """The settle target on the full dq drive: verified by cvodes, in the band from T on, between
+    the drive's band optimum and its point optimum, near the abstract settle optimum."""
+    from tscontrol.optimal import DriveSTPM, drive_state
+    from tscontrol.optimal.verify import CvodesArcs
+
+    c = step_case(pars, -7.3)
+    drive = DriveSTPM(pars)
+    x5 = drive_state(pars, c.x_init, c.omega_l0)
+    res = drive.solve(x5, c.x3_ref, c.d, target="settle")
+    assert res.success and res.model == "drive" and res.verification == "cvodes"
+    assert res.band_excess <= drive.band_tol and res.terminal_error <= drive.terminal_tol
+    band = drive.solve(x5, c.x3_ref, c.d, target="band")
+    point = drive.solve(x5, c.x3_ref, c.d, target="point")
+    assert band.T < res.T < point.T
+    T_abs = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle").T
+    assert abs(res.T / T_abs - 1) < 0.02
+    # an independent, finer cvodes run of entry + tail: in the band after T, on x_ss at the end
+    sim = CvodesArcs(drive.f5, n_per_arc=80)
+    arcs_d = np.concatenate([res.durations, res.tail_durations])
+    arcs_u = np.concatenate([res.controls.reshape(-1, 2), np.asarray(res.tail_controls).reshape(-1, 2)])
+    t, X = sim(x5, arcs_d, arcs_u, c.d)
+    Y = np.asarray(drive.y.map(X.shape[0])(X.T)).T
+    hw = band_halfwidth(pars)
+    after = t >= res.T - 1e-12
+    assert np.max((np.abs(Y[after] - res.x_ss) - hw) / hw) <= drive.band_tol
+    assert np.max(np.abs(Y[-1] - res.x_ss) / drive.ranges) <= drive.terminal_tol
+    assert np.max(np.hypot(X[:, 0], X[:, 1])) <= pars.I_max * (1 + drive.path_tol)
+
+
 # ----------------------------------------------------------------- CLI
 def _run(capsys, *argv):
     code = main(list(argv))

@@ -12,7 +12,13 @@ The true time-optimal reference for the deployed drive.  The same
   are decision variables);
 * the target on the abstract coordinates eq. (9) of the drive state,
   ``(T_e, k1 (T_e - sigma T_s), omega_m - omega_l, T_s)``: the point ``x_ss`` (on
-  ``T_e, omega_m - omega_l, T_s``) or the band box.
+  ``T_e, omega_m - omega_l, T_s``) or the band box;
+* ``"settle"``: entry arcs into the band, then tail arcs (free voltages and durations) that
+  keep the abstract coordinates in the band at their sub-nodes and end on the abstract
+  ``x_ss`` (:class:`~tscontrol.optimal.settle.SettleProblem`); verified by cvodes on a fine
+  grid over the whole tail.  The abstract ``x_ss`` is a relative equilibrium: the torques
+  hold while both inertias share the acceleration ``(T_e - T_l)/(J_m + J_l)``, as long as
+  the back-EMF leaves the voltage to hold the current (not checked beyond the tail).
 
 The initial guess comes from the abstract STPM solution (each abstract arc split into
 sub-arcs, voltages with a back-EMF and resistance feed-forward projected into the disc).
@@ -35,11 +41,12 @@ from tscontrol.errors import InputError, SolverError
 from tscontrol.models.drive import drive_model
 from tscontrol.optimal.flows import rk4_flow
 from tscontrol.optimal.result import STPMResult, control_label, merge_arcs
+from tscontrol.optimal.settle import SettleProblem
 from tscontrol.optimal.stpm import IPOPT_OK, AbstractSTPM, check_abstract_case, state_ranges
 from tscontrol.optimal.switching import SwitchingTimeProblem
 from tscontrol.optimal.verify import CvodesArcs
 from tscontrol.params import DrivePars, electromagnetic_torque, mtpa_currents_for_torque, mtpa_torque
-from tscontrol.targets import band_halfwidth
+from tscontrol.targets import BAND_FRACTION, band_halfwidth
 
 
 def drive5_model(pars: DrivePars) -> ca.Function:
@@ -110,20 +117,30 @@ class DriveSTPM:
         Verification tolerances (scaled terminal error; relative current overshoot
         between and at sub-nodes).
     max_starts : int
+    band : float
+        Band half-width as a fraction of each natural range (default 1 %).
+    n_tail, n_sub_tail, tail_max : int, int, float
+        ``"settle"``: tail arcs, band sub-nodes per tail arc, bound of the tail [s] (default
+        as :class:`~tscontrol.optimal.stpm.AbstractSTPM`: 4, 2, ``120 h``).
+    band_tol : float
+        ``"settle"``: accepted excess of the cvodes-simulated tail over the band, relative
+        to the half-width (default 0.01: the RK4 transcription's error, as ``terminal_tol``).
     """
 
     def __init__(self, pars: DrivePars, n_arcs: int = 11, *, n_sub: int = 3, rk4_steps: int = 2,
                  terminal_tol: float = 1e-4, path_tol: float = 2e-3, max_starts: int = 2,
-                 solver_options: dict | None = None):
+                 solver_options: dict | None = None, band: float = BAND_FRACTION, n_tail: int = 4,
+                 n_sub_tail: int = 2, tail_max: float | None = None, band_tol: float = 1e-2):
         if n_arcs < 3:
             raise InputError(f"n_arcs must be >= 3, got {n_arcs}")
         self.pars, self.a = pars, pars.abstract
+        self.band, self.band_tol = band, band_tol
         self.n_arcs, self.terminal_tol, self.path_tol, self.max_starts = int(n_arcs), terminal_tol, path_tol, max_starts
         a = self.a
         self.f5 = drive5_model(pars)
         self.y = abstract_of_drive(pars)
         self.ranges = state_ranges(pars)
-        self.halfwidth = band_halfwidth(pars)
+        self.halfwidth = band_halfwidth(pars, band)
         x, v = ca.SX.sym("x", 5), ca.SX.sym("v", 2)
         path = ca.Function("i2", [x], [x[0] ** 2 + x[1] ** 2])
         disc = ca.Function("disc", [v], [(v[0] ** 2 + v[1] ** 2) / a.u_hat**2 - 1.0])
@@ -143,8 +160,9 @@ class DriveSTPM:
             "band": SwitchingTimeProblem(flow, n_arcs, target="box", target_map=self.y, y_scale=self.ranges,
                                          name="stpm_drive_band", **common),
         }
-        self.abstract = AbstractSTPM(pars)
+        self.abstract = AbstractSTPM(pars, band=band, n_tail=n_tail, n_sub_tail=n_sub_tail, tail_max=tail_max)
         self.cvodes = CvodesArcs(self.f5, n_per_arc=16)
+        self._settle_args = (flow, y_point, common)
 
     # ------------------------------------------------------------ guesses
     def _guess(self, x5, d, abs_res, split):
@@ -212,7 +230,15 @@ class DriveSTPM:
     def solve(self, x5_init, x3_ref: float, d: float = 0.0, target: str = "band") -> STPMResult:
         """Minimum time from the drive state ``x5_init = (i_d, i_q, omega_m, T_s, omega_l)``.
 
-        The target is imposed on the abstract coordinates of the drive state (module docstring).
+        The target (``"band"``, ``"point"`` or ``"settle"``) is imposed on the abstract
+        coordinates of the drive state (module docstring).
+
+        Raises
+        ------
+        InputError, UnreachableReferenceError, InfeasibleTargetError
+            Malformed or infeasible case.
+        SolverError
+            No start produced a solution verified by cvodes (its status and residual).
         """
         t_start = time.perf_counter()
         x5 = np.asarray(x5_init, float).ravel()
@@ -221,8 +247,10 @@ class DriveSTPM:
         if math.hypot(x5[0], x5[1]) > self.pars.I_max * (1 + 1e-9):
             raise InputError(f"initial current {math.hypot(x5[0], x5[1]):.4g} A exceeds I_max = {self.pars.I_max:g} A")
         x_abs = np.asarray(self.y(x5)).ravel()
-        check_abstract_case(self.pars, x_abs, x3_ref, d, target)
+        check_abstract_case(self.pars, x_abs, x3_ref, d, target, self.band)
         x_ss = np.asarray(self.abstract.am.x_ss(x3_ref, d))
+        if target == "settle":
+            return self._solve_settle(x5, x_abs, x3_ref, d, x_ss, t_start)
         abs_res = self.abstract.solve(x_abs, x3_ref, d, target=target)
         prob = self.problems[target]
         y_ref = x_ss[[0, 2, 3]] if target == "point" else x_ss
@@ -255,9 +283,106 @@ class DriveSTPM:
         best.solve_time = time.perf_counter() - t_start
         return best
 
+    # ------------------------------------------------------------ settle
+    @property
+    def settle_problem(self) -> SettleProblem:
+        """The drive's settle NLP (built on first use)."""
+        if getattr(self, "_settle", None) is None:
+            flow, y_point, common = self._settle_args
+            ab = self.abstract
+            kw = {k: v for k, v in common.items() if k not in ("free_controls",)}
+            self._settle = SettleProblem(
+                flow, self.n_arcs, ab.n_tail, free_controls=True, band_map=self.y, target_map=y_point,
+                n_sub_tail=ab.n_sub_tail, y_scale=self.ranges, z_scale=self.ranges[[0, 2, 3]],
+                tail_max=ab.tail_max, name="stpm_drive_settle", **kw,
+            )
+        return self._settle
+
+    def _settle_result(self, raw, x5, d, x_ss, tried, t_start):
+        P = self.pars
+        dur, ctr = merge_arcs(raw.durations, raw.controls, atol=1e-6)
+        tdur, tctr = merge_arcs(raw.tail_durations, raw.tail_controls, atol=1e-6)
+        _, Xe = self.cvodes(x5, dur, ctr, d)
+        _, Xt = self._fine_cvodes()(Xe[-1], tdur, tctr, d)
+        Yt = np.asarray(self.y.map(Xt.shape[0])(Xt.T)).T
+        excess = float(max(0.0, np.max((np.abs(Yt - x_ss) - self.halfwidth) / self.halfwidth)))
+        term = float(np.max(np.abs(Yt[-1] - x_ss) / self.ranges))
+        i_s = np.hypot(np.concatenate([Xe[:, 0], Xt[:, 0]]), np.concatenate([Xe[:, 1], Xt[:, 1]]))
+        viol = float(max(0.0, np.max(i_s) / P.I_max - 1.0))
+        allv = np.concatenate([ctr.reshape(-1, 2), tctr.reshape(-1, 2)])
+        v_over = float(np.max(np.hypot(allv[:, 0], allv[:, 1])) / self.a.u_hat - 1.0) if len(allv) else 0.0
+        ok = (raw.status in IPOPT_OK and term <= self.terminal_tol and viol <= self.path_tol and v_over <= 1e-6
+              and excess <= self.band_tol)
+        y_fn = self.y
+        all_d, all_u = np.concatenate([dur, tdur]), np.concatenate([ctr.reshape(-1, 2), tctr.reshape(-1, 2)])
+
+        def sampler(ts):
+            """Abstract states at ``ts``, interpolated from a 50-points-per-arc cvodes run of entry and tail."""
+            tt, XX = self._fine_cvodes()(x5, all_d, all_u, d)
+            Xi = np.column_stack([np.interp(ts, tt, XX[:, j]) for j in range(5)])
+            return np.asarray(y_fn.map(len(ts))(Xi.T)).T
+
+        Y0 = np.asarray(self.y(x5)).ravel()
+        return STPMResult(
+            T=float(np.sum(dur)), durations=dur, controls=ctr, switch_times=np.cumsum(dur)[:-1],
+            structure=", ".join(control_label(u, self.a.u_hat) for u in ctr) or "(none)",
+            status=raw.status, success=ok, terminal_error=term, max_constraint_violation=viol,
+            solve_time=time.perf_counter() - t_start, n_starts_tried=tried, target="settle", model="drive",
+            x_init=Y0, x_final=Yt[-1], x_ss=x_ss, raw_durations=np.asarray(raw.durations, float),
+            raw_controls=np.asarray(raw.controls, float), iterations=raw.iterations, verification="cvodes",
+            tail_durations=tdur, tail_controls=tctr, band_excess=excess, _sampler=sampler,
+        )
+
+    def _solve_settle(self, x5, x_abs, x3_ref, d, x_ss, t_start):
+        """The settle target on the drive: warm start from the abstract settle optimum."""
+        ab, m = self.abstract, self.n_arcs
+        abs_res = ab.solve(x_abs, x3_ref, d, target="settle")
+        prob = self.settle_problem
+        flow = self.problems["point"].flow
+        k = len(abs_res.durations)
+        tail_d, tail_u = ab._split_tail(abs_res.tail_durations, abs_res.tail_controls)
+        starts = []
+        if k == 0:
+            starts.append((np.full(m, 1e-3 / self.a.omega_c), np.zeros(m), np.ones(m, bool)))
+        else:
+            for split in [self._splits(k)][: self.max_starts]:
+                dts, us = [], []
+                for dt, u, n in zip(abs_res.durations, abs_res.controls, split):
+                    dts.extend([dt / n] * n)
+                    us.extend([u] * n)
+                while len(dts) < m:
+                    dts.append(1e-3 / self.a.omega_c)
+                    us.append(0.0)
+                starts.append((np.array(dts[:m]), np.array(us[:m]), None))
+        best, tried, last, resid = None, 0, "not started", np.inf
+        args = (x5, d, x_ss, self.halfwidth, x_ss[[0, 2, 3]])
+        for dts, us, fix in starts:
+            V = feedforward_voltages(self.pars, flow, x5, d, np.concatenate([dts, tail_d]), np.concatenate([us, tail_u]))
+            raw = prob.solve(*args, dts, V[:m], tail_d, V[m:], fix_entry_zero=fix)
+            tried += 1
+            res = self._settle_result(raw, x5, d, x_ss, tried, t_start)
+            margin = 0.0
+            for _ in range(2):  # the band failed only between the tail sub-nodes: tighten them and re-solve
+                if res.success or raw.status not in IPOPT_OK or res.terminal_error > self.terminal_tol \
+                        or res.max_constraint_violation > self.path_tol:
+                    break
+                margin = min(0.5, margin + 2.0 * res.band_excess)
+                raw = prob.solve(*args, raw.durations, raw.controls, raw.tail_durations, raw.tail_controls,
+                                 fix_entry_zero=fix, margin=margin)
+                res = self._settle_result(raw, x5, d, x_ss, tried, t_start)
+            last = raw.status
+            resid = min(resid, max(res.terminal_error, res.max_constraint_violation, res.band_excess * self.band_tol))
+            if res.success and (best is None or res.T < best.T):
+                best = res
+        if best is None:
+            raise SolverError(f"drive settle STPM found no verified entry + tail in {tried} starts", status=last,
+                              residual=resid)
+        best.n_starts_tried, best.solve_time = tried, time.perf_counter() - t_start
+        return best
+
     def solve_abstract_state(self, x_abstract, x3_ref: float, d: float = 0.0, omega_l0: float = 0.0, target: str = "band"):
         """As :meth:`solve` from the drive state of an abstract state (MTPA currents, see :func:`drive_state`)."""
-        x_abstract = check_abstract_case(self.pars, x_abstract, x3_ref, d, target)
+        x_abstract = check_abstract_case(self.pars, x_abstract, x3_ref, d, target, self.band)
         return self.solve(drive_state(self.pars, x_abstract, omega_l0), x3_ref, d, target)
 
 
