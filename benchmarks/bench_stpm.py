@@ -10,6 +10,11 @@ plus the sampled-time limit N* h (HiGHS) against T_STPM, and the full-drive STPM
 drive multiple-shooting OCP on a few cases.  Every solution is verified by re-simulation;
 "success" counts verified solutions only.
 
+Settle rows (``--settle-cases``, default all cases): the STPM ``target="settle"`` (entry into
+the band for good, docs/references.md) against the band optimum and against the sampled
+settle bracket of two HiGHS LPs (``--settle-M`` samples in the band, default 120), and the
+drive's settle optimum on the drive cases.
+
     python benchmarks/bench_stpm.py [--cases 60] [--cobyla-cases 10] [--drive-cases 5] [--target band]
 """
 
@@ -48,6 +53,8 @@ def main():
     ap.add_argument("--sweep-cases", type=int, default=0,
                     help="also: STPM against N* h on this many cases of --sweep-seed, both targets")
     ap.add_argument("--sweep-seed", type=int, default=7)
+    ap.add_argument("--settle-cases", type=int, default=None, help="settle rows on the first K cases (default all)")
+    ap.add_argument("--settle-M", type=int, default=120, help="samples the settle bracket stays in the band")
     args = ap.parse_args()
     pars = DrivePars()
     cases = generate_cases(pars, args.cases, seed=args.seed)
@@ -130,12 +137,47 @@ def main():
     print(f"N* h - T_STPM in samples h: min {gs.min():.3f}, median {np.median(gs):.3f}, max {gs.max():.3f} "
           f"(T_STPM <= N* h in {sum(ok_s)}/{n})")
 
+    n_settle = n if args.settle_cases is None else min(args.settle_cases, n)
+    if n_settle:
+        t_st, ok_st, r_band, lo_h, up_h, t_br, inside, T_st = [], [], [], [], [], [], [], []
+        for c, T in list(zip(cases, T_ref))[:n_settle]:
+            T_band = T if tg == "band" else stpm.solve(c.x_init, c.x3_ref, c.d, target="band").T
+            t0 = time.perf_counter()
+            try:
+                r = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle")
+                ok_st.append(r.success)
+                T_s = r.T
+            except SolverError:
+                ok_st.append(False)
+                T_s = np.nan
+            t_st.append(time.perf_counter() - t0)
+            T_st.append(T_s)
+            r_band.append(T_s / T_band if T_band > 0 else np.nan)
+            t0 = time.perf_counter()
+            b = sampled.settle_bracket(c.x_init, c.x3_ref, c.d, M=args.settle_M,
+                                       N_hint=math.ceil(T_s / pars.h) if np.isfinite(T_s) else None)
+            t_br.append(time.perf_counter() - t0)
+            lo_h.append((T_s - b.T_lower) / pars.h)
+            up_h.append((b.T_upper - T_s) / pars.h)
+            inside.append(b.T_lower - pars.h <= T_s <= b.T_upper + pars.h)
+        print(f"\nSettle target (enter the band for good), first {n_settle} cases; bracket M = {args.settle_M}")
+        print(f"{'method':<34}{'cases':>6}{'med ms':>10}{'max ms':>10}{'success':>10}{'T/T_band':>10}{'worst':>10}")
+        stats_row("STPM settle (point + band starts)", t_st, ok_st, r_band, n_settle)
+        stats_row("sampled settle bracket (2 LPs)", t_br, [True] * n_settle, [np.nan], n_settle)
+        lo, up = np.asarray(lo_h), np.asarray(up_h)
+        print(f"(T_settle - T_lower)/h: median {np.nanmedian(lo):.3f}, min {np.nanmin(lo):.3f}, max {np.nanmax(lo):.3f}; "
+              f"(T_upper - T_settle)/h: median {np.nanmedian(up):.3f}, min {np.nanmin(up):.3f}, "
+              f"max {np.nanmax(up):.3f}; within [lower - h, upper + h] in {sum(inside)}/{n_settle}")
+        print(f"T_settle/T_band: min {np.nanmin(r_band):.4f}, median {np.nanmedian(r_band):.4f}, "
+              f"max {np.nanmax(r_band):.4f}")
+
     if args.drive_cases:
         drive = DriveSTPM(pars)
         docp = DirectOCP(pars, model="drive", N=args.drive_N, target=tg)
         print(f"\nFull dq drive: DriveSTPM ({drive.n_arcs} voltage-vector arcs) vs multiple-shooting OCP N={args.drive_N}")
         print(f"{'case':>5}{'T_abstract ms':>15}{'T_drive ms':>12}{'T_OCP ms':>11}{'OCP/STPM-1':>12}{'STPM s':>8}{'OCP s':>8}")
         devs = []
+        settle_rows = []
         for c, T in list(zip(cases, T_ref))[: args.drive_cases]:
             x5 = drive_state(pars, c.x_init, c.omega_l0)
             r = drive.solve(x5, c.x3_ref, c.d, target=tg)
@@ -144,7 +186,21 @@ def main():
             devs.append(dev if o.success else np.nan)
             print(f"{c.index:>5}{T * 1e3:>15.4f}{r.T * 1e3:>12.4f}{o.T * 1e3:>11.4f}{dev:>+12.2e}"
                   f"{r.solve_time:>8.2f}{o.solve_time:>8.2f}{'' if o.success else '  OCP not verified'}")
+            if n_settle:
+                t0 = time.perf_counter()
+                try:
+                    rs = drive.solve(x5, c.x3_ref, c.d, target="settle")
+                    settle_rows.append((c.index, rs.T, rs.band_excess, rs.success, time.perf_counter() - t0))
+                except SolverError as exc:
+                    settle_rows.append((c.index, np.nan, np.nan, False, time.perf_counter() - t0))
+                    print(f"      drive settle failed: {exc}")
         print(f"max |T_OCP/T_STPM - 1| = {np.nanmax(np.abs(devs)):.2e}")
+        if settle_rows:
+            T_abs = dict(zip([c.index for c in cases[:n_settle]], T_st))
+            print(f"\nDrive settle target (cvodes-verified tail):")
+            print(f"{'case':>5}{'T_settle ms':>13}{'abstract ms':>13}{'band excess':>13}{'verified':>10}{'s':>8}")
+            for idx, Ts, ex, ok, el in settle_rows:
+                print(f"{idx:>5}{Ts * 1e3:>13.4f}{T_abs.get(idx, np.nan) * 1e3:>13.4f}{ex:>13.1e}{str(ok):>10}{el:>8.2f}")
 
     if args.sweep_cases:
         print(f"\nSweep: STPM vs N* h on {args.sweep_cases} cases of seed {args.sweep_seed}")
