@@ -139,7 +139,7 @@ def main():
 
     n_settle = n if args.settle_cases is None else min(args.settle_cases, n)
     if n_settle:
-        t_st, ok_st, r_band, lo_h, up_h, t_br, inside, T_st = [], [], [], [], [], [], [], []
+        t_st, ok_st, r_band, lo_h, up_h, t_br, inside, T_st, widths = [], [], [], [], [], [], [], [], []
         for c, T in list(zip(cases, T_ref))[:n_settle]:
             T_band = T if tg == "band" else stpm.solve(c.x_init, c.x3_ref, c.d, target="band").T
             t0 = time.perf_counter()
@@ -157,6 +157,7 @@ def main():
             b = sampled.settle_bracket(c.x_init, c.x3_ref, c.d, M=args.settle_M,
                                        N_hint=math.ceil(T_s / pars.h) if np.isfinite(T_s) else None)
             t_br.append(time.perf_counter() - t0)
+            widths.append(b.N_upper - b.N_lower)
             lo_h.append((T_s - b.T_lower) / pars.h)
             up_h.append((b.T_upper - T_s) / pars.h)
             inside.append(b.T_lower - pars.h <= T_s <= b.T_upper + pars.h)
@@ -169,7 +170,8 @@ def main():
               f"(T_upper - T_settle)/h: median {np.nanmedian(up):.3f}, min {np.nanmin(up):.3f}, "
               f"max {np.nanmax(up):.3f}; within [lower - h, upper + h] in {sum(inside)}/{n_settle}")
         print(f"T_settle/T_band: min {np.nanmin(r_band):.4f}, median {np.nanmedian(r_band):.4f}, "
-              f"max {np.nanmax(r_band):.4f}")
+              f"max {np.nanmax(r_band):.4f}; bracket width N_upper - N_lower: median {np.median(widths):g}, "
+              f"max {np.max(widths):g} samples")
 
     if args.drive_cases:
         drive = DriveSTPM(pars)
