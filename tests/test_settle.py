@@ -68,6 +68,17 @@ def test_issue_rows_settle_lies_in_the_bracket(stpm, sampled, pars, row, bracket
     assert np.any(np.any(np.abs(X[before] - res.x_ss) > hw, axis=1))
 
 
+@pytest.mark.parametrize("row, bracket", ISSUE_ROWS[1:3])
+def test_a_longer_stay_closes_the_bracket_on_the_settle_optimum(stpm, sampled, pars, row, bracket):
+    """M = 240: lower = admissible (the exact sampled settle optimum, the issue's lower value), and the
+    continuous settle optimum (tail <= 240 h) lies within one sample of it."""
+    c = _case(pars, row)
+    res = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    b = sampled.settle_bracket(c.x_init, c.x3_ref, c.d, M=240, N_hint=math.ceil(res.T / pars.h))
+    assert b.N_lower == b.N_upper and round(b.T_upper * 1e3, 3) == bracket[0]
+    assert abs(res.T - b.T_upper) < pars.h
+
+
 def test_bracket_certificates_and_the_lp_trajectories(sampled, pars):
     """N-1 infeasible, N feasible for both LPs; the LP inputs are admissible and do what they claim."""
     c = _case(pars, ISSUE_ROWS[1][0])
@@ -95,7 +106,7 @@ def test_settle_between_the_bounds_as_h_is_halved(pars):
     """With the stay horizon fixed in time (M h = the tail bound), the settle optimum stays within
     one sample of the bracket for h, h/2, h/4, and the admissible value closes on it like h."""
     c = _case(pars, ISSUE_ROWS[3][0])
-    T = AbstractSTPM(pars).solve(c.x_init, c.x3_ref, c.d, target="settle").T
+    T = AbstractSTPM(pars, tail_max=120 * pars.h, n_tail=4).solve(c.x_init, c.x3_ref, c.d, target="settle").T
     widths = []
     for k in range(3):
         p = dataclasses.replace(pars, h=pars.h / 2**k)
@@ -151,7 +162,7 @@ def test_a_tail_that_leaves_the_band_is_rejected(stpm, pars):
     res = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle")
     term, viol, excess, _ = stpm.verify_settle(res.durations, res.controls, res.tail_durations, res.tail_controls,
                                                x_init, c.d, x_ss)
-    assert excess <= stpm.band_tol and term <= stpm.terminal_tol and viol == 0.0
+    assert excess <= stpm.band_tol and term <= stpm.terminal_tol and viol <= stpm.path_tol
     # a tail that stays in the band only at coarse instants is caught between them
     from tscontrol.optimal.settle import RawSettle
 

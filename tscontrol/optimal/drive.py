@@ -121,7 +121,7 @@ class DriveSTPM:
         Band half-width as a fraction of each natural range (default 1 %).
     n_tail, n_sub_tail, tail_max : int, int, float
         ``"settle"``: tail arcs, band sub-nodes per tail arc, bound of the tail [s] (default
-        as :class:`~tscontrol.optimal.stpm.AbstractSTPM`: 4, 2, ``120 h``).
+        as :class:`~tscontrol.optimal.stpm.AbstractSTPM`: 6, 2, ``240 h``).
     band_tol : float
         ``"settle"``: accepted excess of the cvodes-simulated tail over the band, relative
         to the half-width (default 0.01: the RK4 transcription's error, as ``terminal_tol``).
@@ -129,7 +129,7 @@ class DriveSTPM:
 
     def __init__(self, pars: DrivePars, n_arcs: int = 11, *, n_sub: int = 3, rk4_steps: int = 2,
                  terminal_tol: float = 1e-4, path_tol: float = 2e-3, max_starts: int = 2,
-                 solver_options: dict | None = None, band: float = BAND_FRACTION, n_tail: int = 4,
+                 solver_options: dict | None = None, band: float = BAND_FRACTION, n_tail: int = 6,
                  n_sub_tail: int = 2, tail_max: float | None = None, band_tol: float = 1e-2):
         if n_arcs < 3:
             raise InputError(f"n_arcs must be >= 3, got {n_arcs}")

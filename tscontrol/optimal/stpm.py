@@ -43,8 +43,9 @@ from tscontrol.targets import BAND_FRACTION, band_halfwidth
 
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 TARGETS = ("band", "point", "settle")
-#: Default bound of the settle tail, in samples of ``h`` (the sampled bracket's default M).
-SETTLE_TAIL_SAMPLES = 120
+#: Default bound of the settle tail, in samples of ``h`` (docs/references.md: at 240 samples the
+#: settle optimum is within about one sample of the exact sampled settle optimum; 120 is up to 4 above).
+SETTLE_TAIL_SAMPLES = 240
 
 
 def state_ranges(pars: DrivePars) -> np.ndarray:
@@ -175,7 +176,7 @@ class AbstractSTPM:
         (:func:`tscontrol.targets.band_halfwidth`, default 1 %).
     n_tail, n_sub_tail : int
         ``"settle"``: tail arcs (free controls and durations) and extra band sub-nodes per
-        tail arc (default 4 and 2).
+        tail arc (default 6 and 2).
     tail_max : float, optional
         ``"settle"``: bound of the tail's total duration [s] (default
         ``SETTLE_TAIL_SAMPLES h``, the horizon of the sampled bracket).
@@ -198,7 +199,7 @@ class AbstractSTPM:
         path_tol: float = 1e-7,
         solver_options: dict | None = None,
         band: float = BAND_FRACTION,
-        n_tail: int = 4,
+        n_tail: int = 6,
         n_sub_tail: int = 2,
         tail_max: float | None = None,
         band_tol: float = 1e-5,
