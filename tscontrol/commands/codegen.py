@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from tscontrol.commands import add_params_option, load_params
+from tscontrol.commands import add_params_option, check_output_folder, load_params
 
 
 def add_parser(sub):
@@ -35,6 +35,7 @@ def run(args) -> int:
     from tscontrol import codegen
 
     pars = load_params(args)
+    check_output_folder(args.out)
     gen = codegen.generate_controller(
         pars, args.out, float_type=args.float, sqtoc_all_outputs=args.sqtoc_diagnostics
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 
-from tscontrol.commands import add_params_option, load_params
+from tscontrol.commands import add_params_option, check_output_file, load_params
 from tscontrol.errors import InputError
 from tscontrol.params import DrivePars
 
@@ -58,6 +58,8 @@ def run(args) -> int:
     from tscontrol.sim.plants import PlantConfig
 
     pars = load_params(args)
+    if args.save:
+        check_output_file(args.save, "--save")
     if not (math.isfinite(args.noise) and args.noise >= 0):
         raise InputError(f"--noise must be a finite value >= 0, got {args.noise!r}")
     if args.plant_params:

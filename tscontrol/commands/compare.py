@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from tscontrol.commands import add_params_option, load_params
+from tscontrol.commands import add_params_option, check_output_folder, load_params
 from tscontrol.errors import InputError
 
 
@@ -53,6 +53,7 @@ def run(args) -> int:
     from tscontrol.compare.report import format_table, write_report
 
     pars = load_params(args)
+    check_output_folder(args.out)
     config = CompareConfig(
         n_cases=args.cases, seed=args.seed, plant=args.plant, mismatch=args.mismatch, workers=args.workers,
         scheduler=args.scheduler, case_timeout=args.case_timeout, duration=args.duration, only=args.only,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from tscontrol.commands import add_params_option, load_params
+from tscontrol.commands import add_params_option, check_output_file, load_params
 
 UNITS = {
     "p": "-", "r_s": "Ohm", "psi_m": "Wb", "L_d": "H", "L_q": "H", "J_m": "kg m^2",
@@ -30,6 +30,7 @@ def run(args) -> int:
     derived = pars.abstract.to_dict()
     derived.pop("h")
     if args.save:
+        check_output_file(args.save, "--save")
         pars.to_toml(args.save)
     if args.json:
         print(json.dumps({**drive, **derived}, indent=2))

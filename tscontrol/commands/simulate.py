@@ -15,7 +15,7 @@ import csv
 import json
 import math
 
-from tscontrol.commands import add_params_option, load_params
+from tscontrol.commands import add_params_option, check_figure_path, check_output_file, load_params
 from tscontrol.errors import InputError
 
 
@@ -92,7 +92,7 @@ def add_parser(sub):
     s.add_argument("--no-blending", action="store_true", help="plain bang-bang decisions (no linear combination)")
     s.add_argument("--no-optimal", action="store_true", help="skip the STPM optimum")
     s.add_argument("--json", action="store_true", help="print one JSON object")
-    s.add_argument("--plot", metavar="FILE", help="write a PNG of the run")
+    s.add_argument("--plot", metavar="FILE", help="write a figure of the run (the suffix names the format: .png, .pdf, .svg, ...)")
     s.add_argument("--csv", metavar="FILE", help="write the trajectory as CSV")
     add_params_option(s)
     _drive.add_drive_options(s)
@@ -113,6 +113,10 @@ def _write_csv(run, path):
 
 def run(args) -> int:
     pars = load_params(args)
+    if args.plot:
+        check_figure_path(args.plot)
+    if args.csv:
+        check_output_file(args.csv, "--csv")
     if not (math.isfinite(args.duration) and 0 < args.duration <= 10.0):
         raise InputError(f"--duration must be in (0, 10] s, got {args.duration!r}")
     for name in ("ref", "from_ref", "load"):

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from tscontrol.commands import check_drive_speed
 from tscontrol.errors import InputError
 
 DRIVE_PLANTS = ("drive-avg", "drive-pwm")
@@ -73,6 +74,8 @@ def run_step_drive(args, pars) -> dict:
     _check(args)
     pars.abstract.check_reachable(args.ref, args.load)
     pars.abstract.check_reachable(args.from_ref, args.load, name="--from-ref")
+    a = pars.abstract
+    check_drive_speed(pars, args.omega_l0, [a.sigma * x - (a.sigma - 1) * args.load for x in (args.from_ref, args.ref)])
     run = run_drive_step(pars, args.ref, x3_from=args.from_ref, d=args.load, omega_l0=args.omega_l0,
                          plant=args.plant, duration=args.duration, t_pre=max(0.0, args.t_pre),
                          noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args))
@@ -174,7 +177,7 @@ def add_speed_parser(ssub, add_params_option):
     s.add_argument("--load-impact", type=float, default=-4.0, metavar="T",
                    help="load torque applied at 70 %% of the run [Nm] (default -4)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
-    s.add_argument("--plot", metavar="FILE", help="write a PNG like Fig. 5")
+    s.add_argument("--plot", metavar="FILE", help="write a figure like Fig. 5 (the suffix names the format: .png, .pdf, ...)")
     s.add_argument("--csv", metavar="FILE", help="write the trajectory as CSV")
     add_drive_options(s, speed=True)
     add_params_option(s)

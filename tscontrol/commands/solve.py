@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 
-from tscontrol.commands import add_params_option, load_params
-from tscontrol.errors import InputError
+from tscontrol.commands import add_params_option, check_drive_speed, check_figure_path, load_params
+from tscontrol.errors import InputError, SolverError
 
 
 def _state(text):
@@ -42,7 +42,8 @@ def add_parser(sub):
     p.add_argument("--arcs", type=int, default=None, metavar="M", help="number of arcs (default 7 abstract, 11 drive)")
     p.add_argument("--sampled", action="store_true", help="also the sampled-time limit N* (abstract model)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", metavar="FILE", default=None, help="write a Fig. 2 style PNG")
+    p.add_argument("--plot", metavar="FILE", default=None,
+                   help="write a Fig. 2 style figure; the suffix names the format (.png, .pdf, .svg, ...)")
     add_params_option(p)
     return p
 
@@ -52,6 +53,8 @@ def run(args) -> int:
     a = pars.abstract
     if args.arcs is not None and args.arcs < 3:
         raise InputError(f"--arcs must be >= 3, got {args.arcs}")
+    if args.plot:
+        check_figure_path(args.plot)
     a.check_reachable(args.ref, args.load)
     if args.state is not None:
         x_init = np.array(_state(args.state))
@@ -68,9 +71,18 @@ def run(args) -> int:
             raise InputError("--sampled is the abstract model's sampled-time limit; use it with --model abstract")
         from tscontrol.optimal.drive import DriveSTPM
 
+        x_ss0 = a.sigma * args.ref - (a.sigma - 1.0) * args.load
+        check_drive_speed(pars, args.omega_l0 + x_init[2], (x_init[0], x_ss0))
         kw = {"n_arcs": args.arcs} if args.arcs else {}
-        res = DriveSTPM(pars, **kw).solve_abstract_state(x_init, args.ref, args.load, omega_l0=args.omega_l0,
-                                                         target=args.target)
+        try:
+            res = DriveSTPM(pars, **kw).solve_abstract_state(x_init, args.ref, args.load, omega_l0=args.omega_l0,
+                                                             target=args.target)
+        except RuntimeError as exc:
+            if isinstance(exc, SolverError) or "CVode" not in str(exc):
+                raise
+            flag = next((w.strip('"') for w in str(exc).split() if w.startswith('"CV_')), "CVode error")
+            raise SolverError("the drive's re-simulation (cvodes) failed; the likely cause is a state the inverter "
+                              "cannot hold (speed or torque too high for u_hat)", status=flag) from None
     out = res.to_dict()
     sampled = None
     if args.sampled:
@@ -94,15 +106,19 @@ def run(args) -> int:
         print(json.dumps(out, indent=2))
         return 0
     print(f"model {res.model}, target {res.target}: x3 {x_init[3]:g} -> {args.ref:g} Nm, load {args.load:g} Nm")
-    print(f"T = {res.T * 1e3:.6f} ms   structure: {res.structure}")
+    if res.T == 0.0:
+        print("T = 0 ms: the initial state is already at the target (no arc)")
+    else:
+        print(f"T = {res.T * 1e3:.6f} ms   structure: {res.structure}")
     print(f"status {res.status}; verified ({res.verification}): terminal error {res.terminal_error:.2e}, "
           f"max constraint violation {res.max_constraint_violation:.2e}; {res.n_starts_tried} starts, "
           f"{res.solve_time * 1e3:.1f} ms")
-    print(f"{'arc':>4} {'start [ms]':>12} {'duration [ms]':>14}  control [V]")
-    t0 = 0.0
-    for i, (dt, u) in enumerate(zip(res.durations, np.asarray(res.controls).reshape(len(res.durations), -1))):
-        print(f"{i + 1:>4} {t0 * 1e3:>12.6f} {dt * 1e3:>14.6f}  {', '.join(f'{v:.2f}' for v in u)}")
-        t0 += dt
+    if len(res.durations):
+        print(f"{'arc':>4} {'start [ms]':>12} {'duration [ms]':>14}  control [V]")
+        t0 = 0.0
+        for i, (dt, u) in enumerate(zip(res.durations, np.asarray(res.controls).reshape(len(res.durations), -1))):
+            print(f"{i + 1:>4} {t0 * 1e3:>12.6f} {dt * 1e3:>14.6f}  {', '.join(f'{v:.2f}' for v in u)}")
+            t0 += dt
     if sampled is not None:
         print(f"sampled-time limit: N* = {sampled.N} samples of h = {sampled.h * 1e6:.3f} us, "
               f"N* h = {sampled.T * 1e3:.6f} ms ({(sampled.T - res.T) / sampled.h:.2f} samples above T)")

@@ -7,6 +7,8 @@ import numpy as np
 
 def _phase_labels(res):
     """Phase of each effective arc: e(xpansion) / r(ollback) / c(ontraction), holds joined to the ramp before."""
+    if len(res.durations) == 0:  # already at the target: no arc
+        return []
     ctrl = np.asarray(res.controls, float).reshape(len(res.durations), -1)
     if ctrl.shape[1] != 1:  # drive: voltage vectors, no e / r / c reading
         return [""] * len(ctrl)
@@ -21,6 +23,10 @@ def _phase_labels(res):
             labels[j] = name + " (hold)"
             j += 1
     return labels
+
+
+#: Axis labels of the abstract state eq. (9) with units (x1, x2 in electrical rad/s).
+AXIS_LABELS = ("x0 = T_e [Nm]", "x1 = k1 (T_e - sigma T_s) [rad/s]", "x2 = omega_m - omega_l [rad/s]", "x3 = T_s [Nm]")
 
 
 def plot_stpm(res, pars, fig=None, n: int = 600, title: str | None = None):
@@ -73,8 +79,8 @@ def plot_stpm(res, pars, fig=None, n: int = 600, title: str | None = None):
         ax.plot(sw[:, i], sw[:, j], "k.", ms=5)
         ax.plot(X[0, i], X[0, j], "o", mfc="none", color="k")
         ax.plot(res.x_ss[i], res.x_ss[j], "x", color="k")
-        ax.set_xlabel(f"x{i}")
-        ax.set_ylabel(f"x{j}")
+        ax.set_xlabel(AXIS_LABELS[i])
+        ax.set_ylabel(AXIS_LABELS[j])
         ax.grid(alpha=0.3)
     ax12.set_title("x1 x2 plane")
     ax23.set_title("x2 x3 plane")
