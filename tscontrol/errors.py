@@ -82,3 +82,20 @@ class InfeasibleTargetError(InputError):
     band only if it is off by less than the band allows.  Also raised for an initial
     state that already violates a hard constraint (``|x0| > x0_hat``).
     """
+
+
+class BatchInUseError(InputError):
+    """A batch output folder is locked by another running ``compare`` (one writer per folder).
+
+    Attributes
+    ----------
+    folder : str
+        The output folder.
+    pid : int or None
+        The process that holds the lock, as recorded in the lock file.
+    """
+
+    def __init__(self, message, folder=None, pid=None):
+        super().__init__(message)
+        self.folder = folder
+        self.pid = pid

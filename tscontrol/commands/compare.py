@@ -21,7 +21,8 @@ def add_parser(sub):
         "compare",
         help="batch-compare the SQTOC closed loop against the STPM optimum",
         description="Run N seeded cases, write cases.csv, summary.json, report.md and plots into --out, "
-        "and print the summary. Re-running with the same --out resumes.",
+        "and print the summary. Re-running with the same --out resumes; a second run on the same --out at "
+        "the same time is refused; --only I,J writes into its own sub-folder --out/only-I-J.",
     )
     p.add_argument("--cases", type=int, default=50, metavar="N", help="number of cases (default 50)")
     p.add_argument("--seed", type=int, default=0, help="seed of the case generator (default 0)")
@@ -33,7 +34,8 @@ def add_parser(sub):
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="address of an existing Dask scheduler")
     p.add_argument("--case-timeout", type=float, default=300.0, metavar="S", help="seconds per case (default 300)")
     p.add_argument("--duration", type=float, default=0.08, metavar="S", help="simulated time per case (default 0.08 s)")
-    p.add_argument("--only", type=_indices, default=None, metavar="I,J", help="run only these case indices")
+    p.add_argument("--only", type=_indices, default=None, metavar="I,J",
+                   help="run only these case indices, into the sub-folder only-I-J of --out (never over the batch)")
     p.add_argument("--out", default="compare-out", metavar="DIR", help="output folder (default ./compare-out)")
     p.add_argument("--no-sampled", action="store_true", help="skip the sampled-time limit N* h")
     p.add_argument("--stpm-starts", type=int, default=2, metavar="K",
@@ -50,6 +52,7 @@ def add_parser(sub):
 
 def run(args) -> int:
     from tscontrol.compare import CompareConfig, run_batch
+    from tscontrol.compare.harness import BatchLock, batch_folder
     from tscontrol.compare.report import format_table, write_report
 
     pars = load_params(args)
@@ -59,14 +62,19 @@ def run(args) -> int:
         scheduler=args.scheduler, case_timeout=args.case_timeout, duration=args.duration, only=args.only,
         sampled=not args.no_sampled, stpm_starts=args.stpm_starts, commission=args.commission,
     )
+    config.validate()
     quiet = args.quiet or args.json or not sys.stderr.isatty()
-    result = run_batch(config, pars, out_dir=args.out, quiet=quiet)
-    write_report(result, plots=not args.no_plots and not result.interrupted)
+    folder = batch_folder(config, args.out)
+    with BatchLock(folder):  # one writer over the run and its report
+        result = run_batch(config, pars, out_dir=args.out, quiet=quiet)
+        written = write_report(result, plots=not args.no_plots and not result.interrupted)
     if args.json:
         print(json.dumps(result.summary, indent=2))
     else:
         print(format_table(result.summary))
-        print(f"\nwritten: {args.out}/cases.csv, summary.json, report.md" + ("" if args.no_plots else ", gap_hist.png, gap_vs_step.png, worst_case.png"))
+        names = [p.name for p in sorted(folder.iterdir()) if p.name in ("cases.csv", "run.json", "params.toml")]
+        names += [p.name for p in written]
+        print(f"\nwritten: {folder}/" + ", ".join(names))
     if result.interrupted:
         print("tscontrol: interrupted; finished cases are in cases.csv, re-run the same command to resume", file=sys.stderr)
         return 130

@@ -5,8 +5,16 @@ Nothing is lost:
 * every finished case is appended to ``cases.csv`` as one complete line and flushed at
   once, so an interrupt (Ctrl-C) or a killed run leaves a valid file;
 * re-running with the same ``--out`` reads ``cases.csv`` and only runs the missing cases
-  (``run.json`` in the folder pins seed, plant, mismatch and parameters, so a different
-  batch is refused rather than mixed in);
+  (``run.json`` in the folder pins seed, plant, mismatch and the parameters' SHA-256, so a
+  different batch is refused, naming the fields that differ, rather than mixed in; a
+  smaller ``n_cases`` than the folder holds is refused, so the report always describes
+  exactly the rows of ``cases.csv``);
+* one writer per folder: a lock file (:class:`BatchLock`) refuses a second run on the same
+  folder; the lock of a process that is no longer alive is taken over;
+* ``only=`` runs go to their own sub-folder ``only-I-J/`` (own ``cases.csv``, report and
+  summary), so re-running a case never touches the batch's files;
+* the drive parameters are copied to ``params.toml`` in the folder, and every re-run
+  command of the report names it (with every other option that defines the case);
 * a case that raises is recorded with ``status=failed`` and its error; one that exceeds
   the case timeout with ``status=timeout`` (its worker is killed and replaced); one whose
   worker dies with ``status=worker-died``; the batch goes on.
@@ -21,10 +29,14 @@ retry (``KilledWorker`` after its allowed failures is recorded as ``worker-died`
 from __future__ import annotations
 
 import csv
+import dataclasses
 import glob
+import hashlib
 import json
 import math
 import os
+import shlex
+import socket
 import sys
 import time
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -37,7 +49,7 @@ import casadi as ca
 from tscontrol import __version__
 from tscontrol.cases import generate_cases
 from tscontrol.compare.evaluate import COLUMNS, INT_COLUMNS, PLANTS, TEXT_COLUMNS, evaluate_case
-from tscontrol.errors import InputError
+from tscontrol.errors import BatchInUseError, InputError
 from tscontrol.params import DrivePars
 
 
@@ -115,13 +127,194 @@ class CompareConfig:
             if bad:
                 raise InputError(f"case index {bad[0]} is outside 0..{self.n_cases - 1}")
 
-    def batch_key(self) -> dict:
-        """What identifies the batch in an output folder (resume refuses a different one)."""
+    def batch_key(self, pars: DrivePars | None = None) -> dict:
+        """What identifies the batch in an output folder (resume refuses a different one).
+
+        With ``pars`` it includes ``params_sha256`` (:func:`params_hash`); ``only`` runs
+        add their indices (they have their own folder, :func:`batch_folder`).
+        """
         key = {"seed": self.seed, "plant": self.plant, "mismatch": self.mismatch, "duration": self.duration,
                "stpm_starts": self.stpm_starts}
         if self.commission:
             key["commission"] = True
+        if not self.sampled:
+            key["sampled"] = False
+        if pars is not None:
+            key["params_sha256"] = params_hash(pars)
+        if self.only is not None:
+            key["only"] = sorted(set(self.only))
         return key
+
+    def case_options(self) -> list[str]:
+        """The CLI options besides ``--seed``, ``--only``, ``--params`` and ``--out`` that define its cases' rows."""
+        default = {f.name: f.default for f in dataclasses.fields(self)}
+        opts = ["--cases", str(self.n_cases), "--plant", self.plant]
+        if self.mismatch:
+            opts += ["--mismatch", repr(float(self.mismatch))]
+        if self.duration != default["duration"]:
+            opts += ["--duration", repr(float(self.duration))]
+        if self.stpm_starts != default["stpm_starts"]:
+            opts += ["--stpm-starts", str(self.stpm_starts)]
+        if not self.sampled:
+            opts.append("--no-sampled")
+        if self.commission:
+            opts.append("--commission")
+        return opts
+
+
+def params_hash(pars: DrivePars) -> str:
+    """SHA-256 of the drive parameters (canonical JSON of :meth:`DrivePars.to_dict`)."""
+    return hashlib.sha256(json.dumps(pars.to_dict(), sort_keys=True).encode()).hexdigest()
+
+
+def batch_folder(config: CompareConfig, out_dir) -> Path:
+    """Where a batch writes: ``out_dir`` itself, or ``out_dir/only-I-J`` for an ``only`` run."""
+    out_dir = Path(out_dir)
+    if config.only is None:
+        return out_dir
+    idx = sorted(set(config.only))
+    name = "only-" + "-".join(str(i) for i in idx)
+    if len(name) > 80:
+        name = f"only-{len(idx)}-cases-" + hashlib.sha256(name.encode()).hexdigest()[:12]
+    return out_dir / name
+
+
+def rerun_command(index: int, config: CompareConfig, params_file=None, out_dir=None) -> str:
+    """The ``tscontrol compare`` command that re-runs case ``index`` of this batch alone.
+
+    It keeps every option that defines the case (:meth:`CompareConfig.case_options`),
+    the parameter file and ``--out``; with ``--only`` the run writes into its own
+    sub-folder of ``--out`` (:func:`batch_folder`), never over the batch.
+    """
+    words = ["tscontrol", "compare", "--seed", str(config.seed), "--only", str(index), *config.case_options()]
+    if params_file is not None:
+        words += ["--params", str(params_file)]
+    if out_dir is not None:
+        words += ["--out", str(out_dir)]
+    return " ".join(shlex.quote(w) for w in words)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+class BatchLock:
+    """One writer per output folder: a lock file ``.tscontrol-compare.lock`` holding pid and host.
+
+    Re-entrant within one process (the CLI holds it over the run and the report).  A lock
+    whose process is no longer alive (same host, pid gone) is taken over; a lock from
+    another host is respected.
+
+    Raises
+    ------
+    BatchInUseError
+        On entry, when another live process holds the folder.
+    """
+
+    NAME = ".tscontrol-compare.lock"
+    _held: dict = {}
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        self.path = self.folder / self.NAME
+
+    def _owner(self):
+        try:
+            info = json.loads(self.path.read_text() or "{}")
+        except (OSError, ValueError):
+            return None
+        return info if isinstance(info, dict) else None
+
+    def _create(self) -> bool:
+        try:
+            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            return False
+        with os.fdopen(fd, "w") as fh:
+            json.dump({"pid": os.getpid(), "host": socket.gethostname(), "started": time.time()}, fh)
+        return True
+
+    def __enter__(self):
+        key = str(self.path.resolve())
+        if key in self._held:
+            self._held[key] += 1
+            return self
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for _ in range(5):
+            if self._create():
+                self._held[key] = 1
+                return self
+            owner = self._owner()
+            if owner is None:  # being written this instant, or unreadable: look again
+                time.sleep(0.05)
+                owner = self._owner()
+            pid = owner.get("pid") if owner else None
+            host = owner.get("host") if owner else None
+            if isinstance(pid, int) and (host != socket.gethostname() or _pid_alive(pid)):
+                where = "" if host == socket.gethostname() else f" on host {host}"
+                raise BatchInUseError(
+                    f"output folder {str(self.folder)!r} is in use by another tscontrol compare (pid {pid}{where}); "
+                    f"wait for it to finish or choose another --out (a stale lock is {self.NAME})",
+                    folder=str(self.folder), pid=pid)
+            self._take_over(pid)
+        raise BatchInUseError(f"output folder {str(self.folder)!r}: could not take its lock {self.NAME}",
+                              folder=str(self.folder))
+
+    def _take_over(self, dead_pid):
+        """Remove a dead process's lock; a short-lived guard file keeps two takers from racing."""
+        guard = self.folder / (self.NAME + ".takeover")
+        try:
+            fd = os.open(guard, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                if time.time() - guard.stat().st_mtime > 10.0:  # left by a taker that died
+                    guard.unlink()
+            except FileNotFoundError:
+                pass
+            time.sleep(0.05)
+            return
+        try:
+            os.close(fd)
+            owner = self._owner()
+            if owner is None or owner.get("pid") == dead_pid:
+                try:
+                    self.path.unlink()
+                except FileNotFoundError:
+                    pass
+        finally:
+            guard.unlink()
+
+    def __exit__(self, *exc):
+        key = str(self.path.resolve())
+        self._held[key] -= 1
+        if self._held[key] == 0:
+            del self._held[key]
+            owner = self._owner()
+            if owner and owner.get("pid") == os.getpid():
+                self.path.unlink()
+        return False
+
+
+def _differences(old: dict, new: dict) -> list[str]:
+    """``name old there -> new here`` for every field of run.json's identity that differs."""
+    out = []
+    ob, nb = old.get("batch", {}), new["batch"]
+    for k in sorted(set(ob) | set(nb)):
+        if k == "params_sha256" and k not in ob:
+            continue  # a folder of an earlier version: the parameters are compared field by field below
+        if ob.get(k) != nb.get(k):
+            out.append(f"{k} {ob.get(k, '(unset)')} there, {nb.get(k, '(unset)')} here")
+    op, np_ = old.get("params", {}), new["params"]
+    for k in sorted(set(op) | set(np_)):
+        if op.get(k) != np_.get(k):
+            out.append(f"parameter {k} {op.get(k, '(unset)')!r} there, {np_.get(k, '(unset)')!r} here")
+    return out
 
 
 @dataclass
@@ -133,6 +326,7 @@ class BatchResult:
     summary: dict
     out_dir: Path | None
     interrupted: bool = False
+    n_planned: int = 0
 
 
 def versions() -> dict:
@@ -304,36 +498,69 @@ def run_batch(config: CompareConfig, pars: DrivePars | None = None, out_dir=None
         Controller parameters (default: Table 1).  The plant uses the same ones unless
         ``config.mismatch`` draws per-case plant factors.
     out_dir : path, optional
-        Output folder (``cases.csv``, ``run.json``; the report is written by
-        :func:`tscontrol.compare.report.write_report`).  ``None`` keeps everything in memory.
+        Output folder (``cases.csv``, ``run.json``, ``params.toml``; the report is written by
+        :func:`tscontrol.compare.report.write_report`); an ``only`` run writes into
+        ``out_dir/only-I-J`` (:func:`batch_folder`).  ``None`` keeps everything in memory.
     quiet : bool
         No progress bar.
-    """
-    from tscontrol.compare.report import summarise
 
+    Raises
+    ------
+    InputError
+        The folder holds a different batch (the message names the differing fields) or
+        more cases than ``config.n_cases``.
+    BatchInUseError
+        Another live process is writing into the folder (:class:`BatchLock`).
+    """
     config.validate()
     pars = pars or DrivePars()
+    if out_dir is None:
+        return _run_batch(config, pars, None, None, quiet, progress)
+    root = Path(out_dir)
+    folder = batch_folder(config, root)
+    folder.mkdir(parents=True, exist_ok=True)
+    with BatchLock(folder):
+        return _run_batch(config, pars, folder, root, quiet, progress)
+
+
+def _run_batch(config, pars, folder, root, quiet, progress):
+    from tscontrol.compare.report import summarise
+
     cases = generate_cases(pars, config.n_cases, config.seed, config.mismatch)
     if config.only is not None:
         cases = [cases[i] for i in sorted(set(config.only))]
-    meta = {"batch": config.batch_key(), "params": pars.to_dict()}
+    meta = {"batch": config.batch_key(pars), "params": pars.to_dict()}
     done_rows = []
     writer = None
-    if out_dir is not None:
-        out_dir = Path(out_dir)
-        out_dir.mkdir(parents=True, exist_ok=True)
-        run_json = out_dir / "run.json"
+    params_file = None if pars == DrivePars() else "PARAMS.toml"
+    out_dir = folder
+    if folder is not None:
+        run_json = folder / "run.json"
         if run_json.exists():
             old = json.loads(run_json.read_text())
-            if old.get("batch") != meta["batch"] or old.get("params") != meta["params"]:
+            diff = _differences(old, meta)
+            if diff:
                 raise InputError(
-                    f"output folder {str(out_dir)!r} holds a different batch ({old.get('batch')}); "
+                    f"output folder {str(folder)!r} holds a different batch ({'; '.join(diff)}); "
                     "choose another --out or delete it"
                 )
         else:
-            run_json.write_text(json.dumps({**meta, "versions": versions()}, indent=2))
-        done_rows = read_rows(out_dir / "cases.csv")
-        writer = _CsvAppender(out_dir / "cases.csv")
+            run_json.write_text(json.dumps({**meta, "n_cases": config.n_cases, "versions": versions()}, indent=2))
+        if params_file is not None:
+            params_file = folder / "params.toml"
+            if not params_file.exists():
+                pars.to_toml(params_file)
+        done_rows = read_rows(folder / "cases.csv")
+        if config.only is None:
+            beyond = sorted({r["index"] for r in done_rows if r["index"] >= config.n_cases})
+            if beyond:
+                n_there = len({r["index"] for r in done_rows})
+                raise InputError(
+                    f"output folder {str(folder)!r} holds {n_there} cases (indices up to {beyond[-1]}), more than "
+                    f"--cases {config.n_cases}: its report must describe every row of cases.csv, so use "
+                    f"--cases {beyond[-1] + 1} (or more), --only to re-run single cases, or another --out"
+                )
+        writer = _CsvAppender(folder / "cases.csv")
     done = {r["index"] for r in done_rows}
     todo = [c for c in cases if c.index not in done]
 
@@ -370,6 +597,12 @@ def run_batch(config: CompareConfig, pars: DrivePars | None = None, out_dir=None
         if writer is not None:
             writer.close()
     wanted = {c.index for c in cases}
-    rows = sorted([r for r in done_rows + new_rows if r["index"] in wanted], key=lambda r: r["index"])
-    summary = summarise(rows, config, pars, versions())
-    return BatchResult(config=config, rows=rows, summary=summary, out_dir=out_dir, interrupted=interrupted)
+    first = {}
+    for r in done_rows + new_rows:  # one row per case, the first written
+        if r["index"] in wanted:
+            first.setdefault(r["index"], r)
+    rows = [first[i] for i in sorted(first)]
+    summary = summarise(rows, config, pars, versions(), params_file=params_file, rerun_out=root,
+                        n_planned=len(cases), interrupted=interrupted)
+    return BatchResult(config=config, rows=rows, summary=summary, out_dir=out_dir, interrupted=interrupted,
+                       n_planned=len(cases))

@@ -9,6 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
+#: File names of the plots of a batch (:func:`tscontrol.compare.plots.write_plots`).
+PLOTS = ("gap_hist.png", "gap_vs_step.png", "worst_case.png")
+
 #: A case violates |x0| <= x0_hat or |i_s| <= I_max if the ratio exceeds 1 by more than this.
 VIOLATION_TOL = 1e-6
 
@@ -25,15 +28,31 @@ def _stats(a):
             "worst": float(np.max(a)), "mean": float(np.mean(a))}
 
 
-def rerun_command(row, config) -> str:
-    cmd = f"tscontrol compare --seed {row['seed']} --cases {config.n_cases} --only {row['index']} --plant {config.plant}"
-    if config.mismatch:
-        cmd += f" --mismatch {config.mismatch:g}"
-    return cmd
+def summarise(rows, config, pars, versions, params_file=None, rerun_out=None, n_planned=None,
+              interrupted=False) -> dict:
+    """The batch summary (also the content of ``summary.json``).
 
+    Parameters
+    ----------
+    rows : list of dict
+        The rows of ``cases.csv`` the summary describes (all of them).
+    config : CompareConfig
+    pars : DrivePars
+    versions : dict
+    params_file : path, optional
+        The parameter file the re-run commands name (``None``: Table 1, no ``--params``).
+    rerun_out : path, optional
+        The ``--out`` of the re-run commands (their ``--only`` run writes into a sub-folder).
+    n_planned : int, optional
+        Cases the run set out to do (default ``len(rows)``).
+    interrupted : bool
+        The run was interrupted before all planned cases were written.
+    """
+    from tscontrol.compare.harness import rerun_command as _rerun
 
-def summarise(rows, config, pars, versions) -> dict:
-    """The batch summary (also the content of ``summary.json``)."""
+    def rerun_command(r, config):
+        return _rerun(r["index"], config, params_file=params_file, out_dir=rerun_out)
+
     ok = [r for r in rows if r.get("status") == "ok"]
     statuses = {}
     for r in rows:
@@ -63,6 +82,8 @@ def summarise(rows, config, pars, versions) -> dict:
                         "on J_m, J_l, c, L_q, psi_m (column plant_factors of cases.csv)",
         "versions": versions,
         "n_cases": len(rows),
+        "n_planned": len(rows) if n_planned is None else int(n_planned),
+        "interrupted": bool(interrupted),
         "statuses": statuses,
         "gap": _stats(_column(gapped, "gap")),
         "gap_sampled": _stats(_column(ok, "gap_sampled")),
@@ -94,13 +115,28 @@ def _ms(v):
     return "-" if v is None else f"{1e3 * v:.2f} ms"
 
 
+def _count(summary: dict) -> str:
+    """``"60 cases"``, or ``"interrupted: 33 of 60 cases"``."""
+    n, planned = summary["n_cases"], summary.get("n_planned", summary["n_cases"])
+    if summary.get("interrupted"):
+        return f"interrupted: {n} of {planned} cases (re-run the same command to resume)"
+    return f"{n} cases"
+
+
+def _only(summary: dict) -> str:
+    only = summary["config"].get("only")
+    if not only:
+        return ""
+    return f" (only case{'s' if len(only) > 1 else ''} {', '.join(map(str, sorted(set(only))))} of {summary['config']['n_cases']})"
+
+
 def format_table(summary: dict) -> str:
     """The summary as a plain-text table for the terminal."""
     g, gs = summary["gap"], summary["gap_sampled"]
     cfg = summary["config"]
     lines = [
-        f"tscontrol compare: {summary['n_cases']} cases, seed {cfg['seed']}, plant {cfg['plant']}, "
-        f"mismatch {cfg['mismatch']:g}",
+        f"tscontrol compare: {_count(summary)}, seed {cfg['seed']}, plant {cfg['plant']}, "
+        f"mismatch {cfg['mismatch']:g}" + _only(summary),
         "statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(summary["statuses"].items())),
         "",
         f"{'metric':<44}{'median':>12}{'p95':>12}{'worst':>12}",
@@ -130,15 +166,15 @@ def format_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def format_markdown(summary: dict) -> str:
-    """``report.md``."""
+def format_markdown(summary: dict, plots=PLOTS) -> str:
+    """``report.md``; ``plots`` are the file names of the plots written beside it."""
     g, gs = summary["gap"], summary["gap_sampled"]
     cfg = summary["config"]
     v = summary["versions"]
     out = [
         "# tscontrol comparison report",
         "",
-        f"{summary['n_cases']} cases, seed {cfg['seed']}, plant `{cfg['plant']}`, mismatch {cfg['mismatch']:g}, "
+        f"{_count(summary)}{_only(summary)}, seed {cfg['seed']}, plant `{cfg['plant']}`, mismatch {cfg['mismatch']:g}, "
         f"simulated {cfg['duration']:g} s per case. tscontrol {v['tscontrol']}, CasADi {v['casadi']}, Ipopt {v['ipopt']}, "
         f"Python {v['python']}. Plant parameters: {summary['params_plant']}.",
         "",
@@ -170,21 +206,34 @@ def format_markdown(summary: dict) -> str:
         out += ["", "## Failures", "", "| index | status | error | re-run |", "|---|---|---|---|"]
         for f in summary["failures"]:
             out.append(f"| {f['index']} | {f['status']} | {f['error'][:200]} | `{f['rerun']}` |")
-    out += ["", "Plots: `gap_hist.png`, `gap_vs_step.png`, `worst_case.png`.", ""]
+    if plots:
+        out += ["", "Plots: " + ", ".join(f"`{p}`" for p in plots) + ".", ""]
+    else:
+        out.append("")
     return "\n".join(out)
 
 
 def write_report(result, plots=True) -> list[Path]:
-    """Write ``summary.json``, ``report.md`` and (optionally) the plots into ``result.out_dir``."""
+    """Write ``summary.json``, ``report.md`` and (optionally) the plots into ``result.out_dir``.
+
+    Returns
+    -------
+    list of Path
+        The files written, plots only if they were (a batch without a finite gap has no
+        worst case to draw).
+    """
     out = Path(result.out_dir)
-    paths = [out / "summary.json", out / "report.md"]
+    paths = [out / "summary.json"]
     paths[0].write_text(json.dumps(result.summary, indent=2, default=_json_default))
-    paths[1].write_text(format_markdown(result.summary))
+    written = []
     if plots:
         from tscontrol.compare import plots as P
 
-        paths += P.write_plots(result, out)
-    return paths
+        for name in PLOTS:  # a stale plot of an earlier run must not pass for this one
+            (out / name).unlink(missing_ok=True)
+        written = P.write_plots(result, out)
+    (out / "report.md").write_text(format_markdown(result.summary, plots=[p.name for p in written]))
+    return paths + [out / "report.md"] + written
 
 
 def _json_default(o):
