@@ -78,22 +78,35 @@ def worst_case(result, axs=None):
     fig = None
     if axs is None:
         fig, axs = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    from tscontrol.targets import band_halfwidth
+
     t_end = 1e3 * min(result.config.duration, 3 * max(w["time_to_band"], w["T_opt"]))
     label = "SQTOC" if result.config.plant == "abstract" else f"SQTOC on {result.config.plant}"
-    axs[0].plot(1e3 * t_run, x_run[:, 3], label=f"{label} T_s")
-    axs[0].plot(1e3 * np.asarray(t_opt), np.asarray(x_opt)[:, 3], "--", label="STPM T_s (abstract model)")
-    axs[0].axhline(case.x3_ref, color="k", lw=0.5)
-    axs[0].set_ylabel("T_s [Nm]")
-    axs[0].legend(fontsize=8)
-    axs[0].set_title(f"worst case: seed {w['seed']}, index {w['index']}, gap {100 * w['gap']:.2f} %")
-    axs[1].plot(1e3 * t_run, x_run[:, 0], label=f"{label} T_e")
-    axs[1].plot(1e3 * np.asarray(t_opt), np.asarray(x_opt)[:, 0], "--", label="STPM T_e")
     a = pars.abstract
+    hw = band_halfwidth(pars)
+    x_ss = np.asarray(opt.x_ss, float)
+    t_opt_ms, x_opt = 1e3 * np.asarray(t_opt), np.asarray(x_opt)
+    for ax, i, name in ((axs[0], 3, "T_s"), (axs[1], 0, "T_e")):
+        ax.axhspan(x_ss[i] - hw[i], x_ss[i] + hw[i], color="tab:green", alpha=0.15, lw=0,
+                   label=f"target band of {name}")
+        ax.plot(1e3 * t_run, x_run[:, i], label=f"{label} {name}")
+        ax.plot(t_opt_ms, x_opt[:, i], "--", color="tab:orange", label=f"STPM {name} (abstract model)")
+        # the band optimum ends where it enters the band: mark it instead of leaving it in mid-air
+        ax.plot(t_opt_ms[-1], x_opt[-1, i], "o", color="tab:orange", ms=5)
+        ax.axvline(t_opt_ms[-1], color="tab:orange", lw=0.6, ls=":",
+                   label=f"STPM reaches the band, T = {t_opt_ms[-1]:.2f} ms")
+    axs[0].axhline(case.x3_ref, color="k", lw=0.7, label=f"reference x3* = {case.x3_ref:.2f} Nm")
+    axs[0].set_ylabel("T_s [Nm]")
+    axs[0].legend(fontsize=7, loc="best")
+    axs[0].set_title(f"worst case: seed {w['seed']}, index {w['index']}, gap {100 * w['gap']:.2f} %")
+    axs[1].axhline(x_ss[0], color="k", lw=0.7, label=f"steady state T_e = {x_ss[0]:.2f} Nm (eq. (15))")
     for sgn in (-1, 1):
-        axs[1].axhline(sgn * a.x0_hat, color="r", lw=0.5)
+        axs[1].axhline(sgn * a.x0_hat, color="r", lw=0.7,
+                       label=f"torque limit +-x0_hat = {a.x0_hat:.2f} Nm" if sgn > 0 else None)
     axs[1].set_ylabel("T_e [Nm]")
     axs[1].set_xlabel("t [ms]")
     axs[1].set_xlim(0, t_end)
+    axs[1].legend(fontsize=7, loc="best")
     return fig or axs[0].figure
 
 
