@@ -56,13 +56,13 @@ def run(args) -> int:
     from tscontrol.compare.report import format_table, write_report
 
     pars = load_params(args)
-    check_output_folder(args.out)
     config = CompareConfig(
         n_cases=args.cases, seed=args.seed, plant=args.plant, mismatch=args.mismatch, workers=args.workers,
         scheduler=args.scheduler, case_timeout=args.case_timeout, duration=args.duration, only=args.only,
         sampled=not args.no_sampled, stpm_starts=args.stpm_starts, commission=args.commission,
     )
     config.validate()
+    check_output_folder(args.out)
     quiet = args.quiet or args.json or not sys.stderr.isatty()
     folder = batch_folder(config, args.out)
     with BatchLock(folder):  # one writer over the run and its report
