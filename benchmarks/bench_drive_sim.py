@@ -8,9 +8,16 @@ and gcc compile time is printed apart).
 
 For scale it runs motulator 0.5.0 (an independent drive simulator: a PMSM with its own
 two-mass mechanics and its own current-vector control with a speed PI, sampled at the
-same period) with its zero-order-hold PWM model and with its carrier comparison, for
-``--motulator-time`` simulated seconds, scaled to one second.  motulator is *not* a
-dependency of tscontrol; to include it::
+same period) on the same scenario (speed reference 0 -> 2 pi 50 rad/s el. at 0.05 s,
+reversal at 0.35 s, -4 Nm load at 0.7 s) with its zero-order-hold PWM model and with its
+carrier comparison, for ``--motulator-time`` simulated seconds (default the whole second).
+motulator 0.5.0's ``TwoMassMechanicalSystem`` starts with ``exp_j_theta_M = 0``, a rotor
+angle that never turns, so its own controller would read a rotor angle of 0 for ever and
+its motor would not follow the reference; the snippet sets ``exp_j_theta_M = complex(1)``.
+A second table prints the load speed both simulators reach (mean over the last 50 ms
+before the reversal, before the load impact and at the end) against the reference, so a
+simulator that does not track is seen at once.  motulator is *not* a dependency of
+tscontrol; to include it::
 
     python -m pip install motulator==0.5.0
     python benchmarks/bench_drive_sim.py
@@ -19,7 +26,7 @@ or, to keep it out of this environment, install it in another interpreter (a ven
 ``--system-site-packages`` works) and pass ``--motulator-python PATH/TO/python``.  When it
 cannot be imported or run, the table says so.
 
-    python benchmarks/bench_drive_sim.py [--repeat 3] [--motulator-time 0.1] [--json]
+    python benchmarks/bench_drive_sim.py [--repeat 3] [--motulator-time 1.0] [--json]
 
 ``--back-emf`` prints instead the table of item 7 (beyond the paper): time to band and
 overshoot of T_s steps of +-7.3 Nm at 0 and 1000 rpm with the paper's SQTOC and with the
@@ -51,6 +58,7 @@ machine = model.SynchronousMachine(par)
 mech = model.TwoMassMechanicalSystem(
     TwoMassMechanicalSystemPars(J_M=3.265e-3, J_L=8.815e-3, K_S=260.657, C_S=0.0),
     tau_L=lambda t: (t > 0.7) * -4.0)
+mech.state.exp_j_theta_M = complex(1)  # 0.5.0 starts it at 0: the rotor angle would never turn
 converter = model.VoltageSourceConverter(u_dc=560.0)
 mdl = model.Drive(converter, machine, mech)
 if use_pwm:
@@ -63,8 +71,24 @@ t0 = time.perf_counter()
 sim.simulate(t_stop=t_stop)
 wall = time.perf_counter() - t0
 from importlib.metadata import version
-print(json.dumps({"wall": wall, "t_stop": t_stop, "version": version("motulator")}))
+d = mdl.mechanics.data
+speeds = {}
+for a, b in WINDOWS:
+    m = (d.t >= a) & (d.t < b)
+    if m.any():
+        speeds[f"{a:g}-{b:g}"] = float(np.mean(d.w_L[m]))  # mechanical rad/s
+print(json.dumps({"wall": wall, "t_stop": t_stop, "version": version("motulator"), "speeds": speeds}))
 """
+
+#: Windows [s] over which the achieved load speed is averaged: before the reversal, before
+#: the load impact, at the end of the second.
+WINDOWS = ((0.30, 0.35), (0.65, 0.70), (0.95, 1.0))
+MOTULATOR_SNIPPET = f"WINDOWS = {WINDOWS!r}\n" + MOTULATOR_SNIPPET
+
+
+def speed_reference(t: float, omega_ref: float) -> float:
+    """The scenario's load-speed reference [same unit as ``omega_ref``] at time ``t`` [s]."""
+    return 0.0 if t < 0.05 else (omega_ref if t < 0.35 else -omega_ref)
 
 
 def bench_tscontrol(repeat: int):
@@ -84,8 +108,12 @@ def bench_tscontrol(repeat: int):
             run = run_speed_scenario(pars, plant=plant, duration=1.0)
             best = min(best, time.perf_counter() - t0)
         n = len(run.t)
+        speeds = {}
+        for a, b in WINDOWS:
+            m = (run.t >= a) & (run.t < b)
+            speeds[f"{a:g}-{b:g}"] = float(run["omega_l"][m].mean() / pars.p)  # mechanical rad/s
         rows.append(dict(simulator="tscontrol", model=plant, wall_per_sim_s=best, periods=n,
-                         us_per_period=best / n * 1e6, build_s=build,
+                         us_per_period=best / n * 1e6, build_s=build, speeds=speeds,
                          compiled=loop._chunk_fn.class_name() == "External",
                          instructions=loop.step_function.n_instructions()))
     return rows
@@ -107,7 +135,7 @@ def bench_motulator(sim_time: float, python: str | None, h: float):
             continue
         out = json.loads(proc.stdout.strip().splitlines()[-1])
         rows.append(dict(simulator=f"motulator {out['version']}", model=label,
-                         wall_per_sim_s=out["wall"] / out["t_stop"], simulated=out["t_stop"]))
+                         wall_per_sim_s=out["wall"] / out["t_stop"], simulated=out["t_stop"], speeds=out["speeds"]))
     return rows
 
 
@@ -201,7 +229,8 @@ def gap_table(n_cases: int, plant: str):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--motulator-time", type=float, default=0.1, help="simulated seconds per motulator run")
+    ap.add_argument("--motulator-time", type=float, default=1.0,
+                    help="simulated seconds per motulator run (default 1.0, the whole scenario)")
     ap.add_argument("--motulator-python", default=None, help="interpreter that has motulator 0.5.0")
     ap.add_argument("--no-motulator", action="store_true")
     ap.add_argument("--json", action="store_true")
@@ -242,6 +271,17 @@ def main(argv=None):
             note = f"measured over {r['simulated']:g} s simulated; {r['ratio_vs_tscontrol']:.0f}x the tscontrol time"
             print(f"| {r['simulator']} | {r['model']} | {r['wall_per_sim_s']:.2f} | "
                   f"{r['wall_per_sim_s'] / round(1 / h) * 1e6:.0f} | {note} |")
+    w_ref = 2 * math.pi * 50 / DrivePars().p
+    print(f"\nLoad speed reached [rad/s mechanical], mean over each window; reference +-{w_ref:.2f} rad/s "
+          "(tscontrol's PI controls the load speed, motulator's the motor speed)")
+    print("| simulator | model | " + " | ".join(f"{a:g}-{b:g} s (ref {speed_reference(a, w_ref):+.2f})"
+                                             for a, b in WINDOWS) + " |")
+    print("|---|---|" + "---|" * len(WINDOWS))
+    for r in rows:
+        if "speeds" in r:
+            cells = [f"{r['speeds'][f'{a:g}-{b:g}']:+.2f}" if f"{a:g}-{b:g}" in r["speeds"] else "not simulated"
+                     for a, b in WINDOWS]
+            print(f"| {r['simulator']} | {r['model']} | " + " | ".join(cells) + " |")
     return 0
 
 
