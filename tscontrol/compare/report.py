@@ -12,7 +12,7 @@ import numpy as np
 #: File names of the plots of a batch (:func:`tscontrol.compare.plots.write_plots`).
 PLOTS = ("gap_hist.png", "gap_vs_step.png", "worst_case.png")
 
-#: A case violates |x0| <= x0_hat or |i_s| <= I_max if the ratio exceeds 1 by more than this.
+#: A case violates ``|x0| <= x0_hat`` or ``|i_s| <= I_max`` if the ratio exceeds 1 by more than this.
 VIOLATION_TOL = 1e-6
 
 
@@ -120,7 +120,7 @@ def _count(summary: dict) -> str:
     n, planned = summary["n_cases"], summary.get("n_planned", summary["n_cases"])
     if summary.get("interrupted"):
         return f"interrupted: {n} of {planned} cases (re-run the same command to resume)"
-    return f"{n} cases"
+    return f"{n} case" if n == 1 else f"{n} cases"
 
 
 def _only(summary: dict) -> str:
