@@ -3,14 +3,14 @@
 The band is a box around ``x_ss`` (eq. (14)) whose half-width in each abstract state is
 1 % of that state's natural range:
 
-=====  ==============================================  ======================
-state  natural range                                   half-width (Table 1)
-=====  ==============================================  ======================
-x0     ``[-x0_hat, x0_hat]`` (torque limit)              0.01 * 2 x0_hat  = 0.310 Nm
+=====  =================================================  ================================
+state  natural range                                      half-width (Table 1)
+=====  =================================================  ================================
+x0     ``[-x0_hat, x0_hat]`` (torque limit)               0.01 * 2 x0_hat  = 0.310 Nm
 x1     ``[-r, r]`` (max-actuation circle, eq. (34))       0.01 * 2 r       = 4.48 rad/s
-x2     ``[-r, r]``                                       0.01 * 2 r       = 4.48 rad/s
+x2     ``[-r, r]``                                        0.01 * 2 r       = 4.48 rad/s
 x3     ``[-x0_hat/sigma, x0_hat/sigma]`` (reachable T_s)  0.01 * 2 x0_hat/sigma = 0.226 Nm
-=====  ==============================================  ======================
+=====  =================================================  ================================
 
 The STPM's target set (eq. (22)) for "reaching the band" is this box, and a closed loop's
 *time to band* is the first time after which the state stays inside it.

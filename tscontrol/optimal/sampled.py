@@ -1,7 +1,7 @@
 """The sampled-time limit: the fewest zero-order-hold samples ``N*`` to reach the target.
 
 For the abstract model sampled at ``h`` (exact ZOH, any ``u_k`` in ``[-u_hat, u_hat]``)
-reaching the target in ``N`` samples is a linear feasibility problem:
+reaching the target in ``N`` samples is a linear feasibility problem::
 
     x_N = Ad^N x_0 + sum_k Ad^(N-1-k) (Bd u_k + Ed d)   in the target box (or = x_ss)
     |x0_k| <= x0_hat,  k = 1..N    (x0 is linear between samples: exact)

@@ -2,7 +2,7 @@
 
 For a model given by its arc flow ``flow(dt, x, u, d) -> x(dt)`` (see
 :mod:`tscontrol.optimal.flows`), a sequence of ``m`` arcs with durations
-``dt_i >= 0`` (eq. (32)) and constant controls, solve
+``dt_i >= 0`` (eq. (32)) and constant controls, solve::
 
     min  T = sum_i dt_i                                         (28)
     s.t. x_i = flow(dt_i, x_{i-1}, u_i, d),  x_0 = y            (29), (30)
