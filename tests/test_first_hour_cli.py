@@ -72,3 +72,16 @@ def test_output_folder_that_cannot_be_written_is_named(cmd):
 @pytest.mark.parametrize("cmd, opt", [(["params"], "--save"), (["simulate", "step", "--plant", "abstract", "--ref", "1"], "--csv")])
 def test_output_file_in_a_missing_folder_is_refused(cmd, opt, tmp_path):
     one_line_error(run_cli(*cmd, opt, str(tmp_path / "nope" / "f")), opt, "does not exist")
+
+
+def test_a_cvodes_failure_of_the_drive_is_one_line_with_its_status(monkeypatch, capsys):
+    from tscontrol.optimal.drive import DriveSTPM
+
+    def fail(*args, **kwargs):  # what CasADi raises when the drive's right-hand side fails
+        raise RuntimeError('Error in Function::call for \'arc_cvodes\' [CvodesInterface]:\n'
+                           '.../cvodes_interface.cpp:403: CVode returned "CV_FIRST_RHSFUNC_ERR". Consult CVODES.')
+
+    monkeypatch.setattr(DriveSTPM, "solve_abstract_state", fail)
+    assert main(["solve", "--model", "drive", "--ref", "-7.3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "status=CV_FIRST_RHSFUNC_ERR" in err[0] and "likely cause" in err[0]

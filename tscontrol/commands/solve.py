@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 
@@ -80,7 +81,8 @@ def run(args) -> int:
         except RuntimeError as exc:
             if isinstance(exc, SolverError) or "CVode" not in str(exc):
                 raise
-            flag = next((w.strip('"') for w in str(exc).split() if w.startswith('"CV_')), "CVode error")
+            found = re.search(r'"(CV_[A-Z_]+)"', str(exc))
+            flag = found.group(1) if found else "CVode error"
             raise SolverError("the drive's re-simulation (cvodes) failed; the likely cause is a state the inverter "
                               "cannot hold (speed or torque too high for u_hat)", status=flag) from None
     out = res.to_dict()
