@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 
-from tscontrol.commands import add_params_option, load_params
-from tscontrol.errors import InputError
+from tscontrol.commands import add_params_option, check_drive_speed, check_figure_path, load_params
+from tscontrol.errors import InputError, SolverError
 from tscontrol.models.abstract import x_ss
 from tscontrol.targets import BAND_FRACTION, check_band_fraction
 
@@ -51,7 +52,8 @@ def add_parser(sub):
     p.add_argument("--sampled", action="store_true",
                    help="also the sampled-time limit N* (abstract model; for settle the bracket of two LPs)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", metavar="FILE", default=None, help="write a Fig. 2 style PNG")
+    p.add_argument("--plot", metavar="FILE", default=None,
+                   help="write a Fig. 2 style figure; the suffix names the format (.png, .pdf, .svg, ...)")
     add_params_option(p)
     return p
 
@@ -67,6 +69,8 @@ def run(args) -> int:
         raise InputError(f"--band must be a finite fraction > 0, got {args.band!r}") from None
     if args.stay_samples < 1:
         raise InputError(f"--stay-samples must be >= 1, got {args.stay_samples}")
+    if args.plot:
+        check_figure_path(args.plot)
     a.check_reachable(args.ref, args.load)
     if args.state is not None:
         x_init = np.array(_state(args.state))
@@ -83,10 +87,20 @@ def run(args) -> int:
             raise InputError("--sampled is the abstract model's sampled-time limit; use it with --model abstract")
         from tscontrol.optimal.drive import DriveSTPM
 
+        x_ss0 = a.sigma * args.ref - (a.sigma - 1.0) * args.load
+        check_drive_speed(pars, args.omega_l0 + x_init[2], (x_init[0], x_ss0))
         kw = {"n_arcs": args.arcs} if args.arcs else {}
         kw["band"] = band
-        res = DriveSTPM(pars, **kw).solve_abstract_state(x_init, args.ref, args.load, omega_l0=args.omega_l0,
-                                                         target=args.target)
+        try:
+            res = DriveSTPM(pars, **kw).solve_abstract_state(x_init, args.ref, args.load, omega_l0=args.omega_l0,
+                                                             target=args.target)
+        except RuntimeError as exc:
+            if isinstance(exc, SolverError) or "CVode" not in str(exc):
+                raise
+            found = re.search(r'"(CV_[A-Z_]+)"', str(exc))
+            flag = found.group(1) if found else "CVode error"
+            raise SolverError("the drive's re-simulation (cvodes) failed; the likely cause is a state the inverter "
+                              "cannot hold (speed or torque too high for u_hat)", status=flag) from None
     out = res.to_dict()
     sampled = None
     if args.sampled:
@@ -111,19 +125,22 @@ def run(args) -> int:
         return 0
     print(f"model {res.model}, target {res.target}: x3 {x_init[3]:g} -> {args.ref:g} Nm, load {args.load:g} Nm"
           + (f", band {band:g}" if band != BAND_FRACTION else ""))
-    if res.target == "settle":
+    if res.T == 0.0:
+        print("T = 0 ms: the initial state is already at the target (no arc)")
+    elif res.target == "settle":
         print(f"T = {res.T * 1e3:.6f} ms (entry into the band for good)   structure: {res.structure}")
     else:
         print(f"T = {res.T * 1e3:.6f} ms   structure: {res.structure}")
     print(f"status {res.status}; verified ({res.verification}): terminal error {res.terminal_error:.2e}, "
           f"max constraint violation {res.max_constraint_violation:.2e}; {res.n_starts_tried} starts, "
           f"{res.solve_time * 1e3:.1f} ms")
-    print(f"{'arc':>4} {'start [ms]':>12} {'duration [ms]':>14}  control [V]")
     t0 = 0.0
-    for i, (dt, u) in enumerate(zip(res.durations, np.asarray(res.controls).reshape(len(res.durations), -1))):
-        print(f"{i + 1:>4} {t0 * 1e3:>12.6f} {dt * 1e3:>14.6f}  {', '.join(f'{v:.2f}' for v in u)}")
-        t0 += dt
-    if res.target == "settle":
+    if len(res.durations):
+        print(f"{'arc':>4} {'start [ms]':>12} {'duration [ms]':>14}  control [V]")
+        for i, (dt, u) in enumerate(zip(res.durations, np.asarray(res.controls).reshape(len(res.durations), -1))):
+            print(f"{i + 1:>4} {t0 * 1e3:>12.6f} {dt * 1e3:>14.6f}  {', '.join(f'{v:.2f}' for v in u)}")
+            t0 += dt
+    if res.target == "settle" and len(res.tail_durations):
         tail_u = np.asarray(res.tail_controls).reshape(len(res.tail_durations), -1)
         print(f"tail: {len(res.tail_durations)} arcs, {(res.T_total - res.T) * 1e3:.6f} ms in the band "
               f"(worst excess {res.band_excess:.1e} of the half-width), ending on x_ss at {res.T_total * 1e3:.6f} ms")
