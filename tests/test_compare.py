@@ -61,7 +61,13 @@ def test_batch_metrics_are_consistent(small_batch):
     res, _ = small_batch
     for r in res.rows:
         assert r["T_opt"] > 0 and math.isfinite(r["time_to_band"])
+        # the headline is the settle optimum: it enters the band for good, so it cannot be
+        # sooner than the least time to reach the band, and no settling loop beats it
+        assert r["opt_source"] == "abstract STPM settle" and r["T_opt"] == r["T_stpm_settle"]
+        assert r["T_stpm_settle"] >= r["T_stpm"] - 1e-12
         assert r["gap"] == pytest.approx(r["time_to_band"] / r["T_opt"] - 1)
+        assert r["gap_band"] == pytest.approx(r["time_to_band"] / r["T_stpm"] - 1)
+        assert r["gap"] <= r["gap_band"] + 1e-12
         # no sampled controller beats the sampled-time limit, which is no faster than the continuous optimum
         assert r["T_sampled"] >= r["T_stpm"] - 1e-9
         assert r["time_to_band"] >= r["T_sampled"] - 1e-9
@@ -166,11 +172,14 @@ def test_drive_plant_batch_reports_drive_metrics(tmp_path):
     res = run_batch(CompareConfig(n_cases=2, seed=3, plant="drive-avg", workers=2, sampled=False), out_dir=tmp_path)
     for r in res.rows:
         assert r["status"] == "ok", r["error"]
-        assert r["opt_source"] == "drive STPM" and r["T_opt"] == r["T_stpm_drive"]
+        assert r["opt_source"] == "drive STPM settle" and r["T_opt"] == r["T_stpm_drive_settle"]
         # the abstract model approximates the drive: both optima agree to within 10 %
         assert abs(r["T_stpm_drive"] / r["T_stpm"] - 1) < 0.1
+        assert abs(r["T_stpm_drive_settle"] / r["T_stpm_settle"] - 1) < 0.1
+        assert r["T_stpm_drive_settle"] >= r["T_stpm_drive"] - 1e-9
         assert 0 < r["max_i_s_ratio"] <= 1 + 1e-6 and r["hexagon_violation"] == 0.0
-        assert r["gap"] == pytest.approx(r["time_to_band"] / r["T_stpm_drive"] - 1)
+        assert r["gap"] == pytest.approx(r["time_to_band"] / r["T_stpm_drive_settle"] - 1)
+        assert r["gap_band"] == pytest.approx(r["time_to_band"] / r["T_stpm_drive"] - 1)
 
 
 def test_commissioned_batch_reaches_the_band_that_the_nominal_model_misses(tmp_path):

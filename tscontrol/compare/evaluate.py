@@ -23,19 +23,30 @@ from tscontrol.params import DrivePars
 COLUMNS = [
     "seed", "index", "plant", "status", "error",
     "x3_from", "x3_ref", "step", "d", "omega_l0", "oscillating", "plant_factors",
-    "T_opt", "opt_source", "T_stpm", "stpm_status", "stpm_structure", "stpm_time_s", "T_stpm_point",
-    "T_stpm_drive", "stpm_drive_status", "stpm_drive_time_s",
+    "T_opt", "opt_source", "T_stpm_settle", "stpm_settle_status", "stpm_settle_time_s",
+    "T_stpm", "stpm_status", "stpm_structure", "stpm_time_s", "T_stpm_point",
+    "T_stpm_drive_settle", "stpm_drive_settle_status", "T_stpm_drive", "stpm_drive_status", "stpm_drive_time_s",
     "N_star", "T_sampled", "sampled_status", "sampled_time_s",
-    "time_to_band", "gap", "gap_sampled", "gap_point", "overshoot", "max_x0_ratio", "max_i_s_ratio",
+    "time_to_band", "gap", "gap_band", "gap_sampled", "gap_point", "overshoot", "max_x0_ratio", "max_i_s_ratio",
     "hexagon_violation", "sim_time_s", "wall_time_s", "ident_error_max", "commission_time_s",
 ]
 #: Columns read back as text and as integers (the rest are floats, or empty when not computed).
-TEXT_COLUMNS = {"plant", "status", "error", "stpm_status", "stpm_structure", "opt_source",
-                "stpm_drive_status", "sampled_status", "plant_factors"}
+TEXT_COLUMNS = {"plant", "status", "error", "stpm_status", "stpm_structure", "opt_source", "stpm_settle_status",
+                "stpm_drive_status", "stpm_drive_settle_status", "sampled_status", "plant_factors"}
 INT_COLUMNS = {"seed", "index", "oscillating", "N_star"}
 #: Columns that depend on the machine (excluded when comparing runs for identity).
-TIMING_COLUMNS = {"stpm_time_s", "stpm_drive_time_s", "sampled_time_s", "sim_time_s", "wall_time_s",
-                  "commission_time_s"}
+TIMING_COLUMNS = {"stpm_time_s", "stpm_settle_time_s", "stpm_drive_time_s", "sampled_time_s", "sim_time_s",
+                  "wall_time_s", "commission_time_s"}
+
+#: What each reference of ``cases.csv`` means (one line each in ``report.md``).
+REFERENCES = {
+    "gap": "headline: the SQTOC's time to band (enters the 1 % band and stays) against the least time at which "
+           "any admissible input enters the band *and stays for good* (STPM target 'settle'; on drive plants the "
+           "full-drive STPM's when it verifies)",
+    "gap_band": "against the least time to *reach* the band (STPM target 'band'; the optimum may fly through it)",
+    "gap_sampled": "against the sampled-time limit N* h to reach the band (HiGHS, exact ZOH)",
+    "gap_point": "against the least time to reach x_ss itself (STPM target 'point')",
+}
 
 PLANTS = ("abstract", "drive-avg", "drive-pwm")
 
@@ -74,6 +85,7 @@ def evaluate_case(case_data: dict, pars_data: dict, options: dict) -> dict:
         :meth:`tscontrol.params.DrivePars.to_dict` of the *controller's* parameters.
     options : dict
         ``plant`` (abstract | drive-avg | drive-pwm), ``duration`` [s], ``sampled`` (bool),
+        ``settle`` (bool, default True: the headline gap is against the settle optimum),
         ``drive_optimum`` (bool), ``stpm_starts`` (starts the STPM solves at least, default 2),
         ``commission`` (bool: identify the case's plant first and run the default controller on
         the identified parameters), ``faults`` (testing hook, see :func:`_inject`).
@@ -115,6 +127,14 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict, plant_pars: 
     x_init = case.x_init_for(pars, plant_pars) if plant_pars is not None else case.x_init
     pars = plant_pars or pars
 
+    if options.get("settle", True):
+        t0 = time.perf_counter()
+        try:
+            res = _abstract_stpm(pars, options.get("stpm_starts", 2)).solve(x_init, case.x3_ref, case.d, target="settle")
+            row.update(T_stpm_settle=res.T, stpm_settle_status=res.status)
+        except SolverError as exc:
+            row.update(T_stpm_settle=math.nan, stpm_settle_status=f"failed: {exc.status}")
+        row["stpm_settle_time_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     try:
         res = _abstract_stpm(pars, options.get("stpm_starts", 2)).solve(x_init, case.x3_ref, case.d, target="band")
@@ -144,9 +164,21 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict, plant_pars: 
 
 
 def _gaps(row: dict) -> None:
+    """Gaps of the time to band against each reference (:data:`REFERENCES`).
+
+    A reference of 0 (the state starts in the band and can stay) gives a gap of 0 when the loop
+    is in the band at once and ``inf`` otherwise."""
     ttb = row["time_to_band"]
-    T_opt = row["T_opt"]
-    row["gap"] = ttb / T_opt - 1.0 if _finite(T_opt) and T_opt > 0 else math.nan
+
+    def gap(T):
+        if not _finite(T):
+            return math.nan
+        if T > 0:
+            return ttb / T - 1.0
+        return 0.0 if ttb == 0 else math.inf
+
+    row["gap"] = gap(row["T_opt"])
+    row["gap_band"] = gap(row.get("T_band_opt", row.get("T_stpm")))
     T_s = row.get("T_sampled")
     row["gap_sampled"] = ttb / T_s - 1.0 if _finite(T_s) and T_s > 0 else math.nan
     T_p = row.get("T_stpm_point")
@@ -170,10 +202,14 @@ def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) ->
         time_to_band=run.time_to_band(),
         overshoot=run.overshoot(),
         max_x0_ratio=run.max_abs_x0() / case.plant_pars(pars).abstract.x0_hat,
-        T_opt=row["T_stpm"],
-        opt_source="abstract STPM",
     )
+    if options.get("settle", True):
+        row.update(T_opt=row["T_stpm_settle"], opt_source="abstract STPM settle")
+    else:
+        row.update(T_opt=row["T_stpm"], opt_source="abstract STPM band")
+    row["T_band_opt"] = row["T_stpm"]
     _gaps(row)
+    del row["T_band_opt"]
 
 
 @lru_cache(maxsize=4)
@@ -203,6 +239,13 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
             row.update(T_stpm_drive=res.T, stpm_drive_status=res.status)
         except SolverError as exc:
             row.update(T_stpm_drive=math.nan, stpm_drive_status=f"failed: {exc.status}")
+        if options.get("settle", True):
+            try:
+                res = _drive_stpm(plant_pars).solve_abstract_state(
+                    case.x_init_for(pars, plant_pars), case.x3_ref, case.d, omega_l0=case.omega_l0, target="settle")
+                row.update(T_stpm_drive_settle=res.T, stpm_drive_settle_status=res.status)
+            except SolverError as exc:
+                row.update(T_stpm_drive_settle=math.nan, stpm_drive_settle_status=f"failed: {exc.status}")
         row["stpm_drive_time_s"] = time.perf_counter() - t0
     ctrl_pars, cc = pars, None
     if options.get("commission"):
@@ -221,14 +264,20 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
     )
     row["sim_time_s"] = time.perf_counter() - t0
     m = run.metrics()
-    use_drive = _finite(row.get("T_stpm_drive"))
     row.update(
         time_to_band=m["time_to_band"],
         overshoot=m["overshoot"],
         max_x0_ratio=m["max_abs_T_e"] / plant_pars.abstract.x0_hat,  # the plant's own torque limit
         max_i_s_ratio=m["max_i_s_ratio"],
         hexagon_violation=m["hexagon_violation"],
-        T_opt=row["T_stpm_drive"] if use_drive else row["T_stpm"],
-        opt_source="drive STPM" if use_drive else "abstract STPM",
     )
+    # headline: the drive's settle optimum when it verifies, else the abstract one; the band
+    # gap likewise against the drive's band optimum when it verifies
+    kind = "settle" if options.get("settle", True) else "band"
+    key_drive, key_abs = ("T_stpm_drive_settle", "T_stpm_settle") if kind == "settle" else ("T_stpm_drive", "T_stpm")
+    use_drive = _finite(row.get(key_drive))
+    row.update(T_opt=row[key_drive] if use_drive else row[key_abs],
+               opt_source=f"{'drive' if use_drive else 'abstract'} STPM {kind}")
+    row["T_band_opt"] = row["T_stpm_drive"] if _finite(row.get("T_stpm_drive")) else row["T_stpm"]
     _gaps(row)
+    del row["T_band_opt"]

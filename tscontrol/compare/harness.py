@@ -78,6 +78,10 @@ class CompareConfig:
         Run only these case indices (re-run a single case of a batch).
     sampled : bool
         Also compute the sampled-time limit N* h per case.
+    settle : bool
+        Compute the settle optimum (STPM target ``"settle"``, on drive plants also the
+        full drive's) and make the headline gap the settle gap; off: the headline is the
+        gap to the band optimum (the earlier definition).
     stpm_starts : int
         Initial guesses the STPM solves at least (it solves more when they disagree); 2 guards
         against a poor local optimum, 1 halves the STPM time.
@@ -101,6 +105,7 @@ class CompareConfig:
     duration: float = 0.08
     only: tuple | None = None
     sampled: bool = True
+    settle: bool = True
     stpm_starts: int = 2
     faults: dict = field(default_factory=dict)
     commission: bool = False
@@ -139,6 +144,8 @@ class CompareConfig:
             key["commission"] = True
         if not self.sampled:
             key["sampled"] = False
+        if not self.settle:
+            key["settle"] = False
         if pars is not None:
             key["params_sha256"] = params_hash(pars)
         if self.only is not None:
@@ -157,6 +164,8 @@ class CompareConfig:
             opts += ["--stpm-starts", str(self.stpm_starts)]
         if not self.sampled:
             opts.append("--no-sampled")
+        if not self.settle:
+            opts.append("--no-settle")
         if self.commission:
             opts.append("--commission")
         return opts
@@ -564,7 +573,7 @@ def _run_batch(config, pars, folder, root, quiet, progress):
     done = {r["index"] for r in done_rows}
     todo = [c for c in cases if c.index not in done]
 
-    options = {"plant": config.plant, "duration": config.duration, "sampled": config.sampled,
+    options = {"plant": config.plant, "duration": config.duration, "sampled": config.sampled, "settle": config.settle,
                "stpm_starts": config.stpm_starts, "faults": config.faults, "commission": config.commission}
     new_rows = []
     bar = None

@@ -48,7 +48,9 @@ def gap_vs_step(rows, ax=None):
 
 
 def worst_case(result, axs=None):
-    """The worst case's closed-loop trajectory beside its STPM optimum (abstract model).
+    """The worst case's closed-loop trajectory beside its STPM optimum (abstract model): the
+    settle optimum (entry and the tail that stays in the band) unless the batch was run
+    without it, then the band optimum.
 
     ``axs``: two Axes (T_s, T_e), optional.  Returns the figure, or ``None`` without a worst case.
     """
@@ -64,8 +66,9 @@ def worst_case(result, axs=None):
     from tscontrol.optimal import AbstractSTPM
     from tscontrol.sim.abstract_loop import simulate_abstract
 
-    opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target="band")
-    t_opt, x_opt = opt.trajectory(400)
+    target = "settle" if getattr(result.config, "settle", True) else "band"
+    opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target=target)
+    t_opt, x_opt = opt.trajectory(400)  # settle: the entry and the tail that stays in the band
     if result.config.plant == "abstract":
         run = simulate_abstract(pars, case, duration=result.config.duration, plant_pars=case.plant_pars(pars))
         t_run, x_run = run.t, run.x
@@ -90,11 +93,13 @@ def worst_case(result, axs=None):
         ax.axhspan(x_ss[i] - hw[i], x_ss[i] + hw[i], color="tab:green", alpha=0.15, lw=0,
                    label=f"target band of {name}")
         ax.plot(1e3 * t_run, x_run[:, i], label=f"{label} {name}")
-        ax.plot(t_opt_ms, x_opt[:, i], "--", color="tab:orange", label=f"STPM {name} (abstract model)")
-        # the band optimum ends where it enters the band: mark it instead of leaving it in mid-air
-        ax.plot(t_opt_ms[-1], x_opt[-1, i], "o", color="tab:orange", ms=5)
-        ax.axvline(t_opt_ms[-1], color="tab:orange", lw=0.6, ls=":",
-                   label=f"STPM reaches the band, T = {t_opt_ms[-1]:.2f} ms")
+        ax.plot(t_opt_ms, x_opt[:, i], "--", color="tab:orange", label=f"STPM {target} optimum {name} (abstract model)")
+        # mark where the optimum enters the band (and, for the band target, where it ends)
+        k_T = int(np.searchsorted(t_opt_ms, 1e3 * opt.T))
+        k_T = min(k_T, len(t_opt_ms) - 1)
+        ax.plot(t_opt_ms[k_T], x_opt[k_T, i], "o", color="tab:orange", ms=5)
+        ax.axvline(1e3 * opt.T, color="tab:orange", lw=0.6, ls=":",
+                   label=f"optimum enters the band{' for good' if target == 'settle' else ''}, T = {1e3 * opt.T:.2f} ms")
     axs[0].axhline(case.x3_ref, color="k", lw=0.7, label=f"reference x3* = {case.x3_ref:.2f} Nm")
     axs[0].set_ylabel("T_s [Nm]")
     axs[0].legend(fontsize=7, loc="best")

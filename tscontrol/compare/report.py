@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tscontrol.compare.evaluate import REFERENCES
+
 #: File names of the plots of a batch (:func:`tscontrol.compare.plots.write_plots`).
 PLOTS = ("gap_hist.png", "gap_vs_step.png", "worst_case.png")
 
@@ -86,6 +88,7 @@ def summarise(rows, config, pars, versions, params_file=None, rerun_out=None, n_
         "interrupted": bool(interrupted),
         "statuses": statuses,
         "gap": _stats(_column(gapped, "gap")),
+        "gap_band": _stats(_column(ok, "gap_band")),
         "gap_sampled": _stats(_column(ok, "gap_sampled")),
         "gap_point": _stats(_column(ok, "gap_point")),
         "time_to_band_s": _stats(_column(ok, "time_to_band")),
@@ -95,6 +98,8 @@ def summarise(rows, config, pars, versions, params_file=None, rerun_out=None, n_
         "n_current_violations": len(i_viol),
         "n_hexagon_violations": len(hex_viol),
         "n_stpm_failures": len(stpm_failed),
+        "n_settle_failures": len([r for r in ok if str(r.get("stpm_settle_status", "")).startswith("failed")]),
+        "opt_sources": sorted({r.get("opt_source", "") for r in ok if r.get("opt_source")}),
         "max_x0_ratio": float(np.max(_column(ok, "max_x0_ratio"))) if _column(ok, "max_x0_ratio").size else None,
         "max_i_s_ratio": float(np.max(_column(ok, "max_i_s_ratio"))) if _column(ok, "max_i_s_ratio").size else None,
         "stpm_time_s": _stats(_column(ok, "stpm_time_s")),
@@ -140,11 +145,12 @@ def format_table(summary: dict) -> str:
         "statuses: " + ", ".join(f"{k} {v}" for k, v in sorted(summary["statuses"].items())),
         "",
         f"{'metric':<44}{'median':>12}{'p95':>12}{'worst':>12}",
-        f"{'quasi-optimality gap vs STPM optimum':<44}{_pct(g['median']):>12}{_pct(g['p95']):>12}{_pct(g['worst']):>12}",
-        f"{'gap vs sampled-time limit N* h':<44}{_pct(gs['median']):>12}{_pct(gs['p95']):>12}{_pct(gs['worst']):>12}",
+        f"{'quasi-optimality gap vs settle optimum':<44}{_pct(g['median']):>12}{_pct(g['p95']):>12}{_pct(g['worst']):>12}",
+        f"{'gap vs STPM optimum to reach the band':<44}{_pct(summary['gap_band']['median']):>12}{_pct(summary['gap_band']['p95']):>12}{_pct(summary['gap_band']['worst']):>12}",
+        f"{'gap vs sampled-time limit N* h (band)':<44}{_pct(gs['median']):>12}{_pct(gs['p95']):>12}{_pct(gs['worst']):>12}",
         f"{'gap vs STPM optimum to x_ss itself':<44}{_pct(summary['gap_point']['median']):>12}{_pct(summary['gap_point']['p95']):>12}{_pct(summary['gap_point']['worst']):>12}",
         f"{'SQTOC time to band':<44}{_ms(summary['time_to_band_s']['median']):>12}{_ms(summary['time_to_band_s']['p95']):>12}{_ms(summary['time_to_band_s']['worst']):>12}",
-        f"{'STPM optimum T':<44}{_ms(summary['T_opt_s']['median']):>12}{_ms(summary['T_opt_s']['p95']):>12}{_ms(summary['T_opt_s']['worst']):>12}",
+        f"{'optimum T (headline reference)':<44}{_ms(summary['T_opt_s']['median']):>12}{_ms(summary['T_opt_s']['p95']):>12}{_ms(summary['T_opt_s']['worst']):>12}",
         f"{'STPM solve time':<44}{_ms(summary['stpm_time_s']['median']):>12}{_ms(summary['stpm_time_s']['p95']):>12}{_ms(summary['stpm_time_s']['worst']):>12}",
         f"{'closed-loop simulation time':<44}{_ms(summary['sim_time_s']['median']):>12}{_ms(summary['sim_time_s']['p95']):>12}{_ms(summary['sim_time_s']['worst']):>12}",
     ]
@@ -180,11 +186,16 @@ def format_markdown(summary: dict, plots=PLOTS) -> str:
         "",
         "| metric | median | p95 | worst |",
         "|---|---|---|---|",
-        f"| quasi-optimality gap (SQTOC time to band / STPM optimum - 1) | {_pct(g['median'])} | {_pct(g['p95'])} | {_pct(g['worst'])} |",
-        f"| gap against the sampled-time limit N* h | {_pct(gs['median'])} | {_pct(gs['p95'])} | {_pct(gs['worst'])} |",
+        f"| quasi-optimality gap (SQTOC time to band / settle optimum - 1) | {_pct(g['median'])} | {_pct(g['p95'])} | {_pct(g['worst'])} |",
+        f"| gap against the optimum to reach the band | {_pct(summary['gap_band']['median'])} | {_pct(summary['gap_band']['p95'])} | {_pct(summary['gap_band']['worst'])} |",
+        f"| gap against the sampled-time limit N* h to reach the band | {_pct(gs['median'])} | {_pct(gs['p95'])} | {_pct(gs['worst'])} |",
         f"| gap against the STPM optimum to x_ss itself (after which the optimal control stays at the target) | {_pct(summary['gap_point']['median'])} | {_pct(summary['gap_point']['p95'])} | {_pct(summary['gap_point']['worst'])} |",
         f"| SQTOC time to band | {_ms(summary['time_to_band_s']['median'])} | {_ms(summary['time_to_band_s']['p95'])} | {_ms(summary['time_to_band_s']['worst'])} |",
-        f"| STPM optimum | {_ms(summary['T_opt_s']['median'])} | {_ms(summary['T_opt_s']['p95'])} | {_ms(summary['T_opt_s']['worst'])} |",
+        f"| optimum of the headline ({', '.join(summary.get('opt_sources') or ['-'])}) | {_ms(summary['T_opt_s']['median'])} | {_ms(summary['T_opt_s']['p95'])} | {_ms(summary['T_opt_s']['worst'])} |",
+        "",
+        "What each reference means:",
+        "",
+        *[f"- `{k}`: {v}." for k, v in REFERENCES.items()],
         "",
         "| constraint / failure | cases |",
         "|---|---|",
@@ -192,7 +203,8 @@ def format_markdown(summary: dict, plots=PLOTS) -> str:
         f"| abs(x0) > x0_hat | {summary['n_x0_violations']} |",
         f"| abs(i_s) > I_max | {summary['n_current_violations']} |",
         f"| voltage outside the hexagon | {summary['n_hexagon_violations']} |",
-        f"| STPM without verified optimum | {summary['n_stpm_failures']} |",
+        f"| STPM without verified optimum (band) | {summary['n_stpm_failures']} |",
+        f"| STPM without verified optimum (settle) | {summary.get('n_settle_failures', 0)} |",
         "| statuses | " + ", ".join(f"{k}: {n}" for k, n in sorted(summary["statuses"].items())) + " |",
         "",
         "## Worst cases",
