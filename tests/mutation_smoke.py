@@ -7,7 +7,7 @@ once as a baseline, then for each mutant applies it to the copy, runs the test f
 cover that module, and restores the file.  A mutant is *killed* when pytest fails (exit
 1, or 2 for a collection error); it *survives* when the tests pass or none ran (exit 5).
 
-Run on demand, not in CI (a few minutes on two cores)::
+Run on demand, not in CI (14 mutants and their baselines: 330-410 s on a shared 2-core machine)::
 
     python tests/mutation_smoke.py            # all mutants, table and kill rate
     python tests/mutation_smoke.py --list     # the mutants and their tests
