@@ -143,9 +143,10 @@ def test_in_the_band_but_unable_to_stay_is_not_zero(stpm, pars):
     x[3] = (x[0] - x[1] / a.k1) / a.sigma
     assert np.all(np.abs(x - x_ss) <= hw)
     res = stpm.solve(x, 1.0, 0.0, target="settle")
-    assert res.success
-    t, X = res.trajectory(1000)
+    assert res.success and res.T > 0  # its swing would carry x3 out: it has to be caught first
     assert _in_band_after_T(res, hw) <= 1e-5
+    t, X = res.trajectory(1000)
+    assert np.any(np.any(np.abs(X[t < res.T] - x_ss) > hw, axis=1))
 
 
 def test_a_tail_that_leaves_the_band_is_rejected(stpm, pars):
