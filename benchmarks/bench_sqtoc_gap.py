@@ -5,7 +5,8 @@ For seeded cases of ``tscontrol.cases.generate_cases`` and a seeded set of small
 the state stays in the 1 % band of :mod:`tscontrol.targets`) with
 
 * the **admissible sampled settle optimum** (the headline): the fewest ZOH samples after which
-  an admissible input stays in the band ``M = 120`` samples and ends on ``x_ss``
+  an admissible input stays in the band ``M`` samples (``--M``, default 120; 240 closes the
+  bracket on the benchmark cases, so it is then the exact sampled settle optimum) and ends on ``x_ss``
   (:meth:`tscontrol.optimal.SampledLimit.settle_bracket`, upper LP), and the lower bound of
   the same bracket (stay ``M`` samples, no end condition: no sampled loop that settles can
   be sooner);
@@ -60,6 +61,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--preset", nargs="+", default=["default", "settle"], choices=sorted(PRESETS))
     ap.add_argument("--duration", type=float, default=0.06, help="simulated time per case [s]")
+    ap.add_argument("--M", type=int, default=120, help="samples the settle bracket stays in the band (240 closes it)")
     ap.add_argument("--json", metavar="FILE")
     args = ap.parse_args(argv)
 
@@ -84,7 +86,7 @@ def main(argv=None):
                     row[f"stpm_{target}_error"] = str(exc)
             try:
                 hint = math.ceil(row["stpm_settle"] / pars.h) if math.isfinite(row["stpm_settle"]) else None
-                b = sampled_limit(pars, c.x_init, c.x3_ref, c.d, target="settle", N_hint=hint)
+                b = sampled_limit(pars, c.x_init, c.x3_ref, c.d, target="settle", N_hint=hint, M=args.M)
                 row["settle_upper"], row["settle_lower"] = b.T, b.N_lower * pars.h
             except TscontrolError as exc:
                 row["settle_upper"] = row["settle_lower"] = math.nan
@@ -108,7 +110,7 @@ def main(argv=None):
           f"h = {pars.h * 1e6:.3f} us; optima {t_opt:.1f} s, simulation "
           + ", ".join(f"{p} {t:.1f} s" for p, t in t_sim.items()) + "\n")
     refs = {
-        "sampled settle optimum (admissible, M = 120)": "settle_upper",
+        f"sampled settle optimum (admissible, M = {args.M})": "settle_upper",
         "sampled settle lower bound (stay M samples)": "settle_lower",
         "STPM settle optimum": "stpm_settle",
         "STPM optimum to reach the band": "stpm_band",
