@@ -60,3 +60,28 @@ def test_readme_block_runs_as_written(line, code, monkeypatch, tmp_path):
     ns = {"__name__": f"README_md_line_{line}"}
     exec(compile(code, f"README.md:{line}", "exec"), ns)
     check_stated_figures(code, ns)
+
+
+@pytest.mark.slow
+def test_the_headline_worst_cases_reproduce():
+    """The worst column of the headline, re-run on the cases that set it (seed 0, of 50; docs/harness.md).
+
+    The whole default batch (``tscontrol compare``) takes minutes on two cores; its worst cases alone
+    take seconds: case 32 sets the settle gap, 42 the band gap, 23 the gap to x_ss.
+    """
+    from tscontrol.compare import CompareConfig, run_batch
+
+    readme = README.read_text()
+    worst = {}
+    for key, name in [("gap", "quasi-optimality gap vs the settle optimum"),
+                      ("gap_band", "gap vs the STPM optimum to reach the band"),
+                      ("gap_point", "gap vs the STPM optimum to x_ss itself")]:
+        (row,) = table_rows(readme, name)
+        worst[key] = row.strip("|").split("|")[-1].strip()
+    rows = {r["index"]: r for r in run_batch(CompareConfig(only=(23, 32, 42), workers=1)).rows}
+    assert all(r["status"] == "ok" for r in rows.values())
+    assert f"{rows[32]['gap'] * 100:.2f} %" == worst["gap"]
+    assert f"{rows[42]['gap_band'] * 100:.2f} %" == worst["gap_band"]
+    assert f"{rows[23]['gap_point'] * 100:.2f} %" == worst["gap_point"]
+    # each is the largest of the three cases in its own column, as in the full batch
+    assert max(rows, key=lambda i: rows[i]["gap"]) == 32 and max(rows, key=lambda i: rows[i]["gap_band"]) == 42
