@@ -16,6 +16,20 @@ and through ``casadi.external`` on the compiled library.
 ``--preset robust|adaptive`` builds (b) with ``ControllerConfig.robust()`` or ``.adaptive()``
 (the adaptive Kalman filter's 8x8 covariance step) and records its inputs in that
 controller's own closed loop.
+
+Deterministic figures beside the timings (``tscontrol.codegen.icount``; ``--icount-only``
+skips the timings): executed instructions per call of (a) and (b), worst case and median over
+recorded inputs, for the double and the float build, on x86-64 (``gcc -O2`` under
+``valgrind --tool=callgrind``) and on ARMv7 Thumb-2 (``arm-linux-gnueabihf-gcc -O2 -mthumb
+-mcpu=cortex-a7 -mfpu=vfpv4 -mfloat-abi=hard -static`` under ``qemu-arm -singlestep -d
+exec,nochain``), and the ``size`` of the Thumb-2 library objects.  The inputs: (a) up to
+``--per-mode`` SQTOC inputs of every mode the decision reaches (from the tests' mixture);
+(b) periods of the Fig. 4 step, of the Fig. 5 speed run (start-up, reversal, load impact)
+and of the Fig. 4 step with injected faults (the safe state), spread over every SQTOC mode
+and the safe state.  Each column that lacks its tool is skipped with the ``apt-get install``
+line that provides it (valgrind; gcc-arm-linux-gnueabihf qemu-user).
+
+    python benchmarks/bench_codegen.py --icount-only [--per-mode 12]
 """
 
 from __future__ import annotations
@@ -57,6 +71,115 @@ def fig4_loop_inputs(pars, cc=None):
     return res["inputs"]
 
 
+def fig5_loop_inputs(pars, cc=None):
+    """Controller inputs recorded along the Fig. 5 speed run (``run_speed_scenario(pars)``)."""
+    from tscontrol.control import controller as ctl
+    from tscontrol.sim.scenarios import run_speed_scenario
+
+    run = run_speed_scenario(pars, controller_config=cc)
+    res = replay(pars, ctl.controller_step_function(pars, cc), run.X0, run.U)
+    return res["inputs"], res["diag"]
+
+
+def fault_loop_inputs(pars, cc=None):
+    """Controller inputs of the Fig. 4 step with injected faults (NaN currents, an inf angle, a NaN
+    dc link, a frozen sample, missed periods; counters wrapping): the safe state and its recovery."""
+    from tscontrol.control import controller as ctl
+    from tscontrol.sim.scenarios import Fault, run_drive_step
+
+    nan, inf = float("nan"), float("inf")
+    faults = [Fault("current", 0.001, 4, nan), Fault("angle", 0.003, 2, inf), Fault("v_dc", 0.005, 3, nan),
+              Fault("stale", 0.007, 5), Fault("skip", 0.009, 8, every=2)]
+    run = run_drive_step(pars, -7.3, duration=0.015, faults=faults, counter_start=65530, controller_config=cc)
+    res = replay(pars, ctl.controller_step_function(pars, cc), run.X0, run.U)
+    return res["inputs"], res["diag"]
+
+
+def _spread(keys, per_key, rng):
+    """Indices: up to ``per_key`` of each distinct key, drawn at random (sorted)."""
+    keys = np.asarray(keys)
+    idx = []
+    for k in np.unique(keys, axis=0):
+        hit = np.flatnonzero(np.all(keys.reshape(len(keys), -1) == np.reshape(k, (1, -1)), axis=1))
+        idx.extend(rng.choice(hit, min(per_key, hit.size), replace=False).tolist())
+    return sorted(idx)
+
+
+def icount_samples(pars, cc, per_mode, rng):
+    """The recorded inputs of the instruction counts: ``({"sqtoc": [...], "controller_step": [...]},
+    {name: [label per input]})``."""
+    from tscontrol.control import controller as ctl
+    from tscontrol.control import sqtoc as sq
+
+    names = {v: k for k, v in sq.MODES.items()}
+    S = sqtoc_samples(pars, K_INPUTS, rng)
+    f = codegen.sqtoc_decision_function(pars)
+    modes = np.asarray(f(*S)[1]).ravel().astype(int)
+    ia = _spread(modes, per_mode, rng)
+    samples = {"sqtoc": [tuple(x[:, k] for x in S) for k in ia]}
+    labels = {"sqtoc": [names[modes[k]] for k in ia]}
+    i_m, i_s = ctl.DIAG_LABELS.index("sqtoc_mode"), ctl.DIAG_LABELS.index("safe_state")
+    rec4 = fig4_loop_inputs(pars, cc)
+    d4 = np.array([np.asarray(ctl.controller_step_function(pars, cc)(*u)[2]).ravel() for u in rec4])
+    sources = [("fig4", rec4, d4), ("fig5", *fig5_loop_inputs(pars, cc)), ("faults", *fault_loop_inputs(pars, cc))]
+    samples["controller_step"], labels["controller_step"] = [], []
+    for src, rec, diag in sources:
+        key = np.c_[np.round(diag[:, i_m]), diag[:, i_s] > 0.5]
+        for k in _spread(key, per_mode, rng):
+            samples["controller_step"].append(rec[k])
+            safe = "safe" if diag[k, i_s] > 0.5 else names.get(int(round(diag[k, i_m])), "?")
+            labels["controller_step"].append(f"{src}:{safe}")
+    return samples, labels
+
+
+def icount_report(pars, cc, per_mode, opt):
+    """Print the instruction-count and code-size tables (both real types, x86 and ARM)."""
+    from tscontrol.codegen import icount
+
+    have = icount.tools()
+    samples, labels = icount_samples(pars, cc, per_mode, np.random.default_rng(13))
+    n = {k: len(v) for k, v in samples.items()}
+    print(f"Executed instructions per call (worst case / median over {n['sqtoc']} SQTOC inputs of every mode and "
+          f"{n['controller_step']} controller periods of the Fig. 4, Fig. 5 and fault loops)")
+    goal = {("sqtoc", "x86"): 800, ("sqtoc", "arm"): 800, ("controller_step", "x86", "double"): 3500,
+            ("controller_step", "arm", "float"): 2500}
+    rows, sizes = [], {}
+    for fl in (False, True):
+        real = "float" if fl else "double"
+        with tempfile.TemporaryDirectory() as tmp:
+            gen = codegen.generate_controller(pars, tmp, float_type=fl, controller_config=cc)
+            counts = {}
+            for col, fn in (("x86", lambda: icount.count_x86(gen, samples, opt=opt)),
+                            ("arm", lambda: icount.count_arm(gen, samples))):
+                counts[col] = fn() if have[col] is None else None
+            sizes[real] = icount.arm_code_size(gen) if have["arm_size"] is None else None
+        for name in samples:
+            for col in ("x86", "arm"):
+                c = counts[col]
+                g = goal.get((name, col), goal.get((name, col, real)))
+                if c is None:
+                    rows.append((name, real, col, None, None, "", g, f"skipped: {have[col]}"))
+                    continue
+                sm = icount.summary(c[name])
+                worst = labels[name][int(np.argmax(c[name]))]
+                rows.append((name, real, col, sm["worst"], sm["median"], worst, g, ""))
+    print(f"{'function':<16} {'real':<7} {'target':<7} {'worst':>8} {'median':>8} {'goal':>6}  worst input / note")
+    for name, real, col, w, m, wl, g, note in rows:
+        gs = f"{g:>6d}" if g else f"{'':>6}"
+        if w is None:
+            print(f"{name:<16} {real:<7} {col:<7} {'':>8} {'':>8} {gs}  {note}")
+        else:
+            print(f"{name:<16} {real:<7} {col:<7} {w:>8d} {m:>8.0f} {gs}  {wl}")
+    print("x86: gcc " + opt + " under valgrind --tool=callgrind; arm: arm-linux-gnueabihf-gcc "
+          + " ".join(icount.ARM_FLAGS) + " under qemu-arm -singlestep -d exec,nochain")
+    print("Code size of the ARMv7 Thumb-2 library objects (arm-linux-gnueabihf-size, bytes text/data/bss)")
+    for real, sz in sizes.items():
+        if sz is None:
+            print(f"  {real}: skipped: {have['arm_size']}")
+        else:
+            print(f"  {real}: " + "; ".join(f"{k}.o {t}/{d}/{b}" for k, (t, d, b) in sz.items()))
+
+
 def python_cost(f, args, number=2000, repeat=7):
     t = timeit.repeat(lambda: f(*args), number=number, repeat=repeat)
     return 1e9 * np.median(t) / number
@@ -70,12 +193,20 @@ def main():
     ap.add_argument("--opt", default="-O2", help='optimisation flags of the harness build, e.g. "-O2 -fno-math-errno"')
     ap.add_argument("--preset", default="default", choices=("default", "robust", "adaptive"),
                     help="controller configuration of (b)")
+    ap.add_argument("--icount-only", action="store_true", help="only the instruction counts and code sizes")
+    ap.add_argument("--no-icount", action="store_true", help="only the timings")
+    ap.add_argument("--per-mode", type=int, default=12,
+                    help="instruction counts: inputs per SQTOC mode (and per loop, mode and safe state for (b))")
     args = ap.parse_args()
     from tscontrol.control.controller import ControllerConfig
 
     cc = {"default": None, "robust": ControllerConfig.robust(), "adaptive": ControllerConfig.adaptive()}[args.preset]
     pars = DrivePars()
     rng = np.random.default_rng(2015)
+    if not args.no_icount:
+        icount_report(pars, cc, args.per_mode, args.opt)
+        if args.icount_only:
+            return
 
     with tempfile.TemporaryDirectory() as tmp:
         gen = codegen.generate_controller(pars, tmp, float_type=args.float, controller_config=cc)

@@ -37,7 +37,7 @@ def _compiler() -> str:
 
 __all__ = [
     "FORBIDDEN_SYMBOLS", "CFunction", "bench_harness_source", "build_bench", "compile_objects", "compile_shared",
-    "compiler", "relative_difference", "run_bench", "undefined_symbols",
+    "compiler", "input_tables", "relative_difference", "run_bench", "undefined_symbols",
 ]
 
 
@@ -146,8 +146,21 @@ def bench_harness_source(gen: GeneratedCode, samples: Mapping[str, Sequence[Sequ
     per function: ``name median_ns min_ns max_ns calls`` (ns per call over the batches).
     The fixed text is ``templates/bench.c``.
     """
+    body = []
+    for name, pts in samples.items():
+        info = gen.functions[name]
+        first = info.outputs[0]
+        ref = f"out_{name}.{first.field}" + ("" if first.nnz == 1 else "[0]")
+        body.append(render("bench_loop.c", W=info.wrapper, NAME=name, K=len(pts), REF=ref))
+    inputs = input_tables(gen, samples)
+    return render("bench.c", WRAPPER_NAME=WRAPPER_NAME, INPUTS="".join(inputs), BODY="".join(body))
+
+
+def input_tables(gen: GeneratedCode, samples: Mapping[str, Sequence[Sequence]]) -> list[str]:
+    """C text of one ``static const tsc_<name>_in in_<name>[K]`` table (and an output struct
+    ``out_<name>``) per function of ``samples`` (``templates/bench_inputs.c``)."""
     fl = gen.float_type
-    inputs, body = [], []
+    inputs = []
     for name, pts in samples.items():
         info = gen.functions[name]
         w = info.wrapper
@@ -159,14 +172,19 @@ def bench_harness_source(gen: GeneratedCode, samples: Mapping[str, Sequence[Sequ
                 v = np.asarray(val, float).ravel(order="F")
                 if v.size != port.nnz:
                     raise InputError(f"bench: {name}.{port.name} needs {port.nnz} values, got {v.size}")
-                lits = [c_real_literal(x, fl) for x in v]
+                lits = [_sample_literal(x, fl) for x in v]
                 fields.append(lits[0] if port.nnz == 1 else "{" + ", ".join(lits) + "}")
             inits.append("  {" + ", ".join(fields) + "}")
-        first = info.outputs[0]
-        ref = f"out_{name}.{first.field}" + ("" if first.nnz == 1 else "[0]")
         inputs.append(render("bench_inputs.c", W=w, NAME=name, K=k, ROWS=",\n".join(inits) + "\n"))
-        body.append(render("bench_loop.c", W=w, NAME=name, K=k, REF=ref))
-    return render("bench.c", WRAPPER_NAME=WRAPPER_NAME, INPUTS="".join(inputs), BODY="".join(body))
+    return inputs
+
+
+def _sample_literal(x, float_type) -> str:
+    """A C literal of one recorded input; NaN and infinities (fault inputs) via ``<math.h>``."""
+    if np.isfinite(x):
+        return c_real_literal(x, float_type)
+    cast = "(float)" if float_type else "(double)"
+    return f"{cast}NAN" if np.isnan(x) else f"{'-' if x < 0 else ''}{cast}INFINITY"
 
 
 def build_bench(gen: GeneratedCode, samples, build_dir=None, opt="-O2") -> Path:

@@ -1,5 +1,6 @@
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
+#include <math.h>
 #include <stdlib.h>
 #include <time.h>
 #include "@WRAPPER_NAME@.h"

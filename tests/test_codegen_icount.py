@@ -1,0 +1,70 @@
+"""The instruction-count harness of ``benchmarks/bench_codegen.py`` (``tscontrol.codegen.icount``).
+
+Nothing about speed is asserted, only that the counters measure what they claim: one count
+per recorded input, deterministic, zero work counted for nothing, and the structure of the
+code (the whole controller step contains an SQTOC decision and costs more than one).  Each
+counter is optional: a missing tool skips its tests with the package to install.
+"""
+
+import numpy as np
+import pytest
+
+from tscontrol import DrivePars, codegen
+from tscontrol.codegen import icount
+from tscontrol.control import controller as ctl
+
+from sqtoc_inputs import sqtoc_samples
+
+TOOLS = icount.tools()
+needs_x86 = pytest.mark.skipif(TOOLS["x86"] is not None, reason=f"no callgrind ({TOOLS['x86']})")
+needs_arm = pytest.mark.skipif(TOOLS["arm"] is not None, reason=f"no ARM cross toolchain/qemu ({TOOLS['arm']})")
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    pars = DrivePars()
+    gen = codegen.generate_controller(pars, tmp_path_factory.mktemp("icount"))
+    S = sqtoc_samples(pars, 4, np.random.default_rng(7))
+    sq = [tuple(x[:, k] for x in S) for k in range(4)]
+    mem0 = ctl.initial_memory(pars)
+    nan = float("nan")
+    # a valid measurement at rest and a NaN current burst (the fault path), same memory
+    cs = [((0.0, 0.0, 0.0), 0.0, pars.v_dc, 0.0, 0.0, mem0, 0.0, 0.0),
+          ((nan, 0.0, 0.0), 0.0, pars.v_dc, 0.0, 0.0, mem0, 1.0, 1.0)]
+    # the same input twice: its two counts must agree
+    samples = {"sqtoc": sq + [sq[0]], "controller_step": cs + [cs[0]]}
+    return gen, samples
+
+
+def _check(counts, samples):
+    for name, c in counts.items():
+        assert c.dtype.kind == "i" and c.shape == (len(samples[name]),)
+        assert np.all(c > 100)
+        assert c[-1] == c[0]  # deterministic: the repeated input costs the same
+    # the step runs an SQTOC decision (among the rest): it costs more than any decision alone
+    assert counts["controller_step"].min() > counts["sqtoc"].max()
+
+
+def test_harness_source_has_one_mark_per_call_and_the_fault_literals(setup):
+    gen, samples = setup
+    src = icount.icount_harness_source(gen, samples)
+    assert src.count("TSC_MARK();") == 2 * len(samples)  # after the warm-up and after each call
+    assert "(double)NAN" in src and "tsc_icount_mark" in src
+
+
+@needs_x86
+def test_callgrind_counts_one_call_per_input(setup, tmp_path):
+    gen, samples = setup
+    counts = icount.count_x86(gen, samples, build_dir=tmp_path)
+    _check(counts, samples)
+    assert icount.summary(counts["sqtoc"])["worst"] == counts["sqtoc"].max()
+
+
+@needs_arm
+def test_qemu_counts_one_call_per_input(setup, tmp_path):
+    gen, samples = setup
+    counts = icount.count_arm(gen, samples, build_dir=tmp_path)
+    _check(counts, samples)
+    size = icount.arm_code_size(gen, build_dir=tmp_path)
+    assert set(size) == {codegen.CASADI_NAME, codegen.WRAPPER_NAME}
+    assert size[codegen.CASADI_NAME][0] > size[codegen.WRAPPER_NAME][0] > 0
