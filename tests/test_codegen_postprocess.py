@@ -96,6 +96,77 @@ int main(void) {{
     assert proc.returncode == 0 and proc.stdout.strip() == "0", proc.stdout
 
 
+_CASADI_MINMAX = """static casadi_real casadi_fmax(casadi_real x, casadi_real y) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x>y ? x : y;
+#else
+  return fmax(x, y);
+#endif
+}
+
+static casadi_real casadi_fmin(casadi_real x, casadi_real y) {
+/* Pre-c99 compatibility */
+#if __STDC_VERSION__ < 199901L
+  return x<y ? x : y;
+#else
+  return fmin(x, y);
+#endif
+}
+"""
+
+
+def test_fmin_fmax_helpers_compare_instead_of_calling_libm():
+    out = postprocess.inline_fmin_fmax(_CASADI_MINMAX + "r = casadi_fmin(a, casadi_fmax(b, c));\n")
+    assert "fmin(x, y)" not in out and "fmax(x, y)" not in out
+    assert "return (x < y || y != y) ? x : y;" in out and "return (x > y || y != y) ? x : y;" in out
+    assert out.endswith("r = casadi_fmin(a, casadi_fmax(b, c));\n")
+    with pytest.raises(TscontrolError, match="casadi_fmin"):
+        postprocess.inline_fmin_fmax("casadi_real casadi_fmin(casadi_real a, casadi_real b) { return a; }\n"
+                                     "r = casadi_fmin(a, b);\n")
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler")
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_inlined_fmin_fmax_equal_libm_on_special_values(tmp_path, real):
+    """Compiled and run: the helpers give libm's fmin/fmax on NaN, infinities and signed zeros
+    (bitwise on x86-64 glibc, whose minsd/maxsd return the second operand on ties)."""
+    import platform
+
+    helpers = postprocess.inline_fmin_fmax(_CASADI_MINMAX)
+    lib_min, lib_max = ("fminf", "fmaxf") if real == "float" else ("fmin", "fmax")
+    bitwise = int(platform.machine() in ("x86_64", "AMD64"))
+    src = f"""#include <math.h>
+#include <stdio.h>
+#include <string.h>
+typedef {real} casadi_real;
+{helpers}
+static int same(casadi_real r, casadi_real s, int bitwise) {{
+  if (r != r) return s != s;
+  return bitwise ? !memcmp(&r, &s, sizeof r) : r == s;
+}}
+int main(void) {{
+  casadi_real v[9];
+  int i, j, bad = 0;
+  v[0] = 0; v[1] = (casadi_real)(-0.0); v[2] = 1; v[3] = (casadi_real)(-2.5); v[4] = (casadi_real)NAN;
+  v[5] = (casadi_real)INFINITY; v[6] = -v[5]; v[7] = (casadi_real)1e-30; v[8] = 3;
+  for (i = 0; i < 9; ++i)
+    for (j = 0; j < 9; ++j) {{
+      bad += !same(casadi_fmin(v[i], v[j]), {lib_min}(v[i], v[j]), {bitwise});
+      bad += !same(casadi_fmax(v[i], v[j]), {lib_max}(v[i], v[j]), {bitwise});
+    }}
+  printf("%d\\n", bad);
+  return bad != 0;
+}}
+"""
+    c = tmp_path / "t.c"
+    c.write_text(src)
+    exe = tmp_path / "t"
+    subprocess.run([compiler(), "-std=c99", "-O2", "-o", str(exe), str(c), "-lm"], check=True)
+    proc = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "0", proc.stdout
+
+
 def test_helpers_become_static_when_used():
     src = ("casadi_real casadi_fmin(casadi_real x, casadi_real y) {\n  return x<y ? x : y;\n}\n"
            "casadi_real casadi_sq(casadi_real x) { return x*x;}\n"

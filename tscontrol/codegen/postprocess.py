@@ -12,6 +12,10 @@ CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
 * :func:`mark_unused_parameters`: parameters that a generated function does not use
   (``iw``, ``w``, ``mem``, ...) are marked ``(void)name;`` at the top of its body
   (``-Wunused-parameter``);
+* :func:`inline_fmin_fmax`: CasADi's ``casadi_fmin``/``casadi_fmax`` helpers compare
+  instead of calling ``fmin``/``fmax`` from libm (a call each on x86-64 and ARMv7; the
+  controller step makes about 400 of them), with the same results as glibc's x86-64
+  ``fmin``/``fmax`` (NaN operands ignored, the second operand on ties);
 * :func:`float_code` (``float_type=True``, CasADi option ``casadi_real: "float"``): every
   floating literal gets the suffix ``f`` and every ``<math.h>`` call its ``float`` variant
   (``sin`` -> ``sinf``, ``fmax`` -> ``fmaxf``, ...); CasADi itself writes double literals
@@ -228,6 +232,33 @@ def _outside_comments(text: str, fn) -> str:
     return "".join(out)
 
 
+_FMINMAX = re.compile(
+    r"(static casadi_real casadi_(?P<op>fmin|fmax)\(casadi_real x, casadi_real y\) \{\n)(?P<body>.*?)(\n\}\n)", re.S)
+
+
+def inline_fmin_fmax(text: str) -> str:
+    """Replace the bodies of CasADi's ``casadi_fmin``/``casadi_fmax`` helpers by comparisons.
+
+    ``fmin(x, y)`` is ``x`` if ``x < y`` or ``y`` is NaN, else ``y`` (``fmax`` with ``>``):
+    a NaN operand is ignored, as C99 F.9.9.2-3 require, and on ties (``+0``, ``-0``) the
+    second operand is returned, as glibc's x86-64 ``fmin``/``fmax`` (``minsd``/``maxsd``)
+    and hence CasADi's virtual machine do.  Raises if CasADi's helpers are not found
+    although the text calls them.
+    """
+    found = []
+
+    def sub(m):
+        found.append(m.group("op"))
+        cmp = "<" if m.group("op") == "fmin" else ">"
+        return m.group(1) + f"  return (x {cmp} y || y != y) ? x : y;" + m.group(4)
+
+    text = _FMINMAX.sub(sub, text)
+    for op in ("fmin", "fmax"):
+        if op not in found and re.search(rf"\bcasadi_{op}\(", text):
+            raise TscontrolError(f"codegen: CasADi's casadi_{op} helper has an unexpected form")
+    return text
+
+
 def postprocess(text: str, float_type: bool, notes: list | None = None, header: str | None = None) -> str:
     """CasADi's C ``text`` as the strict flags accept it, with gcc and clang (see the module
     docstring).
@@ -239,6 +270,7 @@ def postprocess(text: str, float_type: bool, notes: list | None = None, header: 
     if header is not None:
         text = include_own_header(text, header)
         text = static_helpers(text)
+        text = inline_fmin_fmax(text)
     text = explicit_truth_values(text)
     text = mark_unused_parameters(text)
     if float_type:
