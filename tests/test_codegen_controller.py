@@ -26,6 +26,8 @@ from tscontrol.control import sqtoc
 pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler (apt install gcc)")
 
 N_RANDOM = 10_000
+#: the modes of the default SQTOC: all but "capture", which only the settle preset has
+DEFAULT_MODES = set(sqtoc.MODES.values()) - {sqtoc.MODES["capture"]}
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +136,7 @@ def test_sqtoc_equivalence_over_every_mode(built, pars):
     # the Python SQTOC itself (all outputs); the C has its first three, T_e_ref, mode, lqr_active
     want = as_list(f.map(N_RANDOM)(*X))[:3]
     modes = set(np.round(want[f.index_out("mode")].ravel()).astype(int))
-    assert modes == set(sqtoc.MODES.values()), modes
+    assert modes == DEFAULT_MODES, modes
     if not gen.float_type:
         got = as_list(ca.external("sqtoc", str(so)).map(N_RANDOM)(*X))
         assert len(got) == 3
@@ -165,7 +167,7 @@ def test_controller_step_equivalence(built, pars, fig4):
     want = as_list(f.map(N_RANDOM)(*X))
     i_mode = ctl.DIAG_LABELS.index("sqtoc_mode")
     modes = set(np.round(want[2][i_mode]).astype(int))
-    assert modes == set(sqtoc.MODES.values()), modes
+    assert modes == DEFAULT_MODES, modes
     if not gen.float_type:
         got = as_list(ca.external("controller_step", str(so)).map(N_RANDOM)(*X))
         worst = max(float(codegen.relative_difference(g, w).max()) for g, w in zip(got, want))
