@@ -68,3 +68,26 @@ def test_qemu_counts_one_call_per_input(setup, tmp_path):
     size = icount.arm_code_size(gen, build_dir=tmp_path)
     assert set(size) == {codegen.CASADI_NAME, codegen.WRAPPER_NAME}
     assert size[codegen.CASADI_NAME][0] > size[codegen.WRAPPER_NAME][0] > 0
+
+
+def _sqtoc_body(gen):
+    """The C of the SQTOC decision: CasADi's text up to the ``sqtoc`` entry point."""
+    text = gen.source.read_text()
+    return text[: text.index("CASADI_SYMBOL_EXPORT int sqtoc(")]
+
+
+def test_generated_code_makes_fewer_libm_calls(setup):
+    """Structure, not speed: no fmin/fmax or floor call is left to libm, and the SQTOC's
+    half-circle tests and Gamma branches need no sin/cos of their own (before: 30 sin/cos
+    call sites, 6 floor; now those of the three rollback rotations, the four Gamma points
+    and the two shared Gamma branches)."""
+    import re
+
+    gen, _ = setup
+    text = gen.source.read_text()
+    assert not re.search(r"\bfm(in|ax)f?\(", text)
+    body = _sqtoc_body(gen)
+    calls = {f: len(re.findall(rf"\b{f}\(", body)) for f in ("sin", "cos", "floor", "atan2", "asin", "acos")}
+    assert calls["floor"] == 0
+    assert calls["sin"] + calls["cos"] <= 14, calls
+    assert calls["atan2"] == calls["asin"] == 3 and calls["acos"] == 4, calls  # one per plan / Gamma point

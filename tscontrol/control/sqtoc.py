@@ -46,7 +46,7 @@ import numpy as np
 from tscontrol.control.lqr import LQRConfig, lqr_design
 from tscontrol.errors import InputError
 from tscontrol.models.abstract import closed_form_response, reachable_limits, steady_state
-from tscontrol.models.gamma import gamma_expressions, settle_gamma_expressions
+from tscontrol.models.gamma import gamma_branches, gamma_expressions, settle_gamma_expressions
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth
 
@@ -160,6 +160,7 @@ class _Geometry:
         self.d = d
         self.x3_ref = x3_ref
         self.x1_ss = steady_state(ap, x3_ref, d)[1]
+        self._branches = {}
         # back-EMF variant: Gamma's x2 >= 0 branch ends with u = +u_up, the other with -u_dn
         self.asym = u_up is not None
         if self.asym:
@@ -177,7 +178,11 @@ class _Geometry:
 
     def _gamma(self, ap, x2):
         if self.delta is None:
-            return gamma_expressions(ap, x2, self.x3_ref, self.d)[2]
+            # the branch trigonometry depends on (x3_ref, d) only: once per parameter set
+            key = id(ap)
+            if key not in self._branches:
+                self._branches[key] = gamma_branches(ap, self.x3_ref, self.d)
+            return gamma_expressions(ap, x2, self.x3_ref, self.d, self._branches[key])[2]
         return settle_gamma_expressions(ap, x2, self.x3_ref, self.d, self.delta)[2]
 
     def gamma23(self, x2):
@@ -213,8 +218,8 @@ class _Geometry:
             sr = rho_r + rho_c
             K = (nv**2 + sr**2 - rho_f**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
             K0 = (nv**2 + sr**2 - rho_c**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
-            best = self._first_landing(v1, v2, K, s)
-            return ca.if_else(best < _BIG, best, self._first_landing(v1, v2, K0, s))
+            best = self._first_landing(v1, v2, nv, K, s)
+            return ca.if_else(best < _BIG, best, self._first_landing(v1, v2, nv, K0, s))
         elif rho_r is None:
             v2 = x_e[2] + s * r
             nv = ca.sqrt(v1**2 + v2**2)
@@ -224,23 +229,33 @@ class _Geometry:
             nv = ca.sqrt(v1**2 + v2**2)
             sr = rho_r + rho_c
             K = (nv**2 + sr**2 - rho_c**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
-        return self._first_landing(v1, v2, K, s)
+        return self._first_landing(v1, v2, nv, K, s)
 
-    def _first_landing(self, v1, v2, K, s):
-        """First non-negative rollback angle landing on Gamma's half (``_BIG``: none)."""
+    def _first_landing(self, v1, v2, nv, K, s):
+        """First non-negative rollback angle landing on Gamma's half (``_BIG``: none).
+
+        The two solutions of ``s sin(psi) = K`` are ``psi = s asin K`` and ``pi - s asin K``,
+        ``phi = psi - beta`` wrapped to ``[0, 2 pi)``.  The landing point ``c_r + R(phi) v``
+        has the first coordinate ``x1_ss + |v| cos(phi + beta) = x1_ss + |v| cos(psi)``, and
+        ``cos(psi) = +-sqrt(1 - K^2)``: the half-circle test needs no trigonometry.  The wrap
+        uses ``floor((phi + tol)/(2 pi))``, which is -1, 0 or 1 here (``|psi - beta| < 5 pi/2``).
+        """
         r = self.ap.r
         meet = K <= 1.0 + 1e-12
-        asK = ca.asin(ca.fmin(K, 1.0))
+        Kc = ca.fmin(K, 1.0)
+        asK = ca.asin(Kc)
+        c = ca.sqrt(ca.fmax(1.0 - Kc * Kc, 0.0))  # cos(asin K)
         beta = ca.atan2(v2, v1)
         two_pi = 2 * math.pi
         tol = 1e-9
         best = _BIG
-        for psi in (s * asK, math.pi - s * asK):
+        for psi, cos_psi in ((s * asK, c), (math.pi - s * asK, -c)):
             phi = psi - beta
-            phi = phi - two_pi * ca.floor((phi + tol) / two_pi)
+            q = (phi + tol) / two_pi
+            phi = phi - two_pi * ca.if_else(q < 0, -1.0, ca.if_else(q >= 1, 1.0, 0.0))  # floor(q)
             phi = ca.fmax(phi, 0.0)
-            # landing point: c_r + R(phi) v
-            y1 = ca.cos(phi) * v1 - ca.sin(phi) * v2
+            # landing point relative to the rollback centre: first coordinate |v| cos(psi)
+            y1 = nv * cos_psi
             ok = ca.logic_and(meet, s * y1 <= 1e-9 * r)
             best = ca.if_else(ok, ca.fmin(best, phi), best)
         return best

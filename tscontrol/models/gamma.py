@@ -71,15 +71,34 @@ def _branch(ap: AbstractPars, s, x0_ss):
     return theta_b, x2_b, y1_b, r_b
 
 
-def gamma_expressions(ap: AbstractPars, x2, x3_ref, d):
+def gamma_branches(ap: AbstractPars, x3_ref, d):
+    """``(branch(s=+1), branch(s=-1))``: angle, junction point and hold radius of both branches.
+
+    They depend on the reference and the load only, so a caller that evaluates Gamma at
+    several abscissae (the SQTOC: four per period) computes their trigonometry once and
+    passes the pair to :func:`gamma_expressions`.  The values are those of the branch sign
+    used inline (a factor ``+-1`` is exact).
+    """
+    x0_ss = steady_state(ap, x3_ref, d)[0]
+    return _branch(ap, 1.0, x0_ss), _branch(ap, -1.0, x0_ss)
+
+
+def gamma_expressions(ap: AbstractPars, x2, x3_ref, d, branches=None):
     """SX expressions of the Gamma point with abscissa ``x2`` (used by the SQTOC too).
+
+    ``branches``: the pair of :func:`gamma_branches` for this ``x3_ref, d``, if the caller
+    shares it between several abscissae (same values as without it).
 
     Returns ``(x0, x1, x3, t_go)``.
     """
     w, k1, sigma = ap.omega_c, ap.k1, ap.sigma
     x0_ss, x1_ss, _, _ = steady_state(ap, x3_ref, d)
     s = ca.if_else(x2 >= 0, 1.0, -1.0)
-    theta_b, x2_b, y1_b, r_b = _branch(ap, s, x0_ss)
+    if branches is None:
+        theta_b, x2_b, y1_b, r_b = _branch(ap, s, x0_ss)
+    else:
+        up, dn = branches
+        theta_b, x2_b, y1_b, r_b = (ca.if_else(x2 >= 0, a, b) for a, b in zip(up, dn))
     ax2 = ca.fabs(x2)
 
     # Final arc (maximum actuation u = s u_hat), eq. (38) second case with (39).
