@@ -119,7 +119,7 @@ static casadi_real casadi_fmin(casadi_real x, casadi_real y) {
 def test_fmin_fmax_helpers_compare_instead_of_calling_libm():
     out = postprocess.inline_fmin_fmax(_CASADI_MINMAX + "r = casadi_fmin(a, casadi_fmax(b, c));\n")
     assert "fmin(x, y)" not in out and "fmax(x, y)" not in out
-    assert "return (x < y || y != y) ? x : y;" in out and "return (x > y || y != y) ? x : y;" in out
+    assert "return (x < y || isnan(y)) ? x : y;" in out and "return (x > y || isnan(y)) ? x : y;" in out
     assert out.endswith("r = casadi_fmin(a, casadi_fmax(b, c));\n")
     with pytest.raises(TscontrolError, match="casadi_fmin"):
         postprocess.inline_fmin_fmax("casadi_real casadi_fmin(casadi_real a, casadi_real b) { return a; }\n"

@@ -250,7 +250,7 @@ def inline_fmin_fmax(text: str) -> str:
     def sub(m):
         found.append(m.group("op"))
         cmp = "<" if m.group("op") == "fmin" else ">"
-        return m.group(1) + f"  return (x {cmp} y || y != y) ? x : y;" + m.group(4)
+        return m.group(1) + f"  return (x {cmp} y || isnan(y)) ? x : y;" + m.group(4)
 
     text = _FMINMAX.sub(sub, text)
     for op in ("fmin", "fmax"):
