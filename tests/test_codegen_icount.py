@@ -65,6 +65,8 @@ def test_qemu_counts_one_call_per_input(setup, tmp_path):
     gen, samples = setup
     counts = icount.count_arm(gen, samples, build_dir=tmp_path)
     _check(counts, samples)
+    if TOOLS["arm_size"] is not None:
+        pytest.skip(f"no arm-linux-gnueabihf-size ({TOOLS['arm_size']})")
     size = icount.arm_code_size(gen, build_dir=tmp_path)
     assert set(size) == {codegen.CASADI_NAME, codegen.WRAPPER_NAME}
     assert size[codegen.CASADI_NAME][0] > size[codegen.WRAPPER_NAME][0] > 0
