@@ -25,6 +25,7 @@ from generic duration guesses.  Every Ipopt solution is re-simulated independent
 
 from __future__ import annotations
 
+import math
 import time
 
 import casadi as ca
@@ -497,9 +498,9 @@ class AbstractSTPM:
             _sampler=lambda t: sample_lti(A, B, E, x_init, all_d, all_u, d, t),
         )
 
-    def _split_tail(self, durations, controls):
-        """``n_tail`` arcs (durations, controls) from a list of tail pieces (longest split first)."""
-        K = self.n_tail
+    def _split_tail(self, durations, controls, K: int | None = None):
+        """``K`` arcs (durations, controls) from a list of tail pieces (longest split first; default ``n_tail``)."""
+        K = self.n_tail if K is None else int(K)
         pieces = [(float(dt), float(u)) for dt, u in zip(durations, controls) if dt > ZERO_ARC]
         if not pieces:
             return np.full(K, self.tail_max / (2 * K)), np.zeros(K)
@@ -557,6 +558,104 @@ class AbstractSTPM:
             starts.append(("geometric", dt0, ctrl * self.a.u_hat, *rest))
         return starts
 
+    def _settle_from(self, prob, args, dt0, u0, tdt, tu, tried, t_start, warm: int = 0, raw=None, margin=0.0):
+        """One settle start: solve, then re-solve while it helps; ``(result, raw, margin)`` of the last solve.
+
+        A solution that fails only between the tail sub-nodes is re-solved with those
+        tightened (``margin``, at most twice).  ``warm > 0`` (the retry ladder): a solve that
+        stopped without converging (e.g. ``Maximum_Iterations_Exceeded``) is re-solved from
+        its last iterate, up to ``warm`` times; Ipopt restarts its barrier there.  ``raw`` (with
+        its ``margin``): go on from that solve instead of solving from the start.
+        """
+        x_init, d, x_ss = args[0], args[1], args[2]
+        if raw is None:
+            raw = prob.solve(*args, dt0, u0, tdt, tu)
+        res = self._settle_result(raw, x_init, d, x_ss, tried, t_start)
+        n_warm = 0
+        for _ in range(2 + warm):
+            if res.success:
+                break
+            if res.status not in IPOPT_OK:
+                finite = np.all(np.isfinite(raw.durations)) and np.all(np.isfinite(raw.tail_durations)) \
+                    and np.all(np.isfinite(raw.tail_controls))
+                if n_warm >= warm or not finite:
+                    break
+                n_warm += 1  # warm re-solve from the last iterate, same margin
+            elif res.terminal_error > self.terminal_tol or res.max_constraint_violation > self.path_tol:
+                break
+            else:  # the band failed only between the tail sub-nodes: tighten them and re-solve
+                margin = min(0.5, margin + 2.0 * res.band_excess)
+            raw = prob.solve(*args, raw.durations, u0, raw.tail_durations, raw.tail_controls.ravel(), margin=margin)
+            res = self._settle_result(raw, x_init, d, x_ss, tried, t_start)
+        return res, raw, margin
+
+    def _settle_fine_problem(self) -> SettleProblem:
+        """The last rung's settle NLP: twice the tail arcs, ``2 n_sub_tail + 1`` sub-nodes per tail
+        arc, 1000 Ipopt iterations; the same tail bound ``tail_max`` (built on first use)."""
+        if getattr(self, "_settle_fine", None) is None:
+            a = self.a
+            x = ca.SX.sym("x", 4)
+            opts = {"ipopt.max_iter": 1000}
+            opts.update(self._solver_options or {})
+            self._settle_fine = SettleProblem(
+                abstract_flow(self.am), self.n_arcs, 2 * self.n_tail,
+                band_map=ca.Function("y_band", [x], [x]),
+                target_map=ca.Function("y_point", [x], [ca.vertcat(x[0], x[2], x[3])]),
+                u_lb=[-a.u_hat], u_ub=[a.u_hat], u_scale=[a.u_hat],
+                path=ca.Function("x0", [x], [x[0]]), path_lb=[-a.x0_hat], path_ub=[a.x0_hat], path_scale=[a.x0_hat],
+                n_sub=0, n_sub_tail=2 * self.n_sub_tail + 1, y_scale=self.ranges, z_scale=self.ranges[[0, 2, 3]],
+                t_scale=1.0 / a.omega_c, dt_max=8 * np.pi / a.omega_c, tail_max=self.tail_max,
+                solver_options=opts, name="stpm_abstract_settle_fine",
+            )
+        return self._settle_fine
+
+    def _settle_extra_starts(self, x_init, x3_ref, d, x_ss, K, starts=()):
+        """Starts of the retry ladder, from the admissible sampled settle LP (HiGHS).
+
+        The LP's input sequence (zero-order hold, ``h``) of :meth:`SampledLimit.settle_bracket`
+        (upper LP: in the band for ``M`` samples after ``N h``, ending on ``x_ss``): each entry
+        sample becomes a bang of the same impulse (``|u_k| h / u_hat``) and a hold, equal-sign
+        runs are merged and laid onto the entry pattern ``[s, 0, -s, 0, ...] u_hat``; the
+        stay samples become the tail (merged into ``K`` arcs).  No start if the LP fails.
+        """
+        from tscontrol.optimal.sampled import SampledLimit  # sampled imports this module
+
+        try:
+            if getattr(self, "_sampled", None) is None:
+                self._sampled = SampledLimit(self.pars, band=self.band)
+            key = (tuple(x_init), x3_ref, d)
+            if getattr(self, "_sampled_key", None) != key:
+                hint = max((np.sum(st[1]) for st in starts), default=0.0)
+                self._sampled_bracket = self._sampled.settle_bracket(
+                    x_init, x3_ref, d, M=max(1, min(SETTLE_TAIL_SAMPLES // 2, int(self.tail_max / self.pars.h))),
+                    N_hint=max(1, math.ceil(hint / self.pars.h)))
+                self._sampled_key = key
+            b = self._sampled_bracket
+        except (SolverError, InputError):
+            return []
+        u_hat, h, m, N = self.a.u_hat, b.h, self.n_arcs, b.N_upper
+        u = np.asarray(b.u_upper, float)
+        pieces = []  # (sign, duration) of the entry, equal signs merged
+        for uk in u[:N]:
+            for sg, dt in ((float(np.sign(uk)), abs(uk) / u_hat * h), (0.0, (1.0 - abs(uk) / u_hat) * h)):
+                if dt <= 0.0:
+                    continue
+                if pieces and pieces[-1][0] == sg:
+                    pieces[-1][1] += dt
+                else:
+                    pieces.append([sg, dt])
+        signs = [sg for sg, _ in pieces if sg != 0.0]
+        pattern = control_pattern(signs[0] if signs else 1.0, m)
+        dt0, j = np.full(m, 1e-3 / self.a.omega_c), 0
+        for sg, dt in pieces:
+            nxt = [i for i in range(j, m) if pattern[i] == sg]
+            if nxt:
+                j = nxt[0]
+                dt0[j] += dt
+            else:  # past the pattern: onto its last arc of that sign
+                dt0[max(i for i in range(m) if pattern[i] == sg)] += dt
+        return [("sampled LP", dt0, pattern * u_hat, *self._split_tail(np.full(u.size - N, h), u[N:], K))]
+
     def solve_settle(self, x_init, x3_ref: float, d: float = 0.0) -> STPMResult:
         """Least time ``T`` after which the state stays in the band for good (target ``"settle"``).
 
@@ -608,33 +707,47 @@ class AbstractSTPM:
             if best is not None:
                 best.n_starts_tried, best.solve_time = tried, time.perf_counter() - t_start
                 return best
+        finals = []
         for label, dt0, u0, tdt, tu in starts[: self.max_starts]:
             tried += 1
-            raw = prob.solve(*args, dt0, u0, tdt, tu)
-            res = self._settle_result(raw, x_init, d, x_ss, tried, t_start)
-            margin = 0.0
-            for _ in range(2):  # the band failed only between the tail sub-nodes: tighten them and re-solve
-                if res.success or res.status not in IPOPT_OK or res.terminal_error > self.terminal_tol \
-                        or res.max_constraint_violation > self.path_tol:
-                    break
-                margin = min(0.5, margin + 2.0 * res.band_excess)
-                raw = prob.solve(*args, raw.durations, u0, raw.tail_durations, raw.tail_controls.ravel(), margin=margin)
-                res = self._settle_result(raw, x_init, d, x_ss, tried, t_start)
+            res, raw, margin = self._settle_from(prob, args, dt0, u0, tdt, tu, tried, t_start)
+            finals.append((u0, raw, margin, res))
             consider(res)
+        if best is None:  # the retry ladder, only after a failure (a success above is kept bit for bit)
+            for rung in range(3):
+                if rung == 0:  # warm re-solves of the starts that stopped without converging
+                    for u0, raw, margin, res in finals:
+                        if res.status not in IPOPT_OK:
+                            consider(self._settle_from(prob, args, None, u0, None, None, tried, t_start, warm=2,
+                                                       raw=raw, margin=margin)[0])
+                else:
+                    prob_r = prob if rung == 1 else self._settle_fine_problem()
+                    ladder = self._settle_extra_starts(x_init, x3_ref, d, x_ss, prob_r.K, starts)
+                    if rung == 2:
+                        ladder = [(lb, dt0, u0, *self._split_tail(tdt, tu, prob_r.K))
+                                  for lb, dt0, u0, tdt, tu in starts] + ladder
+                    for label, dt0, u0, tdt, tu in ladder:
+                        tried += 1
+                        consider(self._settle_from(prob_r, args, dt0, u0, tdt, tu, tried, t_start, warm=2)[0])
+                    if best is not None:
+                        prob = prob_r
+                if best is not None:
+                    break
         if best is None:
             raise SolverError(
                 f"settle STPM found no verified entry + tail in {tried} starts (x3_ref={x3_ref:g}, d={d:g})",
                 status=last_status,
                 residual=best_residual,
             )
-        polished = self._polish_settle(best, args, x_init, d, x_ss, tried, t_start)
+        polished = self._polish_settle(best, args, x_init, d, x_ss, tried, t_start, prob)
         if polished is not None and polished.T <= best.T * (1 + 1e-7):
             best = polished
         best.n_starts_tried, best.solve_time = tried, time.perf_counter() - t_start
         return best
 
-    def _polish_settle(self, res, args, x_init, d, x_ss, tried, t_start):
+    def _polish_settle(self, res, args, x_init, d, x_ss, tried, t_start, prob=None):
         """As :meth:`_polish` for the entry arcs of a settle solution (None if nothing to pin or it fails)."""
+        prob = self.settle_problem if prob is None else prob
         raw_d, raw_u = res.raw_durations, res.raw_controls
         T = float(np.sum(raw_d))
         if T == 0.0:
@@ -646,8 +759,8 @@ class AbstractSTPM:
         if not remnant.any():
             return None
         fix = remnant | ~live
-        tail_d, tail_u = self._split_tail(res.tail_durations, res.tail_controls)
-        raw = self.settle_problem.solve(*args, np.where(fix, 0.0, raw_d), raw_u, tail_d, tail_u, fix_entry_zero=fix)
+        tail_d, tail_u = self._split_tail(res.tail_durations, res.tail_controls, prob.K)
+        raw = prob.solve(*args, np.where(fix, 0.0, raw_d), raw_u, tail_d, tail_u, fix_entry_zero=fix)
         out = self._settle_result(raw, x_init, d, x_ss, tried, t_start)
         return out if out.success else None
 
