@@ -15,19 +15,31 @@ the band for good, docs/references.md) against the band optimum and against the 
 settle bracket of two HiGHS LPs (``--settle-M`` samples in the band, default 120), and the
 drive's settle optimum on the drive cases.
 
+Settle sweep (``--settle-sweep N``): the settle STPM alone on N seeded cases of
+``generate_cases``, N // 3 small steps (0.2-2 Nm, loads within +-3 Nm, as in
+``bench_sqtoc_gap.py``) and N // 3 in-band swinging states (on x_ss but for x2, inside the
+band, that swing out of it); SolverError counted per status, solve time median and p95.
+``--settle-sweep-out FILE`` writes T per case as JSON; ``--settle-sweep-against FILE`` compares
+with such a file (cases whose T changed, and by how much).
+
     python benchmarks/bench_stpm.py [--cases 60] [--cobyla-cases 10] [--drive-cases 5] [--target band]
+    python benchmarks/bench_stpm.py --settle-sweep 300 [--settle-sweep-out before.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import sys
 import time
+from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
 from tscontrol import DrivePars
-from tscontrol.cases import generate_cases
+from tscontrol.cases import Case, generate_cases
 from tscontrol.errors import SolverError
 from tscontrol.optimal import AbstractSTPM, DirectOCP, DriveSTPM, SampledLimit, drive_state
 
@@ -39,6 +51,86 @@ def stats_row(name, times, ok, ratios, n):
     ratios = np.asarray([r for r in ratios if np.isfinite(r)])
     rat = f"{np.median(ratios):>10.6f}{np.max(ratios):>10.6f}" if ratios.size else f"{'-':>10}{'-':>10}"
     print(f"{name:<34}{n:>6}{np.median(times):>10.2f}{np.max(times):>10.2f}{100 * np.mean(ok):>9.1f}%{rat}")
+
+
+def swinging_states(pars, n: int, seed: int = 2) -> list:
+    """``n`` in-band states that cannot stay: on ``x_ss`` but for ``x2``.  The first is the state of
+    ``tests/test_settle.py::test_in_the_band_but_unable_to_stay_is_not_zero`` (x3_ref = 1 Nm, no
+    load, ``x2`` 90 % of the half-width off); the others are seeded, ``x2`` 30-95 % of the
+    half-width off, every other one without load, the others with loads within +-3 Nm."""
+    from tscontrol.models import abstract_model
+    from tscontrol.targets import band_halfwidth
+
+    rng = np.random.default_rng(seed)
+    a, am, hw = pars.abstract, abstract_model(pars), band_halfwidth(pars)
+    out = []
+    for i in range(n):
+        d = rng.uniform(-3, 3) if i % 2 else 0.0
+        lo, hi = a.reachable_range(d)
+        x3_ref = rng.uniform(0.8 * lo, 0.8 * hi) if i else 1.0
+        x = am.x_ss(x3_ref, d).copy()
+        x[2] += (rng.uniform(0.3, 0.95) * rng.choice([-1, 1]) if i else 0.9) * hw[2]
+        x[3] = (x[0] - x[1] / a.k1) / a.sigma
+        out.append(Case(seed=seed, index=i, x_init=tuple(x), x3_ref=x3_ref, d=d))
+    return out
+
+
+def settle_sweep_cases(pars, n: int, seed: int = 0) -> dict:
+    """The sweep's case sets: ``n`` of ``generate_cases``, ``n // 3`` small steps, ``n // 3`` swinging states."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_sqtoc_gap import small_steps
+
+    return {"generate_cases": generate_cases(pars, n, seed=seed), "small steps": small_steps(pars, n // 3),
+            "in-band swinging": swinging_states(pars, n // 3)}
+
+
+def settle_sweep(pars, n: int, seed: int = 0, out: str | None = None, against: str | None = None):
+    """Print the settle STPM's failures per status and its solve times on the sweep's cases."""
+    stpm = AbstractSTPM(pars)
+    sets = settle_sweep_cases(pars, n, seed)
+    c0 = sets["generate_cases"][0]
+    stpm.solve(c0.x_init, c0.x3_ref, c0.d, target="settle")  # warm-up (builds the NLPs)
+    records = {}
+    print(f"\nSettle sweep: {n} cases of generate_cases(seed={seed}), {n // 3} small steps, {n // 3} in-band swinging")
+    print(f"{'set':<18}{'cases':>6}{'failed':>8}{'med s':>8}{'p95 s':>8}{'max s':>8}  failures by status")
+    all_t, all_fail = [], Counter()
+    for name, cases in sets.items():
+        times, fails = [], Counter()
+        for c in cases:
+            t0 = time.perf_counter()
+            try:
+                r = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle")
+                T, status = r.T, r.status
+            except SolverError as exc:
+                T, status = None, exc.status
+                fails[exc.status] += 1
+            times.append(time.perf_counter() - t0)
+            records[f"{name}/{c.index}"] = {"T": T, "status": status, "time": times[-1]}
+        all_t += times
+        all_fail += fails
+        tt = np.asarray(times)
+        print(f"{name:<18}{len(cases):>6}{sum(fails.values()):>8}{np.median(tt):>8.2f}{np.percentile(tt, 95):>8.2f}"
+              f"{tt.max():>8.2f}  {dict(fails) or '-'}")
+    tt = np.asarray(all_t)
+    print(f"{'all':<18}{tt.size:>6}{sum(all_fail.values()):>8}{np.median(tt):>8.2f}{np.percentile(tt, 95):>8.2f}"
+          f"{tt.max():>8.2f}  {dict(all_fail) or '-'}")
+    if out:
+        Path(out).write_text(json.dumps(records, indent=1))
+    if against:
+        old = json.loads(Path(against).read_text())
+        both = [k for k in records if k in old and records[k]["T"] is not None and old[k]["T"] is not None]
+        dT = np.array([(records[k]["T"] - old[k]["T"]) / pars.h for k in both])
+        fixed = [k for k in records if k in old and old[k]["T"] is None and records[k]["T"] is not None]
+        lost = [k for k in records if k in old and old[k]["T"] is not None and records[k]["T"] is None]
+        ot = np.array([old[k]["time"] for k in records if k in old])
+        print(f"against {against}: verified in both {len(both)}; T equal (rel 1e-9) in "
+              f"{int(np.sum(np.abs(dT) * pars.h <= 1e-9 * np.array([old[k]['T'] for k in both]) + 1e-15))}; "
+              f"lower in {int(np.sum(dT < -1e-6))} (by up to {max(0.0, -dT.min(initial=0)):.4f} h), "
+              f"higher in {int(np.sum(dT > 1e-6))} (by up to {max(0.0, dT.max(initial=0)):.4f} h); "
+              f"newly verified {len(fixed)}, newly failed {len(lost)} {lost or ''}; "
+              f"their solve time median {np.median(ot):.2f} s, p95 {np.percentile(ot, 95):.2f} s")
+        if fixed:
+            print(f"newly verified: {', '.join(fixed)}")
 
 
 def main():
@@ -55,8 +147,15 @@ def main():
     ap.add_argument("--sweep-seed", type=int, default=7)
     ap.add_argument("--settle-cases", type=int, default=None, help="settle rows on the first K cases (default all)")
     ap.add_argument("--settle-M", type=int, default=120, help="samples the settle bracket stays in the band")
+    ap.add_argument("--settle-sweep", type=int, default=0, metavar="N",
+                    help="only the settle sweep: N cases of generate_cases, N//3 small steps, N//3 swinging states")
+    ap.add_argument("--settle-sweep-out", help="write the sweep's T per case to this JSON file")
+    ap.add_argument("--settle-sweep-against", help="compare the sweep with such a JSON file")
     args = ap.parse_args()
     pars = DrivePars()
+    if args.settle_sweep:
+        settle_sweep(pars, args.settle_sweep, args.seed, args.settle_sweep_out, args.settle_sweep_against)
+        return
     cases = generate_cases(pars, args.cases, seed=args.seed)
     tg = args.target
     stpm = AbstractSTPM(pars)
