@@ -96,7 +96,7 @@ def settle_sweep(pars, n: int, seed: int = 0, out: str | None = None, against: s
     all_t, all_fail = [], Counter()
     for name, cases in sets.items():
         times, fails = [], Counter()
-        for c in cases:
+        for i, c in enumerate(cases):
             t0 = time.perf_counter()
             try:
                 r = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle")
@@ -105,7 +105,7 @@ def settle_sweep(pars, n: int, seed: int = 0, out: str | None = None, against: s
                 T, status = None, exc.status
                 fails[exc.status] += 1
             times.append(time.perf_counter() - t0)
-            records[f"{name}/{c.index}"] = {"T": T, "status": status, "time": times[-1]}
+            records[f"{name}/{i}"] = {"T": T, "status": status, "time": times[-1]}
         all_t += times
         all_fail += fails
         tt = np.asarray(times)
@@ -117,20 +117,26 @@ def settle_sweep(pars, n: int, seed: int = 0, out: str | None = None, against: s
     if out:
         Path(out).write_text(json.dumps(records, indent=1))
     if against:
-        old = json.loads(Path(against).read_text())
-        both = [k for k in records if k in old and records[k]["T"] is not None and old[k]["T"] is not None]
-        dT = np.array([(records[k]["T"] - old[k]["T"]) / pars.h for k in both])
-        fixed = [k for k in records if k in old and old[k]["T"] is None and records[k]["T"] is not None]
-        lost = [k for k in records if k in old and old[k]["T"] is not None and records[k]["T"] is None]
-        ot = np.array([old[k]["time"] for k in records if k in old])
-        print(f"against {against}: verified in both {len(both)}; T equal (rel 1e-9) in "
-              f"{int(np.sum(np.abs(dT) * pars.h <= 1e-9 * np.array([old[k]['T'] for k in both]) + 1e-15))}; "
-              f"lower in {int(np.sum(dT < -1e-6))} (by up to {max(0.0, -dT.min(initial=0)):.4f} h), "
-              f"higher in {int(np.sum(dT > 1e-6))} (by up to {max(0.0, dT.max(initial=0)):.4f} h); "
-              f"newly verified {len(fixed)}, newly failed {len(lost)} {lost or ''}; "
-              f"their solve time median {np.median(ot):.2f} s, p95 {np.percentile(ot, 95):.2f} s")
-        if fixed:
-            print(f"newly verified: {', '.join(fixed)}")
+        compare_sweeps(pars, records, json.loads(Path(against).read_text()), against)
+
+
+def compare_sweeps(pars, records: dict, old: dict, name: str = "the saved run"):
+    """Print how a sweep's T per case compares with a saved one (``--settle-sweep-out``)."""
+    both = [k for k in records if k in old and records[k]["T"] is not None and old[k]["T"] is not None]
+    dT = np.array([(records[k]["T"] - old[k]["T"]) / pars.h for k in both])
+    fixed = [k for k in records if k in old and old[k]["T"] is None and records[k]["T"] is not None]
+    lost = [k for k in records if k in old and old[k]["T"] is not None and records[k]["T"] is None]
+    ot = np.array([old[k]["time"] for k in records if k in old])
+    nt = np.array([records[k]["time"] for k in records if k in old])
+    print(f"against {name}: verified in both {len(both)}; T equal (rel 1e-9) in "
+          f"{int(np.sum(np.abs(dT) * pars.h <= 1e-9 * np.array([old[k]['T'] for k in both]) + 1e-15))}; "
+          f"lower in {int(np.sum(dT < -1e-6))} (by up to {max(0.0, -dT.min(initial=0)):.4f} h), "
+          f"higher in {int(np.sum(dT > 1e-6))} (by up to {max(0.0, dT.max(initial=0)):.4f} h); "
+          f"newly verified {len(fixed)}, newly failed {len(lost)} {lost or ''}; "
+          f"solve time median {np.median(ot):.2f} -> {np.median(nt):.2f} s, "
+          f"p95 {np.percentile(ot, 95):.2f} -> {np.percentile(nt, 95):.2f} s")
+    if fixed:
+        print(f"newly verified: {', '.join(fixed)}")
 
 
 def main():

@@ -149,6 +149,75 @@ def test_in_the_band_but_unable_to_stay_is_not_zero(stpm, pars):
     assert np.any(np.any(np.abs(X[t < res.T] - x_ss) > hw, axis=1))
 
 
+def _swinging(stpm, pars, x3_ref, d, f):
+    """On ``x_ss`` but for ``x2``, ``f`` of the half-width off (x3 on the invariant manifold)."""
+    a, x = pars.abstract, stpm.am.x_ss(x3_ref, d).copy()
+    x[2] += f * band_halfwidth(pars)[2]
+    x[3] = (x[0] - x[1] / a.k1) / a.sigma
+    return x
+
+
+def _assert_verified_near_the_bracket(stpm, pars, res, x_init, x3_ref, d):
+    x_ss = stpm.am.x_ss(x3_ref, d)
+    term, viol, excess, _ = stpm.verify_settle(res.durations, res.controls, res.tail_durations, res.tail_controls,
+                                               np.asarray(x_init, float), d, x_ss)
+    assert res.success and excess <= stpm.band_tol and term <= stpm.terminal_tol and viol <= stpm.path_tol
+    b = SampledLimit(pars).settle_bracket(x_init, x3_ref, d, N_hint=math.ceil(res.T / pars.h))
+    assert b.T_lower - pars.h <= res.T <= b.T_upper + pars.h
+
+
+#: Former failures, in-band swinging states (x3_ref [Nm], d [Nm], x2 offset / half-width): SolverError
+#: before the retry ladder.  The first is the sweep's (``benchmarks/bench_stpm.py --settle-sweep``)
+#: and the state of the test above (Maximum_Iterations_Exceeded); the second failed verification
+#: after an Ipopt success (Solve_Succeeded), found by the same kind of seeded draw.
+FORMER_FAILURES = [(1.0, 0.0, 0.9), (1.64, 0.0, -0.8)]
+
+
+@pytest.mark.parametrize("x3_ref, d, f", FORMER_FAILURES)
+def test_former_sweep_failures_are_verified_within_a_sample_of_the_bracket(stpm, pars, x3_ref, d, f):
+    x = _swinging(stpm, pars, x3_ref, d, f)
+    res = stpm.solve(x, x3_ref, d, target="settle")
+    assert res.T > 0
+    _assert_verified_near_the_bracket(stpm, pars, res, x, x3_ref, d)
+
+
+def test_the_retry_ladder_runs_only_after_a_failure(pars, monkeypatch):
+    """A first pass that fails (forced here) goes on to the ladder, whose result is verified and
+    within one sample of the bracket; a first pass that succeeds is returned as it is."""
+    c = _case(pars, ISSUE_ROWS[3][0])
+    s = AbstractSTPM(pars)
+    today = s.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    orig, calls = s._settle_from, []
+
+    def first_pass_fails(*args, warm=0, **kw):
+        res, raw, margin = orig(*args, warm=warm, **kw)
+        calls.append(warm)
+        if warm == 0:
+            res.success, res.status, raw.status = False, "Maximum_Iterations_Exceeded", "Maximum_Iterations_Exceeded"
+        return res, raw, margin
+
+    monkeypatch.setattr(s, "_settle_from", first_pass_fails)
+    res = s.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    assert 2 in calls and res.T <= today.T * (1 + 1e-7)
+    _assert_verified_near_the_bracket(s, pars, res, c.x_init, c.x3_ref, c.d)
+    monkeypatch.undo()
+    assert s.solve(c.x_init, c.x3_ref, c.d, target="settle").T == today.T
+
+
+def test_the_sampled_lp_start_and_the_fine_tail(stpm, pars):
+    """The ladder's later rungs alone: the start from the admissible sampled LP, on the NLP and on
+    the finer tail NLP, gives a verified settle solution within one sample of the bracket."""
+    c = _case(pars, ISSUE_ROWS[3][0])
+    x_init, x_ss = np.array(c.x_init), stpm.am.x_ss(c.x3_ref, c.d)
+    args = (x_init, c.d, x_ss, stpm.halfwidth, x_ss[[0, 2, 3]])
+    for prob in (stpm.settle_problem, stpm._settle_fine_problem()):
+        (label, dt0, u0, tdt, tu), = stpm._settle_extra_starts(x_init, c.x3_ref, c.d, x_ss, prob.K)
+        assert label == "sampled LP" and len(dt0) == stpm.n_arcs and len(tdt) == prob.K
+        assert np.all(np.isin(u0 / pars.abstract.u_hat, (-1.0, 0.0, 1.0))) and np.all(np.abs(tu) <= pars.abstract.u_hat)
+        res = stpm._settle_from(prob, args, dt0, u0, tdt, tu, 1, 0.0, warm=2)[0]
+        _assert_verified_near_the_bracket(stpm, pars, res, x_init, c.x3_ref, c.d)
+
+
 def test_a_tail_that_leaves_the_band_is_rejected(stpm, pars):
     """The band optimum's arcs followed by an overshooting tail: verification reports the excess and
     the missed end point, and such a solution is not a success."""
