@@ -116,3 +116,44 @@ def test_derived_quantities_computed_once():
     p = DrivePars().scaled(J_m=2.0)
     assert p.abstract.omega_c == pytest.approx(math.sqrt(p.c * (p.J_m + p.J_l) / (p.J_m * p.J_l)))
     assert json.loads(json.dumps(p.abstract.to_dict()))["sigma"] == pytest.approx(1 + p.J_m / p.J_l)
+
+
+@pytest.mark.parametrize(
+    "changes, key, reason",
+    [
+        ({"J_m": 1e300}, "J_m", "plausible range"),
+        ({"J_l": 1e-9}, "J_l", "plausible range"),
+        ({"c": 1e12}, "c", "plausible range"),
+        ({"psi_m": 50.0}, "psi_m", "plausible range"),
+        ({"L_d": 8.4, "L_q": 11.1}, "L_d", "plausible range"),  # mH entered as H
+        ({"h": 0.005}, "h", "plausible range"),
+        ({"p": 200}, "p", "plausible range"),
+        ({"J_l": 2e-5}, "J_l", "ratio J_l/J_m"),
+        ({"L_q": 8.4e-2}, "L_q", "ratio L_q/L_d"),
+        ({"I_max": 0.5}, "I_max", "negligible"),
+    ],
+)
+def test_implausible_drives_refused_naming_why(changes, key, reason):
+    with pytest.raises(ParameterError) as exc:
+        DrivePars(**changes)
+    assert exc.value.key == key
+    assert reason in str(exc.value)
+
+
+def test_resonance_too_close_to_the_sampling_rate_refused():
+    # 8 samples per resonance period are needed: c raised until the period is 7.5 h
+    base = DrivePars()
+    w = 2 * math.pi / (7.5 * base.h)
+    c = w**2 * base.J_m * base.J_l / (base.J_m + base.J_l)
+    with pytest.raises(ParameterError, match="spans only 7.5 sampling periods") as exc:
+        base.replace(c=c)
+    assert exc.value.key == "h"
+    base.replace(c=c * (7.5 / 8.5) ** 2)  # 8.5 samples: accepted
+
+
+def test_table1_passes_every_plausibility_bound_with_room(pars):
+    from tscontrol.params import MIN_RESONANCE_SAMPLES, MIN_TORQUE_SLEW_PERIODS
+
+    a = pars.abstract
+    assert 2 * math.pi / (a.omega_c * a.h) > 50 * MIN_RESONANCE_SAMPLES
+    assert a.x0_hat / (a.u_hat * a.h / a.tau0) > 6 * MIN_TORQUE_SLEW_PERIODS

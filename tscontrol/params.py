@@ -153,9 +153,58 @@ class DrivePars:
 
 _POSITIVE = ("p", "psi_m", "L_d", "L_q", "J_m", "J_l", "c", "h", "v_dc", "I_max")
 
+#: Plausibility ranges ``(low, high, why)`` of the physical parameters (SI units), checked by
+#: :func:`validate` after the sign checks.  They are wide (every industrial PMSM from a
+#: 10 W servo to a MW machine fits) and exist to catch a wrong unit or a typo, e.g.
+#: ``J_m = 1e300`` or an inductance in mH entered as H.
+PLAUSIBLE = {
+    "p": (1, 50, "pole-pair numbers of PMSMs are 1 to about 50 (large direct drives)"),
+    "r_s": (0.0, 100.0, "a stator resistance above 100 Ohm is no motor winding"),
+    "psi_m": (1e-3, 10.0, "magnet flux linkages of PMSMs are 1 mWb to a few Wb"),
+    "L_d": (1e-6, 1.0, "stator inductances of PMSMs are 1 uH to about 1 H"),
+    "L_q": (1e-6, 1.0, "stator inductances of PMSMs are 1 uH to about 1 H"),
+    "J_m": (1e-7, 1e3, "rotor inertias are 0.1 g cm^2 (micro servo) to about 1000 kg m^2"),
+    "J_l": (1e-7, 1e3, "load inertias are 0.1 g cm^2 to about 1000 kg m^2"),
+    "c": (1e-1, 1e8, "shaft stiffnesses are 0.1 Nm/rad (a soft coupling) to 1e8 Nm/rad"),
+    "h": (1e-6, 1e-3, "PWM periods of inverters are 1 us to 1 ms"),
+    "v_dc": (1.0, 1e4, "dc links are 1 V to 10 kV"),
+    "I_max": (1e-3, 1e5, "current limits are 1 mA to 100 kA"),
+}
+#: Ratio ranges ``(low, high, why)`` of parameter pairs.
+PLAUSIBLE_RATIOS = {
+    ("J_l", "J_m"): (0.01, 100.0, "outside it the drive is one rigid mass to the motor "
+                     "(sigma = 1 + J_m/J_l leaves [1.01, 101]) and the shaft cannot be controlled from it"),
+    ("L_q", "L_d"): (0.2, 5.0, "saliency ratios of PMSMs are within 0.2 to 5"),
+}
+#: The shaft's resonance period must span at least this many sampling periods.
+MIN_RESONANCE_SAMPLES = 8.0
+#: The torque limit must be at least this many periods of full-actuation torque slew.
+MIN_TORQUE_SLEW_PERIODS = 2.0
+
+
+def _fmt(v) -> str:
+    return f"{v:g}"
+
 
 def validate(pars: DrivePars) -> None:
-    """Reject parameters without physical sense; the error names key and value."""
+    """Reject parameters without physical sense; the error names key, value and reason.
+
+    Checks, in this order: every field a finite number; the positive ones ``> 0``
+    (``r_s, b_s >= 0``, ``0 < modulation_margin <= 1``); the plausibility ranges
+    :data:`PLAUSIBLE` and :data:`PLAUSIBLE_RATIOS`; a usable torque limit; then what the
+    method needs of the drive:
+
+    * the resonance period ``2 pi/omega_c`` (eq. (4)) spans at least
+      :data:`MIN_RESONANCE_SAMPLES` = 8 periods ``h``: the time-optimal law switches only at
+      sampling instants and the inner torque loop needs one period to act (the cascade's
+      delay is two), so with fewer samples per period the shaft turns more than 45 degrees
+      between decisions;
+    * the torque limit ``x0_hat`` is at least :data:`MIN_TORQUE_SLEW_PERIODS` = 2 periods of
+      the full-actuation slew ``u_hat h/tau0`` (eqs. (7), (12)): else a single PWM period at
+      full voltage moves the torque across more than half its range, and the torque the
+      drive can make is negligible against what one period of the inner loop does (e.g.
+      ``I_max = 0.5`` A on Table 1: 0.51 Nm against 1.23 Nm per period).
+    """
     for f in dataclasses.fields(pars):
         value = getattr(pars, f.name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -176,7 +225,7 @@ def validate(pars: DrivePars) -> None:
         raise ParameterError(f"parameter 'r_s' must be >= 0, got {pars.r_s!r}", "r_s", pars.r_s)
     if pars.b_s < 0:
         raise ParameterError(f"parameter 'b_s' must be >= 0, got {pars.b_s!r}", "b_s", pars.b_s)
-    # The torque limit must be usable and the abstract model's time constants sane.
+    # The torque limit must be usable (checked before the ranges: it is the clearer message).
     T_max = mtpa_torque(pars, pars.I_max)
     if not T_max > 1e-6:
         raise ParameterError(
@@ -184,12 +233,50 @@ def validate(pars: DrivePars) -> None:
             "I_max",
             pars.I_max,
         )
+    for key, (lo, hi, why) in PLAUSIBLE.items():
+        value = getattr(pars, key)
+        if not lo <= value <= hi:
+            raise ParameterError(
+                f"parameter {key!r} = {value!r} is outside the plausible range "
+                f"[{_fmt(lo)}, {_fmt(hi)}] ({why})",
+                key,
+                value,
+            )
+    for (num, den), (lo, hi, why) in PLAUSIBLE_RATIOS.items():
+        ratio = getattr(pars, num) / getattr(pars, den)
+        if not lo <= ratio <= hi:
+            raise ParameterError(
+                f"parameter {num!r} = {getattr(pars, num)!r}: the ratio {num}/{den} = {ratio:.4g} is "
+                f"outside [{_fmt(lo)}, {_fmt(hi)}] ({why})",
+                num,
+                getattr(pars, num),
+            )
     if pars.h * resonance_frequency(pars) >= math.pi:
         raise ParameterError(
             f"parameter 'h' = {pars.h!r} s is at least half the shaft resonance period "
             "(sampling cannot control the resonance)",
             "h",
             pars.h,
+        )
+    samples = 2.0 * math.pi / (pars.h * resonance_frequency(pars))
+    if samples < MIN_RESONANCE_SAMPLES:
+        raise ParameterError(
+            f"parameter 'h' = {pars.h!r} s: the shaft resonance period "
+            f"({2e3 * math.pi / resonance_frequency(pars):.4g} ms) spans only {samples:.3g} sampling periods, "
+            f"the method needs >= {MIN_RESONANCE_SAMPLES:g} (the time-optimal law switches at samples and "
+            "the inner torque loop needs a period to act)",
+            "h",
+            pars.h,
+        )
+    u_hat = pars.modulation_margin * pars.v_dc / math.sqrt(3.0)
+    slew = u_hat * pars.h * 3.0 * pars.p * pars.psi_m / (2.0 * pars.L_q)  # u_hat h / tau0, eqs. (7), (12)
+    if T_max < MIN_TORQUE_SLEW_PERIODS * slew:
+        raise ParameterError(
+            f"parameter 'I_max' = {pars.I_max!r} A: the torque limit {T_max:.4g} Nm is negligible, less than "
+            f"{MIN_TORQUE_SLEW_PERIODS:g} periods of the full-voltage torque slew ({slew:.4g} Nm per period "
+            "= u_hat h/tau0): one PWM period would cross more than half the torque range (raise I_max or shorten h)",
+            "I_max",
+            pars.I_max,
         )
 
 

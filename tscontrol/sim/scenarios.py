@@ -24,9 +24,9 @@ from functools import lru_cache
 
 import numpy as np
 
-from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE
-from tscontrol.errors import InputError
-from tscontrol.models.abstract import abstract_state, x_ss
+from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, planning_pars
+from tscontrol.errors import InputError, UnreachableReferenceError
+from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
 from tscontrol.models.drive import inverse_park
 from tscontrol.models.inverter import inverter_model
 from tscontrol.params import DrivePars, electromagnetic_torque, mtpa_currents_for_torque
@@ -302,6 +302,48 @@ def _start(loop: DriveLoop, pars, plant_pars, T_e, T_s, omega_m, omega_l, d, v_d
                               duty=_initial_duty(plant_pars, x, v_dc))
 
 
+#: Significant digits of the deployed reference limits (:func:`deployed_reachable_range`).
+LIMIT_DIGITS = 4
+
+
+def _round_inward(v: float, digits: int) -> float:
+    """``v`` rounded towards zero to ``digits`` significant digits (exact in ``%.{digits}g``)."""
+    if v == 0.0:
+        return 0.0
+    e = math.floor(math.log10(abs(v))) - digits + 1
+    scale = 10.0 ** (-e)
+    r = math.floor(abs(v) * scale) / scale
+    r = float(f"{r:.{digits}g}")
+    if r > abs(v):  # a binary rounding step up: one unit down
+        r = float(f"{(math.floor(abs(v) * scale) - 1) / scale:.{digits}g}")
+    return math.copysign(r, v)
+
+
+def deployed_reachable_range(pars: DrivePars, d: float = 0.0,
+                             controller_config: ControllerConfig | None = None) -> tuple[float, float]:
+    """The torque-mode references [Nm] the deployed cascade reaches and holds with load ``d``.
+
+    The cascade plans with the torque limit of ``current_margin I_max`` (margin for the inner
+    loop's current limit, :func:`~tscontrol.control.controller.planning_pars`) and clips
+    torque-mode references to ``ref_margin`` of that range (eq. (14)); a reference beyond
+    would be clipped and never reached.  The bounds are rounded towards zero to
+    :data:`LIMIT_DIGITS` significant digits, so the printed limit is the one checked.
+    """
+    cc = controller_config or ControllerConfig()
+    lo, hi = reachable_limits(planning_pars(pars, cc).abstract, float(d), cc.ref_margin)
+    return _round_inward(lo, LIMIT_DIGITS), _round_inward(hi, LIMIT_DIGITS)
+
+
+def check_deployed_reachable(pars: DrivePars, x3_ref: float, d: float = 0.0,
+                             controller_config: ControllerConfig | None = None) -> None:
+    """Raise :class:`~tscontrol.errors.UnreachableReferenceError` unless ``x3_ref`` is in
+    :func:`deployed_reachable_range` (the message prints the limits it checks)."""
+    pars.abstract.check_reachable(x3_ref, d)
+    lo, hi = deployed_reachable_range(pars, d, controller_config)
+    if not lo <= x3_ref <= hi:
+        raise UnreachableReferenceError(x3_ref, d, lo, hi)
+
+
 def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: float = 0.0, omega_l0: float = 0.0,
                    plant: str = "drive-avg", duration: float = 0.03, plant_pars: DrivePars | None = None,
                    x_init=None, t_pre: float = 0.0, noise_std: float = 0.05, seed: int = 0,
@@ -315,7 +357,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     pars : DrivePars
         The controller's parameters.
     x3_ref, x3_from : float
-        Reference after and before the step [Nm] (``x3_ref`` must be reachable with ``d``).
+        Reference after and before the step [Nm] (``x3_ref`` must be in :func:`deployed_reachable_range` with ``d``).
     d : float
         Load torque [Nm] (constant unless ``load_profile(t)`` is given).
     omega_l0 : float
@@ -356,7 +398,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     if duration <= 0:
         raise InputError(f"duration must be > 0, got {duration!r}")
     a = pars.abstract
-    a.check_reachable(x3_ref, d)
+    check_deployed_reachable(pars, x3_ref, d, controller_config)
     loop = get_loop(pars, plant, controller_config, plant_config, jit=jit)
     if x_init is None:
         x_init = x_ss(a, x3_from, d)
