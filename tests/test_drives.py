@@ -35,3 +35,17 @@ def test_reference_at_the_deployed_limit_is_reached_and_held(pars):
     run = run_drive_step(pars, hi, duration=0.04)
     assert run.settle_time() < 0.02
     assert abs(run.abstract_state()[-1, 3] - hi) < pars.abstract.x0_hat * 0.01
+
+
+def test_codegen_example_reference_is_reachable():
+    from tscontrol.codegen.controller import _controller_main, example_reference
+
+    assert example_reference(DrivePars()) == -7.3  # Table 1: Fig. 4's step, unchanged
+    small = DrivePars(I_max=6.0)  # torque limit 6.2 Nm: -7.3 Nm is out of reach
+    _, hi = deployed_reachable_range(small)
+    ref = example_reference(small)
+    assert ref == pytest.approx(-0.5 * hi, rel=1e-3)
+    check_deployed_reachable(small, ref)
+    main_c = _controller_main(False, small, ref)
+    assert "-7.3" not in main_c and f"{ref!r}"[:5] in main_c
+    assert "T_s reference = %.4f Nm" in main_c  # printed by the example

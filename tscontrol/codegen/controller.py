@@ -80,7 +80,7 @@ def generate_controller(
         float_type,
         config=config,
         defines=defines,
-        main_c=_controller_main(float_type, pars),
+        main_c=_controller_main(float_type, pars, example_reference(pars, cfg)),
         wrapper_extra=_controller_api(_info(fb), mem0, float_type),
         description="(a) SQTOC + LQR decision; (b) the whole controller step of one period",
     )
@@ -159,9 +159,19 @@ def _controller_api(info: FunctionInfo, mem0: np.ndarray, float_type: bool) -> t
     return h, c
 
 
-def _controller_main(float_type: bool, pars: DrivePars) -> str:
+def example_reference(pars: DrivePars, cfg=None) -> float:
+    """The T_s reference [Nm] of the example ``main.c``: Fig. 4's -7.3 Nm when the deployed
+    cascade reaches and holds it (torque-mode references are clipped to ``ref_margin`` of the
+    range of the planning torque limit, eq. (14)), else minus half that limit."""
+    cfg = cfg or ctl.ControllerConfig()
+    a = ctl.planning_pars(pars, cfg).abstract
+    limit = cfg.ref_margin * a.x0_hat / a.sigma
+    return -7.3 if 7.3 <= limit else -float(f"{0.5 * limit:.4g}")
+
+
+def _controller_main(float_type: bool, pars: DrivePars, ref: float) -> str:
     lit = lambda v: c_real_literal(v, float_type)  # noqa: E731
     return render(
-        "controller_main.c", WRAPPER_NAME=WRAPPER_NAME, V_DC=lit(pars.v_dc), REF=lit(-7.3), H=f"{pars.h:g}",
+        "controller_main.c", WRAPPER_NAME=WRAPPER_NAME, V_DC=lit(pars.v_dc), REF=lit(ref), H=f"{pars.h:g}",
         HALF=lit(0.5),
     )

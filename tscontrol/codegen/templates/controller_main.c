@@ -6,7 +6,7 @@ static volatile tsc_real adc_i_abc[3];            /* phase currents [A] */
 static volatile tsc_real adc_v_dc = @V_DC@;       /* dc-link voltage [V] */
 static volatile tsc_real encoder_theta;            /* mechanical angle [rad] */
 static volatile tsc_real pwm_duty_shadow[3];       /* loaded at the next period boundary */
-static volatile tsc_real torque_reference = @REF@;  /* T_s reference [Nm] */
+static volatile tsc_real torque_reference = @REF@;  /* T_s reference [Nm]: one the drive reaches */
 static volatile unsigned int pwm_period_counter;   /* the PWM timer's period count (16 bits) */
 static volatile unsigned int adc_sequence;         /* the ADC's conversion number (16 bits) */
 
@@ -34,9 +34,10 @@ int main(void) {
   if (tsc_init() != 0 || tsc_check_work_sizes() != 0) return 1;
   tsc_controller_init(&ctrl);
   for (n = 0; n < 100; ++n) pwm_period_isr();   /* stands in for 100 interrupts */
-  printf("duty = %.6f %.6f %.6f, T_e_ref = %.4f Nm, SQTOC mode = %d, fault bits = %u, safe state = %d\n",
+  printf("duty = %.6f %.6f %.6f, T_e_ref = %.4f Nm, SQTOC mode = %d, fault bits = %u, safe state = %d, "
+         "T_s reference = %.4f Nm\n",
          (double)pwm_duty_shadow[0], (double)pwm_duty_shadow[1], (double)pwm_duty_shadow[2],
          (double)ctrl.diag[TSC_DIAG_T_E_REF], (int)ctrl.diag[TSC_DIAG_SQTOC_MODE],
-         tsc_controller_fault(&ctrl), tsc_controller_safe_state(&ctrl));
+         tsc_controller_fault(&ctrl), tsc_controller_safe_state(&ctrl), (double)torque_reference);
   return 0;
 }
