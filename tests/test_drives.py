@@ -49,3 +49,29 @@ def test_codegen_example_reference_is_reachable():
     main_c = _controller_main(False, small, ref)
     assert "-7.3" not in main_c and f"{ref!r}"[:5] in main_c
     assert "T_s reference = %.4f Nm" in main_c  # printed by the example
+
+
+def test_drive_whose_band_the_encoder_noise_fills_is_refused_naming_why():
+    """A drive with little voltage for its torque (small radius r: x2 band 0.2 rad/s) chattered
+    at standstill; the deployed-loop check refuses it instead of running silently."""
+    from tscontrol import ParameterError
+    from tscontrol.control.kalman import KalmanConfig, kalman_design
+    from tscontrol.control.lqr import check_takeover_region, estimation_noise_level, lqr_design
+    from tscontrol.sim.scenarios import check_deployable, run_speed_scenario
+
+    narrow = DrivePars(p=2, psi_m=0.08, L_q=0.03, L_d=0.03, v_dc=310.0, I_max=60.0, h=100e-6)
+    with pytest.raises(ParameterError, match="estimation noise fills"):
+        check_deployable(narrow)
+    with pytest.raises(ParameterError, match="estimation noise fills"):
+        run_speed_scenario(narrow, duration=0.01, omega_ref=0.0, T_load=0.0)
+    pars = DrivePars()
+    cc = ControllerConfig()
+    pp = planning_pars(pars, cc)
+    design = lqr_design(pp, cc.sqtoc.lqr)
+    P = kalman_design(pars, KalmanConfig()).P_ss
+    level = check_takeover_region(pp, design, P, cc.sqtoc.lqr.leave_fraction)
+    assert level == pytest.approx(estimation_noise_level(design, P, pp.abstract.sigma) / 2)
+    assert level < 0.015  # Table 1: far inside
+    # coarser encoders raise the level: 4x fewer lines, 4x the quantisation step
+    coarse = kalman_design(pars, KalmanConfig(encoder_lines=1024)).P_ss
+    assert estimation_noise_level(design, coarse, pp.abstract.sigma) > 2 * estimation_noise_level(design, P, pp.abstract.sigma)

@@ -129,7 +129,7 @@ def test_derived_quantities_computed_once():
         ({"h": 0.005}, "h", "plausible range"),
         ({"p": 200}, "p", "plausible range"),
         ({"J_l": 2e-5}, "J_l", "ratio J_l/J_m"),
-        ({"L_q": 8.4e-2}, "L_q", "ratio L_q/L_d"),
+        ({"L_q": 0.1}, "L_q", "ratio L_q/L_d"),
         ({"I_max": 0.5}, "I_max", "negligible"),
     ],
 )

@@ -174,7 +174,7 @@ PLAUSIBLE = {
 PLAUSIBLE_RATIOS = {
     ("J_l", "J_m"): (0.01, 100.0, "outside it the drive is one rigid mass to the motor "
                      "(sigma = 1 + J_m/J_l leaves [1.01, 101]) and the shaft cannot be controlled from it"),
-    ("L_q", "L_d"): (0.2, 5.0, "saliency ratios of PMSMs are within 0.2 to 5"),
+    ("L_q", "L_d"): (0.1, 10.0, "saliency ratios of PM machines (PM-assisted reluctance ones included) are within 0.1 to 10"),
 }
 #: The shaft's resonance period must span at least this many sampling periods.
 MIN_RESONANCE_SAMPLES = 8.0

@@ -49,6 +49,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from tscontrol.errors import ParameterError
 from tscontrol.models.abstract import abstract_model
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth
@@ -176,3 +177,49 @@ def lqr_design(pars: DrivePars, config: LQRConfig | None = None) -> LQRDesign:
         slew_bound=a.u_hat * a.h / a.tau0,
         x0_hat=a.x0_hat,
     )
+
+
+#: At rest, the estimation error may fill at most this fraction of the hand-back level
+#: ``leave_fraction c`` (:func:`check_takeover_region`).
+MAX_NOISE_LEVEL = 0.05
+
+
+def estimation_noise_level(design: LQRDesign, P_est: np.ndarray, sigma: float) -> float:
+    """``E[e' P e] / c(0)``: the mean LQR level the state estimator's error alone produces at
+    rest, over the takeover level ``c`` at ``x0_ss = 0``.
+
+    ``P_est`` (5, 5) is the filter's steady-state covariance of ``(omega_m, theta_m, T_s,
+    omega_l, T_l)`` (:class:`~tscontrol.control.kalman.KalmanDesign` ``.P_ss``); the error of
+    ``e = (x0 - x0_ss, x2, x3 - x3_ref)`` is ``(-(sigma - 1) dT_l, domega_m - domega_l, dT_s)``
+    (``x0`` comes from the measured currents, ``x0_ss`` through the load estimate, eq. (14)).
+    """
+    E = np.zeros((3, 5))
+    E[0, 4] = -(sigma - 1.0)
+    E[1, 0], E[1, 3] = 1.0, -1.0
+    E[2, 2] = 1.0
+    S = E @ np.asarray(P_est, float) @ E.T
+    return float(np.trace(design.P @ S) / design.c_value(0.0))
+
+
+def check_takeover_region(pars: DrivePars, design: LQRDesign, P_est: np.ndarray, leave_fraction: float,
+                          max_level: float = MAX_NOISE_LEVEL) -> float:
+    """Refuse a drive whose LQR region the estimation noise fills; returns
+    ``estimation_noise_level / leave_fraction``.
+
+    The LQR hands back at ``V > leave_fraction c``.  When the estimate's error alone has a
+    mean level above ``max_level`` of that (0.05 with the default ``leave_fraction = 2``: the
+    takeover region is then about 3 standard deviations of the error wide), the estimate
+    leaves the region at rest and the time-optimal law fires on noise.  Measured on the first
+    drives of ``benchmarks/bench_drives.py`` (seed 0): the four above 0.05 (0.095 to 2.6)
+    chattered at standstill whatever the speed PI's bandwidth; Table 1 has 0.011.  Small
+    bands (a small radius ``r``: little voltage for the torque, ``targets.band_halfwidth``)
+    and coarse encoders do this.  Raises :class:`~tscontrol.errors.ParameterError`.
+    """
+    level = estimation_noise_level(design, P_est, pars.abstract.sigma) / leave_fraction
+    if not level <= max_level:
+        raise ParameterError(
+            f"drive not controllable at rest with this filter: the estimation noise fills {level:.3g} of the "
+            f"LQR's hand-back level (at most {max_level:g}); the target band is too narrow for the encoder "
+            f"(band half-widths x2 {band_halfwidth(pars)[2]:.3g} rad/s, x3 {band_halfwidth(pars)[3]:.3g} Nm)",
+        )
+    return level

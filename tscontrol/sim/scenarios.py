@@ -25,6 +25,8 @@ from functools import lru_cache
 import numpy as np
 
 from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, planning_pars
+from tscontrol.control.kalman import kalman_design
+from tscontrol.control.lqr import check_takeover_region, lqr_design
 from tscontrol.errors import InputError, UnreachableReferenceError
 from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
 from tscontrol.models.drive import inverse_park
@@ -109,7 +111,21 @@ def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | 
     """The cached compiled loop for this controller and plant model."""
     if plant not in PLANTS:
         raise InputError(f"plant must be one of {PLANTS}, got {plant!r}")
-    return _get_loop(pars, plant, controller_config or ControllerConfig(), plant_config or PlantConfig(), bool(jit))
+    cc = controller_config or ControllerConfig()
+    check_deployable(pars, cc)
+    return _get_loop(pars, plant, cc, plant_config or PlantConfig(), bool(jit))
+
+
+def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None = None) -> None:
+    """Refuse a drive the deployed cascade cannot hold at rest, naming why
+    (:func:`tscontrol.control.lqr.check_takeover_region`: the estimation noise against the
+    LQR's region); raises :class:`~tscontrol.errors.ParameterError`."""
+    cc = controller_config or ControllerConfig()
+    if not cc.sqtoc.use_lqr:
+        return
+    pp = planning_pars(pars, cc)
+    check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
+                          cc.sqtoc.lqr.leave_fraction)
 
 
 @lru_cache(maxsize=None)

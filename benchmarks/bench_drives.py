@@ -1,0 +1,259 @@
+"""Every drive a user enters: the method over a seeded sweep of plausible drives (issue 16).
+
+Draws ``--drives`` drives (seed ``--seed``) from the ranges a user could plausibly enter
+(:func:`draw_drive`): shaft resonance 10-200 Hz, inertia ratio J_l/J_m 0.2-10, p 1-8,
+psi_m, L_d, L_q, r_s and J_m log-uniform over a decade around Table 1's, v_dc 300-800 V,
+I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, h 25-125 us
+(the resonance period is then always more than 8 h).  Each drive either is refused by
+:class:`~tscontrol.params.DrivePars` (the reason is tallied) or is measured:
+
+* **STPM**: the abstract STPM (band target) on ``--cases`` cases of
+  :func:`tscontrol.cases.generate_cases`; goal: every solution verified;
+* **SQTOC gap**: the closed loop on the sampled abstract model on the same cases, time to
+  band over the STPM optimum (reported, median and worst);
+* **steps**: the deployed loop on ``drive-avg`` (default noise 0.05 A), 0 -> -30 % and 0 ->
+  -80 % of the deployed reference limit (Fig. 4-like); goals: time to band <= 1.5x the
+  STPM optimum of that step (point of comparison: reaching the band, the settle optimum is
+  not computed here), ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits after the takeover;
+* **standstill**: speed mode, zero speed reference, no load, 50 ms, without and with
+  current noise (0.05 A); goals after the first 5 ms: ``|T_e| <= 2 % x0_hat``, no
+  time-optimal mode, ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits;
+* refused also: drives the deployed cascade cannot hold at rest
+  (:func:`tscontrol.sim.scenarios.check_deployable`);
+* **C build**: the generated controller compiles with the strict flags, on every
+  ``--build-every``-th measured drive (0: none).
+
+Prints one line per drive and the table: drives tried, met, refused (by reason), failures
+listed by goal.  Usage::
+
+    python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
+                                      [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import math
+import tempfile
+import time
+
+import numpy as np
+
+from tscontrol import DrivePars
+from tscontrol.cases import generate_cases
+from tscontrol.errors import ParameterError, SolverError
+from tscontrol.models.abstract import steady_state
+from tscontrol.optimal.stpm import AbstractSTPM
+from tscontrol.params import mtpa_currents_for_torque
+from tscontrol.sim.abstract_loop import simulate_abstract
+from tscontrol.sim.scenarios import check_deployable, deployed_reachable_range, run_drive_step, run_speed_scenario
+
+TABLE1 = DrivePars()
+STEP_FRACTIONS = (0.3, 0.8)
+STEP_GOAL = 1.5
+STANDSTILL_TE = 0.02
+STANDSTILL_AFTER = 0.005
+I_S_GOAL = 1.02
+MAX_EXITS = 3
+
+
+def _logu(rng, lo, hi):
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+
+
+def draw_drive(rng) -> dict:
+    """One drive's parameters (a dict, validated later by ``DrivePars``)."""
+    dec = math.sqrt(10.0)
+    f_res = _logu(rng, 10.0, 200.0)
+    ratio = _logu(rng, 0.2, 10.0)
+    d = {
+        "p": int(rng.integers(1, 9)),
+        "psi_m": TABLE1.psi_m * _logu(rng, 1 / dec, dec),
+        "L_d": TABLE1.L_d * _logu(rng, 1 / dec, dec),
+        "L_q": TABLE1.L_q * _logu(rng, 1 / dec, dec),
+        "r_s": TABLE1.r_s * _logu(rng, 1 / dec, dec),
+        "J_m": TABLE1.J_m * _logu(rng, 1 / dec, dec),
+        "v_dc": float(rng.uniform(300.0, 800.0)),
+        "h": float(rng.uniform(25e-6, 125e-6)),
+    }
+    d["J_l"] = ratio * d["J_m"]
+    w = 2 * math.pi * f_res
+    d["c"] = w**2 * d["J_m"] * d["J_l"] / (d["J_m"] + d["J_l"])
+    # the current that makes Table 1's torque limit on this motor (validation-free pars)
+    motor = DrivePars.__new__(DrivePars)
+    for k, v in {**TABLE1.to_dict(), **d}.items():
+        object.__setattr__(motor, k, v)
+    i_d, i_q = mtpa_currents_for_torque(motor, TABLE1.abstract.x0_hat)
+    d["I_max"] = math.hypot(i_d, i_q) * float(rng.uniform(0.5, 3.0))
+    d["f_res"] = f_res
+    return d
+
+
+def _exits_after_takeover(lqr_active) -> int:
+    on = np.asarray(lqr_active) > 0.5
+    first = np.flatnonzero(on)
+    if first.size == 0:
+        return 0
+    return int(np.sum(on[first[0]:-1] & ~on[first[0] + 1:]))
+
+
+def _refusal(exc: ParameterError) -> str:
+    """A short reason for the tally of refused drives."""
+    msg = str(exc)
+    for pattern, label in (("plausible range", "outside the plausible range"), ("the ratio", "ratio out of range"),
+                           ("negligible", "torque limit negligible against one period's slew"),
+                           ("spans only", "resonance period < 8 h")):
+        if pattern in msg:
+            if pattern == "the ratio":
+                return f"{msg.split('the ratio ')[1].split(' =')[0]} {label}"
+            return f"{exc.key}: {label}"
+    return msg[:70]
+
+
+def _goal(failure: str) -> str:
+    """The goal a failure line belongs to (its words without the numbers)."""
+    return " ".join(w for w in failure.split() if not any(ch.isdigit() for ch in w))
+
+
+def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
+    a = pars.abstract
+    res = {"fails": []}
+    stpm = AbstractSTPM(pars)
+    # 1. STPM and the SQTOC's gap on the abstract plant
+    cases = generate_cases(pars, n_cases, seed=0)
+    verified, gaps = 0, []
+    for c in cases:
+        try:
+            r = stpm.solve(c.x_init, c.x3_ref, c.d, target="band")
+        except SolverError:
+            continue
+        if not r.success:
+            continue
+        verified += 1
+        run = simulate_abstract(pars, c, duration=max(0.03, 6 * r.T))
+        gaps.append(run.time_to_band() / r.T - 1.0)
+    res["stpm_verified"] = f"{verified}/{len(cases)}"
+    if verified < len(cases):
+        res["fails"].append("STPM")
+    res["gap_median"] = float(np.median(gaps)) if gaps else math.nan
+    res["gap_worst"] = float(np.max(gaps)) if gaps else math.nan
+    # 2. deployed steps
+    _, hi = deployed_reachable_range(pars)
+    x0 = np.asarray(steady_state(a, 0.0, 0.0), float)
+    for frac in STEP_FRACTIONS:
+        ref = -round(frac * hi, 4)
+        T_opt = stpm.solve(x0, ref, 0.0, target="band").T
+        run = run_drive_step(pars, ref, duration=max(0.03, 8 * T_opt))
+        ratio = run.settle_time() / T_opt
+        i_s = float(run.i_s.max() / pars.I_max)
+        exits = _exits_after_takeover(run["lqr_active"])
+        res[f"step{int(frac * 100)}"] = {"ratio": ratio, "i_s": i_s, "exits": exits}
+        if not ratio <= STEP_GOAL:
+            res["fails"].append(f"step{int(frac * 100)} time {ratio:.2f}x")
+        if i_s > I_S_GOAL:
+            res["fails"].append(f"step{int(frac * 100)} |i_s| {i_s:.3f}")
+        if exits >= MAX_EXITS:
+            res["fails"].append(f"step{int(frac * 100)} {exits} LQR exits")
+    # 3. standstill
+    for noise in (0.0, 0.05):
+        run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=noise)
+        late = run.t >= STANDSTILL_AFTER
+        Te = float(np.abs(run.T_e[late]).max() / a.x0_hat)
+        tom = int(np.sum(run["sqtoc_mode"][late] != 5))
+        i_s = float(run.i_s.max() / pars.I_max)
+        exits = _exits_after_takeover(run["lqr_active"])
+        key = f"still{'_noise' if noise else ''}"
+        res[key] = {"Te_frac": Te, "to_periods": tom, "i_s": i_s, "exits": exits}
+        if Te > STANDSTILL_TE:
+            res["fails"].append(f"{key} |T_e| {100 * Te:.1f}%")
+        if tom:
+            res["fails"].append(f"{key} {tom} time-optimal periods")
+        if i_s > I_S_GOAL:
+            res["fails"].append(f"{key} |i_s| {i_s:.3f}")
+        if exits >= MAX_EXITS:
+            res["fails"].append(f"{key} {exits} LQR exits")
+    # 4. the generated C
+    if build:
+        from tscontrol.codegen.build import compile_objects
+        from tscontrol.codegen.controller import generate_controller
+
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                compile_objects(generate_controller(pars, tmp))
+                res["c_build"] = True
+            except Exception as exc:  # noqa: BLE001 - reported, not hidden
+                res["c_build"] = False
+                res["fails"].append(f"C build: {str(exc).splitlines()[0][:60]}")
+    return res
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--drives", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
+    ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
+    refused, rows = collections.Counter(), []
+    t_start = time.perf_counter()
+    n_measured = 0
+    for i in range(args.drives):
+        d = draw_drive(rng)
+        f_res = d.pop("f_res")
+        try:
+            pars = DrivePars(**d)
+        except ParameterError as exc:
+            reason = _refusal(exc)
+            refused[reason] += 1
+            rows.append({"i": i, "refused": str(exc), **d})
+            print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
+            continue
+        build = args.build_every > 0 and n_measured % args.build_every == 0
+        n_measured += 1
+        t0 = time.perf_counter()
+        try:
+            check_deployable(pars)
+        except ParameterError as exc:
+            refused["deployed loop: estimation noise fills the LQR region"] += 1
+            rows.append({"i": i, "refused": str(exc), **d})
+            print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
+            continue
+        try:
+            r = measure(pars, args.cases, build)
+        except Exception as exc:  # noqa: BLE001 - an error is a failure of that drive, listed
+            r = {"fails": [f"error {type(exc).__name__}: {str(exc)[:80]}"]}
+        r.update(i=i, f_res=f_res, seconds=time.perf_counter() - t0, **d)
+        rows.append(r)
+        s30, s80 = r.get("step30", {}), r.get("step80", {})
+        st, stn = r.get("still", {}), r.get("still_noise", {})
+        print(f"{i:4d} f_res {f_res:6.1f} Hz  STPM {r.get('stpm_verified', '-'):>5}  gap med/worst "
+              f"{100 * r.get('gap_median', math.nan):5.1f}/{100 * r.get('gap_worst', math.nan):5.1f} %  "
+              f"steps {s30.get('ratio', math.nan):4.2f}x {s80.get('ratio', math.nan):4.2f}x  still |T_e| "
+              f"{100 * st.get('Te_frac', math.nan):4.1f}/{100 * stn.get('Te_frac', math.nan):4.1f} %  "
+              f"{'C ok' if r.get('c_build') else ('C FAIL' if 'c_build' in r else '    ')}  "
+              f"{'met' if not r['fails'] else 'FAIL: ' + '; '.join(r['fails'])}  ({r['seconds']:.0f} s)", flush=True)
+    measured = [r for r in rows if "refused" not in r]
+    met = [r for r in measured if not r["fails"]]
+    print()
+    print(f"drives tried {args.drives} (seed {args.seed}), refused {sum(refused.values())}, measured "
+          f"{len(measured)}, met every goal {len(met)}, failed {len(measured) - len(met)}  "
+          f"({time.perf_counter() - t_start:.0f} s)")
+    for reason, n in refused.most_common():
+        print(f"  refused {n:3d}: {reason}")
+    goals = collections.Counter(_goal(f) for r in measured for f in r["fails"])
+    for goal, n in goals.most_common():
+        print(f"  failed  {n:3d}: {goal}")
+    built = [r for r in measured if "c_build" in r]
+    print(f"  C built {sum(r['c_build'] for r in built)}/{len(built)} (every {args.build_every}th measured drive)")
+    print("  failures: " + (", ".join(f"#{r['i']}" for r in measured if r["fails"]) or "none"))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1, default=float)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""Property tests over the drive sweep's ranges (issue 16; ``benchmarks/bench_drives.py``).
+
+Drives are drawn from the benchmark's ranges.  Every drive is either refused with a
+:class:`~tscontrol.errors.ParameterError` that names a parameter or the deployed-loop
+reason, or accepted; for an accepted one the deployed reference limit is the checked one
+and, on a short step run of the deployed loop, the invariants that hold over the whole
+sweep: finite outputs, duty cycles in [0, 1], ``|i_s| <= 1.02 I_max``.  (The standstill
+and time goals do not hold on every drive yet: see the benchmark's table.)
+"""
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tscontrol import DrivePars, ParameterError, UnreachableReferenceError
+from tscontrol.params import MIN_RESONANCE_SAMPLES, MIN_TORQUE_SLEW_PERIODS
+from tscontrol.sim.scenarios import check_deployable, check_deployed_reachable, deployed_reachable_range, run_drive_step
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bench_drives import draw_drive  # noqa: E402
+
+seeds = st.integers(min_value=0, max_value=2**32 - 1)
+
+
+def _drive(seed):
+    d = draw_drive(np.random.default_rng(seed))
+    d.pop("f_res")
+    return d
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seeds)
+def test_every_drawn_drive_is_accepted_or_refused_naming_why(seed):
+    d = _drive(seed)
+    try:
+        pars = DrivePars(**d)
+    except ParameterError as exc:
+        assert exc.key in d and exc.key in str(exc)
+        return
+    a = pars.abstract
+    assert 2 * math.pi / (a.omega_c * a.h) >= MIN_RESONANCE_SAMPLES
+    assert a.x0_hat >= MIN_TORQUE_SLEW_PERIODS * a.u_hat * a.h / a.tau0
+    lo, hi = deployed_reachable_range(pars)
+    alo, ahi = a.reachable_range()
+    assert alo < lo < 0 < hi < ahi
+    check_deployed_reachable(pars, hi)
+    with pytest.raises(UnreachableReferenceError):  # one unit of the last printed digit beyond
+        check_deployed_reachable(pars, float(f"{hi:.4g}") + 10 ** (math.floor(math.log10(hi)) - 3))
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seeds)
+def test_deployed_step_keeps_the_current_limit_on_drawn_drives(seed):
+    d = _drive(seed)
+    try:
+        pars = DrivePars(**d)
+        check_deployable(pars)
+    except ParameterError as exc:
+        assert str(exc)
+        return
+    _, hi = deployed_reachable_range(pars)
+    run = run_drive_step(pars, -round(0.8 * hi, 4), duration=0.01)
+    duty = np.column_stack([run[k] for k in ("duty_a", "duty_b", "duty_c")])
+    assert np.all(np.isfinite(run.Y))
+    assert np.all((duty >= 0) & (duty <= 1))
+    assert run.i_s.max() <= 1.02 * pars.I_max
