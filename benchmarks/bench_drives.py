@@ -12,7 +12,11 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
 * **SQTOC gap**: the closed loop on the sampled abstract model on the same cases, time to
   band over the STPM optimum (reported, median and worst);
 * **steps**: the deployed loop on ``drive-avg`` (default noise 0.05 A), 0 -> -30 % and 0 ->
-  -80 % of the deployed reference limit (Fig. 4-like); goals: time to band <= 1.5x the
+  -80 % of the deployed reference limit (Fig. 4-like; without load the drive accelerates, so
+  the run starts at the load speed that makes it pass standstill half-way, keeping the
+  run short enough that the speed stays below half the speed where the stator voltage at that
+  torque reaches ``u_hat``; a step for which that leaves less than ``1.5 T_opt + 6 ms`` is not
+  measured and counted as such); goals: time to band <= 1.5x the
   STPM optimum of that step (point of comparison: reaching the band, the settle optimum is
   not computed here), ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits after the takeover;
 * **standstill**: speed mode, zero speed reference, no load, 50 ms, without and with
@@ -26,8 +30,11 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
 Prints one line per drive and the table: drives tried, met, refused (by reason), failures
 listed by goal.  Usage::
 
-    python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
+    python benchmarks/bench_drives.py [--drives 50] [--seed 0] [--cases 20] [--build-every 10]
                                       [--json FILE]
+
+The default 50 drives take about 9 minutes on one core (about half are refused, a measured
+drive takes about 20-35 s, most of it compiling its loop); the issue's 200 about 50 minutes.
 """
 
 from __future__ import annotations
@@ -57,6 +64,7 @@ STANDSTILL_TE = 0.02
 STANDSTILL_AFTER = 0.005
 I_S_GOAL = 1.02
 MAX_EXITS = 3
+SPEED_FRACTION = 0.5
 
 
 def _logu(rng, lo, hi):
@@ -113,8 +121,9 @@ def _refusal(exc: ParameterError) -> str:
 
 
 def _goal(failure: str) -> str:
-    """The goal a failure line belongs to (its words without the numbers)."""
-    return " ".join(w for w in failure.split() if not any(ch.isdigit() for ch in w))
+    """The goal a failure line belongs to (its words without the measured numbers)."""
+    first, *rest = failure.split()
+    return " ".join([first] + [w for w in rest if not any(ch.isdigit() for ch in w) and w != "infx"])
 
 
 def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
@@ -145,17 +154,29 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
     for frac in STEP_FRACTIONS:
         ref = -round(frac * hi, 4)
         T_opt = stpm.solve(x0, ref, 0.0, target="band").T
-        run = run_drive_step(pars, ref, duration=max(0.03, 8 * T_opt))
+        # the whole drive accelerates at p x0_ss/(J_m + J_l) (no load): the run starts at the
+        # speed that makes it pass standstill half-way and is cut so that |omega| stays below
+        # SPEED_FRACTION of the speed where the stator voltage at that torque reaches u_hat
+        key = f"step{int(frac * 100)}"
+        accel = pars.p * a.sigma * ref / (pars.J_m + pars.J_l)
+        i_d, i_q = mtpa_currents_for_torque(pars, a.sigma * ref)
+        psi_s = math.hypot(pars.psi_m + pars.L_d * i_d, pars.L_q * i_q)
+        duration = min(max(0.03, 8 * T_opt), 2 * SPEED_FRACTION * a.u_hat / psi_s / abs(accel))
+        if duration < 1.5 * T_opt + 0.006:
+            res[key] = {"ratio": math.nan, "not_measured": "voltage limit within the step without load"}
+            res["not_measured"] = res.get("not_measured", 0) + 1
+            continue
+        run = run_drive_step(pars, ref, duration=duration, omega_l0=-0.5 * accel * duration)
         ratio = run.settle_time() / T_opt
         i_s = float(run.i_s.max() / pars.I_max)
         exits = _exits_after_takeover(run["lqr_active"])
-        res[f"step{int(frac * 100)}"] = {"ratio": ratio, "i_s": i_s, "exits": exits}
+        res[key] = {"ratio": ratio, "i_s": i_s, "exits": exits, "duration": duration}
         if not ratio <= STEP_GOAL:
-            res["fails"].append(f"step{int(frac * 100)} time {ratio:.2f}x")
+            res["fails"].append(f"{key} time {ratio:.2f}x")
         if i_s > I_S_GOAL:
-            res["fails"].append(f"step{int(frac * 100)} |i_s| {i_s:.3f}")
+            res["fails"].append(f"{key} |i_s| {i_s:.3f}")
         if exits >= MAX_EXITS:
-            res["fails"].append(f"step{int(frac * 100)} {exits} LQR exits")
+            res["fails"].append(f"{key} {exits} LQR exits")
     # 3. standstill
     for noise in (0.0, 0.05):
         run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=noise)
@@ -191,7 +212,7 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--drives", type=int, default=200)
+    ap.add_argument("--drives", type=int, default=50, help="drives to draw (200: about 50 min)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
     ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
@@ -247,6 +268,8 @@ def main():
     goals = collections.Counter(_goal(f) for r in measured for f in r["fails"])
     for goal, n in goals.most_common():
         print(f"  failed  {n:3d}: {goal}")
+    print(f"  steps not measured (voltage limit within the step, no load): "
+          f"{sum(r.get('not_measured', 0) for r in measured)}")
     built = [r for r in measured if "c_build" in r]
     print(f"  C built {sum(r['c_build'] for r in built)}/{len(built)} (every {args.build_every}th measured drive)")
     print("  failures: " + (", ".join(f"#{r['i']}" for r in measured if r["fails"]) or "none"))
