@@ -24,6 +24,7 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
   time-optimal mode, ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits;
 * refused also: drives the deployed cascade cannot hold at rest
   (:func:`tscontrol.sim.scenarios.check_deployable`);
+* a drive may be refused for speed mode only (standstill not run, tallied);
 * **C build**: the generated controller compiles with the strict flags, on every
   ``--build-every``-th measured drive (0: none).
 
@@ -177,8 +178,12 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
             res["fails"].append(f"{key} |i_s| {i_s:.3f}")
         if exits >= MAX_EXITS:
             res["fails"].append(f"{key} {exits} LQR exits")
-    # 3. standstill
-    for noise in (0.0, 0.05):
+    # 3. standstill (speed mode: the drive may be refused for it, e.g. the speed PI too fast)
+    try:
+        check_deployable(pars, speed_mode=True)
+    except ParameterError as exc:
+        res["speed_refused"] = str(exc)
+    for noise in (0.0, 0.05) if "speed_refused" not in res else ():
         run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=noise)
         late = run.t >= STANDSTILL_AFTER
         Te = float(np.abs(run.T_e[late]).max() / a.x0_hat)
@@ -268,6 +273,9 @@ def main():
     goals = collections.Counter(_goal(f) for r in measured for f in r["fails"])
     for goal, n in goals.most_common():
         print(f"  failed  {n:3d}: {goal}")
+    speed_ref = [r for r in measured if "speed_refused" in r]
+    print(f"  speed mode refused (standstill not run): {len(speed_ref)}"
+          + (f" ({'; '.join(sorted({r['speed_refused'].split(':')[0] for r in speed_ref}))})" if speed_ref else ""))
     print(f"  steps not measured (voltage limit within the step, no load): "
           f"{sum(r.get('not_measured', 0) for r in measured)}")
     built = [r for r in measured if "c_build" in r]

@@ -75,3 +75,33 @@ def test_drive_whose_band_the_encoder_noise_fills_is_refused_naming_why():
     # coarser encoders raise the level: 4x fewer lines, 4x the quantisation step
     coarse = kalman_design(pars, KalmanConfig(encoder_lines=1024)).P_ss
     assert estimation_noise_level(design, coarse, pp.abstract.sigma) > 2 * estimation_noise_level(design, P, pp.abstract.sigma)
+
+
+def test_speed_pi_faster_than_half_the_resonance_is_refused_in_speed_mode():
+    import dataclasses
+
+    from tscontrol import ParameterError
+    from tscontrol.control.speed import SpeedPIConfig
+    from tscontrol.sim.scenarios import check_deployable, run_speed_scenario
+
+    soft = DrivePars(c=20.0)  # resonance 14.6 Hz < 2 x 8.67 Hz
+    assert soft.abstract.f_c < 2 * 8.67
+    check_deployable(soft)  # torque mode: the PI is not used
+    with pytest.raises(ParameterError, match="speed PI's f_n = 8.67 Hz"):
+        run_speed_scenario(soft, duration=0.01, omega_ref=0.0, T_load=0.0)
+    slow = dataclasses.replace(ControllerConfig(), speed=SpeedPIConfig(f_n=soft.abstract.f_c / 6))
+    check_deployable(soft, slow, speed_mode=True)
+    check_deployable(DrivePars(), speed_mode=True)  # Table 1
+
+
+def test_innovation_threshold_checked_against_the_encoder_step():
+    import dataclasses
+
+    from tscontrol import ParameterError
+    from tscontrol.control.safety import SafetyConfig
+    from tscontrol.sim.scenarios import check_deployable
+
+    cc = dataclasses.replace(ControllerConfig(), safety=SafetyConfig(innovation_max=0.03))
+    with pytest.raises(ParameterError, match="encoder steps"):
+        check_deployable(DrivePars(), cc)  # 0.03 rad < 10 x 2 pi 3/4096
+    check_deployable(DrivePars())

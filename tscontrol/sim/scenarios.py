@@ -27,7 +27,7 @@ import numpy as np
 from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, planning_pars
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import check_takeover_region, lqr_design
-from tscontrol.errors import InputError, UnreachableReferenceError
+from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
 from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
 from tscontrol.models.drive import inverse_park
 from tscontrol.models.inverter import inverter_model
@@ -116,16 +116,43 @@ def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | 
     return _get_loop(pars, plant, cc, plant_config or PlantConfig(), bool(jit))
 
 
-def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None = None) -> None:
-    """Refuse a drive the deployed cascade cannot hold at rest, naming why
-    (:func:`tscontrol.control.lqr.check_takeover_region`: the estimation noise against the
-    LQR's region); raises :class:`~tscontrol.errors.ParameterError`."""
+#: The speed PI's ``f_n`` may be at most this fraction of the shaft resonance ``f_c``.
+MAX_SPEED_BANDWIDTH = 0.5
+#: The encoder-glitch threshold must span at least this many encoder steps (electrical).
+MIN_INNOVATION_STEPS = 10.0
+
+
+def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None = None,
+                     speed_mode: bool = False) -> None:
+    """Refuse a drive the deployed cascade cannot hold, naming why; raises
+    :class:`~tscontrol.errors.ParameterError`.
+
+    * the estimation noise against the LQR's region
+      (:func:`tscontrol.control.lqr.check_takeover_region`);
+    * ``SafetyConfig.innovation_max`` at least :data:`MIN_INNOVATION_STEPS` encoder steps
+      ``2 pi p/lines`` (else quantisation alone reads as an encoder glitch);
+    * with ``speed_mode``: the speed PI's ``f_n`` at most :data:`MAX_SPEED_BANDWIDTH` of the
+      shaft resonance (Table 1: 8.67 Hz against 52.6 Hz; the sweep's drives with a resonance
+      below 2 ``f_n`` chattered at standstill, 88 % and 3.9 % of ``x0_hat``, and held with
+      ``f_n = f_c/6``).
+    """
     cc = controller_config or ControllerConfig()
-    if not cc.sqtoc.use_lqr:
-        return
-    pp = planning_pars(pars, cc)
-    check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
-                          cc.sqtoc.lqr.leave_fraction)
+    if cc.sqtoc.use_lqr:
+        pp = planning_pars(pars, cc)
+        check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
+                              cc.sqtoc.lqr.leave_fraction)
+    step = 2 * math.pi * pars.p / cc.kalman.encoder_lines
+    if cc.safety.enabled and cc.safety.innovation_max is not None and cc.safety.innovation_max < MIN_INNOVATION_STEPS * step:
+        raise ParameterError(
+            f"SafetyConfig.innovation_max = {cc.safety.innovation_max:g} rad is less than "
+            f"{MIN_INNOVATION_STEPS:g} encoder steps ({step:.3g} rad el. each with p = {pars.p}): "
+            "quantisation would read as encoder glitches", "p", pars.p)
+    f_c = pars.abstract.f_c
+    if speed_mode and cc.speed.f_n > MAX_SPEED_BANDWIDTH * f_c:
+        raise ParameterError(
+            f"the speed PI's f_n = {cc.speed.f_n:g} Hz is above {MAX_SPEED_BANDWIDTH:g} of the shaft resonance "
+            f"{f_c:.4g} Hz: the speed loop would excite the shaft; set SpeedPIConfig(f_n=...) to about "
+            f"{f_c / 6:.3g} Hz (section 5: 6 times below the resonance)", "c", pars.c)
 
 
 @lru_cache(maxsize=None)
@@ -453,6 +480,7 @@ def run_speed_scenario(pars: DrivePars, plant: str = "drive-avg", duration: floa
         raise InputError("the plant must have the controller's sampling period h")
     if duration <= 0:
         raise InputError(f"duration must be > 0, got {duration!r}")
+    check_deployable(pars, controller_config, speed_mode=True)
     loop = get_loop(pars, plant, controller_config, plant_config)
     v_dc = plant_pars.v_dc
     X0 = _start(loop, pars, plant_pars, 0.0, 0.0, 0.0, 0.0, 0.0, v_dc)  # the PI integrator starts at 0
