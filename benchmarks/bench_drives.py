@@ -274,8 +274,7 @@ def main():
     for goal, n in goals.most_common():
         print(f"  failed  {n:3d}: {goal}")
     speed_ref = [r for r in measured if "speed_refused" in r]
-    print(f"  speed mode refused (standstill not run): {len(speed_ref)}"
-          + (f" ({'; '.join(sorted({r['speed_refused'].split(':')[0] for r in speed_ref}))})" if speed_ref else ""))
+    print(f"  speed mode refused (standstill not run): {len(speed_ref)} (the speed PI's f_n above half the resonance)")
     print(f"  steps not measured (voltage limit within the step, no load): "
           f"{sum(r.get('not_measured', 0) for r in measured)}")
     built = [r for r in measured if "c_build" in r]
