@@ -12,9 +12,9 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
 * **SQTOC gap**: the closed loop on the sampled abstract model on the same cases, time to
   band over the STPM optimum (reported, median and worst);
 * **steps**: the deployed loop on ``drive-avg`` (default noise 0.05 A), 0 -> -30 % and 0 ->
-  -80 % of the deployed reference limit (Fig. 4-like; without load the drive accelerates, so
-  the run starts at the load speed that makes it pass standstill half-way, keeping the
-  run short enough that the speed stays below half the speed where the stator voltage at that
+  -80 % of the deployed reference limit (Fig. 4-like, from rest; without load the drive
+  accelerates, so the run is short enough that the speed stays below half the speed where
+  the stator voltage at that
   torque reaches ``u_hat``; a step for which that leaves less than ``1.5 T_opt + 6 ms`` is not
   measured and counted as such); goals: time to band <= 1.5x the
   STPM optimum of that step (point of comparison: reaching the band, the settle optimum is
@@ -155,19 +155,19 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
     for frac in STEP_FRACTIONS:
         ref = -round(frac * hi, 4)
         T_opt = stpm.solve(x0, ref, 0.0, target="band").T
-        # the whole drive accelerates at p x0_ss/(J_m + J_l) (no load): the run starts at the
-        # speed that makes it pass standstill half-way and is cut so that |omega| stays below
-        # SPEED_FRACTION of the speed where the stator voltage at that torque reaches u_hat
+        # the whole drive accelerates at p x0_ss/(J_m + J_l) (no load): the run from rest is
+        # cut so that |omega| stays below SPEED_FRACTION of the speed where the stator voltage
+        # at that torque reaches u_hat
         key = f"step{int(frac * 100)}"
         accel = pars.p * a.sigma * ref / (pars.J_m + pars.J_l)
         i_d, i_q = mtpa_currents_for_torque(pars, a.sigma * ref)
         psi_s = math.hypot(pars.psi_m + pars.L_d * i_d, pars.L_q * i_q)
-        duration = min(max(0.03, 8 * T_opt), 2 * SPEED_FRACTION * a.u_hat / psi_s / abs(accel))
+        duration = min(max(0.03, 8 * T_opt), SPEED_FRACTION * a.u_hat / psi_s / abs(accel))
         if duration < 1.5 * T_opt + 0.006:
             res[key] = {"ratio": math.nan, "not_measured": "voltage limit within the step without load"}
             res["not_measured"] = res.get("not_measured", 0) + 1
             continue
-        run = run_drive_step(pars, ref, duration=duration, omega_l0=-0.5 * accel * duration)
+        run = run_drive_step(pars, ref, duration=duration)
         ratio = run.settle_time() / T_opt
         i_s = float(run.i_s.max() / pars.I_max)
         exits = _exits_after_takeover(run["lqr_active"])
