@@ -24,9 +24,11 @@ from functools import lru_cache
 
 import numpy as np
 
-from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE
-from tscontrol.errors import InputError
-from tscontrol.models.abstract import abstract_state, x_ss
+from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, planning_pars
+from tscontrol.control.kalman import kalman_design
+from tscontrol.control.lqr import check_takeover_region, lqr_design
+from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
+from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
 from tscontrol.models.drive import inverse_park
 from tscontrol.models.inverter import inverter_model
 from tscontrol.params import DrivePars, electromagnetic_torque, mtpa_currents_for_torque
@@ -109,7 +111,48 @@ def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | 
     """The cached compiled loop for this controller and plant model."""
     if plant not in PLANTS:
         raise InputError(f"plant must be one of {PLANTS}, got {plant!r}")
-    return _get_loop(pars, plant, controller_config or ControllerConfig(), plant_config or PlantConfig(), bool(jit))
+    cc = controller_config or ControllerConfig()
+    check_deployable(pars, cc)
+    return _get_loop(pars, plant, cc, plant_config or PlantConfig(), bool(jit))
+
+
+#: The speed PI's ``f_n`` may be at most this fraction of the shaft resonance ``f_c``.
+MAX_SPEED_BANDWIDTH = 0.5
+#: The encoder-glitch threshold must span at least this many encoder steps (electrical).
+MIN_INNOVATION_STEPS = 10.0
+
+
+def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None = None,
+                     speed_mode: bool = False) -> None:
+    """Refuse a drive the deployed cascade cannot hold, naming why; raises
+    :class:`~tscontrol.errors.ParameterError`.
+
+    * the estimation noise against the LQR's region
+      (:func:`tscontrol.control.lqr.check_takeover_region`);
+    * ``SafetyConfig.innovation_max`` at least :data:`MIN_INNOVATION_STEPS` encoder steps
+      ``2 pi p/lines`` (else quantisation alone reads as an encoder glitch);
+    * with ``speed_mode``: the speed PI's ``f_n`` at most :data:`MAX_SPEED_BANDWIDTH` of the
+      shaft resonance (Table 1: 8.67 Hz against 52.6 Hz; the sweep's drives with a resonance
+      below 2 ``f_n`` chattered at standstill, 88 % and 3.9 % of ``x0_hat``, and held with
+      ``f_n = f_c/6``).
+    """
+    cc = controller_config or ControllerConfig()
+    if cc.sqtoc.use_lqr:
+        pp = planning_pars(pars, cc)
+        check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
+                              cc.sqtoc.lqr.leave_fraction)
+    step = 2 * math.pi * pars.p / cc.kalman.encoder_lines
+    if cc.safety.enabled and cc.safety.innovation_max is not None and cc.safety.innovation_max < MIN_INNOVATION_STEPS * step:
+        raise ParameterError(
+            f"SafetyConfig.innovation_max = {cc.safety.innovation_max:g} rad is less than "
+            f"{MIN_INNOVATION_STEPS:g} encoder steps ({step:.3g} rad el. each with p = {pars.p}): "
+            "quantisation would read as encoder glitches", "p", pars.p)
+    f_c = pars.abstract.f_c
+    if speed_mode and cc.speed.f_n > MAX_SPEED_BANDWIDTH * f_c:
+        raise ParameterError(
+            f"the speed PI's f_n = {cc.speed.f_n:g} Hz is above {MAX_SPEED_BANDWIDTH:g} of the shaft resonance "
+            f"{f_c:.4g} Hz: the speed loop would excite the shaft; set SpeedPIConfig(f_n=...) to about "
+            f"{f_c / 6:.3g} Hz (section 5: 6 times below the resonance)", "c", pars.c)
 
 
 @lru_cache(maxsize=None)
@@ -302,6 +345,48 @@ def _start(loop: DriveLoop, pars, plant_pars, T_e, T_s, omega_m, omega_l, d, v_d
                               duty=_initial_duty(plant_pars, x, v_dc))
 
 
+#: Significant digits of the deployed reference limits (:func:`deployed_reachable_range`).
+LIMIT_DIGITS = 4
+
+
+def _round_inward(v: float, digits: int) -> float:
+    """``v`` rounded towards zero to ``digits`` significant digits (exact in ``%.{digits}g``)."""
+    if v == 0.0:
+        return 0.0
+    e = math.floor(math.log10(abs(v))) - digits + 1
+    scale = 10.0 ** (-e)
+    r = math.floor(abs(v) * scale) / scale
+    r = float(f"{r:.{digits}g}")
+    if r > abs(v):  # a binary rounding step up: one unit down
+        r = float(f"{(math.floor(abs(v) * scale) - 1) / scale:.{digits}g}")
+    return math.copysign(r, v)
+
+
+def deployed_reachable_range(pars: DrivePars, d: float = 0.0,
+                             controller_config: ControllerConfig | None = None) -> tuple[float, float]:
+    """The torque-mode references [Nm] the deployed cascade reaches and holds with load ``d``.
+
+    The cascade plans with the torque limit of ``current_margin I_max`` (margin for the inner
+    loop's current limit, :func:`~tscontrol.control.controller.planning_pars`) and clips
+    torque-mode references to ``ref_margin`` of that range (eq. (14)); a reference beyond
+    would be clipped and never reached.  The bounds are rounded towards zero to
+    :data:`LIMIT_DIGITS` significant digits, so the printed limit is the one checked.
+    """
+    cc = controller_config or ControllerConfig()
+    lo, hi = reachable_limits(planning_pars(pars, cc).abstract, float(d), cc.ref_margin)
+    return _round_inward(lo, LIMIT_DIGITS), _round_inward(hi, LIMIT_DIGITS)
+
+
+def check_deployed_reachable(pars: DrivePars, x3_ref: float, d: float = 0.0,
+                             controller_config: ControllerConfig | None = None) -> None:
+    """Raise :class:`~tscontrol.errors.UnreachableReferenceError` unless ``x3_ref`` is in
+    :func:`deployed_reachable_range` (the message prints the limits it checks)."""
+    pars.abstract.check_reachable(x3_ref, d)
+    lo, hi = deployed_reachable_range(pars, d, controller_config)
+    if not lo <= x3_ref <= hi:
+        raise UnreachableReferenceError(x3_ref, d, lo, hi)
+
+
 def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: float = 0.0, omega_l0: float = 0.0,
                    plant: str = "drive-avg", duration: float = 0.03, plant_pars: DrivePars | None = None,
                    x_init=None, t_pre: float = 0.0, noise_std: float = 0.05, seed: int = 0,
@@ -315,7 +400,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     pars : DrivePars
         The controller's parameters.
     x3_ref, x3_from : float
-        Reference after and before the step [Nm] (``x3_ref`` must be reachable with ``d``).
+        Reference after and before the step [Nm] (``x3_ref`` must be in :func:`deployed_reachable_range` with ``d``).
     d : float
         Load torque [Nm] (constant unless ``load_profile(t)`` is given).
     omega_l0 : float
@@ -356,7 +441,7 @@ def run_drive_step(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: floa
     if duration <= 0:
         raise InputError(f"duration must be > 0, got {duration!r}")
     a = pars.abstract
-    a.check_reachable(x3_ref, d)
+    check_deployed_reachable(pars, x3_ref, d, controller_config)
     loop = get_loop(pars, plant, controller_config, plant_config, jit=jit)
     if x_init is None:
         x_init = x_ss(a, x3_from, d)
@@ -395,6 +480,7 @@ def run_speed_scenario(pars: DrivePars, plant: str = "drive-avg", duration: floa
         raise InputError("the plant must have the controller's sampling period h")
     if duration <= 0:
         raise InputError(f"duration must be > 0, got {duration!r}")
+    check_deployable(pars, controller_config, speed_mode=True)
     loop = get_loop(pars, plant, controller_config, plant_config)
     v_dc = plant_pars.v_dc
     X0 = _start(loop, pars, plant_pars, 0.0, 0.0, 0.0, 0.0, 0.0, v_dc)  # the PI integrator starts at 0
