@@ -665,7 +665,9 @@ class AbstractSTPM:
         sub-nodes and end on ``x_ss`` (on ``(x0, x2, x3)`` as for ``"point"``), which is an
         equilibrium: from there the state stays for good.  ``|x0| <= x0_hat`` everywhere.
         Starts: the point optimum cut at its last band entry, and the band optimum; the
-        best verified one is returned.  Verification (:meth:`verify_settle`) re-simulates
+        best verified one is returned.  Only if none passes, a retry ladder follows (warm
+        re-solves of non-converged starts, a start from the admissible sampled settle LP, a
+        finer tail NLP; docs/references.md), its results held to the same verification.  Verification (:meth:`verify_settle`) re-simulates
         the whole trajectory on a fine grid and rejects a tail that leaves the band by more
         than ``band_tol`` (relative to the half-width) or does not end on ``x_ss``.
 
