@@ -71,6 +71,25 @@ def _branch(ap: AbstractPars, s, x0_ss):
     return theta_b, x2_b, y1_b, r_b
 
 
+def _hold_arc(ap: AbstractPars, s, ax2, x1_ss, theta_b, x2_b, y1_b, r_b):
+    """The hold arc (``u = 0``, ``x0 = -s x0_hat``) at ``|x2| = ax2``, eq. (38) third case,
+    extended by its tip value: ``(x0, x1, x3, t_go)`` with the junction ``(y1_b, x2_b)``
+    reached after ``theta_b / omega_c`` of the final arc."""
+    w = ap.omega_c
+    ax2c = ca.fmin(ax2, r_b)
+    y1_h = -s * ca.sqrt(ca.fmax(r_b**2 - ax2c**2, 0.0))
+    x0_h = -s * ap.x0_hat
+    x1_h = x1_ss + y1_h
+    x3_h = (x0_h - x1_h / ap.k1) / ap.sigma
+    # forward rotation is counter-clockwise at omega_c: angle from (y1_h, x2) to the junction
+    q2 = s * ax2c
+    cross = y1_h * x2_b - q2 * y1_b
+    dot = y1_h * y1_b + q2 * x2_b
+    ang = ca.atan2(cross, dot)
+    ang = ca.if_else(ang < 0, ang + 2 * ca.pi, ang)
+    return x0_h, x1_h, x3_h, theta_b / w + ang / w
+
+
 def gamma_branches(ap: AbstractPars, x3_ref, d):
     """``(branch(s=+1), branch(s=-1))``: angle, junction point and hold radius of both branches.
 
@@ -109,18 +128,7 @@ def gamma_expressions(ap: AbstractPars, x2, x3_ref, d, branches=None):
     t_f = theta / w
 
     # Hold arc (u = 0, x0 = -s x0_hat), eq. (38) third case, extended by its tip value.
-    ax2c = ca.fmin(ax2, r_b)
-    y1_h = -s * ca.sqrt(ca.fmax(r_b**2 - ax2c**2, 0.0))
-    x0_h = -s * ap.x0_hat
-    x1_h = x1_ss + y1_h
-    x3_h = (x0_h - x1_h / k1) / sigma
-    # forward rotation is counter-clockwise at omega_c: angle from (y1_h, x2) to the junction
-    q2 = s * ax2c
-    cross = y1_h * x2_b - q2 * y1_b
-    dot = y1_h * y1_b + q2 * x2_b
-    ang = ca.atan2(cross, dot)
-    ang = ca.if_else(ang < 0, ang + 2 * ca.pi, ang)
-    t_h = theta_b / w + ang / w
+    x0_h, x1_h, x3_h, t_h = _hold_arc(ap, s, ax2, x1_ss, theta_b, x2_b, y1_b, r_b)
 
     on_final = ax2 <= ca.fabs(x2_b)
     x0 = ca.if_else(on_final, x0_f, x0_h)
@@ -145,8 +153,7 @@ def settle_gamma_expressions(ap: AbstractPars, x2, x3_ref, d, delta):
     :func:`gamma_expressions`.  Returns ``(x0, x1, x3, t_go)`` (``t_go``: time to ``x_T``).
     """
     w, k1, sigma = ap.omega_c, ap.k1, ap.sigma
-    x0_ss = sigma * x3_ref - (sigma - 1.0) * d
-    x1_ss = -ap.k_d / w * d
+    x0_ss, x1_ss, _, _ = steady_state(ap, x3_ref, d)
     s = ca.if_else(x2 >= 0, 1.0, -1.0)
     ax2 = ca.fabs(x2)
     r = ap.r
@@ -173,17 +180,7 @@ def settle_gamma_expressions(ap: AbstractPars, x2, x3_ref, d, delta):
     x1_w = x1_ss - s * x2_T * ca.sqrt(ca.fmax(1.0 - q**2, 0.0))
     t_w = -ca.asin(ca.sqrt(ca.fmax(1.0 - q**2, 0.0))) / w
     # hold arc, extended by its tip value
-    ax2c = ca.fmin(ax2, r_b)
-    y1_h = -s * ca.sqrt(ca.fmax(r_b**2 - ax2c**2, 0.0))
-    x0_h = -s * ap.x0_hat
-    x1_h = x1_ss + y1_h
-    x3_h = (x0_h - x1_h / k1) / sigma
-    q2 = s * ax2c
-    cross = y1_h * x2_b - q2 * y1_b
-    dot = y1_h * y1_b + q2 * x2_b
-    ang = ca.atan2(cross, dot)
-    ang = ca.if_else(ang < 0, ang + 2 * ca.pi, ang)
-    t_h = theta_b / w + ang / w
+    x0_h, x1_h, x3_h, t_h = _hold_arc(ap, s, ax2, x1_ss, theta_b, x2_b, y1_b, r_b)
     on_swing = ax2 < x2_T
     on_final = ax2 <= ca.fabs(x2_b)
     x0 = ca.if_else(on_swing, x0_T, ca.if_else(on_final, x0_f, x0_h))
