@@ -28,9 +28,14 @@ def test_worst_case_draws_the_band_labelled_lines_and_the_end_of_the_optimum():
         ys = band.get_path().transformed(band.get_patch_transform()).vertices[:, 1]
         assert ys.max() - ys.min() == pytest.approx(2 * hw[i])  # the box of tscontrol.targets
         opt = next(line for line in ax.lines if line.get_label().startswith("STPM") and line.get_linestyle() == "--")
-        end_marker = [line for line in ax.lines if line.get_marker() == "o"]
-        assert end_marker and np.allclose(end_marker[0].get_xydata()[-1], opt.get_xydata()[-1])
-        assert opt.get_xdata()[-1] == pytest.approx(1e3 * w["T_opt"], rel=1e-9)
+        # the optimum (settle: entry and tail) is marked where it enters the band for good, on its curve
+        entry = [line for line in ax.lines if line.get_marker() == "o"]
+        assert entry
+        t_e, y_e = entry[0].get_xydata()[-1]
+        assert t_e == pytest.approx(1e3 * w["T_opt"], rel=1e-9)
+        t_o, y_o = opt.get_xdata(), opt.get_ydata()
+        assert t_o[0] <= t_e <= t_o[-1]
+        assert y_e == pytest.approx(np.interp(t_e, t_o, y_o), abs=0.02 * hw[i])
     ts_labels = [t.get_text() for t in ax_ts.get_legend().get_texts()]
     te_labels = [t.get_text() for t in ax_te.get_legend().get_texts()]
     assert any(lab.startswith("reference x3*") for lab in ts_labels)
@@ -43,7 +48,8 @@ def test_solve_plot_phase_planes_have_units():
 
     pars = DrivePars()
     res = AbstractSTPM(pars).solve(np.zeros(4), -2.0, 0.0)
-    _, (_, ax12, ax23) = plot_stpm(res, pars)
+    fig = plot_stpm(res, pars)
+    _, ax12, ax23 = fig.axes[:3]
     for ax in (ax12, ax23):
         for label in (ax.get_xlabel(), ax.get_ylabel()):
             assert "[rad/s]" in label or "[Nm]" in label, label

@@ -95,9 +95,8 @@ def worst_case(result, axs=None):
         ax.plot(1e3 * t_run, x_run[:, i], label=f"{label} {name}")
         ax.plot(t_opt_ms, x_opt[:, i], "--", color="tab:orange", label=f"STPM {target} optimum {name} (abstract model)")
         # mark where the optimum enters the band (and, for the band target, where it ends)
-        k_T = int(np.searchsorted(t_opt_ms, 1e3 * opt.T))
-        k_T = min(k_T, len(t_opt_ms) - 1)
-        ax.plot(t_opt_ms[k_T], x_opt[k_T, i], "o", color="tab:orange", ms=5)
+        x_T = np.asarray(opt.sample(np.array([opt.T])), float).reshape(-1, 4)[0]
+        ax.plot(1e3 * opt.T, x_T[i], "o", color="tab:orange", ms=5)
         ax.axvline(1e3 * opt.T, color="tab:orange", lw=0.6, ls=":",
                    label=f"optimum enters the band{' for good' if target == 'settle' else ''}, T = {1e3 * opt.T:.2f} ms")
     axs[0].axhline(case.x3_ref, color="k", lw=0.7, label=f"reference x3* = {case.x3_ref:.2f} Nm")
