@@ -14,10 +14,9 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
 * **steps**: the deployed loop on ``drive-avg`` (default noise 0.05 A), 0 -> -30 % and 0 ->
   -80 % of the deployed reference limit (Fig. 4-like, from rest; without load the drive
   accelerates, so the run is short enough that the speed stays below half the speed where
-  the stator voltage at that
-  torque reaches ``u_hat``; a step for which that leaves less than ``1.5 T_opt + 6 ms`` is not
-  measured and counted as such); goals: time to band <= 1.5x the
-  STPM optimum of that step (point of comparison: reaching the band, the settle optimum is
+  the stator voltage at that torque reaches ``u_hat``; a step for which that leaves less
+  than ``1.5 T_opt + 6 ms`` is not measured and counted as such); goals: time to band
+  <= 1.5x the STPM optimum of that step (point of comparison: reaching the band, the settle optimum is
   not computed here), ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits after the takeover;
 * **standstill**: speed mode, zero speed reference, no load, 50 ms, without and with
   current noise (0.05 A); goals after the first 5 ms: ``|T_e| <= 2 % x0_hat``, no
@@ -34,8 +33,8 @@ listed by goal.  Usage::
     python benchmarks/bench_drives.py [--drives 50] [--seed 0] [--cases 20] [--build-every 10]
                                       [--json FILE]
 
-The default 50 drives take about 9 minutes on one core (about half are refused, a measured
-drive takes about 20-35 s, most of it compiling its loop); the issue's 200 about 50 minutes.
+The default 50 drives take about 5 minutes on one core (about half are refused; a measured
+drive takes 5-35 s, most of it compiling its loops); 100 drives took 631 s, 200 about 20 min.
 """
 
 from __future__ import annotations
