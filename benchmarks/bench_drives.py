@@ -216,7 +216,7 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--drives", type=int, default=50, help="drives to draw (200: about 50 min)")
+    ap.add_argument("--drives", type=int, default=50, help="drives to draw (200: about 20 min)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
     ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
