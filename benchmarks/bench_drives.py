@@ -30,11 +30,11 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
 Prints one line per drive and the table: drives tried, met, refused (by reason), failures
 listed by goal.  Usage::
 
-    python benchmarks/bench_drives.py [--drives 50] [--seed 0] [--cases 20] [--build-every 10]
+    python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
                                       [--json FILE]
 
-The default 50 drives take about 5 minutes on one core (about half are refused; a measured
-drive takes 5-35 s, most of it compiling its loops); 100 drives took 631 s, 200 about 20 min.
+The default 200 drives took 528 s on one core (about 45 % are refused; a measured drive
+takes 3-35 s, most of it compiling its loops).
 """
 
 from __future__ import annotations
@@ -216,7 +216,7 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--drives", type=int, default=50, help="drives to draw (200: about 20 min)")
+    ap.add_argument("--drives", type=int, default=200, help="drives to draw")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
     ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
