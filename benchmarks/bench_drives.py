@@ -14,10 +14,9 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
 * **steps**: the deployed loop on ``drive-avg`` (default noise 0.05 A), 0 -> -30 % and 0 ->
   -80 % of the deployed reference limit (Fig. 4-like, from rest; without load the drive
   accelerates, so the run is short enough that the speed stays below half the speed where
-  the stator voltage at that
-  torque reaches ``u_hat``; a step for which that leaves less than ``1.5 T_opt + 6 ms`` is not
-  measured and counted as such); goals: time to band <= 1.5x the
-  STPM optimum of that step (point of comparison: reaching the band, the settle optimum is
+  the stator voltage at that torque reaches ``u_hat``; a step for which that leaves less
+  than ``1.5 T_opt + 6 ms`` is not measured and counted as such); goals: time to band
+  <= 1.5x the STPM optimum of that step (point of comparison: reaching the band, the settle optimum is
   not computed here), ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits after the takeover;
 * **standstill**: speed mode, zero speed reference, no load, 50 ms, without and with
   current noise (0.05 A); goals after the first 5 ms: ``|T_e| <= 2 % x0_hat``, no
@@ -31,11 +30,11 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
 Prints one line per drive and the table: drives tried, met, refused (by reason), failures
 listed by goal.  Usage::
 
-    python benchmarks/bench_drives.py [--drives 50] [--seed 0] [--cases 20] [--build-every 10]
+    python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
                                       [--json FILE]
 
-The default 50 drives take about 9 minutes on one core (about half are refused, a measured
-drive takes about 20-35 s, most of it compiling its loop); the issue's 200 about 50 minutes.
+The default 200 drives took 528 s on one core (about 45 % are refused; a measured drive
+takes 3-35 s, most of it compiling its loops).
 """
 
 from __future__ import annotations
@@ -217,7 +216,7 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--drives", type=int, default=50, help="drives to draw (200: about 50 min)")
+    ap.add_argument("--drives", type=int, default=200, help="drives to draw")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
     ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
