@@ -411,11 +411,13 @@ class AbstractPars:
         return dataclasses.asdict(self)
 
     # --------------------------------------------------------------- reachability
-    def reachable_range(self, d: float = 0.0) -> tuple[float, float]:
-        """Interval of torsional-torque references holdable with load ``d`` [Nm]."""
+    def reachable_range(self, d: float = 0.0, margin: float = 1.0) -> tuple[float, float]:
+        """Interval of torsional-torque references holdable with load ``d`` [Nm], eq. (14):
+        ``|sigma x3 - (sigma - 1) d| <= margin x0_hat`` (floats or SX); the one home of this
+        formula (:func:`tscontrol.models.abstract.reachable_limits` calls it)."""
         return (
-            (-self.x0_hat + (self.sigma - 1.0) * d) / self.sigma,
-            (self.x0_hat + (self.sigma - 1.0) * d) / self.sigma,
+            (-margin * self.x0_hat + (self.sigma - 1.0) * d) / self.sigma,
+            (margin * self.x0_hat + (self.sigma - 1.0) * d) / self.sigma,
         )
 
     def check_reachable(self, x3_ref: float, d: float = 0.0, name: str = "x3_ref") -> None:

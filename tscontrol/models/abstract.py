@@ -118,9 +118,7 @@ def x_ss_sx(ap: AbstractPars, x3_ref, d) -> ca.SX:
 def reachable_limits(ap: AbstractPars, d, margin: float = 1.0):
     """Bounds ``(lo, hi)`` [Nm] of the T_s references holdable with load ``d``, eq. (14):
     ``|sigma x3 - (sigma - 1) d| <= margin x0_hat``.  Floats or SX."""
-    lo = (-margin * ap.x0_hat + (ap.sigma - 1.0) * d) / ap.sigma
-    hi = (margin * ap.x0_hat + (ap.sigma - 1.0) * d) / ap.sigma
-    return lo, hi
+    return ap.reachable_range(d, margin)
 
 
 def abstract_state(ap: AbstractPars, T_e, omega_m, T_s, omega_l):
