@@ -131,10 +131,11 @@ class SampledLimit:
             return None
         raise SolverError(f"HiGHS failed on the N={N}, M={M} settle LP: {r.message}", status=f"highs:{r.status}")
 
-    def _fewest(self, lp, N_hint, lo=0, guard=False):
+    def _fewest(self, lp, N_hint, lo=0, guard=False, floor=-1, what="settle target"):
         """Fewest ``N`` with ``lp(N)`` feasible: grow from ``N_hint``, bisect; ``guard`` checks
-        ``n_check`` values below for non-monotone feasibility.  ``lo`` is known infeasible
-        (or -1 if nothing is known)."""
+        ``n_check`` values below (down to ``floor`` excluded) for non-monotone feasibility.
+        ``lo`` is known infeasible (or -1 if nothing is known); ``what`` names the target in
+        the error raised when nothing is feasible up to ``N_max``."""
         hi = min(max(lo + 1, int(N_hint or 1)), self.N_max)
         if lp(hi) is not None:
             step = 1
@@ -147,7 +148,7 @@ class SampledLimit:
             while lp(hi) is None:
                 if hi >= self.N_max:
                     raise SolverError(
-                        f"settle target not reached within N_max={self.N_max} samples ({self.N_max * self.h:.3g} s)",
+                        f"{what} not reached within N_max={self.N_max} samples ({self.N_max * self.h:.3g} s)",
                         status="Infeasible up to N_max",
                     )
                 lo, hi = hi, min(hi + step, self.N_max)
@@ -159,7 +160,7 @@ class SampledLimit:
             else:
                 hi = mid
         if guard:
-            for N in range(hi - 2, max(hi - 2 - self.n_check, -1), -1):
+            for N in range(hi - 2, max(hi - 2 - self.n_check, floor), -1):
                 if lp(N) is not None:
                     hi = N
         return hi
@@ -289,34 +290,9 @@ class SampledLimit:
                 feasible[N] = self._lp(N, x_init, d, x_ss, target)
             return feasible[N]
 
-        # bracket: lo infeasible (0 always is), hi feasible; grow from 1 or from the hint
-        lo, hi = 0, max(1, int(N_hint or 1))
-        if N_hint and lp(hi) is not None:
-            step = 1
-            while hi - step > 0 and lp(hi - step) is not None:
-                hi -= step
-                step *= 2
-            lo = max(hi - step, 0)
-        else:
-            step = 1
-            while lp(hi) is None:
-                if hi >= self.N_max:
-                    raise SolverError(
-                        f"target not reached within N_max={self.N_max} samples ({self.N_max * self.h:.3g} s)",
-                        status="Infeasible up to N_max",
-                    )
-                lo, hi = hi, min(hi + step, self.N_max)
-                step *= 2
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if lp(mid) is None:
-                lo = mid
-            else:
-                hi = mid
-        if target == "band":  # guard against non-monotone feasibility just below N*
-            for N in range(hi - 2, max(hi - 2 - self.n_check, 0), -1):
-                if lp(N) is not None:
-                    hi = N
+        # bracket: lo infeasible (0 always is), hi feasible; grow from 1 or from the hint; the
+        # band target is guarded against non-monotone feasibility just below N*
+        hi = self._fewest(lp, N_hint, 0, guard=target == "band", floor=0, what="target")
         sol = lp(hi)
         n_lp = len(feasible)
         u = sol * self.a.u_hat
