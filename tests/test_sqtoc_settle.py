@@ -177,10 +177,10 @@ def test_small_step_settles_much_sooner_and_never_below_the_admissible_bound(par
     assert not run.leaves_band_after_entry()
 
 
-def test_default_is_unchanged_by_the_settle_code(pars):
-    """settle_share = 0 builds the same expression graph as before (the default's tables)."""
+def test_default_never_captures(pars):
+    """The default (settle_share = 0) never enters the capture mode, and the preset keeps the
+    Function's outputs (the C wrapper and the simulators read them by position)."""
     f = sqtoc_function(pars)
-    assert "capture" not in {k for k, v in MODES.items() if v in ()}  # no new default output
     run = simulate_abstract(pars, step_case(pars, -7.3, 0.0), duration=0.03)
     assert MODES["capture"] not in set(run.mode.tolist())
     assert f.n_out() == sqtoc_function(pars, SQTOCConfig.settle()).n_out()

@@ -163,7 +163,7 @@ def _optimum(case: Case, pars: DrivePars, options: dict, row: dict, plant_pars: 
         row["sampled_time_s"] = time.perf_counter() - t0
 
 
-def _gaps(row: dict) -> None:
+def _gaps(row: dict, T_band: float) -> None:
     """Gaps of the time to band against each reference (:data:`REFERENCES`).
 
     A reference of 0 (the state starts in the band and can stay) gives a gap of 0 when the loop
@@ -178,7 +178,7 @@ def _gaps(row: dict) -> None:
         return 0.0 if ttb == 0 else math.inf
 
     row["gap"] = gap(row["T_opt"])
-    row["gap_band"] = gap(row.get("T_band_opt", row.get("T_stpm")))
+    row["gap_band"] = gap(T_band)
     T_s = row.get("T_sampled")
     row["gap_sampled"] = ttb / T_s - 1.0 if _finite(T_s) and T_s > 0 else math.nan
     T_p = row.get("T_stpm_point")
@@ -207,9 +207,7 @@ def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) ->
         row.update(T_opt=row["T_stpm_settle"], opt_source="abstract STPM settle")
     else:
         row.update(T_opt=row["T_stpm"], opt_source="abstract STPM band")
-    row["T_band_opt"] = row["T_stpm"]
-    _gaps(row)
-    del row["T_band_opt"]
+    _gaps(row, row["T_stpm"])
 
 
 @lru_cache(maxsize=4)
@@ -278,6 +276,4 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
     use_drive = _finite(row.get(key_drive))
     row.update(T_opt=row[key_drive] if use_drive else row[key_abs],
                opt_source=f"{'drive' if use_drive else 'abstract'} STPM {kind}")
-    row["T_band_opt"] = row["T_stpm_drive"] if _finite(row.get("T_stpm_drive")) else row["T_stpm"]
-    _gaps(row)
-    del row["T_band_opt"]
+    _gaps(row, row["T_stpm_drive"] if _finite(row.get("T_stpm_drive")) else row["T_stpm"])

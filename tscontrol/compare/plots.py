@@ -66,7 +66,7 @@ def worst_case(result, axs=None):
     from tscontrol.optimal import AbstractSTPM
     from tscontrol.sim.abstract_loop import simulate_abstract
 
-    target = "settle" if getattr(result.config, "settle", True) else "band"
+    target = "settle" if result.config.settle else "band"
     opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target=target)
     t_opt, x_opt = opt.trajectory(400)  # settle: the entry and the tail that stays in the band
     if result.config.plant == "abstract":
