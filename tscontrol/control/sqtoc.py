@@ -58,7 +58,7 @@ MODES = {
     "rollback": 3,    # u = -u_e (possibly cut at the torque limit)
     "reversal": 4,    # u_e = u_r case: x2 increases the x3 error, T_e* = sgn(u_e) x0_hat
     "lqr": 5,         # the LQR of section 4.3 is active
-    "capture": 6,     # settle-aware: the reference that puts the next state in the capsule
+    "capture": 6,     # settle-aware: the torque whose free swing peaks at x3_ref (swing capture)
 }
 
 #: Names of the outputs after ``T_e_ref, mode, lqr_active``.
@@ -300,7 +300,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     c_out = config.lqr.leave_fraction * c_safe
     delta = None
     if config.settle_share > 0:
-        # settle-aware: steer to the swing entry x_T(delta) inside the certified capsule
+        # settle-aware: Gamma ends on the in-band swing entry x_T(delta) (docs/sqtoc.md)
         hw3 = float(band_halfwidth(pars)[3])
         delta = config.settle_share * hw3 * ap.sigma
     # aim point of the time-optimal part: the reference itself, or (band_aim > 0) the
@@ -382,14 +382,13 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     # 6. settle-aware swing capture (beyond the paper, docs/sqtoc.md): inside the band and
     # moving towards x3_ref, hold the torque whose free swing (u = 0) peaks exactly at
     # x3_ref as x2 reaches 0; the swing stays in the band by construction
-    swing = ca.SX(0.0)
     if delta is not None:
         dlt = x3_ref - x[3]
         s_m = ca.if_else(dlt >= 0, 1.0, -1.0)
         q = x[2] / (ap.k1 * ap.sigma)
         A = (dlt**2 + q**2) / (2.0 * ca.fmax(ca.fabs(dlt), 1e-9 * hw3))
         T_sw = x0_ss - ap.sigma * s_m * A
-        # the swing enters the band within n_enter periods: with sin(psi) = 1 - |dlt|/A now
+        # the swing enters the band within capture_periods periods: with sin(psi) = 1 - |dlt|/A now
         # and 1 - hw3/A at the band edge, sin(psi + omega_c n h) >= 1 - hw3/A
         a_now = ca.fmin(ca.fmax(1.0 - ca.fabs(dlt) / A, -1.0), 1.0)
         wt = ap.omega_c * config.capture_periods * h
