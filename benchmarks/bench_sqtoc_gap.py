@@ -18,6 +18,9 @@ the same cases; the table gives each one's gap, and the last lines compare each 
 to band with the default's case by case.  Usage::
 
     python benchmarks/bench_sqtoc_gap.py [--n 200] [--small 50] [--seed 0] [--preset default settle] [--json FILE]
+                                          [--refs FILE ...]
+
+``--refs`` reuses the optima of the cases an earlier ``--json`` already solved (the slow part).
 """
 
 from __future__ import annotations
@@ -54,6 +57,38 @@ def small_steps(pars: DrivePars, n: int, seed: int = 1) -> list:
     return out
 
 
+#: Row keys of the optima (:func:`references`), reusable across runs with ``--refs``.
+REF_KEYS = ("stpm_settle", "stpm_band", "stpm_point", "stpm_settle_error", "stpm_band_error", "stpm_point_error",
+            "settle_upper", "settle_lower", "settle_error")
+
+
+def _key(row) -> tuple:
+    """A case's identity in a JSON row: set, index, step and load (exact floats)."""
+    return row["set"], int(row["index"]), float(row["step"]), float(row["d"])
+
+
+def references(pars: DrivePars, stpm, c, M: int) -> dict:
+    """The optima of one case: STPM settle / band / point and the sampled settle bracket (NaN and
+    the error's text where a solver fails: reported, never hidden)."""
+    from tscontrol.optimal import sampled_limit
+
+    row = {}
+    for target in ("settle", "band", "point"):
+        try:
+            row[f"stpm_{target}"] = float(stpm.solve(c.x_init, c.x3_ref, c.d, target=target).T)
+        except TscontrolError as exc:
+            row[f"stpm_{target}"] = math.nan
+            row[f"stpm_{target}_error"] = str(exc)
+    try:
+        hint = math.ceil(row["stpm_settle"] / pars.h) if math.isfinite(row["stpm_settle"]) else None
+        b = sampled_limit(pars, c.x_init, c.x3_ref, c.d, target="settle", N_hint=hint, M=M)
+        row["settle_upper"], row["settle_lower"] = b.T, b.N_lower * pars.h
+    except TscontrolError as exc:
+        row["settle_upper"] = row["settle_lower"] = math.nan
+        row["settle_error"] = str(exc)
+    return row
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200, help="cases of generate_cases")
@@ -63,9 +98,11 @@ def main(argv=None):
     ap.add_argument("--duration", type=float, default=0.06, help="simulated time per case [s]")
     ap.add_argument("--M", type=int, default=120, help="samples the settle bracket stays in the band (240 closes it)")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--refs", nargs="+", metavar="FILE",
+                    help="reuse the optima of matching cases (same set, index, step, load and M) from earlier --json files")
     args = ap.parse_args(argv)
 
-    from tscontrol.optimal import AbstractSTPM, sampled_limit
+    from tscontrol.optimal import AbstractSTPM
 
     pars = DrivePars()
     a = pars.abstract
@@ -74,23 +111,22 @@ def main(argv=None):
     rows = []
     t_opt = 0.0
     t_sim = {p: 0.0 for p in args.preset}
+    known = {}
+    for path in args.refs or ():
+        with open(path) as fh:
+            for r in json.load(fh)["rows"]:
+                if r.get("M", args.M) == args.M:
+                    known[_key(r)] = {k: v for k, v in r.items() if k in REF_KEYS}
+    reused = 0
     for set_name, cases in sets.items():
         for c in cases:
-            row = {"set": set_name, "index": c.index, "step": c.step, "d": c.d}
+            row = {"set": set_name, "index": c.index, "step": c.step, "d": c.d, "M": args.M}
             t0 = time.perf_counter()
-            for target in ("settle", "band", "point"):
-                try:
-                    row[f"stpm_{target}"] = float(stpm.solve(c.x_init, c.x3_ref, c.d, target=target).T)
-                except TscontrolError as exc:  # reported, never hidden
-                    row[f"stpm_{target}"] = math.nan
-                    row[f"stpm_{target}_error"] = str(exc)
-            try:
-                hint = math.ceil(row["stpm_settle"] / pars.h) if math.isfinite(row["stpm_settle"]) else None
-                b = sampled_limit(pars, c.x_init, c.x3_ref, c.d, target="settle", N_hint=hint, M=args.M)
-                row["settle_upper"], row["settle_lower"] = b.T, b.N_lower * pars.h
-            except TscontrolError as exc:
-                row["settle_upper"] = row["settle_lower"] = math.nan
-                row["settle_error"] = str(exc)
+            if _key(row) in known:
+                row.update(known[_key(row)])
+                reused += 1
+            else:
+                row.update(references(pars, stpm, c, args.M))
             t_opt += time.perf_counter() - t0
             for p in args.preset:
                 t0 = time.perf_counter()
@@ -107,7 +143,7 @@ def main(argv=None):
         return np.array([r[name] for r in sel], float)
 
     print(f"SQTOC gap benchmark: {args.n} cases of generate_cases(seed={args.seed}) and {args.small} small steps; "
-          f"h = {pars.h * 1e6:.3f} us; optima {t_opt:.1f} s, simulation "
+          f"h = {pars.h * 1e6:.3f} us; optima {t_opt:.1f} s ({reused} reused), simulation "
           + ", ".join(f"{p} {t:.1f} s" for p, t in t_sim.items()) + "\n")
     refs = {
         f"sampled settle optimum (admissible, M = {args.M})": "settle_upper",

@@ -76,13 +76,20 @@ def test_swing_gamma_is_the_backward_trajectory_from_the_swing_entry(pars, branc
     assert float(g(x[2])[3]) == pytest.approx(0.5 * t_ramp, rel=1e-9)
 
 
+#: The first settle preset (the swing that peaks exactly at x3_ref, within 3 periods of slew).
+FIRST_SETTLE = SQTOCConfig.settle(corner_capture=False, capture_slew_periods=3.0)
+
+
 def test_presets_and_validation():
     assert SQTOCConfig.paper() == SQTOCConfig(band_aim=0.0, settle_share=0.0)
     cfg = SQTOCConfig.settle()
-    assert cfg.settle_share == 0.9 and cfg.band_aim == 0.0
+    assert cfg.settle_share == 0.9 and cfg.band_aim == 0.0 and cfg.corner_capture
+    assert cfg.capture_slew_periods * cfg.lqr.r_frac > 0 and cfg.capture_slew_periods >= 26  # no ramp limit
     assert SQTOCConfig.settle(back_emf=True).back_emf
+    assert not SQTOCConfig().corner_capture
     for bad in ({"settle_share": 1.0}, {"settle_share": -0.1}, {"capture_share": 0.0},
-                {"capture_periods": -1.0}, {"capture_slew_periods": 0.0}, {"band_aim": float("nan")}):
+                {"capture_periods": -1.0}, {"capture_slew_periods": 0.0}, {"band_aim": float("nan")},
+                {"corner_capture": True}):
         with pytest.raises(InputError):
             SQTOCConfig(**bad)
 
@@ -98,7 +105,7 @@ def test_capture_region_is_invariant_on_its_boundary(pars, rng):
     the closed loop; those just outside enter it within ``capture_periods`` and stay; all are
     handed to the LQR, which keeps them in the band."""
     ap = pars.abstract
-    cfg = SQTOCConfig.settle()
+    cfg = FIRST_SETTLE
     hw = band_halfwidth(pars)
     am = abstract_model(pars)
     A = cfg.capture_share * hw[3] * (1 - 1e-9)
@@ -164,11 +171,11 @@ def _settle_lower_bound(pars, case, K=120):
 
 def test_small_step_settles_much_sooner_and_never_below_the_admissible_bound(pars):
     """The issue's -9.95 -> -9.61 Nm step with -2.39 Nm load: the paper-like default steers to
-    the equilibrium (2.07 ms); the settle preset enters the band on the swing (measured
-    1.244 ms), above the lower bound of any admissible sampled loop (the LP)."""
+    the equilibrium (2.07 ms); the first settle preset enters the band on the swing (measured
+    1.290 ms), above the lower bound of any admissible sampled loop (the LP)."""
     case = step_case(pars, -9.61, -9.95, -2.39)
     t_def = simulate_abstract(pars, case, duration=0.06).time_to_band()
-    run = simulate_abstract(pars, case, duration=0.06, config=SQTOCConfig.settle())
+    run = simulate_abstract(pars, case, duration=0.06, config=FIRST_SETTLE)
     t_new = run.time_to_band()
     t_low = _settle_lower_bound(pars, case)
     assert t_low - 1e-12 <= t_new <= 0.65 * t_def
@@ -184,3 +191,124 @@ def test_default_never_captures(pars):
     run = simulate_abstract(pars, step_case(pars, -7.3, 0.0), duration=0.03)
     assert MODES["capture"] not in set(run.mode.tolist())
     assert f.n_out() == sqtoc_function(pars, SQTOCConfig.settle()).n_out()
+
+
+# ---------------------------------------------------------------- the band-corner capture
+
+def _on_brake_swing(pars, cfg, x3_ref, d, m, psi, peak_share=1.0):
+    """The state on the braked swing (centre x3_ref - m W, x0 on its torque) whose peak is
+    ``peak_share`` W beyond x3_ref, at the swing angle psi (moving in direction m)."""
+    ap = pars.abstract
+    W = cfg.capture_share * band_halfwidth(pars)[3]
+    x_ss = np.asarray(abstract_model(pars).steady_state(x3_ref, d)).ravel()
+    R = W * (1.0 + peak_share)
+    x3 = x3_ref - m * W + m * R * math.sin(psi)
+    x2 = m * R * math.cos(psi) * ap.k1 * ap.sigma
+    return _x_init(pars, x_ss[0] - ap.sigma * m * W, x2, x3), x_ss
+
+
+def test_corner_capture_region_is_invariant_on_its_boundary(pars, rng):
+    """The band-corner capture's region on its boundary (issue item 5): states whose braked
+    swing peaks exactly at the largest allowed excursion W beyond x3_ref, anywhere on its
+    in-band rise, and states on the switch A = W to the swing that peaks at x3_ref.  Each is
+    captured, never leaves the band in the closed loop, keeps |x0| <= x0_hat, and ends in the
+    LQR at the steady state."""
+    ap = pars.abstract
+    cfg = SQTOCConfig.settle()
+    hw = band_halfwidth(pars)
+    W = cfg.capture_share * hw[3]
+    for i in range(24):
+        d = rng.uniform(-3.0, 3.0)
+        x3_ref = rng.uniform(-6.0, 6.0)
+        m = rng.choice([-1.0, 1.0])
+        if i % 3 < 2:  # braked swing with the peak on the boundary, in the band, before its peak
+            psi_in = math.asin((W - hw[3]) / (2 * W))
+            psi = rng.uniform(psi_in, 0.49 * math.pi) if i % 3 == 0 else psi_in + 1e-9
+            x, x_ss = _on_brake_swing(pars, cfg, x3_ref, d, m, psi, 1.0 - 1e-9)
+        else:  # on the switch A = W: the swing about x3_ref - m W that peaks at x3_ref
+            psi = rng.uniform(math.asin(1 - hw[3] / W), 0.49 * math.pi)
+            x, x_ss = _on_brake_swing(pars, cfg, x3_ref, d, m, psi, 0.0)
+        assert in_band(x, x_ss, hw)[0]
+        o = sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, cfg)
+        assert o["mode"] == MODES["capture"], (i, d, x3_ref, m, psi)
+        run = simulate_abstract(pars, x, x3_ref, d, duration=0.06, config=cfg)
+        assert run.time_to_band() == 0.0 and not run.leaves_band_after_entry(), (i, d, x3_ref, m, psi)
+        assert set(np.unique(run.mode)) <= {MODES["capture"], MODES["lqr"]}
+        assert run.lqr_active[-1] == 1.0
+        assert run.max_abs_x0() <= ap.x0_hat + 1e-9
+        assert np.all(np.abs(run.x[-1] - x_ss)[[0, 2, 3]] <= 0.05 * hw[[0, 2, 3]])
+
+
+def test_corner_capture_predicts_the_swing_after_the_torque_ramp(pars, rng):
+    """States outside the band that a torque ramp of up to 20 periods brings exactly onto the
+    boundary swing (peak W beyond x3_ref) at the band edge, built by running the exact flow
+    backwards along the ramp: the capture takes them at once (its prediction of the ramp's end
+    is exact), they enter the band within the ramp plus capture_periods plus one period, and
+    stay."""
+    ap = pars.abstract
+    am = abstract_model(pars)
+    cfg = SQTOCConfig.settle()
+    hw = band_halfwidth(pars)
+    W = cfg.capture_share * hw[3]
+    slew = ap.u_hat * ap.h / ap.tau0
+    n_ok = 0
+    for i in range(16):
+        d = rng.uniform(-2.0, 2.0)
+        x3_ref = rng.uniform(-5.0, 5.0)
+        m = rng.choice([-1.0, 1.0])
+        psi_in = math.asin((W - hw[3]) / (2 * W))
+        psi = psi_in - rng.uniform(0.0, 0.9) * ap.omega_c * cfg.capture_periods * ap.h
+        x_end, x_ss = _on_brake_swing(pars, cfg, x3_ref, d, m, psi, 1.0 - 1e-6)
+        n_r = rng.uniform(1.0, 20.0)
+        if abs(x_end[0] - m * n_r * slew) > ap.x0_hat:
+            continue
+        t_r = n_r * ap.h
+        M = np.zeros((6, 6))  # exact backward flow along the ramp u = m u_hat
+        M[:4, :4] = -am.A
+        M[:4, 4] = -(am.B * m * ap.u_hat + am.E * d)
+        x = (expm(M * t_r) @ np.concatenate([x_end, [1.0, 0.0]]))[:4]
+        assert x[0] == pytest.approx(x_end[0] - m * n_r * slew, abs=1e-9)
+        assert not in_band(x, x_ss, hw)[0]
+        o = sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, cfg)
+        assert o["mode"] == MODES["capture"], (i, d, x3_ref, m, n_r)
+        assert o["T_e_ref"] == pytest.approx(x_end[0], abs=1e-9)  # the swing's torque: the ramp's end
+        run = simulate_abstract(pars, x, x3_ref, d, duration=0.06, config=cfg)
+        assert run.time_to_band() <= t_r + (cfg.capture_periods + 1) * ap.h + 1e-12, (i, d, x3_ref, m, n_r)
+        assert not run.leaves_band_after_entry()
+        assert run.max_abs_x0() <= ap.x0_hat + 1e-9
+        n_ok += 1
+    assert n_ok >= 10
+
+
+#: (x3_from, x3_ref, d) [Nm]: the issue's four rows and two of the benchmark's small steps
+#: (``benchmarks/bench_sqtoc_gap.py``, seed 1) where the first settle preset was 10-64 % late.
+NAMED_STEPS = [
+    (0.0, -7.3, 0.0),
+    (-9.95, -9.61, -2.39),
+    (-8.875, -8.109, 2.45),
+    (0.116, -0.490, -2.84),
+    (0.8278705130725879, 1.0774769169101108, -0.5448051817850326),
+    (0.8630027968700009, 0.3947163548027183, 1.612630559454999),
+]
+
+
+@pytest.mark.parametrize("x3_from, x3_ref, d", NAMED_STEPS)
+def test_corner_capture_settles_within_a_sample_of_the_admissible_optimum(pars, x3_from, x3_ref, d):
+    """Against the admissible sampled settle optimum (upper LP of the bracket, M = 120,
+    HiGHS): the preset settles at most one period after it (measured: on or before it on the
+    four issue rows, one period after on the two small steps) and never before the lower bound
+    of any sampled loop that settles; the first settle preset was later by more than a period
+    on all but the first of these."""
+    from tscontrol.optimal import sampled_limit
+
+    ap = pars.abstract
+    case = step_case(pars, x3_ref, x3_from, d)
+    b = sampled_limit(pars, case.x_init, case.x3_ref, case.d, target="settle", M=120)
+    run = simulate_abstract(pars, case, duration=0.06, config=SQTOCConfig.settle())
+    t_new = run.time_to_band()
+    assert b.N_lower * ap.h - 1e-12 <= t_new <= b.T + ap.h + 1e-12
+    assert not run.leaves_band_after_entry()
+    assert run.max_abs_x0() <= ap.x0_hat + 1e-9
+    t_old = simulate_abstract(pars, case, duration=0.06, config=FIRST_SETTLE).time_to_band()
+    if x3_from != 0.0:
+        assert t_old > b.T + 1.5 * ap.h

@@ -68,6 +68,10 @@ PREDICTION_OUTPUTS = (
 )
 
 _BIG = 1e6
+#: The band-corner capture hands over to the LQR within this share of the x3 band of ``x_ss``
+#: (in ``x3`` and in ``q = x2/(k1 sigma)``): more than the swing moves in one period at its top
+#: (``omega_c h`` = 0.015 of its radius), well inside the LQR's region.
+TOP_SHARE = 0.02
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,29 @@ class SQTOCConfig:
         paper's controller.  The default 0.05 Nm (a fifth of the x3 band) was measured on 60
         cases: median gap to the point optimum 0.12 % instead of 0.38 %, worst 1.0 % instead
         of 2.5 %; 0.1 Nm lets 2 of 60 cases leave the band again, 0.2 Nm breaks the loop.
+    settle_share : float
+        Beyond the paper (settle-aware, ``docs/sqtoc.md``), in ``[0, 1)``: Gamma ends on the
+        in-band swing entry ``x_T`` with ``x0`` at ``settle_share`` of the ``x0`` band below
+        (above) ``x0_ss`` instead of on ``x_ss`` (``models.gamma.settle_gamma_expressions``),
+        and the swing capture is on.  0 (default): the paper's Gamma, no capture.
+    corner_capture : bool
+        The band-corner capture (:func:`_corner_capture`, the preset :meth:`settle`): the
+        swing may peak beyond ``x3_ref`` (braked at the edge of the ``x0`` band) and is
+        predicted from the end of the torque ramp that starts it.  Off: the swing that peaks
+        exactly at ``x3_ref`` only (the first settle preset).  Needs ``settle_share > 0``.
+    capture_share : float
+        In ``(0, 1)``: the capture's swings stay within this share of the ``x3`` band, and
+        the brake holds ``x0`` at this share of the ``x0`` band.
+    capture_periods : float
+        The capture applies where its swing is in the ``x3`` band or enters it within this
+        many periods.
+    capture_slew_periods : float
+        ... and where the torque reaches the swing's value within this many periods of full
+        slew (``u_hat h/tau0`` a period).  The :meth:`settle` preset's 30 is more than the
+        25.2 periods of a ramp across the whole range ``+-x0_hat``: no limit.
+    capture_rest : float
+        First capture only: ``|x2|`` below this share of the largest in-band swing counts
+        as at rest.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -110,6 +137,7 @@ class SQTOCConfig:
     back_emf: bool = False
     band_aim: float = 0.05
     settle_share: float = 0.0
+    corner_capture: bool = False
     capture_share: float = 0.95
     capture_periods: float = 5.0
     capture_slew_periods: float = 3.0
@@ -119,6 +147,7 @@ class SQTOCConfig:
         checks = {
             "band_aim": self.band_aim >= 0,
             "settle_share": 0 <= self.settle_share < 1,
+            "corner_capture": not self.corner_capture or self.settle_share > 0,
             "capture_share": 0 < self.capture_share < 1,
             "capture_periods": self.capture_periods >= 0,
             "capture_slew_periods": self.capture_slew_periods > 0,
@@ -137,9 +166,14 @@ class SQTOCConfig:
     @classmethod
     def settle(cls, **changes) -> "SQTOCConfig":
         """The settle-aware SQTOC (beyond the paper, ``docs/sqtoc.md``): Gamma ends on the
-        swing entry at ``settle_share = 0.9`` of the band, and the swing capture holds the
-        torque whose free swing peaks at ``x3_ref``."""
-        return dataclasses.replace(cls(band_aim=0.0, settle_share=0.9), **changes)
+        swing entry at ``settle_share = 0.9`` of the band, and the band-corner capture
+        (``corner_capture``, no ramp limit) takes over as soon as the swing that follows a
+        torque ramp stays in the band.  ``settle(corner_capture=False,
+        capture_slew_periods=3.0)`` is the first settle preset (the swing that peaks exactly
+        at ``x3_ref``, within 3 periods of slew)."""
+        return dataclasses.replace(
+            cls(band_aim=0.0, settle_share=0.9, corner_capture=True, capture_slew_periods=30.0), **changes
+        )
 
 
 def _clip(v, lo, hi):
@@ -277,6 +311,74 @@ class _Geometry:
         return self.S(t_r, x_e, u_r), t_r
 
 
+def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d):
+    """Band-corner swing capture (beyond the paper, ``docs/sqtoc.md``): ``(applies, T_sw)``.
+
+    With ``x0`` held at ``x0_ss + sigma (x3_c - x3_ref)`` (``u = 0``) the point
+    ``(x3, q = x2/(k1 sigma))`` turns at ``omega_c`` about ``(x3_c, 0)`` (eq. (11)).  ``m`` is
+    the direction of motion (``sgn x2``; at rest the direction of ``x3_ref``),
+    ``A = (Delta^2 + q^2)/(2 |Delta|)`` with ``Delta = x3_ref - x3`` the radius of the swing
+    that peaks exactly at ``x3_ref``, ``W = capture_share hw3``:
+
+    * approaching (``m Delta > 0``) with ``A <= W``: ``x3_c = x3_ref - m A`` (peaks at
+      ``x3_ref`` with ``x2 = 0``: ``x_ss``);
+    * otherwise ``x3_c = x3_ref - m W`` (the brake at the edge of the ``x0`` band): the swing
+      of radius ``R`` peaks at ``x3_c + m R``, beyond ``x3_ref``, and comes back with
+      ``A = |Delta|/2 <= W`` (the first case).
+
+    The torque gets there by a ramp at full actuation (the dead-beat inner loop), so the swing
+    is evaluated where the ramp ends: the state after ``t_ramp = tau0 |T_sw - x0|/u_hat``
+    (eq. (18), exact), twice (the centre from the ramp's end, the ramp to that centre).  It
+    applies where that swing's peak lies within ``W`` of ``x3_ref``, the ramp's end is in the
+    ``x3`` band or its swing reaches it within ``capture_periods`` periods, the ramp takes at
+    most ``capture_slew_periods`` periods and ``|T_sw| <= x0_hat``.  The centre is a continuous
+    function of the state while ``m`` is constant, and along the swing its peak stays put, so
+    the region is invariant (``tests/test_sqtoc_settle.py``).
+    """
+    h = ap.h
+    W = config.capture_share * hw3
+    tiny = 1e-9 * hw3
+
+    def centre(xs):
+        dlt = x3_ref - xs[3]
+        q = xs[2] / (ap.k1 * ap.sigma)
+        s_m = ca.if_else(dlt >= 0, 1.0, -1.0)
+        m = ca.if_else(q > tiny, 1.0, ca.if_else(q < -tiny, -1.0, s_m))
+        approach = m * dlt > 0
+        A = (dlt**2 + q**2) / (2.0 * ca.fmax(ca.fabs(dlt), tiny))
+        off = m * ca.if_else(ca.logic_and(approach, A <= W), A, W)  # x3_ref - x3_c
+        return off, dlt, q, m, approach
+
+    def ramp_end(off):
+        dT = x0_ss - ap.sigma * off - x[0]
+        t_ramp = ap.tau0 * ca.fabs(dT) / ap.u_hat
+        u_r = ca.if_else(dT >= 0, ap.u_hat, -ap.u_hat)
+        return ca.vertcat(*closed_form_response(ap, t_ramp, x, d, u_r)), t_ramp
+
+    xs = x
+    for _ in range(2):
+        xs, t_ramp = ramp_end(centre(xs)[0])
+    off, dlt, q, m, approach = centre(xs)
+    x3_c = x3_ref - off
+    R = ca.sqrt((xs[3] - x3_c) ** 2 + q**2)
+    peak = x3_c + m * R - x3_ref  # beyond x3_ref (m peak >= 0)
+    # enters the x3 band within capture_periods: sin(psi) = m (x3 - x3_c)/R now, at the band
+    # edge sin(psi_b) = m (x3_ref - m hw3 - x3_c)/R; rising, sin(psi + omega_c n h) >= sin(psi_b)
+    a_now = ca.fmin(ca.fmax(m * (xs[3] - x3_c) / ca.fmax(R, tiny), -1.0), 1.0)
+    a_edge = m * (x3_ref - m * hw3 - x3_c) / ca.fmax(R, tiny)
+    wt = ap.omega_c * config.capture_periods * h
+    ahead = a_now * math.cos(wt) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * math.sin(wt)
+    ahead = ca.if_else(ca.asin(a_now) + wt >= math.pi / 2, 1.0, ahead)
+    enters = ca.logic_or(ca.fabs(dlt) <= hw3, ca.logic_and(approach, ahead >= a_edge))
+    T_sw = x0_ss - ap.sigma * off
+    ok = ca.logic_and(enters, m * peak <= W)
+    ok = ca.logic_and(ok, t_ramp <= config.capture_slew_periods * h)
+    ok = ca.logic_and(ok, ca.fabs(T_sw) <= ap.x0_hat)
+    # at the top of the last swing (within TOP_SHARE of the band in x3 and q) the LQR finishes
+    ok = ca.logic_and(ok, ca.logic_or(ca.fabs(dlt) > TOP_SHARE * hw3, ca.fabs(q) > TOP_SHARE * hw3))
+    return ok, T_sw
+
+
 def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_prev, omega_m):
     """SX expressions of the SQTOC; returns a dict (see :func:`sqtoc_function`)."""
     ap = pars.abstract
@@ -382,7 +484,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     # 6. settle-aware swing capture (beyond the paper, docs/sqtoc.md): inside the band and
     # moving towards x3_ref, hold the torque whose free swing (u = 0) peaks exactly at
     # x3_ref as x2 reaches 0; the swing stays in the band by construction
-    if delta is not None:
+    if delta is not None and not config.corner_capture:
         dlt = x3_ref - x[3]
         s_m = ca.if_else(dlt >= 0, 1.0, -1.0)
         q = x[2] / (ap.k1 * ap.sigma)
@@ -400,6 +502,14 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         swing = ca.logic_and(swing, A <= config.capture_share * hw3)
         swing = ca.logic_and(swing, ca.fabs(T_sw - x[0]) <= config.capture_slew_periods * lq.slew_bound)
         swing = ca.logic_and(swing, ca.fabs(dlt) > 1e-3 * hw3)
+        T_sq = ca.if_else(swing, T_sw, T_sq)
+        mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
+    elif delta is not None:
+        # band-corner capture: the swing's centre x3_c = x3_ref - m min(A, W) (x0 = x0_ss +
+        # sigma (x3_c - x3_ref), inside the x0 band); m is the direction of motion.  Approaching
+        # x3_ref with A <= W it is the swing that peaks exactly at x3_ref (then x_ss); otherwise
+        # the brake at the band edge W, whose swing peaks beyond x3_ref and comes back with A <= W
+        swing, T_sw = _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d)
         T_sq = ca.if_else(swing, T_sw, T_sq)
         mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
 
