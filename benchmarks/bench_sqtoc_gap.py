@@ -18,14 +18,18 @@ the same cases; the table gives each one's gap, and the last lines compare each 
 to band with the default's case by case.  Usage::
 
     python benchmarks/bench_sqtoc_gap.py [--n 200] [--small 50] [--seed 0] [--preset default settle] [--json FILE]
-                                          [--refs FILE ...]
+                                          [--refs FILE ...] [--set FIELD=VALUE ...]
 
-``--refs`` reuses the optima of the cases an earlier ``--json`` already solved (the slow part).
+``--refs`` reuses the optima of the cases an earlier ``--json`` already solved (the slow part);
+``--set FIELD=VALUE ...`` changes fields of the settle preset (design studies); ``--drive N`` runs the
+presets as deployed on ``drive-avg`` too; ``--no-stpm`` computes only the sampled settle bracket
+for cases not in ``--refs`` (the long runs).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -69,18 +73,20 @@ def _key(row) -> tuple:
 
 def references(pars: DrivePars, stpm, c, M: int) -> dict:
     """The optima of one case: STPM settle / band / point and the sampled settle bracket (NaN and
-    the error's text where a solver fails: reported, never hidden)."""
+    the error's text where a solver fails: reported, never hidden).  ``stpm=None`` skips the
+    STPM (NaN without an error: not computed)."""
     from tscontrol.optimal import sampled_limit
 
     row = {}
-    for target in ("settle", "band", "point"):
+    for target in ("settle", "band", "point") if stpm is not None else ():
         try:
             row[f"stpm_{target}"] = float(stpm.solve(c.x_init, c.x3_ref, c.d, target=target).T)
         except TscontrolError as exc:
             row[f"stpm_{target}"] = math.nan
             row[f"stpm_{target}_error"] = str(exc)
     try:
-        hint = math.ceil(row["stpm_settle"] / pars.h) if math.isfinite(row["stpm_settle"]) else None
+        T_stpm = row.get("stpm_settle", math.nan)
+        hint = math.ceil(T_stpm / pars.h) if math.isfinite(T_stpm) else None
         b = sampled_limit(pars, c.x_init, c.x3_ref, c.d, target="settle", N_hint=hint, M=M)
         row["settle_upper"], row["settle_lower"] = b.T, b.N_lower * pars.h
     except TscontrolError as exc:
@@ -98,6 +104,13 @@ def main(argv=None):
     ap.add_argument("--duration", type=float, default=0.06, help="simulated time per case [s]")
     ap.add_argument("--M", type=int, default=120, help="samples the settle bracket stays in the band (240 closes it)")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--drive", type=int, default=0, metavar="N",
+                    help="also run the presets as deployed (drive-avg, as tscontrol compare runs a case) on the first "
+                         "N cases of generate_cases and compare each with the default, case by case")
+    ap.add_argument("--no-stpm", action="store_true",
+                    help="cases not in --refs get only the sampled settle bracket (the headline), no STPM optima")
+    ap.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                    help="change SQTOCConfig fields of the settle preset (e.g. capture_slew_periods=8)")
     ap.add_argument("--refs", nargs="+", metavar="FILE",
                     help="reuse the optima of matching cases (same set, index, step, load and M) from earlier --json files")
     args = ap.parse_args(argv)
@@ -106,8 +119,18 @@ def main(argv=None):
 
     pars = DrivePars()
     a = pars.abstract
+    presets = dict(PRESETS)
+    if args.set:
+        changes = {}
+        for item in args.set:
+            name, _, value = item.partition("=")
+            if name not in {f.name for f in dataclasses.fields(SQTOCConfig)} or name == "lqr":
+                ap.error(f"--set: {name!r} is not a scalar field of SQTOCConfig")
+            changes[name] = value.lower() == "true" if value.lower() in ("true", "false") else float(value)
+        presets["settle"] = dataclasses.replace(presets["settle"], **changes)
+        print(f"settle preset: {presets['settle']}\n")
     sets = {"generate_cases": generate_cases(pars, args.n, args.seed), "small steps": small_steps(pars, args.small)}
-    stpm = AbstractSTPM(pars)
+    stpm = None if args.no_stpm else AbstractSTPM(pars)
     rows = []
     t_opt = 0.0
     t_sim = {p: 0.0 for p in args.preset}
@@ -130,7 +153,7 @@ def main(argv=None):
             t_opt += time.perf_counter() - t0
             for p in args.preset:
                 t0 = time.perf_counter()
-                run = simulate_abstract(pars, c, duration=args.duration, config=PRESETS[p])
+                run = simulate_abstract(pars, c, duration=args.duration, config=presets[p])
                 t_sim[p] += time.perf_counter() - t0
                 row[f"T_{p}"] = run.time_to_band()
                 row[f"x0_{p}"] = run.max_abs_x0()
@@ -140,7 +163,7 @@ def main(argv=None):
                 print(f"  {len(rows)} cases done", file=sys.stderr, flush=True)
 
     def col(name, sel):
-        return np.array([r[name] for r in sel], float)
+        return np.array([r.get(name, math.nan) for r in sel], float)
 
     print(f"SQTOC gap benchmark: {args.n} cases of generate_cases(seed={args.seed}) and {args.small} small steps; "
           f"h = {pars.h * 1e6:.3f} us; optima {t_opt:.1f} s ({reused} reused), simulation "
@@ -179,8 +202,9 @@ def main(argv=None):
         "leaves the band within 50 ms of entering": lambda p: sum(r[f"leaves_{p}"] for r in rows),
         "more than 1 % slower than the default": lambda p: sum(r[f"T_{p}"] > 1.01 * r["T_default"] for r in rows)
         if "default" in args.preset else "-",
-        "settle optimum not found (STPM / LP)": lambda p: sum(not math.isfinite(r["stpm_settle"]) for r in rows)
+        "settle optimum not found (STPM / LP)": lambda p: sum("stpm_settle_error" in r for r in rows)
         + sum(not math.isfinite(r["settle_upper"]) for r in rows),
+        "STPM optima not computed (--no-stpm)": lambda p: sum("stpm_settle" not in r for r in rows),
     }
     for name, fn in checks.items():
         print(f"| {name} | " + " | ".join(str(fn(p)) for p in args.preset) + " |")
@@ -190,12 +214,47 @@ def main(argv=None):
                 continue
             r_ = np.array([r[f"T_{p}"] / r["T_default"] - 1 for r in rows
                            if math.isfinite(r[f"T_{p}"]) and math.isfinite(r["T_default"]) and r["T_default"] > 0])
+            if not r_.size:
+                continue
             print(f"\n{p} against default, case by case: median {100 * np.median(r_):+.2f} %, "
                   f"p5 {100 * np.percentile(r_, 5):+.2f} %, p95 {100 * np.percentile(r_, 95):+.2f} %, "
                   f"worst {100 * r_.max():+.2f} %")
+    drive_rows = deployed(pars, presets, args.preset, args.drive, args.seed) if args.drive else []
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"summary": summary, "rows": rows}, fh, indent=1)
+            json.dump({"summary": summary, "rows": rows, "drive": drive_rows}, fh, indent=1)
+
+
+def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int) -> list:
+    """Time to band of each preset as deployed (Kalman filter, PTC, one-period delay, current
+    noise) on ``drive-avg``, with the arguments ``tscontrol compare --plant drive-avg`` runs a
+    case with (``tscontrol.compare.evaluate``), and the change against the default per case."""
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.sim.scenarios import run_drive_step
+
+    names = ["default", *[p for p in names if p != "default"]]
+    out = []
+    print(f"\n### as deployed: drive-avg, {n} cases of generate_cases(seed={seed})\n")
+    print("| case | step [Nm] | d [Nm] | omega_l0 [rad/s] | " + " | ".join(f"{p} [ms]" for p in names) + " |")
+    print("|---|---|---|---|" + "---|" * len(names))
+    for case in generate_cases(pars, n, seed):
+        plant_pars = case.plant_pars(pars)
+        row = {"index": case.index, "step": case.step, "d": case.d, "omega_l0": case.omega_l0}
+        for p in names:
+            cc = None if p == "default" else ControllerConfig(sqtoc=presets[p])
+            run = run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant="drive-avg", duration=0.08,
+                                 plant_pars=plant_pars, x_init=case.x_init, seed=case.index, controller_config=cc,
+                                 jit=True)
+            row[f"T_{p}"] = run.metrics()["time_to_band"]
+        out.append(row)
+        print(f"| {case.index} | {case.step:+.3f} | {case.d:+.2f} | {case.omega_l0:+.1f} | "
+              + " | ".join(f"{1e3 * row[f'T_{p}']:.3f}" for p in names) + " |", flush=True)
+    for p in names[1:]:
+        r_ = np.array([r[f"T_{p}"] / r["T_default"] - 1 for r in out])
+        print(f"\n{p} against default as deployed: median {100 * np.median(r_):+.2f} %, "
+              f"{int(np.sum(r_ < -0.01))} cases more than 1 % sooner, {int(np.sum(r_ > 0.01))} more than 1 % later "
+              f"(worst {100 * r_.max():+.2f} %)")
+    return out
 
 
 if __name__ == "__main__":

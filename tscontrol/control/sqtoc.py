@@ -30,6 +30,11 @@ Algorithm (every choice where the paper is silent or slips is explained in
    reference, ``T_e* = sgn(u_e) x0_hat``.
 6. **LQR takeover** (section 4.3) on the provably safe invariant ellipsoid of
    :mod:`tscontrol.control.lqr`, with hysteresis.
+
+Beyond the paper, the settle-aware preset :meth:`SQTOCConfig.settle` ends Gamma on an in-band
+swing entry and captures the shaft's swing inside the band (the band-corner capture,
+:func:`_corner_capture`): it settles where the admissible sampled settle optimum does
+(``docs/sqtoc.md``).  The default stays the paper's law with ``band_aim``.
 """
 
 from __future__ import annotations
