@@ -77,14 +77,14 @@ def test_swing_gamma_is_the_backward_trajectory_from_the_swing_entry(pars, branc
 
 
 #: The first settle preset (the swing that peaks exactly at x3_ref, within 3 periods of slew).
-FIRST_SETTLE = SQTOCConfig.settle(corner_capture=False, capture_slew_periods=3.0)
+FIRST_SETTLE = SQTOCConfig.settle(settle_share=0.9, corner_capture=False, capture_slew_periods=3.0)
 
 
 def test_presets_and_validation():
     assert SQTOCConfig.paper() == SQTOCConfig(band_aim=0.0, settle_share=0.0)
     cfg = SQTOCConfig.settle()
-    assert cfg.settle_share == 0.9 and cfg.band_aim == 0.0 and cfg.corner_capture
-    assert cfg.capture_slew_periods * cfg.lqr.r_frac > 0 and cfg.capture_slew_periods >= 26  # no ramp limit
+    assert cfg.settle_share == 0.95 and cfg.band_aim == 0.0 and cfg.corner_capture
+    assert cfg.capture_slew_periods >= 26  # more than a ramp across +-x0_hat: no ramp limit
     assert SQTOCConfig.settle(back_emf=True).back_emf
     assert not SQTOCConfig().corner_capture
     for bad in ({"settle_share": 1.0}, {"settle_share": -0.1}, {"capture_share": 0.0},

@@ -171,13 +171,13 @@ class SQTOCConfig:
     @classmethod
     def settle(cls, **changes) -> "SQTOCConfig":
         """The settle-aware SQTOC (beyond the paper, ``docs/sqtoc.md``): Gamma ends on the
-        swing entry at ``settle_share = 0.9`` of the band, and the band-corner capture
+        swing entry at ``settle_share = 0.95`` of the band, and the band-corner capture
         (``corner_capture``, no ramp limit) takes over as soon as the swing that follows a
-        torque ramp stays in the band.  ``settle(corner_capture=False,
+        torque ramp stays in the band.  ``settle(settle_share=0.9, corner_capture=False,
         capture_slew_periods=3.0)`` is the first settle preset (the swing that peaks exactly
         at ``x3_ref``, within 3 periods of slew)."""
         return dataclasses.replace(
-            cls(band_aim=0.0, settle_share=0.9, corner_capture=True, capture_slew_periods=30.0), **changes
+            cls(band_aim=0.0, settle_share=0.95, corner_capture=True, capture_slew_periods=30.0), **changes
         )
 
 
