@@ -231,6 +231,9 @@ def test_corner_capture_region_is_invariant_on_its_boundary(pars, rng):
         assert in_band(x, x_ss, hw)[0]
         o = sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, cfg)
         assert o["mode"] == MODES["capture"], (i, d, x3_ref, m, psi)
+        if i % 3 < 2:  # just outside the region (the swing would peak beyond W): not captured
+            x_out, _ = _on_brake_swing(pars, cfg, x3_ref, d, m, psi, 1.0 + 1e-6)
+            assert sqtoc_numeric(pars, x_out, d, x3_ref, 0.0, 0.0, cfg)["mode"] != MODES["capture"]
         run = simulate_abstract(pars, x, x3_ref, d, duration=0.06, config=cfg)
         assert run.time_to_band() == 0.0 and not run.leaves_band_after_entry(), (i, d, x3_ref, m, psi)
         assert set(np.unique(run.mode)) <= {MODES["capture"], MODES["lqr"]}
