@@ -166,8 +166,13 @@ def test_controller_step_equivalence(built, pars, fig4):
     X = controller_inputs(pars, fig4, N_RANDOM, np.random.default_rng(12))
     want = as_list(f.map(N_RANDOM)(*X))
     i_mode = ctl.DIAG_LABELS.index("sqtoc_mode")
-    modes = set(np.round(want[2][i_mode]).astype(int))
-    assert modes == DEFAULT_MODES, modes
+    mode = np.round(want[2][i_mode]).astype(int)
+    # every SQTOC mode, the safe state (no law) and both ways to the LQR: held from the last
+    # period (the step's short cut, the SQTOC not evaluated) and entered through the SQTOC
+    assert set(mode) == DEFAULT_MODES | {ctl.MODE_NONE}, set(mode)
+    lqr_prev = X[5][ctl.MEM_LABELS.index("lqr_prev")] > 0.5
+    lqr = mode == sqtoc.MODES["lqr"]
+    assert np.any(lqr & lqr_prev) and np.any(lqr & ~lqr_prev)
     if not gen.float_type:
         got = as_list(ca.external("controller_step", str(so)).map(N_RANDOM)(*X))
         worst = max(float(codegen.relative_difference(g, w).max()) for g, w in zip(got, want))

@@ -42,6 +42,12 @@ def test_unused_parameter_marks_follow_the_declarations():
     # a declaration with an initialiser is a statement boundary the marks do not cross
     src2 = "int g(int a, int b) {\n  int c = a;\n  return c;\n}\n"
     assert "int g(int a, int b) {\n  (void)b;\n  int c = a;" in postprocess.mark_unused_parameters(src2)
+    # CasADi's MX code declares its work pointers at offsets (``*w0=w+73``): still declarations
+    src3 = ("static int h(const casadi_real** arg, casadi_real** res, casadi_real* w, int mem) {\n"
+            "  casadi_real **res1=res+3, *rr, *w00=w+73, w01;\n  const casadi_real **arg1=arg+8, *cs;\n"
+            "  w01=arg[0][0];\n  rr=w00; cs=arg1[0]; res1[0]=rr; *rr=*cs+w01;\n  return 0;\n}\n")
+    assert "const casadi_real **arg1=arg+8, *cs;\n  (void)mem;\n  w01=arg[0][0];" in \
+        postprocess.mark_unused_parameters(src3)
 
 
 def test_truth_values_become_comparisons():

@@ -50,7 +50,8 @@ def test_signature(fstep):
     assert fstep.name_out() == ["duty", "mem_next", "diag"]
     assert fstep.size1_in(5) == N_MEM == len(MEM_LABELS)
     assert fstep.size1_out(2) == len(DIAG_LABELS)
-    assert fstep.is_a("SXFunction")
+    # MX of SX stages with conditionals: only the branch that applies is evaluated
+    assert fstep.is_a("MXFunction")
 
 
 big = st.floats(-1e12, 1e12, allow_nan=False)

@@ -36,7 +36,10 @@ import numpy as np
 
 from tscontrol._build import compiler, run as _run
 from tscontrol.codegen._templates import render
-from tscontrol.codegen.generate import WRAPPER_NAME, GeneratedCode
+from tscontrol.codegen.generate import CASADI_NAME, WRAPPER_NAME, GeneratedCode
+
+#: CasADi's prefix of the generated file's internal symbols (``tscontrol_casadi_f1``, ...).
+CASADI_PREFIX = CASADI_NAME.split("_")[0] + "_"
 from tscontrol.errors import TscontrolError
 
 #: Cross compiler and flags of the ARMv7 Thumb-2 counts (a Cortex-A7 with VFPv4, hard float).
@@ -212,3 +215,61 @@ def summary(counts) -> dict:
     """``{"worst", "median", "best", "n"}`` of an array of instruction counts."""
     c = np.asarray(counts)
     return {"worst": int(c.max()), "median": float(np.median(c)), "best": int(c.min()), "n": int(c.size)}
+
+
+def casadi_function_names(gen: GeneratedCode) -> dict:
+    """``{C symbol: CasADi Function name}`` of the static functions in ``tscontrol_casadi.c``
+    (CasADi writes ``/* name:(inputs)->(outputs) */`` above each ``casadi_fN``)."""
+    import re
+
+    text = (Path(gen.out_dir) / "tscontrol_casadi.c").read_text()
+    return {m.group(2): m.group(1) for m in re.finditer(r"/\* (\w+):\(.*?\*/\nstatic int (casadi_f\d+)\(", text)}
+
+
+def profile_x86(gen: GeneratedCode, samples, name: str, build_dir=None, opt="-O2") -> dict:
+    """Instructions per call of ``tsc_<name>`` split by callee, on x86-64 under callgrind.
+
+    Returns ``{callee: mean instructions per call}`` over the inputs ``samples[name]``,
+    inclusive (a stage's libm calls count in the stage): every CasADi Function the call
+    evaluates, named as in Python (e.g. ``ctl_estimate``, ``sqtoc``), the libm entry points
+    (``atan2``, ``__sincos_fma``, ...) and ``"total"``.  A stage a call does not evaluate (a
+    branch not taken) counts 0 in it.  The build adds ``-fno-inline`` to ``opt`` so that each
+    CasADi function stays a function of its own: the total is then a little above the
+    :func:`count_x86` figure of the same inputs.
+    """
+    import re
+
+    _require("x86")
+    cc = compiler()
+    build_dir = Path(build_dir or gen.out_dir)
+    src = _write_harness(gen, {name: samples[name]}, build_dir)
+    exe = build_dir / "icount-profile"
+    flags = [f for f in gen.cflags if f != "-O2"] + opt.split() + ["-fno-inline"]
+    _run([cc, *flags, "-g", "-Wl,-z,now", "-I", str(gen.out_dir), "-o", str(exe), str(src),
+          *map(str, gen.library_sources), "-lm"])
+    names = casadi_function_names(gen)
+    calls = 2 * len(samples[name])  # the warm-up pass and the counted pass
+    with tempfile.TemporaryDirectory(dir=build_dir) as tmp:
+        out = Path(tmp) / "cg.out"
+        _run(["valgrind", "--tool=callgrind", "--collect-atstart=no", f"--toggle-collect={gen.functions[name].wrapper}",
+              f"--callgrind-out-file={out}", "--compress-strings=no", str(exe), name])
+        text = _run(["callgrind_annotate", "--inclusive=yes", "--threshold=100", "--show-percs=no",
+                     "--auto=no", str(out)]).stdout
+    res = {}
+    for line in text.splitlines():
+        m = re.match(r"\s*([\d,]+)\s+(.*)$", line)
+        if not m:
+            continue
+        n = int(m.group(1).replace(",", "")) / calls
+        what = m.group(2)
+        if what.startswith("PROGRAM TOTALS"):
+            res["total"] = n
+            continue
+        if not what.endswith("]") or ":" not in what:
+            continue  # an inlined file's share of a function listed in full elsewhere
+        fn = what.rsplit(" [", 1)[0].split(":", 1)[1]
+        fn = re.sub(r"\.(constprop|isra|part|cold)\.\d+", "", fn)
+        fn = fn[len(CASADI_PREFIX):] if fn.startswith(CASADI_PREFIX) else fn
+        key = names.get(fn, fn)
+        res[key] = max(res.get(key, 0.0), n)
+    return res

@@ -129,15 +129,17 @@ def _matching_brace(text: str, i: int) -> int:
 
 
 _DECLARATIONS = re.compile(
-    r"(?:\n[ \t]*(?:const[ \t]+)?(?:casadi_real|casadi_int|int|double|float)\b[\w \t,*]*;[ \t]*(?=\n))+"
+    r"(?:\n[ \t]*(?:const[ \t]+)?(?:casadi_real|casadi_int|int|double|float)\b"
+    r"(?:[ \t,*]*\w+(?:=\w+\+\d+)?)*[ \t]*;[ \t]*(?=\n))+"
 )
 
 
 def mark_unused_parameters(text: str) -> str:
     """Insert ``(void)p;`` for every parameter a function definition never uses.
 
-    The marks go after the declarations (without initialiser) that open the body, so the
-    body still declares before it states.
+    The marks go after the declarations that open the body (without initialiser, or
+    initialised with an offset pointer such as ``*w0=w+73``, as CasADi's MX code declares its
+    work pointers), so the body still declares before it states.
     """
     edits = []
     for m in _FUNC_DEF.finditer(text):
@@ -195,11 +197,11 @@ def explicit_truth_values(text: str) -> str:
     return _outside_comments(text, lambda code: _REAL_TRUTH.sub(sub, code))
 
 
-_HELPER_DEF = re.compile(r"^casadi_real (casadi_\w+)\(", re.M)
+_HELPER_DEF = re.compile(r"^(?:casadi_real|casadi_int|void) (casadi_\w+)\(", re.M)
 
 
 def static_helpers(text: str) -> str:
-    """Make CasADi's inline helpers (``casadi_real casadi_fmin(...) {``) ``static``.
+    """Make CasADi's inline helpers (``casadi_real casadi_fmin(...) {``, ``void casadi_copy(...) {``) ``static``.
 
     They are internal to the file (prefixed by a macro), and external linkage without a
     prototype is what clang's ``-Wmissing-prototypes`` reports.  A helper that nothing else

@@ -57,19 +57,20 @@ import numpy as np
 
 from tscontrol.control.kalman import (
     ADAPT_LABELS, N_ADAPT, KalmanConfig, adaptive_initial_covariance, adaptive_predict_expressions,
-    adaptive_update_expressions, kalman_design, kalman_expressions, wrap,
+    adaptive_update_expressions, kalman_design, kalman_predict_expressions, kalman_update_expressions, wrap,
 )
 from tscontrol.control.layout import Layout
 from tscontrol.control.lqr import LQRConfig
 from tscontrol.control.ptc import PTCConfig, ptc_expressions
 from tscontrol.control.safety import (
-    COUNTER_MODULUS, FAULT_BITS, LATCHED_BITS, SafetyConfig, data_checks, fault_names, safety_expressions,
+    COUNTER_MODULUS, FAULT_BITS, LATCHED_BITS, ZERO_VECTOR_DUTY, SafetyConfig, data_checks, fault_names,
+    safety_expressions,
 )
 from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
-from tscontrol.control.sqtoc import SQTOCConfig, sqtoc_function
-from tscontrol.errors import InputError
+from tscontrol.control.sqtoc import MODES as SQTOC_MODES, SQTOCConfig, sqtoc_function
+from tscontrol.errors import InputError, TscontrolError
 from tscontrol.models.abstract import abstract_state
-from tscontrol.models.drive import park, torque_expr
+from tscontrol.models.drive import torque_expr
 from tscontrol.models.inverter import clarke, hexagon_projection
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth
@@ -312,7 +313,8 @@ class Estimate:
     ``bits``: the fault bits with the encoder glitch; ``count_next``: consecutive valid
     samples; ``safe``: the safe state applies; ``reinit``: first usable sample after the
     filter coasted; ``lqr_prev``: the LQR flag of the memory (0/1); adaptive filter only:
-    ``z_upd`` (8,), ``P_z_upd`` (8x8), else ``None``.
+    ``z_upd`` (8,), ``P_z_upd`` (8x8), else ``None``; linear filter only: ``x_upd_raw``,
+    ``P_upd``, the measurement update as if the sample were valid (the prediction's input).
     """
 
     theta_meas: ca.SX
@@ -329,14 +331,35 @@ class Estimate:
     lqr_prev: ca.SX
     z_upd: ca.SX | None = None
     P_z_upd: ca.SX | None = None
+    x_upd_raw: ca.SX | None = None
+    P_upd: ca.SX | None = None
 
 
-def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem) -> Estimate:
+def catch_up_prior(pars: DrivePars, cfg: ControllerConfig, x_prior_mem, i_pred, m_missed):
+    """The prior of the first missed sample predicted over ``m_missed`` missed periods (up to
+    :data:`CATCH_UP_PERIODS`) with the torque of the PTC's current prediction ``i_pred``;
+    ``x_prior_mem`` itself when no period was missed (SX)."""
+    des = kalman_design(pars, cfg.kalman)
+    T_c = ca.fmin(ca.fmax(torque_expr(pars, i_pred[0], i_pred[1]), -1e4), 1e4)
+    x_c = x_prior_mem
+    A_j, S_j = np.eye(5), np.zeros((5, 1))
+    for j in range(1, CATCH_UP_PERIODS + 1):
+        S_j = des.Ad @ S_j + np.asarray(des.Bd).reshape(5, 1)
+        A_j = des.Ad @ A_j
+        hit = m_missed > j - 0.5 if j == CATCH_UP_PERIODS else ca.logic_and(m_missed > j - 0.5, m_missed < j + 0.5)
+        xj = ca.sparsify(ca.DM(A_j)) @ x_prior_mem + ca.sparsify(ca.DM(S_j)) * T_c
+        xj[1] = wrap(xj[1])
+        x_c = ca.if_else(hit, xj, x_c)
+    return x_c
+
+
+def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_prior_mem=None) -> Estimate:
     """Kalman update with the angle measured now (eq. (1) mechanics, :mod:`tscontrol.control.kalman`).
 
     After missed periods the prior (that of the first missed sample) is predicted over them
-    (up to :data:`CATCH_UP_PERIODS`) with the torque of the PTC's current prediction (the
-    covariance is not propagated over them: a few periods of Q).  An encoder angle far from
+    (:func:`catch_up_prior`; ``x_prior_mem``: its result if the caller has it, the
+    controller step evaluates it only after missed periods; the covariance is not
+    propagated over them: a few periods of Q).  An encoder angle far from
     the filter's confident prediction is a glitch; after the filter coasted, the angle is
     taken from the encoder.  An invalid sample gets no measurement update.
     """
@@ -347,22 +370,10 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem) -> 
     count_prev = M.get(mem, "valid_count")
     P_prior = ca.reshape(M.get(mem, "P_prior"), 5, 5).T
     lqr_prev = ca.if_else(M.get(mem, "lqr_prev") > 0.5, 1.0, 0.0)
-    x_prior_mem = M.get(mem, "x_prior")
     theta_meas = wrap(pars.p * (inp.theta_enc + math.pi / lines) + float(cfg.encoder_offset))
-    des = kalman_design(pars, cfg.kalman)
-    i_pred = M.get(mem, "i_dq_pred")
-    T_c = ca.fmin(ca.fmax(torque_expr(pars, i_pred[0], i_pred[1]), -1e4), 1e4)
-    x_c = x_prior_mem
-    A_j, S_j = np.eye(5), np.zeros((5, 1))
+    if x_prior_mem is None:
+        x_prior_mem = catch_up_prior(pars, cfg, M.get(mem, "x_prior"), M.get(mem, "i_dq_pred"), inp.missed_periods)
     m_missed = inp.missed_periods
-    for j in range(1, CATCH_UP_PERIODS + 1):
-        S_j = des.Ad @ S_j + np.asarray(des.Bd).reshape(5, 1)
-        A_j = des.Ad @ A_j
-        hit = m_missed > j - 0.5 if j == CATCH_UP_PERIODS else ca.logic_and(m_missed > j - 0.5, m_missed < j + 0.5)
-        xj = ca.sparsify(ca.DM(A_j)) @ x_prior_mem + ca.sparsify(ca.DM(S_j)) * T_c
-        xj[1] = wrap(xj[1])
-        x_c = ca.if_else(hit, xj, x_c)
-    x_prior_mem = x_c
     # the prior drifted if the filter coasted (no measurement) last period or more periods
     # were missed than the catch-up covers: then the angle is taken from the encoder
     drifted = ca.logic_or(M.get(mem, "coasting") > 0.5, m_missed > CATCH_UP_PERIODS + 0.5)
@@ -392,13 +403,15 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem) -> 
         P_z_upd = ca.if_else(valid_meas, P_z_upd, P_z)
         x_upd = z_upd[0:5]
     else:
-        x_upd, _, _, innov = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas, 0.0)
+        x_upd_raw, P_upd, innov = kalman_update_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas)
+        x_upd = x_upd_raw
     # an invalid sample: no measurement update (dead reckoning from the prior)
     x_upd = ca.if_else(valid_meas, x_upd, x_prior)
     innov = ca.if_else(valid_meas, innov, 0.0)
     return Estimate(theta_meas=theta_meas, x_prior=x_prior, P_prior=P_prior, x_upd=x_upd, innov=innov,
                     valid_meas=valid_meas, valid=valid, bits=bits, count_next=count_next, safe=safe,
-                    reinit=reinit, lqr_prev=lqr_prev, z_upd=z_upd, P_z_upd=P_z_upd)
+                    reinit=reinit, lqr_prev=lqr_prev, z_upd=z_upd, P_z_upd=P_z_upd,
+                    x_upd_raw=None if cfg.kalman.adapt else x_upd_raw, P_upd=None if cfg.kalman.adapt else P_upd)
 
 
 @dataclass(frozen=True)
@@ -407,24 +420,30 @@ class Currents:
 
     ``i_dq_meas`` (2,) [A]: Clarke and Park of the measurement with the estimated angle;
     ``i_dq`` (2,) [A]: the currents the cascade uses (the current observer's output, or the
-    PTC's prediction through an invalid sample); ``T_e_meas`` [Nm]: their torque, eq. (2).
+    PTC's prediction through an invalid sample); ``T_e_meas`` [Nm]: their torque, eq. (2);
+    ``cos_theta``, ``sin_theta``: of the estimated angle (the PTC's predictions rotate them).
     """
 
     i_dq_meas: ca.SX
     i_dq: ca.SX
     T_e_meas: ca.SX
+    cos_theta: ca.SX
+    sin_theta: ca.SX
 
 
 def currents_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, mem) -> Currents:
     """Phase currents -> Clarke -> Park with the estimated angle, then the current observer
     ``i = i_pred + g (i_meas - i_pred)`` (``g = current_filter_gain``)."""
-    i_dq_meas = ca.vertcat(*park(*clarke(inp.i_abc), est.x_upd[1]))
+    c, s = ca.cos(est.x_upd[1]), ca.sin(est.x_upd[1])  # the one sin/cos pair of the rotor angle
+    i_alpha, i_beta = clarke(inp.i_abc)
+    i_dq_meas = ca.vertcat(c * i_alpha + s * i_beta, -s * i_alpha + c * i_beta)  # Park, eq. (2)
     g = float(cfg.current_filter_gain)
     i_pred = MEM_LAYOUT.get(mem, "i_dq_pred")
     i_obs = ca.if_else(est.reinit, i_dq_meas, i_pred)  # the observer restarts from the measurement
     i_dq = i_dq_meas if g >= 1.0 else i_obs + g * (i_dq_meas - i_obs)
     i_dq = ca.if_else(est.valid_meas, i_dq, i_pred)  # invalid sample: the PTC's own prediction
-    return Currents(i_dq_meas=i_dq_meas, i_dq=i_dq, T_e_meas=torque_expr(pars, i_dq[0], i_dq[1]))
+    return Currents(i_dq_meas=i_dq_meas, i_dq=i_dq, T_e_meas=torque_expr(pars, i_dq[0], i_dq[1]), cos_theta=c,
+                    sin_theta=s)
 
 
 @dataclass(frozen=True)
@@ -447,18 +466,57 @@ class Prediction:
     a_hat: ca.SX
 
 
-def prediction_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents,
-                     mem) -> Prediction:
-    """PTC delay compensation (currents and torque at ``t_{k+1}`` under the duty cycles loaded
-    for ``[t_k, t_{k+1}]``), Kalman predict with the period-mean torque, and the abstract
-    state eq. (9) at ``t_{k+1}`` on the planning parameters."""
-    a = planning_pars(pars, cfg).abstract
+def delay_compensation(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents,
+                       mem) -> dict:
+    """The PTC's delay compensation: ``i_dq_next`` (2,) [A] and ``T_e_next`` [Nm] at ``t_{k+1}``
+    under the duty cycles loaded for ``[t_k, t_{k+1}]``, and ``T_mean`` [Nm], the period-mean
+    torque the filter predicts with (SX)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = ca.fmin(ca.fmax(MEM_LAYOUT.get(mem, "duty_loaded"), 0.0), 1.0)
-    pre = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc)
-    T_e_next = pre["T_e_next"]
-    T_mean = 0.5 * (cur.T_e_meas + T_e_next)
-    x_prior, P_prior = est.x_prior, est.P_prior
+    pre = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
+                          cs_theta=(cur.cos_theta, cur.sin_theta))
+    return {"i_dq_next": pre["i_dq_next"], "T_e_next": pre["T_e_next"],
+            "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"])}
+
+
+def kalman_next(pars: DrivePars, cfg: ControllerConfig, est: Estimate, T_mean):
+    """The linear filter's prior for ``t_{k+1}`` after a valid sample: the prediction from the
+    posterior, ``(x_next, P_next)`` (SX)."""
+    return kalman_predict_expressions(pars, cfg.kalman, est.x_upd_raw, est.P_upd, T_mean)
+
+
+def dead_reckoning(pars: DrivePars, cfg: ControllerConfig, est: Estimate, T_mean):
+    """The linear filter's prior for ``t_{k+1}`` through an invalid sample: eq. (1) mechanics
+    with the predicted torque from the prior, the covariance grown by Q (SX)."""
+    des = kalman_design(pars, cfg.kalman)
+    Ad, Bd, Qk = ca.sparsify(ca.DM(des.Ad)), ca.sparsify(ca.DM(des.Bd)), ca.DM(des.Q)
+    x_dr = Ad @ ca.fmin(ca.fmax(est.x_prior, -1e6), 1e6) + Bd * ca.fmin(ca.fmax(T_mean, -1e4), 1e4)
+    x_dr[1] = wrap(x_dr[1])
+    P_dr = Ad @ ca.fmin(ca.fmax(est.P_prior, -1e6), 1e6) @ Ad.T + Qk
+    P_dr = 0.5 * (P_dr + P_dr.T)
+    return x_dr, P_dr
+
+
+def abstract_prediction(pars: DrivePars, cfg: ControllerConfig, T_e_next, x_next):
+    """The abstract state of eq. (9) at ``t_{k+1}`` on the planning parameters (SX)."""
+    a = planning_pars(pars, cfg).abstract
+    return ca.vertcat(*abstract_state(a, T_e_next, x_next[0], x_next[2], x_next[3]))
+
+
+def prediction_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents,
+                     mem, pre: dict | None = None, next_prior=None) -> Prediction:
+    """PTC delay compensation (currents and torque at ``t_{k+1}`` under the duty cycles loaded
+    for ``[t_k, t_{k+1}]``, :func:`delay_compensation`), Kalman predict with the period-mean
+    torque (:func:`kalman_next`, or :func:`dead_reckoning` through an invalid sample), and the
+    abstract state eq. (9) at ``t_{k+1}`` on the planning parameters.
+
+    ``pre``, ``next_prior``: the delay compensation and the linear filter's ``(x_next,
+    P_next)`` if the caller has them (the controller step evaluates only the branch of the
+    filter that applies); ``None``: computed here, both filter branches selected by
+    ``if_else``.
+    """
+    pre = delay_compensation(pars, cfg, inp, est, cur, mem) if pre is None else pre
+    T_mean = pre["T_mean"]
     if cfg.kalman.adapt:  # the prediction from the posterior, or from the prior through an invalid sample
         n_z = 5 + N_ADAPT
         z_next, P_z_next = adaptive_predict_expressions(pars, cfg.kalman, est.z_upd, est.P_z_upd, T_mean)
@@ -466,21 +524,17 @@ def prediction_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: E
         adapt_mem = ca.vertcat(z_next[5:], ca.reshape(P_z_next[5:, :].T, N_ADAPT * n_z, 1))
         a_hat = est.z_upd[5:]
     else:
-        des = kalman_design(pars, cfg.kalman)
-        Ad, Bd, Qk = ca.sparsify(ca.DM(des.Ad)), ca.sparsify(ca.DM(des.Bd)), ca.DM(des.Q)
-        _, x_next, P_next, _ = kalman_expressions(pars, cfg.kalman, x_prior, P_prior, est.theta_meas, T_mean)
-        # invalid sample: predict only (eq. (1) mechanics with the predicted torque), P grows by Q
-        x_dr = Ad @ ca.fmin(ca.fmax(x_prior, -1e6), 1e6) + Bd * ca.fmin(ca.fmax(T_mean, -1e4), 1e4)
-        x_dr[1] = wrap(x_dr[1])
-        P_dr = Ad @ ca.fmin(ca.fmax(P_prior, -1e6), 1e6) @ Ad.T + Qk
-        P_dr = 0.5 * (P_dr + P_dr.T)
-        x_next = ca.if_else(est.valid_meas, x_next, x_dr)
-        P_next = ca.if_else(est.valid_meas, P_next, P_dr)
+        if next_prior is None:
+            x_next, P_next = kalman_next(pars, cfg, est, T_mean)
+            x_dr, P_dr = dead_reckoning(pars, cfg, est, T_mean)
+            x_next = ca.if_else(est.valid_meas, x_next, x_dr)
+            P_next = ca.if_else(est.valid_meas, P_next, P_dr)
+        else:
+            x_next, P_next = next_prior
         adapt_mem = ca.DM.zeros(N_ADAPT * (6 + N_ADAPT), 1)
         a_hat = ca.DM.zeros(N_ADAPT, 1)
-    om_m1, T_s1, om_l1, d_hat = x_next[0], x_next[2], x_next[3], x_next[4]
-    x_abs = ca.vertcat(*abstract_state(a, T_e_next, om_m1, T_s1, om_l1))
-    return Prediction(ptc=pre, x_next=x_next, P_next=P_next, x_abs=x_abs, d_hat=d_hat, adapt_mem=adapt_mem,
+    x_abs = abstract_prediction(pars, cfg, pre["T_e_next"], x_next)
+    return Prediction(ptc=pre, x_next=x_next, P_next=P_next, x_abs=x_abs, d_hat=x_next[4], adapt_mem=adapt_mem,
                       a_hat=a_hat)
 
 
@@ -528,9 +582,13 @@ class OuterLaw:
     lqr_active: ca.SX
 
 
-def outer_stage(pars: DrivePars, cfg: ControllerConfig, outer: ca.Function, est: Estimate, pred: Prediction,
-                ref: Reference, mem) -> OuterLaw:
-    """The outer law (the SQTOC, or ``outer``) on the predicted abstract state.
+#: ``diag["sqtoc_mode"]`` when no outer law was evaluated (the safe state).
+MODE_NONE = -1
+
+
+def outer_inputs(pars: DrivePars, cfg: ControllerConfig, est: Estimate, pred: Prediction, ref: Reference,
+                 mem) -> dict:
+    """The outer law's inputs ``x, d, x3_ref, lqr_prev, omega_m`` (SX).
 
     A new reference (a move of more than the band half-width of T_s since the last period)
     always goes back to the time-optimal law, whatever the LQR's hysteresis says (with the
@@ -538,13 +596,62 @@ def outer_stage(pars: DrivePars, cfg: ControllerConfig, outer: ca.Function, est:
     """
     ref_moved = ca.fabs(ref.T_s_ref - MEM_LAYOUT.get(mem, "T_s_ref_prev")) > float(band_halfwidth(pars)[3])
     lqr_prev = ca.if_else(ref_moved, 0.0, est.lqr_prev)
-    res = outer.call({"x": pred.x_abs, "d": ref.d_lim, "x3_ref": ref.T_s_ref, "lqr_prev": lqr_prev,
-                      "omega_m": pred.x_next[0]})
-    T_e_ref = res["T_e_ref"]
+    return {"x": pred.x_abs, "d": ref.d_lim, "x3_ref": ref.T_s_ref, "lqr_prev": lqr_prev,
+            "omega_m": pred.x_next[0]}
+
+
+def lqr_hold(pars: DrivePars, cfg: ControllerConfig, x, d, x3_ref, lqr_prev):
+    """The SQTOC's LQR branch where it holds the state: ``(hold, T_e_ref)`` (SX).
+
+    ``hold``: the LQR was active at the previous sample and the state is still inside its
+    exit level, ``e' P e <= c_out`` (section 4.3; the SQTOC's ``lqr_active`` is then 1
+    whatever the time-optimal part says); ``T_e_ref``: the LQR's torque reference, clipped
+    to ``+-x0_hat``.  The same operations as in :func:`~tscontrol.control.sqtoc.sqtoc_function`
+    on the planning parameters (its input sanitising, eq. (14) limits, steady state, region),
+    so ``T_e_ref`` equals the SQTOC's output bit for bit when ``hold`` is 1
+    (``tests/test_controller.py`` checks it); the controller step evaluates the rest of the
+    SQTOC only when ``hold`` is 0.
+    """
+    from tscontrol.control.lqr import lqr_design
+    from tscontrol.control.sqtoc import _clip, _sanitise
+    from tscontrol.models.abstract import reachable_limits as abstract_limits, steady_state
+
+    pp = planning_pars(pars, cfg)
+    ap = pp.abstract
+    big_T, big_w = 100.0 * ap.x0_hat, 100.0 * ap.r
+    x0, x2, x3 = _sanitise(x[0], big_T), _sanitise(x[2], big_w), _sanitise(x[3], big_T)
+    d = _clip(_sanitise(d, big_T), -10.0 * ap.x0_hat, 10.0 * ap.x0_hat)
+    x3_lo, x3_hi = abstract_limits(ap, d)
+    x3_ref = _clip(_sanitise(x3_ref, big_T), x3_lo, x3_hi)
+    x0_ss = steady_state(ap, x3_ref, d)[0]
+    lq = lqr_design(pp, cfg.sqtoc.lqr)
+    c_out = cfg.sqtoc.lqr.leave_fraction * lq.c_expr(x0_ss)
+    e = ca.vertcat(x0 - x0_ss, x2, x3 - x3_ref)
+    level = ca.mtimes([e.T, ca.DM(lq.P), e])
+    hold = ca.logic_and(lqr_prev > 0.5, level <= c_out)
+    T_lqr = x0_ss - ca.mtimes(ca.DM(lq.K).reshape((1, 3)), e)
+    return hold, _clip(T_lqr, -ap.x0_hat, ap.x0_hat)
+
+
+def outer_stage(pars: DrivePars, cfg: ControllerConfig, outer: ca.Function, est: Estimate, pred: Prediction,
+                ref: Reference, mem, res: dict | None = None) -> OuterLaw:
+    """The outer law (the SQTOC, or ``outer``) on the predicted abstract state
+    (:func:`outer_inputs`); in the safe state no law applies (``T_e_ref = 0``, ``mode =
+    MODE_NONE``, ``lqr_active = 0``).
+
+    ``res``: the law's outputs ``T_e_ref, mode, lqr_active`` if the caller evaluated it
+    (the controller step evaluates it only outside the safe state); ``None``: ``outer`` is
+    called here.
+    """
+    if res is None:
+        res = outer.call(outer_inputs(pars, cfg, est, pred, ref, mem))
+    T_e_ref, mode, active = res["T_e_ref"], res["mode"], res["lqr_active"]
     T_e_ref = ca.if_else(ca.fabs(T_e_ref) <= 1e6, T_e_ref, 0.0)  # also catches NaN
     if cfg.safety.enabled:
         T_e_ref = ca.if_else(est.safe, 0.0, T_e_ref)  # the safe state: zero torque reference
-    return OuterLaw(T_e_ref=T_e_ref, mode=res["mode"], lqr_active=res["lqr_active"])
+        mode = ca.if_else(est.safe, float(MODE_NONE), mode)
+        active = ca.if_else(est.safe, 0.0, active)
+    return OuterLaw(T_e_ref=T_e_ref, mode=mode, lqr_active=active)
 
 
 @dataclass(frozen=True)
@@ -569,38 +676,117 @@ class Protection:
     hexagon_margin: ca.SX
 
 
-def protection_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents,
-                     law: OuterLaw, mem) -> Protection:
-    """The PTC (duty cycles for ``[t_{k+1}, t_{k+2}]``), then the protection
-    (:mod:`tscontrol.control.safety`): over-current or dc-link trips latch a fault and the
-    duty cycles become the zero vector (active short circuit)."""
+#: The PTC outputs the controller uses (:func:`ptc_stage`).
+PTC_USED = ("duty", "v_ab", "T_e_pred", "sector", "lambda", "current_limited", "T_e_ref_lim")
+
+
+def ptc_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents, pred: Prediction,
+              T_e_ref, mem) -> dict:
+    """The PTC for ``[t_{k+1}, t_{k+2}]`` from the delay compensation of ``pred`` (SX dict of
+    :data:`PTC_USED`)."""
+    omega_m, theta_m = est.x_upd[0], est.x_upd[1]
+    duty_loaded = ca.fmin(ca.fmax(MEM_LAYOUT.get(mem, "duty_loaded"), 0.0), 1.0)
+    out = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
+                          i_next=pred.ptc["i_dq_next"], cs_theta=(cur.cos_theta, cur.sin_theta))
+    return {k: out[k] for k in PTC_USED}
+
+
+def ptc_off() -> dict:
+    """What :func:`ptc_stage` reports when the inverter is off (the PTC is not evaluated): the
+    zero vector, ``v_ab = 0``, every other output 0."""
+    return {k: (ca.DM([ZERO_VECTOR_DUTY] * 3) if k == "duty" else ca.DM.zeros(2) if k == "v_ab" else ca.DM(0.0))
+            for k in PTC_USED}
+
+
+@dataclass(frozen=True)
+class Trips:
+    """The protection's decision before the PTC (:func:`trips_stage`, SX): ``fault`` (the
+    latched trip bits), ``latched``, ``off`` (bool SX), ``flags``, ``fault_count``."""
+
+    fault: ca.SX
+    latched: ca.SX
+    off: ca.SX
+    flags: ca.SX
+    fault_count: ca.SX
+
+
+def trips_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents, mem) -> Trips:
+    """Over-current and dc-link trips (:mod:`tscontrol.control.safety`) and whether the inverter
+    is off (a latched trip or the safe state)."""
     M = MEM_LAYOUT
     sc = cfg.safety
     K = _recovery_count(cfg)
-    omega_m, theta_m = est.x_upd[0], est.x_upd[1]
-    duty_loaded = ca.fmin(ca.fmax(M.get(mem, "duty_loaded"), 0.0), 1.0)
-    out = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, law.T_e_ref, inp.v_dc)
     fault_prev = M.get(mem, "fault")
-    duty, fault = safety_expressions(pars, sc, inp.i_abc, ca.norm_2(cur.i_dq_meas), inp.v_dc, fault_prev,
-                                     out["duty"], est.safe)
+    _, fault = safety_expressions(pars, sc, inp.i_abc, ca.norm_2(cur.i_dq_meas), inp.v_dc, fault_prev,
+                                  ca.DM([ZERO_VECTOR_DUTY] * 3), est.safe)
     latched = fault > 0.5
-    T_e_ref = law.T_e_ref
-    if sc.enabled:
-        T_e_ref = ca.if_else(latched, 0.0, T_e_ref)
     off = ca.logic_or(latched, est.safe) if sc.enabled else ca.DM(0)
     flags = fault + est.bits + ca.if_else(ca.logic_and(est.valid, est.safe), float(FAULT_BITS["recovering"]), 0.0)
     # a fault *event*: a transient fault out of normal operation, or a new trip
     event = ca.logic_or(ca.logic_and(ca.logic_not(est.valid), M.get(mem, "valid_count") > K - 0.5),
                         fault > fault_prev + 0.5)  # a new trip bit (bits only add)
     fault_count = M.get(mem, "fault_count") + ca.if_else(event, 1.0, 0.0)
+    return Trips(fault=fault, latched=latched, off=off, flags=flags, fault_count=fault_count)
+
+
+def protection_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents,
+                     pred: Prediction, law: OuterLaw, mem, trips: Trips | None = None,
+                     out: dict | None = None) -> Protection:
+    """The PTC (duty cycles for ``[t_{k+1}, t_{k+2}]``, :func:`ptc_stage`), then the protection
+    (:func:`trips_stage`): over-current or dc-link trips latch a fault and the duty cycles
+    become the zero vector (active short circuit); with the inverter off the PTC's outputs
+    are those of :func:`ptc_off`.
+
+    ``trips``, ``out``: the trips and the PTC's outputs if the caller has them (the controller
+    step evaluates the PTC only with the inverter on); ``None``: computed here and selected.
+    """
+    trips = trips_stage(pars, cfg, inp, est, cur, mem) if trips is None else trips
+    off = trips.off
+    if out is None:
+        on = ptc_stage(pars, cfg, inp, est, cur, pred, law.T_e_ref, mem)
+        out = {k: ca.if_else(off, v, on[k]) for k, v in ptc_off().items()} if cfg.safety.enabled else on
+    duty = ca.if_else(off, ca.DM([ZERO_VECTOR_DUTY] * 3), out["duty"]) if cfg.safety.enabled else out["duty"]
+    T_e_ref = law.T_e_ref
+    if cfg.safety.enabled:
+        T_e_ref = ca.if_else(trips.latched, 0.0, T_e_ref)
     hex_margin = inp.v_dc / math.sqrt(3.0) - hexagon_projection(out["v_ab"], -1e9)
-    return Protection(duty=duty, ptc=out, T_e_ref=T_e_ref, fault=fault, latched=latched, off=off, flags=flags,
-                      fault_count=fault_count, hexagon_margin=hex_margin)
+    return Protection(duty=duty, ptc=out, T_e_ref=T_e_ref, fault=trips.fault, latched=trips.latched, off=off,
+                      flags=trips.flags, fault_count=trips.fault_count, hexagon_margin=hex_margin)
+
+
+def _outputs(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents, pred: Prediction,
+             rf: Reference, law: OuterLaw, prot: Protection, mem):
+    """``(duty, mem_next, diag)`` from the stages (SX)."""
+    off = prot.off
+    mem_next = MEM_LAYOUT.pack(
+        x_prior=pred.x_next, P_prior=ca.reshape(pred.P_next.T, 25, 1), duty_loaded=prot.duty,
+        pi_integrator=ca.if_else(off, MEM_LAYOUT.get(mem, "pi_integrator"), rf.integ_next),
+        lqr_prev=ca.if_else(ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)), 1.0, 0.0),
+        i_dq_pred=pred.ptc["i_dq_next"], fault=prot.fault, last_tick=inp.tick_next, last_seq=inp.seq_next,
+        valid_count=est.count_next, fault_count=prot.fault_count,
+        coasting=ca.if_else(est.valid_meas, 0.0, 1.0), T_s_ref_prev=rf.T_s_ref,
+        a_prior=pred.adapt_mem[:N_ADAPT], Pa_prior=pred.adapt_mem[N_ADAPT:],
+    )
+    out = prot.ptc
+    diag = DIAG_LAYOUT.pack(
+        T_e_meas=cur.T_e_meas, T_e_next=pred.ptc["T_e_next"], T_e_ref=prot.T_e_ref, T_e_ref_lim=out["T_e_ref_lim"],
+        T_e_pred=out["T_e_pred"], T_s_ref=rf.T_s_ref, sqtoc_mode=law.mode, lqr_active=law.lqr_active,
+        x_hat=est.x_upd, v_ab=out["v_ab"], hexagon_margin=prot.hexagon_margin, sector=out["sector"],
+        lam=out["lambda"], current_limited=out["current_limited"], innovation=est.innov, x_abs=pred.x_abs,
+        pi_saturated=ca.if_else(inp.speed_mode, rf.saturated, 0.0), i_dq_meas=cur.i_dq_meas,
+        fault=ca.if_else(prot.latched, 1.0, 0.0), fault_flags=prot.flags, safe_state=ca.if_else(off, 1.0, 0.0),
+        fault_count=prot.fault_count, a_hat=pred.a_hat,
+    )
+    return prot.duty, mem_next, diag
 
 
 def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem,
                            tick=-1.0, sample_seq=-1.0, outer: ca.Function | None = None):
-    """The whole controller of one period as SX expressions: the stages composed.
+    """The whole controller of one period as SX expressions: the stages composed, every
+    branch evaluated and selected by ``if_else``.
+
+    :func:`controller_step_function` evaluates the same stages but only the branches that
+    apply; this flat form is the reference it is tested against.
 
     Parameters
     ----------
@@ -634,28 +820,226 @@ def controller_expressions(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_
     pred = prediction_stage(pars, cfg, inp, est, cur, mem)
     rf = reference_stage(pars, cfg, inp, pred, mem)
     law = outer_stage(pars, cfg, outer, est, pred, rf, mem)
-    prot = protection_stage(pars, cfg, inp, est, cur, law, mem)
-    off = prot.off
-    mem_next = MEM_LAYOUT.pack(
-        x_prior=pred.x_next, P_prior=ca.reshape(pred.P_next.T, 25, 1), duty_loaded=prot.duty,
-        pi_integrator=ca.if_else(off, MEM_LAYOUT.get(mem, "pi_integrator"), rf.integ_next),
-        lqr_prev=ca.if_else(ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)), 1.0, 0.0),
-        i_dq_pred=pred.ptc["i_dq_next"], fault=prot.fault, last_tick=inp.tick_next, last_seq=inp.seq_next,
-        valid_count=est.count_next, fault_count=prot.fault_count,
-        coasting=ca.if_else(est.valid_meas, 0.0, 1.0), T_s_ref_prev=rf.T_s_ref,
-        a_prior=pred.adapt_mem[:N_ADAPT], Pa_prior=pred.adapt_mem[N_ADAPT:],
-    )
-    out = prot.ptc
-    diag = DIAG_LAYOUT.pack(
-        T_e_meas=cur.T_e_meas, T_e_next=pred.ptc["T_e_next"], T_e_ref=prot.T_e_ref, T_e_ref_lim=out["T_e_ref_lim"],
-        T_e_pred=out["T_e_pred"], T_s_ref=rf.T_s_ref, sqtoc_mode=law.mode, lqr_active=law.lqr_active,
-        x_hat=est.x_upd, v_ab=out["v_ab"], hexagon_margin=prot.hexagon_margin, sector=out["sector"],
-        lam=out["lambda"], current_limited=out["current_limited"], innovation=est.innov, x_abs=pred.x_abs,
-        pi_saturated=ca.if_else(inp.speed_mode, rf.saturated, 0.0), i_dq_meas=cur.i_dq_meas,
-        fault=ca.if_else(prot.latched, 1.0, 0.0), fault_flags=prot.flags, safe_state=ca.if_else(off, 1.0, 0.0),
-        fault_count=prot.fault_count, a_hat=pred.a_hat,
-    )
-    return prot.duty, mem_next, diag
+    prot = protection_stage(pars, cfg, inp, est, cur, pred, law, mem)
+    return _outputs(pars, cfg, inp, est, cur, pred, rf, law, prot, mem)
+
+
+# ----------------------------------------------------------------------------- the MX step
+class _Packed:
+    """The result of a stage at the MX level: one MX vector holding the SX leaves of
+    ``template`` (a structure of SX expressions: matrix, dataclass, dict or tuple), densified
+    and concatenated in :func:`_sx_leaves` order.  A later stage unpacks it symbolically, so
+    the MX graph passes whole vectors and never copies a part."""
+
+    __slots__ = ("mx", "template")
+
+    def __init__(self, mx, template):
+        self.mx, self.template = mx, template
+
+
+def _map(obj, leaf):
+    """``obj`` (matrix, dataclass, dict, tuple, list, constant) with every SX/MX matrix and
+    :class:`_Packed` replaced by ``leaf(x)``."""
+    if isinstance(obj, (ca.SX, ca.MX, _Packed)):
+        return leaf(obj)
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.replace(obj, **{f.name: _map(getattr(obj, f.name), leaf) for f in dataclasses.fields(obj)})
+    if isinstance(obj, dict):  # keys in sorted order: the leaf order does not depend on how a dict was built
+        done = {k: _map(obj[k], leaf) for k in sorted(obj)}
+        return {k: done[k] for k in obj}
+    if isinstance(obj, (tuple, list)):
+        return type(obj)(_map(v, leaf) for v in obj)
+    return obj
+
+
+def _sx_leaves(obj) -> list:
+    """The SX matrices in ``obj``, in a fixed order."""
+    out = []
+    _map(obj, lambda x: out.append(x) or x)
+    return out
+
+
+def _pack(obj):
+    """One dense SX column of the SX leaves of ``obj``."""
+    leaves = _sx_leaves(obj)
+    return ca.vertcat(*[ca.vec(ca.densify(x)) for x in leaves]) if leaves else ca.SX(0, 1)
+
+
+def _unpack(template, v):
+    """``template`` with its SX leaves read back from the column ``v`` (:func:`_pack`)."""
+    pos = [0]
+
+    def leaf(x):
+        n = x.numel()
+        y = ca.reshape(v[pos[0]:pos[0] + n], x.size1(), x.size2())
+        pos[0] += n
+        return y
+
+    return _map(template, leaf)
+
+
+def _sx_args(args):
+    """SX stand-ins of ``args``: ``(args_sx, symbols, mx_inputs)``; a :class:`_Packed` becomes
+    one symbol (unpacked), an MX matrix one symbol of its sparsity."""
+    syms, ins = [], []
+
+    def leaf(x):
+        k = len(syms)
+        if isinstance(x, _Packed):
+            syms.append(ca.SX.sym(f"a{k}", x.mx.numel()))
+            ins.append(x.mx)
+            return _unpack(x.template, syms[-1])
+        syms.append(ca.SX.sym(f"a{k}", x.sparsity()))
+        ins.append(x)
+        return syms[-1]
+
+    return _map(args, leaf), syms, ins
+
+
+def _stage(name: str, fn, *args, n_index: int = 0, raw: bool = False):
+    """``fn(*args)`` evaluated through one SX Function ``name`` on the MX values of ``args``.
+
+    ``fn`` builds SX expressions from the SX stand-ins of ``args`` and returns a structure
+    (or, with ``n_index``, the structure and ``n_index`` scalars: the case indices of later
+    :func:`_switch` calls, returned as MX scalars beside it).  Returns a :class:`_Packed`
+    (``raw``: the MX outputs of the elements of a returned tuple).
+    """
+    args_sx, syms, ins = _sx_args(args)
+    res = fn(*args_sx)
+    struct, idx = (res[0], list(res[1:])) if n_index else (res, [])
+    outs = list(struct) if raw else [_pack(struct)]
+    f = ca.Function(name, syms, ca.cse(outs + [ca.SX(i) for i in idx]))
+    r = f.call(ins)
+    if raw:
+        return r
+    return (_Packed(r[0], struct), *r[1:]) if n_index else _Packed(r[0], struct)
+
+
+def _switch(name: str, index, cases, default, *args) -> _Packed:
+    """``cases[index](*args)`` (``default`` for any other index) as one
+    ``casadi.Function.conditional``: only the selected case is evaluated (a C branch in the
+    generated code).  Every case returns the same structure (constants become SX)."""
+    args_sx, syms, ins = _sx_args(args)
+    fs, struct, shapes = [], None, None
+    for k, fn in enumerate([*cases, default]):
+        struct = _to_sx(fn(*args_sx))
+        sh = [x.shape for x in _sx_leaves(struct)]
+        if shapes is not None and sh != shapes:
+            raise TscontrolError(f"{name}: the cases return different structures")
+        shapes = sh
+        fs.append(ca.Function(f"{name}_{k}" if k < len(cases) else f"{name}_default", syms, ca.cse([_pack(struct)])))
+    sw = ca.Function.conditional(name, fs[:-1], fs[-1])
+    return _Packed(sw.call([index, *ins])[0], struct)
+
+
+def _to_sx(obj):
+    """``obj`` with its constants (DM, numbers) as SX matrices (the cases of a switch agree)."""
+    if isinstance(obj, (ca.DM, float, int)) and not isinstance(obj, bool):
+        return ca.SX(ca.DM(obj))
+    if isinstance(obj, ca.SX):
+        return obj
+    if isinstance(obj, dict):
+        return {k: _to_sx(obj[k]) for k in sorted(obj)}
+    if isinstance(obj, (tuple, list)):
+        return type(obj)(_to_sx(v) for v in obj)
+    raise TypeError(f"a case returns {type(obj).__name__}")
+
+
+def _law_index(safe, hold):
+    """The outer-law case: 0 the safe state (no law), 1 the LQR holds, 2 the SQTOC (SX)."""
+    return ca.if_else(safe, 0.0, ca.if_else(hold, 1.0, 2.0))
+
+
+def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick,
+                       sample_seq, outer: ca.Function | None = None):
+    """The controller step of :func:`controller_expressions` as MX: a few SX Functions of the
+    stages, and only the branch that applies evaluated (``casadi.Function.conditional``, a C
+    branch in the generated code):
+
+    * the catch-up over missed periods only after missed periods (:func:`catch_up_prior`);
+    * the linear filter's prediction from the posterior (:func:`kalman_next`) or, through an
+      invalid sample, the dead reckoning (:func:`dead_reckoning`);
+    * the outer law: nothing in the safe state; only the LQR where it holds the state
+      (:func:`lqr_hold`, decided before the time-optimal part); the SQTOC otherwise;
+    * the PTC only with the inverter on (:func:`ptc_stage`, else :func:`ptc_off`).
+
+    The values are those of :func:`controller_expressions` (the same operations).  The SX
+    Functions: ``ctl_checks`` (:func:`checks_stage`), ``ctl_estimate``
+    (:func:`estimate_stage`, :func:`currents_stage`, :func:`delay_compensation`),
+    ``ctl_reference`` (:func:`prediction_stage`, :func:`reference_stage`, the law's inputs
+    and case, :func:`trips_stage`), ``ctl_outputs`` (:func:`outer_stage`,
+    :func:`protection_stage`, memory and diagnostics), and the cases of the switches
+    ``ctl_catch_up``, ``ctl_kalman_predict``, ``ctl_outer_law``, ``ctl_ptc``.
+    """
+    use_default = outer is None
+    outer = outer_function(pars, cfg) if outer is None else outer
+    M = MEM_LAYOUT
+    adapt = cfg.kalman.adapt
+    hold_lqr = use_default and cfg.sqtoc.use_lqr
+
+    def checks(i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq):
+        mem = ca.fmin(ca.fmax(mem, -1e6), 1e6)
+        inp = checks_stage(pars, cfg, i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq)
+        return {"mem": mem, "inp": inp}, inp.missed_periods > 0.5
+
+    P1, missed = _stage("ctl_checks", checks, i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq,
+                        n_index=1)
+    XP = _switch("ctl_catch_up", missed, [lambda p1: M.get(p1["mem"], "x_prior")],
+                 lambda p1: catch_up_prior(pars, cfg, M.get(p1["mem"], "x_prior"), M.get(p1["mem"], "i_dq_pred"),
+                                           p1["inp"].missed_periods), P1)
+
+    def front(p1, xp):
+        mem, inp = p1["mem"], p1["inp"]
+        est = estimate_stage(pars, cfg, inp, mem, xp)
+        cur = currents_stage(pars, cfg, inp, est, mem)
+        pre = delay_compensation(pars, cfg, inp, est, cur, mem)
+        return {"est": est, "cur": cur, "pre": pre}, est.valid_meas
+
+    P2, valid = _stage("ctl_estimate", front, P1, XP, n_index=1)
+    KN = None
+    if not adapt:
+        KN = _switch("ctl_kalman_predict", valid,
+                     [lambda p2: dead_reckoning(pars, cfg, p2["est"], p2["pre"]["T_mean"])],
+                     lambda p2: kalman_next(pars, cfg, p2["est"], p2["pre"]["T_mean"]), P2)
+
+    def middle(p1, p2, kn):
+        mem, inp, est, cur = p1["mem"], p1["inp"], p2["est"], p2["cur"]
+        pred = prediction_stage(pars, cfg, inp, est, cur, mem, p2["pre"], kn)
+        rf = reference_stage(pars, cfg, inp, pred, mem)
+        oi = outer_inputs(pars, cfg, est, pred, rf, mem)
+        hold, T_lqr = (lqr_hold(pars, cfg, oi["x"], oi["d"], oi["x3_ref"], oi["lqr_prev"]) if hold_lqr
+                       else (ca.SX(0.0), ca.SX(0.0)))
+        trips = trips_stage(pars, cfg, inp, est, cur, mem)
+        safe = est.safe if cfg.safety.enabled else ca.SX(0.0)
+        return ({"pred": pred, "rf": rf, "oi": oi, "T_lqr": T_lqr, "trips": trips}, _law_index(safe, hold),
+                ca.SX(trips.off))
+
+    P3, law_case, off = _stage("ctl_reference", middle, P1, P2, KN, n_index=2)
+    LAW = _switch(
+        "ctl_outer_law", law_case,
+        [lambda p3: {"T_e_ref": 0.0, "mode": float(MODE_NONE), "lqr_active": 0.0},
+         lambda p3: {"T_e_ref": p3["T_lqr"], "mode": float(SQTOC_MODES["lqr"]), "lqr_active": 1.0}],
+        lambda p3: {k: v for k, v in outer.call(p3["oi"]).items() if k in ("T_e_ref", "mode", "lqr_active")}, P3)
+
+    def law_of(p1, p2, p3, res):
+        return outer_stage(pars, cfg, outer, p2["est"], p3["pred"], p3["rf"], p1["mem"], res)
+
+    def ptc_on(p1, p2, p3, res):
+        return ptc_stage(pars, cfg, p1["inp"], p2["est"], p2["cur"], p3["pred"], law_of(p1, p2, p3, res).T_e_ref,
+                         p1["mem"])
+
+    if cfg.safety.enabled:
+        PTC = _switch("ctl_ptc", off, [ptc_on], lambda *a: ptc_off(), P1, P2, P3, LAW)
+    else:
+        PTC = _stage("ctl_ptc", ptc_on, P1, P2, P3, LAW)
+
+    def finish(p1, p2, p3, res, out):
+        mem, inp, est, cur, pred, rf = p1["mem"], p1["inp"], p2["est"], p2["cur"], p3["pred"], p3["rf"]
+        law = law_of(p1, p2, p3, res)
+        prot = protection_stage(pars, cfg, inp, est, cur, pred, law, mem, p3["trips"], out)
+        return _outputs(pars, cfg, inp, est, cur, pred, rf, law, prot, mem)
+
+    return _stage("ctl_outputs", finish, P1, P2, P3, LAW, PTC, raw=True)
 
 
 def controller_step_function(pars: DrivePars, config: ControllerConfig | None = None,
@@ -698,13 +1082,28 @@ def _step_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
 
 def _build_step_function(pars: DrivePars, cfg: ControllerConfig, outer) -> ca.Function:
     syms = dict(
+        i_abc=ca.MX.sym("i_abc", 3), theta_enc=ca.MX.sym("theta_enc"), v_dc=ca.MX.sym("v_dc"),
+        ref=ca.MX.sym("ref"), mode=ca.MX.sym("mode"), mem=ca.MX.sym("mem", N_MEM),
+        tick=ca.MX.sym("tick"), sample_seq=ca.MX.sym("sample_seq"),
+    )
+    duty, mem_next, diag = controller_step_mx(pars, cfg, *syms.values(), outer=outer)
+    return ca.Function("controller_step", list(syms.values()), [duty, mem_next, diag], list(syms),
+                       ["duty", "mem_next", "diag"])
+
+
+def controller_reference_function(pars: DrivePars, config: ControllerConfig | None = None,
+                                  outer: ca.Function | None = None) -> ca.Function:
+    """:func:`controller_expressions` as one SX Function ``"controller_step_sx"`` (every branch
+    evaluated): the reference :func:`controller_step_function` is tested against."""
+    cfg = config or ControllerConfig()
+    syms = dict(
         i_abc=ca.SX.sym("i_abc", 3), theta_enc=ca.SX.sym("theta_enc"), v_dc=ca.SX.sym("v_dc"),
         ref=ca.SX.sym("ref"), mode=ca.SX.sym("mode"), mem=ca.SX.sym("mem", N_MEM),
         tick=ca.SX.sym("tick"), sample_seq=ca.SX.sym("sample_seq"),
     )
     duty, mem_next, diag = controller_expressions(pars, cfg, *syms.values(), outer=outer)
     outs = ca.cse([duty, mem_next, diag])
-    return ca.Function("controller_step", list(syms.values()), outs, list(syms), ["duty", "mem_next", "diag"])
+    return ca.Function("controller_step_sx", list(syms.values()), outs, list(syms), ["duty", "mem_next", "diag"])
 
 
 def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_hat=None, theta_enc=None,

@@ -50,6 +50,7 @@ Jacobian; the parameter estimates are clipped to ``+-adapt_limit``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -155,18 +156,26 @@ def kalman_design(pars: DrivePars, cfg: KalmanConfig) -> KalmanDesign:
 
 
 def wrap(angle):
-    """Wrap to ``(-pi, pi]`` (SX or float)."""
-    return ca.atan2(ca.sin(angle), ca.cos(angle))
+    """Wrap to ``(-pi, pi]`` (SX or float): ``angle - 2 pi ceil((angle - pi) / (2 pi))``.
+
+    No trigonometry (one ``ceil``): an angle already in ``(-pi, pi]`` is returned as it is,
+    bit for bit.  For large angles the result carries the rounding of ``2 pi k``, about
+    ``|k|`` ulps of ``2 pi`` (1e-10 rad in double at ``|angle| = 3e6``; in float below the
+    resolution of the float angle itself).
+    """
+    return angle - 2.0 * math.pi * ca.ceil((angle - math.pi) / (2.0 * math.pi))
 
 
-def kalman_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas, T_e):
-    """SX expressions of one update + predict step; ``P`` is a 5x5 SX matrix."""
+def kalman_update_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas):
+    """SX expressions of the measurement update alone: ``(x_upd, P_upd, innov)``.
+
+    ``x`` and ``P`` are clipped to a wide box first; :func:`kalman_expressions` is this
+    followed by :func:`kalman_predict_expressions` (the same operations).
+    """
     des = kalman_design(pars, cfg)
-    Ad, Bd, Q = ca.DM(des.Ad), ca.DM(des.Bd), ca.DM(des.Q)
     # a wide box keeps any finite memory finite (a rig's RAM can be corrupted too)
     x = ca.fmin(ca.fmax(x, -1e6), 1e6)
     P = ca.fmin(ca.fmax(P, -1e6), 1e6)
-    T_e = ca.fmin(ca.fmax(T_e, -1e4), 1e4)
     innov = wrap(theta_meas - x[1])
     S = ca.fmax(P[1, 1], 0.0) + des.R
     K = P[:, 1] / S
@@ -174,10 +183,26 @@ def kalman_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas, T_e
     x_upd[1] = wrap(x_upd[1])
     P_upd = P - K @ P[1, :]
     P_upd = 0.5 * (P_upd + P_upd.T)
+    return x_upd, P_upd, innov
+
+
+def kalman_predict_expressions(pars: DrivePars, cfg: KalmanConfig, x_upd, P_upd, T_e):
+    """SX expressions of the prediction from the posterior ``(x_upd, P_upd)`` with the
+    period-mean torque ``T_e`` [Nm]: ``(x_next, P_next)``."""
+    des = kalman_design(pars, cfg)
+    Ad, Bd, Q = ca.DM(des.Ad), ca.DM(des.Bd), ca.DM(des.Q)
+    T_e = ca.fmin(ca.fmax(T_e, -1e4), 1e4)
     x_next = Ad @ x_upd + Bd * T_e
     x_next[1] = wrap(x_next[1])
     P_next = Ad @ P_upd @ Ad.T + Q
     P_next = 0.5 * (P_next + P_next.T)
+    return x_next, P_next
+
+
+def kalman_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas, T_e):
+    """SX expressions of one update + predict step; ``P`` is a 5x5 SX matrix."""
+    x_upd, P_upd, innov = kalman_update_expressions(pars, cfg, x, P, theta_meas)
+    x_next, P_next = kalman_predict_expressions(pars, cfg, x_upd, P_upd, T_e)
     return x_upd, x_next, P_next, innov
 
 

@@ -91,12 +91,27 @@ def _safe_div(num, den, tiny=1e-12):
     return num / den_s
 
 
-def _elec_rhs(pars: DrivePars, omega, theta0):
-    """Rotor-frame current ODE at constant speed; time ``t`` measured from ``theta0``."""
+def rotor_angles(theta0, omega, step, count, cs0=None):
+    """``(cos, sin)`` of ``theta0 + m omega step`` for ``m = 0 .. count-1`` (SX).
 
-    def f(t, i, v_ab):
-        th = theta0 + omega * t
-        c, s = ca.cos(th), ca.sin(th)
+    One ``cos``/``sin`` pair of ``theta0`` (or the given ``cs0``) and one of the fixed step
+    ``omega step``; the others by rotating with it (``count - 1`` complex products instead of
+    as many ``cos``/``sin`` pairs; the same angles to a few ulps).
+    """
+    c, s = (ca.cos(theta0), ca.sin(theta0)) if cs0 is None else cs0
+    cq, sq = ca.cos(omega * step), ca.sin(omega * step)
+    out = [(c, s)]
+    for _ in range(count - 1):
+        c, s = c * cq - s * sq, s * cq + c * sq
+        out.append((c, s))
+    return out
+
+
+def _elec_rhs(pars: DrivePars, omega):
+    """Rotor-frame current ODE at constant speed; ``cs``: cos and sin of the rotor angle."""
+
+    def f(cs, i, v_ab):
+        c, s = cs
         v_d = c * v_ab[0] + s * v_ab[1]
         v_q = -s * v_ab[0] + c * v_ab[1]
         di_d = (v_d - pars.r_s * i[0] + omega * pars.L_q * i[1]) / pars.L_d
@@ -106,19 +121,24 @@ def _elec_rhs(pars: DrivePars, omega, theta0):
     return f
 
 
-def predict_currents(pars: DrivePars, i0, omega, theta0, v_ab, h, n=1):
-    """RK4 prediction of the rotor-frame currents over ``h`` (constant speed and ``v_ab``)."""
-    f = _elec_rhs(pars, omega, theta0)
+def predict_currents(pars: DrivePars, i0, omega, theta0, v_ab, h, n=1, angles=None):
+    """RK4 prediction of the rotor-frame currents over ``h`` (constant speed and ``v_ab``).
+
+    ``angles``: the ``2 n + 1`` (cos, sin) pairs of the rotor angle at the RK4 stages, every
+    ``h / (2 n)`` from ``theta0`` (:func:`rotor_angles`, computed here if ``None``).
+    """
+    f = _elec_rhs(pars, omega)
     hs = h / n
+    if angles is None:
+        angles = rotor_angles(theta0, omega, hs / 2, 2 * n + 1)
     i = i0
-    t = 0.0
-    for _ in range(n):
-        k1 = f(t, i, v_ab)
-        k2 = f(t + hs / 2, i + hs / 2 * k1, v_ab)
-        k3 = f(t + hs / 2, i + hs / 2 * k2, v_ab)
-        k4 = f(t + hs, i + hs * k3, v_ab)
+    for j in range(n):
+        a0, a1, a2 = angles[2 * j], angles[2 * j + 1], angles[2 * j + 2]
+        k1 = f(a0, i, v_ab)
+        k2 = f(a1, i + hs / 2 * k1, v_ab)
+        k3 = f(a1, i + hs / 2 * k2, v_ab)
+        k4 = f(a2, i + hs * k3, v_ab)
         i = i + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        t = t + hs
     return i
 
 
@@ -140,8 +160,17 @@ def scale_into_hexagon(v, v_dc, scale):
     return k * v
 
 
-def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, duty_prev, T_e_ref, v_dc):
-    """The PTC as SX expressions (dict of the outputs of :func:`ptc_function`)."""
+def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, duty_prev, T_e_ref, v_dc,
+                    i_next=None, cs_theta=None):
+    """The PTC as SX expressions (dict of the outputs of :func:`ptc_function`).
+
+    ``i_next`` (2,): the delay compensation's currents at ``t_{k+1}`` (output
+    ``i_dq_next``) when the caller has them already from the same inputs (the controller
+    computes them once, in its prediction stage); ``None`` computes them here.
+    ``cs_theta``: ``(cos, sin)`` of ``theta_m`` if the caller has them (the controller's
+    Park transformation); the rotor angles of both predictions are rotations of it by the
+    fixed step ``omega_m h / (2 n)`` (:func:`rotor_angles`).
+    """
     h = pars.h
     scale = pars.modulation_margin if cfg.hexagon_scale is None else float(cfg.hexagon_scale)
     I_lim = cfg.I_lim_fraction * pars.I_max
@@ -157,13 +186,17 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     T_ref = ca.fmin(ca.fmax(T_e_ref, -T_max), T_max)
 
     # 1. delay compensation: currents at t_{k+1} under the voltage already loaded
-    v_prev = inverter_voltage(duty_prev, v_dc)
-    i1 = predict_currents(pars, i_dq, omega_m, theta_m, v_prev, h, n)
+    angles = rotor_angles(theta_m, omega_m, h / n / 2, 4 * n + 1, cs_theta)
+    if i_next is None:
+        v_prev = inverter_voltage(duty_prev, v_dc)
+        i1 = predict_currents(pars, i_dq, omega_m, theta_m, v_prev, h, n, angles[: 2 * n + 1])
+    else:
+        i1 = i_next
     T_e1 = torque_expr(pars, i1[0], i1[1])
 
     # 2. affine prediction to t_{k+2}: i(v) = i0 + M v
     vs = ca.SX.sym("v_sym", 2)
-    i2 = predict_currents(pars, i1, omega_m, theta_m + omega_m * h, vs, h, n)
+    i2 = predict_currents(pars, i1, omega_m, theta_m + omega_m * h, vs, h, n, angles[2 * n:])
     M = ca.jacobian(i2, vs)
     i0 = ca.substitute(i2, vs, ca.DM.zeros(2))
     M = ca.substitute(M, vs, ca.DM.zeros(2))
