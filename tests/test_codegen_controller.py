@@ -22,6 +22,7 @@ from sqtoc_inputs import sqtoc_samples
 from tscontrol.cli import main as cli_main
 from tscontrol.control import controller as ctl
 from tscontrol.control import sqtoc
+from tscontrol.control.safety import FAULT_BITS
 
 pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler (apt install gcc)")
 
@@ -293,3 +294,47 @@ def test_cli(tmp_path, capsys, pars):
     assert manifest["params_sha256"] != codegen.params_hash(pars)
     assert DrivePars.from_toml(out / "params.toml") == pars.scaled(J_l=1.1)
     assert cli_main(["codegen", "--out", str(tmp_path / "x"), "--params", str(tmp_path / "missing.toml")]) == 2
+
+
+def test_mx_step_equals_the_flat_sx_reference_bit_for_bit(pars, fig4):
+    """The step evaluates only the branches that apply (MX conditionals); the flat SX form
+    evaluates all of them and selects: the same values, on inputs that take every branch
+    (every SQTOC mode, the LQR held and entered, the safe state, invalid samples, missed
+    periods)."""
+    n = 3000
+    X = controller_inputs(pars, fig4, n, np.random.default_rng(21))
+    # missed periods (the catch-up branch) in a fifth of the inputs
+    X[6][0, ::5] = (X[5][ctl.MEM_LABELS.index("last_tick"), ::5] + 1 + np.arange(0, n, 5) % 4) % 65536
+    f = ctl.controller_step_function(pars)
+    assert f.is_a("MXFunction")
+    g = ctl.controller_reference_function(pars)
+    assert g.is_a("SXFunction")
+    got = as_list(f.map(n)(*X))
+    want = as_list(g.map(n)(*X))
+    for a, b in zip(got, want):
+        assert np.array_equal(a, b)
+    diag = got[2]
+    mode = np.round(diag[ctl.DIAG_LABELS.index("sqtoc_mode")]).astype(int)
+    assert ctl.MODE_NONE in mode and sqtoc.MODES["lqr"] in mode
+    flags = np.round(diag[ctl.DIAG_LABELS.index("fault_flags")]).astype(int)
+    assert np.mean(flags & FAULT_BITS["missed_period"] > 0) > 0.1  # the catch-up branch
+
+
+def test_lqr_hold_is_the_sqtocs_lqr_branch(pars):
+    """The step decides the LQR hold before (and instead of) the SQTOC: where
+    ``lqr_hold`` holds, the SQTOC's output is its torque bit for bit and says LQR; where the
+    latch is set and it does not hold, the SQTOC hands back (fails if the SQTOC's LQR part
+    changes without ``lqr_hold``)."""
+    cfg = ctl.ControllerConfig()
+    S = sqtoc_samples(pars, 20000, np.random.default_rng(5))
+    S[3][:] = 1.0  # the latch set: the hold case
+    x, d, r, lp = (ca.SX.sym(n, k) for n, k in (("x", 4), ("d", 1), ("r", 1), ("lp", 1)))
+    hold_f = ca.Function("hold", [x, d, r, lp], list(ctl.lqr_hold(pars, cfg, x, d, r, lp)))
+    hold, T = (np.asarray(v).ravel() for v in hold_f.map(S[0].shape[1])(*S[:4]))
+    out = ctl.outer_function(pars, cfg).map(S[0].shape[1])(*S)
+    T_sq, mode_sq, act_sq = (np.asarray(v).ravel() for v in out[:3])
+    held = hold > 0.5
+    assert held.sum() > 500 and (~held).sum() > 500
+    assert np.array_equal(T[held], T_sq[held])
+    assert np.all(mode_sq[held] == sqtoc.MODES["lqr"]) and np.all(act_sq[held] == 1.0)
+    assert np.all(act_sq[~held] == 0.0)

@@ -12,6 +12,7 @@ import pytest
 from tscontrol import DrivePars, codegen
 from tscontrol.codegen import icount
 from tscontrol.control import controller as ctl
+from tscontrol.control import sqtoc as sq
 
 from sqtoc_inputs import sqtoc_samples
 
@@ -93,3 +94,49 @@ def test_generated_code_makes_fewer_libm_calls(setup):
     assert calls["floor"] == 0
     assert calls["sin"] + calls["cos"] <= 14, calls
     assert calls["atan2"] == calls["asin"] == 3 and calls["acos"] == 4, calls  # one per plan / Gamma point
+
+
+def _branch_inputs(pars):
+    """Three periods of the step from the same state at rest, one per outer-law branch: the
+    LQR holds (latch set, reference unchanged), a new reference (the SQTOC), a NaN current
+    (the safe state: no law, no PTC)."""
+    mem = ctl.initial_memory(pars)
+    hold = mem.copy()
+    ctl.MEM_LAYOUT.set(hold, "lqr_prev", 1.0)
+    nan = float("nan")
+    return [((0.0, 0.0, 0.0), 0.0, pars.v_dc, 0.0, 0.0, hold, 0.0, 0.0),
+            ((0.0, 0.0, 0.0), 0.0, pars.v_dc, -7.3, 0.0, mem, 0.0, 0.0),
+            ((nan, 0.0, 0.0), 0.0, pars.v_dc, 0.0, 0.0, mem, 0.0, 0.0)]
+
+
+def test_the_lqr_and_safe_branches_do_not_contain_the_sqtoc(setup):
+    """Structure of the generated C: the outer law is a C switch, and only its default case
+    (the SQTOC) has the Gamma geometry's inverse trigonometry."""
+    import re
+
+    gen, _ = setup
+    text = gen.source.read_text()
+    bodies = dict(re.findall(r"/\* (ctl_outer_law\w*):\(.*?\*/\nstatic int \w+\(.*?\{\n(.*?)\n\}\n", text, re.S))
+    assert set(bodies) == {"ctl_outer_law", "ctl_outer_law_0", "ctl_outer_law_1", "ctl_outer_law_default"}
+    assert "switch (" in bodies["ctl_outer_law"] and bodies["ctl_outer_law"].count("case ") == 2
+    for case in ("ctl_outer_law_0", "ctl_outer_law_1"):
+        assert not re.search(r"\b(acos|asin|atan2|sin|cos)\(", bodies[case]), case
+    assert re.search(r"\bacos\(", bodies["ctl_outer_law_default"])
+
+
+@needs_x86
+def test_an_lqr_period_skips_the_sqtoc(setup, tmp_path):
+    """Counted, not timed: a period where the LQR holds costs less than one that runs the
+    SQTOC by at least half an SQTOC decision, and the safe state (no law, no PTC) less still."""
+    gen, samples = setup
+    pars = DrivePars()
+    cs = _branch_inputs(pars)
+    f = ctl.controller_step_function(pars)
+    i_mode = ctl.DIAG_LABELS.index("sqtoc_mode")
+    modes = [float(np.asarray(f(*u)[2]).ravel()[i_mode]) for u in cs]
+    assert modes[0] == sq.MODES["lqr"] and modes[1] not in (sq.MODES["lqr"], ctl.MODE_NONE)
+    assert modes[2] == ctl.MODE_NONE
+    counts = icount.count_x86(gen, {"sqtoc": samples["sqtoc"], "controller_step": cs}, build_dir=tmp_path)
+    hold, law, safe = counts["controller_step"]
+    assert hold + 0.5 * counts["sqtoc"].min() < law, (hold, law, counts["sqtoc"])
+    assert safe < hold
