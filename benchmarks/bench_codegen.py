@@ -30,6 +30,13 @@ and the safe state.  Each column that lacks its tool is skipped with the ``apt-g
 line that provides it (valgrind; gcc-arm-linux-gnueabihf qemu-user).
 
     python benchmarks/bench_codegen.py --icount-only [--per-mode 12]
+
+``--profile`` prints where the controller step's instructions go (x86-64, double, callgrind,
+``tscontrol.codegen.icount.profile_x86``): the mean per call of each SX stage and switch case
+of the MX step, libm inclusive, for the time-optimal, the LQR and the safe-state periods of
+the same inputs.
+
+    python benchmarks/bench_codegen.py --profile
 """
 
 from __future__ import annotations
@@ -163,6 +170,13 @@ def icount_report(pars, cc, per_mode, opt):
                 sm = icount.summary(c[name])
                 worst = labels[name][int(np.argmax(c[name]))]
                 rows.append((name, real, col, sm["worst"], sm["median"], worst, g, ""))
+                if name == "controller_step":  # the periods that skip the SQTOC (and the PTC)
+                    kind = np.array([x.split(":")[1] for x in labels[name]])
+                    for k, what in (("lqr", "  LQR periods"), ("safe", "  safe state")):
+                        if np.any(kind == k):
+                            sk = icount.summary(c[name][kind == k])
+                            rows.append((what, real, col, sk["worst"], sk["median"], f"{int(np.sum(kind == k))} periods",
+                                         None, ""))
     print(f"{'function':<16} {'real':<7} {'target':<7} {'worst':>8} {'median':>8} {'goal':>6}  worst input / note")
     for name, real, col, w, m, wl, g, note in rows:
         gs = f"{g:>6d}" if g else f"{'':>6}"
@@ -180,6 +194,38 @@ def icount_report(pars, cc, per_mode, opt):
             print(f"  {real}: " + "; ".join(f"{k}.o {t}/{d}/{b}" for k, (t, d, b) in sz.items()))
 
 
+def profile_report(pars, cc, per_mode):
+    """Print the controller step's instructions per stage (x86-64, double, callgrind)."""
+    from tscontrol.codegen import icount
+
+    why = icount.tools()["x86"]
+    if why is not None:
+        print(f"profile skipped: {why}")
+        return
+    samples, labels = icount_samples(pars, cc, per_mode, np.random.default_rng(13))
+    lab = [x.split(":")[1] for x in labels["controller_step"]]
+    groups = {"time-optimal": lambda m: m not in ("lqr", "safe"), "LQR": lambda m: m == "lqr",
+              "safe state": lambda m: m == "safe"}
+    prof = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = codegen.generate_controller(pars, tmp, controller_config=cc)
+        stages = [n for n in icount.casadi_function_names(gen).values() if n != "sqtoc"]
+        for g, sel in groups.items():
+            s = [x for x, m in zip(samples["controller_step"], lab) if sel(m)]
+            if s:
+                prof[g] = (len(s), icount.profile_x86(gen, {"controller_step": s}, "controller_step"))
+    libm = sorted({k for _, p in prof.values() for k in p
+                   if k not in stages and k != "total" and "@" not in k
+                   and not k.startswith(("casadi_", "tsc_", "_dl", "__ieee754", "main", "(", "0x"))})
+    print("Instructions per controller step by stage (x86-64, double, gcc -O2 -fno-inline under callgrind; mean per "
+          "call, inclusive of the libm calls; a switch's line includes its case)")
+    print(f"{'stage':<28}" + "".join(f"{g + f' ({n})':>20}" for g, (n, _) in prof.items()))
+    for k in [*stages, "casadi_copy", "casadi_fmin", "casadi_fmax", *libm]:
+        vals = [p.get(k, 0.0) for _, p in prof.values()]
+        if max(vals) >= 1:
+            print(f"{k:<28}" + "".join(f"{v:>20.0f}" for v in vals))
+
+
 def python_cost(f, args, number=2000, repeat=7):
     t = timeit.repeat(lambda: f(*args), number=number, repeat=repeat)
     return 1e9 * np.median(t) / number
@@ -195,6 +241,7 @@ def main():
                     help="controller configuration of (b)")
     ap.add_argument("--icount-only", action="store_true", help="only the instruction counts and code sizes")
     ap.add_argument("--no-icount", action="store_true", help="only the timings")
+    ap.add_argument("--profile", action="store_true", help="only the controller step's instructions per stage")
     ap.add_argument("--per-mode", type=int, default=12,
                     help="instruction counts: inputs per SQTOC mode (and per loop, mode and safe state for (b))")
     args = ap.parse_args()
@@ -203,6 +250,9 @@ def main():
     cc = {"default": None, "robust": ControllerConfig.robust(), "adaptive": ControllerConfig.adaptive()}[args.preset]
     pars = DrivePars()
     rng = np.random.default_rng(2015)
+    if args.profile:
+        profile_report(pars, cc, args.per_mode)
+        return
     if not args.no_icount:
         icount_report(pars, cc, args.per_mode, args.opt)
         if args.icount_only:

@@ -977,33 +977,36 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
     adapt = cfg.kalman.adapt
     hold_lqr = use_default and cfg.sqtoc.use_lqr
 
+    def boxed(mem):  # every stage boxes the entries it reads (the same values as boxing all once)
+        return ca.fmin(ca.fmax(mem, -1e6), 1e6)
+
     def checks(i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq):
-        mem = ca.fmin(ca.fmax(mem, -1e6), 1e6)
+        mem = boxed(mem)
         inp = checks_stage(pars, cfg, i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq)
-        return {"mem": mem, "inp": inp}, inp.missed_periods > 0.5
+        return {"inp": inp}, inp.missed_periods > 0.5
 
     P1, missed = _stage("ctl_checks", checks, i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq,
                         n_index=1)
-    XP = _switch("ctl_catch_up", missed, [lambda p1: M.get(p1["mem"], "x_prior")],
-                 lambda p1: catch_up_prior(pars, cfg, M.get(p1["mem"], "x_prior"), M.get(p1["mem"], "i_dq_pred"),
-                                           p1["inp"].missed_periods), P1)
+    XP = _switch("ctl_catch_up", missed, [lambda p1, m: M.get(boxed(m), "x_prior")],
+                 lambda p1, m: catch_up_prior(pars, cfg, M.get(boxed(m), "x_prior"), M.get(boxed(m), "i_dq_pred"),
+                                              p1["inp"].missed_periods), P1, mem)
 
-    def front(p1, xp):
-        mem, inp = p1["mem"], p1["inp"]
+    def front(p1, xp, mem):
+        mem, inp = boxed(mem), p1["inp"]
         est = estimate_stage(pars, cfg, inp, mem, xp)
         cur = currents_stage(pars, cfg, inp, est, mem)
         pre = delay_compensation(pars, cfg, inp, est, cur, mem)
         return {"est": est, "cur": cur, "pre": pre}, est.valid_meas
 
-    P2, valid = _stage("ctl_estimate", front, P1, XP, n_index=1)
+    P2, valid = _stage("ctl_estimate", front, P1, XP, mem, n_index=1)
     KN = None
     if not adapt:
         KN = _switch("ctl_kalman_predict", valid,
                      [lambda p2: dead_reckoning(pars, cfg, p2["est"], p2["pre"]["T_mean"])],
                      lambda p2: kalman_next(pars, cfg, p2["est"], p2["pre"]["T_mean"]), P2)
 
-    def middle(p1, p2, kn):
-        mem, inp, est, cur = p1["mem"], p1["inp"], p2["est"], p2["cur"]
+    def middle(p1, p2, kn, mem):
+        mem, inp, est, cur = boxed(mem), p1["inp"], p2["est"], p2["cur"]
         pred = prediction_stage(pars, cfg, inp, est, cur, mem, p2["pre"], kn)
         rf = reference_stage(pars, cfg, inp, pred, mem)
         oi = outer_inputs(pars, cfg, est, pred, rf, mem)
@@ -1014,32 +1017,33 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
         return ({"pred": pred, "rf": rf, "oi": oi, "T_lqr": T_lqr, "trips": trips}, _law_index(safe, hold),
                 ca.SX(trips.off))
 
-    P3, law_case, off = _stage("ctl_reference", middle, P1, P2, KN, n_index=2)
+    P3, law_case, off = _stage("ctl_reference", middle, P1, P2, KN, mem, n_index=2)
     LAW = _switch(
         "ctl_outer_law", law_case,
         [lambda p3: {"T_e_ref": 0.0, "mode": float(MODE_NONE), "lqr_active": 0.0},
          lambda p3: {"T_e_ref": p3["T_lqr"], "mode": float(SQTOC_MODES["lqr"]), "lqr_active": 1.0}],
         lambda p3: {k: v for k, v in outer.call(p3["oi"]).items() if k in ("T_e_ref", "mode", "lqr_active")}, P3)
 
-    def law_of(p1, p2, p3, res):
-        return outer_stage(pars, cfg, outer, p2["est"], p3["pred"], p3["rf"], p1["mem"], res)
+    def law_of(p2, p3, res, mem):
+        return outer_stage(pars, cfg, outer, p2["est"], p3["pred"], p3["rf"], mem, res)
 
-    def ptc_on(p1, p2, p3, res):
-        return ptc_stage(pars, cfg, p1["inp"], p2["est"], p2["cur"], p3["pred"], law_of(p1, p2, p3, res).T_e_ref,
-                         p1["mem"])
+    def ptc_on(p1, p2, p3, res, mem):
+        mem = boxed(mem)
+        return ptc_stage(pars, cfg, p1["inp"], p2["est"], p2["cur"], p3["pred"], law_of(p2, p3, res, mem).T_e_ref,
+                         mem)
 
     if cfg.safety.enabled:
-        PTC = _switch("ctl_ptc", off, [ptc_on], lambda *a: ptc_off(), P1, P2, P3, LAW)
+        PTC = _switch("ctl_ptc", off, [ptc_on], lambda *a: ptc_off(), P1, P2, P3, LAW, mem)
     else:
-        PTC = _stage("ctl_ptc", ptc_on, P1, P2, P3, LAW)
+        PTC = _stage("ctl_ptc", ptc_on, P1, P2, P3, LAW, mem)
 
-    def finish(p1, p2, p3, res, out):
-        mem, inp, est, cur, pred, rf = p1["mem"], p1["inp"], p2["est"], p2["cur"], p3["pred"], p3["rf"]
-        law = law_of(p1, p2, p3, res)
+    def finish(p1, p2, p3, res, out, mem):
+        mem, inp, est, cur, pred, rf = boxed(mem), p1["inp"], p2["est"], p2["cur"], p3["pred"], p3["rf"]
+        law = law_of(p2, p3, res, mem)
         prot = protection_stage(pars, cfg, inp, est, cur, pred, law, mem, p3["trips"], out)
         return _outputs(pars, cfg, inp, est, cur, pred, rf, law, prot, mem)
 
-    return _stage("ctl_outputs", finish, P1, P2, P3, LAW, PTC, raw=True)
+    return _stage("ctl_outputs", finish, P1, P2, P3, LAW, PTC, mem, raw=True)
 
 
 def controller_step_function(pars: DrivePars, config: ControllerConfig | None = None,
