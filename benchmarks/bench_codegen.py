@@ -175,8 +175,8 @@ def icount_report(pars, cc, per_mode, opt):
                     for k, what in (("lqr", "  LQR periods"), ("safe", "  safe state")):
                         if np.any(kind == k):
                             sk = icount.summary(c[name][kind == k])
-                            rows.append((what, real, col, sk["worst"], sk["median"], f"{int(np.sum(kind == k))} periods",
-                                         None, ""))
+                            n_k = int(np.sum(kind == k))
+                            rows.append((what, real, col, sk["worst"], sk["median"], f"{n_k} periods", None, ""))
     print(f"{'function':<16} {'real':<7} {'target':<7} {'worst':>8} {'median':>8} {'goal':>6}  worst input / note")
     for name, real, col, w, m, wl, g, note in rows:
         gs = f"{g:>6d}" if g else f"{'':>6}"

@@ -26,8 +26,11 @@ samples it leaves the safe state; the first usable sample after the filter coast
 re-initialises the Kalman angle from the encoder and the current observer from the measured
 currents; the LQR hysteresis flag is cleared in the safe state.  See ``docs/safety.md``.
 
-Everything is SX with standard math only, so :func:`controller_step_function` can be
-emitted as C as it is.  Every input (measurements, references, memory) is clipped to a
+Every stage is SX with standard math only; :func:`controller_step_function` is an MX
+Function of SX Functions of the stages that evaluates only the branch that applies
+(:func:`controller_step_mx`: ``casadi.Function.conditional``, C branches in the generated
+code), and :func:`controller_expressions` the flat SX form it is tested against; both can be
+emitted as C as they are.  Every input (measurements, references, memory) is clipped to a
 wide box first: any input, NaN and inf included, gives finite outputs and duty cycles in
 ``[0, 1]``.
 
@@ -1048,7 +1051,7 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
 
 def controller_step_function(pars: DrivePars, config: ControllerConfig | None = None,
                              outer: ca.Function | None = None) -> ca.Function:
-    """The whole controller of one period, ``"controller_step"`` (pure SX).
+    """The whole controller of one period, ``"controller_step"`` (MX of SX stages, :func:`controller_step_mx`).
 
     Inputs
     ------
