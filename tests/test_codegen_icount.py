@@ -2,7 +2,8 @@
 
 Nothing about speed is asserted, only that the counters measure what they claim: one count
 per recorded input, deterministic, zero work counted for nothing, and the structure of the
-code (the whole controller step contains an SQTOC decision and costs more than one).  Each
+code (the whole controller step contains an SQTOC decision and costs more than one; a period
+where the LQR holds, or the safe state, skips it).  Each
 counter is optional: a missing tool skips its tests with the package to install.
 """
 
@@ -42,8 +43,9 @@ def _check(counts, samples):
         assert c.dtype.kind == "i" and c.shape == (len(samples[name]),)
         assert np.all(c > 100)
         assert c[-1] == c[0]  # deterministic: the repeated input costs the same
-    # the step runs an SQTOC decision (among the rest): it costs more than any decision alone
-    assert counts["controller_step"].min() > counts["sqtoc"].max()
+    # at rest with the latch clear the step runs an SQTOC decision (among the rest): it costs
+    # more than any decision alone (inputs 0 and 2; input 1, the safe state, runs none)
+    assert counts["controller_step"][[0, 2]].min() > counts["sqtoc"].max()
 
 
 def test_harness_source_has_one_mark_per_call_and_the_fault_literals(setup):
