@@ -30,7 +30,7 @@ def test_the_readme_has_python_blocks():
 def test_the_readme_is_short_and_has_what_a_newcomer_needs():
     text = README.read_text()
     assert len(text.splitlines()) < 200
-    assert '```sh\npython -m pip install -e ".[test]" && tscontrol compare\npython -m pytest\n```' in text
+    assert '```sh\npython -m pip install -e ".[test]" && tscontrol compare\npython -m pytest -n auto\n```' in text
     assert "`.ci/run`" in text
     assert len(re.findall(r"!\[[^\]]*\]\(docs/img/[\w.-]+\.png\)", text)) == 1
     assert "python -m pip install -r docs/requirements.txt && python -m sphinx -W --keep-going -b html docs" in text
