@@ -25,8 +25,10 @@ from generic duration guesses.  Every Ipopt solution is re-simulated independent
 
 from __future__ import annotations
 
+import copy
 import math
 import time
+from collections import OrderedDict
 
 import casadi as ca
 import numpy as np
@@ -44,6 +46,13 @@ from tscontrol.targets import BAND_FRACTION, band_halfwidth
 
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 TARGETS = ("band", "point", "settle")
+#: Arc counts of the retry ladder of :meth:`AbstractSTPM.solve` (band and point): tried in turn only
+#: after the default ``n_arcs`` found no verified solution (some strongly oscillating starts need more).
+ARC_LADDER = (11, 15, 21)
+#: Results remembered per process (:meth:`AbstractSTPM.solve`): a repeated call with the same inputs on
+#: an identically configured solver returns a copy of the stored result (or raises the stored error).
+MEMO_SIZE = 32
+_MEMO: OrderedDict = OrderedDict()
 #: Default bound of the settle tail, in samples of ``h`` (docs/references.md: at 240 samples the
 #: settle optimum is within about one sample of the exact sampled settle optimum; 120 is up to 4 above).
 SETTLE_TAIL_SAMPLES = 240
@@ -208,6 +217,9 @@ class AbstractSTPM:
         if not (np.isfinite(self.tail_max) and self.tail_max > 0):
             raise InputError(f"tail_max must be finite and > 0, got {tail_max!r}")
         self._solver_options = solver_options
+        self._config = (pars, int(n_arcs), int(min_starts), int(max_starts), verify, terminal_tol, path_tol,
+                        repr(sorted((solver_options or {}).items())), band, self.n_tail, self.n_sub_tail,
+                        self.tail_max, band_tol, self.n_verify)
         self.am = abstract_model(pars)
         self.n_arcs, self.min_starts, self.max_starts = int(n_arcs), int(min_starts), int(max_starts)
         self.verify_method, self.terminal_tol, self.path_tol = verify, terminal_tol, path_tol
@@ -357,10 +369,76 @@ class AbstractSTPM:
         InfeasibleTargetError
             The target cannot be reached from ``x_init``.
         SolverError
-            No start produced a verified solution.
+            No start produced a verified solution (band and point: with the default arcs and
+            with each arc count of :data:`ARC_LADDER`, tried only after the default failed).
+
+        Notes
+        -----
+        Results are remembered per process (:data:`MEMO_SIZE` of them, shared by identically
+        configured solvers): the settle target solves the band and point targets for its starts,
+        so a band or point call for the same case afterwards costs nothing.  The copy returned
+        is the stored result, bit for bit (``solve_time`` is that of the original call).
         """
+        key = None
+        if isinstance(target, str) and target in TARGETS:
+            try:
+                key = (self._config, target, tuple(np.asarray(x_init, float).ravel().tolist()), float(x3_ref), float(d))
+            except (TypeError, ValueError):
+                key = None
+        if key is not None and key in _MEMO:
+            _MEMO.move_to_end(key)
+            kind, value = _MEMO[key]
+            if kind == "error":
+                raise value.with_traceback(None)
+            return copy.deepcopy(value)
+        try:
+            res = self._solve_once(x_init, x3_ref, d, target)
+        except SolverError as exc:
+            if key is not None:
+                self._remember(key, "error", exc)
+            raise
+        if key is not None:
+            self._remember(key, "result", copy.deepcopy(res))
+        return res
+
+    @staticmethod
+    def _remember(key, kind, value):
+        _MEMO[key] = (kind, value)
+        while len(_MEMO) > MEMO_SIZE:
+            _MEMO.popitem(last=False)
+
+    def _ladder_solver(self, n_arcs: int) -> "AbstractSTPM":
+        """The same solver with ``n_arcs`` arcs (built on first use; the retry ladder)."""
+        ladder = self.__dict__.setdefault("_ladder", {})
+        if n_arcs not in ladder:
+            ladder[n_arcs] = AbstractSTPM(
+                self.pars, n_arcs, min_starts=self.min_starts, max_starts=self.max_starts,
+                verify=self.verify_method, terminal_tol=self.terminal_tol, path_tol=self.path_tol,
+                solver_options=self._solver_options, band=self.band, n_tail=self.n_tail,
+                n_sub_tail=self.n_sub_tail, tail_max=self.tail_max, band_tol=self.band_tol, n_verify=self.n_verify)
+        return ladder[n_arcs]
+
+    def _solve_once(self, x_init, x3_ref, d, target):
         if target == "settle":
             return self.solve_settle(x_init, x3_ref, d)
+        t_start = time.perf_counter()
+        try:
+            return self._solve_arcs(x_init, x3_ref, d, target)
+        except SolverError as exc:
+            first = exc
+        for n_arcs in ARC_LADDER:  # only after a failure: the successes above are unchanged
+            if n_arcs <= self.n_arcs:
+                continue
+            try:
+                res = self._ladder_solver(n_arcs)._solve_arcs(x_init, x3_ref, d, target)
+            except SolverError:
+                continue
+            res.solve_time = time.perf_counter() - t_start
+            return res
+        raise first
+
+    def _solve_arcs(self, x_init, x3_ref, d, target):
+        """Band or point target with this solver's ``n_arcs`` (the multi-start loop)."""
         t_start = time.perf_counter()
         x_init = self._check(x_init, x3_ref, d, target)
         x_ss = self.am.x_ss(x3_ref, d)
