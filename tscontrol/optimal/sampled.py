@@ -30,10 +30,19 @@ tightens with ``M``.
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
+
+try:  # scipy's own HiGHS call, without linprog's per-call parsing of the (cached) constraint matrix
+    from scipy.optimize._highspy._core import HighsDebugLevel, ObjSense
+    from scipy.optimize._highspy._core import simplex_constants as _s_c
+    from scipy.optimize._linprog_highs import _highs_to_scipy_status_message, _highs_wrapper, _replace_inf
+    from scipy.optimize._linprog_util import _check_result
+except ImportError:  # pragma: no cover - another scipy layout: linprog itself
+    _highs_wrapper = None
 
 from tscontrol.errors import InputError, SolverError
 from tscontrol.models.abstract import abstract_model
@@ -44,6 +53,54 @@ from tscontrol.targets import BAND_FRACTION, band_halfwidth
 
 #: Default number of samples the settle bracket holds the state in the band.
 SETTLE_M = 120
+#: Constraint matrices kept per solver (keyed by the LP's shape: target and N, or N and M).
+LP_CACHE_SIZE = 256
+
+
+class _LP:
+    """One feasibility LP shape ``lhs <= A z <= rhs``, ``lb <= z <= ub`` (zero objective), built once.
+
+    ``A_ub`` (or None) and ``A_eq`` are stacked and converted exactly as
+    ``scipy.optimize.linprog(method="highs" | "highs-ipm")`` does, so :meth:`solve` hands HiGHS
+    the same data and options as ``linprog`` with these matrices and returns the same
+    ``(status, x, message)``; only the parsing and conversion per call are saved.
+    """
+
+    def __init__(self, n, A_ub, A_eq):
+        self.n = int(n)
+        self.A_ub, self.A_eq = A_ub, A_eq
+        self.n_ub = 0 if A_ub is None else A_ub.shape[0]
+        if _highs_wrapper is not None:
+            ub = sp.coo_array((0, self.n), dtype=float) if A_ub is None else sp.coo_array(A_ub, dtype=float, copy=True)
+            eq = sp.coo_array(A_eq, dtype=float, copy=True)
+            self.A = sp.csc_array(sp.vstack((ub, eq)))
+
+    def solve(self, b_ub, b_eq, lb, ub, method="highs"):
+        if _highs_wrapper is None:
+            r = linprog(np.zeros(self.n), A_ub=self.A_ub, b_ub=b_ub, A_eq=self.A_eq, b_eq=b_eq,
+                        bounds=list(zip(lb, ub)), method=method)
+            return r.status, r.x, r.message
+        b_ub = np.zeros(0) if b_ub is None else np.asarray(b_ub, float)
+        b_eq = np.asarray(b_eq, float)
+        lb, ub = np.asarray(lb, float), np.asarray(ub, float)
+        options = {
+            "presolve": True, "sense": ObjSense.kMinimize, "solver": {"highs": None, "highs-ipm": "ipm"}[method],
+            "highs_debug_level": HighsDebugLevel.kHighsDebugLevelNone, "log_to_console": False,
+            "output_flag": False, "simplex_strategy": _s_c.SimplexStrategy.kSimplexStrategyDual,
+        }
+        lhs = _replace_inf(np.concatenate((np.full(b_ub.size, -np.inf), b_eq)))
+        rhs = _replace_inf(np.concatenate((b_ub, b_eq)))
+        res = _highs_wrapper(np.zeros(self.n), self.A.indptr, self.A.indices, self.A.data, lhs, rhs,
+                             _replace_inf(lb.copy()), _replace_inf(ub.copy()), np.empty(0).astype(np.uint8), options)
+        status, message = _highs_to_scipy_status_message(res.get("status", None), res.get("message", None))
+        x = res["x"]
+        if "slack" in res:
+            slack, con = np.array(res["slack"][: b_ub.size]), np.array(res["slack"][b_ub.size :])
+        else:
+            slack, con = None, None
+        status, message = _check_result(x, res.get("fun"), status, slack, con, np.column_stack((lb, ub)), 1e-9,
+                                        message, None)
+        return status, (None if x is None else np.asarray(x)), message
 
 
 class SampledLimit:
@@ -79,6 +136,21 @@ class SampledLimit:
         self._AB = [self.Bd.copy()]
         self._P = [np.eye(4)]
         self._sumE = [np.zeros(4)]
+        hw = self.halfwidth  # the settle LPs' deviation coordinates (scaled by the half-width)
+        self._As = self.Ad * (hw[None, :] / hw[:, None])
+        self._Bs = self.Bd * self.a.u_hat / hw
+        self._lps: OrderedDict = OrderedDict()
+
+    def _cached(self, key, build):
+        """The :class:`_LP` of one shape, built once per solver (the least recently used dropped)."""
+        lp = self._lps.get(key)
+        if lp is None:
+            lp = self._lps[key] = build()
+            while len(self._lps) > LP_CACHE_SIZE:
+                self._lps.popitem(last=False)
+        else:
+            self._lps.move_to_end(key)
+        return lp
 
     def _grow(self, N):
         while len(self._P) <= N:
@@ -102,12 +174,11 @@ class SampledLimit:
             return None
         # variables z = [v (L), y_1 .. y_L (4 L)]: u_k = u_hat v_k, x_k = x_ss + hw * y_k (the band is |y| <= 1;
         # x_ss is an equilibrium with u = 0, so the deviation obeys y_{k+1} = As y_k + Bs v_k exactly)
-        As = self.Ad * (hw[None, :] / hw[:, None])
-        Bs = self.Bd * a.u_hat / hw
-        A_eq = sp.hstack([
-            sp.kron(sp.eye(L), -Bs.reshape(4, 1)),
+        As = self._As
+        lp = self._cached(("settle", N, M), lambda: _LP(5 * L, None, sp.hstack([
+            sp.kron(sp.eye(L), -self._Bs.reshape(4, 1)),
             sp.eye(4 * L) - sp.kron(sp.eye(L, k=-1), As),
-        ], format="csr")
+        ], format="csr")))
         b_eq = np.zeros(4 * L)
         b_eq[:4] = As @ ((x_init - x_ss) / hw) + (self.Ad @ x_ss + self.Ed * d - x_ss) / hw
         lo = np.full((L, 4), -np.inf)
@@ -120,16 +191,17 @@ class SampledLimit:
             lo[-1, [0, 2, 3]] = hi[-1, [0, 2, 3]] = 0.0
         if np.any(lo > hi):
             return None
-        bounds = [(-1.0, 1.0)] * L + list(zip(lo.ravel(), hi.ravel()))
+        lb = np.concatenate([np.full(L, -1.0), lo.ravel()])
+        ub = np.concatenate([np.full(L, 1.0), hi.ravel()])
         for method in ("highs", "highs-ipm"):  # the dual simplex first; interior point if it cannot decide
-            r = linprog(np.zeros(5 * L), A_eq=A_eq, b_eq=b_eq, bounds=bounds, method=method)
-            if r.status in (0, 2):
+            status, x, message = lp.solve(None, b_eq, lb, ub, method)
+            if status in (0, 2):
                 break
-        if r.status == 0:
-            return r.x[:L]
-        if r.status == 2:
+        if status == 0:
+            return x[:L]
+        if status == 2:
             return None
-        raise SolverError(f"HiGHS failed on the N={N}, M={M} settle LP: {r.message}", status=f"highs:{r.status}")
+        raise SolverError(f"HiGHS failed on the N={N}, M={M} settle LP: {message}", status=f"highs:{status}")
 
     def _fewest(self, lp, N_hint, lo=0, guard=False, floor=-1, what="settle target"):
         """Fewest ``N`` with ``lp(N)`` feasible: grow from ``N_hint``, bisect; ``guard`` checks
@@ -226,44 +298,54 @@ class SampledLimit:
             solve_time=time.perf_counter() - t0,
         )
 
-    def _lp(self, N, x_init, d, x_ss, target):
-        """Feasibility LP for ``N`` samples; returns the scaled ``u`` (N,) or None."""
+    def _lp_matrices(self, N, target) -> _LP:
+        """The constraint matrices of the ``N``-sample LP (they depend on ``N`` and the target only).
+
+        Variables ``z = [v (N), s (N)]``: ``u_k = u_hat v_k`` and the cumulative sums
+        ``s_k = s_{k-1} + v_k`` (``x0_k = x0_0 + c s_k``, bounded by the x0 limit, sparse).
+        """
         a = self.a
-        self._grow(N)
         G = np.column_stack([self._AB[N - 1 - j] for j in range(N)]) * a.u_hat  # (4, N)
-        free = self._P[N] @ x_init + self._sumE[N] * d
-        c = self.h * a.u_hat / a.tau0  # x0 step per sample at full actuation
-        # x0_k = x0_0 + c * cumsum(v): lower-triangular, written sparsely with the cumulative sums as variables
-        # variables z = [v (N), s (N)] with s_k = s_{k-1} + v_k, bounds on s from the x0 limit
         eye = sp.eye(N, format="csr")
         low = sp.eye(N, k=-1, format="csr")
         A_eq = [sp.hstack([-eye, eye - low])]
-        b_eq = [np.zeros(N)]
-        s_lo = (-a.x0_hat - x_init[0]) / c
-        s_hi = (a.x0_hat - x_init[0]) / c
-        bounds = [(-1.0, 1.0)] * N + [(s_lo, s_hi)] * N
         if target == "point":
             rows = [0, 2, 3]
             Gs = G[rows] / self.ranges[rows, None]
             A_eq.append(sp.hstack([sp.csr_matrix(Gs), sp.csr_matrix((3, N))]))
-            b_eq.append((x_ss[rows] - free[rows]) / self.ranges[rows])
-            A_ub, b_ub = None, None
+            A_ub = None
         else:
-            hw = self.halfwidth / self.ranges
             Gs = G / self.ranges[:, None]
             A_ub = sp.vstack([sp.hstack([sp.csr_matrix(Gs), sp.csr_matrix((4, N))]),
                               sp.hstack([sp.csr_matrix(-Gs), sp.csr_matrix((4, N))])])
+        return _LP(2 * N, A_ub, sp.vstack(A_eq))
+
+    def _lp(self, N, x_init, d, x_ss, target):
+        """Feasibility LP for ``N`` samples; returns the scaled ``u`` (N,) or None."""
+        a = self.a
+        self._grow(N)
+        c = self.h * a.u_hat / a.tau0  # x0 step per sample at full actuation
+        lp = self._cached((target, N), lambda: self._lp_matrices(N, target))
+        free = self._P[N] @ x_init + self._sumE[N] * d
+        s_lo = (-a.x0_hat - x_init[0]) / c
+        s_hi = (a.x0_hat - x_init[0]) / c
+        lb = np.concatenate([np.full(N, -1.0), np.full(N, s_lo)])
+        ub = np.concatenate([np.full(N, 1.0), np.full(N, s_hi)])
+        if target == "point":
+            rows = [0, 2, 3]
+            b_eq = np.concatenate([np.zeros(N), (x_ss[rows] - free[rows]) / self.ranges[rows]])
+            b_ub = None
+        else:
+            hw = self.halfwidth / self.ranges
             e = (x_ss - free) / self.ranges
+            b_eq = np.zeros(N)
             b_ub = np.concatenate([e + hw, -(e - hw)])
-        r = linprog(
-            np.zeros(2 * N), A_ub=A_ub, b_ub=b_ub, A_eq=sp.vstack(A_eq), b_eq=np.concatenate(b_eq),
-            bounds=bounds, method="highs",
-        )
-        if r.status == 0:
-            return r.x[:N]
-        if r.status == 2:
+        status, x, message = lp.solve(b_ub, b_eq, lb, ub)
+        if status == 0:
+            return x[:N]
+        if status == 2:
             return None
-        raise SolverError(f"HiGHS failed on the N={N} feasibility LP: {r.message}", status=f"highs:{r.status}")
+        raise SolverError(f"HiGHS failed on the N={N} feasibility LP: {message}", status=f"highs:{status}")
 
     def solve(self, x_init, x3_ref: float, d: float = 0.0, target: str = "band", N_hint: int | None = None) -> SampledLimitResult:
         """``N*`` from ``x_init`` to the target around ``x_ss(x3_ref, d)`` (see the module docstring).
