@@ -252,7 +252,7 @@ class DriveSTPM:
         x_ss = np.asarray(self.abstract.am.x_ss(x3_ref, d))
         if target == "settle":
             return self._solve_settle(x5, x_abs, x3_ref, d, x_ss, t_start)
-        abs_res = self.abstract.solve(x_abs, x3_ref, d, target=target)
+        abs_res = self.abstract._memo_solve(x_abs, x3_ref, d, target, full=True)
         prob = self.problems[target]
         y_ref = x_ss[[0, 2, 3]] if target == "point" else x_ss
         if abs_res.T == 0.0:

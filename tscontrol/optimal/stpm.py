@@ -186,6 +186,13 @@ class AbstractSTPM:
         grid, relative to the half-width.
     n_verify : int
         ``"settle"``: fine-grid points per tail arc of the verification.
+    early_stop : bool
+        Band and point targets: a first start that Ipopt solves (``Solve_Succeeded``) and the
+        verification accepts is returned without solving more (default True; on 1000 cases of
+        ``generate_cases(seed=0)`` the least T over the starts was within 1.8e-9 of the first
+        start's whenever the first converged, ``docs/performance.md``).  False: at least
+        ``min_starts`` starts, always.  The band and point solves inside the settle target
+        always solve ``min_starts``, so the settle optimum does not depend on this.
     """
 
     def __init__(
@@ -205,6 +212,7 @@ class AbstractSTPM:
         tail_max: float | None = None,
         band_tol: float = 1e-5,
         n_verify: int = 64,
+        early_stop: bool = True,
     ):
         if n_arcs < 3:
             raise InputError(f"n_arcs must be >= 3, got {n_arcs}")
@@ -219,7 +227,8 @@ class AbstractSTPM:
         self._solver_options = solver_options
         self._config = (pars, int(n_arcs), int(min_starts), int(max_starts), verify, terminal_tol, path_tol,
                         repr(sorted((solver_options or {}).items())), band, self.n_tail, self.n_sub_tail,
-                        self.tail_max, band_tol, self.n_verify)
+                        self.tail_max, band_tol, self.n_verify, bool(early_stop))
+        self.early_stop = bool(early_stop)
         self.am = abstract_model(pars)
         self.n_arcs, self.min_starts, self.max_starts = int(n_arcs), int(min_starts), int(max_starts)
         self.verify_method, self.terminal_tol, self.path_tol = verify, terminal_tol, path_tol
@@ -379,20 +388,29 @@ class AbstractSTPM:
         so a band or point call for the same case afterwards costs nothing.  The copy returned
         is the stored result, bit for bit (``solve_time`` is that of the original call).
         """
-        key = None
+        return self._memo_solve(x_init, x3_ref, d, target, full=False)
+
+    def _memo_solve(self, x_init, x3_ref, d, target, full: bool):
+        """:meth:`solve` through the memo; ``full``: band and point solve ``min_starts`` starts
+        whatever ``early_stop`` says (and a stored early-stopped result is not used)."""
+        full = full or not self.early_stop or target == "settle"
+        base = None
         if isinstance(target, str) and target in TARGETS:
             try:
-                key = (self._config, target, tuple(np.asarray(x_init, float).ravel().tolist()), float(x3_ref), float(d))
+                base = (self._config, target, tuple(np.asarray(x_init, float).ravel().tolist()), float(x3_ref), float(d))
             except (TypeError, ValueError):
-                key = None
-        if key is not None and key in _MEMO:
-            _MEMO.move_to_end(key)
-            kind, value = _MEMO[key]
-            if kind == "error":
-                raise value.with_traceback(None)
-            return copy.deepcopy(value)
+                base = None
+        if base is not None:
+            for key in ((base, True),) if full else ((base, True), (base, False)):
+                if key in _MEMO:
+                    _MEMO.move_to_end(key)
+                    kind, value = _MEMO[key]
+                    if kind == "error":
+                        raise value.with_traceback(None)
+                    return copy.deepcopy(value)
+        key = None if base is None else (base, full)
         try:
-            res = self._solve_once(x_init, x3_ref, d, target)
+            res = self._solve_once(x_init, x3_ref, d, target, full)
         except SolverError as exc:
             if key is not None:
                 self._remember(key, "error", exc)
@@ -415,30 +433,32 @@ class AbstractSTPM:
                 self.pars, n_arcs, min_starts=self.min_starts, max_starts=self.max_starts,
                 verify=self.verify_method, terminal_tol=self.terminal_tol, path_tol=self.path_tol,
                 solver_options=self._solver_options, band=self.band, n_tail=self.n_tail,
-                n_sub_tail=self.n_sub_tail, tail_max=self.tail_max, band_tol=self.band_tol, n_verify=self.n_verify)
+                n_sub_tail=self.n_sub_tail, tail_max=self.tail_max, band_tol=self.band_tol, n_verify=self.n_verify,
+                early_stop=self.early_stop)
         return ladder[n_arcs]
 
-    def _solve_once(self, x_init, x3_ref, d, target):
+    def _solve_once(self, x_init, x3_ref, d, target, full=True):
         if target == "settle":
             return self.solve_settle(x_init, x3_ref, d)
         t_start = time.perf_counter()
         try:
-            return self._solve_arcs(x_init, x3_ref, d, target)
+            return self._solve_arcs(x_init, x3_ref, d, target, full)
         except SolverError as exc:
             first = exc
         for n_arcs in ARC_LADDER:  # only after a failure: the successes above are unchanged
             if n_arcs <= self.n_arcs:
                 continue
             try:
-                res = self._ladder_solver(n_arcs)._solve_arcs(x_init, x3_ref, d, target)
+                res = self._ladder_solver(n_arcs)._solve_arcs(x_init, x3_ref, d, target, full)
             except SolverError:
                 continue
             res.solve_time = time.perf_counter() - t_start
             return res
         raise first
 
-    def _solve_arcs(self, x_init, x3_ref, d, target):
-        """Band or point target with this solver's ``n_arcs`` (the multi-start loop)."""
+    def _solve_arcs(self, x_init, x3_ref, d, target, full=True):
+        """Band or point target with this solver's ``n_arcs`` (the multi-start loop; ``full``: no
+        early stop after a first converged and verified start)."""
         t_start = time.perf_counter()
         x_init = self._check(x_init, x3_ref, d, target)
         x_ss = self.am.x_ss(x3_ref, d)
@@ -462,6 +482,8 @@ class AbstractSTPM:
                     best = (raw, ctrl, res)
             if tried >= self.min_starts and verified and max(verified) - min(verified) <= 1e-6 * min(verified):
                 break
+            if not full and tried == 1 and raw.status == "Solve_Succeeded" and res.success:
+                break  # early stop: the first start converged and verified (see ``early_stop``)
         if best is None:
             raise SolverError(
                 f"STPM found no verified solution in {tried} starts (x3_ref={x3_ref:g}, d={d:g}, target={target})",
@@ -607,7 +629,7 @@ class AbstractSTPM:
         rest = self._split_tail([], [])
         for tg in ("point", "band"):
             try:
-                ref = self.solve(x_init, x3_ref, d, target=tg)
+                ref = self._memo_solve(x_init, x3_ref, d, tg, full=True)
             except SolverError:
                 continue
             if ref.T == 0.0 or len(ref.raw_durations) != self.n_arcs:
