@@ -188,3 +188,46 @@ def test_results_are_plain_data(stpm, pars):
               "max_constraint_violation", "solve_time"):
         assert k in d
     assert sum(d["durations"]) == pytest.approx(d["T"])
+
+
+def test_early_stop_matches_the_two_start_optimum(pars):
+    """A first start that converges and verifies is returned alone (band and point); its T is
+    the two-start optimum's to 1e-9 (measured: 6.2e-10 at worst on 1000 cases)."""
+    import tscontrol.optimal.stpm as stpm_mod
+
+    early, full = AbstractSTPM(pars), AbstractSTPM(pars, early_stop=False)
+    for c in generate_cases(pars, 4, seed=3):
+        for target in ("band", "point"):
+            stpm_mod._MEMO.clear()
+            a = early.solve(c.x_init, c.x3_ref, c.d, target=target)
+            b = full.solve(c.x_init, c.x3_ref, c.d, target=target)
+            assert a.success and b.success
+            assert a.n_starts_tried == 1 and b.n_starts_tried >= 2
+            assert a.T == pytest.approx(b.T, rel=1e-9, abs=0)
+
+
+def test_results_are_remembered_bit_for_bit(pars):
+    """After a settle solve, band and point come from the memo: the results of the settle's own
+    solves with all starts, bit for bit those of a fresh solver; copies, so a caller cannot spoil them;
+    an identically configured solver shares them, a differently configured one does not."""
+    import tscontrol.optimal.stpm as stpm_mod
+
+    c = generate_cases(pars, 2, seed=5)[1]
+    stpm_mod._MEMO.clear()
+    a = AbstractSTPM(pars)
+    a.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    n_memo = len(stpm_mod._MEMO)
+    assert n_memo == 3  # settle, and the band and point solved for its starts
+    got = {t: a.solve(c.x_init, c.x3_ref, c.d, target=t) for t in ("band", "point")}
+    assert len(stpm_mod._MEMO) == n_memo  # both were hits
+    got["band"].raw_durations[:] = -1.0  # a caller's change stays in its copy
+    again = AbstractSTPM(pars).solve(c.x_init, c.x3_ref, c.d, target="band")
+    assert np.all(again.raw_durations >= 0)
+    stpm_mod._MEMO.clear()
+    for t in ("band", "point"):
+        fresh = AbstractSTPM(pars, early_stop=False).solve(c.x_init, c.x3_ref, c.d, target=t)
+        ref = again if t == "band" else got["point"]
+        assert fresh.T == ref.T and np.array_equal(fresh.raw_durations, ref.raw_durations)
+        assert fresh.n_starts_tried == ref.n_starts_tried >= 2
+    AbstractSTPM(pars, band=0.02).solve(c.x_init, c.x3_ref, c.d, target="band")
+    assert len(stpm_mod._MEMO) == 3  # two fresh full solves and one other configuration: no sharing
