@@ -231,3 +231,23 @@ def test_results_are_remembered_bit_for_bit(pars):
         assert fresh.n_starts_tried == ref.n_starts_tried >= 2
     AbstractSTPM(pars, band=0.02).solve(c.x_init, c.x3_ref, c.d, target="band")
     assert len(stpm_mod._MEMO) == 3  # two fresh full solves and one other configuration: no sharing
+
+
+def test_retry_ladder_after_a_failure(pars):
+    """A strongly oscillating start that 7 arcs cannot reach (Ipopt: Infeasible_Problem_Detected)
+    is solved with more arcs (the ladder 11, 15, 21, tried only after the failure), verified."""
+    from tscontrol.models import abstract_model
+
+    x, x3_ref, d = [-2.351734510113022, -87.04073512784166, 59.597299846011026, 21.148057049024597], 1.4878106301917846, -5.66929064108318
+    s = AbstractSTPM(pars)
+    with pytest.raises(SolverError):
+        s._solve_arcs(x, x3_ref, d, "point")  # the default 7 arcs alone
+    r = s.solve(x, x3_ref, d, target="point")
+    assert r.success and len(r.raw_durations) == 11
+    am, a = abstract_model(pars), pars.abstract
+    xk = np.array(x)
+    for dt, u in zip(r.durations, r.controls):  # the closed form eq. (18), arc by arc
+        xk = np.asarray(am.S(dt, xk, d, u)).ravel()
+        assert abs(xk[0]) <= a.x0_hat * (1 + 1e-6)
+    err = np.abs(xk - am.x_ss(x3_ref, d))
+    assert np.all(err[[0, 2, 3]] <= 1e-5 * np.array([a.x0_hat, a.r, a.x0_hat]))
