@@ -22,8 +22,18 @@ band, that swing out of it); SolverError counted per status, solve time median a
 ``--settle-sweep-out FILE`` writes T per case as JSON; ``--settle-sweep-against FILE`` compares
 with such a file (cases whose T changed, and by how much).
 
+Speed (``--speed N``): every reference of the comparison harness on N cases of
+``generate_cases``, each solved from scratch (the per-process memo of ``AbstractSTPM`` is
+cleared before every call, so no result is reused): STPM band, point and settle, the sampled
+band limit N* (hint ``ceil(T_band/h)``) and the sampled settle bracket (M = 120, hint
+``ceil(T_settle/h)``); median / p95 / max wall and CPU ms.  ``--speed-out FILE`` writes T, N*
+and the inputs per case; ``--speed-against FILE`` compares with such a file (T to 1e-9
+relative, N* and inputs bit for bit).  Only public calls that earlier versions have, so the
+same script times an older checkout (``PYTHONPATH=<old checkout> python benchmarks/bench_stpm.py --speed N``).
+
     python benchmarks/bench_stpm.py [--cases 60] [--cobyla-cases 10] [--drive-cases 5] [--target band]
     python benchmarks/bench_stpm.py --settle-sweep 300 [--settle-sweep-out before.json]
+    python benchmarks/bench_stpm.py --speed 100 [--speed-out new.json] [--speed-against old.json]
 """
 
 from __future__ import annotations
@@ -139,6 +149,89 @@ def compare_sweeps(pars, records: dict, old: dict, name: str = "the saved run"):
         print(f"newly verified: {', '.join(fixed)}")
 
 
+def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | None = None):
+    """Print the cost of every reference per case (module docstring, ``--speed``)."""
+    import os
+
+    import tscontrol.optimal.stpm as stpm_mod
+
+    def fresh():
+        memo = getattr(stpm_mod, "_MEMO", None)
+        if memo is not None:
+            memo.clear()
+
+    cases = generate_cases(pars, n + 1, seed=seed)
+    stpm, sampled = AbstractSTPM(pars), SampledLimit(pars)
+    c0 = cases[0]
+    for tg in ("band", "point", "settle"):  # warm-up: builds the NLPs
+        stpm.solve(c0.x_init, c0.x3_ref, c0.d, target=tg)
+    fresh()
+    rows = {k: ([], [], []) for k in ("STPM band", "STPM point", "STPM settle", "sampled N* (band)",
+                                      "sampled settle bracket")}
+    records = {}
+
+    def timed(name, f):
+        fresh()
+        w0, c0_ = time.perf_counter(), time.process_time()
+        try:
+            r, ok = f(), True
+        except SolverError:
+            r, ok = None, False
+        rows[name][0].append(time.perf_counter() - w0)
+        rows[name][1].append(time.process_time() - c0_)
+        rows[name][2].append(ok)
+        return r
+
+    load0 = os.getloadavg()[0]
+    t_all = time.perf_counter()
+    for c in cases[1:]:
+        rec = {}
+        for tg in ("band", "point", "settle"):
+            r = timed(f"STPM {tg}", lambda: stpm.solve(c.x_init, c.x3_ref, c.d, target=tg))
+            rec[tg] = None if r is None else r.T
+        hint = math.ceil(rec["band"] / pars.h) if rec["band"] else None
+        s = timed("sampled N* (band)", lambda: sampled.solve(c.x_init, c.x3_ref, c.d, target="band", N_hint=hint))
+        rec["N_star"], rec["u_star"] = (None, None) if s is None else (int(s.N), s.u.tolist())
+        hint = math.ceil(rec["settle"] / pars.h) if rec["settle"] else None
+        b = timed("sampled settle bracket",
+                  lambda: sampled.settle_bracket(c.x_init, c.x3_ref, c.d, M=120, N_hint=hint))
+        rec["bracket"] = None if b is None else [int(b.N_lower), int(b.N_upper), b.u_lower.tolist(), b.u_upper.tolist()]
+        records[str(c.index)] = rec
+    wall = time.perf_counter() - t_all
+    print(f"\nSpeed: {n} cases of generate_cases(seed={seed}), each reference from scratch; "
+          f"load average {load0:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; {wall:.1f} s")
+    print(f"{'reference':<26}{'wall med':>10}{'p95':>9}{'max':>9}{'cpu med':>10}{'p95':>9}{'verified':>10}  (ms)")
+    for name, (w, cpu, ok) in rows.items():
+        w, cpu = 1e3 * np.asarray(w), 1e3 * np.asarray(cpu)
+        print(f"{name:<26}{np.median(w):>10.2f}{np.percentile(w, 95):>9.2f}{w.max():>9.2f}"
+              f"{np.median(cpu):>10.2f}{np.percentile(cpu, 95):>9.2f}{100 * np.mean(ok):>9.1f}%")
+    tot = sum(np.asarray(v[1]) for v in rows.values())
+    print(f"{'all five, per case':<26}{'':>10}{'':>9}{'':>9}{1e3 * np.median(tot):>10.2f}{1e3 * np.percentile(tot, 95):>9.2f}")
+    if out:
+        Path(out).write_text(json.dumps({"rows": {k: [list(map(float, v[0])), list(map(float, v[1]))] for k, v in rows.items()},
+                                         "records": records}))
+    if against:
+        old = json.loads(Path(against).read_text())
+        o = old["records"]
+        keys = [k for k in records if k in o]
+        for tg in ("band", "point", "settle"):
+            pairs = [(o[k][tg], records[k][tg]) for k in keys if o[k][tg] is not None and records[k][tg] is not None]
+            rel = np.array([abs(b - a) / a if a else abs(b) for a, b in pairs])
+            lost = sum(1 for k in keys if o[k][tg] is not None and records[k][tg] is None)
+            print(f"against {against}, {tg}: {len(pairs)} verified in both, T equal to 1e-9 relative in "
+                  f"{int(np.sum(rel <= 1e-9))}, worst {rel.max(initial=0):.2e}; newly failed {lost}")
+        same_n = sum(1 for k in keys if o[k]["N_star"] == records[k]["N_star"] and o[k]["u_star"] == records[k]["u_star"])
+        same_b = sum(1 for k in keys if o[k]["bracket"] == records[k]["bracket"])
+        print(f"sampled N* and inputs bit for bit equal in {same_n}/{len(keys)}, settle bracket (N and inputs) in "
+              f"{same_b}/{len(keys)}")
+        for name in rows:
+            if name in old["rows"]:
+                ow, oc = np.median(old["rows"][name][0]), np.median(old["rows"][name][1])
+                nw, nc = np.median(rows[name][0]), np.median(rows[name][1])
+                print(f"{name:<26} median wall {1e3 * ow:.2f} -> {1e3 * nw:.2f} ms ({ow / nw:.2f}x), "
+                      f"cpu {1e3 * oc:.2f} -> {1e3 * nc:.2f} ms ({oc / nc:.2f}x)")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=60)
@@ -157,8 +250,15 @@ def main():
                     help="only the settle sweep: N cases of generate_cases, N//3 small steps, N//3 swinging states")
     ap.add_argument("--settle-sweep-out", help="write the sweep's T per case to this JSON file")
     ap.add_argument("--settle-sweep-against", help="compare the sweep with such a JSON file")
+    ap.add_argument("--speed", type=int, default=0, metavar="N",
+                    help="only the speed table: every reference of the harness on N cases, from scratch")
+    ap.add_argument("--speed-out", help="write the speed run's T, N* and inputs per case to this JSON file")
+    ap.add_argument("--speed-against", help="compare the speed run with such a JSON file")
     args = ap.parse_args()
     pars = DrivePars()
+    if args.speed:
+        speed(pars, args.speed, args.seed, args.speed_out, args.speed_against)
+        return
     if args.settle_sweep:
         settle_sweep(pars, args.settle_sweep, args.seed, args.settle_sweep_out, args.settle_sweep_against)
         return

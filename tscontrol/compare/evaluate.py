@@ -192,16 +192,20 @@ def _finite(v) -> bool:
 def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
     from tscontrol.sim.abstract_loop import simulate_abstract
 
-    _optimum(case, pars, options, row, case.plant_pars(pars))
+    plant_pars = case.plant_pars(pars)
+    _optimum(case, pars, options, row, plant_pars)
     t0 = time.perf_counter()
+    # without a mismatch every case of the batch runs the same loop: compiled once per worker (and
+    # cached on disk), the same states bit for bit as the virtual machine, 2-3x faster; with one, each
+    # case has its own plant and a compilation would cost more than it saves
     run = simulate_abstract(
-        pars, case, duration=options.get("duration", 0.08), plant_pars=case.plant_pars(pars)
+        pars, case, duration=options.get("duration", 0.08), plant_pars=plant_pars, jit=plant_pars == pars or None
     )
     row["sim_time_s"] = time.perf_counter() - t0
     row.update(
         time_to_band=run.time_to_band(),
         overshoot=run.overshoot(),
-        max_x0_ratio=run.max_abs_x0() / case.plant_pars(pars).abstract.x0_hat,
+        max_x0_ratio=run.max_abs_x0() / plant_pars.abstract.x0_hat,
     )
     if options.get("settle", True):
         row.update(T_opt=row["T_stpm_settle"], opt_source="abstract STPM settle")

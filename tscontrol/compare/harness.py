@@ -84,7 +84,9 @@ class CompareConfig:
         gap to the band optimum (the earlier definition).
     stpm_starts : int
         Initial guesses the STPM solves at least (it solves more when they disagree); 2 guards
-        against a poor local optimum, 1 halves the STPM time.
+        against a poor local optimum.  The band and point optima stop after a first start that
+        converges and verifies (:class:`~tscontrol.optimal.AbstractSTPM`, ``early_stop``) unless
+        the settle optimum, which solves them with these starts, has already done so.
     faults : dict
         Fault injection for tests of the harness: ``{"raise": [i], "kill": [i], "sleep": [i]}``.
     commission : bool
