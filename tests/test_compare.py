@@ -194,3 +194,30 @@ def test_commissioned_batch_reaches_the_band_that_the_nominal_model_misses(tmp_p
         assert math.isfinite(r["time_to_band"]) and r["gap"] < 0.5
         assert 0 <= r["ident_error_max"] < 0.02 and r["commission_time_s"] > 0
     assert all(r["ident_error_max"] == "" for r in plain.rows)  # not commissioned: empty
+
+
+def test_compiled_closed_loop_gives_the_rows_of_the_virtual_machine(monkeypatch):
+    """Without a mismatch the harness compiles the closed loop once per worker; the rows are those
+    of CasADi's virtual machine (``TSCONTROL_JIT=0``), bit for bit, timings aside."""
+    from tscontrol import DrivePars
+    from tscontrol.cases import generate_cases
+    from tscontrol.compare.evaluate import evaluate_case
+    from tscontrol.sim import abstract_loop
+
+    pars = DrivePars()
+    opts = {"plant": "abstract", "duration": 0.08, "sampled": False, "settle": False}
+    cases = generate_cases(pars, 3, seed=11)
+
+    def rows():
+        abstract_loop.loop_function.cache_clear()
+        abstract_loop.step_function.cache_clear()
+        return [evaluate_case(c.to_dict(), pars.to_dict(), opts) for c in cases]
+
+    compiled = rows()
+    monkeypatch.setenv("TSCONTROL_JIT", "0")
+    vm = rows()
+    abstract_loop.loop_function.cache_clear()
+    abstract_loop.step_function.cache_clear()
+    for a, b in zip(compiled, vm):
+        assert a["status"] == b["status"] == "ok"
+        assert {k: v for k, v in a.items() if k not in TIMING_COLUMNS} == {k: v for k, v in b.items() if k not in TIMING_COLUMNS}
