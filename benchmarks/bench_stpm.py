@@ -33,7 +33,7 @@ same script times an older checkout (``PYTHONPATH=<old checkout> python benchmar
 
     python benchmarks/bench_stpm.py [--cases 60] [--cobyla-cases 10] [--drive-cases 5] [--target band]
     python benchmarks/bench_stpm.py --settle-sweep 300 [--settle-sweep-out before.json]
-    python benchmarks/bench_stpm.py --speed 100 [--speed-out new.json] [--speed-against old.json]
+    python benchmarks/bench_stpm.py --speed 100 [--speed-out new.json] [--speed-against old.json] [--speed-only band,point]
 """
 
 from __future__ import annotations
@@ -149,8 +149,10 @@ def compare_sweeps(pars, records: dict, old: dict, name: str = "the saved run"):
         print(f"newly verified: {', '.join(fixed)}")
 
 
-def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | None = None):
-    """Print the cost of every reference per case (module docstring, ``--speed``)."""
+def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | None = None,
+          only: tuple = ("band", "point", "settle", "sampled", "bracket")):
+    """Print the cost of every reference per case (module docstring, ``--speed``); ``only`` names the
+    references to solve (``--speed-only``)."""
     import os
 
     import tscontrol.optimal.stpm as stpm_mod
@@ -164,10 +166,12 @@ def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | No
     stpm, sampled = AbstractSTPM(pars), SampledLimit(pars)
     c0 = cases[0]
     for tg in ("band", "point", "settle"):  # warm-up: builds the NLPs
-        stpm.solve(c0.x_init, c0.x3_ref, c0.d, target=tg)
+        if tg in only:
+            stpm.solve(c0.x_init, c0.x3_ref, c0.d, target=tg)
     fresh()
-    rows = {k: ([], [], []) for k in ("STPM band", "STPM point", "STPM settle", "sampled N* (band)",
-                                      "sampled settle bracket")}
+    names = {"band": "STPM band", "point": "STPM point", "settle": "STPM settle", "sampled": "sampled N* (band)",
+             "bracket": "sampled settle bracket"}
+    rows = {names[k]: ([], [], []) for k in names if k in only}
     records = {}
 
     def timed(name, f):
@@ -185,17 +189,21 @@ def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | No
     load0 = os.getloadavg()[0]
     t_all = time.perf_counter()
     for c in cases[1:]:
-        rec = {}
+        rec = dict.fromkeys(("band", "point", "settle", "N_star", "u_star", "bracket"))
         for tg in ("band", "point", "settle"):
-            r = timed(f"STPM {tg}", lambda: stpm.solve(c.x_init, c.x3_ref, c.d, target=tg))
-            rec[tg] = None if r is None else r.T
-        hint = math.ceil(rec["band"] / pars.h) if rec["band"] else None
-        s = timed("sampled N* (band)", lambda: sampled.solve(c.x_init, c.x3_ref, c.d, target="band", N_hint=hint))
-        rec["N_star"], rec["u_star"] = (None, None) if s is None else (int(s.N), s.u.tolist())
-        hint = math.ceil(rec["settle"] / pars.h) if rec["settle"] else None
-        b = timed("sampled settle bracket",
-                  lambda: sampled.settle_bracket(c.x_init, c.x3_ref, c.d, M=120, N_hint=hint))
-        rec["bracket"] = None if b is None else [int(b.N_lower), int(b.N_upper), b.u_lower.tolist(), b.u_upper.tolist()]
+            if tg in only:
+                r = timed(f"STPM {tg}", lambda: stpm.solve(c.x_init, c.x3_ref, c.d, target=tg))
+                rec[tg] = None if r is None else r.T
+        if "sampled" in only:
+            hint = math.ceil(rec["band"] / pars.h) if rec["band"] else None
+            s = timed("sampled N* (band)", lambda: sampled.solve(c.x_init, c.x3_ref, c.d, target="band", N_hint=hint))
+            rec["N_star"], rec["u_star"] = (None, None) if s is None else (int(s.N), s.u.tolist())
+        if "bracket" in only:
+            hint = math.ceil(rec["settle"] / pars.h) if rec["settle"] else None
+            b = timed("sampled settle bracket",
+                      lambda: sampled.settle_bracket(c.x_init, c.x3_ref, c.d, M=120, N_hint=hint))
+            rec["bracket"] = None if b is None else [int(b.N_lower), int(b.N_upper), b.u_lower.tolist(),
+                                                     b.u_upper.tolist()]
         records[str(c.index)] = rec
     wall = time.perf_counter() - t_all
     print(f"\nSpeed: {n} cases of generate_cases(seed={seed}), each reference from scratch; "
@@ -206,7 +214,7 @@ def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | No
         print(f"{name:<26}{np.median(w):>10.2f}{np.percentile(w, 95):>9.2f}{w.max():>9.2f}"
               f"{np.median(cpu):>10.2f}{np.percentile(cpu, 95):>9.2f}{100 * np.mean(ok):>9.1f}%")
     tot = sum(np.asarray(v[1]) for v in rows.values())
-    print(f"{'all five, per case':<26}{'':>10}{'':>9}{'':>9}{1e3 * np.median(tot):>10.2f}{1e3 * np.percentile(tot, 95):>9.2f}")
+    print(f"{'all of these, per case':<26}{'':>10}{'':>9}{'':>9}{1e3 * np.median(tot):>10.2f}{1e3 * np.percentile(tot, 95):>9.2f}")
     if out:
         Path(out).write_text(json.dumps({"rows": {k: [list(map(float, v[0])), list(map(float, v[1]))] for k, v in rows.items()},
                                          "records": records}))
@@ -214,7 +222,7 @@ def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | No
         old = json.loads(Path(against).read_text())
         o = old["records"]
         keys = [k for k in records if k in o]
-        for tg in ("band", "point", "settle"):
+        for tg in [t for t in ("band", "point", "settle") if t in only]:
             pairs = [(o[k][tg], records[k][tg]) for k in keys if o[k][tg] is not None and records[k][tg] is not None]
             rel = np.array([abs(b - a) / a if a else abs(b) for a, b in pairs])
             lost = sum(1 for k in keys if o[k][tg] is not None and records[k][tg] is None)
@@ -222,8 +230,9 @@ def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | No
                   f"{int(np.sum(rel <= 1e-9))}, worst {rel.max(initial=0):.2e}; newly failed {lost}")
         same_n = sum(1 for k in keys if o[k]["N_star"] == records[k]["N_star"] and o[k]["u_star"] == records[k]["u_star"])
         same_b = sum(1 for k in keys if o[k]["bracket"] == records[k]["bracket"])
-        print(f"sampled N* and inputs bit for bit equal in {same_n}/{len(keys)}, settle bracket (N and inputs) in "
-              f"{same_b}/{len(keys)}")
+        if "sampled" in only or "bracket" in only:
+            print(f"sampled N* and inputs bit for bit equal in {same_n}/{len(keys)}, settle bracket (N and inputs) "
+                  f"in {same_b}/{len(keys)}")
         for name in rows:
             if name in old["rows"]:
                 ow, oc = np.median(old["rows"][name][0]), np.median(old["rows"][name][1])
@@ -254,10 +263,12 @@ def main():
                     help="only the speed table: every reference of the harness on N cases, from scratch")
     ap.add_argument("--speed-out", help="write the speed run's T, N* and inputs per case to this JSON file")
     ap.add_argument("--speed-against", help="compare the speed run with such a JSON file")
+    ap.add_argument("--speed-only", default="band,point,settle,sampled,bracket",
+                    help="references of the speed run, comma-separated (default all five)")
     args = ap.parse_args()
     pars = DrivePars()
     if args.speed:
-        speed(pars, args.speed, args.seed, args.speed_out, args.speed_against)
+        speed(pars, args.speed, args.seed, args.speed_out, args.speed_against, tuple(args.speed_only.split(",")))
         return
     if args.settle_sweep:
         settle_sweep(pars, args.settle_sweep, args.seed, args.settle_sweep_out, args.settle_sweep_against)
