@@ -217,7 +217,7 @@ def test_results_are_remembered_bit_for_bit(pars):
     a = AbstractSTPM(pars)
     a.solve(c.x_init, c.x3_ref, c.d, target="settle")
     n_memo = len(stpm_mod._MEMO)
-    assert n_memo == 3  # settle, and the band and point solved for its starts
+    assert n_memo == 2  # the band and point solved for its starts (a settle call is not remembered)
     got = {t: a.solve(c.x_init, c.x3_ref, c.d, target=t) for t in ("band", "point")}
     assert len(stpm_mod._MEMO) == n_memo  # both were hits
     got["band"].raw_durations[:] = -1.0  # a caller's change stays in its copy

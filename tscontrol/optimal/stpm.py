@@ -49,8 +49,8 @@ TARGETS = ("band", "point", "settle")
 #: Arc counts of the retry ladder of :meth:`AbstractSTPM.solve` (band and point): tried in turn only
 #: after the default ``n_arcs`` found no verified solution (some strongly oscillating starts need more).
 ARC_LADDER = (11, 15, 21)
-#: Results remembered per process (:meth:`AbstractSTPM.solve`): a repeated call with the same inputs on
-#: an identically configured solver returns a copy of the stored result (or raises the stored error).
+#: Band and point results remembered per process (:meth:`AbstractSTPM.solve`): a repeated call with the same
+#: inputs on an identically configured solver returns a copy of the stored result (or raises the stored error).
 MEMO_SIZE = 32
 _MEMO: OrderedDict = OrderedDict()
 #: Default bound of the settle tail, in samples of ``h`` (docs/references.md: at 240 samples the
@@ -383,17 +383,20 @@ class AbstractSTPM:
 
         Notes
         -----
-        Results are remembered per process (:data:`MEMO_SIZE` of them, shared by identically
-        configured solvers): the settle target solves the band and point targets for its starts,
-        so a band or point call for the same case afterwards costs nothing.  The copy returned
-        is the stored result, bit for bit (``solve_time`` is that of the original call).
+        Band and point results are remembered per process (:data:`MEMO_SIZE` of them, shared by
+        identically configured solvers): the settle target solves both for its starts, so a band
+        or point call for the same case afterwards costs nothing.  The copy returned is the
+        stored result, bit for bit (``solve_time`` is that of the original call); a settle call
+        always solves.
         """
         return self._memo_solve(x_init, x3_ref, d, target, full=False)
 
     def _memo_solve(self, x_init, x3_ref, d, target, full: bool):
         """:meth:`solve` through the memo; ``full``: band and point solve ``min_starts`` starts
         whatever ``early_stop`` says (and a stored early-stopped result is not used)."""
-        full = full or not self.early_stop or target == "settle"
+        if target == "settle":  # not remembered: each call solves (its band and point starts are)
+            return self._solve_once(x_init, x3_ref, d, target)
+        full = full or not self.early_stop
         base = None
         if isinstance(target, str) and target in TARGETS:
             try:
