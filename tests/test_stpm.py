@@ -192,7 +192,7 @@ def test_results_are_plain_data(stpm, pars):
 
 def test_early_stop_matches_the_two_start_optimum(pars):
     """A first start that converges and verifies is returned alone (band and point); its T is
-    the two-start optimum's to 1e-9 (measured: 6.2e-10 at worst on 1000 cases)."""
+    the two-start optimum's to 1e-9 (measured: 6.2e-10 at worst on 1000 cases, docs/performance.md)."""
     import tscontrol.optimal.stpm as stpm_mod
 
     early, full = AbstractSTPM(pars), AbstractSTPM(pars, early_stop=False)

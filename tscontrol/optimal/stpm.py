@@ -188,9 +188,8 @@ class AbstractSTPM:
         ``"settle"``: fine-grid points per tail arc of the verification.
     early_stop : bool
         Band and point targets: a first start that Ipopt solves (``Solve_Succeeded``) and the
-        verification accepts is returned without solving more (default True; on 1000 cases of
-        ``generate_cases(seed=0)`` the least T over the starts was within 1.8e-9 of the first
-        start's whenever the first converged, ``docs/performance.md``).  False: at least
+        verification accepts is returned without solving more (default True; the same T as with
+        False to 1e-9 relative on 1000 cases of ``generate_cases``, ``docs/performance.md``).  False: at least
         ``min_starts`` starts, always.  The band and point solves inside the settle target
         always solve ``min_starts``, so the settle optimum does not depend on this.
     """
