@@ -188,3 +188,66 @@ def test_results_are_plain_data(stpm, pars):
               "max_constraint_violation", "solve_time"):
         assert k in d
     assert sum(d["durations"]) == pytest.approx(d["T"])
+
+
+def test_early_stop_matches_the_two_start_optimum(pars):
+    """A first start that converges and verifies is returned alone (band and point); its T is
+    the two-start optimum's to 1e-9 (measured: 6.2e-10 at worst on 1000 cases, docs/performance.md)."""
+    import tscontrol.optimal.stpm as stpm_mod
+
+    early, full = AbstractSTPM(pars), AbstractSTPM(pars, early_stop=False)
+    for c in generate_cases(pars, 4, seed=3):
+        for target in ("band", "point"):
+            stpm_mod._MEMO.clear()
+            a = early.solve(c.x_init, c.x3_ref, c.d, target=target)
+            b = full.solve(c.x_init, c.x3_ref, c.d, target=target)
+            assert a.success and b.success
+            assert a.n_starts_tried == 1 and b.n_starts_tried >= 2
+            assert a.T == pytest.approx(b.T, rel=1e-9, abs=0)
+
+
+def test_results_are_remembered_bit_for_bit(pars):
+    """After a settle solve, band and point come from the memo: the results of the settle's own
+    solves with all starts, bit for bit those of a fresh solver; copies, so a caller cannot spoil them;
+    an identically configured solver shares them, a differently configured one does not."""
+    import tscontrol.optimal.stpm as stpm_mod
+
+    c = generate_cases(pars, 2, seed=5)[1]
+    stpm_mod._MEMO.clear()
+    a = AbstractSTPM(pars)
+    a.solve(c.x_init, c.x3_ref, c.d, target="settle")
+    n_memo = len(stpm_mod._MEMO)
+    assert n_memo == 2  # the band and point solved for its starts (a settle call is not remembered)
+    got = {t: a.solve(c.x_init, c.x3_ref, c.d, target=t) for t in ("band", "point")}
+    assert len(stpm_mod._MEMO) == n_memo  # both were hits
+    got["band"].raw_durations[:] = -1.0  # a caller's change stays in its copy
+    again = AbstractSTPM(pars).solve(c.x_init, c.x3_ref, c.d, target="band")
+    assert np.all(again.raw_durations >= 0)
+    stpm_mod._MEMO.clear()
+    for t in ("band", "point"):
+        fresh = AbstractSTPM(pars, early_stop=False).solve(c.x_init, c.x3_ref, c.d, target=t)
+        ref = again if t == "band" else got["point"]
+        assert fresh.T == ref.T and np.array_equal(fresh.raw_durations, ref.raw_durations)
+        assert fresh.n_starts_tried == ref.n_starts_tried >= 2
+    AbstractSTPM(pars, band=0.02).solve(c.x_init, c.x3_ref, c.d, target="band")
+    assert len(stpm_mod._MEMO) == 3  # two fresh full solves and one other configuration: no sharing
+
+
+def test_retry_ladder_after_a_failure(pars):
+    """A strongly oscillating start that 7 arcs cannot reach (Ipopt: Infeasible_Problem_Detected)
+    is solved with more arcs (the ladder 11, 15, 21, tried only after the failure), verified."""
+    from tscontrol.models import abstract_model
+
+    x, x3_ref, d = [-2.351734510113022, -87.04073512784166, 59.597299846011026, 21.148057049024597], 1.4878106301917846, -5.66929064108318
+    s = AbstractSTPM(pars)
+    with pytest.raises(SolverError):
+        s._solve_arcs(x, x3_ref, d, "point")  # the default 7 arcs alone
+    r = s.solve(x, x3_ref, d, target="point")
+    assert r.success and len(r.raw_durations) == 11
+    am, a = abstract_model(pars), pars.abstract
+    xk = np.array(x)
+    for dt, u in zip(r.durations, r.controls):  # the closed form eq. (18), arc by arc
+        xk = np.asarray(am.S(dt, xk, d, u)).ravel()
+        assert abs(xk[0]) <= a.x0_hat * (1 + 1e-6)
+    err = np.abs(xk - am.x_ss(x3_ref, d))
+    assert np.all(err[[0, 2, 3]] <= 1e-5 * np.array([a.x0_hat, a.r, a.x0_hat]))
