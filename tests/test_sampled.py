@@ -42,44 +42,14 @@ def test_sampled_limit_errors(pars):
     assert r.N == 0 and r.T == 0.0
 
 
-def test_cached_lp_hands_highs_what_linprog_does(pars):
-    """The cached LP (matrices built once per shape) gives the status and the input sequence
-    of ``linprog(method="highs")`` on the same matrices, bit for bit: feasible and infeasible
-    band, point and settle LPs."""
-    from scipy.optimize import linprog
-
-    from tscontrol.optimal.sampled import _LP
-
-    s = SampledLimit(pars)
-    c = generate_cases(pars, 1, seed=4)[0]
-    x_init = np.asarray(c.x_init, float)
-    x_ss = s.am.x_ss(c.x3_ref, c.d)
-    calls = []
-    orig = _LP.solve
-
-    def spy(self, b_ub, b_eq, lb, ub, method="highs"):
-        out = orig(self, b_ub, b_eq, lb, ub, method)
-        calls.append((self, b_ub, b_eq, lb, ub, method, out))
-        return out
-
-    N = {t: s.solve(c.x_init, c.x3_ref, c.d, target=t).N for t in ("band", "point")}
-    b = s.settle_bracket(c.x_init, c.x3_ref, c.d, M=30)
-    _LP.solve = spy
-    try:
+def test_a_reused_solver_equals_a_fresh_one_on_every_case(pars):
+    """The constraint matrices are cached per LP shape: one solver reused across cases (and
+    across targets, which share shapes) gives each case's ``N*``, inputs and settle bracket of a
+    solver built for that case alone, bit for bit (a wrong cache key would mix two cases)."""
+    reused = SampledLimit(pars)
+    for c in generate_cases(pars, 4, seed=4):
         for t in ("band", "point"):
-            for n in (N[t] - 1, N[t]):
-                s._lp(n, x_init, c.d, x_ss, t)
-        for n, end in ((b.N_upper - 1, True), (b.N_upper, True), (b.N_lower - 1, False), (b.N_lower, False)):
-            s._settle_lp(n, 30, x_init, c.d, x_ss, end)
-    finally:
-        _LP.solve = orig
-    assert len(calls) >= 8
-    seen = []
-    for lp, b_ub, b_eq, lb, ub, method, (status, x, _) in calls:
-        r = linprog(np.zeros(lp.n), A_ub=lp.A_ub, b_ub=b_ub, A_eq=lp.A_eq, b_eq=b_eq,
-                    bounds=list(zip(lb, ub)), method=method)
-        assert status == r.status
-        seen.append(status)
-        if status == 0:
-            assert np.array_equal(x, r.x)
-    assert seen.count(0) >= 4 and seen.count(2) >= 3
+            a, b = reused.solve(c.x_init, c.x3_ref, c.d, target=t), SampledLimit(pars).solve(c.x_init, c.x3_ref, c.d, target=t)
+            assert (a.N, a.status) == (b.N, b.status) and np.array_equal(a.u, b.u)
+        a, b = reused.settle_bracket(c.x_init, c.x3_ref, c.d, M=30), SampledLimit(pars).settle_bracket(c.x_init, c.x3_ref, c.d, M=30)
+        assert (a.N_lower, a.N_upper) == (b.N_lower, b.N_upper)

@@ -36,14 +36,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-try:  # scipy's own HiGHS call, without linprog's per-call parsing of the (cached) constraint matrix
-    from scipy.optimize._highspy._core import HighsDebugLevel, ObjSense
-    from scipy.optimize._highspy._core import simplex_constants as _s_c
-    from scipy.optimize._linprog_highs import _highs_to_scipy_status_message, _highs_wrapper, _replace_inf
-    from scipy.optimize._linprog_util import _check_result
-except ImportError:  # pragma: no cover - another scipy layout: linprog itself
-    _highs_wrapper = None
-
 from tscontrol.errors import InputError, SolverError
 from tscontrol.models.abstract import abstract_model
 from tscontrol.optimal.result import SampledLimitResult, SettleBracketResult
@@ -58,49 +50,20 @@ LP_CACHE_SIZE = 256
 
 
 class _LP:
-    """One feasibility LP shape ``lhs <= A z <= rhs``, ``lb <= z <= ub`` (zero objective), built once.
-
-    ``A_ub`` (or None) and ``A_eq`` are stacked and converted exactly as
-    ``scipy.optimize.linprog(method="highs" | "highs-ipm")`` does, so :meth:`solve` hands HiGHS
-    the same data and options as ``linprog`` with these matrices and returns the same
-    ``(status, x, message)``; only the parsing and conversion per call are saved.
+    """One feasibility LP shape ``A_ub z <= b_ub``, ``A_eq z = b_eq``, ``lb <= z <= ub`` (zero
+    objective): the constraint matrices are built once per shape and reused for every right-hand
+    side and bound; :meth:`solve` calls ``scipy.optimize.linprog(method="highs" | "highs-ipm")``.
     """
 
     def __init__(self, n, A_ub, A_eq):
         self.n = int(n)
         self.A_ub, self.A_eq = A_ub, A_eq
         self.n_ub = 0 if A_ub is None else A_ub.shape[0]
-        if _highs_wrapper is not None:
-            ub = sp.coo_array((0, self.n), dtype=float) if A_ub is None else sp.coo_array(A_ub, dtype=float, copy=True)
-            eq = sp.coo_array(A_eq, dtype=float, copy=True)
-            self.A = sp.csc_array(sp.vstack((ub, eq)))
 
     def solve(self, b_ub, b_eq, lb, ub, method="highs"):
-        if _highs_wrapper is None:
-            r = linprog(np.zeros(self.n), A_ub=self.A_ub, b_ub=b_ub, A_eq=self.A_eq, b_eq=b_eq,
-                        bounds=list(zip(lb, ub)), method=method)
-            return r.status, r.x, r.message
-        b_ub = np.zeros(0) if b_ub is None else np.asarray(b_ub, float)
-        b_eq = np.asarray(b_eq, float)
-        lb, ub = np.asarray(lb, float), np.asarray(ub, float)
-        options = {
-            "presolve": True, "sense": ObjSense.kMinimize, "solver": {"highs": None, "highs-ipm": "ipm"}[method],
-            "highs_debug_level": HighsDebugLevel.kHighsDebugLevelNone, "log_to_console": False,
-            "output_flag": False, "simplex_strategy": _s_c.SimplexStrategy.kSimplexStrategyDual,
-        }
-        lhs = _replace_inf(np.concatenate((np.full(b_ub.size, -np.inf), b_eq)))
-        rhs = _replace_inf(np.concatenate((b_ub, b_eq)))
-        res = _highs_wrapper(np.zeros(self.n), self.A.indptr, self.A.indices, self.A.data, lhs, rhs,
-                             _replace_inf(lb.copy()), _replace_inf(ub.copy()), np.empty(0).astype(np.uint8), options)
-        status, message = _highs_to_scipy_status_message(res.get("status", None), res.get("message", None))
-        x = res["x"]
-        if "slack" in res:
-            slack, con = np.array(res["slack"][: b_ub.size]), np.array(res["slack"][b_ub.size :])
-        else:
-            slack, con = None, None
-        status, message = _check_result(x, res.get("fun"), status, slack, con, np.column_stack((lb, ub)), 1e-9,
-                                        message, None)
-        return status, (None if x is None else np.asarray(x)), message
+        r = linprog(np.zeros(self.n), A_ub=self.A_ub, b_ub=b_ub, A_eq=self.A_eq, b_eq=b_eq,
+                    bounds=list(zip(lb, ub)), method=method)
+        return r.status, r.x, r.message
 
 
 class SampledLimit:
