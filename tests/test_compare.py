@@ -95,7 +95,8 @@ def test_different_batch_in_same_folder_is_refused(small_batch):
 
 
 def test_failures_on_purpose_are_recorded_and_the_batch_goes_on(tmp_path):
-    cfg = CompareConfig(n_cases=6, seed=3, workers=2, case_timeout=8.0,
+    # without the settle optimum and N* a case takes well under a second, far inside the timeout
+    cfg = CompareConfig(n_cases=6, seed=3, workers=2, case_timeout=8.0, settle=False, sampled=False,
                         faults={"raise": [1], "kill": [2], "sleep": [3]})
     res = run_batch(cfg, out_dir=tmp_path)
     status = {r["index"]: r["status"] for r in res.rows}
@@ -108,7 +109,7 @@ def test_failures_on_purpose_are_recorded_and_the_batch_goes_on(tmp_path):
 def test_killed_run_resumes_and_loses_nothing(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "tscontrol", "compare", "--cases", "10", "--seed", "5", "--workers", "1",
-           "--out", str(out), "--quiet", "--no-plots"]
+           "--out", str(out), "--quiet", "--no-plots", "--no-settle"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     csv_path = wait_for_rows(out / "cases.csv", 3)
     os.killpg(proc.pid, signal.SIGKILL)  # the whole run, workers included, dies at once
@@ -127,7 +128,7 @@ def test_killed_run_resumes_and_loses_nothing(tmp_path):
 def test_interrupt_leaves_valid_csv(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "tscontrol", "compare", "--cases", "30", "--seed", "6", "--workers", "1",
-           "--out", str(out), "--quiet", "--no-plots"]
+           "--out", str(out), "--quiet", "--no-plots", "--no-settle"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     csv_path = wait_for_rows(out / "cases.csv", 2)
     proc.send_signal(signal.SIGINT)
@@ -139,11 +140,15 @@ def test_interrupt_leaves_valid_csv(tmp_path):
     assert len(rows) >= 2 and all(r["status"] == "ok" for r in rows)
 
 
-def test_dask_cluster_gives_identical_results(small_batch):
+def test_dask_cluster_gives_identical_results(tmp_path):
+    """The same batch on a Dask cluster and on local worker processes: identical rows (every
+    reference but the settle optimum, whose cost is the STPM's, the same code on both)."""
     distributed = pytest.importorskip("distributed")
-    res, _ = small_batch
+    cfg = dict(n_cases=6, seed=3, settle=False)
+    res = run_batch(CompareConfig(**cfg, workers=2), out_dir=tmp_path / "local")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
-        dres = run_batch(CompareConfig(n_cases=6, seed=3, scheduler=cluster.scheduler_address))
+        dres = run_batch(CompareConfig(**cfg, scheduler=cluster.scheduler_address), out_dir=tmp_path / "dask")
+    assert all(r["status"] == "ok" for r in dres.rows)
     assert rows_without_timing(dres.rows) == rows_without_timing(res.rows)
 
 
@@ -185,7 +190,7 @@ def test_drive_plant_batch_reports_drive_metrics(tmp_path):
 def test_commissioned_batch_reaches_the_band_that_the_nominal_model_misses(tmp_path):
     """--mismatch 0.2 on the drive: with the nominal model some cases never reach the band in
     80 ms; commissioned first (--commission), every case does, with the parameters found to 2 %."""
-    cfg = dict(n_cases=3, seed=0, plant="drive-avg", mismatch=0.2, workers=1, sampled=False)
+    cfg = dict(n_cases=3, seed=0, plant="drive-avg", mismatch=0.2, workers=1, sampled=False, settle=False)
     plain = run_batch(CompareConfig(**cfg), out_dir=tmp_path / "plain")
     comm = run_batch(CompareConfig(**cfg, commission=True), out_dir=tmp_path / "comm")
     assert any(not math.isfinite(r["time_to_band"]) for r in plain.rows)

@@ -37,7 +37,7 @@ def batch(tmp_path_factory):
     DrivePars().replace(J_l=0.9 * DrivePars().J_l).to_toml(pfile)
     out = tmp / "batch"
     argv = ["compare", "--quiet", "--cases", "3", "--seed", "2", "--mismatch", "0.1", "--duration", "0.05",
-            "--no-sampled", "--workers", "1", "--params", str(pfile), "--out", str(out)]
+            "--no-sampled", "--no-settle", "--workers", "1", "--params", str(pfile), "--out", str(out)]
     assert main(argv) == 0
     return out, pfile, argv
 
@@ -49,7 +49,7 @@ def test_printed_rerun_command_reproduces_the_row_and_leaves_the_batch_alone(bat
     w = summary["worst_cases"][0]
     words = shlex.split(w["rerun"])
     assert words[:2] == ["tscontrol", "compare"]
-    for opt in ("--params", "--mismatch", "--duration", "--no-sampled", "--seed", "--cases", "--out"):
+    for opt in ("--params", "--mismatch", "--duration", "--no-sampled", "--no-settle", "--seed", "--cases", "--out"):
         assert opt in words, w["rerun"]
     assert f"`{w['rerun']}`" in (out / "report.md").read_text()
     assert main(words[1:] + ["--quiet"]) == 0  # as printed, through the CLI entry
@@ -65,7 +65,7 @@ def test_printed_rerun_command_reproduces_the_row_and_leaves_the_batch_alone(bat
 def test_other_parameters_are_refused_naming_the_fields(batch):
     out, _, argv = batch
     r = subprocess.run(compare_cmd("--cases", "3", "--seed", "2", "--mismatch", "0.1", "--duration", "0.05",
-                                   "--no-sampled", "--out", str(out)), capture_output=True, text=True, timeout=120)
+                                   "--no-sampled", "--no-settle", "--out", str(out)), capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "different batch" in r.stderr and "params_sha256" in r.stderr and "parameter J_l" in r.stderr
 
@@ -74,7 +74,7 @@ def test_a_smaller_case_count_is_refused_so_the_report_matches_cases_csv(batch):
     out, pfile, _ = batch
     before = (out / "report.md").read_bytes()
     r = subprocess.run(compare_cmd("--cases", "2", "--seed", "2", "--mismatch", "0.1", "--duration", "0.05",
-                                   "--no-sampled", "--params", str(pfile), "--out", str(out)),
+                                   "--no-sampled", "--no-settle", "--params", str(pfile), "--out", str(out)),
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "holds 3 cases" in r.stderr and "--cases 3" in r.stderr, r.stderr
     assert (out / "report.md").read_bytes() == before
@@ -107,7 +107,7 @@ def test_the_lock_of_a_dead_process_is_taken_over(tmp_path):
     out.mkdir()
     lock = out / ".tscontrol-compare.lock"
     lock.write_text(json.dumps({"pid": dead.pid, "host": socket.gethostname(), "started": 0.0}))
-    r = subprocess.run(compare_cmd("--cases", "1", "--seed", "7", "--workers", "1", "--no-plots", "--out", str(out)),
+    r = subprocess.run(compare_cmd("--cases", "1", "--seed", "7", "--workers", "1", "--no-plots", "--no-settle", "--out", str(out)),
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert len(csv_rows(out / "cases.csv")) == 1 and not lock.exists()
@@ -130,7 +130,7 @@ def test_a_live_lock_is_respected_by_the_api(tmp_path):
 
 def test_an_interrupted_run_says_so_and_lists_only_files_written(tmp_path):
     out = tmp_path / "run"
-    proc = subprocess.Popen(compare_cmd("--cases", "30", "--seed", "6", "--workers", "1", "--out", str(out)),
+    proc = subprocess.Popen(compare_cmd("--cases", "30", "--seed", "6", "--workers", "1", "--no-settle", "--out", str(out)),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and not ((out / "cases.csv").exists() and len(csv_rows(out / "cases.csv")) >= 2):

@@ -206,31 +206,31 @@ def test_early_stop_matches_the_two_start_optimum(pars):
             assert a.T == pytest.approx(b.T, rel=1e-9, abs=0)
 
 
-def test_results_are_remembered_bit_for_bit(pars):
-    """After a settle solve, band and point come from the memo: the results of the settle's own
-    solves with all starts, bit for bit those of a fresh solver; copies, so a caller cannot spoil them;
-    an identically configured solver shares them, a differently configured one does not."""
+def test_results_are_remembered_bit_for_bit_and_never_depend_on_history(pars):
+    """A second band or point call for the same case comes from the memo, bit for bit, as a copy
+    (a caller cannot spoil it); a band call after a settle solve (which solved band and point
+    with all starts for its own starts) returns what it returns in a fresh process, bit for bit;
+    an identically configured solver shares the memo, a differently configured one does not."""
     import tscontrol.optimal.stpm as stpm_mod
 
     c = generate_cases(pars, 2, seed=5)[1]
     stpm_mod._MEMO.clear()
+    fresh = {t: AbstractSTPM(pars).solve(c.x_init, c.x3_ref, c.d, target=t) for t in ("band", "point")}
+    assert all(r.n_starts_tried == 1 for r in fresh.values())  # early stop
+    stpm_mod._MEMO.clear()
     a = AbstractSTPM(pars)
     a.solve(c.x_init, c.x3_ref, c.d, target="settle")
-    n_memo = len(stpm_mod._MEMO)
-    assert n_memo == 2  # the band and point solved for its starts (a settle call is not remembered)
+    assert len(stpm_mod._MEMO) == 2  # its band and point starts, all starts (a settle call is not remembered)
     got = {t: a.solve(c.x_init, c.x3_ref, c.d, target=t) for t in ("band", "point")}
-    assert len(stpm_mod._MEMO) == n_memo  # both were hits
+    assert len(stpm_mod._MEMO) == 4  # early-stopped solves are not served the full ones
+    for t in ("band", "point"):
+        assert got[t].T == fresh[t].T and np.array_equal(got[t].raw_durations, fresh[t].raw_durations)
     got["band"].raw_durations[:] = -1.0  # a caller's change stays in its copy
     again = AbstractSTPM(pars).solve(c.x_init, c.x3_ref, c.d, target="band")
-    assert np.all(again.raw_durations >= 0)
-    stpm_mod._MEMO.clear()
-    for t in ("band", "point"):
-        fresh = AbstractSTPM(pars, early_stop=False).solve(c.x_init, c.x3_ref, c.d, target=t)
-        ref = again if t == "band" else got["point"]
-        assert fresh.T == ref.T and np.array_equal(fresh.raw_durations, ref.raw_durations)
-        assert fresh.n_starts_tried == ref.n_starts_tried >= 2
+    assert len(stpm_mod._MEMO) == 4  # a hit, shared by an identically configured solver
+    assert np.array_equal(again.raw_durations, fresh["band"].raw_durations)
     AbstractSTPM(pars, band=0.02).solve(c.x_init, c.x3_ref, c.d, target="band")
-    assert len(stpm_mod._MEMO) == 3  # two fresh full solves and one other configuration: no sharing
+    assert len(stpm_mod._MEMO) == 5  # another configuration: no sharing
 
 
 def test_retry_ladder_after_a_failure(pars):

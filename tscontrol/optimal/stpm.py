@@ -383,10 +383,11 @@ class AbstractSTPM:
         Notes
         -----
         Band and point results are remembered per process (:data:`MEMO_SIZE` of them, shared by
-        identically configured solvers): the settle target solves both for its starts, so a band
-        or point call for the same case afterwards costs nothing.  The copy returned is the
-        stored result, bit for bit (``solve_time`` is that of the original call); a settle call
-        always solves.
+        identically configured solvers): a second call for the same case returns a copy of the
+        stored result, bit for bit (``solve_time`` is that of the original call).  The settle
+        target's own band and point starts (all ``min_starts`` starts, whatever ``early_stop``
+        says) are remembered apart from the early-stopped results of :meth:`solve`, so what a
+        call returns never depends on what ran before it; a settle call always solves.
         """
         return self._memo_solve(x_init, x3_ref, d, target, full=False)
 
@@ -402,15 +403,15 @@ class AbstractSTPM:
                 base = (self._config, target, tuple(np.asarray(x_init, float).ravel().tolist()), float(x3_ref), float(d))
             except (TypeError, ValueError):
                 base = None
-        if base is not None:
-            for key in ((base, True),) if full else ((base, True), (base, False)):
-                if key in _MEMO:
-                    _MEMO.move_to_end(key)
-                    kind, value = _MEMO[key]
-                    if kind == "error":
-                        raise value.with_traceback(None)
-                    return copy.deepcopy(value)
         key = None if base is None else (base, full)
+        # only the same kind of solve is reused (full or early-stopped), so a result never depends
+        # on what ran before in the process
+        if key is not None and key in _MEMO:
+            _MEMO.move_to_end(key)
+            kind, value = _MEMO[key]
+            if kind == "error":
+                raise value.with_traceback(None)
+            return copy.deepcopy(value)
         try:
             res = self._solve_once(x_init, x3_ref, d, target, full)
         except SolverError as exc:
