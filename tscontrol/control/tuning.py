@@ -1,0 +1,457 @@
+"""Tuning derived from the drive's parameters: the Kalman noise model and the speed PI.
+
+The defaults of :class:`~tscontrol.control.controller.ControllerConfig` are Table 1's: the
+filter's ``sigma_Te = 0.03 Nm`` and ``sigma_Tl_rate = 0.5 Nm/s/sqrt(Hz)`` and the speed PI's
+``f_n = 8.67 Hz`` are absolute numbers chosen on that drive.  :func:`derive_tuning` gives any
+drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
+
+1. **Torque-input error** ``sigma_Te``: the current noise through the torque constant.  The
+   filter's torque input is computed from the measured currents, so its error per sample is
+   the phase-current noise ``sigma_i`` [A rms] times ``k_t = 3/2 p psi_m`` (eq. (2) at
+   ``i_d = 0``); Table 1's tuning uses 0.03 Nm for 0.05 A, i.e. ``sigma_Te = 0.03 Nm
+   (k_t sigma_i)/(k_t,1 0.05 A)`` (index 1: Table 1), so Table 1 keeps 0.03.  A floor of
+   :data:`SIGMA_TE_FLOOR` ``x0_hat`` stands for the model errors a noiseless sensor leaves
+   (torque constant, the PTC's prediction).
+2. **Load random walk** ``sigma_Tl_rate``: in the drive's own torque scale.  The rms change
+   of the modelled load over one sampling period, ``sigma_Tl_rate sqrt(h)``, is the same
+   fraction of ``x0_hat`` as on Table 1 (so the filter's discrete process noise on ``T_l`` is
+   Table 1's relative to the torque limit): ``sigma_Tl_rate = 0.5 (x0_hat/x0_hat,1)
+   sqrt(h_1/h)``.  Then,
+   if the estimation noise would fill more than :attr:`TuningConfig.noise_level_target` of
+   the LQR's hand-back level (the check of :func:`tscontrol.control.lqr.check_takeover_region`,
+   refused above :data:`~tscontrol.control.lqr.MAX_NOISE_LEVEL`), the random walk is lowered
+   by bisection (a slower load estimate, less noise in it and so in ``x0_ss`` of eq. (14)),
+   down to :attr:`TuningConfig.min_load_rate_fraction` of that value.
+3. **Speed PI** ``f_n`` (``zeta`` kept, 1 by default): the largest ``f_n <= f_c/6``
+   (section 5's ratio) for which the *linearised speed-mode cascade* at rest decays at every
+   mode at least ``decay_fraction * omega_n`` (the PI's design poles are a double pole at
+   ``-omega_n``; the rest of the cascade must not be the slow part).  As a statement at ``h``:
+   the spectral radius is at most ``1 - margin``, ``margin = 1 - exp(-decay_fraction omega_n h)``.
+   The linearised cascade (:func:`speed_cascade_jacobian`) is the CasADi Jacobian of the
+   deployed loop of one period at the rest equilibrium: the dq drive (exact ZOH, average
+   inverter), the phase-current and encoder measurement without quantisation, and the whole
+   :func:`~tscontrol.control.controller.controller_step_function` in speed mode with the LQR
+   holding (steady-state filter covariance).  It is affine in the PI's gains
+   (:func:`speed_cascade_rates`), so the search costs one Jacobian per drive.  Table 1 with
+   its 8.67 Hz has a mode at 53 Hz that grows at 7.1 1/s in this model.
+
+Only the filter's noise model and the speed PI are derived; the rest of the configuration
+(LQR weights, band aim, PTC, safety) stays as given (``base``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from tscontrol.control.controller import MEM_LAYOUT, ControllerConfig, controller_step_function, initial_memory, planning_pars
+from tscontrol.control.kalman import KalmanConfig, kalman_design
+from tscontrol.control.lqr import MAX_NOISE_LEVEL, estimation_noise_level, lqr_design
+from tscontrol.control.speed import SpeedPIConfig, pi_gains
+from tscontrol.errors import InputError
+from tscontrol.models.drive import drive_model, inverse_park, rotation
+from tscontrol.models.inverter import CLARKE, inverter_voltage
+from tscontrol.params import DrivePars
+
+#: The drive whose tuning the relative rules are scaled from (Table 1).
+TABLE1 = DrivePars()
+#: Table 1's filter tuning and the current noise it was chosen for [A rms per phase].
+TABLE1_SIGMA_TE = 0.03
+TABLE1_SIGMA_TL_RATE = 0.5
+TABLE1_NOISE = 0.05
+#: ``sigma_Te >= SIGMA_TE_FLOOR x0_hat`` (model errors a noiseless sensor leaves).
+SIGMA_TE_FLOOR = 1e-3
+
+
+@dataclass(frozen=True)
+class TuningConfig:
+    """The choices of :func:`derive_tuning` that are not derived (each checked for its range).
+
+    Parameters
+    ----------
+    decay_fraction : float
+        Every mode of the linearised speed-mode cascade must decay at least this fraction
+        of the PI's ``omega_n = 2 pi f_n`` [in (0, 1)].  0.7: with it the drives of
+        ``docs/deployment.md`` get c = 800: 5.46 Hz, inertias x2: 3.15 Hz, and both hold the
+        LQR at standstill (0.6 gave c = 800 6.4 Hz with the same filter; measured at 6 Hz
+        after a first version of the load rule, it chattered); it is below the 0.88
+        ``omega_n`` the PI's own slowest pole reaches on a fast plant, so small ``f_n``
+        always meet it.
+    f_n_ratio : float
+        Upper bound ``f_n <= f_n_ratio f_c`` (section 5: about 1/6 of the resonance) [in (0, 0.5]].
+    f_n_min_ratio : float
+        The search stops below ``f_n_min_ratio f_c``; no ``f_n`` above it meeting the margin
+        refuses speed mode [in (0, f_n_ratio)].
+    zeta : float
+        Damping of the PI's pole placement [> 0].
+    noise_level_target : float
+        Fraction of :data:`~tscontrol.control.lqr.MAX_NOISE_LEVEL` the estimation noise may
+        fill before the load random walk is lowered [in (0, 1]].
+    min_load_rate_fraction : float
+        The load random walk is lowered at most to this fraction of its scaled value [in (0, 1]].
+    """
+
+    decay_fraction: float = 0.7
+    f_n_ratio: float = 1.0 / 6.0
+    f_n_min_ratio: float = 1.0 / 200.0
+    zeta: float = 1.0
+    noise_level_target: float = 0.5
+    min_load_rate_fraction: float = 0.01
+
+    def __post_init__(self):
+        checks = (
+            ("decay_fraction", 0.0 < self.decay_fraction < 1.0, "in (0, 1)"),
+            ("f_n_ratio", 0.0 < self.f_n_ratio <= 0.5, "in (0, 0.5]"),
+            ("f_n_min_ratio", 0.0 < self.f_n_min_ratio < self.f_n_ratio, "in (0, f_n_ratio)"),
+            ("zeta", self.zeta > 0.0 and math.isfinite(self.zeta), "finite and > 0"),
+            ("noise_level_target", 0.0 < self.noise_level_target <= 1.0, "in (0, 1]"),
+            ("min_load_rate_fraction", 0.0 < self.min_load_rate_fraction <= 1.0, "in (0, 1]"),
+        )
+        for name, ok, what in checks:
+            if not ok:
+                raise InputError(f"TuningConfig.{name} must be {what}, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class DerivedTuning:
+    """Result of :func:`derive_tuning`: the configuration and what was derived, and why.
+
+    Attributes
+    ----------
+    config : ControllerConfig
+        ``base`` with the derived ``kalman`` noise model and ``speed`` PI.
+    noise : float
+        The current-sensor noise designed for [A rms per phase].
+    sigma_Te, sigma_Tl_rate : float
+        The filter's torque-input error [Nm] and load random walk [Nm/s/sqrt(Hz)].
+    sigma_Tl_rate_scaled : float
+        The load random walk of the scaling rule, before the noise cap.
+    noise_level : float
+        The estimation-noise level over the hand-back level with the derived filter (the
+        quantity :func:`~tscontrol.control.lqr.check_takeover_region` bounds by 0.05).
+    f_n : float
+        The speed PI's natural frequency [Hz] (``nan`` if none meets the margin).
+    f_n_max : float
+        The upper bound of the search, ``f_n_ratio f_c`` [Hz].
+    decay_rate : float
+        Slowest decay rate of the linearised speed-mode cascade with the derived PI [1/s].
+    required_rate : float
+        ``decay_fraction omega_n`` [1/s].
+    spectral_radius, margin : float
+        Spectral radius at ``h`` of the cascade and the stated ``1 - exp(-required_rate h)``.
+    speed_refusal : str or None
+        Why speed mode cannot be tuned (no ``f_n`` down to ``f_n_min_ratio f_c`` meets the
+        margin); ``None`` when it can.
+    notes : tuple of str
+        One line per derived quantity: the rule and the value.
+    """
+
+    config: ControllerConfig
+    noise: float
+    sigma_Te: float
+    sigma_Tl_rate: float
+    sigma_Tl_rate_scaled: float
+    noise_level: float
+    f_n: float
+    f_n_max: float
+    decay_rate: float
+    required_rate: float
+    spectral_radius: float
+    margin: float
+    speed_refusal: str | None = None
+    notes: tuple = field(default_factory=tuple)
+
+
+def torque_constant(pars: DrivePars) -> float:
+    """``dT_e/di_q`` at ``i_d = 0``, eq. (2): ``3/2 p psi_m`` [Nm/A]."""
+    return 1.5 * pars.p * pars.psi_m
+
+
+def sigma_Te_rule(pars: DrivePars, noise: float) -> float:
+    """Rule 1 of the module docstring [Nm]."""
+    scaled = TABLE1_SIGMA_TE * (torque_constant(pars) / torque_constant(TABLE1)) * (noise / TABLE1_NOISE)
+    return max(scaled, SIGMA_TE_FLOOR * pars.abstract.x0_hat)
+
+
+def sigma_Tl_rate_rule(pars: DrivePars) -> float:
+    """Rule 2 of the module docstring before the noise cap [Nm/s/sqrt(Hz)]."""
+    return TABLE1_SIGMA_TL_RATE * (pars.abstract.x0_hat / TABLE1.abstract.x0_hat) * math.sqrt(TABLE1.h / pars.h)
+
+
+def noise_level(pars: DrivePars, cc: ControllerConfig) -> float:
+    """The estimation-noise level over the hand-back level, as
+    :func:`~tscontrol.control.lqr.check_takeover_region` computes it for ``cc``."""
+    pp = planning_pars(pars, cc)
+    lcfg = cc.sqtoc.lqr
+    level = estimation_noise_level(lqr_design(pp, lcfg), kalman_design(pars, cc.kalman).P_ss, pp.abstract.sigma)
+    return level / lcfg.leave_fraction
+
+
+#: Memory fields that are not dynamics of the loop at rest (covariance: decoupled and
+#: convergent; counters and flags: constant or piecewise constant; adaptive states unused).
+_STATIC_MEM = ("P_prior", "lqr_prev", "fault", "last_tick", "last_seq", "valid_count", "fault_count", "coasting",
+               "a_prior", "Pa_prior")
+_N_PLANT = 6
+
+
+def _kept_indices() -> list[int]:
+    off = _N_PLANT + 3
+    drop = set()
+    for name in _STATIC_MEM:
+        sl = MEM_LAYOUT.slice(name)
+        drop.update(range(off + sl.start, off + sl.stop))
+    return [i for i in range(off + MEM_LAYOUT.size) if i not in drop]
+
+
+@dataclass(frozen=True, eq=False)
+class SpeedCascade:
+    """The linearised speed-mode cascade at rest (:func:`speed_cascade_jacobian`).
+
+    Attributes
+    ----------
+    J : (n, n)
+        Jacobian of one period of the loop over the dynamic states ``labels``, at the PI
+        gains ``K_p, K_i`` it was built with.
+    labels : tuple of str
+        Plant ``i_d, i_q, omega_m, theta_m, T_s, omega_l``, the loaded duty cycles, then the
+        controller memory's dynamic fields (filter prior, PI integrator, predicted currents,
+        last T_s reference).
+    K_p, K_i : float
+        The PI gains of ``J``.
+    u, g : (n,)
+        ``J(K_p', K_i') = J + (K_p' - K_p) u g' + (K_i' - K_i) h e_I g'``: ``u`` is the loop's
+        sensitivity to the PI's output ``T_s*``, ``g`` that of the speed error to the state,
+        ``e_I`` the integrator's unit vector.
+    i_integ : int
+        Index of the PI integrator in ``labels``.
+    h : float
+    """
+
+    J: np.ndarray
+    labels: tuple
+    K_p: float
+    K_i: float
+    u: np.ndarray
+    g: np.ndarray
+    i_integ: int
+    h: float
+
+    def jacobian(self, K_p: float, K_i: float) -> np.ndarray:
+        e_I = np.zeros(len(self.labels))
+        e_I[self.i_integ] = 1.0
+        return self.J + (K_p - self.K_p) * np.outer(self.u, self.g) + (K_i - self.K_i) * self.h * np.outer(e_I, self.g)
+
+
+def speed_cascade_jacobian(pars: DrivePars, cc: ControllerConfig) -> SpeedCascade:
+    """The deployed loop of one period linearised at rest, in speed mode (zero reference).
+
+    Plant: the dq model of eq. (1) (:func:`tscontrol.models.drive.drive_model`), linearised
+    at rest and discretised exactly (ZOH) with the period-mean voltage of the loaded duty
+    cycles (average inverter); measurement: its phase currents, and its angle as the encoder
+    reads it without quantisation (the half count the controller adds is taken off).
+    Controller: :func:`~tscontrol.control.controller.controller_step_function` of ``cc``
+    with the LQR flag set, the filter at the steady-state covariance.  The common rotation
+    of the plant's and the filter's angle (eigenvalue 1: nothing holds the absolute angle)
+    is in ``J``; :func:`speed_cascade_rates` leaves it out.
+    """
+    if cc.kalman.adapt:
+        raise InputError("the speed-mode cascade is linearised for the linear Kalman filter (KalmanConfig(adapt=False))")
+    ctrl = controller_step_function(pars, cc)
+    M = MEM_LAYOUT
+    x = ca.SX.sym("x", _N_PLANT)
+    duty = ca.SX.sym("duty", 3)
+    mem = ca.SX.sym("mem", M.size)
+    z, v = ca.SX.sym("z", _N_PLANT), ca.SX.sym("v", 2)
+    f = drive_model(pars).f_dq(z, v, 0.0)
+    jac = ca.Function("jac_dq", [z, v], [ca.jacobian(f, z), ca.jacobian(f, v)])
+    A, B = (np.array(m, float) for m in jac(np.zeros(_N_PLANT), np.zeros(2)))
+    Mx = np.zeros((_N_PLANT + 2, _N_PLANT + 2))
+    Mx[:_N_PLANT, :_N_PLANT], Mx[:_N_PLANT, _N_PLANT:] = A, B
+    E = scipy.linalg.expm(Mx * pars.h)
+    Ad, Bd = E[:_N_PLANT, :_N_PLANT], E[:_N_PLANT, _N_PLANT:]
+    i_abc = ca.DM(CLARKE.T) @ ca.vertcat(*inverse_park(x[0], x[1], x[3]))
+    theta_enc = (x[3] - float(cc.encoder_offset)) / pars.p - math.pi / cc.kalman.encoder_lines
+    duty_new, mem_next, _ = ctrl(i_abc, theta_enc, pars.v_dc, 0.0, 1.0, mem, -1.0, -1.0)
+    x_next = ca.DM(Ad) @ x + ca.DM(Bd) @ (rotation(x[3]).T @ inverter_voltage(duty, pars.v_dc))
+    X = ca.vertcat(x, duty, mem)
+    X_next = ca.vertcat(x_next, duty_new, mem_next)
+    m0 = initial_memory(pars, cc, x_hat=np.zeros(5), i_dq=np.zeros(2))
+    M.set(m0, "lqr_prev", 1.0)
+    X0 = np.r_[np.zeros(_N_PLANT), 0.5 * np.ones(3), m0]
+    F = ca.Function("speed_cascade", [X], [X_next, ca.jacobian(X_next, X)])
+    X1, J = F(X0)
+    err = float(np.max(np.abs(np.asarray(X1, float).ravel() - X0)))
+    if not err < 1e-9:  # pragma: no cover - a change of the controller's rest state
+        raise InputError(f"the rest state is not an equilibrium of the loop (step moves it by {err:.3g})")
+    keep = _kept_indices()
+    J = np.asarray(J, float)[np.ix_(keep, keep)]
+    names = ("i_d", "i_q", "omega_m", "theta_m", "T_s", "omega_l", "duty_a", "duty_b", "duty_c") + tuple(M.labels)
+    labels = tuple(names[i] for i in keep)
+    i_I = labels.index("pi_integrator")
+    i_w = labels.index("omega_l_prior")
+    g = -J[i_w, :]  # the speed error omega_ref - omega_l_hat(t_k+1)
+    u = J[:, i_I].copy()
+    u[i_I] -= 1.0  # the integrator's own row: integ_next = integ + K_i h e
+    K_p, K_i = pi_gains(planning_pars(pars, cc), cc.speed)
+    return SpeedCascade(J=J, labels=labels, K_p=K_p, K_i=K_i, u=u, g=g, i_integ=i_I, h=pars.h)
+
+
+def speed_cascade_rates(cascade: SpeedCascade, K_p: float, K_i: float) -> np.ndarray:
+    """Eigenvalues of the cascade with the PI gains ``K_p, K_i``, the common-angle mode
+    (the eigenvalue closest to 1, within 1e-8) left out."""
+    ev = np.linalg.eigvals(cascade.jacobian(K_p, K_i))
+    k = int(np.argmin(np.abs(ev - 1.0)))
+    if not abs(ev[k] - 1.0) < 1e-8:  # pragma: no cover - the loop would hold the absolute angle
+        raise InputError(f"no common-angle mode at 1 in the linearised cascade (closest {ev[k]:.6g})")
+    return np.delete(ev, k)
+
+
+def decay_rate(cascade: SpeedCascade, K_p: float, K_i: float) -> float:
+    """Slowest decay rate ``min(-log|lambda|)/h`` [1/s] (negative: a growing mode)."""
+    ev = np.abs(speed_cascade_rates(cascade, K_p, K_i))
+    return float(np.min(-np.log(ev[ev > 0.0])) / cascade.h)
+
+
+def _pi_gains(pars: DrivePars, cc: ControllerConfig, f_n: float, zeta: float) -> tuple[float, float]:
+    return pi_gains(planning_pars(pars, cc), SpeedPIConfig(f_n=f_n, zeta=zeta))
+
+
+def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig | None = None):
+    """Rule 3 of the module docstring: ``(f_n, decay_rate, required_rate, refusal)``.
+
+    Scans ``f_n`` down from ``f_n_ratio f_c`` by factors of 0.8 to the first that meets the
+    margin, then bisects (30 steps) between it and the last that did not: the largest
+    ``f_n`` of the scan's bracket that meets it.
+    """
+    tc = config or TuningConfig()
+    cascade = speed_cascade_jacobian(pars, cc)
+    f_c = pars.abstract.f_c
+
+    def slack(f):
+        rate = decay_rate(cascade, *_pi_gains(pars, cc, f, tc.zeta))
+        return rate - tc.decay_fraction * 2 * math.pi * f, rate
+
+    f_hi = tc.f_n_ratio * f_c
+    s, rate = slack(f_hi)
+    if s >= 0:
+        return f_hi, rate, tc.decay_fraction * 2 * math.pi * f_hi, None
+    f_bad, f = f_hi, f_hi
+    while True:
+        f *= 0.8
+        if f < tc.f_n_min_ratio * f_c:
+            return math.nan, rate, math.nan, (
+                f"speed mode: no speed-PI f_n between {tc.f_n_min_ratio * f_c:.3g} and {f_hi:.3g} Hz makes every mode "
+                f"of the linearised speed cascade decay at {tc.decay_fraction:g} omega_n (slowest at {f_bad:.3g} Hz: "
+                f"{rate:.3g} 1/s)")
+        s, rate = slack(f)
+        if s >= 0:
+            break
+        f_bad = f
+    f_ok = f
+    for _ in range(30):
+        mid = math.sqrt(f_ok * f_bad)
+        s_mid, _ = slack(mid)
+        if s_mid >= 0:
+            f_ok = mid
+        else:
+            f_bad = mid
+    _, rate = slack(f_ok)
+    return f_ok, rate, tc.decay_fraction * 2 * math.pi * f_ok, None
+
+
+def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> DerivedTuning:
+    notes = []
+    s_te = sigma_Te_rule(pars, noise)
+    notes.append(f"sigma_Te = {s_te:.4g} Nm: {noise:g} A current noise through k_t = {torque_constant(pars):.4g} Nm/A, "
+                 f"scaled as Table 1's 0.03 Nm for 0.05 A (floor {SIGMA_TE_FLOOR:g} x0_hat)")
+    s_tl0 = sigma_Tl_rate_rule(pars)
+    target = tc.noise_level_target * MAX_NOISE_LEVEL
+
+    def with_rate(rate):
+        return dataclasses.replace(base, kalman=dataclasses.replace(base.kalman, sigma_Te=s_te, sigma_Tl_rate=rate))
+
+    s_tl = s_tl0
+    level = noise_level(pars, with_rate(s_tl)) if base.sqtoc.use_lqr else 0.0
+    if level > target:
+        lo, hi = tc.min_load_rate_fraction * s_tl0, s_tl0
+        if noise_level(pars, with_rate(lo)) > target:
+            s_tl = lo
+        else:
+            for _ in range(40):
+                mid = math.sqrt(lo * hi)
+                if noise_level(pars, with_rate(mid)) <= target:
+                    lo = mid
+                else:
+                    hi = mid
+            s_tl = lo
+        level = noise_level(pars, with_rate(s_tl))
+        notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (Table 1's 0.5 in this "
+                     f"drive's torque and time scale) so that the estimation noise fills {level:.3g} <= "
+                     f"{target:.3g} of the hand-back level")
+    else:
+        notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): Table 1's 0.5 in this drive's torque and resonance "
+                     f"scale (estimation noise {level:.3g} of the hand-back level)")
+    cc = with_rate(s_tl)
+    f_n, rate, req, refusal = derive_speed_pi(pars, cc, tc)
+    f_max = tc.f_n_ratio * pars.abstract.f_c
+    if refusal is None:
+        cc = dataclasses.replace(cc, speed=dataclasses.replace(cc.speed, f_n=f_n, zeta=tc.zeta))
+        notes.append(f"speed PI f_n = {f_n:.4g} Hz (zeta {tc.zeta:g}): the largest <= {f_max:.4g} Hz (f_c/"
+                     f"{1 / tc.f_n_ratio:.3g}) whose linearised speed cascade decays at >= {tc.decay_fraction:g} "
+                     f"omega_n = {req:.4g} 1/s (slowest mode {rate:.4g} 1/s)")
+        rho = math.exp(-rate * pars.h)
+        margin = 1.0 - math.exp(-req * pars.h)
+    else:
+        notes.append(refusal)
+        rho, margin = math.exp(-rate * pars.h), math.nan
+    return DerivedTuning(config=cc, noise=noise, sigma_Te=s_te, sigma_Tl_rate=s_tl, sigma_Tl_rate_scaled=s_tl0,
+                         noise_level=level, f_n=f_n, f_n_max=f_max, decay_rate=rate, required_rate=req,
+                         spectral_radius=rho, margin=margin, speed_refusal=refusal, notes=tuple(notes))
+
+
+@lru_cache(maxsize=64)
+def _derive_cached(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> DerivedTuning:
+    return _derive(pars, noise, base, tc)
+
+
+def derive_tuning(pars: DrivePars, noise: float = TABLE1_NOISE, base: ControllerConfig | None = None,
+                  config: TuningConfig | None = None) -> DerivedTuning:
+    """The Kalman noise model and the speed PI of ``pars`` (the module docstring), on top of
+    ``base`` (default :class:`~tscontrol.control.controller.ControllerConfig`).
+
+    Parameters
+    ----------
+    pars : DrivePars
+        The controller's parameters.
+    noise : float
+        Standard deviation of the phase-current measurement noise the filter is designed
+        for [A rms per phase] (the sensor's specification; the scenarios' 0.05 A).
+    base : ControllerConfig or None
+        Everything not derived comes from it (its linear filter: ``adapt=False``).
+    config : TuningConfig or None
+        The choices that are not derived.
+
+    Raises
+    ------
+    InputError
+        ``noise`` not finite and ``>= 0``, or an adaptive filter in ``base``.
+    """
+    if not (isinstance(noise, (int, float)) and math.isfinite(noise) and noise >= 0):
+        raise InputError(f"noise must be a finite current [A] >= 0, got {noise!r}")
+    base = base or ControllerConfig()
+    if base.kalman.adapt:
+        raise InputError("derived tuning is for the linear Kalman filter (KalmanConfig(adapt=False))")
+    return _derive_cached(pars, float(noise), base, config or TuningConfig())
+
+
+def derived_controller_config(pars: DrivePars, noise: float = TABLE1_NOISE, base: ControllerConfig | None = None,
+                              config: TuningConfig | None = None) -> ControllerConfig:
+    """The :class:`~tscontrol.control.controller.ControllerConfig` of :func:`derive_tuning`
+    (the record of what was derived: ``derive_tuning(...).notes``)."""
+    return derive_tuning(pars, noise, base, config).config
