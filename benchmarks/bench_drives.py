@@ -54,6 +54,7 @@ from tscontrol.errors import ParameterError, SolverError
 from tscontrol.models.abstract import steady_state
 from tscontrol.optimal.stpm import AbstractSTPM
 from tscontrol.params import mtpa_currents_for_torque
+from tscontrol.control.tuning import derive_tuning
 from tscontrol.sim.abstract_loop import simulate_abstract
 from tscontrol.sim.scenarios import check_deployable, deployed_reachable_range, run_drive_step, run_speed_scenario
 
@@ -129,6 +130,10 @@ def _goal(failure: str) -> str:
 def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
     a = pars.abstract
     res = {"fails": []}
+    if pars != TABLE1:  # the tuning the scenarios use (tscontrol.control.tuning.default_controller_config)
+        tun = derive_tuning(pars)
+        res.update(f_n=tun.f_n, f_n_max=tun.f_n_max, sigma_Te=tun.sigma_Te, sigma_Tl_rate=tun.sigma_Tl_rate,
+                   noise_level=tun.noise_level)
     stpm = AbstractSTPM(pars)
     # 1. STPM and the SQTOC's gap on the abstract plant
     cases = generate_cases(pars, n_cases, seed=0)
@@ -259,6 +264,7 @@ def main():
               f"{100 * r.get('gap_median', math.nan):5.1f}/{100 * r.get('gap_worst', math.nan):5.1f} %  "
               f"steps {s30.get('ratio', math.nan):4.2f}x {s80.get('ratio', math.nan):4.2f}x  still |T_e| "
               f"{100 * st.get('Te_frac', math.nan):4.1f}/{100 * stn.get('Te_frac', math.nan):4.1f} %  "
+              f"f_n {r.get('f_n', math.nan):5.2f} Hz  "
               f"{'C ok' if r.get('c_build') else ('C FAIL' if 'c_build' in r else '    ')}  "
               f"{'met' if not r['fails'] else 'FAIL: ' + '; '.join(r['fails'])}  ({r['seconds']:.0f} s)", flush=True)
     measured = [r for r in rows if "refused" not in r]
@@ -273,7 +279,8 @@ def main():
     for goal, n in goals.most_common():
         print(f"  failed  {n:3d}: {goal}")
     speed_ref = [r for r in measured if "speed_refused" in r]
-    print(f"  speed mode refused (standstill not run): {len(speed_ref)} (the speed PI's f_n above half the resonance)")
+    print(f"  speed mode refused (standstill not run): {len(speed_ref)}" +
+          "".join(f"\n    #{r['i']}: {r['speed_refused'][:110]}" for r in speed_ref))
     print(f"  steps not measured (voltage limit within the step, no load): "
           f"{sum(r.get('not_measured', 0) for r in measured)}")
     built = [r for r in measured if "c_build" in r]

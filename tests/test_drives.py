@@ -88,7 +88,8 @@ def test_speed_pi_faster_than_half_the_resonance_is_refused_in_speed_mode():
     assert soft.abstract.f_c < 2 * 8.67
     check_deployable(soft)  # torque mode: the PI is not used
     with pytest.raises(ParameterError, match="speed PI's f_n = 8.67 Hz"):
-        run_speed_scenario(soft, duration=0.01, omega_ref=0.0, T_load=0.0)
+        run_speed_scenario(soft, duration=0.01, omega_ref=0.0, T_load=0.0, controller_config=ControllerConfig())
+    check_deployable(soft, speed_mode=True)  # no config: the derived PI, below f_c/6
     slow = dataclasses.replace(ControllerConfig(), speed=SpeedPIConfig(f_n=soft.abstract.f_c / 6))
     check_deployable(soft, slow, speed_mode=True)
     check_deployable(DrivePars(), speed_mode=True)  # Table 1

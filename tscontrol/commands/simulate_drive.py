@@ -32,13 +32,21 @@ def add_drive_options(p, speed: bool = False):
                        help="time at the initial reference before the step, for the plot [s]")
 
 
-def _controller_config(args):
+def _base_config(args):
     from tscontrol.control.controller import ControllerConfig
     from tscontrol.control.sqtoc import SQTOCConfig
 
     sq = SQTOCConfig(use_lqr=not getattr(args, "no_lqr", False), blending=not getattr(args, "no_blending", False),
                      back_emf=bool(getattr(args, "back_emf", False)))
     return ControllerConfig(sqtoc=sq)
+
+
+def _controller_config(args, pars):
+    """The options' SQTOC on Table 1's defaults, or on the tuning derived for ``pars``
+    (:func:`tscontrol.control.tuning.default_controller_config`)."""
+    from tscontrol.control.tuning import default_controller_config
+
+    return default_controller_config(pars, _base_config(args))
 
 
 def _check(args):
@@ -79,7 +87,7 @@ def run_step_drive(args, pars) -> dict:
     check_drive_speed(pars, args.omega_l0, [a.sigma * x - (a.sigma - 1) * args.load for x in (args.from_ref, args.ref)])
     run = run_drive_step(pars, args.ref, x3_from=args.from_ref, d=args.load, omega_l0=args.omega_l0,
                          plant=args.plant, duration=args.duration, t_pre=max(0.0, args.t_pre),
-                         noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args))
+                         noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args, pars))
     m = run.metrics()
     a = pars.abstract
     x_init = x_ss(a, args.from_ref, args.load)
@@ -145,9 +153,15 @@ def run_speed_drive(args, pars) -> dict:
     if not math.isfinite(args.speed) or not math.isfinite(args.load_impact):
         raise InputError("--speed and --load-impact must be finite")
     t_rev, t_load = 0.35 * args.duration, 0.7 * args.duration
+    from tscontrol.control.tuning import speed_mode_refusal
+    from tscontrol.errors import ParameterError
+
+    refusal = speed_mode_refusal(pars, _base_config(args))
+    if refusal is not None:  # no speed PI meets the derived tuning's margin
+        raise ParameterError(refusal, "c", pars.c)
     run = run_speed_scenario(pars, plant=args.plant, duration=args.duration, omega_ref=args.speed,
                              t_start=0.05 * args.duration, t_reverse=t_rev, t_load=t_load, T_load=args.load_impact,
-                             noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args))
+                             noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args, pars))
     m = run.metrics()
     report = {"scenario": "speed", "plant": args.plant, "duration": args.duration, "omega_ref": args.speed,
               "load_impact": args.load_impact, "noise": args.noise, "seed": args.seed,

@@ -152,6 +152,10 @@ class ControllerConfig:
         The outer loops plan with ``u_hat = margin v_dc/sqrt(3)``; ``None``: the drive's
         ``modulation_margin`` (the PTC's hexagon).  A smaller value tells the SQTOC that the
         inner loop slews slower than eq. (7) (resistive drop, back-EMF).
+
+    The margins and the gain are in ``(0, 1]`` (else :class:`~tscontrol.errors.InputError`).
+    The defaults are Table 1's; :func:`tscontrol.control.tuning.derived_controller_config`
+    derives the filter's noise model and the speed PI for another drive.
     """
 
     ptc: PTCConfig = field(default_factory=PTCConfig)
@@ -164,6 +168,20 @@ class ControllerConfig:
     current_filter_gain: float = 1.0
     encoder_offset: float = 0.0
     planning_modulation_margin: float | None = None
+
+    def __post_init__(self):
+        def frac(v):
+            return isinstance(v, (int, float)) and math.isfinite(v) and 0.0 < v <= 1.0
+
+        checks = (("ref_margin", frac(self.ref_margin)), ("current_margin", frac(self.current_margin)),
+                  ("current_filter_gain", frac(self.current_filter_gain)),
+                  ("planning_modulation_margin", self.planning_modulation_margin is None
+                   or frac(self.planning_modulation_margin)))
+        for name, ok in checks:
+            if not ok:
+                raise InputError(f"ControllerConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
+        if not (isinstance(self.encoder_offset, (int, float)) and math.isfinite(self.encoder_offset)):
+            raise InputError(f"ControllerConfig.encoder_offset must be finite [rad el.], got {self.encoder_offset!r}")
 
     @classmethod
     def robust(cls, **changes) -> "ControllerConfig":

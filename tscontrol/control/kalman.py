@@ -50,6 +50,7 @@ Jacobian; the parameter estimates are clipped to ``+-adapt_limit``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -57,6 +58,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from tscontrol.errors import InputError
 from tscontrol.models.drive import mechanics_expr
 from tscontrol.params import DrivePars
 
@@ -95,6 +97,15 @@ class KalmanConfig:
         Hold the parameter estimates while the LQR holds the state (learn only during the
         time-optimal transients, where the excitation is large), so that a load step near
         the steady state goes into ``T_l`` and not into the parameters.
+
+    The noise intensities are Table 1's; :func:`tscontrol.control.tuning.derive_tuning`
+    gives another drive its own ``sigma_Te`` and ``sigma_Tl_rate``.
+
+    Raises
+    ------
+    InputError
+        A value out of its range (intensities finite and ``>= 0``, ``r_scale`` and
+        ``adapt_limit`` ``> 0``, at least 4 encoder lines).
     """
 
     encoder_lines: int = 4096
@@ -107,6 +118,25 @@ class KalmanConfig:
     sigma_adapt_rate: float = 0.0
     adapt_limit: float = 0.5
     adapt_hold_lqr: bool = False
+
+    def __post_init__(self):
+        def finite(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        checks = (
+            ("encoder_lines", isinstance(self.encoder_lines, (int, np.integer)) and not isinstance(self.encoder_lines, bool)
+             and self.encoder_lines >= 4, "an integer >= 4"),
+            ("r_scale", finite(self.r_scale) and self.r_scale > 0, "finite and > 0"),
+            ("sigma_Te", finite(self.sigma_Te) and self.sigma_Te >= 0, "finite and >= 0 [Nm]"),
+            ("sigma_Tl_rate", finite(self.sigma_Tl_rate) and self.sigma_Tl_rate >= 0, "finite and >= 0 [Nm/s/sqrt(Hz)]"),
+            ("sigma_Ts_rate", finite(self.sigma_Ts_rate) and self.sigma_Ts_rate >= 0, "finite and >= 0 [Nm/s/sqrt(Hz)]"),
+            ("sigma_adapt", finite(self.sigma_adapt) and self.sigma_adapt >= 0, "finite and >= 0"),
+            ("sigma_adapt_rate", finite(self.sigma_adapt_rate) and self.sigma_adapt_rate >= 0, "finite and >= 0"),
+            ("adapt_limit", finite(self.adapt_limit) and self.adapt_limit > 0, "finite and > 0"),
+        )
+        for name, ok, what in checks:
+            if not ok:
+                raise InputError(f"KalmanConfig.{name} must be {what}, got {getattr(self, name)!r}")
 
 
 def mechanics_matrices(pars: DrivePars):

@@ -30,18 +30,48 @@ from functools import lru_cache
 
 import casadi as ca
 
+from tscontrol.errors import InputError
 from tscontrol.models.abstract import reachable_limits as abstract_reachable_limits
 from tscontrol.params import DrivePars
 
 
 @dataclass(frozen=True)
 class SpeedPIConfig:
-    """Tuning of the speed PI (see the module docstring)."""
+    """Tuning of the speed PI (see the module docstring).
+
+    Parameters
+    ----------
+    f_n : float
+        Natural frequency of the pole placement [Hz], finite and > 0 (8.67: Table 1's,
+        section 5; other drives: :func:`tscontrol.control.tuning.derive_speed_pi`).
+    zeta : float
+        Damping, finite and > 0.
+    margin : float
+        The output is limited to ``margin`` of the holdable references, in (0, 1].
+    load_feedforward : bool
+        Add the load estimate to the output.
+
+    Raises
+    ------
+    InputError
+        A value out of its range.
+    """
 
     f_n: float = 8.67
     zeta: float = 1.0
     margin: float = 0.98
     load_feedforward: bool = False
+
+    def __post_init__(self):
+        for name, ok, what in (("f_n", _positive(self.f_n), "finite and > 0 [Hz]"),
+                               ("zeta", _positive(self.zeta), "finite and > 0"),
+                               ("margin", _positive(self.margin) and self.margin <= 1.0, "in (0, 1]")):
+            if not ok:
+                raise InputError(f"SpeedPIConfig.{name} must be {what}, got {getattr(self, name)!r}")
+
+
+def _positive(v) -> bool:
+    return isinstance(v, (int, float)) and math.isfinite(v) and v > 0
 
 
 def pi_gains(pars: DrivePars, cfg: SpeedPIConfig) -> tuple[float, float]:

@@ -16,13 +16,19 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    of the modelled load over one sampling period, ``sigma_Tl_rate sqrt(h)``, is the same
    fraction of ``x0_hat`` as on Table 1 (so the filter's discrete process noise on ``T_l`` is
    Table 1's relative to the torque limit): ``sigma_Tl_rate = 0.5 (x0_hat/x0_hat,1)
-   sqrt(h_1/h)``.  Then,
-   if the estimation noise would fill more than :attr:`TuningConfig.noise_level_target` of
-   the LQR's hand-back level (the check of :func:`tscontrol.control.lqr.check_takeover_region`,
-   refused above :data:`~tscontrol.control.lqr.MAX_NOISE_LEVEL`), the random walk is lowered
-   by bisection (a slower load estimate, less noise in it and so in ``x0_ss`` of eq. (14)),
-   down to :attr:`TuningConfig.min_load_rate_fraction` of that value.
-3. **Speed PI** ``f_n`` (``zeta`` kept, 1 by default): the largest ``f_n <= f_c/6``
+   sqrt(h_1/h)``.
+3. **The noise against the LQR's region.**  If the estimation noise fills more than
+   :attr:`TuningConfig.noise_level_target` of the LQR's hand-back level (the quantity
+   :func:`tscontrol.control.lqr.check_takeover_region` refuses above
+   :data:`~tscontrol.control.lqr.MAX_NOISE_LEVEL`), the hand-back level ``leave_fraction c``
+   (an existing :class:`~tscontrol.control.lqr.LQRConfig` field; 2 on Table 1) is raised
+   until it does, at most to :attr:`TuningConfig.max_leave_fraction` (20: the noise's mean
+   level then stays inside the proven invariant region ``c``); the LQR then keeps a state
+   that noise alone moves beyond ``2 c`` instead of handing it to the time-optimal law.  If
+   that is not enough, the load random walk is lowered by bisection (a slower load estimate,
+   less noise in it and so in ``x0_ss`` of eq. (14)), down to
+   :attr:`TuningConfig.min_load_rate_fraction` of its scaled value.
+4. **Speed PI** ``f_n`` (``zeta`` kept, 1 by default): the largest ``f_n <= f_c/6``
    (section 5's ratio) for which the *linearised speed-mode cascade* at rest decays at every
    mode at least ``decay_fraction * omega_n`` (the PI's design poles are a double pole at
    ``-omega_n``; the rest of the cascade must not be the slow part).  As a statement at ``h``:
@@ -35,8 +41,8 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    (:func:`speed_cascade_rates`), so the search costs one Jacobian per drive.  Table 1 with
    its 8.67 Hz has a mode at 53 Hz that grows at 7.1 1/s in this model.
 
-Only the filter's noise model and the speed PI are derived; the rest of the configuration
-(LQR weights, band aim, PTC, safety) stays as given (``base``).
+Only the filter's noise model, the LQR's hand-back level and the speed PI are derived; the
+rest of the configuration (LQR weights, band aim, PTC, safety) stays as given (``base``).
 """
 
 from __future__ import annotations
@@ -92,17 +98,27 @@ class TuningConfig:
         Damping of the PI's pole placement [> 0].
     noise_level_target : float
         Fraction of :data:`~tscontrol.control.lqr.MAX_NOISE_LEVEL` the estimation noise may
-        fill before the load random walk is lowered [in (0, 1]].
+        fill of the hand-back level before it is raised (and then the load random walk
+        lowered) [in (0, 1]].  0.1: the hand-back level is then at least 200 times the
+        noise's mean level.  Table 1 with v_dc = 320 V (noise level 0.032 at
+        ``leave_fraction`` 2) with 0.5 (``leave_fraction`` 2.8) still left the LQR at
+        standstill without current noise (a limit cycle of the encoder's quantisation, which
+        the stochastic level does not measure); with 0.1 (14) it held.
     min_load_rate_fraction : float
         The load random walk is lowered at most to this fraction of its scaled value [in (0, 1]].
+    max_leave_fraction : float
+        The LQR's hand-back level ``leave_fraction c`` is raised at most to this multiple of
+        ``c`` [>= 1].  20: with the refusal threshold 0.05 of the hand-back level, the mean
+        level of the estimation noise then stays within the proven invariant region ``c``.
     """
 
     decay_fraction: float = 0.7
     f_n_ratio: float = 1.0 / 6.0
     f_n_min_ratio: float = 1.0 / 200.0
     zeta: float = 1.0
-    noise_level_target: float = 0.5
+    noise_level_target: float = 0.1
     min_load_rate_fraction: float = 0.01
+    max_leave_fraction: float = 20.0
 
     def __post_init__(self):
         checks = (
@@ -112,6 +128,7 @@ class TuningConfig:
             ("zeta", self.zeta > 0.0 and math.isfinite(self.zeta), "finite and > 0"),
             ("noise_level_target", 0.0 < self.noise_level_target <= 1.0, "in (0, 1]"),
             ("min_load_rate_fraction", 0.0 < self.min_load_rate_fraction <= 1.0, "in (0, 1]"),
+            ("max_leave_fraction", 1.0 <= self.max_leave_fraction < math.inf, "finite and >= 1"),
         )
         for name, ok, what in checks:
             if not ok:
@@ -125,13 +142,15 @@ class DerivedTuning:
     Attributes
     ----------
     config : ControllerConfig
-        ``base`` with the derived ``kalman`` noise model and ``speed`` PI.
+        ``base`` with the derived ``kalman`` noise model, LQR ``leave_fraction`` and ``speed`` PI.
     noise : float
         The current-sensor noise designed for [A rms per phase].
     sigma_Te, sigma_Tl_rate : float
         The filter's torque-input error [Nm] and load random walk [Nm/s/sqrt(Hz)].
     sigma_Tl_rate_scaled : float
         The load random walk of the scaling rule, before the noise cap.
+    leave_fraction : float
+        The LQR's hand-back level over ``c`` (``base``'s, or raised by the noise cap).
     noise_level : float
         The estimation-noise level over the hand-back level with the derived filter (the
         quantity :func:`~tscontrol.control.lqr.check_takeover_region` bounds by 0.05).
@@ -157,6 +176,7 @@ class DerivedTuning:
     sigma_Te: float
     sigma_Tl_rate: float
     sigma_Tl_rate_scaled: float
+    leave_fraction: float
     noise_level: float
     f_n: float
     f_n_max: float
@@ -323,7 +343,7 @@ def _pi_gains(pars: DrivePars, cc: ControllerConfig, f_n: float, zeta: float) ->
 
 
 def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig | None = None):
-    """Rule 3 of the module docstring: ``(f_n, decay_rate, required_rate, refusal)``.
+    """Rule 4 of the module docstring: ``(f_n, decay_rate, required_rate, refusal)``.
 
     Scans ``f_n`` down from ``f_n_ratio f_c`` by factors of 0.8 to the first that meets the
     margin, then bisects (30 steps) between it and the last that did not: the largest
@@ -372,32 +392,43 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
                  f"scaled as Table 1's 0.03 Nm for 0.05 A (floor {SIGMA_TE_FLOOR:g} x0_hat)")
     s_tl0 = sigma_Tl_rate_rule(pars)
     target = tc.noise_level_target * MAX_NOISE_LEVEL
+    leave0 = base.sqtoc.lqr.leave_fraction
 
-    def with_rate(rate):
-        return dataclasses.replace(base, kalman=dataclasses.replace(base.kalman, sigma_Te=s_te, sigma_Tl_rate=rate))
+    def with_(rate, leave):
+        kal = dataclasses.replace(base.kalman, sigma_Te=s_te, sigma_Tl_rate=rate)
+        if leave == leave0:
+            return dataclasses.replace(base, kalman=kal)
+        sq = dataclasses.replace(base.sqtoc, lqr=dataclasses.replace(base.sqtoc.lqr, leave_fraction=leave))
+        return dataclasses.replace(base, kalman=kal, sqtoc=sq)
 
-    s_tl = s_tl0
-    level = noise_level(pars, with_rate(s_tl)) if base.sqtoc.use_lqr else 0.0
+    s_tl, leave = s_tl0, leave0
+    use_lqr = base.sqtoc.use_lqr
+    level = noise_level(pars, with_(s_tl, leave)) if use_lqr else 0.0
+    notes.append(f"sigma_Tl_rate = {s_tl0:.4g} Nm/s/sqrt(Hz) by the scaling rule (Table 1's 0.5 in this drive's "
+                 f"torque and time scale); estimation noise {level:.3g} of the hand-back level")
+    if level > target and leave0 < tc.max_leave_fraction:
+        # the mean level E[V]/c the estimation noise produces, against the hand-back level
+        leave = min(max(leave0, level * leave0 / target), tc.max_leave_fraction)
+        level = noise_level(pars, with_(s_tl, leave))
+        notes.append(f"LQR leave_fraction = {leave:.4g}: raised from {leave0:g} so that the estimation noise fills "
+                     f"{level:.3g} (target {target:.3g}) of the hand-back level (at most {tc.max_leave_fraction:g}: "
+                     f"the noise's mean level within the proven region c)")
     if level > target:
         lo, hi = tc.min_load_rate_fraction * s_tl0, s_tl0
-        if noise_level(pars, with_rate(lo)) > target:
+        if noise_level(pars, with_(lo, leave)) > target:
             s_tl = lo
         else:
             for _ in range(40):
                 mid = math.sqrt(lo * hi)
-                if noise_level(pars, with_rate(mid)) <= target:
+                if noise_level(pars, with_(mid, leave)) <= target:
                     lo = mid
                 else:
                     hi = mid
             s_tl = lo
-        level = noise_level(pars, with_rate(s_tl))
-        notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (Table 1's 0.5 in this "
-                     f"drive's torque and time scale) so that the estimation noise fills {level:.3g} <= "
-                     f"{target:.3g} of the hand-back level")
-    else:
-        notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): Table 1's 0.5 in this drive's torque and resonance "
-                     f"scale (estimation noise {level:.3g} of the hand-back level)")
-    cc = with_rate(s_tl)
+        level = noise_level(pars, with_(s_tl, leave))
+        notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (a slower load estimate) so "
+                     f"that the estimation noise fills {level:.3g} (target {target:.3g}) of the hand-back level")
+    cc = with_(s_tl, leave)
     f_n, rate, req, refusal = derive_speed_pi(pars, cc, tc)
     f_max = tc.f_n_ratio * pars.abstract.f_c
     if refusal is None:
@@ -411,7 +442,7 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
         notes.append(refusal)
         rho, margin = math.exp(-rate * pars.h), math.nan
     return DerivedTuning(config=cc, noise=noise, sigma_Te=s_te, sigma_Tl_rate=s_tl, sigma_Tl_rate_scaled=s_tl0,
-                         noise_level=level, f_n=f_n, f_n_max=f_max, decay_rate=rate, required_rate=req,
+                         leave_fraction=leave, noise_level=level, f_n=f_n, f_n_max=f_max, decay_rate=rate, required_rate=req,
                          spectral_radius=rho, margin=margin, speed_refusal=refusal, notes=tuple(notes))
 
 
@@ -455,3 +486,23 @@ def derived_controller_config(pars: DrivePars, noise: float = TABLE1_NOISE, base
     """The :class:`~tscontrol.control.controller.ControllerConfig` of :func:`derive_tuning`
     (the record of what was derived: ``derive_tuning(...).notes``)."""
     return derive_tuning(pars, noise, base, config).config
+
+
+def default_controller_config(pars: DrivePars, base: ControllerConfig | None = None,
+                              noise: float = TABLE1_NOISE) -> ControllerConfig:
+    """The configuration the scenarios and the CLI use when none is given: Table 1 keeps
+    ``base`` (default :class:`~tscontrol.control.controller.ControllerConfig`, its tuned
+    figures); any other drive gets :func:`derived_controller_config` on ``base``."""
+    base = base or ControllerConfig()
+    if pars == TABLE1:
+        return base
+    return derived_controller_config(pars, noise, base)
+
+
+def speed_mode_refusal(pars: DrivePars, base: ControllerConfig | None = None,
+                       noise: float = TABLE1_NOISE) -> str | None:
+    """Why speed mode cannot be tuned for ``pars`` with :func:`default_controller_config`
+    (``None``: it can; always ``None`` for Table 1)."""
+    if pars == TABLE1:
+        return None
+    return derive_tuning(pars, noise, base).speed_refusal

@@ -27,6 +27,7 @@ import numpy as np
 from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, planning_pars
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import check_takeover_region, lqr_design
+from tscontrol.control.tuning import default_controller_config, speed_mode_refusal
 from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
 from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
 from tscontrol.models.drive import inverse_park
@@ -108,10 +109,11 @@ def apply_faults(U: np.ndarray, t: np.ndarray, h: float, faults=(), counter_star
 
 def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | None = None,
              plant_config: PlantConfig | None = None, jit: bool = True) -> DriveLoop:
-    """The cached compiled loop for this controller and plant model."""
+    """The cached compiled loop for this controller and plant model (``controller_config``
+    ``None``: :func:`~tscontrol.control.tuning.default_controller_config` of ``pars``)."""
     if plant not in PLANTS:
         raise InputError(f"plant must be one of {PLANTS}, got {plant!r}")
-    cc = controller_config or ControllerConfig()
+    cc = controller_config or default_controller_config(pars)
     check_deployable(pars, cc)
     return _get_loop(pars, plant, cc, plant_config or PlantConfig(), bool(jit))
 
@@ -134,9 +136,18 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
     * with ``speed_mode``: the speed PI's ``f_n`` at most :data:`MAX_SPEED_BANDWIDTH` of the
       shaft resonance (Table 1: 8.67 Hz against 52.6 Hz; the sweep's drives with a resonance
       below 2 ``f_n`` chattered at standstill, 88 % and 3.9 % of ``x0_hat``, and held with
-      ``f_n = f_c/6``).
+      ``f_n = f_c/6``); without a ``controller_config``, speed mode on a drive other than
+      Table 1 is refused when :func:`~tscontrol.control.tuning.derive_tuning` finds no PI
+      that makes the linearised speed cascade decay with its margin.
+
+    ``controller_config`` ``None``: :func:`~tscontrol.control.tuning.default_controller_config`
+    (Table 1's defaults on Table 1, the derived tuning on any other drive).
     """
-    cc = controller_config or ControllerConfig()
+    if speed_mode and controller_config is None:
+        refusal = speed_mode_refusal(pars)
+        if refusal is not None:
+            raise ParameterError(refusal, "c", pars.c)
+    cc = controller_config or default_controller_config(pars)
     if cc.sqtoc.use_lqr:
         pp = planning_pars(pars, cc)
         check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
@@ -372,7 +383,7 @@ def deployed_reachable_range(pars: DrivePars, d: float = 0.0,
     would be clipped and never reached.  The bounds are rounded towards zero to
     :data:`LIMIT_DIGITS` significant digits, so the printed limit is the one checked.
     """
-    cc = controller_config or ControllerConfig()
+    cc = controller_config or default_controller_config(pars)
     lo, hi = reachable_limits(planning_pars(pars, cc).abstract, float(d), cc.ref_margin)
     return _round_inward(lo, LIMIT_DIGITS), _round_inward(hi, LIMIT_DIGITS)
 

@@ -1,0 +1,153 @@
+"""The tuning derived from the drive (tscontrol.control.tuning, issue 16)."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from tscontrol import DrivePars
+from tscontrol.control.controller import ControllerConfig
+from tscontrol.control.kalman import KalmanConfig
+from tscontrol.control.speed import SpeedPIConfig, pi_gains
+from tscontrol.control.tuning import (
+    TuningConfig, decay_rate, default_controller_config, derive_tuning, derived_controller_config, noise_level,
+    speed_cascade_jacobian, speed_cascade_rates,
+)
+from tscontrol.errors import InputError
+
+TABLE1 = DrivePars()
+#: The drives of issue 16 that chatter at standstill with Table 1's speed PI.
+DRIVES = {"c800": DrivePars(c=800.0), "J x2": TABLE1.scaled(J_m=2.0, J_l=2.0), "v_dc 320": DrivePars(v_dc=320.0)}
+
+
+def test_the_cascade_jacobian_is_affine_in_the_pi_gains():
+    pars = DRIVES["c800"]
+    a = speed_cascade_jacobian(pars, ControllerConfig())
+    b = speed_cascade_jacobian(pars, ControllerConfig(speed=SpeedPIConfig(f_n=3.0, zeta=0.7)))
+    assert (b.K_p, b.K_i) != (a.K_p, a.K_i)
+    np.testing.assert_allclose(a.jacobian(b.K_p, b.K_i), b.J, rtol=0, atol=1e-12 * np.abs(b.J).max())
+    # at the gains it was built with, the cascade is its own Jacobian
+    np.testing.assert_array_equal(a.jacobian(a.K_p, a.K_i), a.J)
+
+
+def test_table1_speed_cascade_has_the_growing_resonance_mode_of_the_diagnosis():
+    c = speed_cascade_jacobian(TABLE1, ControllerConfig())
+    ev = speed_cascade_rates(c, c.K_p, c.K_i)
+    k = int(np.argmax(np.abs(ev)))
+    assert abs(ev[k]) > 1.0  # unstable: grows at about 7 1/s ...
+    assert math.log(abs(ev[k])) / TABLE1.h == pytest.approx(7.1, abs=0.5)
+    assert abs(np.angle(ev[k])) / (2 * math.pi * TABLE1.h) == pytest.approx(53.2, abs=1.0)  # ... at 53 Hz
+    # a slower PI makes it decay
+    assert decay_rate(c, *pi_gains(TABLE1, SpeedPIConfig(f_n=4.0))) > 15.0
+
+
+def test_table1_keeps_its_filter_tuning_and_its_defaults():
+    t = derive_tuning(TABLE1)
+    assert t.sigma_Te == 0.03 and t.sigma_Tl_rate == 0.5  # the rules are scaled from Table 1
+    assert t.leave_fraction == 2.0 or t.noise_level <= 0.1 * 0.05
+    assert default_controller_config(TABLE1) == ControllerConfig()  # the scenarios' Table 1 stays
+
+
+@pytest.mark.parametrize("name", sorted(DRIVES))
+def test_derived_pi_makes_the_linearised_cascade_decay_where_table1_pi_does_not(name):
+    pars = DRIVES[name]
+    t = derive_tuning(pars)
+    tc = TuningConfig()
+    assert t.speed_refusal is None
+    assert 0 < t.f_n <= pars.abstract.f_c / 6 + 1e-12
+    c = speed_cascade_jacobian(pars, t.config)
+    K_p, K_i = pi_gains(pars, t.config.speed)
+    rate = decay_rate(c, K_p, K_i)
+    assert rate >= tc.decay_fraction * 2 * math.pi * t.f_n * (1 - 1e-9)  # the stated margin
+    rho = float(np.max(np.abs(speed_cascade_rates(c, K_p, K_i))))
+    assert rho <= 1.0 - t.margin + 1e-12 and t.margin > 0
+    # Table 1's 8.67 Hz on the same filter: growing (J x2, v_dc 320) or short of the margin (c800)
+    rate_table1 = decay_rate(c, *pi_gains(pars, SpeedPIConfig()))
+    assert rate_table1 < tc.decay_fraction * 2 * math.pi * 8.67
+    if name != "c800":
+        assert rate_table1 < 0.0
+
+
+def test_noise_level_is_brought_under_the_target_by_the_hand_back_level():
+    pars = DRIVES["v_dc 320"]
+    t = derive_tuning(pars)
+    assert noise_level(pars, ControllerConfig()) > 0.1 * 0.05  # the defaults: over the target
+    assert t.leave_fraction > 2.0 and t.config.sqtoc.lqr.leave_fraction == t.leave_fraction
+    assert noise_level(pars, t.config) == pytest.approx(t.noise_level)
+    assert t.noise_level <= 0.1 * 0.05 * (1 + 1e-9)
+
+
+def test_sigma_Te_follows_the_current_noise_through_the_torque_constant():
+    pars = DrivePars(psi_m=0.452)  # twice Table 1's torque constant
+    assert derive_tuning(pars, noise=0.05).sigma_Te == pytest.approx(0.06)
+    assert derive_tuning(pars, noise=0.1).sigma_Te == pytest.approx(0.12)
+    # a noiseless sensor: the floor of model errors
+    assert derive_tuning(pars, noise=0.0).sigma_Te == pytest.approx(1e-3 * pars.abstract.x0_hat)
+
+
+def test_standstill_of_c800_stays_in_the_lqr_with_the_derived_tuning():
+    from tscontrol.sim.scenarios import run_speed_scenario
+
+    pars = DRIVES["c800"]
+    for noise in (0.0, 0.05):  # issue 16's run (no noise), and the scenarios' 0.05 A
+        run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=noise)
+        late = run.t >= 0.005
+        assert np.all(run["sqtoc_mode"][late] == 5), noise  # the LQR, no time-optimal mode
+        assert np.abs(run.T_e[late]).max() <= 0.02 * pars.abstract.x0_hat, noise
+    # Table 1's PI on the same drive fires the time-optimal law (the issue's finding)
+    run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=0.0,
+                             controller_config=ControllerConfig())
+    assert np.any(run["sqtoc_mode"][run.t >= 0.005] != 5)
+
+
+def test_the_cli_runs_c800_at_standstill_in_the_lqr(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    f = tmp_path / "c800.toml"
+    f.write_text("c = 800.0\n")
+    out = subprocess.run([sys.executable, "-m", "tscontrol", "simulate", "speed", "--params", str(f), "--speed", "0",
+                          "--load-impact", "0", "--duration", "0.05", "--noise", "0", "--json"],
+                         capture_output=True, text=True, check=True)
+    rep = json.loads(out.stdout)
+    assert set(rep["modes"]) == {"5"} and rep["max_abs_T_e"] < 0.02 * DRIVES["c800"].abstract.x0_hat
+
+
+@pytest.mark.parametrize("kwargs", [dict(decay_fraction=0.0), dict(decay_fraction=1.0), dict(f_n_ratio=0.6),
+                                    dict(f_n_min_ratio=0.2), dict(zeta=0.0), dict(zeta=math.nan),
+                                    dict(noise_level_target=0.0), dict(min_load_rate_fraction=2.0),
+                                    dict(max_leave_fraction=0.5)])
+def test_tuning_choices_are_range_checked(kwargs):
+    with pytest.raises(InputError, match="TuningConfig." + next(iter(kwargs))):
+        TuningConfig(**kwargs)
+
+
+@pytest.mark.parametrize("make, field", [
+    (lambda: SpeedPIConfig(f_n=0.0), "f_n"), (lambda: SpeedPIConfig(zeta=-1.0), "zeta"),
+    (lambda: SpeedPIConfig(margin=1.5), "margin"), (lambda: KalmanConfig(sigma_Te=-0.1), "sigma_Te"),
+    (lambda: KalmanConfig(sigma_Tl_rate=math.inf), "sigma_Tl_rate"), (lambda: KalmanConfig(encoder_lines=2), "encoder_lines"),
+    (lambda: KalmanConfig(r_scale=0.0), "r_scale"), (lambda: ControllerConfig(ref_margin=1.2), "ref_margin"),
+    (lambda: ControllerConfig(current_margin=0.0), "current_margin"),
+    (lambda: ControllerConfig(current_filter_gain=math.nan), "current_filter_gain"),
+])
+def test_config_fields_are_range_checked(make, field):
+    with pytest.raises(InputError, match=field):
+        make()
+
+
+def test_derive_rejects_bad_noise_and_the_adaptive_filter():
+    with pytest.raises(InputError, match="noise"):
+        derive_tuning(DRIVES["c800"], noise=-0.1)
+    with pytest.raises(InputError, match="linear Kalman"):
+        derive_tuning(DRIVES["c800"], base=ControllerConfig.adaptive())
+
+
+def test_derived_config_keeps_what_is_not_derived():
+    from tscontrol.control.sqtoc import SQTOCConfig
+
+    base = ControllerConfig(sqtoc=SQTOCConfig(back_emf=True), current_filter_gain=0.5)
+    cc = derived_controller_config(DRIVES["J x2"], base=base)
+    assert cc.sqtoc.back_emf and cc.current_filter_gain == 0.5
+    assert dataclasses.replace(cc, kalman=base.kalman, speed=base.speed, sqtoc=base.sqtoc) == base
