@@ -1,5 +1,6 @@
 """Drives other than Table 1: references at the deployed limit (issue 16)."""
 
+import numpy as np
 import pytest
 
 from tscontrol import DrivePars, UnreachableReferenceError
@@ -61,9 +62,15 @@ def test_drive_whose_band_the_encoder_noise_fills_is_refused_naming_why():
 
     narrow = DrivePars(p=2, psi_m=0.08, L_q=0.03, L_d=0.03, v_dc=310.0, I_max=60.0, h=100e-6)
     with pytest.raises(ParameterError, match="estimation noise fills"):
-        check_deployable(narrow)
+        check_deployable(narrow, ControllerConfig())  # Table 1's tuning
     with pytest.raises(ParameterError, match="estimation noise fills"):
-        run_speed_scenario(narrow, duration=0.01, omega_ref=0.0, T_load=0.0)
+        run_speed_scenario(narrow, duration=0.01, omega_ref=0.0, T_load=0.0, controller_config=ControllerConfig())
+    # the derived tuning (the default for a drive other than Table 1) holds it at standstill
+    check_deployable(narrow, speed_mode=True)
+    for noise in (0.0, 0.05):
+        run = run_speed_scenario(narrow, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=noise)
+        late = run.t >= 0.005
+        assert np.all(run["sqtoc_mode"][late] == 5) and np.abs(run.T_e[late]).max() <= 0.02 * narrow.abstract.x0_hat
     pars = DrivePars()
     cc = ControllerConfig()
     pp = planning_pars(pars, cc)

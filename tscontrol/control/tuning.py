@@ -28,7 +28,8 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    that is not enough, the load random walk is lowered by bisection (a slower load estimate,
    less noise in it and so in ``x0_ss`` of eq. (14)), down to
    :attr:`TuningConfig.min_load_rate_fraction` of its scaled value.
-4. **Speed PI** ``f_n`` (``zeta`` kept, 1 by default): the largest ``f_n <= f_c/6``
+4. **Speed PI** ``f_n`` and ``zeta`` (the damping that gives the most margin at that
+   ``f_n``, :attr:`TuningConfig.zetas`): the largest ``f_n <= f_c/6``
    (section 5's ratio) for which the *linearised speed-mode cascade* at rest decays at every
    mode at least ``decay_fraction * omega_n`` (the PI's design poles are a double pole at
    ``-omega_n``; the rest of the cascade must not be the slow part).  As a statement at ``h``:
@@ -95,7 +96,13 @@ class TuningConfig:
         The search stops below ``f_n_min_ratio f_c``; no ``f_n`` above it meeting the margin
         refuses speed mode [in (0, f_n_ratio)].
     zeta : float
-        Damping of the PI's pole placement [> 0].
+        The preferred damping of the PI's pole placement [> 0]: taken when no other of
+        ``zetas`` gives more slack.
+    zetas : tuple of float
+        The dampings tried at each ``f_n`` [each > 0].  Section 5's pole placement on
+        ``1/(J_l s)`` ignores the rest of the cascade (the LQR's and the filter's response
+        add damping: on some drives the slow pole of ``zeta = 1`` decays at a quarter of
+        ``omega_n``), so the damping is chosen with ``f_n``.
     noise_level_target : float
         Fraction of :data:`~tscontrol.control.lqr.MAX_NOISE_LEVEL` the estimation noise may
         fill of the hand-back level before it is raised (and then the load random walk
@@ -116,6 +123,7 @@ class TuningConfig:
     f_n_ratio: float = 1.0 / 6.0
     f_n_min_ratio: float = 1.0 / 200.0
     zeta: float = 1.0
+    zetas: tuple = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4)
     noise_level_target: float = 0.1
     min_load_rate_fraction: float = 0.01
     max_leave_fraction: float = 20.0
@@ -126,6 +134,8 @@ class TuningConfig:
             ("f_n_ratio", 0.0 < self.f_n_ratio <= 0.5, "in (0, 0.5]"),
             ("f_n_min_ratio", 0.0 < self.f_n_min_ratio < self.f_n_ratio, "in (0, f_n_ratio)"),
             ("zeta", self.zeta > 0.0 and math.isfinite(self.zeta), "finite and > 0"),
+            ("zetas", len(self.zetas) > 0 and all(isinstance(z, (int, float)) and 0.0 < z < math.inf
+                                                   for z in self.zetas), "a non-empty tuple of finite values > 0"),
             ("noise_level_target", 0.0 < self.noise_level_target <= 1.0, "in (0, 1]"),
             ("min_load_rate_fraction", 0.0 < self.min_load_rate_fraction <= 1.0, "in (0, 1]"),
             ("max_leave_fraction", 1.0 <= self.max_leave_fraction < math.inf, "finite and >= 1"),
@@ -154,8 +164,8 @@ class DerivedTuning:
     noise_level : float
         The estimation-noise level over the hand-back level with the derived filter (the
         quantity :func:`~tscontrol.control.lqr.check_takeover_region` bounds by 0.05).
-    f_n : float
-        The speed PI's natural frequency [Hz] (``nan`` if none meets the margin).
+    f_n, zeta : float
+        The speed PI's natural frequency [Hz] and damping (``nan`` if none meets the margin).
     f_n_max : float
         The upper bound of the search, ``f_n_ratio f_c`` [Hz].
     decay_rate : float
@@ -179,6 +189,7 @@ class DerivedTuning:
     leave_fraction: float
     noise_level: float
     f_n: float
+    zeta: float
     f_n_max: float
     decay_rate: float
     required_rate: float
@@ -343,46 +354,52 @@ def _pi_gains(pars: DrivePars, cc: ControllerConfig, f_n: float, zeta: float) ->
 
 
 def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig | None = None):
-    """Rule 4 of the module docstring: ``(f_n, decay_rate, required_rate, refusal)``.
+    """Rule 4 of the module docstring: ``(f_n, zeta, decay_rate, required_rate, refusal)``.
 
-    Scans ``f_n`` down from ``f_n_ratio f_c`` by factors of 0.8 to the first that meets the
-    margin, then bisects (30 steps) between it and the last that did not: the largest
-    ``f_n`` of the scan's bracket that meets it.
+    For each ``f_n`` the damping is the one of :attr:`TuningConfig.zetas` with the most slack
+    (``zeta`` first among equals).  ``f_n`` is scanned down from ``f_n_ratio f_c`` by factors
+    of 0.8 to the first that meets the margin, then bisected (30 steps) between it and the
+    last that did not: the largest ``f_n`` of the scan's bracket that meets it.
     """
     tc = config or TuningConfig()
     cascade = speed_cascade_jacobian(pars, cc)
     f_c = pars.abstract.f_c
+    zetas = (tc.zeta,) + tuple(z for z in tc.zetas if z != tc.zeta)
 
     def slack(f):
-        rate = decay_rate(cascade, *_pi_gains(pars, cc, f, tc.zeta))
-        return rate - tc.decay_fraction * 2 * math.pi * f, rate
+        best = None
+        for z in zetas:
+            rate = decay_rate(cascade, *_pi_gains(pars, cc, f, z))
+            s = rate - tc.decay_fraction * 2 * math.pi * f
+            if best is None or s > best[0]:
+                best = (s, z, rate)
+        return best
 
     f_hi = tc.f_n_ratio * f_c
-    s, rate = slack(f_hi)
+    s, z, rate = slack(f_hi)
     if s >= 0:
-        return f_hi, rate, tc.decay_fraction * 2 * math.pi * f_hi, None
+        return f_hi, z, rate, tc.decay_fraction * 2 * math.pi * f_hi, None
     f_bad, f = f_hi, f_hi
     while True:
         f *= 0.8
         if f < tc.f_n_min_ratio * f_c:
-            return math.nan, rate, math.nan, (
-                f"speed mode: no speed-PI f_n between {tc.f_n_min_ratio * f_c:.3g} and {f_hi:.3g} Hz makes every mode "
-                f"of the linearised speed cascade decay at {tc.decay_fraction:g} omega_n (slowest at {f_bad:.3g} Hz: "
-                f"{rate:.3g} 1/s)")
-        s, rate = slack(f)
+            return math.nan, math.nan, rate, math.nan, (
+                f"speed mode: no speed-PI f_n between {tc.f_n_min_ratio * f_c:.3g} and {f_hi:.3g} Hz (damping "
+                f"{min(zetas):g}-{max(zetas):g}) makes every mode of the linearised speed cascade decay at "
+                f"{tc.decay_fraction:g} omega_n (at {f / 0.8:.3g} Hz: {rate:.3g} 1/s)")
+        s, z, rate = slack(f)
         if s >= 0:
             break
         f_bad = f
     f_ok = f
     for _ in range(30):
         mid = math.sqrt(f_ok * f_bad)
-        s_mid, _ = slack(mid)
-        if s_mid >= 0:
+        if slack(mid)[0] >= 0:
             f_ok = mid
         else:
             f_bad = mid
-    _, rate = slack(f_ok)
-    return f_ok, rate, tc.decay_fraction * 2 * math.pi * f_ok, None
+    _, z, rate = slack(f_ok)
+    return f_ok, z, rate, tc.decay_fraction * 2 * math.pi * f_ok, None
 
 
 def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> DerivedTuning:
@@ -429,11 +446,11 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
         notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (a slower load estimate) so "
                      f"that the estimation noise fills {level:.3g} (target {target:.3g}) of the hand-back level")
     cc = with_(s_tl, leave)
-    f_n, rate, req, refusal = derive_speed_pi(pars, cc, tc)
+    f_n, zeta, rate, req, refusal = derive_speed_pi(pars, cc, tc)
     f_max = tc.f_n_ratio * pars.abstract.f_c
     if refusal is None:
-        cc = dataclasses.replace(cc, speed=dataclasses.replace(cc.speed, f_n=f_n, zeta=tc.zeta))
-        notes.append(f"speed PI f_n = {f_n:.4g} Hz (zeta {tc.zeta:g}): the largest <= {f_max:.4g} Hz (f_c/"
+        cc = dataclasses.replace(cc, speed=dataclasses.replace(cc.speed, f_n=f_n, zeta=zeta))
+        notes.append(f"speed PI f_n = {f_n:.4g} Hz, zeta {zeta:.3g}: the largest <= {f_max:.4g} Hz (f_c/"
                      f"{1 / tc.f_n_ratio:.3g}) whose linearised speed cascade decays at >= {tc.decay_fraction:g} "
                      f"omega_n = {req:.4g} 1/s (slowest mode {rate:.4g} 1/s)")
         rho = math.exp(-rate * pars.h)
@@ -442,7 +459,7 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
         notes.append(refusal)
         rho, margin = math.exp(-rate * pars.h), math.nan
     return DerivedTuning(config=cc, noise=noise, sigma_Te=s_te, sigma_Tl_rate=s_tl, sigma_Tl_rate_scaled=s_tl0,
-                         leave_fraction=leave, noise_level=level, f_n=f_n, f_n_max=f_max, decay_rate=rate, required_rate=req,
+                         leave_fraction=leave, noise_level=level, f_n=f_n, zeta=zeta, f_n_max=f_max, decay_rate=rate, required_rate=req,
                          spectral_radius=rho, margin=margin, speed_refusal=refusal, notes=tuple(notes))
 
 
