@@ -4,8 +4,10 @@ Drives are drawn from the benchmark's ranges.  Every drive is either refused wit
 :class:`~tscontrol.errors.ParameterError` that names a parameter or the deployed-loop
 reason, or accepted; for an accepted one the deployed reference limit is the checked one
 and, on a short step run of the deployed loop, the invariants that hold over the whole
-sweep: finite outputs, duty cycles in [0, 1], ``|i_s| <= 1.02 I_max``.  (The standstill
-and time goals do not hold on every drive yet: see the benchmark's table.)
+sweep: finite outputs, duty cycles in [0, 1], ``|i_s| <= 1.02 I_max``; the derived tuning
+(:mod:`tscontrol.control.tuning`) meets its stated margin on the linearised speed cascade, or
+the drive (or its speed mode) is refused naming why.  (The standstill and time goals do not
+hold on every drive yet: see the benchmark's table.)
 """
 
 import math
@@ -69,3 +71,34 @@ def test_deployed_step_keeps_the_current_limit_on_drawn_drives(seed):
     assert np.all(np.isfinite(run.Y))
     assert np.all((duty >= 0) & (duty <= 1))
     assert run.i_s.max() <= 1.02 * pars.I_max
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seeds)
+def test_derived_tuning_meets_its_margin_or_names_why_on_drawn_drives(seed):
+    from tscontrol.control.lqr import MAX_NOISE_LEVEL
+    from tscontrol.control.speed import pi_gains
+    from tscontrol.control.tuning import TuningConfig, decay_rate, derive_tuning, speed_cascade_jacobian
+
+    d = _drive(seed)
+    try:
+        pars = DrivePars(**d)
+    except ParameterError:
+        return
+    t = derive_tuning(pars)
+    assert t.sigma_Te > 0 and 0 < t.sigma_Tl_rate <= t.sigma_Tl_rate_scaled
+    assert 2.0 <= t.leave_fraction <= TuningConfig().max_leave_fraction
+    if t.noise_level > MAX_NOISE_LEVEL:  # refused by the deployed-loop check, naming why
+        with pytest.raises(ParameterError, match="estimation noise fills"):
+            check_deployable(pars)
+        return
+    check_deployable(pars)
+    if t.speed_refusal is not None:
+        assert "no speed-PI f_n" in t.speed_refusal
+        with pytest.raises(ParameterError, match="no speed-PI f_n"):
+            check_deployable(pars, speed_mode=True)
+        return
+    check_deployable(pars, speed_mode=True)
+    assert 0 < t.f_n <= pars.abstract.f_c / 6 * (1 + 1e-12)
+    rate = decay_rate(speed_cascade_jacobian(pars, t.config), *pi_gains(pars, t.config.speed))
+    assert rate >= TuningConfig().decay_fraction * 2 * math.pi * t.f_n * (1 - 1e-9)
