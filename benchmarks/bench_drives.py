@@ -28,10 +28,16 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
   ``--build-every``-th measured drive (0: none).
 
 Prints one line per drive and the table: drives tried, met, refused (by reason), failures
-listed by goal.  Usage::
+listed by goal.  Every drive other than Table 1 runs with the tuning derived from its
+parameters (:func:`tscontrol.control.tuning.default_controller_config`; the line shows the
+derived speed PI's ``f_n``).  ``--issue-drives`` instead prints, for Table 1 and the three
+drives of issue 16 (c = 800, inertias x2, v_dc = 320 V), the derived tuning and the
+standstill (50 ms, no load, zero speed reference) with Table 1's tuning and with the derived
+one.  Usage::
 
     python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
                                       [--json FILE]
+    python benchmarks/bench_drives.py --issue-drives
 
 The default 200 drives took 528 s on one core (about 45 % are refused; a measured drive
 takes 3-35 s, most of it compiling its loops).
@@ -219,6 +225,38 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
     return res
 
 
+ISSUE_DRIVES = {"Table 1": TABLE1, "c = 800": DrivePars(c=800.0), "J_m, J_l x2": TABLE1.scaled(J_m=2.0, J_l=2.0),
+                "v_dc = 320 V": DrivePars(v_dc=320.0)}
+
+
+def _standstill(pars, cc, noise):
+    run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=noise, controller_config=cc)
+    late = run.t >= STANDSTILL_AFTER
+    return int(np.sum(run["sqtoc_mode"][late] != 5)), float(np.abs(run.T_e[late]).max() / pars.abstract.x0_hat)
+
+
+def issue_drives():
+    """The derived tuning of the drives of issue 16 and their standstill with each tuning."""
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.control.speed import pi_gains
+    from tscontrol.control.tuning import decay_rate, speed_cascade_jacobian
+
+    print("| drive | derived f_n [Hz], zeta | leave_fraction | sigma_Te [Nm], sigma_Tl_rate | slowest decay, Table 1's PI "
+          "/ derived [1/s] | standstill, Table 1's tuning: non-LQR periods, max abs(T_e)/x0_hat (0 / 0.05 A) | "
+          "derived tuning (0 / 0.05 A) |")
+    print("|---|---|---|---|---|---|---|")
+    for name, pars in ISSUE_DRIVES.items():
+        t = derive_tuning(pars)
+        casc = speed_cascade_jacobian(pars, t.config)
+        r1 = decay_rate(casc, *pi_gains(pars, ControllerConfig().speed))
+        r2 = decay_rate(casc, *pi_gains(pars, t.config.speed))
+        cells = []
+        for cc in (ControllerConfig(), t.config):
+            cells.append(" / ".join(f"{n}, {100 * te:.1f} %" for n, te in (_standstill(pars, cc, v) for v in (0.0, 0.05))))
+        print(f"| {name} | {t.f_n:.2f}, {t.zeta:g} | {t.leave_fraction:.3g} | {t.sigma_Te:.3g}, {t.sigma_Tl_rate:.3g} | "
+              f"{r1:.1f} / {r2:.1f} | {cells[0]} | {cells[1]} |", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drives", type=int, default=200, help="drives to draw")
@@ -226,7 +264,12 @@ def main():
     ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
     ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--issue-drives", action="store_true",
+                    help="the derived tuning and the standstill of Table 1 and the drives of issue 16")
     args = ap.parse_args()
+    if args.issue_drives:
+        issue_drives()
+        return
     rng = np.random.default_rng(args.seed)
     refused, rows = collections.Counter(), []
     t_start = time.perf_counter()
