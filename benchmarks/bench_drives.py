@@ -38,6 +38,8 @@ one.  Usage::
     python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
                                       [--json FILE]
     python benchmarks/bench_drives.py --issue-drives
+    python benchmarks/bench_drives.py --drives 100 --json a.json &       # a sweep in two parts
+    python benchmarks/bench_drives.py --first 100 --json b.json; python benchmarks/bench_drives.py --summary a.json b.json
 
 The default 200 drives took 528 s on one core (about 45 % are refused; a measured drive
 takes 3-35 s, most of it compiling its loops).
@@ -264,14 +266,24 @@ def main():
     ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
     ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--first", type=int, default=0,
+                    help="draw the first FIRST drives without measuring them (a sweep in parts)")
+    ap.add_argument("--summary", nargs="+", metavar="JSON", help="the table of sweeps written by --json")
     ap.add_argument("--issue-drives", action="store_true",
                     help="the derived tuning and the standstill of Table 1 and the drives of issue 16")
     args = ap.parse_args()
     if args.issue_drives:
         issue_drives()
         return
+    if args.summary:
+        rows = []
+        for path in args.summary:
+            with open(path) as f:
+                rows += json.load(f)
+        summary(sorted(rows, key=lambda r: r["i"]), args.build_every, math.nan)
+        return
     rng = np.random.default_rng(args.seed)
-    refused, rows = collections.Counter(), []
+    rows = []
     t_start = time.perf_counter()
     n_measured = 0
     for i in range(args.drives):
@@ -280,19 +292,20 @@ def main():
         try:
             pars = DrivePars(**d)
         except ParameterError as exc:
-            reason = _refusal(exc)
-            refused[reason] += 1
-            rows.append({"i": i, "refused": str(exc), **d})
-            print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
+            if i >= args.first:
+                rows.append({"i": i, "refused": str(exc), "reason": _refusal(exc), **d})
+                print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
             continue
         build = args.build_every > 0 and n_measured % args.build_every == 0
         n_measured += 1
+        if i < args.first:  # drawn (the same sequence), not measured
+            continue
         t0 = time.perf_counter()
         try:
             check_deployable(pars)
         except ParameterError as exc:
-            refused["deployed loop: estimation noise fills the LQR region"] += 1
-            rows.append({"i": i, "refused": str(exc), **d})
+            rows.append({"i": i, "refused": str(exc), "reason": "deployed loop: estimation noise fills the LQR region",
+                         **d})
             print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
             continue
         try:
@@ -310,28 +323,51 @@ def main():
               f"f_n {r.get('f_n', math.nan):5.2f} Hz  "
               f"{'C ok' if r.get('c_build') else ('C FAIL' if 'c_build' in r else '    ')}  "
               f"{'met' if not r['fails'] else 'FAIL: ' + '; '.join(r['fails'])}  ({r['seconds']:.0f} s)", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1, default=float)
+    summary(rows, args.build_every, time.perf_counter() - t_start, args.seed)
+
+
+def summary(rows, build_every, seconds, seed=None):
+    """The table of a sweep (``rows``: one dict per drive, as ``--json`` writes them)."""
+    refused = collections.Counter(r.get("reason", r["refused"][:70]) for r in rows if "refused" in r)
     measured = [r for r in rows if "refused" not in r]
     met = [r for r in measured if not r["fails"]]
     print()
-    print(f"drives tried {args.drives} (seed {args.seed}), refused {sum(refused.values())}, measured "
-          f"{len(measured)}, met every goal {len(met)}, failed {len(measured) - len(met)}  "
-          f"({time.perf_counter() - t_start:.0f} s)")
+    print(f"drives tried {len(rows)}" + (f" (seed {seed})" if seed is not None else "") +
+          f", refused {sum(refused.values())}, measured {len(measured)}, met every goal {len(met)}, failed "
+          f"{len(measured) - len(met)}  ({seconds:.0f} s)")
     for reason, n in refused.most_common():
         print(f"  refused {n:3d}: {reason}")
     goals = collections.Counter(_goal(f) for r in measured for f in r["fails"])
     for goal, n in goals.most_common():
         print(f"  failed  {n:3d}: {goal}")
+    stpm_ok = [r for r in measured if "stpm_verified" in r and r["stpm_verified"].split("/")[0] == r["stpm_verified"].split("/")[1]]
+    print(f"  STPM verified on every case: {len(stpm_ok)}/{len(measured)}")
+    for key in ("step30", "step80"):
+        runs = [r[key] for r in measured if key in r and "not_measured" not in r[key]]
+        ok = [x for x in runs if x["ratio"] <= STEP_GOAL]
+        print(f"  {key}: within {STEP_GOAL}x the optimum {len(ok)}/{len(runs)} measured")
+    for key in ("still", "still_noise"):
+        runs = [r[key] for r in measured if key in r]
+        ok = [x for x in runs if x["Te_frac"] <= STANDSTILL_TE and not x["to_periods"] and x["i_s"] <= I_S_GOAL
+              and x["exits"] < MAX_EXITS]
+        print(f"  {key}: every standstill goal {len(ok)}/{len(runs)} run")
+    i_s = [(max(r.get(k, {}).get("i_s", 0.0) for k in ("step30", "step80", "still", "still_noise")), r["i"])
+           for r in measured]
+    if i_s:
+        worst = max(i_s)
+        print(f"  max |i_s|/I_max {worst[0]:.3f} (drive #{worst[1]}); over {I_S_GOAL}: "
+              f"{sum(v > I_S_GOAL for v, _ in i_s)}")
     speed_ref = [r for r in measured if "speed_refused" in r]
     print(f"  speed mode refused (standstill not run): {len(speed_ref)}" +
           "".join(f"\n    #{r['i']}: {r['speed_refused'][:110]}" for r in speed_ref))
     print(f"  steps not measured (voltage limit within the step, no load): "
           f"{sum(r.get('not_measured', 0) for r in measured)}")
     built = [r for r in measured if "c_build" in r]
-    print(f"  C built {sum(r['c_build'] for r in built)}/{len(built)} (every {args.build_every}th measured drive)")
+    print(f"  C built {sum(r['c_build'] for r in built)}/{len(built)} (every {build_every}th measured drive)")
     print("  failures: " + (", ".join(f"#{r['i']}" for r in measured if r["fails"]) or "none"))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1, default=float)
 
 
 if __name__ == "__main__":
