@@ -58,7 +58,7 @@ import numpy as np
 import scipy.linalg
 
 from tscontrol.control.controller import MEM_LAYOUT, ControllerConfig, controller_step_function, initial_memory, planning_pars
-from tscontrol.control.kalman import KalmanConfig, kalman_design
+from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import MAX_NOISE_LEVEL, estimation_noise_level, lqr_design
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.errors import InputError
@@ -85,11 +85,11 @@ class TuningConfig:
     decay_fraction : float
         Every mode of the linearised speed-mode cascade must decay at least this fraction
         of the PI's ``omega_n = 2 pi f_n`` [in (0, 1)].  0.7: with it the drives of
-        ``docs/deployment.md`` get c = 800: 5.46 Hz, inertias x2: 3.15 Hz, and both hold the
-        LQR at standstill (0.6 gave c = 800 6.4 Hz with the same filter; measured at 6 Hz
-        after a first version of the load rule, it chattered); it is below the 0.88
-        ``omega_n`` the PI's own slowest pole reaches on a fast plant, so small ``f_n``
-        always meet it.
+        ``docs/deployment.md`` get c = 800: 5.46 Hz, inertias x2: 3.83 Hz, v_dc = 320 V:
+        5.45 Hz, and all hold the LQR at standstill; 0.6 gives c = 800 6.37 Hz, and that drive
+        chattered at 6 Hz with a load random walk 30 % above Table 1's.  The modes of the
+        filter's error do not move with the PI: a filter slower than ``0.7 omega_n`` at
+        ``f_n_min_ratio f_c`` refuses speed mode.
     f_n_ratio : float
         Upper bound ``f_n <= f_n_ratio f_c`` (section 5: about 1/6 of the resonance) [in (0, 0.5]].
     f_n_min_ratio : float
