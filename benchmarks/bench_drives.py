@@ -41,8 +41,9 @@ one.  Usage::
     python benchmarks/bench_drives.py --drives 100 --json a.json &       # a sweep in two parts
     python benchmarks/bench_drives.py --first 100 --json b.json; python benchmarks/bench_drives.py --summary a.json b.json
 
-The default 200 drives took 528 s on one core (about 45 % are refused; a measured drive
-takes 3-35 s, most of it compiling its loops).
+The default 200 drives, run in two parts of 100 at the same time on a loaded 2-core machine,
+took 2721 s and 2805 s (15 % refused; a measured drive takes 10-60 s, most of it compiling
+its loops and, since the derived tuning, deriving it: about 1 s).
 """
 
 from __future__ import annotations
