@@ -41,8 +41,11 @@ def test_every_drawn_drive_is_accepted_or_refused_naming_why(seed):
     d = _drive(seed)
     try:
         pars = DrivePars(**d)
+        # the deployed cascade plans with 0.98 I_max: a drive just above the negligible-torque
+        # bound is refused here, naming I_max; or the estimation noise fills the LQR region
+        check_deployable(pars)
     except ParameterError as exc:
-        assert exc.key in d and exc.key in str(exc)
+        assert (exc.key in d and exc.key in str(exc)) or "estimation noise fills" in str(exc), str(exc)
         return
     a = pars.abstract
     assert 2 * math.pi / (a.omega_c * a.h) >= MIN_RESONANCE_SAMPLES
