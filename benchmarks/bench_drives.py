@@ -28,13 +28,22 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
   ``--build-every``-th measured drive (0: none).
 
 Prints one line per drive and the table: drives tried, met, refused (by reason), failures
-listed by goal.  Usage::
+listed by goal.  Every drive other than Table 1 runs with the tuning derived from its
+parameters (:func:`tscontrol.control.tuning.default_controller_config`; the line shows the
+derived speed PI's ``f_n``).  ``--issue-drives`` instead prints, for Table 1 and the three
+drives of issue 16 (c = 800, inertias x2, v_dc = 320 V), the derived tuning and the
+standstill (50 ms, no load, zero speed reference) with Table 1's tuning and with the derived
+one.  Usage::
 
     python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
                                       [--json FILE]
+    python benchmarks/bench_drives.py --issue-drives
+    python benchmarks/bench_drives.py --drives 100 --json a.json &       # a sweep in two parts
+    python benchmarks/bench_drives.py --first 100 --json b.json; python benchmarks/bench_drives.py --summary a.json b.json
 
-The default 200 drives took 528 s on one core (about 45 % are refused; a measured drive
-takes 3-35 s, most of it compiling its loops).
+The default 200 drives, run in two parts of 100 at the same time on a loaded 2-core machine,
+took 2721 s and 2805 s (15 % refused; a measured drive takes 10-60 s, most of it compiling
+its loops and, since the derived tuning, deriving it: about 1 s).
 """
 
 from __future__ import annotations
@@ -54,6 +63,7 @@ from tscontrol.errors import ParameterError, SolverError
 from tscontrol.models.abstract import steady_state
 from tscontrol.optimal.stpm import AbstractSTPM
 from tscontrol.params import mtpa_currents_for_torque
+from tscontrol.control.tuning import derive_tuning
 from tscontrol.sim.abstract_loop import simulate_abstract
 from tscontrol.sim.scenarios import check_deployable, deployed_reachable_range, run_drive_step, run_speed_scenario
 
@@ -129,6 +139,10 @@ def _goal(failure: str) -> str:
 def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
     a = pars.abstract
     res = {"fails": []}
+    if pars != TABLE1:  # the tuning the scenarios use (tscontrol.control.tuning.default_controller_config)
+        tun = derive_tuning(pars)
+        res.update(f_n=tun.f_n, f_n_max=tun.f_n_max, sigma_Te=tun.sigma_Te, sigma_Tl_rate=tun.sigma_Tl_rate,
+                   noise_level=tun.noise_level)
     stpm = AbstractSTPM(pars)
     # 1. STPM and the SQTOC's gap on the abstract plant
     cases = generate_cases(pars, n_cases, seed=0)
@@ -214,6 +228,38 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
     return res
 
 
+ISSUE_DRIVES = {"Table 1": TABLE1, "c = 800": DrivePars(c=800.0), "J_m, J_l x2": TABLE1.scaled(J_m=2.0, J_l=2.0),
+                "v_dc = 320 V": DrivePars(v_dc=320.0)}
+
+
+def _standstill(pars, cc, noise):
+    run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=noise, controller_config=cc)
+    late = run.t >= STANDSTILL_AFTER
+    return int(np.sum(run["sqtoc_mode"][late] != 5)), float(np.abs(run.T_e[late]).max() / pars.abstract.x0_hat)
+
+
+def issue_drives():
+    """The derived tuning of the drives of issue 16 and their standstill with each tuning."""
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.control.speed import pi_gains
+    from tscontrol.control.tuning import decay_rate, speed_cascade_jacobian
+
+    print("| drive | derived f_n [Hz], zeta | leave_fraction | sigma_Te [Nm], sigma_Tl_rate | slowest decay, Table 1's PI "
+          "/ derived [1/s] | standstill, Table 1's tuning: non-LQR periods, max abs(T_e)/x0_hat (0 / 0.05 A) | "
+          "derived tuning (0 / 0.05 A) |")
+    print("|---|---|---|---|---|---|---|")
+    for name, pars in ISSUE_DRIVES.items():
+        t = derive_tuning(pars)
+        casc = speed_cascade_jacobian(pars, t.config)
+        r1 = decay_rate(casc, *pi_gains(pars, ControllerConfig().speed))
+        r2 = decay_rate(casc, *pi_gains(pars, t.config.speed))
+        cells = []
+        for cc in (ControllerConfig(), t.config):
+            cells.append(" / ".join(f"{n}, {100 * te:.1f} %" for n, te in (_standstill(pars, cc, v) for v in (0.0, 0.05))))
+        print(f"| {name} | {t.f_n:.2f}, {t.zeta:g} | {t.leave_fraction:.3g} | {t.sigma_Te:.3g}, {t.sigma_Tl_rate:.3g} | "
+              f"{r1:.1f} / {r2:.1f} | {cells[0]} | {cells[1]} |", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drives", type=int, default=200, help="drives to draw")
@@ -221,9 +267,24 @@ def main():
     ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
     ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--first", type=int, default=0,
+                    help="draw the first FIRST drives without measuring them (a sweep in parts)")
+    ap.add_argument("--summary", nargs="+", metavar="JSON", help="the table of sweeps written by --json")
+    ap.add_argument("--issue-drives", action="store_true",
+                    help="the derived tuning and the standstill of Table 1 and the drives of issue 16")
     args = ap.parse_args()
+    if args.issue_drives:
+        issue_drives()
+        return
+    if args.summary:
+        rows = []
+        for path in args.summary:
+            with open(path) as f:
+                rows += json.load(f)
+        summary(sorted(rows, key=lambda r: r["i"]), args.build_every, math.nan)
+        return
     rng = np.random.default_rng(args.seed)
-    refused, rows = collections.Counter(), []
+    rows = []
     t_start = time.perf_counter()
     n_measured = 0
     for i in range(args.drives):
@@ -232,19 +293,20 @@ def main():
         try:
             pars = DrivePars(**d)
         except ParameterError as exc:
-            reason = _refusal(exc)
-            refused[reason] += 1
-            rows.append({"i": i, "refused": str(exc), **d})
-            print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
+            if i >= args.first:
+                rows.append({"i": i, "refused": str(exc), "reason": _refusal(exc), **d})
+                print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
             continue
         build = args.build_every > 0 and n_measured % args.build_every == 0
         n_measured += 1
+        if i < args.first:  # drawn (the same sequence), not measured
+            continue
         t0 = time.perf_counter()
         try:
             check_deployable(pars)
         except ParameterError as exc:
-            refused["deployed loop: estimation noise fills the LQR region"] += 1
-            rows.append({"i": i, "refused": str(exc), **d})
+            rows.append({"i": i, "refused": str(exc), "reason": "deployed loop: estimation noise fills the LQR region",
+                         **d})
             print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
             continue
         try:
@@ -259,29 +321,54 @@ def main():
               f"{100 * r.get('gap_median', math.nan):5.1f}/{100 * r.get('gap_worst', math.nan):5.1f} %  "
               f"steps {s30.get('ratio', math.nan):4.2f}x {s80.get('ratio', math.nan):4.2f}x  still |T_e| "
               f"{100 * st.get('Te_frac', math.nan):4.1f}/{100 * stn.get('Te_frac', math.nan):4.1f} %  "
+              f"f_n {r.get('f_n', math.nan):5.2f} Hz  "
               f"{'C ok' if r.get('c_build') else ('C FAIL' if 'c_build' in r else '    ')}  "
               f"{'met' if not r['fails'] else 'FAIL: ' + '; '.join(r['fails'])}  ({r['seconds']:.0f} s)", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1, default=float)
+    summary(rows, args.build_every, time.perf_counter() - t_start, args.seed)
+
+
+def summary(rows, build_every, seconds, seed=None):
+    """The table of a sweep (``rows``: one dict per drive, as ``--json`` writes them)."""
+    refused = collections.Counter(r.get("reason", r["refused"][:70]) for r in rows if "refused" in r)
     measured = [r for r in rows if "refused" not in r]
     met = [r for r in measured if not r["fails"]]
     print()
-    print(f"drives tried {args.drives} (seed {args.seed}), refused {sum(refused.values())}, measured "
-          f"{len(measured)}, met every goal {len(met)}, failed {len(measured) - len(met)}  "
-          f"({time.perf_counter() - t_start:.0f} s)")
+    print(f"drives tried {len(rows)}" + (f" (seed {seed})" if seed is not None else "") +
+          f", refused {sum(refused.values())}, measured {len(measured)}, met every goal {len(met)}, failed "
+          f"{len(measured) - len(met)}  ({seconds:.0f} s)")
     for reason, n in refused.most_common():
         print(f"  refused {n:3d}: {reason}")
     goals = collections.Counter(_goal(f) for r in measured for f in r["fails"])
     for goal, n in goals.most_common():
         print(f"  failed  {n:3d}: {goal}")
+    stpm_ok = [r for r in measured if "stpm_verified" in r and r["stpm_verified"].split("/")[0] == r["stpm_verified"].split("/")[1]]
+    print(f"  STPM verified on every case: {len(stpm_ok)}/{len(measured)}")
+    for key in ("step30", "step80"):
+        runs = [r[key] for r in measured if key in r and "not_measured" not in r[key]]
+        ok = [x for x in runs if x["ratio"] <= STEP_GOAL]
+        print(f"  {key}: within {STEP_GOAL}x the optimum {len(ok)}/{len(runs)} measured")
+    for key in ("still", "still_noise"):
+        runs = [r[key] for r in measured if key in r]
+        ok = [x for x in runs if x["Te_frac"] <= STANDSTILL_TE and not x["to_periods"] and x["i_s"] <= I_S_GOAL
+              and x["exits"] < MAX_EXITS]
+        print(f"  {key}: every standstill goal {len(ok)}/{len(runs)} run")
+    i_s = [(max(r.get(k, {}).get("i_s", 0.0) for k in ("step30", "step80", "still", "still_noise")), r["i"])
+           for r in measured]
+    if i_s:
+        worst = max(i_s)
+        print(f"  max |i_s|/I_max {worst[0]:.3f} (drive #{worst[1]}); over {I_S_GOAL}: "
+              f"{sum(v > I_S_GOAL for v, _ in i_s)}")
     speed_ref = [r for r in measured if "speed_refused" in r]
-    print(f"  speed mode refused (standstill not run): {len(speed_ref)} (the speed PI's f_n above half the resonance)")
+    print(f"  speed mode refused (standstill not run): {len(speed_ref)}" +
+          "".join(f"\n    #{r['i']}: {r['speed_refused'][:110]}" for r in speed_ref))
     print(f"  steps not measured (voltage limit within the step, no load): "
           f"{sum(r.get('not_measured', 0) for r in measured)}")
     built = [r for r in measured if "c_build" in r]
-    print(f"  C built {sum(r['c_build'] for r in built)}/{len(built)} (every {args.build_every}th measured drive)")
+    print(f"  C built {sum(r['c_build'] for r in built)}/{len(built)} (every {build_every}th measured drive)")
     print("  failures: " + (", ".join(f"#{r['i']}" for r in measured if r["fails"]) or "none"))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=1, default=float)
 
 
 if __name__ == "__main__":
