@@ -13,15 +13,16 @@ the state stays in the 1 % band of :mod:`tscontrol.targets`) with
 * the continuous **STPM settle optimum** (``AbstractSTPM.solve(target="settle")``);
 * the STPM optima to *reach* the band and to reach ``x_ss`` (``target="band"``, ``"point"``).
 
-Every controller preset named with ``--preset`` (``default``, ``settle``, ``paper``) runs on
-the same cases; the table gives each one's gap, and the last lines compare each preset's time
+Every controller preset named with ``--preset`` (``default``, ``settle``, ``paper``, and
+``settle-est``: the settle preset with the margin of the default Kalman filter's estimate,
+``SQTOCConfig.settle().with_estimate(pars)``) runs on the same cases; the table gives each one's gap, and the last lines compare each preset's time
 to band with the default's case by case.  Usage::
 
     python benchmarks/bench_sqtoc_gap.py [--n 200] [--small 50] [--seed 0] [--preset default settle] [--json FILE]
                                           [--refs FILE ...] [--set FIELD=VALUE ...]
 
 ``--refs`` reuses the optima of the cases an earlier ``--json`` already solved (the slow part);
-``--set FIELD=VALUE ...`` changes fields of the settle preset (design studies); ``--drive N`` runs the
+``--set FIELD=VALUE ...`` changes fields of the settle presets (design studies, e.g. ``margin_sigmas=2.5``); ``--drive N`` runs the
 presets as deployed on ``drive-avg`` too; ``--no-stpm`` computes only the sampled settle bracket
 for cases not in ``--refs`` (the long runs).
 """
@@ -44,6 +45,12 @@ from tscontrol.errors import TscontrolError
 from tscontrol.sim.abstract_loop import simulate_abstract
 
 PRESETS = {"default": SQTOCConfig(), "settle": SQTOCConfig.settle(), "paper": SQTOCConfig.paper()}
+
+
+def settle_est(pars: DrivePars) -> SQTOCConfig:
+    """The settle preset with the margin of the default Kalman filter's estimate
+    (:func:`tscontrol.control.sqtoc.estimate_std`), the ``settle-est`` preset."""
+    return SQTOCConfig.settle().with_estimate(pars)
 
 
 def small_steps(pars: DrivePars, n: int, seed: int = 1) -> list:
@@ -100,7 +107,7 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=200, help="cases of generate_cases")
     ap.add_argument("--small", type=int, default=50, help="small steps (0.2-2 Nm)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--preset", nargs="+", default=["default", "settle"], choices=sorted(PRESETS))
+    ap.add_argument("--preset", nargs="+", default=["default", "settle"], choices=sorted([*PRESETS, "settle-est"]))
     ap.add_argument("--duration", type=float, default=0.06, help="simulated time per case [s]")
     ap.add_argument("--M", type=int, default=120, help="samples the settle bracket stays in the band (240 closes it)")
     ap.add_argument("--json", metavar="FILE")
@@ -110,7 +117,7 @@ def main(argv=None):
     ap.add_argument("--no-stpm", action="store_true",
                     help="cases not in --refs get only the sampled settle bracket (the headline), no STPM optima")
     ap.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
-                    help="change SQTOCConfig fields of the settle preset (e.g. capture_slew_periods=8)")
+                    help="change SQTOCConfig fields of the settle presets (e.g. capture_slew_periods=8)")
     ap.add_argument("--refs", nargs="+", metavar="FILE",
                     help="reuse the optima of matching cases (same set, index, step, load and M) from earlier --json files")
     args = ap.parse_args(argv)
@@ -119,7 +126,7 @@ def main(argv=None):
 
     pars = DrivePars()
     a = pars.abstract
-    presets = dict(PRESETS)
+    presets = dict(PRESETS, **{"settle-est": settle_est(pars)})
     if args.set:
         changes = {}
         for item in args.set:
@@ -127,8 +134,9 @@ def main(argv=None):
             if name not in {f.name for f in dataclasses.fields(SQTOCConfig)} or name == "lqr":
                 ap.error(f"--set: {name!r} is not a scalar field of SQTOCConfig")
             changes[name] = value.lower() == "true" if value.lower() in ("true", "false") else float(value)
-        presets["settle"] = dataclasses.replace(presets["settle"], **changes)
-        print(f"settle preset: {presets['settle']}\n")
+        for name in ("settle", "settle-est"):
+            presets[name] = dataclasses.replace(presets[name], **changes)
+            print(f"{name} preset: {presets[name]}\n")
     sets = {"generate_cases": generate_cases(pars, args.n, args.seed), "small steps": small_steps(pars, args.small)}
     stpm = None if args.no_stpm else AbstractSTPM(pars)
     rows = []

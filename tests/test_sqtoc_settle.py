@@ -16,8 +16,9 @@ import scipy.sparse as sp
 from scipy.linalg import expm
 
 from tscontrol.cases import step_case
-from tscontrol.control.sqtoc import MODES, SQTOCConfig, sqtoc_function, sqtoc_numeric
-from tscontrol.errors import InputError
+from tscontrol.control.kalman import KalmanConfig, kalman_design
+from tscontrol.control.sqtoc import MODES, SQTOCConfig, estimate_std, settle_margin, sqtoc_function, sqtoc_numeric
+from tscontrol.errors import InputError, ParameterError
 from tscontrol.models import abstract_model
 from tscontrol.models.gamma import gamma_expressions, settle_gamma_expressions
 from tscontrol.sim.abstract_loop import simulate_abstract
@@ -199,7 +200,7 @@ def _on_brake_swing(pars, cfg, x3_ref, d, m, psi, peak_share=1.0):
     """The state on the braked swing (centre x3_ref - m W, x0 on its torque) whose peak is
     ``peak_share`` W beyond x3_ref, at the swing angle psi (moving in direction m)."""
     ap = pars.abstract
-    W = cfg.capture_share * band_halfwidth(pars)[3]
+    W = settle_margin(pars, cfg)[1] * band_halfwidth(pars)[3]
     x_ss = np.asarray(abstract_model(pars).steady_state(x3_ref, d)).ravel()
     R = W * (1.0 + peak_share)
     x3 = x3_ref - m * W + m * R * math.sin(psi)
@@ -207,16 +208,18 @@ def _on_brake_swing(pars, cfg, x3_ref, d, m, psi, peak_share=1.0):
     return _x_init(pars, x_ss[0] - ap.sigma * m * W, x2, x3), x_ss
 
 
-def test_corner_capture_region_is_invariant_on_its_boundary(pars, rng):
+@pytest.mark.parametrize("with_estimate", [False, True])
+def test_corner_capture_region_is_invariant_on_its_boundary(pars, rng, with_estimate):
     """The band-corner capture's region on its boundary (issue item 5): states whose braked
     swing peaks exactly at the largest allowed excursion W beyond x3_ref, anywhere on its
     in-band rise, and states on the switch A = W to the swing that peaks at x3_ref.  Each is
     captured, never leaves the band in the closed loop, keeps |x0| <= x0_hat, and ends in the
-    LQR at the steady state."""
+    LQR at the steady state.  With the Kalman filter's margin (``with_estimate``) W is the
+    pulled-in share of :func:`settle_margin`."""
     ap = pars.abstract
-    cfg = SQTOCConfig.settle()
+    cfg = SQTOCConfig.settle().with_estimate(pars) if with_estimate else SQTOCConfig.settle()
     hw = band_halfwidth(pars)
-    W = cfg.capture_share * hw[3]
+    W = settle_margin(pars, cfg)[1] * hw[3]
     for i in range(24):
         d = rng.uniform(-3.0, 3.0)
         x3_ref = rng.uniform(-6.0, 6.0)
@@ -315,3 +318,50 @@ def test_corner_capture_settles_within_a_sample_of_the_admissible_optimum(pars, 
     t_old = simulate_abstract(pars, case, duration=0.06, config=FIRST_SETTLE).time_to_band()
     if x3_from != 0.0:
         assert t_old > b.T + 1.5 * ap.h
+
+
+# ---------------------------------------------------------------- the estimate's margin
+
+def test_estimate_std_comes_from_the_filters_steady_state_covariance(pars):
+    """The margin's standard deviation: the root sum of squares of the T_s, the shaft-speed
+    (over k1 sigma) and the centre's (sigma - 1)/sigma T_l errors of the DARE prior covariance;
+    it grows with the filter's torque-input noise and is at least the T_s error alone."""
+    ap = pars.abstract
+    P = kalman_design(pars, KalmanConfig()).P_ss
+    s = estimate_std(pars)
+    assert s == pytest.approx(0.0312, abs=5e-4)  # docs/sqtoc.md
+    assert s > math.sqrt(P[2, 2])
+    e_q = np.array([1.0, 0, 0, -1.0, 0]) / (ap.k1 * ap.sigma)
+    assert s**2 == pytest.approx(P[2, 2] + e_q @ P @ e_q + ((ap.sigma - 1) / ap.sigma) ** 2 * P[4, 4], rel=1e-12)
+    assert estimate_std(pars, KalmanConfig(sigma_Te=0.1)) > s
+
+
+def test_margin_pulls_both_shares_in_and_is_nothing_without_estimation_noise(pars, rng):
+    """``estimate_std = 0`` (the abstract plant) keeps the preset's shares; otherwise both lose
+    ``k std / w3``, and the function is exactly the one with those shares and no margin."""
+    hw3 = band_halfwidth(pars)[3]
+    base = SQTOCConfig.settle()
+    assert settle_margin(pars, base) == (base.settle_share, base.capture_share)
+    assert SQTOCConfig().with_estimate(pars) == SQTOCConfig()  # not settle-aware: unchanged
+    cfg = base.with_estimate(pars)
+    assert cfg.estimate_std == estimate_std(pars) and cfg.margin_sigmas == 3.0
+    ss, cs = settle_margin(pars, cfg)
+    m = 3.0 * cfg.estimate_std / hw3
+    assert ss == pytest.approx(0.95 - m, rel=1e-12) and cs == pytest.approx(0.95 - m, rel=1e-12)
+    same = SQTOCConfig.settle(settle_share=ss, capture_share=cs)
+    f, g = sqtoc_function(pars, cfg), sqtoc_function(pars, same)
+    hw = band_halfwidth(pars)
+    x_ss = np.asarray(abstract_model(pars).steady_state(-2.0, 0.7)).ravel()
+    for _ in range(40):
+        x = _x_init(pars, x_ss[0] + rng.uniform(-3, 3) * hw[0], rng.uniform(-2, 2) * hw[2],
+                    x_ss[3] + rng.uniform(-3, 3) * hw[3])
+        a, b = f(x, 0.7, -2.0, 0.0, 0.0), g(x, 0.7, -2.0, 0.0, 0.0)
+        assert float(a[0]) == float(b[0]) and float(a[1]) == float(b[1])
+
+
+def test_margin_that_fills_the_band_is_refused(pars):
+    for bad in ({"estimate_std": -0.01}, {"margin_sigmas": -1.0}, {"estimate_std": math.inf}):
+        with pytest.raises(InputError):
+            SQTOCConfig.settle(**bad)
+    with pytest.raises(ParameterError, match="margin"):
+        sqtoc_function(pars, SQTOCConfig.settle(estimate_std=0.1))  # 3 x 0.1 Nm > the 0.226 Nm band

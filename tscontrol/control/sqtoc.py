@@ -34,7 +34,9 @@ Algorithm (every choice where the paper is silent or slips is explained in
 Beyond the paper, the settle-aware preset :meth:`SQTOCConfig.settle` ends Gamma on an in-band
 swing entry and captures the shaft's swing inside the band (the band-corner capture,
 :func:`_corner_capture`): it settles where the admissible sampled settle optimum does
-(``docs/sqtoc.md``).  The default stays the paper's law with ``band_aim``.
+(``docs/sqtoc.md``).  For an estimated state, ``SQTOCConfig.with_estimate`` pulls the capture in
+from the band edge by the Kalman filter's error (:func:`estimate_std`, :func:`settle_margin`).
+The default stays the paper's law with ``band_aim``.
 """
 
 from __future__ import annotations
@@ -48,8 +50,9 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from tscontrol.control.kalman import KalmanConfig, kalman_design
 from tscontrol.control.lqr import LQRConfig, lqr_design
-from tscontrol.errors import InputError
+from tscontrol.errors import InputError, ParameterError
 from tscontrol.models.abstract import closed_form_response, reachable_limits, steady_state
 from tscontrol.models.gamma import gamma_branches, gamma_expressions, settle_gamma_expressions
 from tscontrol.params import DrivePars
@@ -133,6 +136,15 @@ class SQTOCConfig:
     capture_rest : float
         First capture only: ``|x2|`` below this share of the largest in-band swing counts
         as at rest.
+    estimate_std : float
+        [Nm] Settle-aware only: the standard deviation of the state estimate's error in the
+        band's ``x3`` units, as the swing's peak sees it (:func:`estimate_std`, from the
+        Kalman filter's steady-state covariance).  0 (default): an exact state, the abstract
+        plant.  The swing entry of Gamma (``settle_share``) and the capture's swings and
+        brake (``capture_share``) are pulled in from the band edge by
+        ``margin_sigmas * estimate_std`` (:func:`settle_margin`).
+    margin_sigmas : float
+        ``k``: the margin is this many standard deviations of the estimate's error.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -147,6 +159,8 @@ class SQTOCConfig:
     capture_periods: float = 5.0
     capture_slew_periods: float = 3.0
     capture_rest: float = 0.05
+    estimate_std: float = 0.0
+    margin_sigmas: float = 3.0
 
     def __post_init__(self):
         checks = {
@@ -157,6 +171,8 @@ class SQTOCConfig:
             "capture_periods": self.capture_periods >= 0,
             "capture_slew_periods": self.capture_slew_periods > 0,
             "capture_rest": self.capture_rest >= 0,
+            "estimate_std": self.estimate_std >= 0,
+            "margin_sigmas": self.margin_sigmas >= 0,
         }
         for name, ok in checks.items():
             v = getattr(self, name)
@@ -179,6 +195,55 @@ class SQTOCConfig:
         return dataclasses.replace(
             cls(band_aim=0.0, settle_share=0.95, corner_capture=True, capture_slew_periods=30.0), **changes
         )
+
+    def with_estimate(self, pars: DrivePars, kalman_config=None) -> "SQTOCConfig":
+        """This config with ``estimate_std`` of the Kalman filter that feeds it
+        (:func:`estimate_std`), for the deployed loop; unchanged unless settle-aware
+        (``settle_share > 0``).  On the abstract plant (an exact state) use the config as it is."""
+        if self.settle_share == 0:
+            return self
+        return dataclasses.replace(self, estimate_std=estimate_std(pars, kalman_config))
+
+
+def estimate_std(pars: DrivePars, kalman_config=None) -> float:
+    """[Nm] Standard deviation of the estimate's error as the settle capture's swing sees it.
+
+    The capture (:func:`_corner_capture`) places a swing of the point ``(x3, q = x2/(k1
+    sigma))`` about a centre set through ``x0_ss``, i.e. through the load estimate (eq. (14):
+    ``x0_ss = sigma x3_ref - (sigma - 1) d``).  The errors of the three enter its peak in
+    ``x3`` units: ``dT_s``, ``d(omega_m - omega_l)/(k1 sigma)`` and the centre's
+    ``(sigma - 1)/sigma dT_l``; the result is their root sum of squares, from the
+    steady-state prior covariance ``P_ss`` of the Kalman filter
+    (:func:`tscontrol.control.kalman.kalman_design`) that feeds the SQTOC.  For Table 1 and
+    the default :class:`~tscontrol.control.kalman.KalmanConfig`: 0.0312 Nm (0.138 of the
+    ``x3`` band; ``T_s`` alone 0.0234 Nm).
+    """
+    ap = pars.abstract
+    P = kalman_design(pars, kalman_config or KalmanConfig()).P_ss
+    var_q = (P[0, 0] + P[3, 3] - 2 * P[0, 3]) / (ap.k1 * ap.sigma) ** 2
+    var_c = ((ap.sigma - 1) / ap.sigma) ** 2 * P[4, 4]
+    return float(math.sqrt(P[2, 2] + var_q + var_c))
+
+
+def settle_margin(pars: DrivePars, config: SQTOCConfig) -> tuple:
+    """``(settle_share, capture_share)`` pulled in from the band edge by the estimate's margin.
+
+    Both shares lose ``margin_sigmas * estimate_std / w3`` (``w3`` the ``x3`` half-width of
+    :func:`tscontrol.targets.band_halfwidth`); with ``estimate_std = 0`` (the abstract plant)
+    they are the config's own.  Raises :class:`~tscontrol.errors.ParameterError` when the
+    margin leaves less than 5 % of the band to either.
+    """
+    hw3 = float(band_halfwidth(pars)[3])
+    m = config.margin_sigmas * config.estimate_std / hw3
+    if m == 0:
+        return config.settle_share, config.capture_share
+    ss, cs = config.settle_share - m, config.capture_share - m
+    if not (ss >= 0.05 and cs >= 0.05):
+        raise ParameterError(
+            f"settle capture: the estimate's margin ({config.margin_sigmas:g} x {config.estimate_std:.3g} Nm = "
+            f"{m:.3g} of the x3 band) leaves settle_share {ss:.3g}, capture_share {cs:.3g} (at least 0.05 each)"
+        )
+    return ss, cs
 
 
 def _clip(v, lo, hi):
@@ -316,14 +381,14 @@ class _Geometry:
         return self.S(t_r, x_e, u_r), t_r
 
 
-def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d):
+def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share):
     """Band-corner swing capture (beyond the paper, ``docs/sqtoc.md``): ``(applies, T_sw)``.
 
     With ``x0`` held at ``x0_ss + sigma (x3_c - x3_ref)`` (``u = 0``) the point
     ``(x3, q = x2/(k1 sigma))`` turns at ``omega_c`` about ``(x3_c, 0)`` (eq. (11)).  ``m`` is
     the direction of motion (``sgn x2``; at rest the direction of ``x3_ref``),
     ``A = (Delta^2 + q^2)/(2 |Delta|)`` with ``Delta = x3_ref - x3`` the radius of the swing
-    that peaks exactly at ``x3_ref``, ``W = capture_share hw3``:
+    that peaks exactly at ``x3_ref``, ``W = capture_share hw3`` (the share after :func:`settle_margin`):
 
     * approaching (``m Delta > 0``) with ``A <= W``: ``x3_c = x3_ref - m A`` (peaks at
       ``x3_ref`` with ``x2 = 0``: ``x_ss``);
@@ -341,7 +406,7 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d):
     the region is invariant (``tests/test_sqtoc_settle.py``).
     """
     h = ap.h
-    W = config.capture_share * hw3
+    W = capture_share * hw3
     tiny = 1e-9 * hw3
 
     def centre(xs):
@@ -409,7 +474,8 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     if config.settle_share > 0:
         # settle-aware: Gamma ends on the in-band swing entry x_T(delta) (docs/sqtoc.md)
         hw3 = float(band_halfwidth(pars)[3])
-        delta = config.settle_share * hw3 * ap.sigma
+        settle_share, capture_share = settle_margin(pars, config)
+        delta = settle_share * hw3 * ap.sigma
     # aim point of the time-optimal part: the reference itself, or (band_aim > 0) the
     # nearest point of the ball |x3 - x3_ref| <= band_aim
     if config.band_aim > 0 and delta is None:
@@ -504,7 +570,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         enters = ca.logic_or(ca.fabs(dlt) <= hw3, ahead >= 1.0 - hw3 / A)
         rest = config.capture_rest * ap.k1 * ap.sigma * hw3  # |x2| of "at rest" [rad/s]
         swing = ca.logic_and(s_m * x[2] >= -rest, enters)
-        swing = ca.logic_and(swing, A <= config.capture_share * hw3)
+        swing = ca.logic_and(swing, A <= capture_share * hw3)
         swing = ca.logic_and(swing, ca.fabs(T_sw - x[0]) <= config.capture_slew_periods * lq.slew_bound)
         swing = ca.logic_and(swing, ca.fabs(dlt) > 1e-3 * hw3)
         T_sq = ca.if_else(swing, T_sw, T_sq)
@@ -514,7 +580,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # sigma (x3_c - x3_ref), inside the x0 band); m is the direction of motion.  Approaching
         # x3_ref with A <= W it is the swing that peaks exactly at x3_ref (then x_ss); otherwise
         # the brake at the band edge W, whose swing peaks beyond x3_ref and comes back with A <= W
-        swing, T_sw = _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d)
+        swing, T_sw = _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share)
         T_sq = ca.if_else(swing, T_sw, T_sq)
         mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
 
