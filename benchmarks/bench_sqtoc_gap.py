@@ -14,8 +14,8 @@ the state stays in the 1 % band of :mod:`tscontrol.targets`) with
 * the STPM optima to *reach* the band and to reach ``x_ss`` (``target="band"``, ``"point"``).
 
 Every controller preset named with ``--preset`` (``default``, ``settle``, ``paper``, and
-``settle-est``: the settle preset with the margin of the default Kalman filter's estimate,
-``SQTOCConfig.settle().with_estimate(pars)``) runs on the same cases; the table gives each one's gap, and the last lines compare each preset's time
+``settle-est``: the settle preset with the margin of the default Kalman filter's estimate and
+the LQR allowed inside the capture, ``SQTOCConfig.settle(lqr_in_capture=True).with_estimate(pars)``) runs on the same cases; the table gives each one's gap, and the last lines compare each preset's time
 to band with the default's case by case.  Usage::
 
     python benchmarks/bench_sqtoc_gap.py [--n 200] [--small 50] [--seed 0] [--preset default settle] [--json FILE]
@@ -48,9 +48,10 @@ PRESETS = {"default": SQTOCConfig(), "settle": SQTOCConfig.settle(), "paper": SQ
 
 
 def settle_est(pars: DrivePars) -> SQTOCConfig:
-    """The settle preset with the margin of the default Kalman filter's estimate
-    (:func:`tscontrol.control.sqtoc.estimate_std`), the ``settle-est`` preset."""
-    return SQTOCConfig.settle().with_estimate(pars)
+    """The ``settle-est`` preset, the candidate for the deployed loop: the settle preset with the
+    margin of the default Kalman filter's estimate (:func:`tscontrol.control.sqtoc.estimate_std`)
+    and the LQR allowed to take over inside the capture (``lqr_in_capture``)."""
+    return SQTOCConfig.settle(lqr_in_capture=True).with_estimate(pars)
 
 
 def small_steps(pars: DrivePars, n: int, seed: int = 1) -> list:

@@ -365,3 +365,30 @@ def test_margin_that_fills_the_band_is_refused(pars):
             SQTOCConfig.settle(**bad)
     with pytest.raises(ParameterError, match="margin"):
         sqtoc_function(pars, SQTOCConfig.settle(estimate_std=0.1))  # 3 x 0.1 Nm > the 0.226 Nm band
+
+
+def test_lqr_may_take_over_inside_the_capture_and_the_region_stays_invariant(pars, rng):
+    """``lqr_in_capture``: the LQR takes over inside its (invariant) region while the capture
+    applies.  From the capture region's boundary (with the filter's margin) the closed loop
+    still never leaves the band, keeps |x0| <= x0_hat and ends in the LQR at x_ss, and the
+    LQR is active sooner than without the option."""
+    ap = pars.abstract
+    assert not SQTOCConfig.settle().lqr_in_capture
+    cfg = SQTOCConfig.settle(lqr_in_capture=True).with_estimate(pars)
+    plain = SQTOCConfig.settle().with_estimate(pars)
+    hw = band_halfwidth(pars)
+    W = settle_margin(pars, cfg)[1] * hw[3]
+    sooner = 0
+    for i in range(8):
+        d, x3_ref, m = rng.uniform(-3.0, 3.0), rng.uniform(-6.0, 6.0), rng.choice([-1.0, 1.0])
+        psi_in = math.asin((W - hw[3]) / (2 * W))
+        x, x_ss = _on_brake_swing(pars, cfg, x3_ref, d, m, rng.uniform(psi_in, 0.49 * math.pi), 1.0 - 1e-9)
+        run = simulate_abstract(pars, x, x3_ref, d, duration=0.06, config=cfg)
+        assert run.time_to_band() == 0.0 and not run.leaves_band_after_entry(), (i, d, x3_ref, m)
+        assert run.lqr_active[-1] == 1.0 and run.max_abs_x0() <= ap.x0_hat + 1e-9
+        assert np.all(np.abs(run.x[-1] - x_ss)[[0, 2, 3]] <= 0.05 * hw[[0, 2, 3]])
+        ref = simulate_abstract(pars, x, x3_ref, d, duration=0.06, config=plain)
+        t_on, t_ref = int(np.argmax(run.lqr_active > 0.5)), int(np.argmax(ref.lqr_active > 0.5))
+        assert t_on <= t_ref
+        sooner += t_on < t_ref
+    assert sooner > 0

@@ -145,6 +145,9 @@ class SQTOCConfig:
         ``margin_sigmas * estimate_std`` (:func:`settle_margin`).
     margin_sigmas : float
         ``k``: the margin is this many standard deviations of the estimate's error.
+    lqr_in_capture : bool
+        Settle-aware only: the LQR may take over inside its region while the capture applies
+        (off: the capture holds its swing until ``TOP_SHARE`` of ``x_ss``).
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -161,6 +164,7 @@ class SQTOCConfig:
     capture_rest: float = 0.05
     estimate_std: float = 0.0
     margin_sigmas: float = 3.0
+    lqr_in_capture: bool = False
 
     def __post_init__(self):
         checks = {
@@ -589,7 +593,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     P = ca.DM(lq.P)
     level = ca.mtimes([e.T, P, e])
     enter = level <= c_in
-    if delta is not None:
+    if delta is not None and not config.lqr_in_capture:
         enter = ca.logic_and(enter, ca.logic_not(swing))
     if config.use_lqr:
         active = ca.if_else(lqr_prev > 0.5, level <= c_out, enter)
