@@ -151,3 +151,20 @@ def test_derived_config_keeps_what_is_not_derived():
     cc = derived_controller_config(DRIVES["J x2"], base=base)
     assert cc.sqtoc.back_emf and cc.current_filter_gain == 0.5
     assert dataclasses.replace(cc, kalman=base.kalman, speed=base.speed, sqtoc=base.sqtoc) == base
+
+
+def test_cli_codegen_bakes_in_the_tuning_the_simulators_use(tmp_path):
+    """`tscontrol codegen --params` writes the controller of the drive's derived tuning (the one
+    `tscontrol simulate` runs), not Table 1's: its C equals generate_controller with
+    default_controller_config and differs from the one with ControllerConfig()."""
+    from tscontrol.cli import main
+    from tscontrol.codegen import generate_controller
+
+    pars = DRIVES["c800"]
+    pfile = tmp_path / "c800.toml"
+    pars.to_toml(pfile)
+    assert main(["codegen", "--params", str(pfile), "--out", str(tmp_path / "cli")]) == 0
+    derived = generate_controller(pars, tmp_path / "derived", controller_config=default_controller_config(pars))
+    table1 = generate_controller(pars, tmp_path / "table1", controller_config=ControllerConfig())
+    src = {d: (tmp_path / d / "tscontrol_casadi.c").read_text() for d in ("cli", "derived", "table1")}
+    assert src["cli"] == src["derived"] != src["table1"]

@@ -34,11 +34,14 @@ def add_parser(sub):
 
 def run(args) -> int:
     from tscontrol import codegen
+    from tscontrol.control.tuning import default_controller_config
 
     pars = load_params(args)
     check_output_folder(args.out)
+    # the tuning the simulators use for this drive (Table 1's own, else derived from the parameters)
     gen = codegen.generate_controller(
-        pars, args.out, float_type=args.float, sqtoc_all_outputs=args.sqtoc_diagnostics
+        pars, args.out, float_type=args.float, sqtoc_all_outputs=args.sqtoc_diagnostics,
+        controller_config=default_controller_config(pars),
     )
     print(f"wrote {len(gen.files)} files to {gen.out_dir} (real type {gen.real}, parameters sha256 {gen.params_hash[:16]}...)")
     for info in gen.functions.values():
