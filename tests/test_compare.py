@@ -1,6 +1,7 @@
 """The comparison harness: outputs, resume, failures on purpose, Dask identity, CLI errors."""
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -226,3 +227,24 @@ def test_compiled_closed_loop_gives_the_rows_of_the_virtual_machine(monkeypatch)
     for a, b in zip(compiled, vm):
         assert a["status"] == b["status"] == "ok"
         assert {k: v for k, v in a.items() if k not in TIMING_COLUMNS} == {k: v for k, v in b.items() if k not in TIMING_COLUMNS}
+
+
+def test_the_sqtoc_preset_runs_in_the_batch_and_its_rerun_command(tmp_path):
+    """`--sqtoc settle`: each row is the settle preset's closed loop (the same loop run alone),
+    not the default's; the preset defines the batch (its key and the printed re-run options)."""
+    from tscontrol import DrivePars
+    from tscontrol.cases import generate_cases
+    from tscontrol.control.sqtoc import sqtoc_preset
+    from tscontrol.sim.abstract_loop import simulate_abstract
+
+    pars = DrivePars()
+    cfg = CompareConfig(n_cases=4, seed=3, workers=1, settle=False, sampled=False, sqtoc="settle")
+    res = run_batch(cfg, out_dir=tmp_path / "settle")
+    for r, c in zip(res.rows, generate_cases(pars, 4, seed=3)):
+        assert r["status"] == "ok", r["error"]
+        assert r["time_to_band"] == simulate_abstract(pars, c, duration=cfg.duration, config=sqtoc_preset("settle")).time_to_band()
+    plain = run_batch(dataclasses.replace(cfg, sqtoc="default"))
+    assert [r["time_to_band"] for r in res.rows] != [r["time_to_band"] for r in plain.rows]
+    assert cfg.case_options()[-2:] == ["--sqtoc", "settle"] and cfg.batch_key()["sqtoc"] == "settle"
+    with pytest.raises(InputError, match="SQTOC preset"):
+        CompareConfig(sqtoc="moon").validate()

@@ -38,6 +38,9 @@ def add_parser(sub):
                    help="run only these case indices, into the sub-folder only-I-J of --out (never over the batch)")
     p.add_argument("--out", default="compare-out", metavar="DIR", help="output folder (default ./compare-out)")
     p.add_argument("--no-sampled", action="store_true", help="skip the sampled-time limit N* h")
+    p.add_argument("--sqtoc", choices=("default", "settle", "paper"), default="default",
+                   help="the controller's SQTOC preset (default: the band-aim SQTOC; settle: the settle-aware "
+                        "candidate of docs/sqtoc.md; paper: section 4 as printed)")
     p.add_argument("--no-settle", action="store_true",
                    help="skip the settle optimum; the headline gap is then against the band optimum")
     p.add_argument("--stpm-starts", type=int, default=2, metavar="K",
@@ -61,7 +64,7 @@ def run(args) -> int:
     config = CompareConfig(
         n_cases=args.cases, seed=args.seed, plant=args.plant, mismatch=args.mismatch, workers=args.workers,
         scheduler=args.scheduler, case_timeout=args.case_timeout, duration=args.duration, only=args.only,
-        sampled=not args.no_sampled, settle=not args.no_settle, stpm_starts=args.stpm_starts,
+        sampled=not args.no_sampled, settle=not args.no_settle, sqtoc=args.sqtoc, stpm_starts=args.stpm_starts,
         commission=args.commission,
     )
     config.validate()

@@ -9,6 +9,7 @@ never once per case.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -17,6 +18,7 @@ import traceback
 from functools import lru_cache
 
 from tscontrol.cases import Case
+from tscontrol.control.sqtoc import sqtoc_preset
 from tscontrol.params import DrivePars
 
 #: Columns of ``cases.csv``, in order.
@@ -199,7 +201,8 @@ def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) ->
     # cached on disk), the same states bit for bit as the virtual machine, 2-3x faster; with one, each
     # case has its own plant and a compilation would cost more than it saves
     run = simulate_abstract(
-        pars, case, duration=options.get("duration", 0.08), plant_pars=plant_pars, jit=plant_pars == pars or None
+        pars, case, duration=options.get("duration", 0.08), plant_pars=plant_pars, jit=plant_pars == pars or None,
+        config=sqtoc_preset(options.get("sqtoc", "default")),
     )
     row["sim_time_s"] = time.perf_counter() - t0
     row.update(
@@ -258,11 +261,17 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
         ctrl_pars, cc = res.pars, res.controller_config
         row["ident_error_max"] = max(abs(v) for v in res.errors(plant_pars).values())
         row["commission_time_s"] = time.perf_counter() - t0
+    preset = options.get("sqtoc", "default")
+    if preset != "default":  # the drive's (or the commissioned) tuning with that SQTOC
+        from tscontrol.control.tuning import default_controller_config
+
+        cc = cc or default_controller_config(ctrl_pars)
+        cc = dataclasses.replace(cc, sqtoc=sqtoc_preset(preset, ctrl_pars, cc.kalman))
     t0 = time.perf_counter()
     run = run_drive_step(
         ctrl_pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=options["plant"],
         duration=options.get("duration", 0.08), plant_pars=plant_pars, x_init=case.x_init,
-        seed=case.index, controller_config=cc, jit=cc is None,  # identified: one controller per case
+        seed=case.index, controller_config=cc, jit=not options.get("commission"),  # identified: one controller per case
     )
     row["sim_time_s"] = time.perf_counter() - t0
     m = run.metrics()

@@ -48,6 +48,7 @@ import casadi as ca
 
 from tscontrol import __version__
 from tscontrol.cases import generate_cases
+from tscontrol.control.sqtoc import SQTOC_PRESETS
 from tscontrol.compare.evaluate import COLUMNS, INT_COLUMNS, PLANTS, TEXT_COLUMNS, evaluate_case
 from tscontrol.errors import BatchInUseError, InputError
 from tscontrol.params import DrivePars
@@ -82,11 +83,15 @@ class CompareConfig:
         Compute the settle optimum (STPM target ``"settle"``, on drive plants also the
         full drive's) and make the headline gap the settle gap; off: the headline is the
         gap to the band optimum (the earlier definition).
+    sqtoc : str
+        The controller's SQTOC, a preset of :func:`tscontrol.control.sqtoc.sqtoc_preset`
+        (``"default"``, ``"settle"``, ``"paper"``); on drive plants the settle preset gets the
+        Kalman filter's margin (:meth:`~tscontrol.control.sqtoc.SQTOCConfig.with_estimate`).
     stpm_starts : int
         Initial guesses the STPM solves at least (it solves more when they disagree); 2 guards
         against a poor local optimum.  The band and point optima stop after a first start that
-        converges and verifies (:class:`~tscontrol.optimal.AbstractSTPM`, ``early_stop``) unless
-        the settle optimum, which solves them with these starts, has already done so.
+        converges and verifies (:class:`~tscontrol.optimal.AbstractSTPM`, ``early_stop``); the
+        settle optimum's own band and point starts always solve this many.
     faults : dict
         Fault injection for tests of the harness: ``{"raise": [i], "kill": [i], "sleep": [i]}``.
     commission : bool
@@ -108,6 +113,7 @@ class CompareConfig:
     only: tuple | None = None
     sampled: bool = True
     settle: bool = True
+    sqtoc: str = "default"
     stpm_starts: int = 2
     faults: dict = field(default_factory=dict)
     commission: bool = False
@@ -127,6 +133,8 @@ class CompareConfig:
             raise InputError(f"duration must be in (0, 10] s, got {self.duration!r}")
         if self.commission and self.plant == "abstract":
             raise InputError("commissioning needs a drive plant (--plant drive-avg or drive-pwm)")
+        if self.sqtoc not in SQTOC_PRESETS:
+            raise InputError(f"SQTOC preset must be one of {', '.join(SQTOC_PRESETS)}, got {self.sqtoc!r}")
         if self.stpm_starts not in (1, 2, 3, 4, 5, 6):
             raise InputError(f"STPM starts must be 1..6, got {self.stpm_starts!r}")
         if self.only is not None:
@@ -148,6 +156,8 @@ class CompareConfig:
             key["sampled"] = False
         if not self.settle:
             key["settle"] = False
+        if self.sqtoc != "default":
+            key["sqtoc"] = self.sqtoc
         if pars is not None:
             key["params_sha256"] = params_hash(pars)
         if self.only is not None:
@@ -168,6 +178,8 @@ class CompareConfig:
             opts.append("--no-sampled")
         if not self.settle:
             opts.append("--no-settle")
+        if self.sqtoc != "default":
+            opts += ["--sqtoc", self.sqtoc]
         if self.commission:
             opts.append("--commission")
         return opts
@@ -576,7 +588,7 @@ def _run_batch(config, pars, folder, root, quiet, progress):
     todo = [c for c in cases if c.index not in done]
 
     options = {"plant": config.plant, "duration": config.duration, "sampled": config.sampled, "settle": config.settle,
-               "stpm_starts": config.stpm_starts, "faults": config.faults, "commission": config.commission}
+               "sqtoc": config.sqtoc, "stpm_starts": config.stpm_starts, "faults": config.faults, "commission": config.commission}
     new_rows = []
     bar = None
     if not quiet and todo:

@@ -209,6 +209,34 @@ class SQTOCConfig:
         return dataclasses.replace(self, estimate_std=estimate_std(pars, kalman_config))
 
 
+#: The named SQTOC configurations (``tscontrol compare --sqtoc``, :func:`sqtoc_preset`).
+SQTOC_PRESETS = ("default", "settle", "paper")
+
+
+def sqtoc_preset(name: str, pars: DrivePars | None = None, kalman_config=None) -> SQTOCConfig:
+    """The SQTOC configuration named ``name`` (:data:`SQTOC_PRESETS`).
+
+    * ``"default"``: :class:`SQTOCConfig` (band aim, the toolbox's default);
+    * ``"settle"``: :meth:`SQTOCConfig.settle` with ``lqr_in_capture``, the settle-aware
+      candidate measured in ``docs/sqtoc.md``; with ``pars`` (the deployed loop, whose state is
+      the Kalman filter's estimate) also :meth:`SQTOCConfig.with_estimate`;
+    * ``"paper"``: :meth:`SQTOCConfig.paper` (section 4 as printed, for the paper's figures).
+
+    Raises
+    ------
+    InputError
+        ``name`` is not a preset.
+    """
+    if name == "default":
+        return SQTOCConfig()
+    if name == "paper":
+        return SQTOCConfig.paper()
+    if name == "settle":
+        cfg = SQTOCConfig.settle(lqr_in_capture=True)
+        return cfg if pars is None else cfg.with_estimate(pars, kalman_config)
+    raise InputError(f"SQTOC preset must be one of {', '.join(SQTOC_PRESETS)}, got {name!r}")
+
+
 def estimate_std(pars: DrivePars, kalman_config=None) -> float:
     """[Nm] Standard deviation of the estimate's error as the settle capture's swing sees it.
 
