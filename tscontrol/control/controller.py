@@ -627,30 +627,21 @@ def lqr_hold(pars: DrivePars, cfg: ControllerConfig, x, d, x3_ref, lqr_prev):
     ``hold``: the LQR was active at the previous sample and the state is still inside its
     exit level, ``e' P e <= c_out`` (section 4.3; the SQTOC's ``lqr_active`` is then 1
     whatever the time-optimal part says); ``T_e_ref``: the LQR's torque reference, clipped
-    to ``+-x0_hat``.  The same operations as in :func:`~tscontrol.control.sqtoc.sqtoc_function`
-    on the planning parameters (its input sanitising, eq. (14) limits, steady state, region),
-    so ``T_e_ref`` equals the SQTOC's output bit for bit when ``hold`` is 1
-    (``tests/test_controller.py`` checks it); the controller step evaluates the rest of the
-    SQTOC only when ``hold`` is 0.
+    to ``+-x0_hat``.  Built from the SQTOC's own pieces on the planning parameters
+    (:func:`~tscontrol.control.sqtoc.sanitised_inputs`, the steady state,
+    :func:`~tscontrol.control.sqtoc.lqr_law`), so ``T_e_ref`` equals the SQTOC's output bit for
+    bit when ``hold`` is 1 (``tests/test_controller.py`` checks it); the controller step
+    evaluates the rest of the SQTOC only when ``hold`` is 0.
     """
-    from tscontrol.control.lqr import lqr_design
-    from tscontrol.control.sqtoc import _clip, _sanitise
-    from tscontrol.models.abstract import reachable_limits as abstract_limits, steady_state
+    from tscontrol.control.sqtoc import _clip, lqr_law, sanitised_inputs
+    from tscontrol.models.abstract import steady_state
 
     pp = planning_pars(pars, cfg)
     ap = pp.abstract
-    big_T, big_w = 100.0 * ap.x0_hat, 100.0 * ap.r
-    x0, x2, x3 = _sanitise(x[0], big_T), _sanitise(x[2], big_w), _sanitise(x[3], big_T)
-    d = _clip(_sanitise(d, big_T), -10.0 * ap.x0_hat, 10.0 * ap.x0_hat)
-    x3_lo, x3_hi = abstract_limits(ap, d)
-    x3_ref = _clip(_sanitise(x3_ref, big_T), x3_lo, x3_hi)
+    x, d, x3_ref, _, _ = sanitised_inputs(ap, x, d, x3_ref)
     x0_ss = steady_state(ap, x3_ref, d)[0]
-    lq = lqr_design(pp, cfg.sqtoc.lqr)
-    c_out = cfg.sqtoc.lqr.leave_fraction * lq.c_expr(x0_ss)
-    e = ca.vertcat(x0 - x0_ss, x2, x3 - x3_ref)
-    level = ca.mtimes([e.T, ca.DM(lq.P), e])
-    hold = ca.logic_and(lqr_prev > 0.5, level <= c_out)
-    T_lqr = x0_ss - ca.mtimes(ca.DM(lq.K).reshape((1, 3)), e)
+    level, c_safe, T_lqr = lqr_law(pp, cfg.sqtoc.lqr, x, x3_ref, x0_ss)
+    hold = ca.logic_and(lqr_prev > 0.5, level <= cfg.sqtoc.lqr.leave_fraction * c_safe)
     return hold, _clip(T_lqr, -ap.x0_hat, ap.x0_hat)
 
 

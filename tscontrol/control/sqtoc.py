@@ -481,25 +481,51 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share):
     return ok, T_sw
 
 
-def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_prev, omega_m):
-    """SX expressions of the SQTOC; returns a dict (see :func:`sqtoc_function`)."""
-    ap = pars.abstract
-    h = ap.h
+def sanitised_inputs(ap, x, d, x3_ref):
+    """The SQTOC's inputs made safe (SX): ``(x, d, x3_ref, x3_lo, x3_hi)``.
+
+    Non-finite or huge entries become bounded values (:func:`_sanitise`), ``d`` is clipped to
+    ``+-10 x0_hat`` and ``x3_ref`` to the holdable range ``[x3_lo, x3_hi]`` of eq. (14).
+    ``ap``: :class:`~tscontrol.params.AbstractPars`.
+    """
     big_T = 100.0 * ap.x0_hat
     big_w = 100.0 * ap.r
     x = ca.vertcat(
         _sanitise(x[0], big_T), _sanitise(x[1], big_w * 10), _sanitise(x[2], big_w), _sanitise(x[3], big_T)
     )
     d = _clip(_sanitise(d, big_T), -10.0 * ap.x0_hat, 10.0 * ap.x0_hat)
-    # references beyond the holdable range are clipped to it (eq. (14))
     x3_lo, x3_hi = reachable_limits(ap, d)
     x3_ref = _clip(_sanitise(x3_ref, big_T), x3_lo, x3_hi)
+    return x, d, x3_ref, x3_lo, x3_hi
+
+
+def lqr_law(pars: DrivePars, lqr_config: LQRConfig, x, x3_ref, x0_ss):
+    """The LQR of section 4.3 on the sanitised state (SX): ``(level, c_safe, T_lqr)``.
+
+    ``level = e' P e`` with ``e = (x0 - x0_ss, x2, x3 - x3_ref)``, ``c_safe`` the certified
+    region's level at ``x0_ss`` (:mod:`tscontrol.control.lqr`), ``T_lqr = x0_ss - K e``
+    (not yet clipped).  The SQTOC and the controller's cheap LQR-hold test
+    (:func:`tscontrol.control.controller.lqr_hold`) both use it.
+    """
+    lq = lqr_design(pars, lqr_config)
+    e = ca.vertcat(x[0] - x0_ss, x[2], x[3] - x3_ref)
+    level = ca.mtimes([e.T, ca.DM(lq.P), e])
+    T_lqr = x0_ss - ca.mtimes(ca.DM(lq.K).reshape((1, 3)), e)
+    return level, lq.c_expr(x0_ss), T_lqr
+
+
+def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_prev, omega_m):
+    """SX expressions of the SQTOC; returns a dict (see :func:`sqtoc_function`)."""
+    ap = pars.abstract
+    h = ap.h
+    # references beyond the holdable range are clipped to it (eq. (14))
+    x, d, x3_ref, x3_lo, x3_hi = sanitised_inputs(ap, x, d, x3_ref)
     lqr_prev = ca.if_else(lqr_prev > 0.5, 1.0, 0.0)
     omega_m = _sanitise(omega_m, 1e5)
 
     x0_ss = steady_state(ap, x3_ref, d)[0]
+    level, c_safe, T_lqr = lqr_law(pars, config.lqr, x, x3_ref, x0_ss)
     lq = lqr_design(pars, config.lqr)
-    c_safe = lq.c_expr(x0_ss)
     c_in = config.lqr.enter_fraction * c_safe
     c_out = config.lqr.leave_fraction * c_safe
     delta = None
@@ -616,10 +642,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         T_sq = ca.if_else(swing, T_sw, T_sq)
         mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
 
-    # 7. LQR takeover with hysteresis
-    e = ca.vertcat(x[0] - x0_ss, x[2], x[3] - x3_ref)
-    P = ca.DM(lq.P)
-    level = ca.mtimes([e.T, P, e])
+    # 7. LQR takeover with hysteresis (level, T_lqr: lqr_law above)
     enter = level <= c_in
     if delta is not None and not config.lqr_in_capture:
         enter = ca.logic_and(enter, ca.logic_not(swing))
@@ -627,7 +650,6 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         active = ca.if_else(lqr_prev > 0.5, level <= c_out, enter)
     else:
         active = ca.SX(0.0)
-    T_lqr = x0_ss - ca.mtimes(ca.DM(lq.K).reshape((1, 3)), e)
 
     T_ref = ca.if_else(active, T_lqr, T_sq)
     T_ref = _clip(T_ref, -ap.x0_hat, ap.x0_hat)
