@@ -48,7 +48,7 @@ import casadi as ca
 
 from tscontrol import __version__
 from tscontrol.cases import generate_cases
-from tscontrol.control.sqtoc import SQTOC_PRESETS
+from tscontrol.control.sqtoc import sqtoc_preset
 from tscontrol.compare.evaluate import COLUMNS, INT_COLUMNS, PLANTS, TEXT_COLUMNS, evaluate_case
 from tscontrol.errors import BatchInUseError, InputError
 from tscontrol.params import DrivePars
@@ -133,8 +133,7 @@ class CompareConfig:
             raise InputError(f"duration must be in (0, 10] s, got {self.duration!r}")
         if self.commission and self.plant == "abstract":
             raise InputError("commissioning needs a drive plant (--plant drive-avg or drive-pwm)")
-        if self.sqtoc not in SQTOC_PRESETS:
-            raise InputError(f"SQTOC preset must be one of {', '.join(SQTOC_PRESETS)}, got {self.sqtoc!r}")
+        sqtoc_preset(self.sqtoc)  # InputError naming the presets
         if self.stpm_starts not in (1, 2, 3, 4, 5, 6):
             raise InputError(f"STPM starts must be 1..6, got {self.stpm_starts!r}")
         if self.only is not None:
