@@ -46,10 +46,11 @@ import numpy as np
 
 from tscontrol import DrivePars
 from tscontrol.cases import generate_cases
+from tscontrol.errors import UnreachableReferenceError
 from tscontrol.control.controller import ControllerConfig
 from tscontrol.optimal import AbstractSTPM
 from tscontrol.sim.plants import PlantConfig
-from tscontrol.sim.scenarios import run_drive_step
+from tscontrol.sim.scenarios import check_deployed_reachable, run_drive_step
 from tscontrol.models import abstract_model
 from tscontrol.targets import band_halfwidth, time_to_band
 
@@ -79,8 +80,10 @@ def evaluate_scenario(pars, cases, plant_of, kw, cc, plant, duration, stpm, pars
     """Run ``cases`` on the scenario's plant; the row's figures as a dict.
 
     ``pars_of(case_index)`` gives the controller's parameters (default ``pars``: the nominal
-    model; the commissioning benchmark passes the identified ones).  Cases whose reference
-    the plant cannot reach (no optimum: psi_m x0.90 lowers its torque limit) count only for
+    model; the commissioning benchmark passes the identified ones).  Cases whose reference the
+    controller refuses (beyond its deployed range, :func:`~tscontrol.sim.scenarios.check_deployed_reachable`:
+    an identified drive may reach a little less than the nominal one) are skipped; cases whose
+    reference the plant cannot reach (no optimum: psi_m x0.90 lowers its torque limit) count only for
     the highest current; ``n`` counts the rest.
     """
     hw = band_halfwidth(pars)
@@ -90,9 +93,9 @@ def evaluate_scenario(pars, cases, plant_of, kw, cc, plant, duration, stpm, pars
         pc = pars_of(c.index) if pars_of is not None else pars
         if pp not in stpm:
             stpm[pp] = AbstractSTPM(pp)
-        try:
-            pc.abstract.check_reachable(c.x3_ref, c.d)
-        except Exception:
+        try:  # as tscontrol simulate does: the deployed cascade's own range (current and reference margins)
+            check_deployed_reachable(pc, c.x3_ref, c.d, cc)
+        except UnreachableReferenceError:
             continue  # the controller's model refuses the reference
         try:
             T_opt = stpm[pp].solve(c.x_init_for(pars, pp), c.x3_ref, c.d, target="band").T
