@@ -29,9 +29,10 @@ cannot be imported or run, the table says so.
     python benchmarks/bench_drive_sim.py [--repeat 3] [--motulator-time 1.0] [--json]
 
 ``--back-emf`` prints instead the table of item 7 (beyond the paper): time to band and
-overshoot of T_s steps of +-7.3 Nm at 0 and 1000 rpm with the paper's SQTOC and with the
-back-EMF-aware variant (``SQTOCConfig(back_emf=True)``), median over ``--seeds`` noise
-seeds, beside the full-drive STPM optimum of the same step.  ``--gap N`` prints the time to
+overshoot of T_s steps of +-7.3 Nm at 0 and 1000 rpm with the SQTOC preset ``--sqtoc``
+(default ``settle``, the default controller; ``equilibrium``, the previous default) without and
+with its back-EMF-aware predictions (``back_emf``), median over ``--seeds`` noise seeds,
+beside the full-drive STPM optimum of the same step.  ``--gap N`` prints the time to
 band over ``N`` cases of the shared case generator against the abstract STPM optimum, for
 a few controller variants (the comparison harness does this at scale).
 """
@@ -139,29 +140,33 @@ def bench_motulator(sim_time: float, python: str | None, h: float):
     return rows
 
 
-def back_emf_table(seeds: int, plant: str):
+def back_emf_table(seeds: int, plant: str, preset: str = "settle"):
+    import dataclasses
+
     import numpy as np
 
     from tscontrol import DrivePars
     from tscontrol.control.controller import ControllerConfig
-    from tscontrol.control.sqtoc import SQTOCConfig
+    from tscontrol.control.sqtoc import sqtoc_preset
     from tscontrol.sim.scenarios import run_drive_step
 
     pars = DrivePars()
+    base = sqtoc_preset(preset)
     try:
         from tscontrol.optimal.drive import solve_drive_step
     except ImportError:  # pragma: no cover
         solve_drive_step = None
-    print(f"T_s steps on {plant} (4096-line encoder, 0.05 A current noise), median of {seeds} seeds")
-    print("| speed | step [Nm] | SQTOC: time to band [ms] | SQTOC: overshoot [Nm] | back-EMF SQTOC: time to band [ms] "
-          "| back-EMF SQTOC: overshoot [Nm] | full-drive STPM optimum [ms] |")
+    print(f"T_s steps on {plant} (4096-line encoder, 0.05 A current noise), median of {seeds} seeds; "
+          f"SQTOC preset {preset}")
+    print("| speed | step [Nm] | without back-EMF: time to band [ms] | without: overshoot [Nm] | with back-EMF: time to band [ms] "
+          "| with: overshoot [Nm] | full-drive STPM optimum [ms] |")
     print("|---|---|---|---|---|---|---|")
     for rpm in (0.0, 1000.0):
         w = rpm / 60 * 2 * math.pi * pars.p
         for ref in (-7.3, 7.3):
             cells = []
             for be in (False, True):
-                cc = ControllerConfig(sqtoc=SQTOCConfig(back_emf=be))
+                cc = ControllerConfig(sqtoc=dataclasses.replace(base, back_emf=be))
                 ms = [run_drive_step(pars, ref, omega_l0=w, plant=plant, duration=0.05, seed=s,
                                      controller_config=cc).metrics() for s in range(seeds)]
                 cells += [f"{np.median([m['time_to_band'] for m in ms]) * 1e3:.2f}",
@@ -193,9 +198,10 @@ def gap_table(n_cases: int, plant: str):
     stpm = AbstractSTPM(pars)
     T_opt = np.array([stpm.solve(np.asarray(c.x_init), c.x3_ref, c.d, target="band").T for c in cases])
     variants = [
-        ("default (paper's SQTOC, hexagon 0.9, 0.05 A noise)", ControllerConfig(), {}),
+        ("default (settle-aware SQTOC, hexagon 0.9, 0.05 A noise)", ControllerConfig(), {}),
         ("no measurement noise", ControllerConfig(), {"noise_std": 0.0}),
-        ("back-EMF SQTOC", ControllerConfig(sqtoc=SQTOCConfig(back_emf=True)), {}),
+        ("SQTOC without the back-EMF", ControllerConfig(sqtoc=SQTOCConfig(back_emf=False)), {}),
+        ("equilibrium SQTOC (the previous default)", ControllerConfig(sqtoc=SQTOCConfig.equilibrium()), {}),
         ("full hexagon (hexagon_scale 1.0)", ControllerConfig(ptc=PTCConfig(hexagon_scale=1.0)), {}),
         ("SQTOC plans with 85 % of v_dc/sqrt(3)", ControllerConfig(planning_modulation_margin=0.85), {}),
     ]
@@ -235,6 +241,8 @@ def main(argv=None):
     ap.add_argument("--no-motulator", action="store_true")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--back-emf", action="store_true", help="print the back-EMF table instead")
+    ap.add_argument("--sqtoc", default="settle", choices=("settle", "equilibrium", "paper"),
+                    help="the SQTOC preset of the back-EMF table (default settle)")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--plant", default="drive-avg", choices=["drive-avg", "drive-pwm"])
     ap.add_argument("--gap", type=int, metavar="N", default=0, help="print the gap table over N seeded cases instead")
@@ -242,7 +250,7 @@ def main(argv=None):
     if args.gap:
         return gap_table(args.gap, args.plant)
     if args.back_emf:
-        return back_emf_table(args.seeds, args.plant)
+        return back_emf_table(args.seeds, args.plant, args.sqtoc)
     from tscontrol import DrivePars
 
     h = DrivePars().h

@@ -1,30 +1,37 @@
 """The back-EMF-aware SQTOC variant on the full drive (beyond the paper).
 
 Section 5 of the paper suspects that the overshoot of Fig. 4 comes from neglecting the
-back-EMF in the SQTOC's predictions. ``SQTOCConfig(back_emf=True)`` makes the actuation
+back-EMF in the SQTOC's predictions. ``SQTOCConfig.back_emf`` (on in the default) makes the actuation
 available for raising / lowering the torque asymmetric,
 ``u in [-u_hat - omega_m psi_m, u_hat - omega_m psi_m]``. This runs T_s steps on the
 averaged drive plant (``tscontrol.sim.scenarios.run_drive_step``, Kalman filter + SQTOC +
 modulated PTC, no measurement noise) at several load speeds, with and without it, and prints
-time to band and overshoot.
+time to band and overshoot, for the SQTOC preset ``--sqtoc`` (default ``settle``).
 
-    python benchmarks/bench_sqtoc_back_emf.py
+    python benchmarks/bench_sqtoc_back_emf.py [--sqtoc settle|equilibrium|paper]
 """
 
+import argparse
+import dataclasses
 import math
 
 import numpy as np
 
 from tscontrol import DrivePars
 from tscontrol.control.controller import ControllerConfig
-from tscontrol.control.sqtoc import SQTOCConfig
+from tscontrol.control.sqtoc import SQTOC_PRESETS, sqtoc_preset
 from tscontrol.sim.scenarios import run_drive_step
 
 
-def main():
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sqtoc", default="settle", choices=SQTOC_PRESETS)
+    args = ap.parse_args(argv)
     pars = DrivePars()
-    cfgs = {False: ControllerConfig(sqtoc=SQTOCConfig()), True: ControllerConfig(sqtoc=SQTOCConfig(back_emf=True))}
-    print("| step [Nm] | load speed [Hz el.] | time to band [ms] paper / back-EMF | overshoot [Nm] paper / back-EMF |")
+    base = sqtoc_preset(args.sqtoc)
+    cfgs = {be: ControllerConfig(sqtoc=dataclasses.replace(base, back_emf=be)) for be in (False, True)}
+    print(f"SQTOC preset {args.sqtoc}\n")
+    print("| step [Nm] | load speed [Hz el.] | time to band [ms] without / with back-EMF | overshoot [Nm] without / with back-EMF |")
     print("|---|---|---|---|")
     gains, ov = [], []
     for x3_from, x3_ref in ((0.0, -7.3), (0.0, 7.3), (-3.0, 3.0), (2.0, -2.0)):

@@ -13,18 +13,21 @@ the state stays in the 1 % band of :mod:`tscontrol.targets`) with
 * the continuous **STPM settle optimum** (``AbstractSTPM.solve(target="settle")``);
 * the STPM optima to *reach* the band and to reach ``x_ss`` (``target="band"``, ``"point"``).
 
-Every controller preset named with ``--preset`` (``default``, ``settle``, ``paper``, and
-``settle-est``: the settle preset with the margin of the default Kalman filter's estimate and
-the LQR allowed inside the capture, ``SQTOCConfig.settle(lqr_in_capture=True).with_estimate(pars)``) runs on the same cases; the table gives each one's gap, and the last lines compare each preset's time
-to band with the default's case by case.  Usage::
+Every SQTOC preset named with ``--preset`` (``settle``, the default; ``equilibrium``, the previous
+default; ``paper``: :func:`tscontrol.control.sqtoc.sqtoc_preset`) runs on the same cases; the table
+gives each one's gap, and the last lines compare each preset's time to band with the
+``equilibrium`` preset's (the SQTOC before the settle capture) case by case.  Usage::
 
-    python benchmarks/bench_sqtoc_gap.py [--n 200] [--small 50] [--seed 0] [--preset default settle] [--json FILE]
-                                          [--refs FILE ...] [--set FIELD=VALUE ...]
+    python benchmarks/bench_sqtoc_gap.py [--n 200] [--small 50] [--seed 0] [--preset settle equilibrium] [--json FILE]
+                                          [--refs FILE ...] [--set FIELD=VALUE ...] [--drive N] [--fig4]
 
 ``--refs`` reuses the optima of the cases an earlier ``--json`` already solved (the slow part);
-``--set FIELD=VALUE ...`` changes fields of the settle presets (design studies, e.g. ``margin_sigmas=2.5``); ``--drive N`` runs the
-presets as deployed on ``drive-avg`` too; ``--no-stpm`` computes only the sampled settle bracket
-for cases not in ``--refs`` (the long runs).
+``--set FIELD=VALUE ...`` changes fields of the settle preset (design studies, e.g. ``margin_sigmas=2.5``);
+``--drive N`` runs the presets as deployed (the controller on ``drive-avg``, as ``tscontrol compare
+--plant drive-avg`` runs a case) on the first ``N`` cases of ``generate_cases`` and gives each one's gap
+to the full drive's settle optimum (``DriveSTPM``, ``target="settle"``); ``--fig4`` does the same for
+the Fig. 4 step on ``drive-pwm``; ``--no-stpm`` computes only the sampled settle bracket for cases
+not in ``--refs`` (the long runs).
 """
 
 from __future__ import annotations
@@ -40,18 +43,13 @@ import numpy as np
 
 from tscontrol import DrivePars
 from tscontrol.cases import generate_cases, step_case
-from tscontrol.control.sqtoc import SQTOCConfig
+from tscontrol.control.sqtoc import SQTOC_PRESETS, SQTOCConfig, sqtoc_preset
 from tscontrol.errors import TscontrolError
 from tscontrol.sim.abstract_loop import simulate_abstract
 
-PRESETS = {"default": SQTOCConfig(), "settle": SQTOCConfig.settle(), "paper": SQTOCConfig.paper()}
-
-
-def settle_est(pars: DrivePars) -> SQTOCConfig:
-    """The ``settle-est`` preset, the candidate for the deployed loop: the settle preset with the
-    margin of the default Kalman filter's estimate (:func:`tscontrol.control.sqtoc.estimate_std`)
-    and the LQR allowed to take over inside the capture (``lqr_in_capture``)."""
-    return SQTOCConfig.settle(lqr_in_capture=True).with_estimate(pars)
+PRESETS = {name: sqtoc_preset(name) for name in SQTOC_PRESETS}
+#: The case-by-case baseline: the SQTOC before the settle capture.
+BASE = "equilibrium"
 
 
 def small_steps(pars: DrivePars, n: int, seed: int = 1) -> list:
@@ -108,17 +106,19 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=200, help="cases of generate_cases")
     ap.add_argument("--small", type=int, default=50, help="small steps (0.2-2 Nm)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--preset", nargs="+", default=["default", "settle"], choices=sorted([*PRESETS, "settle-est"]))
+    ap.add_argument("--preset", nargs="+", default=["settle", BASE], choices=SQTOC_PRESETS)
     ap.add_argument("--duration", type=float, default=0.06, help="simulated time per case [s]")
     ap.add_argument("--M", type=int, default=120, help="samples the settle bracket stays in the band (240 closes it)")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--drive", type=int, default=0, metavar="N",
                     help="also run the presets as deployed (drive-avg, as tscontrol compare runs a case) on the first "
-                         "N cases of generate_cases and compare each with the default, case by case")
+                         "N cases of generate_cases, against the drive's settle optimum")
+    ap.add_argument("--fig4", action="store_true",
+                    help="also run the Fig. 4 step (0 -> -7.3 Nm) on drive-pwm against the drive's settle optimum")
     ap.add_argument("--no-stpm", action="store_true",
                     help="cases not in --refs get only the sampled settle bracket (the headline), no STPM optima")
     ap.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
-                    help="change SQTOCConfig fields of the settle presets (e.g. capture_slew_periods=8)")
+                    help="change SQTOCConfig fields of the settle preset (e.g. capture_slew_periods=8)")
     ap.add_argument("--refs", nargs="+", metavar="FILE",
                     help="reuse the optima of matching cases (same set, index, step, load and M) from earlier --json files")
     args = ap.parse_args(argv)
@@ -127,7 +127,7 @@ def main(argv=None):
 
     pars = DrivePars()
     a = pars.abstract
-    presets = dict(PRESETS, **{"settle-est": settle_est(pars)})
+    presets = dict(PRESETS)
     if args.set:
         changes = {}
         for item in args.set:
@@ -135,9 +135,8 @@ def main(argv=None):
             if name not in {f.name for f in dataclasses.fields(SQTOCConfig)} or name == "lqr":
                 ap.error(f"--set: {name!r} is not a scalar field of SQTOCConfig")
             changes[name] = value.lower() == "true" if value.lower() in ("true", "false") else float(value)
-        for name in ("settle", "settle-est"):
-            presets[name] = dataclasses.replace(presets[name], **changes)
-            print(f"{name} preset: {presets[name]}\n")
+        presets["settle"] = dataclasses.replace(presets["settle"], **changes)
+        print(f"settle preset: {presets['settle']}\n")
     sets = {"generate_cases": generate_cases(pars, args.n, args.seed), "small steps": small_steps(pars, args.small)}
     stpm = None if args.no_stpm else AbstractSTPM(pars)
     rows = []
@@ -209,60 +208,101 @@ def main(argv=None):
         "never settles within the run": lambda p: sum(not math.isfinite(r[f"T_{p}"]) for r in rows),
         "max abs x0 > x0_hat": lambda p: sum(r[f"x0_{p}"] > a.x0_hat * (1 + 1e-9) for r in rows),
         "leaves the band within 50 ms of entering": lambda p: sum(r[f"leaves_{p}"] for r in rows),
-        "more than 1 % slower than the default": lambda p: sum(r[f"T_{p}"] > 1.01 * r["T_default"] for r in rows)
-        if "default" in args.preset else "-",
+        f"more than 1 % slower than {BASE}": lambda p: sum(r[f"T_{p}"] > 1.01 * r[f"T_{BASE}"] for r in rows)
+        if BASE in args.preset else "-",
         "settle optimum not found (STPM / LP)": lambda p: sum("stpm_settle_error" in r for r in rows)
         + sum(not math.isfinite(r["settle_upper"]) for r in rows),
         "STPM optima not computed (--no-stpm)": lambda p: sum("stpm_settle" not in r for r in rows),
     }
     for name, fn in checks.items():
         print(f"| {name} | " + " | ".join(str(fn(p)) for p in args.preset) + " |")
-    if "default" in args.preset:
+    if BASE in args.preset:
         for p in args.preset:
-            if p == "default":
+            if p == BASE:
                 continue
-            r_ = np.array([r[f"T_{p}"] / r["T_default"] - 1 for r in rows
-                           if math.isfinite(r[f"T_{p}"]) and math.isfinite(r["T_default"]) and r["T_default"] > 0])
+            r_ = np.array([r[f"T_{p}"] / r[f"T_{BASE}"] - 1 for r in rows
+                           if math.isfinite(r[f"T_{p}"]) and math.isfinite(r[f"T_{BASE}"]) and r[f"T_{BASE}"] > 0])
             if not r_.size:
                 continue
-            print(f"\n{p} against default, case by case: median {100 * np.median(r_):+.2f} %, "
+            print(f"\n{p} against {BASE}, case by case: median {100 * np.median(r_):+.2f} %, "
                   f"p5 {100 * np.percentile(r_, 5):+.2f} %, p95 {100 * np.percentile(r_, 95):+.2f} %, "
                   f"worst {100 * r_.max():+.2f} %")
-    drive_rows = deployed(pars, presets, args.preset, args.drive, args.seed) if args.drive else []
+    drive_rows = deployed(pars, presets, args.preset, args.drive, args.seed, args.fig4) if args.drive or args.fig4 else []
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"summary": summary, "rows": rows, "drive": drive_rows}, fh, indent=1)
 
 
-def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int) -> list:
+def _drive_settle(stpm, pars, case) -> tuple:
+    """The full drive's settle optimum of ``case`` and its status (NaN and the error where it fails)."""
+    try:
+        res = stpm.solve_abstract_state(case.x_init_for(pars, case.plant_pars(pars)), case.x3_ref, case.d,
+                                        omega_l0=case.omega_l0, target="settle")
+        return float(res.T), "ok"
+    except TscontrolError as exc:
+        return math.nan, str(exc)
+
+
+def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: bool = False) -> list:
     """Time to band of each preset as deployed (Kalman filter, PTC, one-period delay, current
-    noise) on ``drive-avg``, with the arguments ``tscontrol compare --plant drive-avg`` runs a
-    case with (``tscontrol.compare.evaluate``), and the change against the default per case."""
+    noise; the settle preset with the filter's margin, as the controller fills it in) on
+    ``drive-avg``, with the arguments ``tscontrol compare --plant drive-avg`` runs a case with
+    (``tscontrol.compare.evaluate``), against the full drive's settle optimum (``DriveSTPM``,
+    ``target="settle"``), and each preset against ``BASE`` case by case.  ``fig4``: also the Fig. 4
+    step (0 -> -7.3 Nm from rest, no load) on ``drive-pwm``, with the noise seed 0 of
+    ``examples/fig4_step.py``."""
+    from tscontrol.cases import step_case
     from tscontrol.control.controller import ControllerConfig
+    from tscontrol.optimal.drive import DriveSTPM
     from tscontrol.sim.scenarios import run_drive_step
 
-    names = ["default", *[p for p in names if p != "default"]]
+    stpm = DriveSTPM(pars)
+    names = list(dict.fromkeys(names))
     out = []
-    print(f"\n### as deployed: drive-avg, {n} cases of generate_cases(seed={seed})\n")
-    print("| case | step [Nm] | d [Nm] | omega_l0 [rad/s] | " + " | ".join(f"{p} [ms]" for p in names) + " |")
-    print("|---|---|---|---|" + "---|" * len(names))
-    for case in generate_cases(pars, n, seed):
-        plant_pars = case.plant_pars(pars)
-        row = {"index": case.index, "step": case.step, "d": case.d, "omega_l0": case.omega_l0}
+    runs = [("drive-avg", c) for c in generate_cases(pars, n, seed)]
+    if fig4:
+        runs.append(("drive-pwm", step_case(pars, -7.3, 0.0, 0.0)))
+    print(f"\n### as deployed: drive-avg, {n} cases of generate_cases(seed={seed})"
+          + (", and Fig. 4 on drive-pwm" if fig4 else "") + "\n")
+    print("| plant | case | step [Nm] | d [Nm] | omega_l0 [rad/s] | drive settle optimum [ms] | "
+          + " | ".join(f"{p} [ms]" for p in names) + " |")
+    print("|---|---|---|---|---|---|" + "---|" * len(names))
+    for plant, case in runs:
+        T_opt, status = _drive_settle(stpm, pars, case)
+        row = {"plant": plant, "index": case.index, "step": case.step, "d": case.d, "omega_l0": case.omega_l0,
+               "T_drive_settle": T_opt, "drive_settle_status": status}
         for p in names:
-            cc = None if p == "default" else ControllerConfig(sqtoc=presets[p])
-            run = run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant="drive-avg", duration=0.08,
-                                 plant_pars=plant_pars, x_init=case.x_init, seed=case.index, controller_config=cc,
-                                 jit=True)
-            row[f"T_{p}"] = run.metrics()["time_to_band"]
+            run = run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=plant, duration=0.08,
+                                 plant_pars=case.plant_pars(pars), x_init=case.x_init, seed=max(case.index, 0),
+                                 controller_config=ControllerConfig(sqtoc=presets[p]), jit=True)
+            m = run.metrics()
+            row[f"T_{p}"] = m["time_to_band"]
+            row[f"x0_{p}"] = m["max_abs_T_e"] / pars.abstract.x0_hat
+            row[f"i_s_{p}"] = m["max_i_s_ratio"]
         out.append(row)
-        print(f"| {case.index} | {case.step:+.3f} | {case.d:+.2f} | {case.omega_l0:+.1f} | "
-              + " | ".join(f"{1e3 * row[f'T_{p}']:.3f}" for p in names) + " |", flush=True)
-    for p in names[1:]:
-        r_ = np.array([r[f"T_{p}"] / r["T_default"] - 1 for r in out])
-        print(f"\n{p} against default as deployed: median {100 * np.median(r_):+.2f} %, "
-              f"{int(np.sum(r_ < -0.01))} cases more than 1 % sooner, {int(np.sum(r_ > 0.01))} more than 1 % later "
-              f"(worst {100 * r_.max():+.2f} %)")
+        print(f"| {plant} | {case.index} | {case.step:+.3f} | {case.d:+.2f} | {case.omega_l0:+.1f} | "
+              f"{1e3 * T_opt:.3f} | " + " | ".join(f"{1e3 * row[f'T_{p}']:.3f}" for p in names) + " |", flush=True)
+    avg = [r for r in out if r["plant"] == "drive-avg"]
+    ok = [r for r in avg if math.isfinite(r["T_drive_settle"])]
+    print(f"\ndrive-avg: the drive's settle optimum verified on {len(ok)} of {len(avg)} cases "
+          f"(the gaps below are over those)\n")
+    print("| preset | median gap | p95 gap | worst gap | max abs T_e / x0_hat | max abs i_s / I_max |"
+          + (" Fig. 4 on drive-pwm / its settle optimum |" if fig4 else ""))
+    print("|---|---|---|---|---|---|" + ("---|" if fig4 else ""))
+    for p in names:
+        g = np.array([r[f"T_{p}"] / r["T_drive_settle"] - 1 for r in ok])
+        f4 = [r for r in out if r["plant"] == "drive-pwm"]
+        fig = (f" {f4[0][f'T_{p}'] / f4[0]['T_drive_settle']:.4f} |" if f4 else "")
+        print(f"| {p} | {100 * np.median(g):.2f} % | {100 * np.percentile(g, 95):.2f} % | {100 * g.max():.2f} % | "
+              f"{max(r[f'x0_{p}'] for r in out):.4f} | {max(r[f'i_s_{p}'] for r in out):.4f} |{fig}")
+    if BASE in names:
+        for p in names:
+            if p == BASE:
+                continue
+            r_ = np.array([r[f"T_{p}"] / r[f"T_{BASE}"] - 1 for r in avg])
+            print(f"\n{p} against {BASE} as deployed: median {100 * np.median(r_):+.2f} %, "
+                  f"{int(np.sum(r_ < -0.01))} cases more than 1 % sooner, {int(np.sum(r_ > 0.01))} more than 1 % later "
+                  f"(worst {100 * r_.max():+.2f} %)")
     return out
 
 

@@ -27,8 +27,8 @@ from tscontrol.control.safety import FAULT_BITS
 pytestmark = pytest.mark.skipif(codegen.compiler() is None, reason="no C compiler (apt install gcc)")
 
 N_RANDOM = 10_000
-#: the modes of the default SQTOC: all but "capture", which only the settle preset has
-DEFAULT_MODES = set(sqtoc.MODES.values()) - {sqtoc.MODES["capture"]}
+#: the modes of the default (settle-aware) SQTOC: every mode, the capture included
+DEFAULT_MODES = set(sqtoc.MODES.values())
 
 
 @pytest.fixture(scope="module")
@@ -155,10 +155,15 @@ def test_sqtoc_equivalence_over_every_mode(built, pars):
               f"median {np.median(err):.3g}, p99 {np.quantile(err, 0.99):.3g}, max {err.max():.3g} Nm")
         # near a switching surface one float rounding may flip the bang-bang decision
         assert agree >= 0.99
-        # float rounding only (measured: p99 1.2e-6 Nm, max 3.9e-4 Nm); 3-4 significant
-        # digits in the literals are far beyond either bound
+        # float rounding only (measured: p99 1.2e-6 Nm); 3-4 significant digits in the literals
+        # are far beyond either bound.  Outside the blended mode max 9.3e-6 Nm.  The blended
+        # mode divides by the difference of two plans' misses of the settle Gamma, which in
+        # float keeps 4-5 digits on states far from the reference (|x2| of 80-430 rad/s): max
+        # 0.0162 Nm, 0.11 % of x0_hat, on 85 blended inputs (the paper's Gamma: max 3.9e-4 Nm)
+        blended = want[f.index_out("mode")].ravel() == sqtoc.MODES["blended"]
         assert np.quantile(err, 0.99) < 1e-5
-        assert err.max() < 2e-3
+        assert err[~blended].max() < 2e-3
+        assert err[blended].max() < 0.02
 
 
 def test_controller_step_equivalence(built, pars, fig4):
@@ -185,9 +190,12 @@ def test_controller_step_equivalence(built, pars, fig4):
         print(f"float controller_step: |duty error| median {np.median(err):.3g}, "
               f"p99 {np.quantile(err, 0.99):.3g}, max {err.max():.3g}")
         assert np.all((duty >= 0) & (duty <= 1))
-        # float rounding only (measured: p99 1.3e-6, max 3.5e-5)
+        # float rounding only (measured: p99 1.2e-6); the blended SQTOC decisions carry their
+        # float error of test_sqtoc_equivalence_over_every_mode into the duty (max 3.8e-4)
+        blended = mode == sqtoc.MODES["blended"]
         assert np.quantile(err, 0.99) < 1e-5
-        assert err.max() < 1e-4
+        assert err[:, ~blended].max() < 1e-4
+        assert err[:, blended].max() < 1e-3
 
 
 def test_tsc_controller_layer_matches_python_controller(built, pars, fig4):

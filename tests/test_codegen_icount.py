@@ -84,8 +84,10 @@ def _sqtoc_body(gen):
 def test_generated_code_makes_fewer_libm_calls(setup):
     """Structure, not speed: no fmin/fmax or floor call is left to libm, and the SQTOC's
     half-circle tests and Gamma branches need no sin/cos of their own (before: 30 sin/cos
-    call sites, 6 floor; now those of the three rollback rotations, the four Gamma points
-    and the two shared Gamma branches)."""
+    call sites, 6 floor; then those of the three rollback rotations, the four Gamma points
+    and the two shared Gamma branches: 14 sin/cos, 3 atan2, 3 asin, 4 acos).  The settle-aware
+    default adds the settle Gamma's swing entry and the corner capture's two ramp ends and
+    its swing test: 34 sin/cos, 3 atan2, 7 asin, 8 acos."""
     import re
 
     gen, _ = setup
@@ -94,8 +96,8 @@ def test_generated_code_makes_fewer_libm_calls(setup):
     body = _sqtoc_body(gen)
     calls = {f: len(re.findall(rf"\b{f}\(", body)) for f in ("sin", "cos", "floor", "atan2", "asin", "acos")}
     assert calls["floor"] == 0
-    assert calls["sin"] + calls["cos"] <= 14, calls
-    assert calls["atan2"] == calls["asin"] == 3 and calls["acos"] == 4, calls  # one per plan / Gamma point
+    assert calls["sin"] + calls["cos"] <= 34, calls
+    assert calls["atan2"] == 3 and calls["asin"] == 7 and calls["acos"] == 8, calls
 
 
 def _branch_inputs(pars):

@@ -174,18 +174,22 @@ def test_cli_commission_bad_input_exits_2_with_one_line(argv, capsys):
 def test_the_deployed_filter_takes_the_quantisation_bound_for_a_coarse_encoder(pars):
     """A 1024-line encoder, a case that ends near standstill (one count per 9 ms): with the
     uniform-distribution variance q^2/12 its T_s estimate wanders at the band edge; with the
-    bound's (q/2)^2, the deployed choice, it settles within 3x."""
+    bound's (q/2)^2, the deployed choice, it settles within 3x.  Shown with the SQTOC the choice
+    was made with (``SQTOCConfig.equilibrium``, which holds ``x_ss`` with the LQR on that
+    estimate); the settle-aware default settles both within 1.1x on this case."""
     import dataclasses
 
+    from tscontrol.control.sqtoc import SQTOCConfig
     from tscontrol.sim.commissioning import DEPLOYED_R_SCALE
 
     pc = PlantConfig(encoder_lines=1024)
     r = commission(pars, pars, plant_config=pc)
     assert r.controller_config.kalman.r_scale == DEPLOYED_R_SCALE == 3.0
     case = generate_cases(pars, 1, 0)[0]
-    uniform = dataclasses.replace(r.controller_config, kalman=dataclasses.replace(r.controller_config.kalman, r_scale=1.0))
+    deployed = dataclasses.replace(r.controller_config, sqtoc=SQTOCConfig.equilibrium())
+    uniform = dataclasses.replace(deployed, kalman=dataclasses.replace(deployed.kalman, r_scale=1.0))
     ratios = []
-    for cc in (uniform, r.controller_config):
+    for cc in (uniform, deployed):
         run = run_drive_step(r.pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, duration=0.05, x_init=case.x_init,
                              seed=case.index, controller_config=cc, plant_config=pc)
         T_opt = AbstractSTPM(pars).solve(case.x_init, case.x3_ref, case.d, target="band").T

@@ -230,21 +230,25 @@ def test_compiled_closed_loop_gives_the_rows_of_the_virtual_machine(monkeypatch)
 
 
 def test_the_sqtoc_preset_runs_in_the_batch_and_its_rerun_command(tmp_path):
-    """`--sqtoc settle`: each row is the settle preset's closed loop (the same loop run alone),
-    not the default's; the preset defines the batch (its key and the printed re-run options)."""
+    """`--sqtoc equilibrium`: each row is that preset's closed loop (the same loop run alone),
+    not the default's; the preset defines the batch (its key and the printed re-run options;
+    the default's key names its preset too, so a folder of the previous default is refused)."""
     from tscontrol import DrivePars
     from tscontrol.cases import generate_cases
     from tscontrol.control.sqtoc import sqtoc_preset
     from tscontrol.sim.abstract_loop import simulate_abstract
 
     pars = DrivePars()
-    cfg = CompareConfig(n_cases=4, seed=3, workers=1, settle=False, sampled=False, sqtoc="settle")
-    res = run_batch(cfg, out_dir=tmp_path / "settle")
+    cfg = CompareConfig(n_cases=4, seed=3, workers=1, settle=False, sampled=False, sqtoc="equilibrium")
+    res = run_batch(cfg, out_dir=tmp_path / "equilibrium")
     for r, c in zip(res.rows, generate_cases(pars, 4, seed=3)):
         assert r["status"] == "ok", r["error"]
-        assert r["time_to_band"] == simulate_abstract(pars, c, duration=cfg.duration, config=sqtoc_preset("settle")).time_to_band()
-    plain = run_batch(dataclasses.replace(cfg, sqtoc="default"))
+        want = simulate_abstract(pars, c, duration=cfg.duration, config=sqtoc_preset("equilibrium")).time_to_band()
+        assert r["time_to_band"] == want
+    plain = run_batch(dataclasses.replace(cfg, sqtoc="settle"))
     assert [r["time_to_band"] for r in res.rows] != [r["time_to_band"] for r in plain.rows]
-    assert cfg.case_options()[-2:] == ["--sqtoc", "settle"] and cfg.batch_key()["sqtoc"] == "settle"
+    assert cfg.case_options()[-2:] == ["--sqtoc", "equilibrium"] and cfg.batch_key()["sqtoc"] == "equilibrium"
+    default = CompareConfig()
+    assert "--sqtoc" not in default.case_options() and default.batch_key()["sqtoc"] == "settle"
     with pytest.raises(InputError, match="SQTOC preset"):
         CompareConfig(sqtoc="moon").validate()

@@ -125,9 +125,10 @@ def test_blended_mode_is_the_linear_combination_landing_on_gamma(fig4, pars):
 
 
 def test_blending_off_gives_bang_bang(pars):
+    """The paper's law with the band aim (no settle capture, which ends the step on its own)."""
     case = step_case(pars, -7.3, 0.0)
-    r_on = simulate_abstract(pars, case, duration=0.01)
-    r_off = simulate_abstract(pars, case, duration=0.01, config=SQTOCConfig(blending=False))
+    r_on = simulate_abstract(pars, case, duration=0.01, config=SQTOCConfig.equilibrium())
+    r_off = simulate_abstract(pars, case, duration=0.01, config=SQTOCConfig.equilibrium(blending=False))
     assert MODES["blended"] not in set(r_off.mode)
     assert MODES["blended"] in set(r_on.mode)
     # the sub-sample switch recovered by blending is worth at least one period here
@@ -238,15 +239,17 @@ def test_back_emf_variant(pars):
     a = pars.abstract
     am = abstract_model(pars)
     x = am.x_ss(0.0, 0.0)
-    cfg = SQTOCConfig(back_emf=True)
+    plain = SQTOCConfig.equilibrium()
+    cfg = SQTOCConfig.equilibrium(back_emf=True)
+    assert SQTOCConfig().back_emf and not plain.back_emf and not SQTOCConfig.paper().back_emf
     o0 = sqtoc_numeric(pars, x, 0.0, 3.0, omega_m=0.0, config=cfg)
-    assert o0["T_e_ref"] == pytest.approx(sqtoc_numeric(pars, x, 0.0, 3.0)["T_e_ref"])
+    assert o0["T_e_ref"] == pytest.approx(sqtoc_numeric(pars, x, 0.0, 3.0, config=plain)["T_e_ref"])
     w_m = 400.0  # back-EMF 90 V: less voltage left for raising the torque
     o1 = sqtoc_numeric(pars, x, 0.0, 3.0, omega_m=w_m, config=cfg)
     assert o1["u_e"] == pytest.approx(a.u_hat - w_m * pars.psi_m)
     assert o1["T_e_ref"] < o0["T_e_ref"]
-    # the default ignores omega_m
-    assert sqtoc_numeric(pars, x, 0.0, 3.0, omega_m=w_m)["T_e_ref"] == pytest.approx(o0["T_e_ref"])
+    # without the variant omega_m is ignored
+    assert sqtoc_numeric(pars, x, 0.0, 3.0, omega_m=w_m, config=plain)["T_e_ref"] == pytest.approx(o0["T_e_ref"])
 
 
 def test_finite_bounded_output_over_a_large_box(pars):
@@ -280,17 +283,18 @@ def test_finite_bounded_output_over_a_large_box(pars):
 
 
 def test_band_aim_moves_only_the_aim_point(pars):
-    """Default band_aim: far from the reference the SQTOC aims at x3_ref -+ band_aim; 0 is the paper."""
+    """The equilibrium preset's band_aim: far from the reference the SQTOC aims at x3_ref -+
+    band_aim; 0 is the paper (and the settle-aware default, whose capture needs no aim)."""
     am = abstract_model(pars)
     x = am.x_ss(0.0, 0.0)
-    cfg0 = SQTOCConfig(band_aim=0.0)
-    assert SQTOCConfig().band_aim == 0.05
+    cfg0, cfg = SQTOCConfig.paper(), SQTOCConfig.equilibrium()
+    assert cfg.band_aim == 0.05 and SQTOCConfig().band_aim == 0.0
     assert sqtoc_numeric(pars, x, 0.0, 3.0, config=cfg0)["gamma_x3"] == pytest.approx(3.0)
-    assert sqtoc_numeric(pars, x, 0.0, 3.0)["gamma_x3"] == pytest.approx(3.0 - 0.05)
-    assert sqtoc_numeric(pars, x, 0.0, -3.0)["gamma_x3"] == pytest.approx(-3.0 + 0.05)
+    assert sqtoc_numeric(pars, x, 0.0, 3.0, config=cfg)["gamma_x3"] == pytest.approx(3.0 - 0.05)
+    assert sqtoc_numeric(pars, x, 0.0, -3.0, config=cfg)["gamma_x3"] == pytest.approx(-3.0 + 0.05)
     # inside the ball the aim is the state's own x3; the LQR region stays centred at x_ss
     xs = am.x_ss(2.0, 0.0)
-    o = sqtoc_numeric(pars, xs, 0.0, 2.0)
+    o = sqtoc_numeric(pars, xs, 0.0, 2.0, config=cfg)
     assert o["lqr_level"] == pytest.approx(0.0, abs=1e-12) and o["mode"] == MODES["lqr"]
 
 
@@ -300,12 +304,12 @@ def test_back_emf_gamma_uses_the_available_voltage(pars):
     am = abstract_model(pars)
     w_m = 300.0
     u_up = a.u_hat - w_m * pars.psi_m
-    cfg = SQTOCConfig(back_emf=True, band_aim=0.0)
+    cfg = SQTOCConfig.paper(back_emf=True)
     xss = am.x_ss(1.0, 0.0)
     for t in (3e-4, 6e-4):  # the ramp to -x0_hat takes 0.8 ms here
         x = np.asarray(am.S(-t, xss, 0.0, u_up)).ravel()  # on the final arc of the slower branch
         assert x[2] > 0
         o = sqtoc_numeric(pars, x, 0.0, 1.0, omega_m=w_m, config=cfg)
         assert o["gamma_x3"] == pytest.approx(x[3], abs=1e-9)
-        o_sym = sqtoc_numeric(pars, x, 0.0, 1.0, config=SQTOCConfig(band_aim=0.0))
+        o_sym = sqtoc_numeric(pars, x, 0.0, 1.0, config=SQTOCConfig.paper())
         assert abs(o_sym["gamma_x3"] - x[3]) > 1e-4  # the symmetric Gamma is elsewhere

@@ -6,6 +6,7 @@ LP on the sampled model (HiGHS) for the fewest samples after which *any* admissi
 enter the band and stay (a lower bound for every sampled loop that settles).
 """
 
+import dataclasses
 import math
 
 import casadi as ca
@@ -17,7 +18,9 @@ from scipy.linalg import expm
 
 from tscontrol.cases import step_case
 from tscontrol.control.kalman import KalmanConfig, kalman_design
-from tscontrol.control.sqtoc import MODES, SQTOCConfig, estimate_std, settle_margin, sqtoc_function, sqtoc_numeric
+from tscontrol.control.sqtoc import (
+    MODES, SQTOCConfig, estimate_std, settle_margin, sqtoc_function, sqtoc_numeric, sqtoc_preset,
+)
 from tscontrol.errors import InputError, ParameterError
 from tscontrol.models import abstract_model
 from tscontrol.models.gamma import gamma_expressions, settle_gamma_expressions
@@ -78,19 +81,30 @@ def test_swing_gamma_is_the_backward_trajectory_from_the_swing_entry(pars, branc
 
 
 #: The first settle preset (the swing that peaks exactly at x3_ref, within 3 periods of slew).
-FIRST_SETTLE = SQTOCConfig.settle(settle_share=0.9, corner_capture=False, capture_slew_periods=3.0)
+FIRST_SETTLE = SQTOCConfig.settle(settle_share=0.9, corner_capture=False, capture_slew_periods=3.0,
+                                  lqr_in_capture=False)
+#: The band-corner capture alone: the LQR only at the top of the last swing.
+CAPTURE = SQTOCConfig.settle(lqr_in_capture=False)
 
 
 def test_presets_and_validation():
-    assert SQTOCConfig.paper() == SQTOCConfig(band_aim=0.0, settle_share=0.0)
-    cfg = SQTOCConfig.settle()
-    assert cfg.settle_share == 0.95 and cfg.band_aim == 0.0 and cfg.corner_capture
+    """The default is the settle-aware SQTOC (capture, LQR inside it, back-EMF-aware, the
+    filter's margin filled in by the controller); paper and equilibrium have no capture."""
+    assert SQTOCConfig.paper() == SQTOCConfig(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
+                                              capture_slew_periods=3.0, lqr_in_capture=False)
+    cfg = SQTOCConfig()
+    assert cfg == SQTOCConfig.settle() == sqtoc_preset("settle")
+    assert cfg.settle_share == 0.95 and cfg.band_aim == 0.0 and cfg.corner_capture and cfg.lqr_in_capture
+    assert cfg.back_emf and cfg.estimate_std is None
     assert cfg.capture_slew_periods >= 26  # more than a ramp across +-x0_hat: no ramp limit
-    assert SQTOCConfig.settle(back_emf=True).back_emf
-    assert not SQTOCConfig().corner_capture
+    eq = SQTOCConfig.equilibrium()
+    assert eq == sqtoc_preset("equilibrium") and eq == dataclasses.replace(SQTOCConfig.paper(), band_aim=0.05)
+    assert SQTOCConfig.paper() == sqtoc_preset("paper")
+    with pytest.raises(InputError, match="settle, equilibrium, paper"):
+        sqtoc_preset("default")
     for bad in ({"settle_share": 1.0}, {"settle_share": -0.1}, {"capture_share": 0.0},
                 {"capture_periods": -1.0}, {"capture_slew_periods": 0.0}, {"band_aim": float("nan")},
-                {"corner_capture": True}):
+                {"settle_share": 0.0}):  # the corner capture needs settle_share > 0
         with pytest.raises(InputError):
             SQTOCConfig(**bad)
 
@@ -175,7 +189,7 @@ def test_small_step_settles_much_sooner_and_never_below_the_admissible_bound(par
     the equilibrium (2.07 ms); the first settle preset enters the band on the swing (measured
     1.290 ms), above the lower bound of any admissible sampled loop (the LP)."""
     case = step_case(pars, -9.61, -9.95, -2.39)
-    t_def = simulate_abstract(pars, case, duration=0.06).time_to_band()
+    t_def = simulate_abstract(pars, case, duration=0.06, config=SQTOCConfig.equilibrium()).time_to_band()
     run = simulate_abstract(pars, case, duration=0.06, config=FIRST_SETTLE)
     t_new = run.time_to_band()
     t_low = _settle_lower_bound(pars, case)
@@ -185,13 +199,15 @@ def test_small_step_settles_much_sooner_and_never_below_the_admissible_bound(par
     assert not run.leaves_band_after_entry()
 
 
-def test_default_never_captures(pars):
-    """The default (settle_share = 0) never enters the capture mode, and the preset keeps the
-    Function's outputs (the C wrapper and the simulators read them by position)."""
-    f = sqtoc_function(pars)
-    run = simulate_abstract(pars, step_case(pars, -7.3, 0.0), duration=0.03)
-    assert MODES["capture"] not in set(run.mode.tolist())
-    assert f.n_out() == sqtoc_function(pars, SQTOCConfig.settle()).n_out()
+def test_paper_and_equilibrium_never_capture(pars):
+    """The presets without the capture (settle_share = 0) never enter the capture mode, the
+    default does on the Fig. 4 step, and all keep the Function's outputs (the C wrapper and the
+    simulators read them by position)."""
+    for cfg in (SQTOCConfig.paper(), SQTOCConfig.equilibrium()):
+        run = simulate_abstract(pars, step_case(pars, -7.3, 0.0), duration=0.03, config=cfg)
+        assert MODES["capture"] not in set(run.mode.tolist())
+        assert sqtoc_function(pars, cfg).n_out() == sqtoc_function(pars).n_out()
+    assert MODES["capture"] in set(simulate_abstract(pars, step_case(pars, -7.3, 0.0), duration=0.03).mode.tolist())
 
 
 # ---------------------------------------------------------------- the band-corner capture
@@ -217,7 +233,7 @@ def test_corner_capture_region_is_invariant_on_its_boundary(pars, rng, with_esti
     LQR at the steady state.  With the Kalman filter's margin (``with_estimate``) W is the
     pulled-in share of :func:`settle_margin`."""
     ap = pars.abstract
-    cfg = SQTOCConfig.settle().with_estimate(pars) if with_estimate else SQTOCConfig.settle()
+    cfg = CAPTURE.with_estimate(pars) if with_estimate else CAPTURE
     hw = band_halfwidth(pars)
     W = settle_margin(pars, cfg)[1] * hw[3]
     for i in range(24):
@@ -341,8 +357,12 @@ def test_margin_pulls_both_shares_in_and_is_nothing_without_estimation_noise(par
     ``k std / w3``, and the function is exactly the one with those shares and no margin."""
     hw3 = band_halfwidth(pars)[3]
     base = SQTOCConfig.settle()
-    assert settle_margin(pars, base) == (base.settle_share, base.capture_share)
-    assert SQTOCConfig().with_estimate(pars) == SQTOCConfig()  # not settle-aware: unchanged
+    assert settle_margin(pars, base) == (base.settle_share, base.capture_share)  # None: an exact state
+    assert settle_margin(pars, SQTOCConfig(estimate_std=0.0)) == (base.settle_share, base.capture_share)
+    eq = SQTOCConfig.equilibrium()
+    assert eq.with_estimate(pars) == eq  # not settle-aware: unchanged
+    given = SQTOCConfig(estimate_std=0.02)
+    assert given.with_estimate(pars) == given  # an explicit value is kept
     cfg = base.with_estimate(pars)
     assert cfg.estimate_std == estimate_std(pars) and cfg.margin_sigmas == 3.0
     ss, cs = settle_margin(pars, cfg)
@@ -373,9 +393,9 @@ def test_lqr_may_take_over_inside_the_capture_and_the_region_stays_invariant(par
     still never leaves the band, keeps |x0| <= x0_hat and ends in the LQR at x_ss, and the
     LQR is active sooner than without the option."""
     ap = pars.abstract
-    assert not SQTOCConfig.settle().lqr_in_capture
-    cfg = SQTOCConfig.settle(lqr_in_capture=True).with_estimate(pars)
-    plain = SQTOCConfig.settle().with_estimate(pars)
+    assert SQTOCConfig().lqr_in_capture
+    cfg = SQTOCConfig.settle().with_estimate(pars)
+    plain = CAPTURE.with_estimate(pars)
     hw = band_halfwidth(pars)
     W = settle_margin(pars, cfg)[1] * hw[3]
     sooner = 0
@@ -392,3 +412,46 @@ def test_lqr_may_take_over_inside_the_capture_and_the_region_stays_invariant(par
         assert t_on <= t_ref
         sooner += t_on < t_ref
     assert sooner > 0
+
+
+def test_the_controller_fills_in_its_filters_margin_or_runs_without_the_capture(pars):
+    """``deployed_sqtoc_config``: the default gets the error of the cascade's own filter; a
+    filter too noisy for the band (the margin leaves < 5 % of it) gives the SQTOC without the
+    capture (never a refused drive, never a capture that is not certified); an explicit
+    estimate is kept, and the paper's law is left alone."""
+    from tscontrol.control.controller import ControllerConfig, deployed_sqtoc_config
+
+    cc = ControllerConfig()
+    sq = deployed_sqtoc_config(pars, cc)
+    assert sq.estimate_std == estimate_std(pars, cc.kalman) and sq.settle_share == 0.95
+    noisy = ControllerConfig(kalman=KalmanConfig(sigma_Te=1.0, sigma_Tl_rate=20.0))
+    assert 3 * estimate_std(pars, noisy.kalman) > band_halfwidth(pars)[3]
+    sq = deployed_sqtoc_config(pars, noisy)
+    assert sq.settle_share == 0.0 and not sq.corner_capture and sq.estimate_std is None
+    x = _x_init(pars, 0.0, 0.0, 0.0)
+    assert float(sqtoc_function(pars, sq)(x, 0.0, 2.0, 0.0, 0.0)[1]) != MODES["capture"]
+    given = ControllerConfig(sqtoc=SQTOCConfig(estimate_std=0.01))
+    assert deployed_sqtoc_config(pars, given) == given.sqtoc
+    paper = ControllerConfig(sqtoc=SQTOCConfig.paper())
+    assert deployed_sqtoc_config(pars, paper) == paper.sqtoc
+
+
+def test_the_cli_runs_a_named_preset_and_refuses_another(capsys):
+    """``tscontrol simulate step --sqtoc PRESET``: the preset's closed loop (a small step, where
+    the settle-aware default enters the band on the swing and the equilibrium preset steers to
+    x_ss), and an unknown name exits 2 with one line naming the presets."""
+    import json
+
+    from tscontrol.cli import main as cli_main
+
+    times = {}
+    for preset in ("settle", "equilibrium"):
+        assert cli_main(["simulate", "step", "--plant", "abstract", "--ref", "-9.61", "--from-ref", "-9.95",
+                         "--load", "-2.39", "--no-optimal", "--json", "--sqtoc", preset]) == 0
+        times[preset] = json.loads(capsys.readouterr().out)["time_to_band"]
+    assert times["settle"] < 0.7 * times["equilibrium"], times
+    with pytest.raises(SystemExit) as exc:
+        cli_main(["simulate", "step", "--plant", "abstract", "--ref", "1", "--sqtoc", "moon"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "settle" in err[-1] and "equilibrium" in err[-1] and "paper" in err[-1]

@@ -38,9 +38,9 @@ def add_parser(sub):
                    help="run only these case indices, into the sub-folder only-I-J of --out (never over the batch)")
     p.add_argument("--out", default="compare-out", metavar="DIR", help="output folder (default ./compare-out)")
     p.add_argument("--no-sampled", action="store_true", help="skip the sampled-time limit N* h")
-    p.add_argument("--sqtoc", default="default", metavar="PRESET",
-                   help="the controller's SQTOC preset (default: the band-aim SQTOC; settle: the settle-aware "
-                        "candidate of docs/sqtoc.md; paper: section 4 as printed)")
+    p.add_argument("--sqtoc", default="settle", metavar="PRESET",
+                   help="the controller's SQTOC preset: settle (default, settle-aware, docs/sqtoc.md), "
+                        "equilibrium (the previous default), paper (section 4 as printed)")
     p.add_argument("--no-settle", action="store_true",
                    help="skip the settle optimum; the headline gap is then against the band optimum")
     p.add_argument("--stpm-starts", type=int, default=2, metavar="K",

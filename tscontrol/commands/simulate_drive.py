@@ -7,6 +7,7 @@ for ``--plot``/``--csv`` and ``"_text"`` the human-readable summary.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -19,12 +20,19 @@ DRIVE_PLANTS = ("drive-avg", "drive-pwm")
 
 
 def add_drive_options(p, speed: bool = False):
-    """Options of the drive plants (added to the ``step`` parser and the ``speed`` parser)."""
+    """Options of the drive plants (added to the ``step`` parser and the ``speed`` parser), and
+    ``--sqtoc`` (every plant)."""
+    from tscontrol.control.sqtoc import SQTOC_PRESETS
+
+    p.add_argument("--sqtoc", choices=SQTOC_PRESETS, default=SQTOC_PRESETS[0], metavar="PRESET",
+                   help="the SQTOC preset: settle (default, settle-aware, docs/sqtoc.md), equilibrium (the "
+                        "previous default), paper (section 4 as printed)")
     g = p.add_argument_group("drive plants (drive-avg, drive-pwm)")
     g.add_argument("--noise", type=float, default=0.05, metavar="A",
                    help="rms noise on each measured phase current [A] (default 0.05)")
     g.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
-    g.add_argument("--back-emf", action="store_true", help="back-EMF-aware SQTOC variant")
+    g.add_argument("--no-back-emf", action="store_true",
+                   help="SQTOC predictions without the back-EMF (the settle preset has it by default)")
     if not speed:
         g.add_argument("--omega-l0", type=float, default=0.0, metavar="W",
                        help="initial load speed [rad/s el.] (default 0; 1000 rpm = 314.16)")
@@ -36,9 +44,19 @@ def _base_config(args):
     from tscontrol.control.controller import ControllerConfig
     from tscontrol.control.sqtoc import SQTOCConfig
 
-    sq = SQTOCConfig(use_lqr=not getattr(args, "no_lqr", False), blending=not getattr(args, "no_blending", False),
-                     back_emf=bool(getattr(args, "back_emf", False)))
+    sq = _sqtoc_config(args)
+    if getattr(args, "no_back_emf", False):
+        sq = dataclasses.replace(sq, back_emf=False)
     return ControllerConfig(sqtoc=sq)
+
+
+def _sqtoc_config(args):
+    """The ``--sqtoc`` preset with the ``--no-lqr`` / ``--no-blending`` changes."""
+    from tscontrol.control.sqtoc import sqtoc_preset
+
+    sq = sqtoc_preset(getattr(args, "sqtoc", "settle"))
+    return dataclasses.replace(sq, use_lqr=not getattr(args, "no_lqr", False),
+                               blending=not getattr(args, "no_blending", False))
 
 
 def _controller_config(args, pars):
@@ -115,7 +133,7 @@ def run_step_drive(args, pars) -> dict:
         "duration": args.duration,
         "noise": args.noise,
         "seed": args.seed,
-        "back_emf": bool(args.back_emf),
+        "sqtoc": args.sqtoc, "back_emf": _base_config(args).sqtoc.back_emf,
         "time_to_band": T if math.isfinite(T) else None,
         "optimal_time_abstract": T_abs,
         "optimal_status_abstract": st_abs,
@@ -129,7 +147,7 @@ def run_step_drive(args, pars) -> dict:
         report[k] = m[k]
     report = _clean(report)
     lines = [f"step {args.from_ref:g} -> {args.ref:g} Nm, load {args.load:g} Nm, omega_l0 {args.omega_l0:g} rad/s, "
-             f"plant {args.plant}" + (" (back-EMF SQTOC)" if args.back_emf else "")]
+             f"plant {args.plant}" + f" (SQTOC {args.sqtoc}" + (", back-EMF)" if _base_config(args).sqtoc.back_emf else ")")]
     lines.append(f"  time to band        {T * 1e3:.3f} ms" if math.isfinite(T) else "  time to band        not reached")
     if T_abs is not None:
         lines.append(f"  STPM optimum        abstract {T_abs * 1e3:.3f} ms" +
@@ -165,7 +183,7 @@ def run_speed_drive(args, pars) -> dict:
     m = run.metrics()
     report = {"scenario": "speed", "plant": args.plant, "duration": args.duration, "omega_ref": args.speed,
               "load_impact": args.load_impact, "noise": args.noise, "seed": args.seed,
-              "back_emf": bool(args.back_emf)}
+              "sqtoc": args.sqtoc, "back_emf": _base_config(args).sqtoc.back_emf}
     report.update({k: v for k, v in m.items() if k not in ("plant", "duration")})
     report = _clean(report)
     lines = [f"speed scenario on {args.plant}: 0 -> {args.speed:g} rad/s el. at {0.05 * args.duration:g} s, "

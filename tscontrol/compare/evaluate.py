@@ -202,7 +202,7 @@ def _evaluate_abstract(case: Case, pars: DrivePars, options: dict, row: dict) ->
     # case has its own plant and a compilation would cost more than it saves
     run = simulate_abstract(
         pars, case, duration=options.get("duration", 0.08), plant_pars=plant_pars, jit=plant_pars == pars or None,
-        config=sqtoc_preset(options.get("sqtoc", "default")),
+        config=sqtoc_preset(options.get("sqtoc", "settle")),
     )
     row["sim_time_s"] = time.perf_counter() - t0
     row.update(
@@ -261,12 +261,12 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
         ctrl_pars, cc = res.pars, res.controller_config
         row["ident_error_max"] = max(abs(v) for v in res.errors(plant_pars).values())
         row["commission_time_s"] = time.perf_counter() - t0
-    preset = options.get("sqtoc", "default")
-    if preset != "default":  # the drive's (or the commissioned) tuning with that SQTOC
+    preset = options.get("sqtoc", "settle")
+    if preset != "settle":  # the drive's (or the commissioned) tuning with that SQTOC
         from tscontrol.control.tuning import default_controller_config
 
         cc = cc or default_controller_config(ctrl_pars)
-        cc = dataclasses.replace(cc, sqtoc=sqtoc_preset(preset, ctrl_pars, cc.kalman))
+        cc = dataclasses.replace(cc, sqtoc=sqtoc_preset(preset))  # the estimate's margin: the controller's
     t0 = time.perf_counter()
     run = run_drive_step(
         ctrl_pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=options["plant"],

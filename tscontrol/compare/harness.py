@@ -85,8 +85,9 @@ class CompareConfig:
         gap to the band optimum (the earlier definition).
     sqtoc : str
         The controller's SQTOC, a preset of :func:`tscontrol.control.sqtoc.sqtoc_preset`
-        (``"default"``, ``"settle"``, ``"paper"``); on drive plants the settle preset gets the
-        Kalman filter's margin (:meth:`~tscontrol.control.sqtoc.SQTOCConfig.with_estimate`).
+        (``"settle"``, the default; ``"equilibrium"``, the previous default; ``"paper"``); on
+        drive plants the settle-aware SQTOC gets the Kalman filter's margin
+        (:func:`tscontrol.control.controller.deployed_sqtoc_config`).  Part of the batch key.
     stpm_starts : int
         Initial guesses the STPM solves at least (it solves more when they disagree); 2 guards
         against a poor local optimum.  The band and point optima stop after a first start that
@@ -113,7 +114,7 @@ class CompareConfig:
     only: tuple | None = None
     sampled: bool = True
     settle: bool = True
-    sqtoc: str = "default"
+    sqtoc: str = "settle"
     stpm_starts: int = 2
     faults: dict = field(default_factory=dict)
     commission: bool = False
@@ -155,8 +156,7 @@ class CompareConfig:
             key["sampled"] = False
         if not self.settle:
             key["settle"] = False
-        if self.sqtoc != "default":
-            key["sqtoc"] = self.sqtoc
+        key["sqtoc"] = self.sqtoc  # always: a folder of the previous default has none and is refused
         if pars is not None:
             key["params_sha256"] = params_hash(pars)
         if self.only is not None:
@@ -177,7 +177,7 @@ class CompareConfig:
             opts.append("--no-sampled")
         if not self.settle:
             opts.append("--no-settle")
-        if self.sqtoc != "default":
+        if self.sqtoc != default["sqtoc"]:
             opts += ["--sqtoc", self.sqtoc]
         if self.commission:
             opts.append("--commission")

@@ -70,8 +70,8 @@ from tscontrol.control.safety import (
     safety_expressions,
 )
 from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
-from tscontrol.control.sqtoc import MODES as SQTOC_MODES, SQTOCConfig, sqtoc_function
-from tscontrol.errors import InputError, TscontrolError
+from tscontrol.control.sqtoc import MODES as SQTOC_MODES, SQTOCConfig, settle_margin, sqtoc_function
+from tscontrol.errors import InputError, ParameterError, TscontrolError
 from tscontrol.models.abstract import abstract_state
 from tscontrol.models.drive import torque_expr
 from tscontrol.models.inverter import clarke, hexagon_projection
@@ -202,7 +202,9 @@ class ControllerConfig:
         * LQR weights ``q_scale=(1, 0.2, 0.25)``, ``r_frac=0.4`` (shaft-mode damping 0.23 at
           350 rad/s instead of 0.14 at 338 rad/s; the takeover region is still the computed
           invariant ellipsoid of :func:`~tscontrol.control.lqr.lqr_design`);
-        * ``current_filter_gain=0.5`` (the current observer: less current noise in ``x0``).
+        * ``current_filter_gain=0.5`` (the current observer: less current noise in ``x0``);
+        * the SQTOC :meth:`~tscontrol.control.sqtoc.SQTOCConfig.equilibrium` (the default
+          before the settle capture, with which this preset was chosen and measured).
 
         The numbers were chosen by a random search maximising the worst-case decay rate of
         the linearised loop, :func:`lqg_decay_rate`, over those eight mismatched plants
@@ -213,7 +215,7 @@ class ControllerConfig:
         ``changes`` override fields of the result.
         """
         base = cls(
-            sqtoc=SQTOCConfig(lqr=LQRConfig(q_scale=(1.0, 0.2, 0.25), r_frac=0.4)),
+            sqtoc=SQTOCConfig.equilibrium(lqr=LQRConfig(q_scale=(1.0, 0.2, 0.25), r_frac=0.4)),
             kalman=KalmanConfig(sigma_Te=0.15, sigma_Tl_rate=0.4, sigma_Ts_rate=0.25),
             current_filter_gain=0.5,
         )
@@ -250,7 +252,7 @@ class ControllerConfig:
         rob = cls.robust()
         base = dataclasses.replace(
             rob,
-            sqtoc=SQTOCConfig(lqr=LQRConfig(q_scale=(1.0, 1.0, 1.0), r_frac=0.4, leave_fraction=1e6)),
+            sqtoc=SQTOCConfig.equilibrium(lqr=LQRConfig(q_scale=(1.0, 1.0, 1.0), r_frac=0.4, leave_fraction=1e6)),
             kalman=dataclasses.replace(rob.kalman, adapt=True, sigma_adapt=0.05, sigma_Tl_rate=1.0),
         )
         return dataclasses.replace(base, **changes) if changes else base
@@ -267,9 +269,32 @@ def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
     return pars.replace(**changes) if changes else pars
 
 
+def deployed_sqtoc_config(pars: DrivePars, cfg: ControllerConfig) -> SQTOCConfig:
+    """``cfg.sqtoc`` as the controller runs it.
+
+    A settle-aware SQTOC whose ``estimate_std`` is ``None`` (the default) gets the steady-state
+    error of the cascade's own Kalman filter (``cfg.kalman`` on ``pars``,
+    :meth:`~tscontrol.control.sqtoc.SQTOCConfig.with_estimate`).  Where that margin leaves less
+    than 5 % of the band to the capture (:func:`~tscontrol.control.sqtoc.settle_margin`: a
+    drive whose estimate is too noisy for its band), the capture cannot be certified and the
+    controller runs without it (``settle_share = 0``, the paper's Gamma with the LQR).  An
+    explicit ``estimate_std`` is used as it is (and refused with ParameterError if it does not
+    fit); any other config is returned as it is.
+    """
+    sq = cfg.sqtoc
+    if sq.settle_share == 0 or sq.estimate_std is not None:
+        return sq
+    est = sq.with_estimate(pars, cfg.kalman)
+    try:
+        settle_margin(planning_pars(pars, cfg), est)  # the band the SQTOC plans with
+    except ParameterError:
+        return dataclasses.replace(sq, settle_share=0.0, corner_capture=False)
+    return est
+
+
 def outer_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
-    """The SQTOC of ``cfg.sqtoc`` on the planning parameters (:func:`planning_pars`)."""
-    return sqtoc_function(planning_pars(pars, cfg), config=cfg.sqtoc)
+    """The SQTOC of :func:`deployed_sqtoc_config` on the planning parameters (:func:`planning_pars`)."""
+    return sqtoc_function(planning_pars(pars, cfg), config=deployed_sqtoc_config(pars, cfg))
 
 
 def _ptc_config(cfg: ControllerConfig) -> PTCConfig:

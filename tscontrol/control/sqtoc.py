@@ -36,7 +36,9 @@ swing entry and captures the shaft's swing inside the band (the band-corner capt
 :func:`_corner_capture`): it settles where the admissible sampled settle optimum does
 (``docs/sqtoc.md``).  For an estimated state, ``SQTOCConfig.with_estimate`` pulls the capture in
 from the band edge by the Kalman filter's error (:func:`estimate_std`, :func:`settle_margin`).
-The default stays the paper's law with ``band_aim``.
+This settle-aware SQTOC is the default (:class:`SQTOCConfig`); the paper's law stays available as
+:meth:`SQTOCConfig.paper`, and the previous default, which steers to a small ball about ``x_ss``
+(``band_aim``), as :meth:`SQTOCConfig.equilibrium`.
 """
 
 from __future__ import annotations
@@ -86,6 +88,14 @@ TOP_SHARE = 0.02
 class SQTOCConfig:
     """Tuning and choices of the SQTOC (the controller itself has no design parameters).
 
+    The defaults are the settle-aware SQTOC (beyond the paper, ``docs/sqtoc.md``): Gamma ends on
+    the in-band swing entry at ``settle_share = 0.95`` of the band, the band-corner capture
+    (``corner_capture``, no ramp limit) takes over as soon as the swing that follows a torque
+    ramp stays in the band, and the LQR may finish inside the capture; the predictions are
+    back-EMF-aware (``back_emf``).  Measured against the
+    admissible sampled settle optimum and the previous default in ``docs/sqtoc.md``.
+    :meth:`paper` is section 4 as printed; :meth:`equilibrium` the previous default.
+
     Parameters
     ----------
     lqr : LQRConfig
@@ -103,26 +113,32 @@ class SQTOCConfig:
         torque is ``[-u_hat - omega_m psi_m, u_hat - omega_m psi_m]`` (q-axis voltage left
         after the back-EMF at the present speed ``omega_m``).  Used consistently by every
         prediction and by Gamma (its ``x2 >= 0`` branch with ``u_hat - omega_m psi_m``, the
-        other with ``u_hat + omega_m psi_m``).  Off by default (the paper); measured on the
-        averaged drive in ``benchmarks/bench_sqtoc_back_emf.py`` (median -24 % time to band).
+        other with ``u_hat + omega_m psi_m``).  On by default (off in :meth:`paper` and
+        :meth:`equilibrium`); where ``omega_m = 0`` (the abstract plant) it changes nothing.
+        With the settle capture on ``drive-avg`` (60 cases of ``generate_cases``, against the
+        drive's settle optimum): median gap 4.65 % instead of 5.10 %, p95 12.8 % instead of
+        16.5 % (``docs/sqtoc.md``); with :meth:`equilibrium`, median -24 % time to band
+        (``benchmarks/bench_sqtoc_back_emf.py``).
     band_aim : float
         [Nm] Beyond the paper: the time-optimal part aims at the nearest point of the ball
         ``|x3 - x3_ref| <= band_aim`` instead of ``x3_ref`` itself (Gamma is built for
         ``x3_aim = x3_ref - clip(x3_ref - x3, -band_aim, band_aim)``); the LQR, whose region
-        is centred at the true steady state, finishes the last ``band_aim``.  0 is the
-        paper's controller.  The default 0.05 Nm (a fifth of the x3 band) was measured on 60
-        cases: median gap to the point optimum 0.12 % instead of 0.38 %, worst 1.0 % instead
-        of 2.5 %; 0.1 Nm lets 2 of 60 cases leave the band again, 0.2 Nm breaks the loop.
+        is centred at the true steady state, finishes the last ``band_aim``.  0 (default) is
+        the paper's aim; the settle capture needs none.  :meth:`equilibrium`'s 0.05 Nm (a fifth
+        of the x3 band) was measured on 60 cases without the capture: median gap to the point
+        optimum 0.12 % instead of 0.38 %, worst 1.0 % instead of 2.5 %; 0.1 Nm lets 2 of 60
+        cases leave the band again, 0.2 Nm breaks the loop.
     settle_share : float
         Beyond the paper (settle-aware, ``docs/sqtoc.md``), in ``[0, 1)``: Gamma ends on the
         in-band swing entry ``x_T`` with ``x0`` at ``settle_share`` of the ``x0`` band below
         (above) ``x0_ss`` instead of on ``x_ss`` (``models.gamma.settle_gamma_expressions``),
-        and the swing capture is on.  0 (default): the paper's Gamma, no capture.
+        and the swing capture is on.  0: the paper's Gamma, no capture.  The default 0.95.
     corner_capture : bool
         The band-corner capture (:func:`_corner_capture`, the preset :meth:`settle`): the
         swing may peak beyond ``x3_ref`` (braked at the edge of the ``x0`` band) and is
-        predicted from the end of the torque ramp that starts it.  Off: the swing that peaks
-        exactly at ``x3_ref`` only (the first settle preset).  Needs ``settle_share > 0``.
+        predicted from the end of the torque ramp that starts it (default on).  Off: the
+        swing that peaks exactly at ``x3_ref`` only (the first settle preset).  Needs
+        ``settle_share > 0``.
     capture_share : float
         In ``(0, 1)``: the capture's swings stay within this share of the ``x3`` band, and
         the brake holds ``x0`` at this share of the ``x0`` band.
@@ -132,39 +148,42 @@ class SQTOCConfig:
     capture_slew_periods : float
         ... and where the torque reaches the swing's value within this many periods of full
         slew (``u_hat h/tau0`` a period).  The :meth:`settle` preset's 30 is more than the
-        25.2 periods of a ramp across the whole range ``+-x0_hat``: no limit.
+        25.2 periods of a ramp across the whole range ``+-x0_hat``: no limit (the default).
     capture_rest : float
         First capture only: ``|x2|`` below this share of the largest in-band swing counts
         as at rest.
-    estimate_std : float
+    estimate_std : float or None
         [Nm] Settle-aware only: the standard deviation of the state estimate's error in the
         band's ``x3`` units, as the swing's peak sees it (:func:`estimate_std`, from the
-        Kalman filter's steady-state covariance).  0 (default): an exact state, the abstract
-        plant.  The swing entry of Gamma (``settle_share``) and the capture's swings and
+        Kalman filter's steady-state covariance).  ``None`` (default): the error of the filter
+        that feeds the SQTOC, which the deployed controller fills in
+        (:func:`tscontrol.control.controller.deployed_sqtoc_config`, :meth:`with_estimate`);
+        where the SQTOC sees the exact state (:func:`sqtoc_function` called on its own, the
+        abstract plant) it counts as 0.  The swing entry of Gamma (``settle_share``) and the capture's swings and
         brake (``capture_share``) are pulled in from the band edge by
         ``margin_sigmas * estimate_std`` (:func:`settle_margin`).
     margin_sigmas : float
         ``k``: the margin is this many standard deviations of the estimate's error.
     lqr_in_capture : bool
         Settle-aware only: the LQR may take over inside its region while the capture applies
-        (off: the capture holds its swing until ``TOP_SHARE`` of ``x_ss``).
+        (default on; off: the capture holds its swing until ``TOP_SHARE`` of ``x_ss``).
     """
 
     lqr: LQRConfig = LQRConfig()
     use_lqr: bool = True
     blending: bool = True
     reversal: bool = True
-    back_emf: bool = False
-    band_aim: float = 0.05
-    settle_share: float = 0.0
-    corner_capture: bool = False
+    back_emf: bool = True
+    band_aim: float = 0.0
+    settle_share: float = 0.95
+    corner_capture: bool = True
     capture_share: float = 0.95
     capture_periods: float = 5.0
-    capture_slew_periods: float = 3.0
+    capture_slew_periods: float = 30.0
     capture_rest: float = 0.05
-    estimate_std: float = 0.0
+    estimate_std: float | None = None
     margin_sigmas: float = 3.0
-    lqr_in_capture: bool = False
+    lqr_in_capture: bool = True
 
     def __post_init__(self):
         checks = {
@@ -175,66 +194,75 @@ class SQTOCConfig:
             "capture_periods": self.capture_periods >= 0,
             "capture_slew_periods": self.capture_slew_periods > 0,
             "capture_rest": self.capture_rest >= 0,
-            "estimate_std": self.estimate_std >= 0,
+            "estimate_std": self.estimate_std is None or self.estimate_std >= 0,
             "margin_sigmas": self.margin_sigmas >= 0,
         }
         for name, ok in checks.items():
             v = getattr(self, name)
+            if name == "estimate_std" and v is None:
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and ok):
                 raise InputError(f"SQTOCConfig.{name} = {v!r} is out of range")
 
     @classmethod
     def paper(cls, **changes) -> "SQTOCConfig":
         """The paper's SQTOC (section 4): aim at ``x3_ref`` itself, no settle capture."""
-        return dataclasses.replace(cls(band_aim=0.0, settle_share=0.0), **changes)
+        base = cls(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
+                   capture_slew_periods=3.0, lqr_in_capture=False)
+        return dataclasses.replace(base, **changes)
+
+    @classmethod
+    def equilibrium(cls, **changes) -> "SQTOCConfig":
+        """The previous default: the paper's law aiming at the nearest point of the ball
+        ``|x3 - x3_ref| <= 0.05 Nm`` (``band_aim``), no settle capture.  It steers to the
+        equilibrium and settles later than the default on small steps (``docs/sqtoc.md``)."""
+        return dataclasses.replace(cls.paper(band_aim=0.05), **changes)
 
     @classmethod
     def settle(cls, **changes) -> "SQTOCConfig":
-        """The settle-aware SQTOC (beyond the paper, ``docs/sqtoc.md``): Gamma ends on the
-        swing entry at ``settle_share = 0.95`` of the band, and the band-corner capture
-        (``corner_capture``, no ramp limit) takes over as soon as the swing that follows a
-        torque ramp stays in the band.  ``settle(settle_share=0.9, corner_capture=False,
-        capture_slew_periods=3.0)`` is the first settle preset (the swing that peaks exactly
-        at ``x3_ref``, within 3 periods of slew)."""
-        return dataclasses.replace(
-            cls(band_aim=0.0, settle_share=0.95, corner_capture=True, capture_slew_periods=30.0), **changes
-        )
+        """The settle-aware SQTOC, the default (``docs/sqtoc.md``): Gamma ends on the swing entry
+        at ``settle_share = 0.95`` of the band, and the band-corner capture (``corner_capture``,
+        no ramp limit) takes over as soon as the swing that follows a torque ramp stays in the
+        band; the LQR may finish inside the capture.  ``settle(settle_share=0.9,
+        corner_capture=False, capture_slew_periods=3.0, lqr_in_capture=False)`` is the first
+        settle preset (the swing that peaks exactly at ``x3_ref``, within 3 periods of slew)."""
+        return dataclasses.replace(cls(), **changes)
 
     def with_estimate(self, pars: DrivePars, kalman_config=None) -> "SQTOCConfig":
         """This config with ``estimate_std`` of the Kalman filter that feeds it
         (:func:`estimate_std`), for the deployed loop; unchanged unless settle-aware
-        (``settle_share > 0``).  On the abstract plant (an exact state) use the config as it is."""
-        if self.settle_share == 0:
+        (``settle_share > 0``) and ``estimate_std`` is ``None``.  On the abstract plant (an
+        exact state) use the config as it is."""
+        if self.settle_share == 0 or self.estimate_std is not None:
             return self
         return dataclasses.replace(self, estimate_std=estimate_std(pars, kalman_config))
 
 
-#: The named SQTOC configurations (``tscontrol compare --sqtoc``, :func:`sqtoc_preset`).
-SQTOC_PRESETS = ("default", "settle", "paper")
+#: The named SQTOC configurations (``tscontrol compare --sqtoc``, :func:`sqtoc_preset`); the first
+#: is the default.
+SQTOC_PRESETS = ("settle", "equilibrium", "paper")
 
 
 def sqtoc_preset(name: str, pars: DrivePars | None = None, kalman_config=None) -> SQTOCConfig:
     """The SQTOC configuration named ``name`` (:data:`SQTOC_PRESETS`).
 
-    * ``"default"``: :class:`SQTOCConfig` (band aim, the toolbox's default);
-    * ``"settle"``: :meth:`SQTOCConfig.settle` with ``lqr_in_capture``, the settle-aware
-      candidate measured in ``docs/sqtoc.md``; with ``pars`` (the deployed loop, whose state is
-      the Kalman filter's estimate) also :meth:`SQTOCConfig.with_estimate`;
+    * ``"settle"``: :class:`SQTOCConfig` itself, the settle-aware default;
+    * ``"equilibrium"``: :meth:`SQTOCConfig.equilibrium`, the previous default;
     * ``"paper"``: :meth:`SQTOCConfig.paper` (section 4 as printed, for the paper's figures).
+
+    With ``pars`` (the deployed loop, whose state is the Kalman filter's estimate) the result
+    has its ``estimate_std`` filled in (:meth:`SQTOCConfig.with_estimate`, with ``kalman_config``).
 
     Raises
     ------
     InputError
         ``name`` is not a preset.
     """
-    if name == "default":
-        return SQTOCConfig()
-    if name == "paper":
-        return SQTOCConfig.paper()
-    if name == "settle":
-        cfg = SQTOCConfig.settle(lqr_in_capture=True)
-        return cfg if pars is None else cfg.with_estimate(pars, kalman_config)
-    raise InputError(f"SQTOC preset must be one of {', '.join(SQTOC_PRESETS)}, got {name!r}")
+    presets = {"settle": SQTOCConfig, "equilibrium": SQTOCConfig.equilibrium, "paper": SQTOCConfig.paper}
+    if name not in presets:
+        raise InputError(f"SQTOC preset must be one of {', '.join(SQTOC_PRESETS)}, got {name!r}")
+    cfg = presets[name]()
+    return cfg if pars is None else cfg.with_estimate(pars, kalman_config)
 
 
 def estimate_std(pars: DrivePars, kalman_config=None) -> float:
@@ -263,16 +291,17 @@ def settle_margin(pars: DrivePars, config: SQTOCConfig) -> tuple:
     Both shares lose ``margin_sigmas * estimate_std / w3`` (``w3`` the ``x3`` half-width of
     :func:`tscontrol.targets.band_halfwidth`); with ``estimate_std = 0`` (the abstract plant)
     they are the config's own.  Raises :class:`~tscontrol.errors.ParameterError` when the
-    margin leaves less than 5 % of the band to either.
+    margin leaves less than 5 % of the band to either; ``estimate_std = None`` counts as 0.
     """
     hw3 = float(band_halfwidth(pars)[3])
-    m = config.margin_sigmas * config.estimate_std / hw3
+    std = config.estimate_std or 0.0  # None: an exact state (no filter filled it in)
+    m = config.margin_sigmas * std / hw3
     if m == 0:
         return config.settle_share, config.capture_share
     ss, cs = config.settle_share - m, config.capture_share - m
     if not (ss >= 0.05 and cs >= 0.05):
         raise ParameterError(
-            f"settle capture: the estimate's margin ({config.margin_sigmas:g} x {config.estimate_std:.3g} Nm = "
+            f"settle capture: the estimate's margin ({config.margin_sigmas:g} x {std:.3g} Nm = "
             f"{m:.3g} of the x3 band) leaves settle_share {ss:.3g}, capture_share {cs:.3g} (at least 0.05 each)"
         )
     return ss, cs
