@@ -15,7 +15,10 @@ and through ``casadi.external`` on the compiled library.
 
 ``--preset robust|adaptive`` builds (b) with ``ControllerConfig.robust()`` or ``.adaptive()``
 (the adaptive Kalman filter's 8x8 covariance step) and records its inputs in that
-controller's own closed loop.
+controller's own closed loop.  ``--sqtoc default|settle|paper`` builds (a) and the SQTOC inside
+(b) with ``tscontrol.control.sqtoc.sqtoc_preset(name, pars)`` (``settle``: with the Kalman
+filter's estimate margin, as deployed), replacing the controller preset's own SQTOC tuning; without
+it, (a) is ``SQTOCConfig()`` and (b) the controller preset's SQTOC.
 
 Deterministic figures beside the timings (``tscontrol.codegen.icount``; ``--icount-only``
 skips the timings): executed instructions per call of (a) and (b), worst case and median over
@@ -29,7 +32,7 @@ and of the Fig. 4 step with injected faults (the safe state), spread over every 
 and the safe state.  Each column that lacks its tool is skipped with the ``apt-get install``
 line that provides it (valgrind; gcc-arm-linux-gnueabihf qemu-user).
 
-    python benchmarks/bench_codegen.py --icount-only [--per-mode 12]
+    python benchmarks/bench_codegen.py --icount-only [--per-mode 12] [--sqtoc settle]
 
 ``--profile`` prints where the controller step's instructions go (x86-64, double, callgrind,
 ``tscontrol.codegen.icount.profile_x86``): the mean per call of each SX stage and switch case
@@ -42,6 +45,7 @@ the same inputs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import os
 import platform
@@ -112,15 +116,15 @@ def _spread(keys, per_key, rng):
     return sorted(idx)
 
 
-def icount_samples(pars, cc, per_mode, rng):
+def icount_samples(pars, cc, per_mode, rng, sqtoc_config=None):
     """The recorded inputs of the instruction counts: ``({"sqtoc": [...], "controller_step": [...]},
-    {name: [label per input]})``."""
+    {name: [label per input]})``; the SQTOC inputs spread over the modes of ``sqtoc_config``."""
     from tscontrol.control import controller as ctl
     from tscontrol.control import sqtoc as sq
 
     names = {v: k for k, v in sq.MODES.items()}
     S = sqtoc_samples(pars, K_INPUTS, rng)
-    f = codegen.sqtoc_decision_function(pars)
+    f = codegen.sqtoc_decision_function(pars, sqtoc_config)
     modes = np.asarray(f(*S)[1]).ravel().astype(int)
     ia = _spread(modes, per_mode, rng)
     samples = {"sqtoc": [tuple(x[:, k] for x in S) for k in ia]}
@@ -139,22 +143,23 @@ def icount_samples(pars, cc, per_mode, rng):
     return samples, labels
 
 
-def icount_report(pars, cc, per_mode, opt):
+def icount_report(pars, cc, per_mode, opt, sqtoc_config=None, sqtoc_name="default"):
     """Print the instruction-count and code-size tables (both real types, x86 and ARM)."""
     from tscontrol.codegen import icount
 
     have = icount.tools()
-    samples, labels = icount_samples(pars, cc, per_mode, np.random.default_rng(13))
+    samples, labels = icount_samples(pars, cc, per_mode, np.random.default_rng(13), sqtoc_config)
     n = {k: len(v) for k, v in samples.items()}
     print(f"Executed instructions per call (worst case / median over {n['sqtoc']} SQTOC inputs of every mode and "
-          f"{n['controller_step']} controller periods of the Fig. 4, Fig. 5 and fault loops)")
+          f"{n['controller_step']} controller periods of the Fig. 4, Fig. 5 and fault loops; SQTOC preset {sqtoc_name})")
     goal = {("sqtoc", "x86"): 800, ("sqtoc", "arm"): 800, ("controller_step", "x86", "double"): 3500,
             ("controller_step", "arm", "float"): 2500}
     rows, sizes = [], {}
     for fl in (False, True):
         real = "float" if fl else "double"
         with tempfile.TemporaryDirectory() as tmp:
-            gen = codegen.generate_controller(pars, tmp, float_type=fl, controller_config=cc)
+            gen = codegen.generate_controller(pars, tmp, float_type=fl, controller_config=cc,
+                                              sqtoc_config=sqtoc_config)
             counts = {}
             for col, fn in (("x86", lambda: icount.count_x86(gen, samples, opt=opt)),
                             ("arm", lambda: icount.count_arm(gen, samples))):
@@ -194,7 +199,7 @@ def icount_report(pars, cc, per_mode, opt):
             print(f"  {real}: " + "; ".join(f"{k}.o {t}/{d}/{b}" for k, (t, d, b) in sz.items()))
 
 
-def profile_report(pars, cc, per_mode):
+def profile_report(pars, cc, per_mode, sqtoc_config=None):
     """Print the controller step's instructions per stage (x86-64, double, callgrind)."""
     from tscontrol.codegen import icount
 
@@ -202,13 +207,13 @@ def profile_report(pars, cc, per_mode):
     if why is not None:
         print(f"profile skipped: {why}")
         return
-    samples, labels = icount_samples(pars, cc, per_mode, np.random.default_rng(13))
+    samples, labels = icount_samples(pars, cc, per_mode, np.random.default_rng(13), sqtoc_config)
     lab = [x.split(":")[1] for x in labels["controller_step"]]
     groups = {"time-optimal": lambda m: m not in ("lqr", "safe"), "LQR": lambda m: m == "lqr",
               "safe state": lambda m: m == "safe"}
     prof = {}
     with tempfile.TemporaryDirectory() as tmp:
-        gen = codegen.generate_controller(pars, tmp, controller_config=cc)
+        gen = codegen.generate_controller(pars, tmp, controller_config=cc, sqtoc_config=sqtoc_config)
         stages = [n for n in icount.casadi_function_names(gen).values() if n != "sqtoc"]
         for g, sel in groups.items():
             s = [x for x, m in zip(samples["controller_step"], lab) if sel(m)]
@@ -239,6 +244,9 @@ def main():
     ap.add_argument("--opt", default="-O2", help='optimisation flags of the harness build, e.g. "-O2 -fno-math-errno"')
     ap.add_argument("--preset", default="default", choices=("default", "robust", "adaptive"),
                     help="controller configuration of (b)")
+    ap.add_argument("--sqtoc", default=None, choices=("default", "settle", "paper"),
+                    help="SQTOC preset of (a) and inside (b) (sqtoc_preset(name, pars)); default: SQTOCConfig() "
+                         "for (a), the controller preset's for (b)")
     ap.add_argument("--icount-only", action="store_true", help="only the instruction counts and code sizes")
     ap.add_argument("--no-icount", action="store_true", help="only the timings")
     ap.add_argument("--profile", action="store_true", help="only the controller step's instructions per stage")
@@ -249,17 +257,23 @@ def main():
 
     cc = {"default": None, "robust": ControllerConfig.robust(), "adaptive": ControllerConfig.adaptive()}[args.preset]
     pars = DrivePars()
+    sqc = None
+    if args.sqtoc is not None:
+        from tscontrol.control.sqtoc import sqtoc_preset
+
+        sqc = sqtoc_preset(args.sqtoc, pars)
+        cc = dataclasses.replace(cc or ControllerConfig(), sqtoc=sqc)
     rng = np.random.default_rng(2015)
     if args.profile:
-        profile_report(pars, cc, args.per_mode)
+        profile_report(pars, cc, args.per_mode, sqc)
         return
     if not args.no_icount:
-        icount_report(pars, cc, args.per_mode, args.opt)
+        icount_report(pars, cc, args.per_mode, args.opt, sqc, args.sqtoc or "default")
         if args.icount_only:
             return
 
     with tempfile.TemporaryDirectory() as tmp:
-        gen = codegen.generate_controller(pars, tmp, float_type=args.float, controller_config=cc)
+        gen = codegen.generate_controller(pars, tmp, float_type=args.float, controller_config=cc, sqtoc_config=sqc)
         samples = {}
         S = sqtoc_samples(pars, K_INPUTS, rng)
         samples["sqtoc"] = [tuple(x[:, k] for x in S) for k in range(K_INPUTS)]
@@ -270,7 +284,7 @@ def main():
         exe = codegen.build_bench(gen, samples, opt=args.opt)
         c = codegen.run_bench(exe, args.calls, args.batch)
 
-        py = {"sqtoc": codegen.sqtoc_decision_function(pars)}
+        py = {"sqtoc": codegen.sqtoc_decision_function(pars, sqc)}
         if have_b:
             from tscontrol.control.controller import controller_step_function
 
@@ -285,7 +299,7 @@ def main():
 
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"CasADi {ca.__version__}, gcc {args.opt}, {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {load}, real type {gen.real}, controller preset {args.preset}")
+          f"load average {load}, real type {gen.real}, controller preset {args.preset}, SQTOC preset {args.sqtoc or 'default'}")
     print("C: ns per call over batches of --batch calls (median, best and worst batch); Python: one call")
     print(f"{'function':<18} {'C median ns':>12} {'C min':>8} {'C max':>8} {'calls':>9} "
           f"{'Python VM ns':>13} {'Python ext ns':>14} {'goal ns':>8}")
