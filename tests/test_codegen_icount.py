@@ -82,10 +82,10 @@ def _sqtoc_body(gen):
 
 
 def test_generated_code_makes_fewer_libm_calls(setup):
-    """Structure, not speed: no fmin/fmax or floor call is left to libm, and the SQTOC's
-    half-circle tests and Gamma branches need no sin/cos of their own (before: 30 sin/cos
-    call sites, 6 floor; now those of the three rollback rotations, the four Gamma points
-    and the two shared Gamma branches)."""
+    """Structure, not speed: no fmin/fmax or floor call is left to libm, and the trig-light
+    SQTOC (before: 30 sin/cos call sites, 6 floor, 3 asin) has one atan2 per plan (its landing
+    angle), one acos per Gamma point, no asin, and sin/cos only for the three rollback cuts'
+    rotations and one sin per shared Gamma branch."""
     import re
 
     gen, _ = setup
@@ -94,8 +94,8 @@ def test_generated_code_makes_fewer_libm_calls(setup):
     body = _sqtoc_body(gen)
     calls = {f: len(re.findall(rf"\b{f}\(", body)) for f in ("sin", "cos", "floor", "atan2", "asin", "acos")}
     assert calls["floor"] == 0
-    assert calls["sin"] + calls["cos"] <= 14, calls
-    assert calls["atan2"] == calls["asin"] == 3 and calls["acos"] == 4, calls  # one per plan / Gamma point
+    assert calls["sin"] + calls["cos"] <= 8, calls
+    assert calls["atan2"] == 3 and calls["asin"] == 0 and calls["acos"] == 4, calls  # one per plan / Gamma point
 
 
 def _branch_inputs(pars):

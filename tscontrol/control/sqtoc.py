@@ -54,6 +54,7 @@ from tscontrol.control.kalman import KalmanConfig, kalman_design
 from tscontrol.control.lqr import LQRConfig, lqr_design
 from tscontrol.errors import InputError, ParameterError
 from tscontrol.models.abstract import closed_form_response, reachable_limits, steady_state
+from tscontrol.models.gamma import _branch as _gamma_branch
 from tscontrol.models.gamma import gamma_branches, gamma_expressions, settle_gamma_expressions
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth
@@ -288,7 +289,13 @@ def _sanitise(v, big):
 
 
 class _Geometry:
-    """SX building blocks of the closed-form predictions (eqs. (17)-(20), (43)-(46))."""
+    """SX building blocks of the closed-form predictions (eqs. (17)-(20), (43)-(46)).
+
+    Trig-light (``docs/codegen.md``): the Gamma branch constants are computed once per period
+    (one ``sin`` per branch), a Gamma point costs one ``acos``, the rollback's landing point is
+    the circles' intersection itself (no rotation to it) and its angle one ``atan2`` of a cross
+    and a dot product.
+    """
 
     def __init__(self, ap, d, x3_ref, u_up=None, u_dn=None, delta=None):
         self.ap = ap
@@ -296,9 +303,9 @@ class _Geometry:
         self.d = d
         self.x3_ref = x3_ref
         self.x1_ss = steady_state(ap, x3_ref, d)[1]
-        self._branches = {}
         # back-EMF variant: Gamma's x2 >= 0 branch ends with u = +u_up, the other with -u_dn
         self.asym = u_up is not None
+        dl = 0.0 if delta is None else delta
         if self.asym:
             def with_u(u):
                 ns = SimpleNamespace(**ap.to_dict())
@@ -307,110 +314,110 @@ class _Geometry:
                 return ns
 
             self.ap_up, self.ap_dn = with_u(u_up), with_u(u_dn)
+            x0_ss = steady_state(ap, x3_ref, d)[0]
+            self._branches = (_gamma_branch(self.ap_up, 1.0, x0_ss, dl), _gamma_branch(self.ap_dn, -1.0, x0_ss, dl))
+        else:
+            self.ap_up = self.ap_dn = ap
+            # the branch trigonometry depends on (x3_ref, d) only: once per period
+            self._branches = gamma_branches(ap, x3_ref, d, dl)
 
     def S(self, t, x, u):
         """Closed-form response eq. (18) for constant ``u`` over ``t`` (keeps the invariant)."""
         return ca.vertcat(*closed_form_response(self.ap, t, x, self.d, u))
 
-    def _gamma(self, ap, x2):
-        if self.delta is None:
-            # the branch trigonometry depends on (x3_ref, d) only: once per parameter set
-            key = id(ap)
-            if key not in self._branches:
-                self._branches[key] = gamma_branches(ap, self.x3_ref, self.d)
-            return gamma_expressions(ap, x2, self.x3_ref, self.d, self._branches[key])[2]
-        return settle_gamma_expressions(ap, x2, self.x3_ref, self.d, self.delta)[2]
-
     def gamma23(self, x2):
-        if self.asym:
-            g_up = self._gamma(self.ap_up, x2)
-            g_dn = self._gamma(self.ap_dn, x2)
-            return ca.if_else(x2 >= 0, g_up, g_dn)
-        return self._gamma(self.ap, x2)
+        """``Gamma_23(x2)`` (eq. (38); settle-aware: ending on the swing entry)."""
+        ap_neg = self.ap_dn if self.asym else None
+        if self.delta is None:
+            return gamma_expressions(self.ap_up, x2, self.x3_ref, self.d, self._branches, ap_neg)[2]
+        return settle_gamma_expressions(self.ap_up, x2, self.x3_ref, self.d, self.delta, self._branches, ap_neg)[2]
 
-    def landing_angle(self, x_e, s, rho_r=None, rho_c=None):
-        """Rollback angle from ``x_e`` (u = -s u_hat) to the final-arc circle, eqs. (43)-(45).
+    def landing(self, x_e, s, rho_r=None, rho_c=None):
+        """First landing of the rollback from ``x_e`` (u = -s u_hat) on Gamma's final-arc circle,
+        eqs. (43)-(45): ``(phi, y1, y2)``, the rollback angle (``_BIG`` if none) and the landing
+        point relative to the rollback centre.
 
-        The rollback circle is centred ``c_r = (x1_ss, -s r)``, the contraction circle
-        ``c_f = (x1_ss, s r)`` (radius r).  With ``v = x_e - c_r`` and ``beta = atan2(v)``
-        the intersections satisfy ``s sin(phi + beta) = (|v|^2 + 3 r^2)/(4 r |v|)``.  The
-        first non-negative angle whose landing point lies on Gamma's half of the circle
-        (``s (x1 - x1_ss) <= 0``) is returned, or ``_BIG`` if the circles do not meet.
-        With different radii (back-EMF variant: rollback circle centred ``(x1_ss, -s rho_r)``,
-        contraction circle ``(x1_ss, s rho_c)`` of radius ``rho_c``) the right-hand side is
-        ``(|v|^2 + (rho_r + rho_c)^2 - rho_c^2) / (2 (rho_r + rho_c) |v|)``.
+        The rollback circle is centred ``c_r = (x1_ss, -s rho_r)``, the contraction circle
+        ``c_f = (x1_ss, s rho_c)`` (``rho_r = rho_c = r``; the back-EMF variant's radii differ).
+        With ``v = x_e - c_r`` the landing point ``p`` (``|p| = |v|``) has ``p2 = s |v| K``, ``K =
+        (|v|^2 + (rho_r + rho_c)^2 - rho_f^2) / (2 (rho_r + rho_c) |v|)`` (``rho_f``: the radius of
+        the circle about ``c_f``, ``rho_c``, or settle-aware ``rho_c - k1 delta``), and they meet
+        iff ``K <= 1``.  Of the two intersections ``p1 = +-|v| sqrt(1 - K^2)`` the one on
+        Gamma's half (``s p1 <= 0``) is ``p1 = -s |v| sqrt(1 - K^2)``; the rollback angle from
+        ``v`` to ``p`` (counter-clockwise) is ``atan2(v x p, v . p)`` wrapped to ``[0, 2 pi)``
+        (angles within 1e-9 below 0: 0, landing now).  Settle-aware, where the circle of
+        ``rho_c - k1 delta`` cannot be reached (the last samples before ``x_T``), the circle
+        through ``x_ss`` decides, as without.
         """
         r = self.ap.r
         v1 = x_e[1] - self.x1_ss
-        if self.delta is not None:
-            # settle-aware: the contraction circle centred (x1_ss, s rho_c) has radius
-            # rho_c - k1 delta (it ends on the swing entry x_T); where it cannot be reached
-            # (the last samples before x_T), the circle through x_ss decides, as without
-            rho_r = r if rho_r is None else rho_r
-            rho_c = r if rho_c is None else rho_c
-            rho_f = rho_c - self.ap.k1 * self.delta
-            v2 = x_e[2] + s * rho_r
-            nv = ca.sqrt(v1**2 + v2**2)
-            sr = rho_r + rho_c
-            K = (nv**2 + sr**2 - rho_f**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
-            K0 = (nv**2 + sr**2 - rho_c**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
-            best = self._first_landing(v1, v2, nv, K, s)
-            return ca.if_else(best < _BIG, best, self._first_landing(v1, v2, nv, K0, s))
-        elif rho_r is None:
-            v2 = x_e[2] + s * r
-            nv = ca.sqrt(v1**2 + v2**2)
-            K = (nv**2 + 3 * r**2) / (4 * r * ca.fmax(nv, 1e-12 * r))
+        v2 = x_e[2] + s * (r if rho_r is None else rho_r)
+        nv = ca.sqrt(v1**2 + v2**2)
+        den = ca.fmax(nv, 1e-12 * r)
+        if rho_r is None:
+            K = (nv**2 + 3 * r**2) / (4 * r * den)  # rho_r = rho_c = r
         else:
-            v2 = x_e[2] + s * rho_r
-            nv = ca.sqrt(v1**2 + v2**2)
             sr = rho_r + rho_c
-            K = (nv**2 + sr**2 - rho_c**2) / (2 * sr * ca.fmax(nv, 1e-12 * r))
-        return self._first_landing(v1, v2, nv, K, s)
-
-    def _first_landing(self, v1, v2, nv, K, s):
-        """First non-negative rollback angle landing on Gamma's half (``_BIG``: none).
-
-        The two solutions of ``s sin(psi) = K`` are ``psi = s asin K`` and ``pi - s asin K``,
-        ``phi = psi - beta`` wrapped to ``[0, 2 pi)``.  The landing point ``c_r + R(phi) v``
-        has the first coordinate ``x1_ss + |v| cos(phi + beta) = x1_ss + |v| cos(psi)``, and
-        ``cos(psi) = +-sqrt(1 - K^2)``: the half-circle test needs no trigonometry.  The wrap
-        uses ``floor((phi + tol)/(2 pi))``, which is -1, 0 or 1 here (``|psi - beta| < 5 pi/2``).
-        """
-        r = self.ap.r
-        meet = K <= 1.0 + 1e-12
+            K = (nv**2 + sr**2 - rho_c**2) / (2 * sr * den)
+        if self.delta is not None:
+            rr = r if rho_r is None else rho_r
+            rc = r if rho_c is None else rho_c
+            sr = rr + rc
+            rho_f = rc - self.ap.k1 * self.delta
+            K_f = (nv**2 + sr**2 - rho_f**2) / (2 * sr * den)
+            meet_f = K_f <= 1.0 + 1e-12
+            meet = ca.logic_or(meet_f, K <= 1.0 + 1e-12)
+            K = ca.if_else(meet_f, K_f, K)
+        else:
+            meet = K <= 1.0 + 1e-12
         Kc = ca.fmin(K, 1.0)
-        asK = ca.asin(Kc)
-        c = ca.sqrt(ca.fmax(1.0 - Kc * Kc, 0.0))  # cos(asin K)
-        beta = ca.atan2(v2, v1)
-        two_pi = 2 * math.pi
-        tol = 1e-9
-        best = _BIG
-        for psi, cos_psi in ((s * asK, c), (math.pi - s * asK, -c)):
-            phi = psi - beta
-            q = (phi + tol) / two_pi
-            phi = phi - two_pi * ca.if_else(q < 0, -1.0, ca.if_else(q >= 1, 1.0, 0.0))  # floor(q)
-            phi = ca.fmax(phi, 0.0)
-            # landing point relative to the rollback centre: first coordinate |v| cos(psi)
-            y1 = nv * cos_psi
-            ok = ca.logic_and(meet, s * y1 <= 1e-9 * r)
-            best = ca.if_else(ok, ca.fmin(best, phi), best)
-        return best
+        c = ca.sqrt(ca.fmax(1.0 - Kc * Kc, 0.0))
+        y1, y2 = -s * nv * c, s * nv * Kc
+        phi = ca.atan2(v1 * y2 - v2 * y1, v1 * y1 + v2 * y2)
+        phi = ca.if_else(phi < -1e-9, phi + 2 * math.pi, ca.fmax(phi, 0.0))
+        return ca.if_else(meet, phi, _BIG), y1, y2
+
+    def landing_angle(self, x_e, s, rho_r=None, rho_c=None):
+        """The rollback angle of :meth:`landing` (``_BIG``: the circles do not meet)."""
+        return self.landing(x_e, s, rho_r, rho_c)[0]
 
     def rollback(self, x_e, s, u_hat_dir):
-        """``x_r`` and ``t_r``: rollback with ``u = -s u_hat`` cut at the torque limit, eq. (46)."""
+        """``x_r`` and ``t_r``: rollback with ``u = -s u_hat`` cut at the torque limit, eq. (46).
+
+        Landing first: ``x_r`` is the landing point of :meth:`landing` (``x0`` and ``x3`` from the
+        time ``phi/omega_c``, no rotation to it); cut at the limit: the closed-form response over
+        ``t_c``."""
         ap = self.ap
+        w = ap.omega_c
         u_r = -s * u_hat_dir
         if self.asym:
-            rho_r = ap.k_u * u_hat_dir / ap.omega_c
-            u_c = ca.if_else(s > 0, self.ap_up.u_hat, self.ap_dn.u_hat)
-            phi_land = self.landing_angle(x_e, s, rho_r, ap.k_u * u_c / ap.omega_c)
+            rho_r = ap.k_u * u_hat_dir / w
+            rho_c = ca.if_else(s > 0, self.ap_up.r, self.ap_dn.r)
         else:
-            phi_land = self.landing_angle(x_e, s)
-        # eq. (46): time until x0 reaches -s x0_hat at rate |u_r|/tau0
-        t_c = ap.tau0 * ca.fmax(s * x_e[0] + ap.x0_hat, 0.0) / ca.fmax(ca.fabs(u_r), 1e-9)
-        t_r = ca.fmin(phi_land / ap.omega_c, t_c)
-        t_r = ca.fmin(t_r, 2 * math.pi / ap.omega_c)
-        return self.S(t_r, x_e, u_r), t_r
+            rho_r = rho_c = None
+        phi_land, y1, y2 = self.landing(x_e, s, rho_r, rho_c)
+        # eq. (46): time until x0 reaches -s x0_hat at rate u_hat_dir/tau0 (> 0)
+        t_c = ap.tau0 * ca.fmax(s * x_e[0] + ap.x0_hat, 0.0) / u_hat_dir
+        lands = phi_land <= w * t_c
+        t_cut = ca.fmin(t_c, 2 * math.pi / w)
+        x_cut = closed_form_response(ap, t_cut, x_e, self.d, u_r)
+        x1_cut, x2_cut = x_cut[1], x_cut[2]
+        t_r = ca.if_else(lands, phi_land / w, t_cut)
+        x0_r = x_e[0] + u_r / ap.tau0 * t_r
+        rr = ap.r if rho_r is None else rho_r
+        x1_r = ca.if_else(lands, self.x1_ss + y1, x1_cut)
+        x2_r = ca.if_else(lands, y2 - s * rr, x2_cut)
+        x3_r = x_e[3] + (x0_r - x_e[0]) / ap.sigma - (x1_r - x_e[1]) / (ap.k1 * ap.sigma)
+        return ca.vertcat(x0_r, x1_r, x2_r, x3_r), t_r
+
+
+def _past_top(a_now, wt):
+    """``asin(a_now) + wt >= pi/2`` for ``a_now`` in ``[-1, 1]`` and a constant ``wt >= 0``,
+    without ``asin``: ``asin`` is increasing, so it is ``a_now >= sin(pi/2 - wt) = cos(wt)``
+    for ``wt < pi`` (and always true beyond)."""
+    if wt >= math.pi:
+        return ca.SX(1.0)
+    return a_now >= math.cos(wt)
 
 
 def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share):
@@ -470,7 +477,7 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share):
     a_edge = m * (x3_ref - m * hw3 - x3_c) / ca.fmax(R, tiny)
     wt = ap.omega_c * config.capture_periods * h
     ahead = a_now * math.cos(wt) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * math.sin(wt)
-    ahead = ca.if_else(ca.asin(a_now) + wt >= math.pi / 2, 1.0, ahead)
+    ahead = ca.if_else(_past_top(a_now, wt), 1.0, ahead)
     enters = ca.logic_or(ca.fabs(dlt) <= hw3, ca.logic_and(approach, ahead >= a_edge))
     T_sw = x0_ss - ap.sigma * off
     ok = ca.logic_and(enters, m * peak <= W)
@@ -563,9 +570,16 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     a_hi = ca.fmin(ap.tau0 * (ap.x0_hat - x[0]) / h, u_up)
     a_lo = ca.fmin(a_lo, a_hi)
 
+    # the one-period response is affine in the actuation (eq. (18) at the constant h): the free
+    # response once, plus alpha times the response to a unit actuation (numbers at build time)
+    x_free = geo.S(h, x, 0.0)
+    w, cs, sn = ap.omega_c, math.cos(ap.omega_c * h), math.sin(ap.omega_c * h)
+    b_h = (h / ap.tau0, ap.k_u / w * sn, ap.k_u / w * (1.0 - cs),
+           h / (ap.tau0 * ap.sigma) - ap.k_u / w * sn / (ap.k1 * ap.sigma))
+
     def plan(alpha):
         a_eff = _clip(alpha, a_lo, a_hi)
-        x_e = geo.S(h, x, a_eff)
+        x_e = ca.vertcat(*(x_free[i] + b_h[i] * a_eff for i in range(4)))
         x_r, t_r = geo.rollback(x_e, s, u_r_mag)
         m = s * (x_r[3] - geo.gamma23(x_r[2]))
         return a_eff, x_e, x_r, t_r, m
@@ -576,10 +590,11 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
 
     # 4. decision and blending
     def lerp(a1, m1, a2, m2):
-        """Actuation between a1 (m1 > 0, crossed) and a2 (m2 <= 0) where the miss is 0."""
-        lam = m1 / ca.fmax(m1 - m2, 1e-300)
-        lam = _clip(lam, 0.0, 1.0)
-        return a1 + (a2 - a1) * lam
+        """Actuation between a1 (m1 > 0, crossed) and a2 (m2 <= 0) where the miss is 0.
+
+        Used only where ``m1 > 0 >= m2``: then ``m1 - m2 >= m1 > 0`` (also rounded), so
+        ``lam = m1/(m1 - m2)`` is in ``(0, 1]`` without a guard or a clip."""
+        return a1 + (a2 - a1) * (m1 / (m1 - m2))
 
     if config.blending:
         alpha = ca.if_else(
@@ -624,7 +639,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         a_now = ca.fmin(ca.fmax(1.0 - ca.fabs(dlt) / A, -1.0), 1.0)
         wt = ap.omega_c * config.capture_periods * h
         ahead = a_now * math.cos(wt) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * math.sin(wt)
-        ahead = ca.if_else(ca.asin(a_now) + wt >= math.pi / 2, 1.0, ahead)
+        ahead = ca.if_else(_past_top(a_now, wt), 1.0, ahead)
         enters = ca.logic_or(ca.fabs(dlt) <= hw3, ahead >= 1.0 - hw3 / A)
         rest = config.capture_rest * ap.k1 * ap.sigma * hw3  # |x2| of "at rest" [rad/s]
         swing = ca.logic_and(s_m * x[2] >= -rest, enters)

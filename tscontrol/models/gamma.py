@@ -61,28 +61,51 @@ class GammaCurve:
     contraction_circle: ca.Function
 
 
-def _branch(ap: AbstractPars, s, x0_ss):
-    """Angle, junction point and hold radius of the branch with sign ``s``."""
-    theta_b = ap.omega_c * ap.tau0 * (ap.x0_hat + s * x0_ss) / ap.u_hat
+def _branch(ap: AbstractPars, s, x0_ss, delta=0.0):
+    """Angle, junction point, hold radius of the branch with sign ``s``: ``(theta_b, x2_b, y1_b,
+    r_b, ax2_b, rb2)`` with ``ax2_b = |x2_b|`` and ``rb2 = r_b^2``.
+
+    The contraction ends on ``x0 = x0_ss - s delta`` (``delta = 0``: ``x_ss``) and turns on the
+    circle of radius ``rho = r - k1 delta`` centred ``(x1_ss, s r)``; the branch angle is
+    ``theta_b = omega_c tau0 (x0_hat + s x0_ss - delta)/u_hat`` (eq. (35), capped to ``[0, pi]``).
+    Trig-light: one ``sin`` of the half angle, ``sh = sin(theta_b/2)``; then ``1 - cos theta_b =
+    2 sh^2``, so ``|x2_b| = k1 delta + 2 rho sh^2`` and ``r_b^2 = (k1 delta)^2 + 4 r rho sh^2``
+    (no cancellation for small angles).  ``y1_b`` (only for the time to go) also needs
+    ``cos(theta_b/2)``.
+    """
+    r = ap.r
+    x2_T = ap.k1 * delta
+    rho = r - x2_T
+    theta_b = ap.omega_c * ap.tau0 * (ap.x0_hat + s * x0_ss - delta) / ap.u_hat
     theta_b = ca.fmin(ca.fmax(theta_b, 0.0), ca.pi)
-    x2_b = s * ap.r * (1.0 - ca.cos(theta_b))
-    y1_b = -s * ap.r * ca.sin(theta_b)
-    r_b = 2.0 * ap.r * ca.sin(theta_b / 2.0)  # = sqrt(y1_b^2 + x2_b^2)
-    return theta_b, x2_b, y1_b, r_b
+    sh = ca.sin(0.5 * theta_b)
+    ax2_b = x2_T + 2.0 * rho * sh**2
+    x2_b = s * ax2_b
+    y1_b = -2.0 * s * rho * sh * ca.cos(0.5 * theta_b)
+    if _is_zero(delta):
+        r_b = 2.0 * r * sh
+        rb2 = r_b**2
+    else:
+        rb2 = x2_T**2 + 4.0 * r * rho * sh**2
+        r_b = ca.sqrt(rb2)
+    return theta_b, x2_b, y1_b, r_b, ax2_b, rb2
 
 
-def _hold_arc(ap: AbstractPars, s, ax2, x1_ss, theta_b, x2_b, y1_b, r_b):
+def _is_zero(v) -> bool:
+    return isinstance(v, (int, float)) and v == 0
+
+
+def _hold_arc(ap: AbstractPars, s, ax2, x1_ss, theta_b, x2_b, y1_b, rb2):
     """The hold arc (``u = 0``, ``x0 = -s x0_hat``) at ``|x2| = ax2``, eq. (38) third case,
     extended by its tip value: ``(x0, x1, x3, t_go)`` with the junction ``(y1_b, x2_b)``
-    reached after ``theta_b / omega_c`` of the final arc."""
+    reached after ``theta_b / omega_c`` of the final arc (``rb2``: the hold radius squared)."""
     w = ap.omega_c
-    ax2c = ca.fmin(ax2, r_b)
-    y1_h = -s * ca.sqrt(ca.fmax(r_b**2 - ax2c**2, 0.0))
+    y1_h = -s * ca.sqrt(ca.fmax(rb2 - ax2**2, 0.0))  # ax2 beyond the tip r_b: the tip
     x0_h = -s * ap.x0_hat
     x1_h = x1_ss + y1_h
     x3_h = (x0_h - x1_h / ap.k1) / ap.sigma
     # forward rotation is counter-clockwise at omega_c: angle from (y1_h, x2) to the junction
-    q2 = s * ax2c
+    q2 = s * ca.fmin(ax2, ca.sqrt(rb2))
     cross = y1_h * x2_b - q2 * y1_b
     dot = y1_h * y1_b + q2 * x2_b
     ang = ca.atan2(cross, dot)
@@ -90,55 +113,92 @@ def _hold_arc(ap: AbstractPars, s, ax2, x1_ss, theta_b, x2_b, y1_b, r_b):
     return x0_h, x1_h, x3_h, theta_b / w + ang / w
 
 
-def gamma_branches(ap: AbstractPars, x3_ref, d):
-    """``(branch(s=+1), branch(s=-1))``: angle, junction point and hold radius of both branches.
+def gamma_branches(ap: AbstractPars, x3_ref, d, delta=0.0):
+    """``(branch(s=+1), branch(s=-1))`` of :func:`_branch` for both branch signs.
 
     They depend on the reference and the load only, so a caller that evaluates Gamma at
-    several abscissae (the SQTOC: four per period) computes their trigonometry once and
-    passes the pair to :func:`gamma_expressions`.  The values are those of the branch sign
-    used inline (a factor ``+-1`` is exact).
+    several abscissae (the SQTOC: four per period) computes their trigonometry (one ``sin``
+    per branch) once and passes the pair to :func:`gamma_expressions` or
+    :func:`settle_gamma_expressions` (the same ``delta``).
     """
     x0_ss = steady_state(ap, x3_ref, d)[0]
-    return _branch(ap, 1.0, x0_ss), _branch(ap, -1.0, x0_ss)
+    return _branch(ap, 1.0, x0_ss, delta), _branch(ap, -1.0, x0_ss, delta)
 
 
-def gamma_expressions(ap: AbstractPars, x2, x3_ref, d, branches=None):
-    """SX expressions of the Gamma point with abscissa ``x2`` (used by the SQTOC too).
+def _gamma_point(ap: AbstractPars, x2, x3_ref, d, delta, branches, ap_neg=None):
+    """Gamma's point at abscissa ``x2`` ending on the swing entry of ``delta`` (0: ``x_ss``).
 
-    ``branches``: the pair of :func:`gamma_branches` for this ``x3_ref, d``, if the caller
-    shares it between several abscissae (same values as without it).
-
-    Returns ``(x0, x1, x3, t_go)``.
+    ``ap_neg``: the parameters of the ``x2 < 0`` branch if they differ (the back-EMF variant:
+    another ``u_hat``, so another ``r``); ``branches``: the pair of :func:`gamma_branches`
+    (computed here if None).  Trig-light: the final arc's angle ``theta = acos(1 - a)``, ``a =
+    (|x2| - k1 delta)/rho``, is the one inverse trigonometric call; ``sin theta =
+    sqrt((1 - cos theta)(1 + cos theta))``.  Returns ``(x0, x1, x3, t_go)``.
     """
     w, k1, sigma = ap.omega_c, ap.k1, ap.sigma
     x0_ss, x1_ss, _, _ = steady_state(ap, x3_ref, d)
-    s = ca.if_else(x2 >= 0, 1.0, -1.0)
-    if branches is None:
-        theta_b, x2_b, y1_b, r_b = _branch(ap, s, x0_ss)
+    pos = x2 >= 0
+    s = ca.if_else(pos, 1.0, -1.0)
+    if ap_neg is None or ap_neg is ap:
+        r, u_hat = ap.r, ap.u_hat
+        if branches is None:
+            branches = gamma_branches(ap, x3_ref, d, delta)
     else:
-        up, dn = branches
-        theta_b, x2_b, y1_b, r_b = (ca.if_else(x2 >= 0, a, b) for a, b in zip(up, dn))
+        r, u_hat = ca.if_else(pos, ap.r, ap_neg.r), ca.if_else(pos, ap.u_hat, ap_neg.u_hat)
+        if branches is None:
+            branches = (_branch(ap, 1.0, x0_ss, delta), _branch(ap_neg, -1.0, x0_ss, delta))
+    up, dn = branches
+    theta_b, x2_b, y1_b, r_b, ax2_b, rb2 = (ca.if_else(pos, p, q) for p, q in zip(up, dn))
     ax2 = ca.fabs(x2)
+    x2_T = k1 * delta
+    rho = r - x2_T
+    x0_T = x0_ss - s * delta
+    x3_T = x3_ref - s * delta / sigma
 
-    # Final arc (maximum actuation u = s u_hat), eq. (38) second case with (39).
-    theta = ca.acos(ca.fmin(ca.fmax(1.0 - ax2 / ap.r, -1.0), 1.0))
-    x0_f = x0_ss - s * ap.u_hat * theta / (w * ap.tau0)
-    x1_f = x1_ss - s * ap.r * ca.sin(theta)
-    x3_f = x3_ref - s * ap.r / (ap.tau3 * w) * (theta - ca.sin(theta))
+    # final arc (maximum actuation u = s u_hat), eq. (38) second case with (39)
+    a = ca.fmin(ca.fmax((ax2 - x2_T) / rho, 0.0), 2.0) if not _is_zero(delta) else ca.fmin(ax2 / r, 2.0)
+    cth = 1.0 - a
+    theta = ca.acos(cth)
+    sin_t = ca.sqrt((1.0 - cth) * (1.0 + cth))  # from the rounded cos: theta - sin_t stays consistent
+    x0_f = x0_T - s * u_hat * theta / (w * ap.tau0)
+    x1_f = x1_ss - s * rho * sin_t
+    if _is_zero(delta):
+        x3_f = x3_ref - s * r / (ap.tau3 * w) * (theta - sin_t)
+    else:
+        x3_f = x3_T - s / (ap.tau3 * w) * (r * theta - rho * sin_t)
     t_f = theta / w
 
-    # Hold arc (u = 0, x0 = -s x0_hat), eq. (38) third case, extended by its tip value.
-    x0_h, x1_h, x3_h, t_h = _hold_arc(ap, s, ax2, x1_ss, theta_b, x2_b, y1_b, r_b)
+    # hold arc (u = 0, x0 = -s x0_hat), eq. (38) third case, extended by its tip value
+    x0_h, x1_h, x3_h, t_h = _hold_arc(ap, s, ax2, x1_ss, theta_b, x2_b, y1_b, rb2)
 
-    on_final = ax2 <= ca.fabs(x2_b)
+    on_final = ax2 <= ax2_b
     x0 = ca.if_else(on_final, x0_f, x0_h)
     x1 = ca.if_else(on_final, x1_f, x1_h)
     x3 = ca.if_else(on_final, x3_f, x3_h)
     t_go = ca.if_else(on_final, t_f, t_h)
+    if not _is_zero(delta):
+        # the swing (|x2| < k1 delta): x0 = x0_T, rises to x3_ref at x2 = 0
+        c = ca.sqrt(ca.fmax(x2_T**2 - x2**2, 0.0))  # x2_T cos of the swing's angle
+        on_swing = ax2 < x2_T
+        x0 = ca.if_else(on_swing, x0_T, x0)
+        x1 = ca.if_else(on_swing, x1_ss - s * c, x1)
+        x3 = ca.if_else(on_swing, x3_T + s * c / (k1 * sigma), x3)
+        t_go = ca.if_else(on_swing, -ca.asin(c / x2_T) / w, t_go)
     return x0, x1, x3, t_go
 
 
-def settle_gamma_expressions(ap: AbstractPars, x2, x3_ref, d, delta):
+def gamma_expressions(ap: AbstractPars, x2, x3_ref, d, branches=None, ap_neg=None):
+    """SX expressions of the Gamma point with abscissa ``x2`` (used by the SQTOC too).
+
+    ``branches``: the pair of :func:`gamma_branches` for this ``x3_ref, d``, if the caller
+    shares it between several abscissae (same values as without it).  ``ap_neg``: the
+    parameters of the ``x2 < 0`` branch if they differ from ``ap`` (back-EMF variant).
+
+    Returns ``(x0, x1, x3, t_go)``.
+    """
+    return _gamma_point(ap, x2, x3_ref, d, 0.0, branches, ap_neg)
+
+
+def settle_gamma_expressions(ap: AbstractPars, x2, x3_ref, d, delta, branches=None, ap_neg=None):
     """Gamma ending on the *swing entry* ``x_T`` instead of ``x_ss`` (beyond the paper).
 
     The settle-aware SQTOC (``SQTOCConfig(settle_share > 0)``, ``docs/sqtoc.md``) steers to
@@ -150,44 +210,10 @@ def settle_gamma_expressions(ap: AbstractPars, x2, x3_ref, d, delta):
     The contraction (``u = s u_hat`` backwards from ``x_T`` until ``x0 = -s x0_hat``, then
     ``u = 0``) follows the circle centred ``(x1_ss, s r)`` of radius ``rho = r - k1 delta``;
     for ``|x2| < k1 delta`` the curve is the swing itself.  ``delta = 0`` is
-    :func:`gamma_expressions`.  Returns ``(x0, x1, x3, t_go)`` (``t_go``: time to ``x_T``).
+    :func:`gamma_expressions`.  ``branches``: :func:`gamma_branches` with this ``delta``.
+    Returns ``(x0, x1, x3, t_go)`` (``t_go``: time to ``x_T``).
     """
-    w, k1, sigma = ap.omega_c, ap.k1, ap.sigma
-    x0_ss, x1_ss, _, _ = steady_state(ap, x3_ref, d)
-    s = ca.if_else(x2 >= 0, 1.0, -1.0)
-    ax2 = ca.fabs(x2)
-    r = ap.r
-    x2_T = k1 * delta
-    rho = r - x2_T
-    x0_T = x0_ss - s * delta
-    x3_T = x3_ref - s * delta / sigma
-    # junction with the hold at x0 = -s x0_hat
-    theta_b = ap.omega_c * ap.tau0 * (ap.x0_hat + s * x0_T) / ap.u_hat
-    theta_b = ca.fmin(ca.fmax(theta_b, 0.0), ca.pi)
-    x2_b = s * (r - rho * ca.cos(theta_b))
-    y1_b = -s * rho * ca.sin(theta_b)
-    r_b = ca.sqrt(y1_b**2 + x2_b**2)
-    # final arc
-    cth = ca.fmin(ca.fmax((r - ax2) / rho, -1.0), 1.0)
-    theta = ca.acos(cth)
-    x0_f = x0_T - s * ap.u_hat * theta / (w * ap.tau0)
-    x1_f = x1_ss - s * rho * ca.sin(theta)
-    x3_f = x3_T - s / (ap.tau3 * w) * (r * theta - rho * ca.sin(theta))
-    t_f = theta / w
-    # the swing (|x2| < k1 delta): x0 = x0_T, rises to x3_ref at x2 = 0
-    q = ca.fmin(ax2 / ca.fmax(x2_T, 1e-12 * r), 1.0)
-    x3_w = x3_T + s * delta / sigma * ca.sqrt(ca.fmax(1.0 - q**2, 0.0))
-    x1_w = x1_ss - s * x2_T * ca.sqrt(ca.fmax(1.0 - q**2, 0.0))
-    t_w = -ca.asin(ca.sqrt(ca.fmax(1.0 - q**2, 0.0))) / w
-    # hold arc, extended by its tip value
-    x0_h, x1_h, x3_h, t_h = _hold_arc(ap, s, ax2, x1_ss, theta_b, x2_b, y1_b, r_b)
-    on_swing = ax2 < x2_T
-    on_final = ax2 <= ca.fabs(x2_b)
-    x0 = ca.if_else(on_swing, x0_T, ca.if_else(on_final, x0_f, x0_h))
-    x1 = ca.if_else(on_swing, x1_w, ca.if_else(on_final, x1_f, x1_h))
-    x3 = ca.if_else(on_swing, x3_w, ca.if_else(on_final, x3_f, x3_h))
-    t_go = ca.if_else(on_swing, t_w, ca.if_else(on_final, t_f, t_h))
-    return x0, x1, x3, t_go
+    return _gamma_point(ap, x2, x3_ref, d, delta, branches, ap_neg)
 
 
 @lru_cache(maxsize=32)
@@ -214,7 +240,7 @@ def gamma_curve(pars: DrivePars) -> GammaCurve:
     outs = []
     pts = []
     for s in (-1.0, 1.0):  # '+' branch (hold at +x0_hat) has s = -1
-        theta_b, x2_b, y1_b, r_b = _branch(ap, s, x0_ss)
+        theta_b, x2_b, y1_b, r_b, _, _ = _branch(ap, s, x0_ss)
         x0_b = -s * ap.x0_hat
         x3_b = x3_ref - s * ap.r / (ap.tau3 * w) * (theta_b - ca.sin(theta_b))  # eq. (36)
         pts.append(ca.vertcat(x0_b, x1_ss + y1_b, x2_b, x3_b))
