@@ -83,19 +83,20 @@ def _sqtoc_body(gen):
 
 def test_generated_code_makes_fewer_libm_calls(setup):
     """Structure, not speed: no fmin/fmax or floor call is left to libm, and the trig-light
-    SQTOC (before: 30 sin/cos call sites, 6 floor, 3 asin) has one atan2 per plan (its landing
-    angle), one acos per Gamma point, no asin, and sin/cos only for the three rollback cuts'
-    rotations and one sin per shared Gamma branch."""
+    SQTOC (before: 30 sin/cos call sites, 6 floor, 3 asin, 3 atan2) has one atan per plan (its
+    landing angle), one acos per Gamma point, no asin or atan2, and sin/cos only for the three
+    rollback cuts' rotations and one sin per shared Gamma branch."""
     import re
 
     gen, _ = setup
     text = gen.source.read_text()
     assert not re.search(r"\bfm(in|ax)f?\(", text)
     body = _sqtoc_body(gen)
-    calls = {f: len(re.findall(rf"\b{f}\(", body)) for f in ("sin", "cos", "floor", "atan2", "asin", "acos")}
+    calls = {f: len(re.findall(rf"\b{f}\(", body)) for f in ("sin", "cos", "floor", "atan2", "atan", "asin", "acos")}
     assert calls["floor"] == 0
     assert calls["sin"] + calls["cos"] <= 8, calls
-    assert calls["atan2"] == 3 and calls["asin"] == 0 and calls["acos"] == 4, calls  # one per plan / Gamma point
+    assert calls["atan2"] == calls["asin"] == 0, calls
+    assert calls["atan"] == 3 and calls["acos"] == 4, calls  # one per plan / Gamma point
 
 
 def _branch_inputs(pars):

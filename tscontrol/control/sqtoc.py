@@ -284,8 +284,13 @@ def _clip(v, lo, hi):
 
 
 def _sanitise(v, big):
-    """Finite value in ``[-big, big]``: +-inf to the bound, NaN to 0 (no fmin/fmax NaN rules)."""
-    return ca.if_else(ca.fabs(v) <= big, v, ca.if_else(v > 0, big, ca.if_else(v < 0, -big, 0.0)))
+    """Finite value in ``[-big, big]``: +-inf to the bound, NaN to 0 (no fmin/fmax NaN rules).
+
+    A sum of three selections, each 0 unless its comparison holds: ``v`` where ``|v| <= big``,
+    ``big`` where ``v > big``, ``-big`` where ``v < -big``; NaN fails all three: 0.  (The same
+    values, also the sign of a zero, as the nested selection it replaces, in fewer operations.)"""
+    a = ca.fabs(v)
+    return ca.if_else(a <= big, v, 0.0) + ca.if_else(v > big, big, 0.0) - ca.if_else(v < -big, big, 0.0)
 
 
 class _Geometry:
@@ -293,8 +298,8 @@ class _Geometry:
 
     Trig-light (``docs/codegen.md``): the Gamma branch constants are computed once per period
     (one ``sin`` per branch), a Gamma point costs one ``acos``, the rollback's landing point is
-    the circles' intersection itself (no rotation to it) and its angle one ``atan2`` of a cross
-    and a dot product.
+    the circles' intersection itself (no rotation to it) and its angle one ``atan`` of the
+    half-angle tangent from a cross and a dot product.
     """
 
     def __init__(self, ap, d, x3_ref, u_up=None, u_dn=None, delta=None):
@@ -334,8 +339,8 @@ class _Geometry:
 
     def landing(self, x_e, s, rho_r=None, rho_c=None):
         """First landing of the rollback from ``x_e`` (u = -s u_hat) on Gamma's final-arc circle,
-        eqs. (43)-(45): ``(phi, y1, y2)``, the rollback angle (``_BIG`` if none) and the landing
-        point relative to the rollback centre.
+        eqs. (43)-(45): ``(meet, phi, y1, y2)``, whether the circles meet, the rollback angle and
+        the landing point relative to the rollback centre (meaningful where they meet).
 
         The rollback circle is centred ``c_r = (x1_ss, -s rho_r)``, the contraction circle
         ``c_f = (x1_ss, s rho_c)`` (``rho_r = rho_c = r``; the back-EMF variant's radii differ).
@@ -344,7 +349,8 @@ class _Geometry:
         the circle about ``c_f``, ``rho_c``, or settle-aware ``rho_c - k1 delta``), and they meet
         iff ``K <= 1``.  Of the two intersections ``p1 = +-|v| sqrt(1 - K^2)`` the one on
         Gamma's half (``s p1 <= 0``) is ``p1 = -s |v| sqrt(1 - K^2)``; the rollback angle from
-        ``v`` to ``p`` (counter-clockwise) is ``atan2(v x p, v . p)`` wrapped to ``[0, 2 pi)``
+        ``v`` to ``p`` (counter-clockwise) is ``2 atan((v x p)/(|v|^2 + v . p))`` (``pi`` where the
+        denominator is not positive) wrapped to ``[0, 2 pi)``
         (angles within 1e-9 below 0: 0, landing now).  Settle-aware, where the circle of
         ``rho_c - k1 delta`` cannot be reached (the last samples before ``x_T``), the circle
         through ``x_ss`` decides, as without.
@@ -373,13 +379,17 @@ class _Geometry:
         Kc = ca.fmin(K, 1.0)
         c = ca.sqrt(ca.fmax(1.0 - Kc * Kc, 0.0))
         y1, y2 = -s * nv * c, s * nv * Kc
-        phi = ca.atan2(v1 * y2 - v2 * y1, v1 * y1 + v2 * y2)
+        # angle from v to p (|p| = |v|): tan(phi/2) = (v x p)/(|v|^2 + v . p), one atan (about half
+        # the instructions of atan2); the denominator vanishes only at phi = pi
+        den_h = v1**2 + v2**2 + v1 * y1 + v2 * y2
+        phi = ca.if_else(den_h > 0, 2.0 * ca.atan((v1 * y2 - v2 * y1) / den_h), math.pi)
         phi = ca.if_else(phi < -1e-9, phi + 2 * math.pi, ca.fmax(phi, 0.0))
-        return ca.if_else(meet, phi, _BIG), y1, y2
+        return meet, phi, y1, y2
 
     def landing_angle(self, x_e, s, rho_r=None, rho_c=None):
         """The rollback angle of :meth:`landing` (``_BIG``: the circles do not meet)."""
-        return self.landing(x_e, s, rho_r, rho_c)[0]
+        meet, phi, _, _ = self.landing(x_e, s, rho_r, rho_c)
+        return ca.if_else(meet, phi, _BIG)
 
     def rollback(self, x_e, s, u_hat_dir):
         """``x_r`` and ``t_r``: rollback with ``u = -s u_hat`` cut at the torque limit, eq. (46).
@@ -395,10 +405,10 @@ class _Geometry:
             rho_c = ca.if_else(s > 0, self.ap_up.r, self.ap_dn.r)
         else:
             rho_r = rho_c = None
-        phi_land, y1, y2 = self.landing(x_e, s, rho_r, rho_c)
+        meet, phi_land, y1, y2 = self.landing(x_e, s, rho_r, rho_c)
         # eq. (46): time until x0 reaches -s x0_hat at rate u_hat_dir/tau0 (> 0)
         t_c = ap.tau0 * ca.fmax(s * x_e[0] + ap.x0_hat, 0.0) / u_hat_dir
-        lands = phi_land <= w * t_c
+        lands = ca.logic_and(meet, phi_land <= w * t_c)
         t_cut = ca.fmin(t_c, 2 * math.pi / w)
         x_cut = closed_form_response(ap, t_cut, x_e, self.d, u_r)
         x1_cut, x2_cut = x_cut[1], x_cut[2]
