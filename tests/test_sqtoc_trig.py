@@ -103,7 +103,7 @@ def test_every_output_equals_the_pre_rewrite_sqtoc(pars, inputs, name):
 @pytest.mark.parametrize("name", ["settle", "settle-exact-state", "first-settle", "settle-back_emf"])
 def test_the_old_tip_rounding_is_the_only_larger_difference(pars, inputs, name):
     """Against the old expressions verbatim (``exact_tip=False``), the settle-aware presets differ
-    by the old tip value's rounding noise only: the torque by at most 1e-6 Nm (measured 5.6e-7),
+    by the old tip value's rounding noise only: the torque by at most 1e-6 Nm (measured 7.8e-7),
     the discrete outputs not at all on these inputs."""
     cfg = _configs(pars)[name]
     old = _eval(reference_function(pars, cfg), inputs)
