@@ -162,3 +162,25 @@ def test_abstract_closed_loops_are_the_pre_rewrite_ones(pars, name):
     assert diff.sum() <= 0.01 * diff.size
     for c, xo, xn in zip(cases, X_old, X_new):
         assert _time_to_band(pars, c, xo) == _time_to_band(pars, c, xn)
+
+
+@pytest.mark.parametrize("name", ["default", "settle", "paper", "back_emf"])
+def test_bad_and_extreme_inputs_give_the_pre_rewrite_outputs(pars, name):
+    """NaN, +-inf, huge and exactly-zero entries (one or two at a time, on states of the mixture):
+    the same mode and LQR flag and a finite torque equal to the old one to rounding (the input
+    sanitising was rewritten, the blend lost its guard)."""
+    cfg = _configs(pars)[name]
+    S = sqtoc_samples(pars, 400, np.random.default_rng(3))
+    rng = np.random.default_rng(4)
+    bad = np.array([np.nan, np.inf, -np.inf, 1e300, -1e300, 0.0, -0.0, 1e-300])
+    X = [v.copy() for v in S]
+    rows = [(0, i) for i in range(4)] + [(k, 0) for k in range(1, 5)]  # (input, component)
+    for j in range(400):
+        for _ in range(1 + j % 2):
+            k, i = rows[rng.integers(len(rows))]
+            X[k][i, j] = bad[rng.integers(len(bad))]
+    old = _eval(reference_function(pars, cfg, exact_tip=True), X)
+    new = _eval(sqtoc_function(pars, cfg), X)
+    assert np.array_equal(old["mode"], new["mode"]) and np.array_equal(old["lqr_active"], new["lqr_active"])
+    assert np.all(np.isfinite(new["T_e_ref"])) and np.all(np.abs(new["T_e_ref"]) <= pars.abstract.x0_hat)
+    assert np.max(np.abs(new["T_e_ref"] - old["T_e_ref"]) / np.maximum(np.abs(old["T_e_ref"]), 1.0)) <= 1e-9
