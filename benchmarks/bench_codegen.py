@@ -151,7 +151,8 @@ def icount_report(pars, cc, per_mode, opt, sqtoc_config=None, sqtoc_name="defaul
     samples, labels = icount_samples(pars, cc, per_mode, np.random.default_rng(13), sqtoc_config)
     n = {k: len(v) for k, v in samples.items()}
     print(f"Executed instructions per call (worst case / median over {n['sqtoc']} SQTOC inputs of every mode and "
-          f"{n['controller_step']} controller periods of the Fig. 4, Fig. 5 and fault loops; SQTOC preset {sqtoc_name})")
+          f"{n['controller_step']} controller periods of the Fig. 4, Fig. 5 and fault loops; "
+          f"SQTOC preset {sqtoc_name})")
     goal = {("sqtoc", "x86"): 800, ("sqtoc", "arm"): 800, ("controller_step", "x86", "double"): 3500,
             ("controller_step", "arm", "float"): 2500}
     rows, sizes = [], {}
@@ -299,7 +300,8 @@ def main():
 
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"CasADi {ca.__version__}, gcc {args.opt}, {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {load}, real type {gen.real}, controller preset {args.preset}, SQTOC preset {args.sqtoc or 'default'}")
+          f"load average {load}, real type {gen.real}, controller preset {args.preset}, "
+          f"SQTOC preset {args.sqtoc or 'default'}")
     print("C: ns per call over batches of --batch calls (median, best and worst batch); Python: one call")
     print(f"{'function':<18} {'C median ns':>12} {'C min':>8} {'C max':>8} {'calls':>9} "
           f"{'Python VM ns':>13} {'Python ext ns':>14} {'goal ns':>8}")

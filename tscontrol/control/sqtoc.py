@@ -54,7 +54,6 @@ from tscontrol.control.kalman import KalmanConfig, kalman_design
 from tscontrol.control.lqr import LQRConfig, lqr_design
 from tscontrol.errors import InputError, ParameterError
 from tscontrol.models.abstract import closed_form_response, reachable_limits, steady_state
-from tscontrol.models.gamma import _branch as _gamma_branch
 from tscontrol.models.gamma import gamma_branches, gamma_expressions, settle_gamma_expressions
 from tscontrol.params import DrivePars
 from tscontrol.targets import band_halfwidth
@@ -319,8 +318,7 @@ class _Geometry:
                 return ns
 
             self.ap_up, self.ap_dn = with_u(u_up), with_u(u_dn)
-            x0_ss = steady_state(ap, x3_ref, d)[0]
-            self._branches = (_gamma_branch(self.ap_up, 1.0, x0_ss, dl), _gamma_branch(self.ap_dn, -1.0, x0_ss, dl))
+            self._branches = gamma_branches(self.ap_up, x3_ref, d, dl, self.ap_dn)
         else:
             self.ap_up = self.ap_dn = ap
             # the branch trigonometry depends on (x3_ref, d) only: once per period

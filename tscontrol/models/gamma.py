@@ -113,16 +113,17 @@ def _hold_arc(ap: AbstractPars, s, ax2, x1_ss, theta_b, x2_b, y1_b, rb2):
     return x0_h, x1_h, x3_h, theta_b / w + ang / w
 
 
-def gamma_branches(ap: AbstractPars, x3_ref, d, delta=0.0):
+def gamma_branches(ap: AbstractPars, x3_ref, d, delta=0.0, ap_neg=None):
     """``(branch(s=+1), branch(s=-1))`` of :func:`_branch` for both branch signs.
 
     They depend on the reference and the load only, so a caller that evaluates Gamma at
     several abscissae (the SQTOC: four per period) computes their trigonometry (one ``sin``
     per branch) once and passes the pair to :func:`gamma_expressions` or
-    :func:`settle_gamma_expressions` (the same ``delta``).
+    :func:`settle_gamma_expressions` (the same ``delta`` and ``ap_neg``).  ``ap_neg``: the
+    parameters of the ``x2 < 0`` branch if they differ from ``ap`` (back-EMF variant).
     """
     x0_ss = steady_state(ap, x3_ref, d)[0]
-    return _branch(ap, 1.0, x0_ss, delta), _branch(ap, -1.0, x0_ss, delta)
+    return _branch(ap, 1.0, x0_ss, delta), _branch(ap if ap_neg is None else ap_neg, -1.0, x0_ss, delta)
 
 
 def _gamma_point(ap: AbstractPars, x2, x3_ref, d, delta, branches, ap_neg=None):
@@ -140,12 +141,10 @@ def _gamma_point(ap: AbstractPars, x2, x3_ref, d, delta, branches, ap_neg=None):
     s = ca.if_else(pos, 1.0, -1.0)
     if ap_neg is None or ap_neg is ap:
         r, u_hat = ap.r, ap.u_hat
-        if branches is None:
-            branches = gamma_branches(ap, x3_ref, d, delta)
     else:
         r, u_hat = ca.if_else(pos, ap.r, ap_neg.r), ca.if_else(pos, ap.u_hat, ap_neg.u_hat)
-        if branches is None:
-            branches = (_branch(ap, 1.0, x0_ss, delta), _branch(ap_neg, -1.0, x0_ss, delta))
+    if branches is None:
+        branches = gamma_branches(ap, x3_ref, d, delta, ap_neg)
     up, dn = branches
     theta_b, x2_b, y1_b, r_b, ax2_b, rb2 = (ca.if_else(pos, p, q) for p, q in zip(up, dn))
     ax2 = ca.fabs(x2)
