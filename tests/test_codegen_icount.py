@@ -82,22 +82,22 @@ def _sqtoc_body(gen):
 
 
 def test_generated_code_makes_fewer_libm_calls(setup):
-    """Structure, not speed: no fmin/fmax or floor call is left to libm, and the SQTOC's
-    half-circle tests and Gamma branches need no sin/cos of their own (before: 30 sin/cos
-    call sites, 6 floor; then those of the three rollback rotations, the four Gamma points
-    and the two shared Gamma branches: 14 sin/cos, 3 atan2, 3 asin, 4 acos).  The settle-aware
-    default adds the settle Gamma's swing entry and the corner capture's two ramp ends and
-    its swing test: 34 sin/cos, 3 atan2, 7 asin, 8 acos."""
+    """Structure, not speed: no fmin/fmax or floor call is left to libm, and the trig-light
+    SQTOC (before: 30 sin/cos call sites, 6 floor, 3 asin, 3 atan2) has one atan per plan (its
+    landing angle), one acos per Gamma point, no asin or atan2, and sin/cos only for the three
+    rollback cuts' rotations, one sin per shared Gamma branch and, in the settle-aware
+    default, the corner capture's two ramp ends (a sin and a cos each): 12 sin/cos."""
     import re
 
     gen, _ = setup
     text = gen.source.read_text()
     assert not re.search(r"\bfm(in|ax)f?\(", text)
     body = _sqtoc_body(gen)
-    calls = {f: len(re.findall(rf"\b{f}\(", body)) for f in ("sin", "cos", "floor", "atan2", "asin", "acos")}
+    calls = {f: len(re.findall(rf"\b{f}\(", body)) for f in ("sin", "cos", "floor", "atan2", "atan", "asin", "acos")}
     assert calls["floor"] == 0
-    assert calls["sin"] + calls["cos"] <= 34, calls
-    assert calls["atan2"] == 3 and calls["asin"] == 7 and calls["acos"] == 8, calls
+    assert calls["sin"] + calls["cos"] <= 12, calls
+    assert calls["atan2"] == calls["asin"] == 0, calls
+    assert calls["atan"] == 3 and calls["acos"] == 4, calls  # one per plan / Gamma point
 
 
 def _branch_inputs(pars):
