@@ -35,11 +35,11 @@ def _optimal_time(pars, x_init, x3_ref, d, target="band"):
 def run_step_abstract(args, pars) -> dict:
     """Step on the sampled abstract model with the SQTOC (+ LQR)."""
     from tscontrol.cases import step_case
-    from tscontrol.commands.simulate_drive import _sqtoc_config
+    from tscontrol.commands.simulate_drive import sqtoc_config_from_args
     from tscontrol.sim.abstract_loop import simulate_abstract
 
     case = step_case(pars, args.ref, args.from_ref, args.load)
-    config = _sqtoc_config(args)
+    config = sqtoc_config_from_args(args)
     run = simulate_abstract(pars, case, duration=args.duration, delay=args.delay, config=config)
     T = run.time_to_band()
     T_opt, status = (None, "skipped") if args.no_optimal else _optimal_time(pars, case.x_init, case.x3_ref, case.d)

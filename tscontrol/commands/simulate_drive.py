@@ -44,13 +44,13 @@ def _base_config(args):
     from tscontrol.control.controller import ControllerConfig
     from tscontrol.control.sqtoc import SQTOCConfig
 
-    sq = _sqtoc_config(args)
+    sq = sqtoc_config_from_args(args)
     if getattr(args, "no_back_emf", False):
         sq = dataclasses.replace(sq, back_emf=False)
     return ControllerConfig(sqtoc=sq)
 
 
-def _sqtoc_config(args):
+def sqtoc_config_from_args(args):
     """The ``--sqtoc`` preset with the ``--no-lqr`` / ``--no-blending`` changes."""
     from tscontrol.control.sqtoc import sqtoc_preset
 
@@ -103,9 +103,10 @@ def run_step_drive(args, pars) -> dict:
     pars.abstract.check_reachable(args.from_ref, args.load, name="--from-ref")
     a = pars.abstract
     check_drive_speed(pars, args.omega_l0, [a.sigma * x - (a.sigma - 1) * args.load for x in (args.from_ref, args.ref)])
+    cc = _controller_config(args, pars)
     run = run_drive_step(pars, args.ref, x3_from=args.from_ref, d=args.load, omega_l0=args.omega_l0,
                          plant=args.plant, duration=args.duration, t_pre=max(0.0, args.t_pre),
-                         noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args, pars))
+                         noise_std=args.noise, seed=args.seed, controller_config=cc)
     m = run.metrics()
     a = pars.abstract
     x_init = x_ss(a, args.from_ref, args.load)
@@ -133,7 +134,7 @@ def run_step_drive(args, pars) -> dict:
         "duration": args.duration,
         "noise": args.noise,
         "seed": args.seed,
-        "sqtoc": args.sqtoc, "back_emf": _base_config(args).sqtoc.back_emf,
+        "sqtoc": args.sqtoc, "back_emf": cc.sqtoc.back_emf,
         "time_to_band": T if math.isfinite(T) else None,
         "optimal_time_abstract": T_abs,
         "optimal_status_abstract": st_abs,
@@ -147,7 +148,7 @@ def run_step_drive(args, pars) -> dict:
         report[k] = m[k]
     report = _clean(report)
     lines = [f"step {args.from_ref:g} -> {args.ref:g} Nm, load {args.load:g} Nm, omega_l0 {args.omega_l0:g} rad/s, "
-             f"plant {args.plant}" + f" (SQTOC {args.sqtoc}" + (", back-EMF)" if _base_config(args).sqtoc.back_emf else ")")]
+             f"plant {args.plant} (SQTOC {args.sqtoc}" + (", back-EMF)" if cc.sqtoc.back_emf else ")")]
     lines.append(f"  time to band        {T * 1e3:.3f} ms" if math.isfinite(T) else "  time to band        not reached")
     if T_abs is not None:
         lines.append(f"  STPM optimum        abstract {T_abs * 1e3:.3f} ms" +
@@ -177,13 +178,14 @@ def run_speed_drive(args, pars) -> dict:
     refusal = speed_mode_refusal(pars, _base_config(args))
     if refusal is not None:  # no speed PI meets the derived tuning's margin
         raise ParameterError(refusal, "c", pars.c)
+    cc = _controller_config(args, pars)
     run = run_speed_scenario(pars, plant=args.plant, duration=args.duration, omega_ref=args.speed,
                              t_start=0.05 * args.duration, t_reverse=t_rev, t_load=t_load, T_load=args.load_impact,
-                             noise_std=args.noise, seed=args.seed, controller_config=_controller_config(args, pars))
+                             noise_std=args.noise, seed=args.seed, controller_config=cc)
     m = run.metrics()
     report = {"scenario": "speed", "plant": args.plant, "duration": args.duration, "omega_ref": args.speed,
               "load_impact": args.load_impact, "noise": args.noise, "seed": args.seed,
-              "sqtoc": args.sqtoc, "back_emf": _base_config(args).sqtoc.back_emf}
+              "sqtoc": args.sqtoc, "back_emf": cc.sqtoc.back_emf}
     report.update({k: v for k, v in m.items() if k not in ("plant", "duration")})
     report = _clean(report)
     lines = [f"speed scenario on {args.plant}: 0 -> {args.speed:g} rad/s el. at {0.05 * args.duration:g} s, "
