@@ -457,6 +457,14 @@ def _past_top(a_now, wt):
     return a_now >= math.cos(wt)
 
 
+def _swing_ahead(a_now, wt):
+    """``sin(psi + wt)`` for ``sin(psi) = a_now`` on the rising half of a swing (``cos(psi) >= 0``),
+    capped at 1 once the swing passes its top within ``wt`` [rad] (:func:`_past_top`): where the
+    swing is ``wt`` ahead, for the captures' "enters the band within ``capture_periods``" test."""
+    ahead = a_now * math.cos(wt) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * math.sin(wt)
+    return ca.if_else(_past_top(a_now, wt), 1.0, ahead)
+
+
 def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share):
     """Band-corner swing capture (beyond the paper, ``docs/sqtoc.md``): ``(applies, T_sw)``.
 
@@ -512,9 +520,7 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share):
     # edge sin(psi_b) = m (x3_ref - m hw3 - x3_c)/R; rising, sin(psi + omega_c n h) >= sin(psi_b)
     a_now = ca.fmin(ca.fmax(m * (xs[3] - x3_c) / ca.fmax(R, tiny), -1.0), 1.0)
     a_edge = m * (x3_ref - m * hw3 - x3_c) / ca.fmax(R, tiny)
-    wt = ap.omega_c * config.capture_periods * h
-    ahead = a_now * math.cos(wt) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * math.sin(wt)
-    ahead = ca.if_else(_past_top(a_now, wt), 1.0, ahead)
+    ahead = _swing_ahead(a_now, ap.omega_c * config.capture_periods * h)
     enters = ca.logic_or(ca.fabs(dlt) <= hw3, ca.logic_and(approach, ahead >= a_edge))
     T_sw = x0_ss - ap.sigma * off
     ok = ca.logic_and(enters, m * peak <= W)
@@ -674,9 +680,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # the swing enters the band within capture_periods periods: with sin(psi) = 1 - |dlt|/A now
         # and 1 - hw3/A at the band edge, sin(psi + omega_c n h) >= 1 - hw3/A
         a_now = ca.fmin(ca.fmax(1.0 - ca.fabs(dlt) / A, -1.0), 1.0)
-        wt = ap.omega_c * config.capture_periods * h
-        ahead = a_now * math.cos(wt) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * math.sin(wt)
-        ahead = ca.if_else(_past_top(a_now, wt), 1.0, ahead)
+        ahead = _swing_ahead(a_now, ap.omega_c * config.capture_periods * h)
         enters = ca.logic_or(ca.fabs(dlt) <= hw3, ahead >= 1.0 - hw3 / A)
         rest = config.capture_rest * ap.k1 * ap.sigma * hw3  # |x2| of "at rest" [rad/s]
         swing = ca.logic_and(s_m * x[2] >= -rest, enters)
