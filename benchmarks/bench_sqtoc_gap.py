@@ -233,30 +233,20 @@ def main(argv=None):
             json.dump({"summary": summary, "rows": rows, "drive": drive_rows}, fh, indent=1)
 
 
-def _drive_settle(stpm, pars, case) -> tuple:
-    """The full drive's settle optimum of ``case`` and its status (NaN and the error where it fails)."""
-    try:
-        res = stpm.solve_abstract_state(case.x_init_for(pars, case.plant_pars(pars)), case.x3_ref, case.d,
-                                        omega_l0=case.omega_l0, target="settle")
-        return float(res.T), "ok"
-    except TscontrolError as exc:
-        return math.nan, str(exc)
-
-
 def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: bool = False) -> list:
     """Time to band of each preset as deployed (Kalman filter, PTC, one-period delay, current
     noise; the settle preset with the filter's margin, as the controller fills it in) on
     ``drive-avg``, with the arguments ``tscontrol compare --plant drive-avg`` runs a case with
     (``tscontrol.compare.evaluate``), against the full drive's settle optimum (``DriveSTPM``,
-    ``target="settle"``), and each preset against ``BASE`` case by case.  ``fig4``: also the Fig. 4
+    ``target="settle"``, :func:`tscontrol.compare.evaluate.drive_optimum`, as the harness takes it),
+    and each preset against ``BASE`` case by case.  ``fig4``: also the Fig. 4
     step (0 -> -7.3 Nm from rest, no load) on ``drive-pwm``, with the noise seed 0 of
     ``examples/fig4_step.py``."""
     from tscontrol.cases import step_case
+    from tscontrol.compare.evaluate import drive_optimum
     from tscontrol.control.controller import ControllerConfig
-    from tscontrol.optimal.drive import DriveSTPM
     from tscontrol.sim.scenarios import run_drive_step
 
-    stpm = DriveSTPM(pars)
     names = list(dict.fromkeys(names))
     out = []
     runs = [("drive-avg", c) for c in generate_cases(pars, n, seed)]
@@ -268,7 +258,7 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
           + " | ".join(f"{p} [ms]" for p in names) + " |")
     print("|---|---|---|---|---|---|" + "---|" * len(names))
     for plant, case in runs:
-        T_opt, status = _drive_settle(stpm, pars, case)
+        T_opt, status = drive_optimum(case, pars, "settle")
         row = {"plant": plant, "index": case.index, "step": case.step, "d": case.d, "omega_l0": case.omega_l0,
                "T_drive_settle": T_opt, "drive_settle_status": status}
         for p in names:

@@ -224,6 +224,21 @@ def _drive_stpm(pars: DrivePars):
     return DriveSTPM(pars)
 
 
+def drive_optimum(case: Case, pars: DrivePars, target: str = "settle") -> tuple[float, str]:
+    """The full drive's STPM optimum of ``case`` on its plant (``case.plant_pars(pars)``), as the
+    drive plants' rows take it: ``(T, status)``, or ``(nan, "failed: <status>")`` where the solver
+    finds no verified optimum (reported, never hidden).  ``target``: ``"band"`` or ``"settle"``."""
+    from tscontrol.errors import SolverError
+
+    plant_pars = case.plant_pars(pars)
+    try:
+        res = _drive_stpm(plant_pars).solve_abstract_state(case.x_init_for(pars, plant_pars), case.x3_ref, case.d,
+                                                           omega_l0=case.omega_l0, target=target)
+    except SolverError as exc:
+        return math.nan, f"failed: {exc.status}"
+    return float(res.T), res.status
+
+
 def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
     """The SQTOC as deployed (Kalman filter, PTC, inverter model) on the full drive.
 
@@ -231,26 +246,17 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
     saliency, voltage disc, current limit) when it verifies, else against the abstract one.
     Current noise is seeded by the case index, so a case re-runs identically anywhere.
     """
-    from tscontrol.errors import SolverError
     from tscontrol.sim.scenarios import run_drive_step
 
     plant_pars = case.plant_pars(pars)
     _optimum(case, pars, options, row, plant_pars)
     if options.get("drive_optimum", True):
         t0 = time.perf_counter()
-        try:
-            res = _drive_stpm(plant_pars).solve_abstract_state(case.x_init_for(pars, plant_pars), case.x3_ref, case.d,
-                                                               omega_l0=case.omega_l0, target="band")
-            row.update(T_stpm_drive=res.T, stpm_drive_status=res.status)
-        except SolverError as exc:
-            row.update(T_stpm_drive=math.nan, stpm_drive_status=f"failed: {exc.status}")
+        T, status = drive_optimum(case, pars, "band")
+        row.update(T_stpm_drive=T, stpm_drive_status=status)
         if options.get("settle", True):
-            try:
-                res = _drive_stpm(plant_pars).solve_abstract_state(
-                    case.x_init_for(pars, plant_pars), case.x3_ref, case.d, omega_l0=case.omega_l0, target="settle")
-                row.update(T_stpm_drive_settle=res.T, stpm_drive_settle_status=res.status)
-            except SolverError as exc:
-                row.update(T_stpm_drive_settle=math.nan, stpm_drive_settle_status=f"failed: {exc.status}")
+            T, status = drive_optimum(case, pars, "settle")
+            row.update(T_stpm_drive_settle=T, stpm_drive_settle_status=status)
         row["stpm_drive_time_s"] = time.perf_counter() - t0
     ctrl_pars, cc = pars, None
     if options.get("commission"):
