@@ -252,3 +252,21 @@ def test_the_sqtoc_preset_runs_in_the_batch_and_its_rerun_command(tmp_path):
     assert "--sqtoc" not in default.case_options() and default.batch_key()["sqtoc"] == "settle"
     with pytest.raises(InputError, match="SQTOC preset"):
         CompareConfig(sqtoc="moon").validate()
+
+
+def test_a_preset_keeps_the_drives_derived_lqr_tuning():
+    """``--sqtoc PRESET`` on a drive plant changes the SQTOC's law, not the drive's tuning: on a
+    drive other than Table 1 the LQR keeps its derived hand-back level (it used to fall back to
+    Table 1's)."""
+    from tscontrol import DrivePars
+    from tscontrol.compare.evaluate import preset_controller_config
+    from tscontrol.control.sqtoc import SQTOCConfig
+    from tscontrol.control.tuning import default_controller_config
+
+    pars = DrivePars(c=800.0)
+    tuned = default_controller_config(pars)
+    assert tuned.sqtoc.lqr != SQTOCConfig().lqr  # the drive has a derived LQR hand-back level
+    for preset in ("equilibrium", "paper"):
+        cc = preset_controller_config(pars, preset)
+        assert cc.sqtoc.lqr == tuned.sqtoc.lqr and cc.kalman == tuned.kalman and cc.speed == tuned.speed
+        assert cc.sqtoc.settle_share == 0.0

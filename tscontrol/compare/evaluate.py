@@ -239,6 +239,18 @@ def drive_optimum(case: Case, pars: DrivePars, target: str = "settle") -> tuple[
     return float(res.T), res.status
 
 
+def preset_controller_config(pars: DrivePars, preset: str, controller_config=None):
+    """The controller a drive row runs with the SQTOC preset ``preset``: the drive's tuning
+    (``controller_config``, e.g. the commissioned one, else
+    :func:`tscontrol.control.tuning.default_controller_config`) with that preset's SQTOC, which
+    keeps the tuning's LQR (its hand-back level is derived from the drive's estimation noise).
+    The estimate's margin is the controller's own (:func:`~tscontrol.control.controller.deployed_sqtoc_config`)."""
+    from tscontrol.control.tuning import default_controller_config
+
+    cc = controller_config or default_controller_config(pars)
+    return dataclasses.replace(cc, sqtoc=dataclasses.replace(sqtoc_preset(preset), lqr=cc.sqtoc.lqr))
+
+
 def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> None:
     """The SQTOC as deployed (Kalman filter, PTC, inverter model) on the full drive.
 
@@ -268,11 +280,8 @@ def _evaluate_drive(case: Case, pars: DrivePars, options: dict, row: dict) -> No
         row["ident_error_max"] = max(abs(v) for v in res.errors(plant_pars).values())
         row["commission_time_s"] = time.perf_counter() - t0
     preset = options.get("sqtoc", "settle")
-    if preset != "settle":  # the drive's (or the commissioned) tuning with that SQTOC
-        from tscontrol.control.tuning import default_controller_config
-
-        cc = cc or default_controller_config(ctrl_pars)
-        cc = dataclasses.replace(cc, sqtoc=sqtoc_preset(preset))  # the estimate's margin: the controller's
+    if preset != "settle":
+        cc = preset_controller_config(ctrl_pars, preset, cc)
     t0 = time.perf_counter()
     run = run_drive_step(
         ctrl_pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=options["plant"],
