@@ -38,6 +38,17 @@ concern of section 5).  ``c`` depends on the reference through ``x0_ss``; it is 
 expression evaluated inside the SQTOC.  Hysteresis: the LQR takes over at
 ``V <= enter_fraction c`` (default ``c``) and hands back only at ``V > leave_fraction c``
 (default ``2 c``).
+
+Band-keeping set
+----------------
+``V <= c`` keeps the limits, not the target band: its ellipsoid reaches far beyond the band
+(on Table 1 +-1.23 Nm in torque against the +-0.31 Nm band), and on some drives the LQR lets a
+state it takes over there leave the band for a whole swing.  :func:`band_keeping_rows` gives the
+states from which the nominal loop keeps all four abstract coordinates in the band from the
+next sample on: the maximal output admissible set of ``A_cl`` (Gilbert and Tan 1991; finitely
+determined, found with the convex hull of the rows ``+-C A_cl^k``), approximated from inside
+by a dozen pairs of facets.  The settle-aware SQTOC enters the LQR only inside it
+(``SQTOCConfig.lqr_band_entry``).
 """
 
 from __future__ import annotations
@@ -223,3 +234,80 @@ def check_takeover_region(pars: DrivePars, design: LQRDesign, P_est: np.ndarray,
             f"(band half-widths x2 {band_halfwidth(pars)[2]:.3g} rad/s, x3 {band_halfwidth(pars)[3]:.3g} Nm)",
         )
     return level
+
+
+#: Inner approximation of the band-keeping set: its facets are the polar points of the
+#: exact set scaled by at most ``1 + BAND_SET_TOL`` (:func:`band_keeping_rows`).
+BAND_SET_TOL = 0.02
+#: The band-keeping set constrains the LQR's trajectory from this sample on (1: the state may
+#: be outside the band when the LQR takes over; its dead-beat torque loop brings ``x0`` in
+#: within one period).
+BAND_SET_FIRST = 1
+
+
+def _output_admissible_points(A_cl: np.ndarray, C: np.ndarray, step: int = 25, k_max: int = 100_000) -> tuple:
+    """Polar vertices of the maximal output admissible set ``{e : |C A_cl^k e| <= 1, k >= 0}``
+    (Gilbert and Tan 1991): the vertices of ``conv(+-C A_cl^k, k <= N)``, with ``N`` the first
+    horizon (a multiple of ``step``) at which the rows of step ``N + 1`` lie in that hull.  Then
+    the set is finitely determined by the rows up to ``N`` (``O_N = O_{N+1}`` implies ``O_N =
+    O_inf``).  Returns ``(vertices (n, 3), N)``."""
+    from scipy.spatial import ConvexHull
+
+    rows, Ak = [], np.eye(A_cl.shape[0])
+    for k in range(1, k_max + 1):
+        rows.append(C @ Ak)
+        Ak = A_cl @ Ak
+        if k % step == 0:
+            pts = np.vstack(rows)
+            pts = np.vstack([pts, -pts])
+            hull = ConvexHull(pts)
+            nxt = C @ Ak  # the rows of step k (A_cl^k), the first not in the hull's set
+            eq = hull.equations
+            if np.all(nxt @ eq[:, :-1].T + eq[:, -1] <= 1e-12):
+                return pts[hull.vertices], k
+    raise ParameterError(f"the LQR's band-keeping set is not finitely determined within {k_max} samples")
+
+
+def _gauge(points: np.ndarray, subset: np.ndarray) -> np.ndarray:
+    """``min{t : p in t conv(subset)}`` of each point (the hull contains the origin)."""
+    from scipy.spatial import ConvexHull
+
+    eq = ConvexHull(subset).equations
+    return np.max((points @ eq[:, :-1].T) / (-eq[:, -1]), axis=1)
+
+
+@lru_cache(maxsize=32)
+def _band_keeping_rows(pars: DrivePars, config: LQRConfig, share: float) -> np.ndarray:
+    design = lqr_design(pars, config)
+    _, _, M = reduced_model(pars)
+    C = M / (share * band_halfwidth(pars))[:, None]
+    V, _ = _output_admissible_points(design.A_cl, C)
+    norms = np.linalg.norm(V, axis=1)
+    idx = [int(i) for i in np.argsort(-norms)[:4]]
+    while True:
+        S = np.vstack([V[idx], -V[idx]])
+        try:
+            g = _gauge(V, S)
+        except Exception:  # noqa: BLE001 - a flat subset (Qhull refuses it): take the next largest point
+            idx.append(int(next(i for i in np.argsort(-norms) if i not in idx)))
+            continue
+        if g.max() <= 1.0 + BAND_SET_TOL or len(idx) >= len(V):
+            # rows of A_cl^first e: the band holds from sample `first` on
+            return V[idx] * max(g.max(), 1.0) @ np.linalg.matrix_power(design.A_cl, BAND_SET_FIRST)
+        idx.append(int(np.argmax(g)))
+
+
+def band_keeping_rows(pars: DrivePars, config: LQRConfig | None = None, share: float = 1.0) -> np.ndarray:
+    """Rows ``H`` (n, 3) of a certified band-keeping set of the LQR: from every ``e`` with
+    ``max |H e| <= 1`` the LQR's nominal closed loop (``e[k] = A_cl^k e``, the design model
+    above) keeps all four abstract coordinates in ``share`` of the target band for ever,
+    ``|M e[k]| <= share w`` (``delta x = M e``, :func:`reduced_model`).
+
+    The set is an inner approximation of the maximal output admissible set of ``A_cl`` in
+    the band (:func:`_output_admissible_points`): a few symmetric pairs of its polar
+    vertices, scaled up until their hull contains every vertex (at most ``1 + BAND_SET_TOL``),
+    so the set is inside the exact one.  Typically 12 pairs; the SQTOC tests it in closed
+    form (``SQTOCConfig.lqr_band_entry``).  Unlike ``V <= c`` (invariant, and inside the
+    torque and slew limits, but not inside the band), it certifies the band.
+    """
+    return _band_keeping_rows(pars, config or LQRConfig(), float(share))

@@ -53,7 +53,7 @@ import casadi as ca
 import numpy as np
 
 from tscontrol.control.kalman import KalmanConfig, kalman_design
-from tscontrol.control.lqr import LQRConfig, lqr_design
+from tscontrol.control.lqr import band_keeping_rows, LQRConfig, lqr_design
 from tscontrol.errors import InputError, ParameterError
 from tscontrol.models.abstract import closed_form_response, reachable_limits, steady_state
 from tscontrol.models.gamma import gamma_branches, gamma_expressions, settle_gamma_expressions
@@ -167,6 +167,16 @@ class SQTOCConfig:
     lqr_in_capture : bool
         Settle-aware only: the LQR may take over inside its region while the capture applies
         (default on; off: the capture holds its swing until ``TOP_SHARE`` of ``x_ss``).
+    lqr_band_entry : bool
+        Settle-aware only: the LQR takes over (from ``lqr_prev = 0``) only where its nominal
+        loop keeps the state in the target band for good from the next sample on, i.e.
+        inside the band-keeping set of :func:`tscontrol.control.lqr.band_keeping_rows`
+        (``max |H e| <= 1``, 12 rows on Table 1), besides ``V <= enter_fraction c``.  The
+        region ``V <= c`` is invariant and respects the torque and slew limits but is not
+        inside the band: on drives where it reaches far beyond the band the LQR took over
+        swings that the capture keeps in the band and let them out again (3-6x the band
+        optimum on the abstract plant, ``docs/sqtoc.md``).  Holding (``lqr_prev = 1``) is
+        unchanged.  Default on; on Table 1 it changes none of the measured loops.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -184,6 +194,7 @@ class SQTOCConfig:
     estimate_std: float | None = None
     margin_sigmas: float = 3.0
     lqr_in_capture: bool = True
+    lqr_band_entry: bool = True
 
     def __post_init__(self):
         checks = {
@@ -208,7 +219,7 @@ class SQTOCConfig:
     def paper(cls, **changes) -> "SQTOCConfig":
         """The paper's SQTOC (section 4): aim at ``x3_ref`` itself, no settle capture."""
         base = cls(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
-                   capture_slew_periods=3.0, lqr_in_capture=False)
+                   capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False)
         return dataclasses.replace(base, **changes)
 
     @classmethod
@@ -700,6 +711,12 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
 
     # 7. LQR takeover with hysteresis (level, T_lqr: lqr_law above)
     enter = level <= c_in
+    if delta is not None and config.lqr_band_entry:
+        # the LQR takes over only where its nominal loop keeps the state in the band for good
+        H = band_keeping_rows(pars, config.lqr)
+        e = ca.vertcat(x[0] - x0_ss, x[2], x[3] - x3_ref)
+        reach = ca.mmax(ca.fabs(ca.mtimes(ca.DM(H), e)))
+        enter = ca.logic_and(enter, reach <= 1.0)
     if delta is not None and not config.lqr_in_capture:
         enter = ca.logic_and(enter, ca.logic_not(swing))
     if config.use_lqr:
