@@ -124,3 +124,32 @@ def test_table1_abstract_loops_do_not_change():
     for c in generate_cases(pars, 40, seed=0):
         runs = [simulate_abstract(pars, c, duration=0.03, config=SQTOCConfig(lqr_band_entry=b)) for b in (True, False)]
         assert runs[0].time_to_band() == runs[1].time_to_band()
+
+
+#: A drive of the sweep (seed 0, drive 17): a slow torque loop whose shaft-speed band is the
+#: narrow one (``k1 sigma w3 = 2.8 w2``).
+NARROW_X2_DRIVE = dict(r_s=3.60613, psi_m=0.126257, L_d=0.00367727, L_q=0.0164204, J_m=0.00151683,
+                       J_l=0.00879573, c=452.053, h=0.000116026, v_dc=497.779, I_max=32.0727)
+
+
+def test_the_settle_halfwidth_is_the_x3_band_unless_x1_x2_bind():
+    from tscontrol.control.sqtoc import settle_halfwidth
+
+    table1 = DrivePars()
+    assert settle_halfwidth(table1) == float(band_halfwidth(table1)[3])
+    pars = DrivePars(**NARROW_X2_DRIVE)
+    a, w = pars.abstract, band_halfwidth(pars)
+    assert a.k1 * a.sigma * w[3] > 2 * w[2]
+    assert settle_halfwidth(pars) == pytest.approx(w[2] / (a.k1 * a.sigma), rel=1e-15)
+
+
+def test_swings_kept_in_the_x2_band_settle_sooner():
+    """With the swings sized on the x3 band alone the capture held the shaft-speed coordinates
+    outside their band for a whole swing (1.65-1.88x the band optimum on cases 2 and 3); sized
+    on :func:`settle_halfwidth` every case is within 1.35x."""
+    pars = DrivePars(**NARROW_X2_DRIVE)
+    stpm = AbstractSTPM(pars)
+    for c in generate_cases(pars, 4, seed=0):
+        T = stpm.solve(c.x_init, c.x3_ref, c.d, target="band").T
+        run = simulate_abstract(pars, c, duration=max(0.03, 6 * T), config=SQTOCConfig())
+        assert run.time_to_band() / T <= 1.35

@@ -296,15 +296,33 @@ def estimate_std(pars: DrivePars, kalman_config=None) -> float:
     return float(math.sqrt(P[2, 2] + var_q + var_c))
 
 
+def settle_halfwidth(pars: DrivePars) -> float:
+    """The ``x3`` half-width [Nm] the settle-aware SQTOC keeps its swings in:
+    ``min(w3, w2/(k1 sigma))`` with the target band's half-widths ``w``
+    (:func:`tscontrol.targets.band_halfwidth`).
+
+    A swing about ``(x3_c, 0)`` in the ``(x3, q = x2/(k1 sigma))`` plane (eq. (11), ``x0``
+    held) of radius ``R`` moves ``x2`` by up to ``k1 sigma R`` and, on the invariant
+    ``x1 - k1 (x0 - sigma x3)``, ``x1`` by ``k1 sigma |x3 - x3_c| <= k1 sigma R``; ``x1`` and
+    ``x2`` have the same half-width ``w2`` (:mod:`tscontrol.targets`).  So a swing that keeps
+    ``x3`` within ``w2/(k1 sigma)`` keeps all four coordinates in the band.  On Table 1
+    ``k1 sigma w3 = 0.19 w2`` and this is ``w3`` itself; on drives whose shaft-speed band is
+    the narrower one (``k1 sigma w3 > w2``, e.g. a slow torque loop) it is smaller.
+    """
+    w = band_halfwidth(pars)
+    a = pars.abstract
+    return float(min(w[3], w[2] / (a.k1 * a.sigma)))
+
+
 def settle_margin(pars: DrivePars, config: SQTOCConfig) -> tuple:
     """``(settle_share, capture_share)`` pulled in from the band edge by the estimate's margin.
 
     Both shares lose ``margin_sigmas * estimate_std / w3`` (``w3`` the ``x3`` half-width of
-    :func:`tscontrol.targets.band_halfwidth`); with ``estimate_std = 0`` (the abstract plant)
+    :func:`settle_halfwidth`); with ``estimate_std = 0`` (the abstract plant)
     they are the config's own.  Raises :class:`~tscontrol.errors.ParameterError` when the
     margin leaves less than 5 % of the band to either; ``estimate_std = None`` counts as 0.
     """
-    hw3 = float(band_halfwidth(pars)[3])
+    hw3 = settle_halfwidth(pars)
     std = config.estimate_std or 0.0  # None: an exact state (no filter filled it in)
     m = config.margin_sigmas * std / hw3
     if m == 0:
@@ -592,7 +610,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     delta = None
     if config.settle_share > 0:
         # settle-aware: Gamma ends on the in-band swing entry x_T(delta) (docs/sqtoc.md)
-        hw3 = float(band_halfwidth(pars)[3])
+        hw3 = settle_halfwidth(pars)  # the x3 band, or narrower where x1, x2 bind
         settle_share, capture_share = settle_margin(pars, config)
         delta = settle_share * hw3 * ap.sigma
     # aim point of the time-optimal part: the reference itself, or (band_aim > 0) the
