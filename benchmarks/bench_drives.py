@@ -11,7 +11,7 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
   :func:`tscontrol.cases.generate_cases`; goal: every solution verified;
 * **SQTOC gap**: the closed loop on the sampled abstract model on the same cases, time to
   band over the STPM optimum (reported, median and worst);
-* **steps**: the deployed loop on ``drive-avg`` (default noise 0.05 A), 0 -> -30 % and 0 ->
+* **steps**: the deployed loop on ``drive-avg`` (noise ``--step-noise``, default 0.05 A), 0 -> -30 % and 0 ->
   -80 % of the deployed reference limit (Fig. 4-like, from rest; without load the drive
   accelerates, so the run is short enough that the speed stays below half the speed where
   the stator voltage at that torque reaches ``u_hat``; a step for which that leaves less
@@ -36,7 +36,7 @@ standstill (50 ms, no load, zero speed reference) with Table 1's tuning and with
 one.  Usage::
 
     python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
-                                      [--json FILE]
+                                      [--json FILE] [--step-noise 0.05]
     python benchmarks/bench_drives.py --issue-drives
     python benchmarks/bench_drives.py --drives 100 --json a.json &       # a sweep in two parts
     python benchmarks/bench_drives.py --first 100 --json b.json; python benchmarks/bench_drives.py --summary a.json b.json
@@ -136,7 +136,7 @@ def _goal(failure: str) -> str:
     return " ".join([first] + [w for w in rest if not any(ch.isdigit() for ch in w) and w != "infx"])
 
 
-def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
+def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05) -> dict:
     a = pars.abstract
     res = {"fails": []}
     if pars != TABLE1:  # the tuning the scenarios use (tscontrol.control.tuning.default_controller_config)
@@ -180,7 +180,7 @@ def measure(pars: DrivePars, n_cases: int, build: bool) -> dict:
             res[key] = {"ratio": math.nan, "not_measured": "voltage limit within the step without load"}
             res["not_measured"] = res.get("not_measured", 0) + 1
             continue
-        run = run_drive_step(pars, ref, duration=duration)
+        run = run_drive_step(pars, ref, duration=duration, noise_std=step_noise)
         ratio = run.settle_time() / T_opt
         i_s = float(run.i_s.max() / pars.I_max)
         exits = _exits_after_takeover(run["lqr_active"])
@@ -267,6 +267,9 @@ def main():
     ap.add_argument("--cases", type=int, default=20, help="abstract cases per drive (STPM, SQTOC gap)")
     ap.add_argument("--build-every", type=int, default=10, help="build the C of every k-th measured drive")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--step-noise", type=float, default=0.05, metavar="A",
+                    help="phase-current noise of the deployed steps [A rms] (0: tells the current noise's share of a "
+                         "step's failure from the loop's)")
     ap.add_argument("--first", type=int, default=0,
                     help="draw the first FIRST drives without measuring them (a sweep in parts)")
     ap.add_argument("--summary", nargs="+", metavar="JSON", help="the table of sweeps written by --json")
@@ -310,7 +313,7 @@ def main():
             print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
             continue
         try:
-            r = measure(pars, args.cases, build)
+            r = measure(pars, args.cases, build, args.step_noise)
         except Exception as exc:  # noqa: BLE001 - an error is a failure of that drive, listed
             r = {"fails": [f"error {type(exc).__name__}: {str(exc)[:80]}"]}
         r.update(i=i, f_res=f_res, seconds=time.perf_counter() - t0, **d)
