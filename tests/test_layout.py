@@ -49,7 +49,10 @@ def test_bad_use_raises():
 
 def test_controller_and_loop_layouts_keep_the_documented_order():
     M = ctl.MEM_LAYOUT
-    assert ctl.MEM_LABELS == M.labels and ctl.N_MEM == M.size == 71
+    assert ctl.MEM_LABELS == M.labels and ctl.N_MEM == M.size == 61
+    # the covariance: its upper triangle, row by row
+    assert M.labels[M.slice("P_prior")][:6] == ("P00", "P01", "P02", "P03", "P04", "P11")
+    assert len(M.labels[M.slice("P_prior")]) == 15 and M.labels[M.index("P_prior") + 14] == "P44"
     assert M.labels[M.slice("duty_loaded")] == ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded")
     assert ctl.MEM_ADAPT == M.index("a_prior") == ctl.MEM_LABELS.index("a_Jm_prior")
     assert ctl.DIAG_LABELS == ctl.DIAG_LAYOUT.labels and "lambda" in ctl.DIAG_LABELS

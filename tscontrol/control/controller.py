@@ -34,8 +34,9 @@ emitted as C as they are.  Every input (measurements, references, memory) is cli
 wide box first: any input, NaN and inf included, gives finite outputs and duty cycles in
 ``[0, 1]``.
 
-Memory vector (``MEM_LABELS``, 71 entries): the Kalman prior at ``t_k`` (5) and its
-covariance (25, row-major), the duty cycles loaded for the current period (3), the speed
+Memory vector (``MEM_LABELS``, 61 entries): the Kalman prior at ``t_k`` (5) and its
+covariance (15: the upper triangle of the symmetric 5x5, row by row, ``P00, P01, ..., P44``;
+with ``KalmanConfig(steady_state=True)`` the constant steady-state covariance), the duty cycles loaded for the current period (3), the speed
 PI's integrator (1), the SQTOC's LQR hysteresis flag (1), the PTC's prediction of the
 rotor-frame currents at ``t_k`` (2, for the current observer), the latched trip bits of
 :mod:`tscontrol.control.safety` (1: 1 over-current, 2 dc link), the last period counter
@@ -60,7 +61,8 @@ import numpy as np
 
 from tscontrol.control.kalman import (
     ADAPT_LABELS, N_ADAPT, KalmanConfig, adaptive_initial_covariance, adaptive_predict_expressions,
-    adaptive_update_expressions, kalman_design, kalman_predict_expressions, kalman_update_expressions, wrap,
+    UPPER, adaptive_update_expressions, covariance_prediction, kalman_design, kalman_predict_expressions,
+    kalman_update_expressions, kalman_update_steady, sym_full, sym_upper, wrap,
 )
 from tscontrol.control.layout import Layout
 from tscontrol.control.lqr import LQRConfig
@@ -82,7 +84,7 @@ from tscontrol.targets import band_halfwidth
 #: by name in SX (:func:`controller_expressions`) and numpy (:func:`initial_memory`).
 MEM_LAYOUT = Layout([
     ("x_prior", 5, ("omega_m_prior", "theta_m_prior", "T_s_prior", "omega_l_prior", "T_l_prior")),
-    ("P_prior", 25, tuple(f"P{i}{j}" for i in range(5) for j in range(5))),  # row-major
+    ("P_prior", len(UPPER), tuple(f"P{i}{j}" for i, j in UPPER)),  # upper triangle, row by row
     ("duty_loaded", 3, ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded")),
     ("pi_integrator", 1),
     ("lqr_prev", 1),
@@ -353,19 +355,20 @@ class Estimate:
     """Stage 1 (:func:`estimate_stage`): the Kalman update at ``t_k`` (SX).
 
     ``theta_meas``: the electrical angle measured [rad el.]; ``x_prior`` (5,), ``P_prior``
-    (5x5): the prior (after the catch-up over missed periods and a re-initialised angle);
+    (5x5, symmetric; ``None`` with the steady-state gain): the prior (after the catch-up over missed periods and a re-initialised angle);
     ``x_upd`` (5,): the posterior (``omega_m, theta_m, T_s, omega_l, T_l``); ``innov``
     [rad el.]; ``valid_meas``: the measurement entered the filter; ``valid``: no fault bit;
     ``bits``: the fault bits with the encoder glitch; ``count_next``: consecutive valid
     samples; ``safe``: the safe state applies; ``reinit``: first usable sample after the
     filter coasted; ``lqr_prev``: the LQR flag of the memory (0/1); adaptive filter only:
     ``z_upd`` (8,), ``P_z_upd`` (8x8), else ``None``; linear filter only: ``x_upd_raw``,
-    ``P_upd``, the measurement update as if the sample were valid (the prediction's input).
+    ``P_upd``, the measurement update as if the sample were valid (the prediction's input;
+    ``P_upd`` ``None`` with the steady-state gain).
     """
 
     theta_meas: ca.SX
     x_prior: ca.SX
-    P_prior: ca.SX
+    P_prior: ca.SX | None
     x_upd: ca.SX
     innov: ca.SX
     valid_meas: ca.SX
@@ -408,13 +411,21 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
     propagated over them: a few periods of Q).  An encoder angle far from
     the filter's confident prediction is a glitch; after the filter coasted, the angle is
     taken from the encoder.  An invalid sample gets no measurement update.
+
+    With the steady-state gain (``KalmanConfig(steady_state=True)``) there is no covariance:
+    the filter's confidence in its angle is that of the steady state, ``P_ss[1, 1]``, a
+    constant, so the glitch test is on in every period the filter did not coast (or, if
+    ``P_ss[1, 1]`` is not below ``(0.2 innovation_max)^2``, never); an unknown start angle is
+    taken from the encoder by the same re-initialisation as after coasting
+    (:func:`initial_memory` marks such a memory as coasted).
     """
     M = MEM_LAYOUT
     sc = cfg.safety
     K = _recovery_count(cfg)
     lines = float(cfg.kalman.encoder_lines)
     count_prev = M.get(mem, "valid_count")
-    P_prior = ca.reshape(M.get(mem, "P_prior"), 5, 5).T
+    steady = cfg.kalman.steady_state
+    P_prior = None if steady else sym_full(M.get(mem, "P_prior"))
     lqr_prev = ca.if_else(M.get(mem, "lqr_prev") > 0.5, 1.0, 0.0)
     theta_meas = wrap(pars.p * (inp.theta_enc + math.pi / lines) + float(cfg.encoder_offset))
     if x_prior_mem is None:
@@ -427,10 +438,16 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
     valid_meas = inp.sample_ok
     if sc.innovation_max is not None:
         jump = ca.fabs(wrap(theta_meas - x_prior_mem[1])) > float(sc.innovation_max)
-        confident = P_prior[1, 1] < (0.2 * float(sc.innovation_max)) ** 2
-        glitch = ca.logic_and(ca.logic_and(valid_meas, ca.logic_not(drifted)), ca.logic_and(jump, confident))
-        bits = bits + ca.if_else(glitch, float(FAULT_BITS["encoder_sample"]), 0.0)
-        valid_meas = ca.logic_and(valid_meas, ca.logic_not(glitch))
+        level = (0.2 * float(sc.innovation_max)) ** 2
+        if steady:  # the steady state's confidence, a constant
+            confident = 1.0 if kalman_design(pars, cfg.kalman).P_ss[1, 1] < level else None
+        else:
+            confident = P_prior[1, 1] < level
+        if confident is not None:
+            test = jump if steady else ca.logic_and(jump, confident)
+            glitch = ca.logic_and(ca.logic_and(valid_meas, ca.logic_not(drifted)), test)
+            bits = bits + ca.if_else(glitch, float(FAULT_BITS["encoder_sample"]), 0.0)
+            valid_meas = ca.logic_and(valid_meas, ca.logic_not(glitch))
     valid = bits < 0.5
     count_next = ca.if_else(valid, ca.fmin(count_prev + 1.0, K), 0.0)
     safe = count_next < K - 0.5  # also while recovering (valid, fewer than K in a row)
@@ -448,8 +465,13 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
         z_upd = ca.if_else(valid_meas, z_upd, z_prior)
         P_z_upd = ca.if_else(valid_meas, P_z_upd, P_z)
         x_upd = z_upd[0:5]
-    else:
-        x_upd_raw, P_upd, innov = kalman_update_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas)
+    elif steady:
+        x_upd_raw, innov = kalman_update_steady(pars, cfg.kalman, x_prior, theta_meas)
+        P_upd = None
+        x_upd = x_upd_raw
+    else:  # P_prior is read from the boxed memory: boxing it again would change nothing
+        x_upd_raw, P_upd, innov = kalman_update_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas,
+                                                            clip_P=False)
         x_upd = x_upd_raw
     # an invalid sample: no measurement update (dead reckoning from the prior)
     x_upd = ca.if_else(valid_meas, x_upd, x_prior)
@@ -525,22 +547,23 @@ def delay_compensation(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est:
             "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"])}
 
 
-def kalman_next(pars: DrivePars, cfg: ControllerConfig, est: Estimate, T_mean):
+def kalman_next(pars: DrivePars, cfg: ControllerConfig, x_upd_raw, P_upd, T_mean):
     """The linear filter's prior for ``t_{k+1}`` after a valid sample: the prediction from the
-    posterior, ``(x_next, P_next)`` (SX)."""
-    return kalman_predict_expressions(pars, cfg.kalman, est.x_upd_raw, est.P_upd, T_mean)
+    posterior ``(x_upd_raw, P_upd)`` (:class:`Estimate`), ``(x_next, P_next)`` (SX; ``P_next``
+    ``None`` with the steady-state gain)."""
+    return kalman_predict_expressions(pars, cfg.kalman, x_upd_raw, P_upd, T_mean)
 
 
-def dead_reckoning(pars: DrivePars, cfg: ControllerConfig, est: Estimate, T_mean):
+def dead_reckoning(pars: DrivePars, cfg: ControllerConfig, x_prior, P_prior, T_mean):
     """The linear filter's prior for ``t_{k+1}`` through an invalid sample: eq. (1) mechanics
-    with the predicted torque from the prior, the covariance grown by Q (SX)."""
+    with the predicted torque from the prior ``(x_prior, P_prior)`` (:class:`Estimate`; ``P_prior``
+    from the boxed memory), the covariance grown by Q (:func:`~tscontrol.control.kalman.covariance_prediction`;
+    ``None`` with the steady-state gain) (SX)."""
     des = kalman_design(pars, cfg.kalman)
-    Ad, Bd, Qk = ca.sparsify(ca.DM(des.Ad)), ca.sparsify(ca.DM(des.Bd)), ca.DM(des.Q)
-    x_dr = Ad @ ca.fmin(ca.fmax(est.x_prior, -1e6), 1e6) + Bd * ca.fmin(ca.fmax(T_mean, -1e4), 1e4)
+    Ad, Bd = ca.sparsify(ca.DM(des.Ad)), ca.sparsify(ca.DM(des.Bd))
+    x_dr = Ad @ ca.fmin(ca.fmax(x_prior, -1e6), 1e6) + Bd * ca.fmin(ca.fmax(T_mean, -1e4), 1e4)
     x_dr[1] = wrap(x_dr[1])
-    P_dr = Ad @ ca.fmin(ca.fmax(est.P_prior, -1e6), 1e6) @ Ad.T + Qk
-    P_dr = 0.5 * (P_dr + P_dr.T)
-    return x_dr, P_dr
+    return x_dr, (None if P_prior is None else covariance_prediction(des, P_prior))
 
 
 def abstract_prediction(pars: DrivePars, cfg: ControllerConfig, T_e_next, x_next):
@@ -571,10 +594,10 @@ def prediction_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: E
         a_hat = est.z_upd[5:]
     else:
         if next_prior is None:
-            x_next, P_next = kalman_next(pars, cfg, est, T_mean)
-            x_dr, P_dr = dead_reckoning(pars, cfg, est, T_mean)
+            x_next, P_next = kalman_next(pars, cfg, est.x_upd_raw, est.P_upd, T_mean)
+            x_dr, P_dr = dead_reckoning(pars, cfg, est.x_prior, est.P_prior, T_mean)
             x_next = ca.if_else(est.valid_meas, x_next, x_dr)
-            P_next = ca.if_else(est.valid_meas, P_next, P_dr)
+            P_next = None if P_next is None else ca.if_else(est.valid_meas, P_next, P_dr)
         else:
             x_next, P_next = next_prior
         adapt_mem = ca.DM.zeros(N_ADAPT * (6 + N_ADAPT), 1)
@@ -791,12 +814,20 @@ def protection_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: E
                       flags=trips.flags, fault_count=trips.fault_count, hexagon_margin=hex_margin)
 
 
+def _stored_covariance(pars: DrivePars, cfg: ControllerConfig, P_next):
+    """The memory's ``P_prior``: the upper triangle of ``P_next``, or with the steady-state gain
+    the constant ``P_ss``'s."""
+    if cfg.kalman.steady_state:
+        return ca.DM(sym_upper(kalman_design(pars, cfg.kalman).P_ss))
+    return sym_upper(P_next)
+
+
 def _outputs(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents, pred: Prediction,
              rf: Reference, law: OuterLaw, prot: Protection, mem):
     """``(duty, mem_next, diag)`` from the stages (SX)."""
     off = prot.off
     mem_next = MEM_LAYOUT.pack(
-        x_prior=pred.x_next, P_prior=ca.reshape(pred.P_next.T, 25, 1), duty_loaded=prot.duty,
+        x_prior=pred.x_next, P_prior=_stored_covariance(pars, cfg, pred.P_next), duty_loaded=prot.duty,
         pi_integrator=ca.if_else(off, MEM_LAYOUT.get(mem, "pi_integrator"), rf.integ_next),
         lqr_prev=ca.if_else(ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)), 1.0, 0.0),
         i_dq_pred=pred.ptc["i_dq_next"], fault=prot.fault, last_tick=inp.tick_next, last_seq=inp.seq_next,
@@ -1012,6 +1043,7 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
     outer = outer_function(pars, cfg) if outer is None else outer
     M = MEM_LAYOUT
     adapt = cfg.kalman.adapt
+    steady = cfg.kalman.steady_state
     hold_lqr = use_default and cfg.sqtoc.use_lqr
 
     def boxed(mem):  # every stage boxes the entries it reads (the same values as boxing all once)
@@ -1033,18 +1065,31 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
         est = estimate_stage(pars, cfg, inp, mem, xp)
         cur = currents_stage(pars, cfg, inp, est, mem)
         pre = delay_compensation(pars, cfg, inp, est, cur, mem)
-        return {"est": est, "cur": cur, "pre": pre}, est.valid_meas
+        # the covariances travel as upper triangles, and only to the filter's prediction (the
+        # prior's is read from the memory where it is needed)
+        P_upd = None if est.P_upd is None else sym_upper(est.P_upd)
+        est = dataclasses.replace(est, P_prior=None, P_upd=None) if not adapt else est
+        return {"est": est, "cur": cur, "pre": pre, "P_upd": P_upd}, est.valid_meas
 
     P2, valid = _stage("ctl_estimate", front, P1, XP, mem, n_index=1)
     KN = None
     if not adapt:
-        KN = _switch("ctl_kalman_predict", valid,
-                     [lambda p2: dead_reckoning(pars, cfg, p2["est"], p2["pre"]["T_mean"])],
-                     lambda p2: kalman_next(pars, cfg, p2["est"], p2["pre"]["T_mean"]), P2)
+        def packed(xP):  # (x_next, P_next) as (x_next, upper triangle) (steady state: (x_next,))
+            return (xP[0],) if steady else (xP[0], sym_upper(xP[1]))
+
+        def dr(p2, m):
+            P_prior = None if steady else sym_full(M.get(boxed(m), "P_prior"))
+            return packed(dead_reckoning(pars, cfg, p2["est"].x_prior, P_prior, p2["pre"]["T_mean"]))
+
+        def kf(p2, m):
+            P_upd = None if steady else sym_full(p2["P_upd"])
+            return packed(kalman_next(pars, cfg, p2["est"].x_upd_raw, P_upd, p2["pre"]["T_mean"]))
+
+        KN = _switch("ctl_kalman_predict", valid, [dr], kf, P2, mem)
 
     def middle(p1, p2, kn, mem):
         mem, inp, est, cur = boxed(mem), p1["inp"], p2["est"], p2["cur"]
-        pred = prediction_stage(pars, cfg, inp, est, cur, mem, p2["pre"], kn)
+        pred = prediction_stage(pars, cfg, inp, est, cur, mem, p2["pre"], None if kn is None else (kn[0], None))
         rf = reference_stage(pars, cfg, inp, pred, mem)
         oi = outer_inputs(pars, cfg, est, pred, rf, mem)
         hold, T_lqr = (lqr_hold(pars, cfg, oi["x"], oi["d"], oi["x3_ref"], oi["lqr_prev"]) if hold_lqr
@@ -1074,13 +1119,15 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
     else:
         PTC = _stage("ctl_ptc", ptc_on, P1, P2, P3, LAW, mem)
 
-    def finish(p1, p2, p3, res, out, mem):
+    def finish(p1, p2, p3, res, out, kn, mem):
         mem, inp, est, cur, pred, rf = boxed(mem), p1["inp"], p2["est"], p2["cur"], p3["pred"], p3["rf"]
+        if kn is not None and not steady:  # the covariance straight from the filter's prediction
+            pred = dataclasses.replace(pred, P_next=sym_full(kn[1]))
         law = law_of(p2, p3, res, mem)
         prot = protection_stage(pars, cfg, inp, est, cur, pred, law, mem, p3["trips"], out)
         return _outputs(pars, cfg, inp, est, cur, pred, rf, law, prot, mem)
 
-    return _stage("ctl_outputs", finish, P1, P2, P3, LAW, PTC, mem, raw=True)
+    return _stage("ctl_outputs", finish, P1, P2, P3, LAW, PTC, KN, mem, raw=True)
 
 
 def controller_step_function(pars: DrivePars, config: ControllerConfig | None = None,
@@ -1168,9 +1215,11 @@ def initial_memory(pars: DrivePars, config: ControllerConfig | None = None, x_ha
         th = 0.0 if theta_enc is None else (pars.p * (float(theta_enc) + math.pi / cfg.kalman.encoder_lines)
                                             + cfg.encoder_offset)
         M.set(mem, "x_prior", np.r_[0.0, math.atan2(math.sin(th), math.cos(th)), 0.0, 0.0, 0.0])
-        if theta_enc is None:
+        if theta_enc is None and not cfg.kalman.steady_state:
             P[1, 1] += math.pi**2
-    M.set(mem, "P_prior", P.ravel())
+    M.set(mem, "P_prior", sym_upper(P))
+    if cfg.kalman.steady_state and x_hat is None and theta_enc is None:
+        M.set(mem, "coasting", 1.0)  # angle unknown: the first usable sample re-initialises it
     M.set(mem, "duty_loaded", 0.5)
     M.set(mem, "last_tick", -1.0)  # no period counter / sample number seen yet
     M.set(mem, "last_seq", -1.0)

@@ -97,6 +97,12 @@ class KalmanConfig:
         Hold the parameter estimates while the LQR holds the state (learn only during the
         time-optimal transients, where the excitation is large), so that a load step near
         the steady state goes into ``T_l`` and not into the parameters.
+    steady_state : bool
+        Run the filter with its steady-state gain ``K_ss`` (:func:`kalman_design`, the DARE):
+        ``x_upd = x + K_ss innov``, no covariance propagated (opt-in, for a small processor;
+        default ``False``: the full covariance filter).  Not with ``adapt``.  How the
+        controller's glitch test and re-initialisation behave with it:
+        ``docs/deployment.md`` and :func:`tscontrol.control.controller.estimate_stage`.
 
     The noise intensities are Table 1's; :func:`tscontrol.control.tuning.derive_tuning`
     gives another drive its own ``sigma_Te`` and ``sigma_Tl_rate``.
@@ -118,6 +124,7 @@ class KalmanConfig:
     sigma_adapt_rate: float = 0.0
     adapt_limit: float = 0.5
     adapt_hold_lqr: bool = False
+    steady_state: bool = False
 
     def __post_init__(self):
         def finite(v):
@@ -137,6 +144,11 @@ class KalmanConfig:
         for name, ok, what in checks:
             if not ok:
                 raise InputError(f"KalmanConfig.{name} must be {what}, got {getattr(self, name)!r}")
+        if not isinstance(self.steady_state, (bool, np.bool_)):
+            raise InputError(f"KalmanConfig.steady_state must be a bool, got {self.steady_state!r}")
+        if self.steady_state and self.adapt:
+            raise InputError("KalmanConfig: steady_state=True needs the linear filter (adapt=False): "
+                             "the adaptive filter propagates its covariance")
 
 
 def mechanics_matrices(pars: DrivePars):
@@ -195,37 +207,106 @@ def wrap(angle):
     return angle - 2.0 * math.pi * ca.ceil((angle - math.pi) / (2.0 * math.pi))
 
 
-def kalman_update_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas):
+#: The upper triangle of a symmetric 5x5 matrix, row by row: ``(i, j)`` with ``i <= j``; a
+#: covariance is stored as these 15 entries (``P00, P01, ..., P04, P11, ..., P44``).
+UPPER = tuple((i, j) for i in range(5) for j in range(i, 5))
+
+
+def sym_upper(P):
+    """The 15 entries :data:`UPPER` of the symmetric 5x5 ``P`` (SX column, or numpy vector)."""
+    if isinstance(P, np.ndarray):
+        return np.array([P[i, j] for i, j in UPPER])
+    return ca.vertcat(*[P[i, j] for i, j in UPPER])
+
+
+def sym_full(v):
+    """The symmetric 5x5 matrix of the 15 entries :data:`UPPER` ``v`` (SX or numpy): the
+    entries below the diagonal are the same expressions as those above."""
+    if isinstance(v, np.ndarray):
+        P = np.zeros((5, 5))
+        for k, (i, j) in enumerate(UPPER):
+            P[i, j] = P[j, i] = v[k]
+        return P
+    rows = [[None] * 5 for _ in range(5)]
+    for k, (i, j) in enumerate(UPPER):
+        rows[i][j] = rows[j][i] = v[k]
+    return ca.vertcat(*[ca.horzcat(*r) for r in rows])
+
+
+def _sym_of(entries):
+    """The symmetric 5x5 SX matrix of ``{(i, j): expr}`` over :data:`UPPER`."""
+    return sym_full(ca.vertcat(*[entries[ij] for ij in UPPER]))
+
+
+def covariance_prediction(des: KalmanDesign, P):
+    """``Ad P Ad^T + Q`` of the symmetric 5x5 SX ``P`` (eq. (1) mechanics, exact ZOH), only its
+    upper triangle computed: ``M = Ad P`` with the structural zeros and ones of ``Ad`` left out
+    (the angle column is ``e_1``, the load row ``e_4``), then ``M_i . Ad_j + Q_ij`` for
+    ``j >= i``; the result is symmetric by construction."""
+    Ad = des.Ad
+    nz = [[k for k in range(5) if Ad[i, k] != 0.0] for i in range(5)]
+
+    def dot(coef, terms):  # sum of coef_k * term_k, a coefficient 1 without its product
+        out = None
+        for c, t in zip(coef, terms):
+            ct = t if c == 1.0 else float(c) * t
+            out = ct if out is None else out + ct
+        return ca.SX(0.0) if out is None else out
+
+    Mx = [[dot([Ad[i, k] for k in nz[i]], [P[k, j] for k in nz[i]]) for j in range(5)] for i in range(5)]
+    entries = {}
+    for i, j in UPPER:
+        e = dot([Ad[j, k] for k in nz[j]], [Mx[i][k] for k in nz[j]])
+        entries[(i, j)] = e + float(des.Q[i, j]) if des.Q[i, j] != 0.0 else e
+    return _sym_of(entries)
+
+
+def kalman_update_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas, clip_P: bool = True):
     """SX expressions of the measurement update alone: ``(x_upd, P_upd, innov)``.
 
-    ``x`` and ``P`` are clipped to a wide box first; :func:`kalman_expressions` is this
-    followed by :func:`kalman_predict_expressions` (the same operations).
+    ``P`` is symmetric (its upper triangle is read); ``P_upd`` is symmetric by construction
+    (its upper triangle ``P_ij - K_i P_1j`` computed once).  ``x`` and ``P`` are clipped to a
+    wide box first (``clip_P=False``: the caller's ``P`` is boxed already, the clip would
+    change nothing); :func:`kalman_expressions` is this followed by
+    :func:`kalman_predict_expressions` (the same operations).
     """
     des = kalman_design(pars, cfg)
     # a wide box keeps any finite memory finite (a rig's RAM can be corrupted too)
     x = ca.fmin(ca.fmax(x, -1e6), 1e6)
-    P = ca.fmin(ca.fmax(P, -1e6), 1e6)
+    if clip_P:
+        P = _sym_of({(i, j): ca.fmin(ca.fmax(P[i, j], -1e6), 1e6) for i, j in UPPER})
     innov = wrap(theta_meas - x[1])
     S = ca.fmax(P[1, 1], 0.0) + des.R
     K = P[:, 1] / S
     x_upd = x + K * innov
     x_upd[1] = wrap(x_upd[1])
-    P_upd = P - K @ P[1, :]
-    P_upd = 0.5 * (P_upd + P_upd.T)
+    P_upd = _sym_of({(i, j): P[i, j] - K[i] * P[1, j] for i, j in UPPER})
     return x_upd, P_upd, innov
+
+
+def kalman_update_steady(pars: DrivePars, cfg: KalmanConfig, x, theta_meas):
+    """The measurement update with the steady-state gain ``K_ss`` (``KalmanConfig(steady_state=True)``):
+    ``(x_upd, innov)``, ``x_upd = x + K_ss innov`` (``x`` clipped to the wide box first, the
+    angle wrapped), no covariance (SX)."""
+    des = kalman_design(pars, cfg)
+    x = ca.fmin(ca.fmax(x, -1e6), 1e6)
+    innov = wrap(theta_meas - x[1])
+    x_upd = x + ca.DM(des.K_ss) * innov
+    x_upd[1] = wrap(x_upd[1])
+    return x_upd, innov
 
 
 def kalman_predict_expressions(pars: DrivePars, cfg: KalmanConfig, x_upd, P_upd, T_e):
     """SX expressions of the prediction from the posterior ``(x_upd, P_upd)`` with the
-    period-mean torque ``T_e`` [Nm]: ``(x_next, P_next)``."""
+    period-mean torque ``T_e`` [Nm]: ``(x_next, P_next)`` (``P_upd`` symmetric, its upper
+    triangle read; :func:`covariance_prediction`; ``None`` for the steady-state filter: then
+    ``P_next`` is ``None``)."""
     des = kalman_design(pars, cfg)
-    Ad, Bd, Q = ca.DM(des.Ad), ca.DM(des.Bd), ca.DM(des.Q)
+    Ad, Bd = ca.DM(des.Ad), ca.DM(des.Bd)
     T_e = ca.fmin(ca.fmax(T_e, -1e4), 1e4)
     x_next = Ad @ x_upd + Bd * T_e
     x_next[1] = wrap(x_next[1])
-    P_next = Ad @ P_upd @ Ad.T + Q
-    P_next = 0.5 * (P_next + P_next.T)
-    return x_next, P_next
+    return x_next, (None if P_upd is None else covariance_prediction(des, P_upd))
 
 
 def kalman_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas, T_e):
@@ -257,7 +338,7 @@ def kalman_function(pars: DrivePars, config: KalmanConfig | None = None) -> ca.F
     Inputs
     ------
     x : (5,) prior estimate at ``t_k`` (``omega_m, theta_m, T_s, omega_l, T_l``)
-    P : (5, 5) prior covariance at ``t_k``
+    P : (5, 5) prior covariance at ``t_k`` (symmetric: its upper triangle is read)
     theta_meas : electrical rotor angle measured at ``t_k`` [rad]
     T_e : mean electromagnetic torque over ``[t_k, t_{k+1}]`` [Nm]
 
