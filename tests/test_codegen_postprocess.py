@@ -182,6 +182,44 @@ def test_helpers_become_static_when_used():
     assert "\ncasadi_real casadi_sq(" in out  # unused: static would be -Wunused-function
 
 
+_MX_TAIL = """static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real **res1=res+3, *w08=w+84, w09, *w15=w+283, *w16=w+286, *w17=w+357;
+  const casadi_real **arg1=arg+8;
+  (void)mem;
+  arg1[0]=arg[0];
+  res1[0]=w08;
+  if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
+  arg1[0]=w08;
+  res1[0]=w15;
+  res1[1]=w16;
+  res1[2]=w17;
+  if (casadi_f18(arg1, res1, iw, w, 0)) return 1;
+  casadi_copy(w15, 3, res[0]);
+  casadi_copy(w16, 71, res[1]);
+  casadi_copy(w17, 34, res[2]);
+  return 0;
+}
+"""
+
+
+def test_last_call_writes_the_outputs_in_place():
+    out = postprocess.direct_outputs(_MX_TAIL)
+    assert "casadi_copy" not in out
+    assert "  res1[0]=res[0];\n  res1[1]=res[1];\n  res1[2]=res[2];\n  if (casadi_f18(" in out
+    # the work pointers no longer used lose their declarations; the others stay
+    assert "casadi_real **res1=res+3, *w08=w+84, w09;\n" in out
+    assert "  res1[0]=w08;\n  if (casadi_f2(" in out
+    # a copy of a part, or of a vector copied twice, is left alone
+    twice = _MX_TAIL.replace("casadi_copy(w16, 71, res[1]);", "casadi_copy(w15, 3, res[1]);")
+    out2 = postprocess.direct_outputs(twice)
+    assert "casadi_copy(w15, 3, res[0]);" in out2 and "casadi_copy(w15, 3, res[1]);" in out2
+    assert "res1[0]=w15;" in out2 and "res1[1]=w16;" in out2 and "*w15=w+283" in out2
+    assert "res1[2]=res[2];" in out2 and "*w17" not in out2
+    # not the function's last statements: unchanged
+    later = _MX_TAIL.replace("  return 0;\n}", "  w09=1.;\n  return 0;\n}")
+    assert postprocess.direct_outputs(later) == later
+
+
 def test_own_header_is_included_after_math_h():
     src = "/* x */\n#include <math.h>\n\nint f(void) { return 0; }\n"
     out = postprocess.include_own_header(src, "gen.h")

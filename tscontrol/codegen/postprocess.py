@@ -16,6 +16,10 @@ CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
   instead of calling ``fmin``/``fmax`` from libm (a call each on x86-64 and ARMv7; the
   controller step makes about 400 of them), with the same results as glibc's x86-64
   ``fmin``/``fmax`` (NaN operands ignored, the second operand on ties);
+* :func:`direct_outputs`: an MX function whose last call computes its outputs has that call
+  write them into the caller's arrays, instead of into its work vector followed by a
+  ``casadi_copy`` of each (the controller step's 108 outputs: about 500 instructions per
+  call on x86-64); the values are the same;
 * :func:`float_code` (``float_type=True``, CasADi option ``casadi_real: "float"``): every
   floating literal gets the suffix ``f`` and every ``<math.h>`` call its ``float`` variant
   (``sin`` -> ``sinf``, ``fmax`` -> ``fmaxf``, ...); CasADi itself writes double literals
@@ -261,6 +265,64 @@ def inline_fmin_fmax(text: str) -> str:
     return text
 
 
+_LAST_CALL = re.compile(
+    r"(?P<set>(?:  res1\[\d+\]=w\d+;\n)+)"
+    r"(?P<call>  if \(casadi_f\d+\(arg1, res1, iw, w, 0\)\) return 1;\n)"
+    r"(?P<copies>(?:  casadi_copy\(w\d+, \d+, res\[\d+\]\);\n)+)"
+    r"(?P<end>  return 0;\n\})"
+)
+
+
+def direct_outputs(text: str) -> str:
+    """Let the last call of an MX function write the function's outputs in place.
+
+    CasADi's MX code evaluates its last call into work vectors and then copies each of them
+    into the caller's output (``res1[k]=w16; casadi_fN(arg1, res1, ...); casadi_copy(w16, 71,
+    res[1]);``).  Where such a copy is the only use of the work vector after the call, the call
+    gets the caller's array instead (``res1[k]=res[1];``) and the copy goes; a work pointer no
+    longer used loses its declaration.  The callee writes the same values, and skips an output
+    whose pointer is null as ``casadi_copy`` did.  The caller's output arrays must then not
+    alias its inputs (the callee may write an output before it has read every input), which
+    CasADi's calling convention does not promise anyway.
+    """
+
+    def body_edit(m):
+        sets = re.findall(r"res1\[(\d+)\]=(w\d+);", m.group("set"))
+        copies = re.findall(r"casadi_copy\((w\d+), (\d+), res\[(\d+)\]\);", m.group("copies"))
+        src = [w for _, w in sets]
+        target = {}
+        keep = []
+        copied = [w for w, _, _ in copies]
+        for w, n, j in copies:
+            if src.count(w) == 1 and copied.count(w) == 1:
+                target[w] = j
+            else:
+                keep.append(f"  casadi_copy({w}, {n}, res[{j}]);\n")
+        new_set = "".join(f"  res1[{k}]=" + (f"res[{target[w]}]" if w in target else w) + ";\n" for k, w in sets)
+        return new_set + m.group("call") + "".join(keep) + m.group("end"), list(target)
+
+    out, pos = [], 0
+    for f in _FUNC_DEF.finditer(text):
+        open_brace = f.end() - 1
+        close = _matching_brace(text, open_brace)
+        body = text[open_brace : close + 1]
+        m = _LAST_CALL.search(body)
+        if m is None or m.end() != len(body):
+            continue
+        new_tail, moved = body_edit(m)
+        body = body[: m.start()] + new_tail
+        for w in moved:  # the work pointer's declaration goes if nothing uses it any more
+            if len(re.findall(rf"\b{w}\b", body)) == 1:
+                body = re.sub(rf"(?:, \*{w}=w\+\d+(?=[,;]))|(?:\*{w}=w\+\d+, )", "", body, count=1)
+            if re.search(rf"\b{w}\b", body) and not re.search(rf"\b{w}\b(?!=w\+)", body):
+                raise TscontrolError(f"codegen: could not drop the declaration of {w}")
+        out.append(text[pos:open_brace])
+        out.append(body)
+        pos = close + 1
+    out.append(text[pos:])
+    return "".join(out)
+
+
 def postprocess(text: str, float_type: bool, notes: list | None = None, header: str | None = None) -> str:
     """CasADi's C ``text`` as the strict flags accept it, with gcc and clang (see the module
     docstring).
@@ -271,6 +333,7 @@ def postprocess(text: str, float_type: bool, notes: list | None = None, header: 
     """
     if header is not None:
         text = include_own_header(text, header)
+        text = direct_outputs(text)  # before static_helpers: a helper it leaves unused stays non-static
         text = static_helpers(text)
         text = inline_fmin_fmax(text)
     text = explicit_truth_values(text)
