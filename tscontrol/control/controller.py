@@ -399,7 +399,8 @@ def catch_up_prior(pars: DrivePars, cfg: ControllerConfig, x_prior_mem, i_pred, 
         xj = ca.sparsify(ca.DM(A_j)) @ x_prior_mem + ca.sparsify(ca.DM(S_j)) * T_c
         xj[1] = wrap(xj[1])
         x_c = ca.if_else(hit, xj, x_c)
-    return x_c
+    # boxed here as the memory is, so the filter need not box its prior again
+    return ca.fmin(ca.fmax(x_c, -1e6), 1e6)
 
 
 def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_prior_mem=None) -> Estimate:
@@ -466,12 +467,12 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
         P_z_upd = ca.if_else(valid_meas, P_z_upd, P_z)
         x_upd = z_upd[0:5]
     elif steady:
-        x_upd_raw, innov = kalman_update_steady(pars, cfg.kalman, x_prior, theta_meas)
+        x_upd_raw, innov = kalman_update_steady(pars, cfg.kalman, x_prior, theta_meas, clip=False)
         P_upd = None
         x_upd = x_upd_raw
-    else:  # P_prior is read from the boxed memory: boxing it again would change nothing
+    else:  # the prior is boxed (the memory, the catch-up) and the angle wrapped: boxing it again changes nothing
         x_upd_raw, P_upd, innov = kalman_update_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas,
-                                                            clip_P=False)
+                                                            clip=False)
         x_upd = x_upd_raw
     # an invalid sample: no measurement update (dead reckoning from the prior)
     x_upd = ca.if_else(valid_meas, x_upd, x_prior)
@@ -540,7 +541,7 @@ def delay_compensation(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est:
     under the duty cycles loaded for ``[t_k, t_{k+1}]``, and ``T_mean`` [Nm], the period-mean
     torque the filter predicts with (SX)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
-    duty_loaded = ca.fmin(ca.fmax(MEM_LAYOUT.get(mem, "duty_loaded"), 0.0), 1.0)
+    duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
     pre = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
                           cs_theta=(cur.cos_theta, cur.sin_theta))
     return {"i_dq_next": pre["i_dq_next"], "T_e_next": pre["T_e_next"],
@@ -745,7 +746,7 @@ def ptc_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate
     """The PTC for ``[t_{k+1}, t_{k+2}]`` from the delay compensation of ``pred`` (SX dict of
     :data:`PTC_USED`)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
-    duty_loaded = ca.fmin(ca.fmax(MEM_LAYOUT.get(mem, "duty_loaded"), 0.0), 1.0)
+    duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
     out = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
                           i_next=pred.ptc["i_dq_next"], cs_theta=(cur.cos_theta, cur.sin_theta))
     return {k: out[k] for k in PTC_USED}

@@ -213,12 +213,15 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     v_sel = ca.DM.zeros(2)
     sector = ca.DM(0)
     lam_sel = ca.DM(0)
+    # the edges P_k - P0 and the cross products D x (P_k - P0), each shared by two sectors
+    # (b's numerator u x D is -(D x u), the same value)
+    U = [Pk[k] - P0 for k in range(6)]
+    C = [D[0] * u[1] - D[1] * u[0] for u in U]
     for k in reversed(range(6)):
-        u = Pk[k] - P0
-        w = Pk[(k + 1) % 6] - P0
+        u, w = U[k], U[(k + 1) % 6]
         det = u[0] * w[1] - u[1] * w[0]
-        a = _safe_div(D[0] * w[1] - D[1] * w[0], det)
-        b = _safe_div(u[0] * D[1] - u[1] * D[0], det)
+        a = _safe_div(C[(k + 1) % 6], det)
+        b = _safe_div(-C[k], det)
         valid = ca.logic_and(a >= -1e-9, b >= -1e-9)
         a = ca.fmax(a, 0.0)
         b = ca.fmax(b, 0.0)
