@@ -13,6 +13,9 @@ and through ``casadi.external`` on the compiled library.
     python benchmarks/bench_codegen.py [--calls 1000000] [--batch 1000] [--float] [--opt "-O2 -fno-math-errno"]
                                        [--preset adaptive]
 
+``--kalman steady`` builds (b) with the steady-state Kalman gain (``KalmanConfig(steady_state=True)``,
+opt-in: no covariance in the step) and records its inputs in that controller's own loops.
+
 ``--preset robust|adaptive`` builds (b) with ``ControllerConfig.robust()`` or ``.adaptive()``
 (the adaptive Kalman filter's 8x8 covariance step) and records its inputs in that
 controller's own closed loop.  ``--sqtoc settle|equilibrium|paper`` builds (a) and the SQTOC inside
@@ -251,6 +254,9 @@ def main():
     ap.add_argument("--sqtoc", default=None, choices=SQTOC_PRESETS,
                     help="SQTOC preset of (a) and inside (b) (sqtoc_preset(name, pars)); default: SQTOCConfig() "
                          "for (a), the controller preset's for (b)")
+    ap.add_argument("--kalman", default="full", choices=("full", "steady"),
+                    help="Kalman filter of (b): the full covariance filter (default) or the steady-state gain "
+                         "(KalmanConfig(steady_state=True), opt-in)")
     ap.add_argument("--icount-only", action="store_true", help="only the instruction counts and code sizes")
     ap.add_argument("--no-icount", action="store_true", help="only the timings")
     ap.add_argument("--profile", action="store_true", help="only the controller step's instructions per stage")
@@ -267,6 +273,9 @@ def main():
 
         sqc = sqtoc_preset(args.sqtoc, pars)
         cc = dataclasses.replace(cc or ControllerConfig(), sqtoc=sqc)
+    if args.kalman == "steady":
+        cc = cc or ControllerConfig()
+        cc = dataclasses.replace(cc, kalman=dataclasses.replace(cc.kalman, steady_state=True))
     rng = np.random.default_rng(2015)
     if args.profile:
         profile_report(pars, cc, args.per_mode, sqc)
