@@ -538,14 +538,15 @@ class Prediction:
 def delay_compensation(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate, cur: Currents,
                        mem) -> dict:
     """The PTC's delay compensation: ``i_dq_next`` (2,) [A] and ``T_e_next`` [Nm] at ``t_{k+1}``
-    under the duty cycles loaded for ``[t_k, t_{k+1}]``, and ``T_mean`` [Nm], the period-mean
-    torque the filter predicts with (SX)."""
+    under the duty cycles loaded for ``[t_k, t_{k+1}]``, ``T_mean`` [Nm], the period-mean
+    torque the filter predicts with, and ``angles2``, the rotor angles ``(cos, sin)`` of the
+    PTC's second prediction (:func:`ptc_stage` reuses them) (SX)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
     pre = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
                           cs_theta=(cur.cos_theta, cur.sin_theta))
     return {"i_dq_next": pre["i_dq_next"], "T_e_next": pre["T_e_next"],
-            "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"])}
+            "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"]), "angles2": pre["angles2"]}
 
 
 def kalman_next(pars: DrivePars, cfg: ControllerConfig, x_upd_raw, P_upd, T_mean):
@@ -748,7 +749,8 @@ def ptc_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
     out = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
-                          i_next=pred.ptc["i_dq_next"], cs_theta=(cur.cos_theta, cur.sin_theta))
+                          i_next=pred.ptc["i_dq_next"], cs_theta=(cur.cos_theta, cur.sin_theta),
+                          angles2=pred.ptc["angles2"])
     return {k: out[k] for k in PTC_USED}
 
 
@@ -1091,6 +1093,7 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
     def middle(p1, p2, kn, mem):
         mem, inp, est, cur = boxed(mem), p1["inp"], p2["est"], p2["cur"]
         pred = prediction_stage(pars, cfg, inp, est, cur, mem, p2["pre"], None if kn is None else (kn[0], None))
+        pred = dataclasses.replace(pred, ptc={})  # the later stages read the delay compensation from p2
         rf = reference_stage(pars, cfg, inp, pred, mem)
         oi = outer_inputs(pars, cfg, est, pred, rf, mem)
         hold, T_lqr = (lqr_hold(pars, cfg, oi["x"], oi["d"], oi["x3_ref"], oi["lqr_prev"]) if hold_lqr
@@ -1110,9 +1113,12 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
     def law_of(p2, p3, res, mem):
         return outer_stage(pars, cfg, outer, p2["est"], p3["pred"], p3["rf"], mem, res)
 
+    def pred_of(p2, p3):
+        return dataclasses.replace(p3["pred"], ptc=p2["pre"])
+
     def ptc_on(p1, p2, p3, res, mem):
         mem = boxed(mem)
-        return ptc_stage(pars, cfg, p1["inp"], p2["est"], p2["cur"], p3["pred"], law_of(p2, p3, res, mem).T_e_ref,
+        return ptc_stage(pars, cfg, p1["inp"], p2["est"], p2["cur"], pred_of(p2, p3), law_of(p2, p3, res, mem).T_e_ref,
                          mem)
 
     if cfg.safety.enabled:
@@ -1121,7 +1127,7 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
         PTC = _stage("ctl_ptc", ptc_on, P1, P2, P3, LAW, mem)
 
     def finish(p1, p2, p3, res, out, kn, mem):
-        mem, inp, est, cur, pred, rf = boxed(mem), p1["inp"], p2["est"], p2["cur"], p3["pred"], p3["rf"]
+        mem, inp, est, cur, pred, rf = boxed(mem), p1["inp"], p2["est"], p2["cur"], pred_of(p2, p3), p3["rf"]
         if kn is not None and not steady:  # the covariance straight from the filter's prediction
             pred = dataclasses.replace(pred, P_next=sym_full(kn[1]))
         law = law_of(p2, p3, res, mem)

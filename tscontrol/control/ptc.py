@@ -161,7 +161,7 @@ def scale_into_hexagon(v, v_dc, scale):
 
 
 def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, duty_prev, T_e_ref, v_dc,
-                    i_next=None, cs_theta=None):
+                    i_next=None, cs_theta=None, angles2=None):
     """The PTC as SX expressions (dict of the outputs of :func:`ptc_function`).
 
     ``i_next`` (2,): the delay compensation's currents at ``t_{k+1}`` (output
@@ -169,7 +169,10 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     computes them once, in its prediction stage); ``None`` computes them here.
     ``cs_theta``: ``(cos, sin)`` of ``theta_m`` if the caller has them (the controller's
     Park transformation); the rotor angles of both predictions are rotations of it by the
-    fixed step ``omega_m h / (2 n)`` (:func:`rotor_angles`).
+    fixed step ``omega_m h / (2 n)`` (:func:`rotor_angles`).  ``angles2``: the ``2 n + 1`` pairs
+    of the second prediction (from ``t_{k+1}``) if the caller has them from a call with the
+    same ``theta_m``, ``omega_m`` and ``cs_theta`` (the dict's ``"angles2"``, not an output of
+    :func:`ptc_function`); the controller's PTC reuses those of its delay compensation.
     """
     h = pars.h
     scale = pars.modulation_margin if cfg.hexagon_scale is None else float(cfg.hexagon_scale)
@@ -186,7 +189,11 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     T_ref = ca.fmin(ca.fmax(T_e_ref, -T_max), T_max)
 
     # 1. delay compensation: currents at t_{k+1} under the voltage already loaded
-    angles = rotor_angles(theta_m, omega_m, h / n / 2, 4 * n + 1, cs_theta)
+    if angles2 is None:
+        angles = rotor_angles(theta_m, omega_m, h / n / 2, 4 * n + 1, cs_theta)
+        angles2 = angles[2 * n:]
+    elif i_next is None:
+        raise ValueError("ptc_expressions: angles2 needs i_next")
     if i_next is None:
         v_prev = inverter_voltage(duty_prev, v_dc)
         i1 = predict_currents(pars, i_dq, omega_m, theta_m, v_prev, h, n, angles[: 2 * n + 1])
@@ -196,7 +203,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
 
     # 2. affine prediction to t_{k+2}: i(v) = i0 + M v
     vs = ca.SX.sym("v_sym", 2)
-    i2 = predict_currents(pars, i1, omega_m, theta_m + omega_m * h, vs, h, n, angles[2 * n:])
+    i2 = predict_currents(pars, i1, omega_m, theta_m + omega_m * h, vs, h, n, angles2)
     M = ca.jacobian(i2, vs)
     i0 = ca.substitute(i2, vs, ca.DM.zeros(2))
     M = ca.substitute(M, vs, ca.DM.zeros(2))
@@ -264,6 +271,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         **{"lambda": lam_sel},
         current_limited=limited,
         T_e_ref_lim=T_ref,
+        angles2=angles2,
     )
 
 
