@@ -151,10 +151,14 @@ def _controller_api(info: FunctionInfo, mem0: np.ndarray, float_type: bool) -> t
     lits = [c_real_literal(v, float_type) for v in mem0]
     rows = ",\n".join("  " + ", ".join(lits[k : k + 4]) for k in range(0, len(lits), 4)) + "\n"
     h = render("controller_api.h", N_MEM=mem.nnz, N_DIAG=diag.nnz)
+    ins = [p.name for p in info.inputs]
+    outs = [p.name for p in info.outputs]
     c = render(
         "controller_api.c", N_MEM=mem.nnz, N_DIAG=diag.nnz, MEM_INIT=rows, HALF=c_real_literal(0.5, float_type),
-        I_ABC=i_abc.field, TICK=tick.field, SEQ=seq.field, MEM=mem.field, MEM_NEXT=mem_next.field,
-        DIAG=diag.field, DUTY=duty.field,
+        A_I_ABC=ins.index("i_abc"), A_THETA=ins.index("theta_enc"), A_V_DC=ins.index("v_dc"),
+        A_REF=ins.index("ref"), A_MODE=ins.index("mode"), A_MEM=ins.index("mem"), A_TICK=ins.index("tick"),
+        A_SEQ=ins.index("sample_seq"), R_DUTY=outs.index("duty"), R_MEM_NEXT=outs.index("mem_next"),
+        R_DIAG=outs.index("diag"),
     )
     return h, c
 

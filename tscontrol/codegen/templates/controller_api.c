@@ -9,8 +9,12 @@ void tsc_controller_init(tsc_controller *c) {
   for (k = 0; k < @N_DIAG@; ++k) c->diag[k] = 0;
 }
 
-static tsc_controller_step_in tsc_isr_in;
-static tsc_controller_step_out tsc_isr_out;
+/* tsc_controller_isr_timed calls the step's CasADi entry point with pointers to its own
+   arguments and to the controller's memory (no copy into an input struct; the entries of
+   arg and res after the ports are CasADi's own scratch); the outputs go to static buffers
+   and are copied into c only when the step succeeded (mem_next must not alias mem). */
+static tsc_real tsc_isr_mem_next[@N_MEM@];
+static tsc_real tsc_isr_diag[@N_DIAG@];
 
 static unsigned int tsc_next_counter(tsc_real last) {
   return last >= 0 ? ((unsigned int)last + 1u) & 0xFFFFu : 0u;
@@ -35,18 +39,27 @@ int tsc_controller_isr_timed(tsc_controller *c, const tsc_real i_abc[3], tsc_rea
                              tsc_real v_dc, tsc_real ref, int mode, unsigned int tick,
                              unsigned int sample_seq, tsc_real duty[3]) {
   int k, flag;
-  for (k = 0; k < 3; ++k) tsc_isr_in.@I_ABC@[k] = i_abc[k];
-  tsc_isr_in.theta_enc = theta_enc;
-  tsc_isr_in.v_dc = v_dc;
-  tsc_isr_in.ref = ref;
-  tsc_isr_in.mode = (tsc_real)mode;
-  tsc_isr_in.@TICK@ = (tsc_real)(tick & 0xFFFFu);
-  tsc_isr_in.@SEQ@ = (tsc_real)(sample_seq & 0xFFFFu);
-  for (k = 0; k < @N_MEM@; ++k) tsc_isr_in.@MEM@[k] = c->mem[k];
-  flag = tsc_controller_step(&tsc_isr_in, &tsc_isr_out);
+  tsc_real mode_r = (tsc_real)mode;
+  tsc_real tick_r = (tsc_real)(tick & 0xFFFFu);
+  tsc_real seq_r = (tsc_real)(sample_seq & 0xFFFFu);
+  tsc_real duty_next[3];
+  const tsc_real **arg = tsc_controller_step_arg;
+  tsc_real **res = tsc_controller_step_res;
+  arg[@A_I_ABC@] = i_abc;
+  arg[@A_THETA@] = &theta_enc;
+  arg[@A_V_DC@] = &v_dc;
+  arg[@A_REF@] = &ref;
+  arg[@A_MODE@] = &mode_r;
+  arg[@A_MEM@] = c->mem;
+  arg[@A_TICK@] = &tick_r;
+  arg[@A_SEQ@] = &seq_r;
+  res[@R_DUTY@] = duty_next;
+  res[@R_MEM_NEXT@] = tsc_isr_mem_next;
+  res[@R_DIAG@] = tsc_isr_diag;
+  flag = controller_step(arg, res, tsc_controller_step_iw, tsc_controller_step_w, tsc_controller_step_mem);
   if (flag) return flag;
-  for (k = 0; k < @N_MEM@; ++k) c->mem[k] = tsc_isr_out.@MEM_NEXT@[k];
-  for (k = 0; k < @N_DIAG@; ++k) c->diag[k] = tsc_isr_out.@DIAG@[k];
-  for (k = 0; k < 3; ++k) duty[k] = tsc_isr_out.@DUTY@[k];
+  for (k = 0; k < @N_MEM@; ++k) c->mem[k] = tsc_isr_mem_next[k];
+  for (k = 0; k < @N_DIAG@; ++k) c->diag[k] = tsc_isr_diag[k];
+  for (k = 0; k < 3; ++k) duty[k] = duty_next[k];
   return 0;
 }
