@@ -173,57 +173,6 @@ int main(void) {{
     assert proc.returncode == 0 and proc.stdout.strip() == "0", proc.stdout
 
 
-def test_ceil_and_case_index_rewrites():
-    src = ("#define casadi_to_int(x) ((casadi_int) x)\n/* ceil(x) in a comment */\n"
-           "static int casadi_f0(casadi_real* r) {\n  r[0]=ceil(r[1]);\n  r[2]=fceil(r[3]);\n  return 0;\n}\n")
-    out = postprocess.small_int_cast(postprocess.integer_ceil(src))
-    assert "r[0]=casadi_ceil(r[1]);" in out and "fceil(r[3])" in out and "/* ceil(x) in a comment */" in out
-    assert out.index("static casadi_real casadi_ceil(") < out.index("static int casadi_f0(")
-    assert "(casadi_int)(int)(x)" in out and "((casadi_int) x)" not in out
-    assert postprocess.integer_ceil("int f(void) { return 0; }\n") == "int f(void) { return 0; }\n"
-
-
-@pytest.mark.skipif(compiler() is None, reason="no C compiler")
-@pytest.mark.parametrize("real", ["double", "float"])
-def test_integer_ceil_and_case_index_equal_libm(tmp_path, real):
-    """Compiled and run: ``casadi_ceil`` equals libm's ``ceil`` bit for bit (signed zeros, NaN,
-    infinities, integers, halves, the range edges) and the case index the 64-bit cast."""
-    helper = postprocess.CEIL_HELPER
-    to_int = postprocess.small_int_cast(postprocess._TO_INT)
-    ceil_fn = "ceilf" if real == "float" else "ceil"
-    src = f"""#include <math.h>
-#include <stdio.h>
-#include <string.h>
-typedef {real} casadi_real;
-typedef long long int casadi_int;
-{to_int}
-#define ceil {ceil_fn}
-{helper}
-#undef ceil
-int main(void) {{
-  casadi_real v[] = {{0, (casadi_real)(-0.0), (casadi_real)0.5, (casadi_real)(-0.5), (casadi_real)(-1e-30),
-                      (casadi_real)1e-30, 1, -1, (casadi_real)2.5, (casadi_real)(-2.5), 3, -3, (casadi_real)(-0.999),
-                      (casadi_real)999999999.5, (casadi_real)(-999999999.5), (casadi_real)1e9, (casadi_real)(-1e9),
-                      (casadi_real)3e9, (casadi_real)(-3e9), (casadi_real)1e30, (casadi_real)NAN,
-                      (casadi_real)INFINITY, (casadi_real)(-INFINITY), (casadi_real)0.1, (casadi_real)(-7.75)}};
-  int i, bad = 0, n = (int)(sizeof v / sizeof v[0]);
-  for (i = 0; i < n; ++i) {{
-    casadi_real r = casadi_ceil(v[i]), s = {ceil_fn}(v[i]);
-    if (r != r ? s == s : memcmp(&r, &s, sizeof r) != 0) {{ ++bad; printf("ceil %g\\n", (double)v[i]); }}
-    if (v[i] == v[i] && fabs((double)v[i]) < 1e18 && casadi_to_int(v[i]) != (casadi_int)v[i]) ++bad;
-  }}
-  printf("%d\\n", bad);
-  return bad != 0;
-}}
-"""
-    c = tmp_path / "t.c"
-    c.write_text(src)
-    exe = tmp_path / "t"
-    subprocess.run([compiler(), "-std=c99", "-O2", "-o", str(exe), str(c), "-lm"], check=True)
-    proc = subprocess.run([str(exe)], capture_output=True, text=True)
-    assert proc.returncode == 0 and proc.stdout.strip() == "0", proc.stdout
-
-
 def test_helpers_become_static_when_used():
     src = ("casadi_real casadi_fmin(casadi_real x, casadi_real y) {\n  return x<y ? x : y;\n}\n"
            "casadi_real casadi_sq(casadi_real x) { return x*x;}\n"

@@ -20,10 +20,6 @@ CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
   write them into the caller's arrays, instead of into its work vector followed by a
   ``casadi_copy`` of each (the controller step's 108 outputs: about 500 instructions per
   call on x86-64); the values are the same;
-* :func:`integer_ceil` and :func:`small_int_cast`: ``ceil`` (the angle wraps) and the switch
-  index conversion ``casadi_to_int`` go through a 32-bit integer where the value allows it,
-  exactly as before (on 32-bit ARM both are library calls: libm's ``ceil``, libgcc's
-  ``__aeabi_d2lz``/``__aeabi_f2lz``; on x86-64 gcc inlines them anyway);
 * :func:`float_code` (``float_type=True``, CasADi option ``casadi_real: "float"``): every
   floating literal gets the suffix ``f`` and every ``<math.h>`` call its ``float`` variant
   (``sin`` -> ``sinf``, ``fmax`` -> ``fmaxf``, ...); CasADi itself writes double literals
@@ -327,43 +323,6 @@ def direct_outputs(text: str) -> str:
     return "".join(out)
 
 
-#: ``ceil`` through a 32-bit integer where ``|x| < 1e9``: exactly C99's ``ceil`` (also ``-0`` for
-#: ``x`` in ``(-1, -0]``, NaN and infinities from libm).
-CEIL_HELPER = """static casadi_real casadi_ceil(casadi_real x) {
-  if (x > -1e9 && x < 1e9) {
-    casadi_real t = (casadi_real)(int)x;
-    if (t < x) return t + 1.;
-    return (t > -1. && t < 1.) ? x * 0. : t;
-  }
-  return ceil(x);
-}
-"""
-
-
-def integer_ceil(text: str) -> str:
-    """Calls of ``ceil(...)`` become calls of :data:`CEIL_HELPER` (``casadi_ceil``), defined
-    before the first function that uses it: the same value for every real (truncation
-    toward zero is exact below ``1e9``; a test compares it with libm on special values)."""
-    if not re.search(r"(?<![\w.])ceil\(", _outside_comments(text, lambda c: c)):
-        return text
-    out = _outside_comments(text, lambda code: re.sub(r"(?<![\w.])ceil\(", "casadi_ceil(", code))
-    first = _FUNC_DEF.search(out)
-    at = next(m.start() for m in _FUNC_DEF.finditer(out) if "casadi_ceil(" in out[m.start():_matching_brace(
-        out, m.end() - 1)]) if first else len(out)
-    return out[:at] + CEIL_HELPER + "\n" + out[at:]
-
-
-_TO_INT = "#define casadi_to_int(x) ((casadi_int) x)\n"
-
-
-def small_int_cast(text: str) -> str:
-    """CasADi's ``casadi_to_int`` (the case index of a ``Function.conditional``) converts through
-    ``int`` when the value fits: the same integer (both truncate toward zero), without the
-    64-bit conversion that 32-bit ARM makes a library call."""
-    return text.replace(_TO_INT, "#define casadi_to_int(x) ((x) > -2147483648. && (x) < 2147483647. ? "
-                                 "(casadi_int)(int)(x) : (casadi_int)(x))\n")
-
-
 def postprocess(text: str, float_type: bool, notes: list | None = None, header: str | None = None) -> str:
     """CasADi's C ``text`` as the strict flags accept it, with gcc and clang (see the module
     docstring).
@@ -377,8 +336,6 @@ def postprocess(text: str, float_type: bool, notes: list | None = None, header: 
         text = direct_outputs(text)  # before static_helpers: a helper it leaves unused stays non-static
         text = static_helpers(text)
         text = inline_fmin_fmax(text)
-        text = integer_ceil(text)
-        text = small_int_cast(text)
     text = explicit_truth_values(text)
     text = mark_unused_parameters(text)
     if float_type:
