@@ -102,7 +102,8 @@ class KalmanConfig:
         ``x_upd = x + K_ss innov``, no covariance propagated (opt-in, for a small processor;
         default ``False``: the full covariance filter).  Not with ``adapt``.  How the
         controller's glitch test and re-initialisation behave with it:
-        ``docs/deployment.md`` and :func:`tscontrol.control.controller.estimate_stage`.
+        :func:`tscontrol.control.controller.estimate_stage` and ``docs/codegen.md``
+        ("Steady-state Kalman gain").
 
     The noise intensities are Table 1's; :func:`tscontrol.control.tuning.derive_tuning`
     gives another drive its own ``sigma_Te`` and ``sigma_Tl_rate``.
