@@ -182,7 +182,8 @@ def test_helpers_become_static_when_used():
     assert "\ncasadi_real casadi_sq(" in out  # unused: static would be -Wunused-function
 
 
-_MX_TAIL = """static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+_MX_TAIL = """static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
+                     int mem) {
   casadi_real **res1=res+3, *w08=w+84, w09, *w15=w+283, *w16=w+286, *w17=w+357;
   const casadi_real **arg1=arg+8;
   (void)mem;

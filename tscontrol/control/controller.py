@@ -36,18 +36,17 @@ wide box first: any input, NaN and inf included, gives finite outputs and duty c
 
 Memory vector (``MEM_LABELS``, 61 entries): the Kalman prior at ``t_k`` (5) and its
 covariance (15: the upper triangle of the symmetric 5x5, row by row, ``P00, P01, ..., P44``;
-with ``KalmanConfig(steady_state=True)`` the constant steady-state covariance), the duty cycles loaded for the current period (3), the speed
-PI's integrator (1), the SQTOC's LQR hysteresis flag (1), the PTC's prediction of the
-rotor-frame currents at ``t_k`` (2, for the current observer), the latched trip bits of
-:mod:`tscontrol.control.safety` (1: 1 over-current, 2 dc link), the last period counter
-``tick`` and sample number ``sample_seq`` (-1: none yet), the count of consecutive valid
-samples (saturating at ``recovery_samples``), the count of faults since the reset,
-whether the filter coasted (had no usable measurement) in the last period, the T_s
-reference of the last period (a move of more than the band half-width clears the LQR
-flag: a new reference goes to the time-optimal law), and the adaptive filter's three
-parameter estimates and rows 5-7 of its 8x8 covariance (24, row-major; zero and unused
-unless ``KalmanConfig(adapt=True)``).
-"""
+with ``KalmanConfig(steady_state=True)`` the constant steady-state covariance), the duty
+cycles loaded for the current period (3), the speed PI's integrator (1), the SQTOC's LQR
+hysteresis flag (1), the PTC's prediction of the rotor-frame currents at ``t_k`` (2, for the
+current observer), the latched trip bits of :mod:`tscontrol.control.safety` (1: 1
+over-current, 2 dc link), the last period counter ``tick`` and sample number ``sample_seq``
+(-1: none yet), the count of consecutive valid samples (saturating at ``recovery_samples``),
+the count of faults since the reset, whether the filter coasted (had no usable measurement)
+in the last period, the T_s reference of the last period (a move of more than the band
+half-width clears the LQR flag: a new reference goes to the time-optimal law), and the
+adaptive filter's three parameter estimates and rows 5-7 of its 8x8 covariance (24,
+row-major; zero and unused unless ``KalmanConfig(adapt=True)``)."""
 
 from __future__ import annotations
 
@@ -355,7 +354,8 @@ class Estimate:
     """Stage 1 (:func:`estimate_stage`): the Kalman update at ``t_k`` (SX).
 
     ``theta_meas``: the electrical angle measured [rad el.]; ``x_prior`` (5,), ``P_prior``
-    (5x5, symmetric; ``None`` with the steady-state gain): the prior (after the catch-up over missed periods and a re-initialised angle);
+    (5x5, symmetric; ``None`` with the steady-state gain): the prior (after the catch-up over
+    missed periods and a re-initialised angle);
     ``x_upd`` (5,): the posterior (``omega_m, theta_m, T_s, omega_l, T_l``); ``innov``
     [rad el.]; ``valid_meas``: the measurement entered the filter; ``valid``: no fault bit;
     ``bits``: the fault bits with the encoder glitch; ``count_next``: consecutive valid
