@@ -437,9 +437,8 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
     drifted = ca.logic_or(M.get(mem, "coasting") > 0.5, m_missed > CATCH_UP_PERIODS + 0.5)
     bits = inp.bits
     valid_meas = inp.sample_ok
-    d_theta = wrap(theta_meas - x_prior_mem[1])  # the innovation unless the angle is re-initialised
     if sc.innovation_max is not None:
-        jump = ca.fabs(d_theta) > float(sc.innovation_max)
+        jump = ca.fabs(wrap(theta_meas - x_prior_mem[1])) > float(sc.innovation_max)
         level = (0.2 * float(sc.innovation_max)) ** 2
         if steady:  # the steady state's confidence, a constant
             confident = 1.0 if kalman_design(pars, cfg.kalman).P_ss[1, 1] < level else None
@@ -455,8 +454,6 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
     safe = count_next < K - 0.5  # also while recovering (valid, fewer than K in a row)
     reinit = ca.logic_and(valid_meas, drifted)  # first usable sample after the filter coasted
     x_prior = ca.vertcat(x_prior_mem[0], ca.if_else(reinit, theta_meas, x_prior_mem[1]), x_prior_mem[2:5])
-    # wrap(theta_meas - x_prior[1]): 0 after a re-initialisation (wrap(0) is +0), else d_theta
-    innov_prior = ca.if_else(reinit, 0.0, d_theta)
     z_upd = P_z_upd = None
     if cfg.kalman.adapt:  # the extended filter: 5 states + 3 parameter errors, 8x8 covariance
         n_z = 5 + N_ADAPT
@@ -470,12 +467,12 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
         P_z_upd = ca.if_else(valid_meas, P_z_upd, P_z)
         x_upd = z_upd[0:5]
     elif steady:
-        x_upd_raw, innov = kalman_update_steady(pars, cfg.kalman, x_prior, theta_meas, clip=False, innov=innov_prior)
+        x_upd_raw, innov = kalman_update_steady(pars, cfg.kalman, x_prior, theta_meas, clip=False)
         P_upd = None
         x_upd = x_upd_raw
     else:  # the prior is boxed (the memory, the catch-up) and the angle wrapped: boxing it again changes nothing
         x_upd_raw, P_upd, innov = kalman_update_expressions(pars, cfg.kalman, x_prior, P_prior, theta_meas,
-                                                            clip=False, innov=innov_prior)
+                                                            clip=False)
         x_upd = x_upd_raw
     # an invalid sample: no measurement update (dead reckoning from the prior)
     x_upd = ca.if_else(valid_meas, x_upd, x_prior)

@@ -262,15 +262,13 @@ def covariance_prediction(des: KalmanDesign, P):
     return _sym_of(entries)
 
 
-def kalman_update_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas, clip: bool = True,
-                              innov=None):
+def kalman_update_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_meas, clip: bool = True):
     """SX expressions of the measurement update alone: ``(x_upd, P_upd, innov)``.
 
     ``P`` is symmetric (its upper triangle is read); ``P_upd`` is symmetric by construction
     (its upper triangle ``P_ij - K_i P_1j`` computed once).  ``x`` and ``P`` are clipped to a
     wide box first (``clip=False``: the caller's are boxed already, ``|x|, |P| <= 1e6``, and
-    the clip would change nothing); ``innov``: the wrapped innovation ``wrap(theta_meas - x[1])``
-    if the caller has it; :func:`kalman_expressions` is this followed by
+    the clip would change nothing); :func:`kalman_expressions` is this followed by
     :func:`kalman_predict_expressions` (the same operations).
     """
     des = kalman_design(pars, cfg)
@@ -278,7 +276,7 @@ def kalman_update_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_me
     if clip:
         x = ca.fmin(ca.fmax(x, -1e6), 1e6)
         P = _sym_of({(i, j): ca.fmin(ca.fmax(P[i, j], -1e6), 1e6) for i, j in UPPER})
-    innov = wrap(theta_meas - x[1]) if innov is None else innov
+    innov = wrap(theta_meas - x[1])
     S = ca.fmax(P[1, 1], 0.0) + des.R
     K = P[:, 1] / S
     x_upd = x + K * innov
@@ -287,15 +285,14 @@ def kalman_update_expressions(pars: DrivePars, cfg: KalmanConfig, x, P, theta_me
     return x_upd, P_upd, innov
 
 
-def kalman_update_steady(pars: DrivePars, cfg: KalmanConfig, x, theta_meas, clip: bool = True, innov=None):
+def kalman_update_steady(pars: DrivePars, cfg: KalmanConfig, x, theta_meas, clip: bool = True):
     """The measurement update with the steady-state gain ``K_ss`` (``KalmanConfig(steady_state=True)``):
     ``(x_upd, innov)``, ``x_upd = x + K_ss innov`` (``x`` clipped to the wide box first, the
-    angle wrapped), no covariance (SX; ``clip=False``: ``x`` is boxed already; ``innov`` as for
-    :func:`kalman_update_expressions`)."""
+    angle wrapped), no covariance (SX; ``clip=False``: ``x`` is boxed already)."""
     des = kalman_design(pars, cfg)
     if clip:
         x = ca.fmin(ca.fmax(x, -1e6), 1e6)
-    innov = wrap(theta_meas - x[1]) if innov is None else innov
+    innov = wrap(theta_meas - x[1])
     x_upd = x + ca.DM(des.K_ss) * innov
     x_upd[1] = wrap(x_upd[1])
     return x_upd, innov
