@@ -270,3 +270,21 @@ def test_a_preset_keeps_the_drives_derived_lqr_tuning():
         cc = preset_controller_config(pars, preset)
         assert cc.sqtoc.lqr == tuned.sqtoc.lqr and cc.kalman == tuned.kalman and cc.speed == tuned.speed
         assert cc.sqtoc.settle_share == 0.0
+
+
+def test_the_scheduler_probe_refuses_only_a_dead_address():
+    """``compare --scheduler``: a refused port is refused at once (the Dask client would retry for
+    10 s), a listening one, or an address of another protocol, is left to the client."""
+    import socket
+
+    from tscontrol.commands.compare import check_scheduler
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        check_scheduler(f"tcp://127.0.0.1:{port}")
+        check_scheduler(f"127.0.0.1:{port}")
+    with pytest.raises(InputError, match="cannot reach the Dask scheduler"):
+        check_scheduler(f"tcp://127.0.0.1:{port}")  # closed now
+    check_scheduler("tls://127.0.0.1:1")  # not probed

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import socket
 import sys
+from urllib.parse import urlsplit
 
 from tscontrol.commands import add_params_option, check_output_folder, load_params
 from tscontrol.errors import InputError
@@ -14,6 +16,37 @@ def _indices(text):
         return tuple(int(v) for v in text.split(",") if v.strip() != "")
     except ValueError:
         raise InputError(f"--only takes comma-separated case indices, got {text!r}") from None
+
+
+def check_scheduler(address: str, timeout: float = 2.0) -> None:
+    """Refuse a ``tcp://`` Dask scheduler address at once when nothing listens there.
+
+    The Dask client retries a refused connection until its own timeout (10 s), so without
+    this check a mistyped port costs ten seconds before the same refusal.  Only a refused
+    connection or an unknown host is refused here; any other outcome (a slow network, an
+    address of another protocol) is left to the client.
+
+    Raises
+    ------
+    InputError
+        The host is unknown or refuses connections on that port.
+    """
+    parts = urlsplit(address if "://" in address else f"tcp://{address}")
+    if parts.scheme != "tcp":
+        return
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:  # a port that is not a number: the client reports it
+        return
+    if not host or port is None:
+        return
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except (ConnectionRefusedError, socket.gaierror) as exc:
+        raise InputError(f"cannot reach the Dask scheduler at {address!r}: {exc}") from None
+    except OSError:
+        return
 
 
 def add_parser(sub):
@@ -68,6 +101,8 @@ def run(args) -> int:
         commission=args.commission,
     )
     config.validate()
+    if config.scheduler:
+        check_scheduler(config.scheduler)
     check_output_folder(args.out)
     quiet = args.quiet or args.json or not sys.stderr.isatty()
     folder = batch_folder(config, args.out)
