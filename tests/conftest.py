@@ -1,5 +1,8 @@
+import contextlib
 import importlib.util
+import io
 import os
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -36,3 +39,31 @@ def _load_example(name):
 def load_example():
     """``load_example(name)`` imports ``examples/<name>.py`` as a module, for its ``main``."""
     return _load_example
+
+
+def _run_main(*argv, cwd=None):
+    """``tscontrol ARGV`` run by :func:`tscontrol.cli.main` in this process, as a
+    :class:`subprocess.CompletedProcess` (``returncode``, ``stdout``, ``stderr``): what a
+    subprocess reports, without the second or so of starting Python and importing CasADi.
+    An argparse error's ``SystemExit`` gives its exit code; ``cwd`` is the working folder
+    during the call.  Every CLI command keeps at least one test through a real subprocess
+    (``python -m tscontrol``), which also sees what the interpreter prints at start-up."""
+    from tscontrol.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.ExitStack() as stack:
+        if cwd is not None:
+            stack.enter_context(contextlib.chdir(cwd))
+        stack.enter_context(contextlib.redirect_stdout(out))
+        stack.enter_context(contextlib.redirect_stderr(err))
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    return subprocess.CompletedProcess(["tscontrol", *map(str, argv)], code, out.getvalue(), err.getvalue())
+
+
+@pytest.fixture
+def run_main():
+    """``run_main(*argv, cwd=None)``: the CLI in this process (see :func:`_run_main`)."""
+    return _run_main

@@ -38,10 +38,11 @@ def test_params_from_file_and_save(tmp_path, capsys):
     "content, key",
     [("J_m = -1.0\n", "J_m"), ("bogus = 1.0\n", "bogus"), ("L_q = nan\n", "L_q"), ("J_m = = \n", "TOML")],
 )
-def test_bad_parameter_file_exits_2_with_one_line(tmp_path, content, key):
+def test_bad_parameter_file_exits_2_with_one_line(tmp_path, content, key, run_main):
     f = tmp_path / "bad.toml"
     f.write_text(content)
-    r = run_cli("params", "--params", str(f))
+    # the params command's real subprocess cases are those of test_missing_file_and_bad_command_exit_2
+    r = run_main("params", "--params", str(f))
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0] and "Traceback" not in r.stderr

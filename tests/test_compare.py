@@ -166,16 +166,21 @@ def test_dask_cluster_gives_identical_results(tmp_path):
         (["--commission"], "drive plant"),
     ],
 )
-def test_cli_bad_input_exits_2_with_one_line(tmp_path, args, words):
-    r = subprocess.run([sys.executable, "-m", "tscontrol", "compare", "--out", str(tmp_path / "o"), "--quiet", *args],
-                       capture_output=True, text=True, timeout=120)
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, args, words, run_main):
+    """The first case through a real subprocess (``python -m tscontrol``), the others through
+    :func:`tscontrol.cli.main` in this process."""
+    argv = ["compare", "--out", str(tmp_path / "o"), "--quiet", *args]
+    if args == ["--mismatch", "1.5"]:
+        r = subprocess.run([sys.executable, "-m", "tscontrol", *argv], capture_output=True, text=True, timeout=120)
+    else:
+        r = run_main(*argv)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.stderr
 
 
 def test_drive_plant_batch_reports_drive_metrics(tmp_path):
-    res = run_batch(CompareConfig(n_cases=2, seed=3, plant="drive-avg", workers=2, sampled=False), out_dir=tmp_path)
+    res = run_batch(CompareConfig(n_cases=2, seed=3, plant="drive-avg", workers=1, sampled=False), out_dir=tmp_path)
     for r in res.rows:
         assert r["status"] == "ok", r["error"]
         assert r["opt_source"] == "drive STPM settle" and r["T_opt"] == r["T_stpm_drive_settle"]
@@ -190,16 +195,32 @@ def test_drive_plant_batch_reports_drive_metrics(tmp_path):
 
 def test_commissioned_batch_reaches_the_band_that_the_nominal_model_misses(tmp_path):
     """--mismatch 0.2 on the drive: with the nominal model some cases never reach the band in
-    80 ms; commissioned first (--commission), every case does, with the parameters found to 2 %."""
+    80 ms; commissioned first (--commission), every case does, with the parameters found to 2 %.
+
+    The nominal rows are the batch's own cases evaluated in this process by the function the
+    batch's workers run (:func:`~tscontrol.compare.evaluate.evaluate_case`, the batch's options),
+    without the drive's STPM optimum: the time to the band does not depend on it, and it is
+    most of a nominal row's cost.  The commissioned rows are a real batch."""
+    from tscontrol import DrivePars
+    from tscontrol.cases import generate_cases
+    from tscontrol.compare.evaluate import evaluate_case
+
     cfg = dict(n_cases=3, seed=0, plant="drive-avg", mismatch=0.2, workers=1, sampled=False, settle=False)
-    plain = run_batch(CompareConfig(**cfg), out_dir=tmp_path / "plain")
+    nominal = CompareConfig(**cfg)
+    pars = DrivePars()
+    options = {"plant": nominal.plant, "duration": nominal.duration, "sampled": nominal.sampled,
+               "settle": nominal.settle, "sqtoc": nominal.sqtoc, "stpm_starts": nominal.stpm_starts,
+               "faults": nominal.faults, "commission": False, "drive_optimum": False}
+    plain = [evaluate_case(c.to_dict(), pars.to_dict(), options)
+             for c in generate_cases(pars, nominal.n_cases, nominal.seed, nominal.mismatch)]
+    assert all(r["status"] == "ok" for r in plain), [r["error"] for r in plain]
     comm = run_batch(CompareConfig(**cfg, commission=True), out_dir=tmp_path / "comm")
-    assert any(not math.isfinite(r["time_to_band"]) for r in plain.rows)
+    assert any(not math.isfinite(r["time_to_band"]) for r in plain)
     for r in comm.rows:
         assert r["status"] == "ok", r["error"]
         assert math.isfinite(r["time_to_band"]) and r["gap"] < 0.5
         assert 0 <= r["ident_error_max"] < 0.02 and r["commission_time_s"] > 0
-    assert all(r["ident_error_max"] == "" for r in plain.rows)  # not commissioned: empty
+    assert all(r["ident_error_max"] == "" for r in plain)  # not commissioned: empty
 
 
 def test_compiled_closed_loop_gives_the_rows_of_the_virtual_machine(monkeypatch):

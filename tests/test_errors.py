@@ -34,11 +34,17 @@ CLI_CASES = [
 ]
 
 
-@pytest.mark.parametrize("args, words", CLI_CASES, ids=[" ".join(a) for a, _ in CLI_CASES])
-def test_cli_bad_input_exits_2_with_one_line(args, words, tmp_path):
+#: The first case of each command runs as a real subprocess (``python -m tscontrol``), the
+#: others through :func:`tscontrol.cli.main` in this process (the ``run_main`` fixture).
+SUBPROCESS_CASES = {min(i for i, (a, _) in enumerate(CLI_CASES) if a[0] == cmd) for cmd in {a[0] for a, _ in CLI_CASES}}
+
+
+@pytest.mark.parametrize("i", range(len(CLI_CASES)), ids=[" ".join(a) for a, _ in CLI_CASES])
+def test_cli_bad_input_exits_2_with_one_line(i, tmp_path, run_main):
+    args, words = CLI_CASES[i]
     if args[0] == "compare":
         args = args + ["--out", str(tmp_path / "o")]
-    r = run_cli(*args)
+    r = run_cli(*args) if i in SUBPROCESS_CASES else run_main(*args)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr
@@ -46,12 +52,12 @@ def test_cli_bad_input_exits_2_with_one_line(args, words, tmp_path):
 
 
 @pytest.mark.parametrize("cmd", ["solve", "simulate", "compare", "codegen"])
-def test_bad_parameter_file_is_refused_by_every_command(cmd, tmp_path):
+def test_bad_parameter_file_is_refused_by_every_command(cmd, tmp_path, run_main):
     f = tmp_path / "bad.toml"
     f.write_text("c = -5.0\n")
     extra = {"solve": ["--ref", "1"], "simulate": ["step", "--plant", "abstract", "--ref", "1"],
              "compare": ["--cases", "2", "--out", str(tmp_path / "o")], "codegen": ["--out", str(tmp_path / "c")]}[cmd]
-    r = run_cli(*([cmd] + extra + ["--params", str(f)]))
+    r = run_main(*([cmd] + extra + ["--params", str(f)]))  # each command's subprocess case is above
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "'c'" in r.stderr
 
 

@@ -38,8 +38,8 @@ def test_zero_step_on_the_drive_is_solved_with_T_zero(capsys):
 
 @pytest.mark.parametrize("cmd", [["solve", "--model", "drive", "--ref", "-7.3"],
                                  ["simulate", "step", "--plant", "drive-avg", "--ref", "-7.3", "--no-optimal"]])
-def test_speed_beyond_the_back_emf_limit_is_refused_up_front(cmd):
-    line = one_line_error(run_cli(*cmd, "--omega-l0", "10000"), "--omega-l0 10000", "u_hat", "back-EMF")
+def test_speed_beyond_the_back_emf_limit_is_refused_up_front(cmd, run_main):
+    line = one_line_error(run_main(*cmd, "--omega-l0", "10000"), "--omega-l0 10000", "u_hat", "back-EMF")
     assert "1288 rad/s" in line  # u_hat / psi_m = 291 V / 0.226 Wb for Table 1
 
 
@@ -58,8 +58,10 @@ def test_speed_check_names_the_voltage_needed_for_the_torque(capsys):
 @pytest.mark.parametrize("name, words", [("x.txt", ["format 'txt' is not supported", "png", "pdf", "svg"]),
                                          ("afile", ["needs a suffix", "afile.png"]),
                                          ("no/such/dir/a.png", ["does not exist"])])
-def test_every_plot_option_refuses_a_bad_file_name_up_front(cmd, name, words, tmp_path):
-    one_line_error(run_cli(*cmd, "--plot", name, cwd=tmp_path), f"--plot {name}", *words)
+def test_every_plot_option_refuses_a_bad_file_name_up_front(cmd, name, words, tmp_path, run_main):
+    # the first file name of each command through a real subprocess, the others in this process
+    run = run_cli if name == "x.txt" else run_main
+    one_line_error(run(*cmd, "--plot", name, cwd=tmp_path), f"--plot {name}", *words)
     assert not any(tmp_path.iterdir())  # nothing written, not even afile.png
 
 
@@ -70,8 +72,8 @@ def test_output_folder_that_cannot_be_written_is_named(cmd):
 
 
 @pytest.mark.parametrize("cmd, opt", [(["params"], "--save"), (["simulate", "step", "--plant", "abstract", "--ref", "1"], "--csv")])
-def test_output_file_in_a_missing_folder_is_refused(cmd, opt, tmp_path):
-    one_line_error(run_cli(*cmd, opt, str(tmp_path / "nope" / "f")), opt, "does not exist")
+def test_output_file_in_a_missing_folder_is_refused(cmd, opt, tmp_path, run_main):
+    one_line_error(run_main(*cmd, opt, str(tmp_path / "nope" / "f")), opt, "does not exist")
 
 
 def test_a_cvodes_failure_of_the_drive_is_one_line_with_its_status(monkeypatch, capsys):
