@@ -67,3 +67,20 @@ def _run_main(*argv, cwd=None):
 def run_main():
     """``run_main(*argv, cwd=None)``: the CLI in this process (see :func:`_run_main`)."""
     return _run_main
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_xdist_make_scheduler(config, log):
+    """``-n K`` alone (xdist's default ``--dist load``) schedules by work stealing: each worker
+    starts on one contiguous half of the collection and an idle worker takes tests from the end
+    of a busy one's queue.  ``load`` hands out small chunks as workers free up, which splits a
+    module over the workers several times: its module-scoped fixtures (a generated and
+    compiled controller, a batch run) are built again for each piece.  Any other ``--dist``
+    keeps its own scheduler."""
+    words = [*config.invocation_params.args, *os.environ.get("PYTEST_ADDOPTS", "").split(), *config.getini("addopts")]
+    explicit = any(w == "-d" or w == "--dist" or w.startswith("--dist=") for w in words)
+    if config.getvalue("dist") != "load" or explicit:
+        return None  # another mode, or an explicit --dist load (or -d): xdist's own scheduler
+    from xdist.scheduler import WorkStealingScheduling
+
+    return WorkStealingScheduling(config, log)
