@@ -143,10 +143,12 @@ def test_interrupt_leaves_valid_csv(tmp_path):
 
 def test_dask_cluster_gives_identical_results(tmp_path):
     """The same batch on a Dask cluster and on local worker processes: identical rows (every
-    reference but the settle optimum, whose cost is the STPM's, the same code on both)."""
+    reference but the settle optimum, whose cost is the STPM's, the same code on both).  The local
+    batch runs on one worker process (the rows do not depend on the worker count: see
+    test_only_reruns_single_case_identically), the cluster on two."""
     distributed = pytest.importorskip("distributed")
     cfg = dict(n_cases=6, seed=3, settle=False)
-    res = run_batch(CompareConfig(**cfg, workers=2), out_dir=tmp_path / "local")
+    res = run_batch(CompareConfig(**cfg, workers=1), out_dir=tmp_path / "local")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
         dres = run_batch(CompareConfig(**cfg, scheduler=cluster.scheduler_address), out_dir=tmp_path / "dask")
     assert all(r["status"] == "ok" for r in dres.rows)

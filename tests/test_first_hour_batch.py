@@ -62,20 +62,19 @@ def test_printed_rerun_command_reproduces_the_row_and_leaves_the_batch_alone(bat
     assert only_summary["n_cases"] == 1 and f"only case {w['index']} of 3" in (sub / "report.md").read_text()
 
 
-def test_other_parameters_are_refused_naming_the_fields(batch):
+def test_other_parameters_are_refused_naming_the_fields(batch, run_main):
     out, _, argv = batch
-    r = subprocess.run(compare_cmd("--cases", "3", "--seed", "2", "--mismatch", "0.1", "--duration", "0.05",
-                                   "--no-sampled", "--no-settle", "--out", str(out)), capture_output=True, text=True, timeout=120)
+    r = run_main(*compare_cmd("--cases", "3", "--seed", "2", "--mismatch", "0.1", "--duration", "0.05",
+                              "--no-sampled", "--no-settle", "--out", str(out))[3:])  # in this process
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "different batch" in r.stderr and "params_sha256" in r.stderr and "parameter J_l" in r.stderr
 
 
-def test_a_smaller_case_count_is_refused_so_the_report_matches_cases_csv(batch):
+def test_a_smaller_case_count_is_refused_so_the_report_matches_cases_csv(batch, run_main):
     out, pfile, _ = batch
     before = (out / "report.md").read_bytes()
-    r = subprocess.run(compare_cmd("--cases", "2", "--seed", "2", "--mismatch", "0.1", "--duration", "0.05",
-                                   "--no-sampled", "--no-settle", "--params", str(pfile), "--out", str(out)),
-                       capture_output=True, text=True, timeout=120)
+    r = run_main(*compare_cmd("--cases", "2", "--seed", "2", "--mismatch", "0.1", "--duration", "0.05",
+                              "--no-sampled", "--no-settle", "--params", str(pfile), "--out", str(out))[3:])
     assert r.returncode == 2 and "holds 3 cases" in r.stderr and "--cases 3" in r.stderr, r.stderr
     assert (out / "report.md").read_bytes() == before
 
