@@ -102,6 +102,18 @@ def feedforward_voltages(pars: DrivePars, flow: ca.Function, x5, d, durations, u
     return np.array(V)
 
 
+class _Problems(dict):
+    """``{target: SwitchingTimeProblem}``, each built by its factory on first access."""
+
+    def __init__(self, factories: dict):
+        super().__init__()
+        self._factories = factories
+
+    def __missing__(self, target):
+        self[target] = problem = self._factories[target]()
+        return problem
+
+
 class DriveSTPM:
     """Switching-time time-optimal solver on the full dq drive (built once).
 
@@ -155,12 +167,15 @@ class DriveSTPM:
             x_scale=[pars.I_max, pars.I_max, a.r, a.x0_hat, a.r], multiple_shooting=True, solver_options=opts,
         )
         flow = rk4_flow(self.f5, rk4_steps, name="flow_drive_rk4")
-        self.problems = {
-            "point": SwitchingTimeProblem(flow, n_arcs, target="point", target_map=y_point,
-                                          y_scale=self.ranges[[0, 2, 3]], name="stpm_drive_point", **common),
-            "band": SwitchingTimeProblem(flow, n_arcs, target="box", target_map=self.y, y_scale=self.ranges,
-                                         name="stpm_drive_band", **common),
-        }
+        self.flow = flow
+        # each target's NLP is built on its first solve (an Ipopt NLP of the drive costs about a
+        # second to build; a batch row solves the band and the settle targets, never the point)
+        self.problems = _Problems({
+            "point": lambda: SwitchingTimeProblem(flow, n_arcs, target="point", target_map=y_point,
+                                                  y_scale=self.ranges[[0, 2, 3]], name="stpm_drive_point", **common),
+            "band": lambda: SwitchingTimeProblem(flow, n_arcs, target="box", target_map=self.y, y_scale=self.ranges,
+                                                 name="stpm_drive_band", **common),
+        })
         self.abstract = AbstractSTPM(pars, band=band, n_tail=n_tail, n_sub_tail=n_sub_tail, tail_max=tail_max)
         self.cvodes = CvodesArcs(self.f5, n_per_arc=16)
         self._settle_args = (flow, y_point, common)
@@ -177,7 +192,7 @@ class DriveSTPM:
         while len(dts) < m:
             dts.append(1e-3 / a.omega_c)
             us.append(0.0)
-        V = feedforward_voltages(P, self.problems["point"].flow, x5, d, dts, us)
+        V = feedforward_voltages(P, self.flow, x5, d, dts, us)
         return np.array(dts[:m]), V[:m]
 
     def _splits(self, k_eff):
@@ -339,7 +354,7 @@ class DriveSTPM:
         ab, m = self.abstract, self.n_arcs
         abs_res = ab.solve(x_abs, x3_ref, d, target="settle")
         prob = self.settle_problem
-        flow = self.problems["point"].flow
+        flow = self.flow
         k = len(abs_res.durations)
         tail_d, tail_u = ab._split_tail(abs_res.tail_durations, abs_res.tail_controls)
         starts = []
