@@ -144,6 +144,24 @@ def test_derive_rejects_bad_noise_and_the_adaptive_filter():
         derive_tuning(DRIVES["c800"], base=ControllerConfig.adaptive())
 
 
+def test_torque_mode_config_is_the_default_config_but_the_speed_pi():
+    """The torque-mode checks' configuration (no speed-PI derivation) is the default one in
+    every other field, on Table 1 (its defaults) and on the issue's drives; the same errors."""
+    from tscontrol.control.tuning import torque_mode_config
+
+    assert torque_mode_config(TABLE1) == default_controller_config(TABLE1) == ControllerConfig()
+    base = ControllerConfig(current_filter_gain=0.5)
+    for pars in DRIVES.values():
+        for b in (None, base):
+            full, torque = default_controller_config(pars, b), torque_mode_config(pars, b)
+            assert torque != full and torque.speed == (b or ControllerConfig()).speed
+            assert dataclasses.replace(torque, speed=full.speed) == full
+    with pytest.raises(InputError, match="noise"):
+        torque_mode_config(DRIVES["c800"], noise=-0.1)
+    with pytest.raises(InputError, match="linear Kalman"):
+        torque_mode_config(DRIVES["c800"], base=ControllerConfig.adaptive())
+
+
 def test_derived_config_keeps_what_is_not_derived():
     from tscontrol.control.sqtoc import SQTOCConfig
 

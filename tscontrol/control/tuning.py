@@ -402,7 +402,11 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
     return f_ok, z, rate, tc.decay_fraction * 2 * math.pi * f_ok, None
 
 
-def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> DerivedTuning:
+@lru_cache(maxsize=64)
+def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> tuple:
+    """Rules 1-3 of the module docstring (what torque mode runs with): ``(config, notes,
+    sigma_Te, sigma_Tl_rate, sigma_Tl_rate_scaled, leave_fraction, noise_level)``; the
+    config's speed PI is ``base``'s."""
     notes = []
     s_te = sigma_Te_rule(pars, noise)
     notes.append(f"sigma_Te = {s_te:.4g} Nm: {noise:g} A current noise through k_t = {torque_constant(pars):.4g} Nm/A, "
@@ -445,7 +449,12 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
         level = noise_level(pars, with_(s_tl, leave))
         notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (a slower load estimate) so "
                      f"that the estimation noise fills {level:.3g} (target {target:.3g}) of the hand-back level")
-    cc = with_(s_tl, leave)
+    return with_(s_tl, leave), tuple(notes), s_te, s_tl, s_tl0, leave, level
+
+
+def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> DerivedTuning:
+    cc, notes, s_te, s_tl, s_tl0, leave, level = _derive_torque(pars, noise, base, tc)
+    notes = list(notes)
     f_n, zeta, rate, req, refusal = derive_speed_pi(pars, cc, tc)
     f_max = tc.f_n_ratio * pars.abstract.f_c
     if refusal is None:
@@ -514,6 +523,29 @@ def default_controller_config(pars: DrivePars, base: ControllerConfig | None = N
     if pars == TABLE1:
         return base
     return derived_controller_config(pars, noise, base)
+
+
+def torque_mode_config(pars: DrivePars, base: ControllerConfig | None = None,
+                       noise: float = TABLE1_NOISE) -> ControllerConfig:
+    """:func:`default_controller_config` without the speed PI's derivation (rule 4): the
+    derived filter noise model and LQR hand-back level, ``base``'s speed PI.  Every field a
+    torque-mode check reads (Kalman, LQR, margins, safety) is the default configuration's;
+    rule 4 is most of a derivation's cost (:func:`speed_cascade_jacobian` builds the whole
+    controller step).
+
+    Raises
+    ------
+    InputError
+        ``noise`` not finite and ``>= 0``, or an adaptive filter in ``base``.
+    """
+    base = base or ControllerConfig()
+    if pars == TABLE1:
+        return base
+    if not (isinstance(noise, (int, float)) and math.isfinite(noise) and noise >= 0):
+        raise InputError(f"noise must be a finite current [A] >= 0, got {noise!r}")
+    if base.kalman.adapt:
+        raise InputError("derived tuning is for the linear Kalman filter (KalmanConfig(adapt=False))")
+    return _derive_torque(pars, float(noise), base, TuningConfig())[0]
 
 
 def speed_mode_refusal(pars: DrivePars, base: ControllerConfig | None = None,

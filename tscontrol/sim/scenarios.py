@@ -27,7 +27,7 @@ import numpy as np
 from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, planning_pars
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import check_takeover_region, lqr_design
-from tscontrol.control.tuning import default_controller_config, speed_mode_refusal
+from tscontrol.control.tuning import default_controller_config, speed_mode_refusal, torque_mode_config
 from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
 from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
 from tscontrol.models.drive import inverse_park
@@ -141,13 +141,16 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
       that makes the linearised speed cascade decay with its margin.
 
     ``controller_config`` ``None``: :func:`~tscontrol.control.tuning.default_controller_config`
-    (Table 1's defaults on Table 1, the derived tuning on any other drive).
+    (Table 1's defaults on Table 1, the derived tuning on any other drive; in torque mode
+    :func:`~tscontrol.control.tuning.torque_mode_config`, the same without the speed PI's
+    derivation, which no torque-mode check reads).
     """
     if speed_mode and controller_config is None:
         refusal = speed_mode_refusal(pars)
         if refusal is not None:
             raise ParameterError(refusal, "c", pars.c)
-    cc = controller_config or default_controller_config(pars)
+    # torque mode reads no speed-PI field: the default configuration without rule 4's derivation
+    cc = controller_config or (default_controller_config(pars) if speed_mode else torque_mode_config(pars))
     if cc.sqtoc.use_lqr:
         pp = planning_pars(pars, cc)
         check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
@@ -383,7 +386,7 @@ def deployed_reachable_range(pars: DrivePars, d: float = 0.0,
     would be clipped and never reached.  The bounds are rounded towards zero to
     :data:`LIMIT_DIGITS` significant digits, so the printed limit is the one checked.
     """
-    cc = controller_config or default_controller_config(pars)
+    cc = controller_config or torque_mode_config(pars)  # the default configuration's margins
     lo, hi = reachable_limits(planning_pars(pars, cc).abstract, float(d), cc.ref_margin)
     return _round_inward(lo, LIMIT_DIGITS), _round_inward(hi, LIMIT_DIGITS)
 
