@@ -306,8 +306,8 @@ def band_keeping_rows(pars: DrivePars, config: LQRConfig | None = None, share: f
     The set is an inner approximation of the maximal output admissible set of ``A_cl`` in
     the band (:func:`_output_admissible_points`): a few symmetric pairs of its polar
     vertices, scaled up until their hull contains every vertex (at most ``1 + BAND_SET_TOL``),
-    so the set is inside the exact one.  Typically 12 pairs; the SQTOC tests it in closed
-    form (``SQTOCConfig.lqr_band_entry``).  Unlike ``V <= c`` (invariant, and inside the
+    so the set is inside the exact one: 12 pairs on Table 1, 8-37 on other drives.  The SQTOC
+    tests it in closed form (``SQTOCConfig.lqr_band_entry``).  Unlike ``V <= c`` (invariant, and inside the
     torque and slew limits, but not inside the band), it certifies the band.
     """
     return _band_keeping_rows(pars, config or LQRConfig(), float(share))
