@@ -245,12 +245,12 @@ BAND_SET_TOL = 0.02
 BAND_SET_FIRST = 1
 
 
-def _output_admissible_points(A_cl: np.ndarray, C: np.ndarray, step: int = 25, k_max: int = 100_000) -> tuple:
-    """Polar vertices of the maximal output admissible set ``{e : |C A_cl^k e| <= 1, k >= 0}``
+def _output_admissible_points(A_cl: np.ndarray, C: np.ndarray, step: int = 25, k_max: int = 100_000) -> np.ndarray:
+    """Polar vertices (n, 3) of the maximal output admissible set ``{e : |C A_cl^k e| <= 1, k >= 0}``
     (Gilbert and Tan 1991): the vertices of ``conv(+-C A_cl^k, k <= N)``, with ``N`` the first
     horizon (a multiple of ``step``) at which the rows of step ``N + 1`` lie in that hull.  Then
     the set is finitely determined by the rows up to ``N`` (``O_N = O_{N+1}`` implies ``O_N =
-    O_inf``).  Returns ``(vertices (n, 3), N)``."""
+    O_inf``)."""
     from scipy.spatial import ConvexHull
 
     rows, Ak = [], np.eye(A_cl.shape[0])
@@ -264,7 +264,7 @@ def _output_admissible_points(A_cl: np.ndarray, C: np.ndarray, step: int = 25, k
             nxt = C @ Ak  # the rows of step k (A_cl^k), the first not in the hull's set
             eq = hull.equations
             if np.all(nxt @ eq[:, :-1].T + eq[:, -1] <= 1e-12):
-                return pts[hull.vertices], k
+                return pts[hull.vertices]
     raise ParameterError(f"the LQR's band-keeping set is not finitely determined within {k_max} samples")
 
 
@@ -277,18 +277,19 @@ def _gauge(points: np.ndarray, subset: np.ndarray) -> np.ndarray:
 
 
 @lru_cache(maxsize=32)
-def _band_keeping_rows(pars: DrivePars, config: LQRConfig, share: float) -> np.ndarray:
+def _band_keeping_rows(pars: DrivePars, config: LQRConfig) -> np.ndarray:
+    from scipy.spatial import QhullError
+
     design = lqr_design(pars, config)
     _, _, M = reduced_model(pars)
-    C = M / (share * band_halfwidth(pars))[:, None]
-    V, _ = _output_admissible_points(design.A_cl, C)
+    V = _output_admissible_points(design.A_cl, M / band_halfwidth(pars)[:, None])
     norms = np.linalg.norm(V, axis=1)
     idx = [int(i) for i in np.argsort(-norms)[:4]]
     while True:
         S = np.vstack([V[idx], -V[idx]])
         try:
             g = _gauge(V, S)
-        except Exception:  # noqa: BLE001 - a flat subset (Qhull refuses it): take the next largest point
+        except QhullError:  # a flat subset: take the next largest point
             idx.append(int(next(i for i in np.argsort(-norms) if i not in idx)))
             continue
         if g.max() <= 1.0 + BAND_SET_TOL or len(idx) >= len(V):
@@ -297,17 +298,17 @@ def _band_keeping_rows(pars: DrivePars, config: LQRConfig, share: float) -> np.n
         idx.append(int(np.argmax(g)))
 
 
-def band_keeping_rows(pars: DrivePars, config: LQRConfig | None = None, share: float = 1.0) -> np.ndarray:
+def band_keeping_rows(pars: DrivePars, config: LQRConfig | None = None) -> np.ndarray:
     """Rows ``H`` (n, 3) of a certified band-keeping set of the LQR: from every ``e`` with
     ``max |H e| <= 1`` the LQR's nominal closed loop (``e[k] = A_cl^k e``, the design model
-    above) keeps all four abstract coordinates in ``share`` of the target band for ever,
-    ``|M e[k]| <= share w`` (``delta x = M e``, :func:`reduced_model`).
+    above) keeps all four abstract coordinates in the target band from sample
+    ``BAND_SET_FIRST`` on, ``|M e[k]| <= w`` (``delta x = M e``, :func:`reduced_model`).
 
     The set is an inner approximation of the maximal output admissible set of ``A_cl`` in
     the band (:func:`_output_admissible_points`): a few symmetric pairs of its polar
     vertices, scaled up until their hull contains every vertex (at most ``1 + BAND_SET_TOL``),
     so the set is inside the exact one: 12 pairs on Table 1, 8-37 on other drives.  The SQTOC
-    tests it in closed form (``SQTOCConfig.lqr_band_entry``).  Unlike ``V <= c`` (invariant, and inside the
-    torque and slew limits, but not inside the band), it certifies the band.
+    tests it in closed form (``SQTOCConfig.lqr_band_entry``).  Unlike ``V <= c`` (invariant,
+    and inside the torque and slew limits, but not inside the band), it certifies the band.
     """
-    return _band_keeping_rows(pars, config or LQRConfig(), float(share))
+    return _band_keeping_rows(pars, config or LQRConfig())

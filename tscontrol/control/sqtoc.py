@@ -578,6 +578,11 @@ def sanitised_inputs(ap, x, d, x3_ref):
     return x, d, x3_ref, x3_lo, x3_hi
 
 
+def lqr_error(x, x3_ref, x0_ss):
+    """The LQR's deviation ``e = (x0 - x0_ss, x2, x3 - x3_ref)`` of the abstract state (SX)."""
+    return ca.vertcat(x[0] - x0_ss, x[2], x[3] - x3_ref)
+
+
 def lqr_law(pars: DrivePars, lqr_config: LQRConfig, x, x3_ref, x0_ss):
     """The LQR of section 4.3 on the sanitised state (SX): ``(level, c_safe, T_lqr)``.
 
@@ -587,7 +592,7 @@ def lqr_law(pars: DrivePars, lqr_config: LQRConfig, x, x3_ref, x0_ss):
     (:func:`tscontrol.control.controller.lqr_hold`) both use it.
     """
     lq = lqr_design(pars, lqr_config)
-    e = ca.vertcat(x[0] - x0_ss, x[2], x[3] - x3_ref)
+    e = lqr_error(x, x3_ref, x0_ss)
     level = ca.mtimes([e.T, ca.DM(lq.P), e])
     T_lqr = x0_ss - ca.mtimes(ca.DM(lq.K).reshape((1, 3)), e)
     return level, lq.c_expr(x0_ss), T_lqr
@@ -732,8 +737,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     if delta is not None and config.lqr_band_entry:
         # the LQR takes over only where its nominal loop keeps the state in the band for good
         H = band_keeping_rows(pars, config.lqr)
-        e = ca.vertcat(x[0] - x0_ss, x[2], x[3] - x3_ref)
-        reach = ca.mmax(ca.fabs(ca.mtimes(ca.DM(H), e)))
+        reach = ca.mmax(ca.fabs(ca.mtimes(ca.DM(H), lqr_error(x, x3_ref, x0_ss))))
         enter = ca.logic_and(enter, reach <= 1.0)
     if delta is not None and not config.lqr_in_capture:
         enter = ca.logic_and(enter, ca.logic_not(swing))

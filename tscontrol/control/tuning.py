@@ -477,6 +477,16 @@ def _derive_cached(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
     return _derive(pars, noise, base, tc)
 
 
+def _checked(noise, base: ControllerConfig | None) -> tuple:
+    """``(noise, base)`` of a derivation, checked (:func:`derive_tuning`'s ``Raises``)."""
+    if not (isinstance(noise, (int, float)) and math.isfinite(noise) and noise >= 0):
+        raise InputError(f"noise must be a finite current [A] >= 0, got {noise!r}")
+    base = base or ControllerConfig()
+    if base.kalman.adapt:
+        raise InputError("derived tuning is for the linear Kalman filter (KalmanConfig(adapt=False))")
+    return float(noise), base
+
+
 def derive_tuning(pars: DrivePars, noise: float = TABLE1_NOISE, base: ControllerConfig | None = None,
                   config: TuningConfig | None = None) -> DerivedTuning:
     """The Kalman noise model and the speed PI of ``pars`` (the module docstring), on top of
@@ -499,12 +509,8 @@ def derive_tuning(pars: DrivePars, noise: float = TABLE1_NOISE, base: Controller
     InputError
         ``noise`` not finite and ``>= 0``, or an adaptive filter in ``base``.
     """
-    if not (isinstance(noise, (int, float)) and math.isfinite(noise) and noise >= 0):
-        raise InputError(f"noise must be a finite current [A] >= 0, got {noise!r}")
-    base = base or ControllerConfig()
-    if base.kalman.adapt:
-        raise InputError("derived tuning is for the linear Kalman filter (KalmanConfig(adapt=False))")
-    return _derive_cached(pars, float(noise), base, config or TuningConfig())
+    noise, base = _checked(noise, base)
+    return _derive_cached(pars, noise, base, config or TuningConfig())
 
 
 def derived_controller_config(pars: DrivePars, noise: float = TABLE1_NOISE, base: ControllerConfig | None = None,
@@ -538,14 +544,10 @@ def torque_mode_config(pars: DrivePars, base: ControllerConfig | None = None,
     InputError
         ``noise`` not finite and ``>= 0``, or an adaptive filter in ``base``.
     """
-    base = base or ControllerConfig()
     if pars == TABLE1:
-        return base
-    if not (isinstance(noise, (int, float)) and math.isfinite(noise) and noise >= 0):
-        raise InputError(f"noise must be a finite current [A] >= 0, got {noise!r}")
-    if base.kalman.adapt:
-        raise InputError("derived tuning is for the linear Kalman filter (KalmanConfig(adapt=False))")
-    return _derive_torque(pars, float(noise), base, TuningConfig())[0]
+        return base or ControllerConfig()
+    noise, base = _checked(noise, base)
+    return _derive_torque(pars, noise, base, TuningConfig())[0]
 
 
 def speed_mode_refusal(pars: DrivePars, base: ControllerConfig | None = None,
