@@ -11,12 +11,19 @@ from tscontrol.control.controller import ControllerConfig
 from tscontrol.control.kalman import KalmanConfig
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.control.tuning import (
-    TuningConfig, decay_rate, default_controller_config, derive_tuning, derived_controller_config, noise_level,
-    speed_cascade_jacobian, speed_cascade_rates,
+    TuningConfig, current_gain_for_noise, decay_rate, default_controller_config, derive_tuning,
+    derived_controller_config, noise_level, nominal_current_noise, speed_cascade_jacobian, speed_cascade_rates,
+    torque_constant,
 )
+from tscontrol.targets import band_halfwidth
 from tscontrol.errors import InputError
 
 TABLE1 = DrivePars()
+#: Drive 23 of ``benchmarks/bench_drives.py`` (seed 0): a narrow torque band against its
+#: torque constant (0.05 A of current noise is 0.60 of the band's half-width, Table 1 0.16).
+NOISY = DrivePars(p=7, r_s=5.703132262710874, psi_m=0.4652029963412848, L_d=0.010644571691529724,
+                  L_q=0.01586514489315329, J_m=0.0011999236191664344, J_l=0.0015769965587764622,
+                  c=326.4486413844483, h=6.318147799662388e-05, v_dc=717.4941019792003, I_max=4.164107896828042)
 #: The drives of issue 16 that chatter at standstill with Table 1's speed PI.
 DRIVES = {"c800": DrivePars(c=800.0), "J x2": TABLE1.scaled(J_m=2.0, J_l=2.0), "v_dc 320": DrivePars(v_dc=320.0)}
 
@@ -84,6 +91,44 @@ def test_sigma_Te_follows_the_current_noise_through_the_torque_constant():
     assert derive_tuning(pars, noise=0.1).sigma_Te == pytest.approx(0.12)
     # a noiseless sensor: the floor of model errors
     assert derive_tuning(pars, noise=0.0).sigma_Te == pytest.approx(1e-3 * pars.abstract.x0_hat)
+
+
+def test_current_observer_gain_brings_the_noise_back_to_table1s_share_of_the_torque_band():
+    assert nominal_current_noise(TABLE1) == 0.05 and derive_tuning(TABLE1).current_filter_gain == 1.0
+    for pars in DRIVES.values():  # Table 1's torque constant and torque band: g = 1 kept
+        assert derive_tuning(pars).current_filter_gain == 1.0
+    t = derive_tuning(NOISY)
+    share = torque_constant(NOISY) * 0.05 / band_halfwidth(NOISY)[0]
+    share1 = torque_constant(TABLE1) * 0.05 / band_halfwidth(TABLE1)[0]
+    assert share == pytest.approx(0.60, abs=0.005) and share1 == pytest.approx(0.164, abs=0.001)
+    g = t.current_filter_gain
+    assert t.config.current_filter_gain == g == current_gain_for_noise(0.05, nominal_current_noise(NOISY))
+    # the noise the observer passes, share sqrt(g/(2-g)), is Table 1's share
+    assert share * math.sqrt(g / (2 - g)) == pytest.approx(share1, rel=1e-12)
+    # within the dead band (1.25x Table 1's share) nothing changes; a lower base gain is kept
+    assert derive_tuning(NOISY, noise=1.25 * nominal_current_noise(NOISY)).current_filter_gain == 1.0
+    assert derive_tuning(NOISY, base=ControllerConfig(current_filter_gain=0.1)).current_filter_gain == 0.1
+
+
+def test_the_derived_observer_gain_settles_the_noisy_drives_step():
+    """The 30 % step of ``bench_drives.py`` on drive 23 with 0.05 A current noise: within the
+    sweep's 1.5x of its optimum with the derived gain; about 20x with ``g = 1`` (the noise alone
+    moves the torque out of its band)."""
+    from tscontrol.models.abstract import steady_state
+    from tscontrol.optimal import AbstractSTPM
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    a = NOISY.abstract
+    ref = -round(0.3 * deployed_reachable_range(NOISY)[1], 4)
+    T_opt = AbstractSTPM(NOISY).solve(np.asarray(steady_state(a, 0.0, 0.0), float), ref, 0.0, target="band").T
+    cc = default_controller_config(NOISY)
+    assert cc.current_filter_gain < 0.2
+    for seed in (0, 1):
+        run = run_drive_step(NOISY, ref, duration=0.03, noise_std=0.05, seed=seed)
+        assert run.settle_time() <= 1.5 * T_opt, seed
+    run = run_drive_step(NOISY, ref, duration=0.03, noise_std=0.05, seed=0,
+                         controller_config=dataclasses.replace(cc, current_filter_gain=1.0))
+    assert run.settle_time() > 5 * T_opt
 
 
 def test_standstill_of_c800_stays_in_the_lqr_with_the_derived_tuning():

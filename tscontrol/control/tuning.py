@@ -42,8 +42,22 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    (:func:`speed_cascade_rates`), so the search costs one Jacobian per drive.  Table 1 with
    its 8.67 Hz has a mode at 53 Hz that grows at 7.1 1/s in this model.
 
-Only the filter's noise model, the LQR's hand-back level and the speed PI are derived; the
-rest of the configuration (LQR weights, band aim, PTC, safety) stays as given (``base``).
+5. **Current observer gain** ``current_filter_gain`` ``g``: the phase-current noise reaches the
+   torque the PTC makes as ``k_t sigma_i sqrt(g/(2-g))`` (the observer
+   ``i = i_pred + g (i_meas - i_pred)`` is a first-order filter of the white noise).  Table 1
+   runs ``g = 1`` with ``k_t sigma_i`` = 0.164 of the torque band's half-width
+   (:func:`tscontrol.targets.band_halfwidth`: 1 % of ``2 x0_hat``).  A drive whose ratio is
+   larger gets the ``g`` that brings it back to Table 1's (:func:`nominal_current_noise`,
+   :func:`current_gain_for_noise`, with its dead band of 1.25: ``g = 1`` up to a ratio of
+   0.205).  On a drive with a narrow torque band and a large torque constant the noise
+   alone otherwise moves the torque out of the band (drive 23 of
+   ``benchmarks/bench_drives.py``: ratio 0.60, its 30 % step settled at 20x its optimum with
+   ``g = 1`` and at 1.22x with the derived ``g = 0.139``).  ``sigma_Te`` (rule 1) stays the
+   unfiltered noise's: the filter's torque input is then pessimistic, not optimistic.
+
+Only the filter's noise model, the LQR's hand-back level, the current observer's gain and
+the speed PI are derived; the rest of the configuration (LQR weights, band aim, PTC, safety)
+stays as given (``base``).
 """
 
 from __future__ import annotations
@@ -65,6 +79,7 @@ from tscontrol.errors import InputError
 from tscontrol.models.drive import drive_model, inverse_park, rotation
 from tscontrol.models.inverter import CLARKE, inverter_voltage
 from tscontrol.params import DrivePars
+from tscontrol.targets import band_halfwidth
 
 #: The drive whose tuning the relative rules are scaled from (Table 1).
 TABLE1 = DrivePars()
@@ -74,6 +89,9 @@ TABLE1_SIGMA_TL_RATE = 0.5
 TABLE1_NOISE = 0.05
 #: ``sigma_Te >= SIGMA_TE_FLOOR x0_hat`` (model errors a noiseless sensor leaves).
 SIGMA_TE_FLOOR = 1e-3
+#: Current noise [A rms per phase] the defaults' ``current_filter_gain`` (1.0) was tuned for
+#: on Table 1 (rule 5 of the module docstring scales it to other drives).
+NOMINAL_CURRENT_NOISE = TABLE1_NOISE
 
 
 @dataclass(frozen=True)
@@ -152,7 +170,8 @@ class DerivedTuning:
     Attributes
     ----------
     config : ControllerConfig
-        ``base`` with the derived ``kalman`` noise model, LQR ``leave_fraction`` and ``speed`` PI.
+        ``base`` with the derived ``kalman`` noise model, LQR ``leave_fraction``,
+        ``current_filter_gain`` and ``speed`` PI.
     noise : float
         The current-sensor noise designed for [A rms per phase].
     sigma_Te, sigma_Tl_rate : float
@@ -161,6 +180,8 @@ class DerivedTuning:
         The load random walk of the scaling rule, before the noise cap.
     leave_fraction : float
         The LQR's hand-back level over ``c`` (``base``'s, or raised by the noise cap).
+    current_filter_gain : float
+        The current observer's gain (rule 5; ``base``'s where that is lower).
     noise_level : float
         The estimation-noise level over the hand-back level with the derived filter (the
         quantity :func:`~tscontrol.control.lqr.check_takeover_region` bounds by 0.05).
@@ -187,6 +208,7 @@ class DerivedTuning:
     sigma_Tl_rate: float
     sigma_Tl_rate_scaled: float
     leave_fraction: float
+    current_filter_gain: float
     noise_level: float
     f_n: float
     zeta: float
@@ -213,6 +235,37 @@ def sigma_Te_rule(pars: DrivePars, noise: float) -> float:
 def sigma_Tl_rate_rule(pars: DrivePars) -> float:
     """Rule 2 of the module docstring before the noise cap [Nm/s/sqrt(Hz)]."""
     return TABLE1_SIGMA_TL_RATE * (pars.abstract.x0_hat / TABLE1.abstract.x0_hat) * math.sqrt(TABLE1.h / pars.h)
+
+
+def nominal_current_noise(pars: DrivePars) -> float:
+    """The current noise [A rms per phase] that fills as much of ``pars``' torque band as
+    :data:`NOMINAL_CURRENT_NOISE` fills of Table 1's through the torque constant ``k_t``
+    (rule 5 of the module docstring): ``0.05 A (k_t,1/w_1)/(k_t/w)``, ``w`` the torque band's
+    half-width; exactly 0.05 A on Table 1."""
+    def ratio(p):
+        return torque_constant(p) / float(band_halfwidth(p)[0])
+    return NOMINAL_CURRENT_NOISE * (ratio(TABLE1) / ratio(pars))
+
+
+def current_gain_for_noise(noise_rms: float, nominal: float = NOMINAL_CURRENT_NOISE, dead_band: float = 1.25) -> float:
+    """Observer gain ``g`` that brings the current noise the cascade sees,
+    ``noise sqrt(g/(2-g))``, down to ``nominal``; ``g = 1`` (the defaults) for a noise up to
+    ``dead_band`` times ``nominal`` (a noise estimate from a few thousand samples scatters
+    by a few per cent).
+
+    Raises
+    ------
+    InputError
+        ``noise_rms`` not finite and ``>= 0``, or ``nominal`` not finite and ``> 0``.
+    """
+    if not (isinstance(noise_rms, (int, float)) and math.isfinite(noise_rms) and noise_rms >= 0):
+        raise InputError(f"noise_rms must be finite and >= 0, got {noise_rms!r}")
+    if not (isinstance(nominal, (int, float)) and math.isfinite(nominal) and nominal > 0):
+        raise InputError(f"nominal must be finite and > 0, got {nominal!r}")
+    if noise_rms <= dead_band * nominal:
+        return 1.0
+    s2 = (nominal / noise_rms) ** 2
+    return 2.0 * s2 / (1.0 + s2)
 
 
 def noise_level(pars: DrivePars, cc: ControllerConfig) -> float:
@@ -449,7 +502,14 @@ def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
         level = noise_level(pars, with_(s_tl, leave))
         notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (a slower load estimate) so "
                      f"that the estimation noise fills {level:.3g} (target {target:.3g}) of the hand-back level")
-    return with_(s_tl, leave), tuple(notes), s_te, s_tl, s_tl0, leave, level
+    cc = with_(s_tl, leave)
+    nominal = nominal_current_noise(pars)
+    gain = min(base.current_filter_gain, current_gain_for_noise(noise, nominal))
+    if gain != base.current_filter_gain:
+        cc = dataclasses.replace(cc, current_filter_gain=gain)
+        notes.append(f"current_filter_gain = {gain:.4g}: the {noise:g} A current noise fills {noise / nominal:.3g}x "
+                     f"Table 1's share of the torque band through k_t (its {nominal:.4g} A); the observer brings it back")
+    return cc, tuple(notes), s_te, s_tl, s_tl0, leave, level
 
 
 def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> DerivedTuning:
@@ -468,7 +528,7 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
         notes.append(refusal)
         rho, margin = math.exp(-rate * pars.h), math.nan
     return DerivedTuning(config=cc, noise=noise, sigma_Te=s_te, sigma_Tl_rate=s_tl, sigma_Tl_rate_scaled=s_tl0,
-                         leave_fraction=leave, noise_level=level, f_n=f_n, zeta=zeta, f_n_max=f_max, decay_rate=rate, required_rate=req,
+                         leave_fraction=leave, current_filter_gain=cc.current_filter_gain, noise_level=level, f_n=f_n, zeta=zeta, f_n_max=f_max, decay_rate=rate, required_rate=req,
                          spectral_radius=rho, margin=margin, speed_refusal=refusal, notes=tuple(notes))
 
 

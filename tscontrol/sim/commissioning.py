@@ -6,7 +6,9 @@ toolbox's plant model (``plant_pars`` is the "real" drive the controller does no
 1. **current noise**: the phase currents measured at standstill with the inverter off
    (``noise_periods`` samples); their RMS sets the current observer's gain
    ``current_filter_gain`` so that the noise reaching the torque stays at the level the
-   defaults were tuned for (:func:`current_gain_for_noise`);
+   defaults were tuned for, scaled to the drive's torque band
+   (:func:`~tscontrol.control.tuning.current_gain_for_noise`,
+   :func:`~tscontrol.control.tuning.nominal_current_noise`);
 2. **electrical parameters**: a sequence of torsional-torque steps (``levels``, each held
    ``dwell`` seconds, with a high-speed phase) under the adaptive controller
    (:meth:`ControllerConfig.adaptive`); ``L_d, L_q, r_s, psi_m`` from its log by least
@@ -34,6 +36,9 @@ import numpy as np
 from tscontrol.control.controller import ControllerConfig
 from tscontrol.control.identify import ElectricalFit, corrected_mechanics, electrical_least_squares, electrical_pars
 from tscontrol.control.kalman import ADAPT_LABELS
+from tscontrol.control.tuning import (  # noqa: F401 (NOMINAL_CURRENT_NOISE re-exported)
+    NOMINAL_CURRENT_NOISE, current_gain_for_noise, nominal_current_noise,
+)
 from tscontrol.errors import InputError
 from tscontrol.params import DrivePars
 from tscontrol.sim.plants import PlantConfig
@@ -43,8 +48,6 @@ from tscontrol.sim.scenarios import DriveRun, run_drive_step
 #: long positive level that spins the drive up (the back-EMF makes psi_m observable),
 #: a brake and a return.
 DEFAULT_LEVELS = (5.0, -5.0, 8.0, -8.0, 3.0, -3.0, 8.0, 8.0, 8.0, 0.0, -8.0, -8.0, 0.0)
-#: Current noise [A rms per phase] the defaults' ``current_filter_gain`` (1.0) was tuned for.
-NOMINAL_CURRENT_NOISE = 0.05
 #: The deployed filter's encoder variance is ``(q/2)^2``, the square of the quantisation
 #: error's bound, instead of the uniform distribution's ``q^2/12``: near standstill the error
 #: is not white but a slowly varying offset of up to ``q/2``.  With ``q^2/12`` one case of
@@ -62,19 +65,6 @@ def encoder_lines_from_log(theta_enc) -> int:
     if d.size == 0:
         raise InputError("the encoder did not move during the commissioning run")
     return int(round(2 * np.pi / d.min()))
-
-
-def current_gain_for_noise(noise_rms: float, nominal: float = NOMINAL_CURRENT_NOISE, dead_band: float = 1.25) -> float:
-    """Observer gain ``g`` that brings the current noise the cascade sees,
-    ``noise sqrt(g/(2-g))``, down to ``nominal``; ``g = 1`` (the defaults) for a noise up to
-    ``dead_band`` times ``nominal`` (a noise estimate from a few thousand samples scatters
-    by a few per cent)."""
-    if not math.isfinite(noise_rms) or noise_rms < 0:
-        raise InputError(f"noise_rms must be finite and >= 0, got {noise_rms!r}")
-    if noise_rms <= dead_band * nominal:
-        return 1.0
-    s2 = (nominal / noise_rms) ** 2
-    return 2.0 * s2 / (1.0 + s2)
 
 
 @dataclass(frozen=True)
@@ -164,7 +154,7 @@ def commission(pars: DrivePars, plant_pars: DrivePars | None = None, config: Com
         rng = np.random.default_rng([seed, 1])
         samples = rng.normal(0.0, noise_std, (int(cfg.noise_periods), 3)) if noise_std > 0 else np.zeros((1, 3))
         noise = float(np.sqrt(np.mean(samples**2)))
-        gain = current_gain_for_noise(noise)
+        gain = current_gain_for_noise(noise, nominal_current_noise(pars))  # the drive's own nominal (rule 5)
     runs = []
 
     def log_fit(run):
