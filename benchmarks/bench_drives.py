@@ -16,8 +16,9 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
   accelerates, so the run is short enough that the speed stays below half the speed where
   the stator voltage at that torque reaches ``u_hat``; a step for which that leaves less
   than ``1.5 T_opt + 6 ms`` is not measured and counted as such); goals: time to band
-  <= 1.5x the STPM optimum of that step (point of comparison: reaching the band, the settle optimum is
-  not computed here), ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits after the takeover;
+  <= 1.5x the STPM settle optimum of that step (reach the band and stay; where the settle NLP
+  fails, the band optimum, and the count is printed; the ratio to the band optimum is kept
+  beside it), ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits after the takeover;
 * **standstill**: speed mode, zero speed reference, no load, 50 ms, without and with
   current noise (0.05 A); goals after the first 5 ms: ``|T_e| <= 2 % x0_hat``, no
   time-optimal mode, ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits;
@@ -167,7 +168,15 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
     x0 = np.asarray(steady_state(a, 0.0, 0.0), float)
     for frac in STEP_FRACTIONS:
         ref = -round(frac * hi, 4)
-        T_opt = stpm.solve(x0, ref, 0.0, target="band").T
+        # the reference: the settle optimum (reach the band and stay), the point of comparison
+        # of issue 16; the band optimum (reach it, may fly through) beside it
+        T_band = stpm.solve(x0, ref, 0.0, target="band").T
+        try:
+            rs = stpm.solve(x0, ref, 0.0, target="settle")
+            T_settle = rs.T if rs.success else math.nan
+        except SolverError:
+            T_settle = math.nan
+        T_opt = T_settle if math.isfinite(T_settle) else T_band
         # the whole drive accelerates at p x0_ss/(J_m + J_l) (no load): the run from rest is
         # cut so that |omega| stays below SPEED_FRACTION of the speed where the stator voltage
         # at that torque reaches u_hat
@@ -177,14 +186,16 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
         psi_s = math.hypot(pars.psi_m + pars.L_d * i_d, pars.L_q * i_q)
         duration = min(max(0.03, 8 * T_opt), SPEED_FRACTION * a.u_hat / psi_s / abs(accel))
         if duration < 1.5 * T_opt + 0.006:
-            res[key] = {"ratio": math.nan, "not_measured": "voltage limit within the step without load"}
+            res[key] = {"ratio": math.nan, "not_measured": "voltage limit within the step without load",
+                        "T_band": T_band, "T_settle": T_settle}
             res["not_measured"] = res.get("not_measured", 0) + 1
             continue
         run = run_drive_step(pars, ref, duration=duration, noise_std=step_noise)
         ratio = run.settle_time() / T_opt
         i_s = float(run.i_s.max() / pars.I_max)
         exits = _exits_after_takeover(run["lqr_active"])
-        res[key] = {"ratio": ratio, "i_s": i_s, "exits": exits, "duration": duration}
+        res[key] = {"ratio": ratio, "i_s": i_s, "exits": exits, "duration": duration, "T_band": T_band,
+                    "T_settle": T_settle, "ratio_band": run.settle_time() / T_band}
         if not ratio <= STEP_GOAL:
             res["fails"].append(f"{key} time {ratio:.2f}x")
         if i_s > I_S_GOAL:
@@ -352,7 +363,14 @@ def summary(rows, build_every, seconds, seed=None):
     for key in ("step30", "step80"):
         runs = [r[key] for r in measured if key in r and "not_measured" not in r[key]]
         ok = [x for x in runs if x["ratio"] <= STEP_GOAL]
-        print(f"  {key}: within {STEP_GOAL}x the optimum {len(ok)}/{len(runs)} measured")
+        print(f"  {key}: within {STEP_GOAL}x the settle optimum {len(ok)}/{len(runs)} measured" +
+              (f" (the band optimum: {sum(x['ratio_band'] <= STEP_GOAL for x in runs)})" if all('ratio_band' in x for x in runs) else ""))
+    steps = [r[k] for r in measured for k in ("step30", "step80") if k in r and "T_settle" in r[k]]
+    if steps:
+        no_settle = sum(not math.isfinite(x["T_settle"]) for x in steps)
+        inverted = sum(x["T_settle"] < x["T_band"] * (1 - 1e-6) for x in steps)
+        print(f"  step references: settle optimum failed on {no_settle} of {len(steps)} steps (judged against the band "
+              f"optimum there); settle optimum below the band optimum on {inverted} (the band NLP's local optimum)")
     for key in ("still", "still_noise"):
         runs = [r[key] for r in measured if key in r]
         ok = [x for x in runs if x["Te_frac"] <= STANDSTILL_TE and not x["to_periods"] and x["i_s"] <= I_S_GOAL
