@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tscontrol.cases import generate_cases, step_case
+from tscontrol.params import DrivePars
 from tscontrol.errors import InfeasibleTargetError, SolverError, UnreachableReferenceError
 from tscontrol.optimal import AbstractSTPM, SwitchingTimeProblem, sampled_limit
 from tscontrol.optimal.flows import lti_flow
@@ -204,6 +205,38 @@ def test_early_stop_matches_the_two_start_optimum(pars):
             assert a.success and b.success
             assert a.n_starts_tried == 1 and b.n_starts_tried >= 2
             assert a.T == pytest.approx(b.T, rel=1e-9, abs=0)
+
+
+#: Drive 10 of ``benchmarks/bench_drives.py`` (seed 0): its torque slews across its range in
+#: 1.07 shaft periods (Table 1: 0.061).
+SLOW_SLEW = DrivePars(p=2, r_s=0.7426566016245935, psi_m=0.07845473328901764, L_d=0.0143312965168229,
+                      L_q=0.014444290881475355, J_m=0.005408825350750501, J_l=0.006114440593727526,
+                      c=286.1432463477436, h=0.00010079510023564281, v_dc=307.995864761786,
+                      I_max=116.76447636539984)
+
+
+def test_early_stop_is_off_where_the_torque_slews_slowly_against_the_shaft():
+    """On a drive whose torque needs about a shaft period to slew across its range the first
+    start of a step from rest is a local optimum 6.2x the optimum (a first arc of the wrong
+    sign); the default solver does not stop there, and its band optimum is the settle
+    optimum's (which reaches the band at that time and stays)."""
+    from tscontrol.models.abstract import steady_state
+    from tscontrol.optimal.stpm import EARLY_STOP_SLEW_RATIO, torque_slew_ratio
+
+    assert torque_slew_ratio(DrivePars()) == pytest.approx(0.0612, abs=1e-4)
+    assert torque_slew_ratio(DrivePars()) < EARLY_STOP_SLEW_RATIO
+    assert AbstractSTPM(DrivePars()).early_stop
+    assert torque_slew_ratio(SLOW_SLEW) == pytest.approx(1.074, abs=1e-3)
+    default, early = AbstractSTPM(SLOW_SLEW), AbstractSTPM(SLOW_SLEW, early_stop=True)
+    assert not default.early_stop
+    x_rest = np.asarray(steady_state(SLOW_SLEW.abstract, 0.0, 0.0), float)
+    r = default.solve(x_rest, -4.254, 0.0, target="band")
+    r_early = early.solve(x_rest, -4.254, 0.0, target="band")
+    assert r.success and r_early.success
+    assert r.T == pytest.approx(9.393e-3, rel=1e-3)
+    assert r_early.T > 5 * r.T and r_early.n_starts_tried == 1
+    s = default.solve(x_rest, -4.254, 0.0, target="settle")
+    assert r.T <= s.T * (1 + 1e-6)
 
 
 def test_results_are_remembered_bit_for_bit_and_never_depend_on_history(pars):

@@ -52,6 +52,13 @@ ARC_LADDER = (11, 15, 21)
 #: Band and point results remembered per process (:meth:`AbstractSTPM.solve`): a repeated call with the same
 #: inputs on an identically configured solver returns a copy of the stored result (or raises the stored error).
 MEMO_SIZE = 32
+#: ``early_stop=None`` (the default) stops early only on drives whose torque slews across its
+#: range in at most this fraction of the shaft's period (:func:`torque_slew_ratio`): on the
+#: 16 measured drives of the first 24 of ``benchmarks/bench_drives.py`` (slew ratios 0.007-0.30,
+#: Table 1 0.061) the early-stopped T equals the two-start T on every one of 20 cases x
+#: (band, point); on the two at 0.90 and 1.07 the first start was a local optimum on 24 of 80
+#: solves, up to 6.2x the two-start T (a first arc of the wrong sign).
+EARLY_STOP_SLEW_RATIO = 0.35
 _MEMO: OrderedDict = OrderedDict()
 #: Default bound of the settle tail, in samples of ``h`` (docs/references.md: at 240 samples the
 #: settle optimum is within about one sample of the exact sampled settle optimum; 120 is up to 4 above).
@@ -62,6 +69,13 @@ def state_ranges(pars: DrivePars) -> np.ndarray:
     """Natural range of each abstract state (``2 x0_hat, 2 r, 2 r, 2 x0_hat/sigma``), the error scale."""
     a = pars.abstract
     return np.array([2 * a.x0_hat, 2 * a.r, 2 * a.r, 2 * a.x0_hat / a.sigma])
+
+
+def torque_slew_ratio(pars: DrivePars) -> float:
+    """Time to slew the torque across its range at full actuation, ``2 x0_hat tau0/u_hat``,
+    over the shaft's period ``2 pi/omega_c`` (Table 1: 0.061)."""
+    a = pars.abstract
+    return (2.0 * a.x0_hat * a.tau0 / a.u_hat) / (2.0 * np.pi / a.omega_c)
 
 
 def control_pattern(sign: float, n_arcs: int) -> np.ndarray:
@@ -186,11 +200,15 @@ class AbstractSTPM:
         grid, relative to the half-width.
     n_verify : int
         ``"settle"``: fine-grid points per tail arc of the verification.
-    early_stop : bool
+    early_stop : bool or None
         Band and point targets: a first start that Ipopt solves (``Solve_Succeeded``) and the
-        verification accepts is returned without solving more (default True; the same T as with
-        False to 1e-9 relative on 1000 cases of ``generate_cases``, ``docs/performance.md``).  False: at least
-        ``min_starts`` starts, always.  The band and point solves inside the settle target
+        verification accepts is returned without solving more (True; the same T as with
+        False to 1e-9 relative on 1000 cases of ``generate_cases`` on Table 1,
+        ``docs/performance.md``).  False: at least ``min_starts`` starts, always.  None (the
+        default): True where :func:`torque_slew_ratio` is at most
+        :data:`EARLY_STOP_SLEW_RATIO`, else False (on drives whose torque slews slowly
+        against the shaft's period the first start can be a local optimum several times the
+        optimum).  The band and point solves inside the settle target
         always solve ``min_starts``, so the settle optimum does not depend on this.
     """
 
@@ -211,7 +229,7 @@ class AbstractSTPM:
         tail_max: float | None = None,
         band_tol: float = 1e-5,
         n_verify: int = 64,
-        early_stop: bool = True,
+        early_stop: bool | None = None,
     ):
         if n_arcs < 3:
             raise InputError(f"n_arcs must be >= 3, got {n_arcs}")
@@ -224,6 +242,8 @@ class AbstractSTPM:
         if not (np.isfinite(self.tail_max) and self.tail_max > 0):
             raise InputError(f"tail_max must be finite and > 0, got {tail_max!r}")
         self._solver_options = solver_options
+        if early_stop is None:
+            early_stop = torque_slew_ratio(pars) <= EARLY_STOP_SLEW_RATIO
         self._config = (pars, int(n_arcs), int(min_starts), int(max_starts), verify, terminal_tol, path_tol,
                         repr(sorted((solver_options or {}).items())), band, self.n_tail, self.n_sub_tail,
                         self.tail_max, band_tol, self.n_verify, bool(early_stop))
