@@ -114,6 +114,12 @@ class _Problems(dict):
         return problem
 
 
+#: Where no start of the drive's settle target verifies (the band fails between the tail's
+#: sub-nodes), the starts are solved again with this many times the band sub-nodes per tail
+#: arc (2 -> 6: cases 0 and 52 of the 60 default ``drive-avg`` cases of Table 1).
+SETTLE_SUB_RETRY = 3
+
+
 class DriveSTPM:
     """Switching-time time-optimal solver on the full dq drive (built once).
 
@@ -303,16 +309,22 @@ class DriveSTPM:
     @property
     def settle_problem(self) -> SettleProblem:
         """The drive's settle NLP (built on first use)."""
-        if getattr(self, "_settle", None) is None:
+        return self._settle_problem(self.abstract.n_sub_tail)
+
+    def _settle_problem(self, n_sub_tail: int) -> SettleProblem:
+        """The settle NLP with ``n_sub_tail`` band sub-nodes per tail arc (each built on first use)."""
+        built = self.__dict__.setdefault("_settle_nlps", {})
+        if n_sub_tail not in built:
             flow, y_point, common = self._settle_args
             ab = self.abstract
             kw = {k: v for k, v in common.items() if k not in ("free_controls",)}
-            self._settle = SettleProblem(
+            name = "stpm_drive_settle" if n_sub_tail == ab.n_sub_tail else f"stpm_drive_settle_sub{n_sub_tail}"
+            built[n_sub_tail] = SettleProblem(
                 flow, self.n_arcs, ab.n_tail, free_controls=True, band_map=self.y, target_map=y_point,
-                n_sub_tail=ab.n_sub_tail, y_scale=self.ranges, z_scale=self.ranges[[0, 2, 3]],
-                tail_max=ab.tail_max, name="stpm_drive_settle", **kw,
+                n_sub_tail=n_sub_tail, y_scale=self.ranges, z_scale=self.ranges[[0, 2, 3]],
+                tail_max=ab.tail_max, name=name, **kw,
             )
-        return self._settle
+        return built[n_sub_tail]
 
     def _settle_result(self, raw, x5, d, x_ss, tried, t_start):
         P = self.pars
@@ -353,8 +365,6 @@ class DriveSTPM:
         """The settle target on the drive: warm start from the abstract settle optimum."""
         ab, m = self.abstract, self.n_arcs
         abs_res = ab.solve(x_abs, x3_ref, d, target="settle")
-        prob = self.settle_problem
-        flow = self.flow
         k = len(abs_res.durations)
         tail_d, tail_u = ab._split_tail(abs_res.tail_durations, abs_res.tail_controls)
         starts = []
@@ -372,6 +382,22 @@ class DriveSTPM:
                 starts.append((np.array(dts[:m]), np.array(us[:m]), None))
         best, tried, last, resid = None, 0, "not started", np.inf
         args = (x5, d, x_ss, self.halfwidth, x_ss[[0, 2, 3]])
+        # the tail's band is imposed at sub-nodes; only where no start verifies with the default
+        # ones are they made 3x denser (SETTLE_SUB_RETRY), so a verified optimum never changes
+        for n_sub in (ab.n_sub_tail, SETTLE_SUB_RETRY * ab.n_sub_tail):
+            if best is not None:
+                break
+            best, tried, last, resid = self._settle_starts(self._settle_problem(n_sub), starts, args, x5, d, x_ss,
+                                                           tail_d, tail_u, tried, t_start, last, resid)
+        if best is None:
+            raise SolverError(f"drive settle STPM found no verified entry + tail in {tried} starts", status=last,
+                              residual=resid)
+        best.n_starts_tried, best.solve_time = tried, time.perf_counter() - t_start
+        return best
+
+    def _settle_starts(self, prob, starts, args, x5, d, x_ss, tail_d, tail_u, tried, t_start, last, resid):
+        """The starts of :meth:`_solve_settle` on one settle NLP: ``(best, tried, last, resid)``."""
+        m, flow, best = self.n_arcs, self.flow, None
         for dts, us, fix in starts:
             V = feedforward_voltages(self.pars, flow, x5, d, np.concatenate([dts, tail_d]), np.concatenate([us, tail_u]))
             raw = prob.solve(*args, dts, V[:m], tail_d, V[m:], fix_entry_zero=fix)
@@ -390,11 +416,7 @@ class DriveSTPM:
             resid = min(resid, max(res.terminal_error, res.max_constraint_violation, res.band_excess * self.band_tol))
             if res.success and (best is None or res.T < best.T):
                 best = res
-        if best is None:
-            raise SolverError(f"drive settle STPM found no verified entry + tail in {tried} starts", status=last,
-                              residual=resid)
-        best.n_starts_tried, best.solve_time = tried, time.perf_counter() - t_start
-        return best
+        return best, tried, last, resid
 
     def solve_abstract_state(self, x_abstract, x3_ref: float, d: float = 0.0, omega_l0: float = 0.0, target: str = "band"):
         """As :meth:`solve` from the drive state of an abstract state (MTPA currents, see :func:`drive_state`)."""
