@@ -286,41 +286,40 @@ def test_band_and_point_untouched_by_the_band_option(pars, stpm):
 
 
 # ----------------------------------------------------------------- drive
+def _drive_resimulated(drive, res, x5, d):
+    """An independent, finer cvodes run (80 points per arc) of a drive settle result's entry and
+    tail: ``(t, X, Y)``, the drive states and their abstract coordinates."""
+    from tscontrol.optimal.verify import CvodesArcs
+
+    sim = CvodesArcs(drive.f5, n_per_arc=80)
+    arcs_d = np.concatenate([res.durations, res.tail_durations])
+    arcs_u = np.concatenate([res.controls.reshape(-1, 2), np.asarray(res.tail_controls).reshape(-1, 2)])
+    t, X = sim(x5, arcs_d, arcs_u, d)
+    return t, X, np.asarray(drive.y.map(X.shape[0])(X.T)).T
+
+
 @pytest.mark.slow
 def test_drive_settle_retries_with_denser_tail_sub_nodes(pars):
     """Case 52 of the default drive-avg batch: with 2 band sub-nodes per tail arc every start
     leaves the band between them (by 11-25 % of the half-width) and no start verifies; the
     retry with 3x the sub-nodes verifies, and a fine cvodes run of its tail stays in the band."""
-    from tscontrol.optimal import DriveSTPM
+    from tscontrol.optimal import DriveSTPM, drive_state
     from tscontrol.optimal.drive import SETTLE_SUB_RETRY
-    from tscontrol.optimal.verify import CvodesArcs
 
     c = generate_cases(pars, 53, 0)[52]
     drive = DriveSTPM(pars)
     res = drive.solve_abstract_state(c.x_init, c.x3_ref, c.d, c.omega_l0, target="settle")
     assert res.success and res.n_starts_tried > 1
     assert set(drive._settle_nlps) == {2, 2 * SETTLE_SUB_RETRY}  # the retry's NLP was needed
-    x5 = drive_state_of(pars, c)
-    sim = CvodesArcs(drive.f5, n_per_arc=80)
-    arcs_d = np.concatenate([res.durations, res.tail_durations])
-    arcs_u = np.concatenate([res.controls.reshape(-1, 2), np.asarray(res.tail_controls).reshape(-1, 2)])
-    t, X = sim(x5, arcs_d, arcs_u, c.d)
-    Y = np.asarray(drive.y.map(X.shape[0])(X.T)).T
+    t, _, Y = _drive_resimulated(drive, res, drive_state(pars, c.x_init, c.omega_l0), c.d)
     hw = band_halfwidth(pars)
     assert np.max((np.abs(Y[t >= res.T - 1e-12] - res.x_ss) - hw) / hw) <= drive.band_tol
-
-
-def drive_state_of(pars, c):
-    from tscontrol.optimal import drive_state
-
-    return drive_state(pars, c.x_init, c.omega_l0)
 
 
 def test_drive_settle_fig4(pars, stpm):
     """The settle target on the full dq drive: verified by cvodes, in the band from T on, between
     the drive's band optimum and its point optimum, near the abstract settle optimum."""
     from tscontrol.optimal import DriveSTPM, drive_state
-    from tscontrol.optimal.verify import CvodesArcs
 
     c = step_case(pars, -7.3)
     drive = DriveSTPM(pars)
@@ -334,11 +333,7 @@ def test_drive_settle_fig4(pars, stpm):
     T_abs = stpm.solve(c.x_init, c.x3_ref, c.d, target="settle").T
     assert abs(res.T / T_abs - 1) < 0.02
     # an independent, finer cvodes run of entry + tail: in the band after T, on x_ss at the end
-    sim = CvodesArcs(drive.f5, n_per_arc=80)
-    arcs_d = np.concatenate([res.durations, res.tail_durations])
-    arcs_u = np.concatenate([res.controls.reshape(-1, 2), np.asarray(res.tail_controls).reshape(-1, 2)])
-    t, X = sim(x5, arcs_d, arcs_u, c.d)
-    Y = np.asarray(drive.y.map(X.shape[0])(X.T)).T
+    t, X, Y = _drive_resimulated(drive, res, x5, c.d)
     hw = band_halfwidth(pars)
     after = t >= res.T - 1e-12
     assert np.max((np.abs(Y[after] - res.x_ss) - hw) / hw) <= drive.band_tol
