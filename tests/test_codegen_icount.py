@@ -115,17 +115,23 @@ def _branch_inputs(pars):
 
 def test_the_lqr_and_safe_branches_do_not_contain_the_sqtoc(setup):
     """Structure of the generated C: the outer law is a C switch, and only its default case
-    (the SQTOC) has the Gamma geometry's inverse trigonometry."""
+    calls the SQTOC (the lazy decision, whose stages have the Gamma geometry's inverse
+    trigonometry)."""
     import re
 
     gen, _ = setup
     text = gen.source.read_text()
-    bodies = dict(re.findall(r"/\* (ctl_outer_law\w*):\(.*?\*/\nstatic int \w+\(.*?\{\n(.*?)\n\}\n", text, re.S))
-    assert set(bodies) == {"ctl_outer_law", "ctl_outer_law_0", "ctl_outer_law_1", "ctl_outer_law_default"}
+    bodies = dict(re.findall(r"/\* (\w+):\(.*?\*/\nstatic int \w+\(.*?\{\n(.*?)\n\}\n", text, re.S))
+    law = {k for k in bodies if k.startswith("ctl_outer_law")}
+    assert law == {"ctl_outer_law", "ctl_outer_law_0", "ctl_outer_law_1", "ctl_outer_law_default"}
     assert "switch (" in bodies["ctl_outer_law"] and bodies["ctl_outer_law"].count("case ") == 2
     for case in ("ctl_outer_law_0", "ctl_outer_law_1"):
         assert not re.search(r"\b(acos|asin|atan2|sin|cos)\(", bodies[case]), case
-    assert re.search(r"\bacos\(", bodies["ctl_outer_law_default"])
+        assert not re.search(r"\bcasadi_f\d+\(", bodies[case]), case
+    names = icount.casadi_function_names(gen)
+    called = {names[c] for c in re.findall(r"\b(casadi_f\d+)\(", bodies["ctl_outer_law_default"])}
+    assert called == {"sqtoc"}
+    assert re.search(r"\bacos\(", bodies["sqtoc_stage_plan_e"])
 
 
 @needs_x86

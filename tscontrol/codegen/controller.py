@@ -89,20 +89,18 @@ def generate_controller(
 def sqtoc_decision_function(pars: DrivePars, config=None, all_outputs: bool = False) -> ca.Function:
     """(a) as generated: ``sqtoc(x, d, x3_ref, lqr_prev, omega_m) -> (T_e_ref, mode, lqr_active)``.
 
-    The SQTOC Function with only the decision outputs (``all_outputs=True`` keeps the
-    predictions and diagnostics too), after common-subexpression elimination
-    (``casadi.cse``): the same expressions as ``sqtoc_function``'s first three outputs,
-    without the work for the predictions nobody reads.
+    The lazy SQTOC decision (:func:`tscontrol.control.sqtoc.sqtoc_lazy_function`): the
+    outputs of ``sqtoc_function``'s first three, each stage evaluated only where the
+    earlier ones have not decided (C branches).  ``all_outputs=True``: the whole SX
+    Function ``sqtoc_function`` (every stage every period, with the predictions and
+    diagnostics).
     """
-    f = sq.sqtoc_function(pars, config)
     if all_outputs:
-        return f
-    ins = [f.sx_in(i) for i in range(f.n_in())] if f.is_a("SXFunction") else [f.mx_in(i) for i in range(f.n_in())]
-    n = 3
-    if [f.name_out(i) for i in range(n)] != ["T_e_ref", "mode", "lqr_active"]:
+        return sq.sqtoc_function(pars, config)
+    f = sq.sqtoc_lazy_function(pars, config)
+    if f.name_out() != ["T_e_ref", "mode", "lqr_active"]:
         raise TscontrolError(f"codegen: unexpected SQTOC outputs {f.name_out()}")
-    outs = f.call(ins)[:n]
-    return ca.Function(f.name(), ins, ca.cse(outs), f.name_in(), f.name_out()[:n])
+    return f
 
 
 def _upper_ident(name) -> str:

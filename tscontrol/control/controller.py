@@ -293,9 +293,35 @@ def deployed_sqtoc_config(pars: DrivePars, cfg: ControllerConfig) -> SQTOCConfig
     return est
 
 
-def outer_function(pars: DrivePars, cfg: ControllerConfig) -> ca.Function:
-    """The SQTOC of :func:`deployed_sqtoc_config` on the planning parameters (:func:`planning_pars`)."""
-    return sqtoc_function(planning_pars(pars, cfg), config=deployed_sqtoc_config(pars, cfg))
+def outer_function(pars: DrivePars, cfg: ControllerConfig, lazy: bool = False) -> ca.Function:
+    """The SQTOC of :func:`deployed_sqtoc_config` on the planning parameters (:func:`planning_pars`).
+
+    ``lazy=False``: the SX Function :func:`~tscontrol.control.sqtoc.sqtoc_function` (every
+    output, callable on SX); ``lazy=True``: the MX decision
+    :func:`~tscontrol.control.sqtoc.sqtoc_lazy_function` (``T_e_ref, mode, lqr_active``,
+    the same values), which the controller step runs.
+    """
+    from tscontrol.control.sqtoc import sqtoc_lazy_function
+
+    make = sqtoc_lazy_function if lazy else sqtoc_function
+    return make(planning_pars(pars, cfg), config=deployed_sqtoc_config(pars, cfg))
+
+
+def _outer_law_switch(name: str, index, cases, outer: ca.Function, p3: "_Packed") -> "_Packed":
+    """The switch ``ctl_outer_law``: ``cases[index](p3)`` (SX, as :func:`_switch`), and for any
+    other index the outer law ``outer`` (an MX or SX Function, called as it is: the lazy SQTOC
+    keeps its own branches) on the law's inputs ``p3["oi"]``."""
+    args_sx, syms, ins = _sx_args((p3,))
+    fs, struct = [], None
+    for k, fn in enumerate(cases):
+        struct = _to_sx(fn(*args_sx))
+        fs.append(ca.Function(f"{name}_{k}", syms, ca.cse([_pack(struct)])))
+    mx = [ca.MX.sym(f"a{k}", z.sparsity()) for k, z in enumerate(syms)]
+    oi = _unpack(p3.template, mx[0])["oi"]  # P3 is one packed symbol (_sx_args)
+    res = outer.call({n: oi[n] for n in outer.name_in()})
+    fs.append(ca.Function(f"{name}_default", mx, [ca.vertcat(*[res[k] for k in sorted(struct)])]))
+    sw = ca.Function.conditional(name, fs[:-1], fs[-1])
+    return _Packed(sw.call([index, *ins])[0], struct)
 
 
 def _ptc_config(cfg: ControllerConfig) -> PTCConfig:
@@ -1104,11 +1130,11 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
                 ca.SX(trips.off))
 
     P3, law_case, off = _stage("ctl_reference", middle, P1, P2, KN, mem, n_index=2)
-    LAW = _switch(
+    LAW = _outer_law_switch(
         "ctl_outer_law", law_case,
         [lambda p3: {"T_e_ref": 0.0, "mode": float(MODE_NONE), "lqr_active": 0.0},
          lambda p3: {"T_e_ref": p3["T_lqr"], "mode": float(SQTOC_MODES["lqr"]), "lqr_active": 1.0}],
-        lambda p3: {k: v for k, v in outer.call(p3["oi"]).items() if k in ("T_e_ref", "mode", "lqr_active")}, P3)
+        outer_function(pars, cfg, lazy=True) if use_default else outer, P3)
 
     def law_of(p2, p3, res, mem):
         return outer_stage(pars, cfg, outer, p2["est"], p3["pred"], p3["rf"], mem, res)

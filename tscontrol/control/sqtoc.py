@@ -54,7 +54,7 @@ import numpy as np
 
 from tscontrol.control.kalman import KalmanConfig, kalman_design
 from tscontrol.control.lqr import band_keeping_rows, LQRConfig, lqr_design
-from tscontrol.errors import InputError, ParameterError
+from tscontrol.errors import InputError, ParameterError, TscontrolError
 from tscontrol.models.abstract import closed_form_response, reachable_limits, steady_state
 from tscontrol.models.gamma import gamma_branches, gamma_expressions, settle_gamma_expressions
 from tscontrol.params import DrivePars
@@ -598,16 +598,22 @@ def lqr_law(pars: DrivePars, lqr_config: LQRConfig, x, x3_ref, x0_ss):
     return level, lq.c_expr(x0_ss), T_lqr
 
 
-def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_prev, omega_m):
-    """SX expressions of the SQTOC; returns a dict (see :func:`sqtoc_function`)."""
+def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_prev, omega_m, cut=None):
+    """SX expressions of the SQTOC; returns a dict (see :func:`sqtoc_function`).
+
+    ``cut``: ``None`` (one SX graph, :func:`sqtoc_function`) or a :class:`_Cuts` that
+    replaces the intermediate values the lazy decision passes between its stages by symbols
+    (:func:`sqtoc_lazy_function`); the operations are the same either way.
+    """
     ap = pars.abstract
     h = ap.h
+    cut = cut or _no_cut
     # references beyond the holdable range are clipped to it (eq. (14))
-    x, d, x3_ref, x3_lo, x3_hi = sanitised_inputs(ap, x, d, x3_ref)
-    lqr_prev = ca.if_else(lqr_prev > 0.5, 1.0, 0.0)
-    omega_m = _sanitise(omega_m, 1e5)
+    x, d, x3_ref, x3_lo, x3_hi = (cut("base", v) for v in sanitised_inputs(ap, x, d, x3_ref))
+    lqr_prev = cut("base", ca.if_else(lqr_prev > 0.5, 1.0, 0.0))
+    omega_m = cut("base", _sanitise(omega_m, 1e5))
 
-    x0_ss = steady_state(ap, x3_ref, d)[0]
+    x0_ss = cut("base", steady_state(ap, x3_ref, d)[0])
     level, c_safe, T_lqr = lqr_law(pars, config.lqr, x, x3_ref, x0_ss)
     lq = lqr_design(pars, config.lqr)
     c_in = config.lqr.enter_fraction * c_safe
@@ -625,31 +631,37 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         x3_aim = _clip(x3_aim, x3_lo, x3_hi)
     else:
         x3_aim = x3_ref
+    x3_aim = cut("plan_e", x3_aim)
     # available actuation (symmetric by default; back-EMF variant: the q-voltage left)
     if config.back_emf:
         v_emf = omega_m * pars.psi_m
-        u_up = ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat)
-        u_dn = ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat)
+        u_up = cut("plan_e", ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat))
+        u_dn = cut("plan_e", ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat))
         geo = _Geometry(ap, d, x3_aim, u_up, u_dn, delta)
     else:
         u_up = ap.u_hat
         u_dn = ap.u_hat
         geo = _Geometry(ap, d, x3_aim, delta=delta)
+    # the lazy decision passes the per-period Gamma constants on to the later plans
+    geo.x1_ss = cut("plan_e", geo.x1_ss)
+    geo._branches = tuple(tuple(cut("plan_e", v) for v in b) for b in geo._branches)
 
     # 1. expansion sign, eq. (33) (sign corrected: below Gamma -> expand upwards)
     g_now = geo.gamma23(x[2])
-    s = ca.if_else(g_now - x[3] > 0, 1.0, ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0)))
+    s = cut("plan_e", ca.if_else(g_now - x[3] > 0, 1.0,
+                                 ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0))))
     u_e = ca.if_else(s > 0, u_up, -u_dn)
     u_r_mag = ca.if_else(s > 0, u_dn, u_up)  # magnitude of the rollback actuation -u_e
 
     # 2. expansion predictions, cut at the torque limit
     a_lo = ca.fmax(ap.tau0 * (-ap.x0_hat - x[0]) / h, -u_dn)
     a_hi = ca.fmin(ap.tau0 * (ap.x0_hat - x[0]) / h, u_up)
-    a_lo = ca.fmin(a_lo, a_hi)
+    a_lo = cut("plan_e", ca.fmin(a_lo, a_hi))
+    a_hi = cut("plan_e", a_hi)
 
     # the one-period response is affine in the actuation (eq. (18) at the constant h): the free
     # response once, plus alpha times the response to a unit actuation (numbers at build time)
-    x_free = geo.S(h, x, 0.0)
+    x_free = cut("plan_e", geo.S(h, x, 0.0))
     w, cs, sn = ap.omega_c, math.cos(ap.omega_c * h), math.sin(ap.omega_c * h)
     b_h = (h / ap.tau0, ap.k_u / w * sn, ap.k_u / w * (1.0 - cs),
            h / (ap.tau0 * ap.sigma) - ap.k_u / w * sn / (ap.k1 * ap.sigma))
@@ -662,6 +674,8 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         return a_eff, x_e, x_r, t_r, m
 
     ae, x_e, x_r, t_r, m_e = plan(u_e)
+    ae, m_e = cut("plan_e", ae), cut("plan_e", m_e)
+    expand = cut("plan_e", m_e <= 0)  # the expansion (or saturation, reversal) applies
     a0, x_e0, x_r0, _, m_0 = plan(0.0 * u_e)
     am_, x_em, x_rm, _, m_m = plan(-s * u_r_mag)
 
@@ -675,19 +689,19 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
 
     if config.blending:
         alpha = ca.if_else(
-            m_e <= 0,
+            expand,
             ae,
             ca.if_else(m_0 <= 0, lerp(ae, m_e, a0, m_0), ca.if_else(m_m <= 0, lerp(a0, m_0, am_, m_m), am_)),
         )
         mode_sq = ca.if_else(
-            m_e <= 0,
+            expand,
             ca.if_else(ae * s < ca.fabs(u_e) - 1e-9 * ap.u_hat, MODES["saturation"], MODES["expansion"]),
             ca.if_else(m_m <= 0, MODES["blended"], MODES["rollback"]),
         )
     else:
-        alpha = ca.if_else(m_e <= 0, ae, am_)
+        alpha = ca.if_else(expand, ae, am_)
         mode_sq = ca.if_else(
-            m_e <= 0,
+            expand,
             ca.if_else(ae * s < ca.fabs(u_e) - 1e-9 * ap.u_hat, MODES["saturation"], MODES["expansion"]),
             MODES["rollback"],
         )
@@ -697,7 +711,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     if config.reversal:
         # only where the predictions decide to expand anyway: there the rule is the
         # paper's reference sgn(u_e) x0_hat (same slew for the dead-beat inner loop)
-        away = ca.logic_and(ca.logic_and(s * x[2] < 0, s * (x3_aim - x[3]) > 0), m_e <= 0)
+        away = ca.logic_and(ca.logic_and(s * x[2] < 0, s * (x3_aim - x[3]) > 0), expand)
         T_sq = ca.if_else(away, s * ap.x0_hat, T_sq)
         mode_sq = ca.if_else(away, MODES["reversal"], mode_sq)
         alpha = ca.if_else(away, ae, alpha)
@@ -720,7 +734,8 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         swing = ca.logic_and(s_m * x[2] >= -rest, enters)
         swing = ca.logic_and(swing, A <= capture_share * hw3)
         swing = ca.logic_and(swing, ca.fabs(T_sw - x[0]) <= config.capture_slew_periods * lq.slew_bound)
-        swing = ca.logic_and(swing, ca.fabs(dlt) > 1e-3 * hw3)
+        swing = cut("capture", ca.logic_and(swing, ca.fabs(dlt) > 1e-3 * hw3))
+        T_sw = cut("capture", T_sw)
         T_sq = ca.if_else(swing, T_sw, T_sq)
         mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
     elif delta is not None:
@@ -728,7 +743,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # sigma (x3_c - x3_ref), inside the x0 band); m is the direction of motion.  Approaching
         # x3_ref with A <= W it is the swing that peaks exactly at x3_ref (then x_ss); otherwise
         # the brake at the band edge W, whose swing peaks beyond x3_ref and comes back with A <= W
-        swing, T_sw = _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share)
+        swing, T_sw = (cut("capture", v) for v in _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share))
         T_sq = ca.if_else(swing, T_sw, T_sq)
         mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
 
@@ -743,6 +758,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         enter = ca.logic_and(enter, ca.logic_not(swing))
     if config.use_lqr:
         active = ca.if_else(lqr_prev > 0.5, level <= c_out, enter)
+        active = cut("capture" if delta is not None and not config.lqr_in_capture else "base", active)
     else:
         active = ca.SX(0.0)
 
@@ -767,6 +783,10 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         "lqr_level": level,
         "lqr_c_in": c_in,
         "lqr_c_out": c_out,
+        # the decisions the lazy decision branches on (symbols there; not outputs)
+        "_active": active,
+        "_swing": swing if delta is not None else None,
+        "_expand": expand,
     }
 
 
@@ -815,6 +835,166 @@ def sqtoc_function(pars: DrivePars, config: SQTOCConfig | None = None) -> ca.Fun
         ["x", "d", "x3_ref", "lqr_prev", "omega_m"],
         names,
     )
+
+
+def _no_cut(group, v):
+    return v
+
+
+class _Cuts:
+    """The cut points of the lazy SQTOC (:func:`sqtoc_lazy_function`).
+
+    Called as ``cut(group, v)`` inside :func:`sqtoc_expressions`: returns a fresh SX symbol
+    standing for the (non-constant) value ``v`` and records ``(symbol, v)`` under ``group``,
+    the stage that computes it (``"base"``, ``"capture"``, ``"plan_e"``, ``"plan_rest"``)."""
+
+    def __init__(self):
+        self.groups = {}
+        self.n = 0
+
+    def __call__(self, group, v):
+        if not isinstance(v, ca.SX) or v.is_constant():
+            return v
+        z = ca.SX.sym(f"{group}_{self.n}", v.shape)
+        self.n += 1
+        self.groups.setdefault(group, []).append((z, v))
+        return z
+
+    def resolved(self, group):
+        """The symbols of ``group`` and their values in terms of the inputs and the earlier
+        groups only (a value that uses another symbol of its own group gets that symbol's value)."""
+        syms, vals = [], []
+        for z, v in self.groups.get(group, []):
+            vals.append(ca.substitute(v, ca.vertcat(*[ca.vec(a) for a in syms]), ca.vertcat(*[ca.vec(b) for b in vals]))
+                        if syms else v)
+            syms.append(z)
+        return syms, vals
+
+
+def _symbols(exprs):
+    """The names of the free symbols of the SX expressions ``exprs``."""
+    return {v.name() for e in exprs for v in ca.symvar(ca.SX(e))}
+
+
+def _lazy_steps(config: SQTOCConfig, cuts: _Cuts, decisions: dict) -> list:
+    """The stages of the lazy decision, in order: ``(group, decision)``; after each stage's
+    group the ``decision`` (a key of ``decisions``; ``None``: none) ends the evaluation where it is 1."""
+    capture = "capture" in cuts.groups
+    active, swing, expand = (k if k in decisions else None for k in ("lqr", "capture", "expand"))
+    if capture and not config.lqr_in_capture:  # the LQR's entry needs the capture's test
+        steps = [("base", None), ("capture", active), (None, swing)]
+    else:
+        steps = [("base", active)] + ([("capture", swing)] if capture else [])
+    return steps + [("plan_e", expand), ("plan_rest", None)]
+
+
+@lru_cache(maxsize=32)
+def sqtoc_lazy_function(pars: DrivePars, config: SQTOCConfig | None = None) -> ca.Function:
+    """The SQTOC decision evaluated lazily: ``sqtoc(x, d, x3_ref, lqr_prev, omega_m) ->
+    (T_e_ref, mode, lqr_active)``, the first three outputs of :func:`sqtoc_function`.
+
+    An MX Function of SX stages and ``casadi.Function.conditional`` cases (C branches in the
+    generated code, ``docs/codegen.md``), each stage evaluated only where the earlier ones have
+    not decided:
+
+    1. ``base``: the sanitised inputs, the LQR level and its takeover (hysteresis, band
+       entry); where the LQR is active: the LQR torque, done;
+    2. ``capture`` (settle-aware): the swing capture's test; where it applies: its torque, done;
+    3. ``plan_e``: Gamma's per-period constants, the expansion sign, the prediction with
+       ``u_e`` and its rollback; where it does not cross Gamma (``m_e <= 0``): expansion,
+       saturation or reversal, done;
+    4. ``plan_rest``: the plans with ``0`` and ``-u_e`` and the blended or rollback actuation.
+
+    The stages are the expressions of :func:`sqtoc_expressions` cut where their values pass
+    from one stage to the next (the same operations on the same values); each final case is
+    the SQTOC's outputs with the decisions taken on the way substituted (``tests/test_sqtoc_lazy.py``:
+    the same outputs as :func:`sqtoc_function`).  With ``lqr_in_capture=False`` the capture's
+    test comes before the LQR's entry, which needs it.
+    """
+    config = config or SQTOCConfig()
+    raw = [ca.SX.sym("x", 4), ca.SX.sym("d"), ca.SX.sym("x3_ref"), ca.SX.sym("lqr_prev"), ca.SX.sym("omega_m")]
+    names_in = ["x", "d", "x3_ref", "lqr_prev", "omega_m"]
+    names_out = ["T_e_ref", "mode", "lqr_active"]
+    cuts = _Cuts()
+    ex = sqtoc_expressions(pars, config, *raw, cut=cuts)
+    outs = [ex[n] for n in names_out]
+    decisions = {}
+    for k, v in (("lqr", ex.get("_active")), ("capture", ex.get("_swing")), ("expand", ex.get("_expand"))):
+        if isinstance(v, ca.SX) and v.is_symbolic():
+            decisions[k] = v
+    steps = _lazy_steps(config, cuts, decisions)
+    groups = {g: cuts.resolved(g) for g in cuts.groups}
+    # a group passes on only what a later stage or a final case reads
+    leaf_syms = _symbols(outs) | {z.name() for z in decisions.values()}
+    for g in reversed([g for g, _ in steps if g in groups]):
+        syms, vals = groups[g]
+        keep = [i for i, z in enumerate(syms) if _symbols([z]) & leaf_syms]
+        groups[g] = ([syms[i] for i in keep], [vals[i] for i in keep])
+        leaf_syms |= _symbols(groups[g][1])
+
+    def packed(syms):
+        return ca.vertcat(*[ca.vec(z) for z in syms]) if syms else ca.SX(0, 1)
+
+    # after the first stage the others read its (sanitised) values only, not the raw inputs
+    later = outs + [v for g, (_, vals) in groups.items() if g != steps[0][0] for v in vals]
+    raw_later = bool(_symbols(later) & _symbols(raw))
+
+    def sx_inputs(done):
+        return (raw if raw_later or not done else []) + [packed(groups[g][0]) for g in done]
+
+    def leaf(done, fixed, name):
+        """The final case: the outputs with the decisions ``fixed`` substituted (SX)."""
+        sx_in = sx_inputs(done)
+        z, c = packed([z for z, _ in fixed]), packed([c for _, c in fixed])
+        res = [ca.densify(ca.substitute(o, z, c) if fixed else o) for o in outs]
+        free = _symbols(res) - _symbols(sx_in)
+        if free:
+            raise TscontrolError(f"lazy SQTOC: a final case reads values no stage computed: {sorted(free)}")
+        return ca.Function(name, sx_in, ca.cse(res))
+
+    def case(k, done, fixed, name):
+        """The stages from ``k`` on as a Function ``name`` of ``sx_inputs(done)`` (MX; the final
+        case itself where no stage is left)."""
+        if all((g is None or g not in groups) and label is None for g, label in steps[k:]):
+            return leaf(done, fixed, "sqtoc_case_plans")
+        mx_in = [ca.MX.sym(f"a{i}", v.sparsity()) for i, v in enumerate(sx_inputs(done))]
+        return ca.Function(name, mx_in, level(k, done, fixed, mx_in))
+
+    def level(k, done, fixed, vals):
+        """The outputs (MX) of the stages from ``k`` on, given the values ``vals`` of
+        ``sx_inputs(done)``."""
+        if k == len(steps):
+            return leaf(done, fixed, "sqtoc_case_plans").call(vals)
+        g, label = steps[k]
+        dec = decisions[label] if label is not None else None
+        index = None
+        if g is not None and g in groups:
+            # the stage's values, and the decision as an output of its own where it computes it
+            own = dec is not None and dec.name() in _symbols(groups[g][0])
+            z_own = {z.name(): v for z, v in zip(groups[g][0], groups[g][1]) if z.is_scalar()}
+            extra = [z_own[dec.name()]] if own else []
+            stage = ca.Function(f"sqtoc_stage_{g}", sx_inputs(done), ca.cse([packed(groups[g][1]), *extra]))
+            res = stage.call(vals)
+            vals = (vals if raw_later or done else []) + [res[0]]
+            done = done + [g]
+            index = res[1] if own else None
+        if label is None:
+            return level(k + 1, done, fixed, vals)
+        if index is None:  # decided by a value of an earlier stage
+            for gi, gname in enumerate(done):
+                syms = groups[gname][0]
+                hit = [i for i, z in enumerate(syms) if dec.name() in _symbols([z])]
+                if hit:
+                    index = vals[len(vals) - len(done) + gi][sum(z.numel() for z in syms[: hit[0]])]
+                    break
+            else:
+                raise TscontrolError(f"lazy SQTOC: no stage computes the decision {label!r}")
+        rest = case(k + 1, done, fixed + [(dec, ca.SX(0.0))], f"sqtoc_after_{label}")
+        final = leaf(done, fixed + [(dec, ca.SX(1.0))], f"sqtoc_case_{label}")
+        return ca.Function.conditional(f"sqtoc_if_{label}", [rest], final).call([index, *vals])
+
+    mx = [ca.MX.sym(n, v.sparsity()) for n, v in zip(names_in, raw)]
+    return ca.Function("sqtoc", mx, level(0, [], [], mx), names_in, names_out)
 
 
 def sqtoc_numeric(pars: DrivePars, x, d, x3_ref, lqr_prev=0.0, omega_m=0.0, config=None) -> dict:
