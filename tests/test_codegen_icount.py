@@ -130,7 +130,7 @@ def test_the_lqr_and_safe_branches_do_not_contain_the_sqtoc(setup):
         assert not re.search(r"\bcasadi_f\d+\(", bodies[case]), case
     names = icount.casadi_function_names(gen)
     called = {names[c] for c in re.findall(r"\b(casadi_f\d+)\(", bodies["ctl_outer_law_default"])}
-    assert called == {"sqtoc"}
+    assert "sqtoc_stage_base" in called and all(n.startswith("sqtoc_") for n in called), called
     assert re.search(r"\bacos\(", bodies["sqtoc_stage_plan_e"])
 
 

@@ -318,7 +318,8 @@ def _outer_law_switch(name: str, index, cases, outer: ca.Function, p3: "_Packed"
         fs.append(ca.Function(f"{name}_{k}", syms, ca.cse([_pack(struct)])))
     mx = [ca.MX.sym(f"a{k}", z.sparsity()) for k, z in enumerate(syms)]
     oi = _unpack(p3.template, mx[0])["oi"]  # P3 is one packed symbol (_sx_args)
-    res = outer.call({n: oi[n] for n in outer.name_in()})
+    # an MX law (the lazy SQTOC) is spliced in, so that its stages are called from this case
+    res = outer.call({n: oi[n] for n in outer.name_in()}, outer.is_a("MXFunction"), False)
     fs.append(ca.Function(f"{name}_default", mx, [ca.vertcat(*[res[k] for k in sorted(struct)])]))
     sw = ca.Function.conditional(name, fs[:-1], fs[-1])
     return _Packed(sw.call([index, *ins])[0], struct)
