@@ -35,7 +35,9 @@ def generate_controller(
 ) -> GeneratedCode:
     """``tscontrol codegen``: C for (a) the SQTOC + LQR decision and (b) the whole controller step.
 
-    (a) is :func:`tscontrol.control.sqtoc.sqtoc_function`, (b)
+    (a) is :func:`sqtoc_decision_function` (the lazy decision
+    :func:`tscontrol.control.sqtoc.sqtoc_lazy_function`; with ``sqtoc_all_outputs`` the whole
+    :func:`tscontrol.control.sqtoc.sqtoc_function`), (b)
     :func:`tscontrol.control.controller.controller_step_function`, both built for
     ``pars`` (the SQTOC inside (b) with ``controller_config.sqtoc``).  The wrapper header
     gets, besides the per-function structs ``tsc_sqtoc_in/out`` and

@@ -3,8 +3,11 @@
 One pure CasADi SX function, :func:`sqtoc_function`, maps the abstract state to the
 reference ``T_e*`` of the inner torque loop.  It has no internal state except the LQR
 hysteresis flag, which the caller feeds back (``lqr_prev``).  Every branch is an
-``if_else``; the same expression graph is simulated (:mod:`tscontrol.sim.abstract_loop`),
-tested and emitted as C.
+``if_else``; this expression graph is simulated (:mod:`tscontrol.sim.abstract_loop`) and
+tested.  :func:`sqtoc_lazy_function` is its decision (``T_e_ref, mode, lqr_active``) cut from
+the same expressions into stages behind ``casadi.Function.conditional`` cases, evaluated only
+as far as the decision needs (bit for bit the same outputs); it is emitted as C and runs in the
+controller step.
 
 Algorithm (every choice where the paper is silent or slips is explained in
 ``docs/sqtoc.md`` and pinned by ``tests/test_sqtoc.py``):
