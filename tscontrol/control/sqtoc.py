@@ -849,7 +849,8 @@ class _Cuts:
 
     Called as ``cut(group, v)`` inside :func:`sqtoc_expressions`: returns a fresh SX symbol
     standing for the (non-constant) value ``v`` and records ``(symbol, v)`` under ``group``,
-    the stage that computes it (``"base"``, ``"capture"``, ``"plan_e"``, ``"plan_rest"``)."""
+    the stage that computes it (``"base"``, ``"capture"``, ``"plan_e"``; the final case computes
+    the rest from these)."""
 
     def __init__(self):
         self.groups = {}
@@ -906,7 +907,7 @@ def sqtoc_lazy_function(pars: DrivePars, config: SQTOCConfig | None = None) -> c
     3. ``plan_e``: Gamma's per-period constants, the expansion sign, the prediction with
        ``u_e`` and its rollback; where it does not cross Gamma (``m_e <= 0``): expansion,
        saturation or reversal, done;
-    4. ``plan_rest``: the plans with ``0`` and ``-u_e`` and the blended or rollback actuation.
+    4. the final case: the plans with ``0`` and ``-u_e`` and the blended or rollback actuation.
 
     The stages are the expressions of :func:`sqtoc_expressions` cut where their values pass
     from one stage to the next (the same operations on the same values); each final case is
