@@ -50,6 +50,7 @@ outputs and duty cycles in ``[0, 1]``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -86,9 +87,10 @@ class PTCConfig:
     substeps: int = 1
 
 
-def _safe_div(num, den, tiny=1e-12):
-    den_s = ca.if_else(den >= 0, ca.fmax(den, tiny), ca.fmin(den, -tiny))
-    return num / den_s
+def _safe_den(den, tiny=1e-12):
+    """``den`` moved away from zero to at least ``tiny`` in magnitude, keeping its sign (SX):
+    ``copysign(fmax(|den|, tiny), den)`` (``-0`` gives ``-tiny``)."""
+    return ca.copysign(ca.fmax(ca.fabs(den), tiny), den)
 
 
 def rotor_angles(theta0, omega, step, count, cs0=None):
@@ -156,7 +158,7 @@ def scale_into_hexagon(v, v_dc, scale):
     """Scale ``v`` towards the origin until it lies in the hexagon of inner radius ``scale v_dc/sqrt(3)``."""
     proj = hexagon_projection(v, 0.0)
     r_in = scale * v_dc / np.sqrt(3.0)
-    k = ca.fmin(1.0, _safe_div(r_in, proj))
+    k = ca.fmin(1.0, r_in / ca.fmax(proj, 1e-12))  # proj >= 0
     return k * v
 
 
@@ -211,32 +213,60 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     def e_point(i):
         return ca.vertcat(T_ref - torque_expr(pars, i[0], i[1]), mtpa_residual(pars, i[0], i[1]))
 
-    V = [v_dc * ca.DM(vk) for vk in hexagon_vertices(scale)]
     P0 = e_point(i0)
-    Pk = [e_point(i0 + M @ vk) for vk in V]
     D = -P0
+    # the six predictions i0 + M V_k: the vertices are V_k = w (cos k pi/3, sin k pi/3) with
+    # w = 2/3 scale v_dc, so V_{k+3} = -V_k and V_2 = V_1 - V_0: two products M V_k, and the
+    # edges U_k = e(i0 + M V_k) - e(i0) = +-L(M V_k) + Q(M V_k), with L the part of e linear
+    # in the step and Q its quadratic part (eqs. (2), (47), (48))
+    w = (2.0 / 3.0 * scale) * v_dc
+    M0, M1 = M[:, 0], M[:, 1]
+    m0 = w * M0
+    m1 = (0.5 * w) * M0 + ((math.sqrt(3.0) / 2.0) * w) * M1
+    m2 = m1 - m0
+    kT = 1.5 * pars.p
+    dL = pars.L_d - pars.L_q
+    kap = (pars.L_d - pars.L_q) / pars.psi_m
+    aT = kT * pars.psi_m + (kT * dL) * i0[0]  # dT = aT dq + bT dd + kT dL dd dq
+    bT = (kT * dL) * i0[1]
+    ad = 1.0 + (2.0 * kap) * i0[0]  # de_d = ad dd - bd dq + kap (dd^2 - dq^2)
+    bd = (2.0 * kap) * i0[1]
+    U = [None] * 6
+    for j, m in enumerate((m0, m1, m2)):
+        LT = aT * m[1] + bT * m[0]
+        QTn = (-kT * dL) * (m[0] * m[1])
+        Ld = ad * m[0] - bd * m[1]
+        Qd = kap * (m[0] * m[0] - m[1] * m[1])
+        U[j] = (QTn - LT, Qd + Ld)  # e_T = T_ref - T_e: its edge is -dT
+        U[j + 3] = (QTn + LT, Qd - Ld)
 
-    # 3.-4. sector search along the ray P0 -> origin
-    v_sel = ca.DM.zeros(2)
-    sector = ca.DM(0)
-    lam_sel = ca.DM(0)
-    # the edges P_k - P0 and the cross products D x (P_k - P0), each shared by two sectors
-    # (b's numerator u x D is -(D x u), the same value)
-    U = [Pk[k] - P0 for k in range(6)]
+    # 3.-4. sector search along the ray P0 -> origin: sector k (triangle P0, P_k, P_k+1) holds
+    # the ray if a, b >= -1e-9 in D = a U_k + b U_k+1; the first such sector is taken.  The
+    # cross products D x U_k are shared by neighbouring sectors (b's numerator U_k x D is
+    # -(D x U_k)); only the selected sector's a, b form the voltage.
     C = [D[0] * u[1] - D[1] * u[0] for u in U]
-    for k in reversed(range(6)):
-        u, w = U[k], U[(k + 1) % 6]
-        det = u[0] * w[1] - u[1] * w[0]
-        a = _safe_div(C[(k + 1) % 6], det)
-        b = _safe_div(-C[k], det)
+    found = None
+    wa, wb, sector = [], [], None
+    for k in range(6):
+        u, v_ = U[k], U[(k + 1) % 6]
+        den = _safe_den(u[0] * v_[1] - u[1] * v_[0])
+        a = C[(k + 1) % 6] / den
+        b = (-C[k]) / den
         valid = ca.logic_and(a >= -1e-9, b >= -1e-9)
-        a = ca.fmax(a, 0.0)
-        b = ca.fmax(b, 0.0)
-        lam = 1.0 / ca.fmax(1.0, a + b)
-        v_k = lam * (a * V[k] + b * V[(k + 1) % 6])
-        v_sel = ca.if_else(valid, v_k, v_sel)
-        sector = ca.if_else(valid, k + 1, sector)
-        lam_sel = ca.if_else(valid, lam, lam_sel)
+        sel = valid if found is None else ca.logic_and(valid, ca.logic_not(found))
+        found = valid if found is None else ca.logic_or(found, valid)
+        wa.append(ca.if_else(sel, ca.fmax(a, 0.0), 0.0))
+        wb.append(ca.if_else(sel, ca.fmax(b, 0.0), 0.0))
+        sk = ca.if_else(sel, float(k + 1), 0.0)
+        sector = sk if sector is None else sector + sk
+    # the weight of vertex j: a of sector j or b of sector j-1 (at most one is nonzero)
+    W = [wa[j] + wb[(j - 1) % 6] for j in range(6)]
+    s_ab = (W[0] + W[1]) + (W[2] + W[3]) + (W[4] + W[5])
+    lam = 1.0 / ca.fmax(1.0, s_ab)
+    lam_sel = ca.if_else(found, lam, 0.0)
+    lw = lam * w
+    v_sel = ca.vertcat(lw * ((W[0] - W[3]) + 0.5 * ((W[1] - W[2]) + (W[5] - W[4]))),
+                       lw * ((math.sqrt(3.0) / 2.0) * ((W[1] + W[2]) - (W[4] + W[5]))))
 
     # 5. current limit: a predicted current outside the disc is replaced by its radial
     # projection onto the circle |i_s| = I_lim, reached (or approached) with the voltage
@@ -244,13 +274,10 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     i_cand = i0 + M @ v_sel
     n_cand = ca.sqrt(ca.sumsqr(i_cand))
     over = n_cand > I_lim
-    i_target = i_cand * ca.fmin(1.0, _safe_div(I_lim, n_cand))
-    detM = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    i_target = i_cand * ca.fmin(1.0, I_lim / ca.fmax(n_cand, 1e-12))  # n_cand >= 0
+    detM = _safe_den(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
     r = i_target - i0
-    v_back = ca.vertcat(
-        _safe_div(M[1, 1] * r[0] - M[0, 1] * r[1], detM),
-        _safe_div(-M[1, 0] * r[0] + M[0, 0] * r[1], detM),
-    )
+    v_back = ca.vertcat((M[1, 1] * r[0] - M[0, 1] * r[1]) / detM, (-M[1, 0] * r[0] + M[0, 0] * r[1]) / detM)
     v_back = scale_into_hexagon(v_back, v_dc, scale)
     v = ca.if_else(over, v_back, v_sel)
     limited = ca.if_else(over, 1.0, 0.0)

@@ -51,12 +51,16 @@ def inverter_voltage(duty, v_dc):
 def hexagon_projection(v_ab, floor=None):
     """The largest projection ``max_k n_k . v_ab`` [V] on the six edge normals
     :data:`HEXAGON_NORMALS` (SX); with ``floor``, at least ``floor``.  ``v_ab`` is inside
-    the hexagon of inner radius ``r`` when this is at most ``r``."""
-    proj = floor
-    for nx, ny in HEXAGON_NORMALS:
-        p = float(nx) * v_ab[0] + float(ny) * v_ab[1]
-        proj = p if proj is None else ca.fmax(proj, p)
-    return proj
+    the hexagon of inner radius ``r`` when this is at most ``r``.
+
+    Opposite normals project to opposite values, so this is the largest of ``|n_k . v_ab|``
+    over three of them, at 30, 90 and 150 degrees: ``|(sqrt(3)/2) v_alpha +- v_beta/2|`` and
+    ``|v_beta|`` (three products instead of twelve).
+    """
+    a = (math.sqrt(3.0) / 2.0) * v_ab[0]
+    b = 0.5 * v_ab[1]
+    proj = ca.fmax(ca.fmax(ca.fabs(a + b), ca.fabs(b - a)), ca.fabs(v_ab[1]))
+    return proj if floor is None else ca.fmax(proj, floor)
 
 
 def svm_duty(v_ab, v_dc):
