@@ -282,3 +282,45 @@ def test_no_upward_import_anywhere_in_codegen_sources():
             bad += [(path.name, m) for m in mods
                     if m.split(".")[:2] in (["tscontrol", "sim"], ["tscontrol", "compare"], ["tscontrol", "cli"])]
     assert not bad, bad
+
+
+def test_switch_indices_need_no_64_bit_cast():
+    """A two-case switch tests |index| >= 1, a multi-case one casts to int; the switches of the
+    generated controller are all rewritten."""
+    two = ("static int casadi_f3(const casadi_real** arg) {\n  if (arg[0] ? casadi_to_int(*arg[0]) : 0) {\n"
+           "    return 1;\n  }\n  return 0;\n}\n")
+    many = "  switch (arg[0] ? casadi_to_int(*arg[0]) : 0) {\n    case 0:\n"
+    assert "(*arg[0] >= 1. || *arg[0] <= -1.)" in postprocess.int_free_switches(two)
+    assert "casadi_to_int" not in postprocess.int_free_switches(two)
+    assert postprocess.int_free_switches(many) == "  switch (arg[0] ? (int) *arg[0] : 0) {\n    case 0:\n"
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_switch_index_test_equals_the_cast(tmp_path, real):
+    """Compiled and run: ``|x| >= 1`` is nonzero exactly when the 64-bit cast is, on indices
+    around every integer in [-3, 3] and large ones."""
+    src = f"""#include <stdio.h>
+typedef {real} casadi_real;
+typedef long long casadi_int;
+#define casadi_to_int(x) ((casadi_int) x)
+int main(void) {{
+  casadi_real v[] = {{0, (casadi_real)(-0.0), (casadi_real)0.5, (casadi_real)-0.5, (casadi_real)0.99999994,
+                     (casadi_real)-0.99999994, 1, -1, (casadi_real)1.5, 2, -2, 3, (casadi_real)-2.5, (casadi_real)1e9,
+                     (casadi_real)-1e9, (casadi_real)1e-30}};
+  int i, bad = 0;
+  for (i = 0; i < (int)(sizeof v / sizeof v[0]); ++i) {{
+    const casadi_real *p = &v[i];
+    const casadi_real **arg = &p;
+    bad += (arg[0] ? casadi_to_int(*arg[0]) : 0) != 0 ? !(arg[0] ? (*arg[0] >= 1. || *arg[0] <= -1.) : 0)
+                                                    : (arg[0] ? (*arg[0] >= 1. || *arg[0] <= -1.) : 0);
+  }}
+  printf("%d\\n", bad);
+  return bad != 0;
+}}
+"""
+    c = tmp_path / "t.c"
+    c.write_text(src)
+    exe = tmp_path / "t"
+    subprocess.run([compiler(), "-std=c99", "-O2", "-o", str(exe), str(c)], check=True)
+    proc = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "0", proc.stdout

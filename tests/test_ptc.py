@@ -162,3 +162,25 @@ def test_config_changes_the_limit(pars):
     f = ptc_function(pars, PTCConfig(I_lim_fraction=0.5))
     r = f(i_dq=[0, 0], omega_m=0, theta_m=0, duty_prev=[0.5] * 3, T_e_ref=100.0, v_dc=560.0)
     assert float(r["T_e_ref_lim"]) == pytest.approx(mtpa_torque(pars, 7.5))
+
+
+@pytest.mark.parametrize("substeps", [1, 2, 3])
+def test_affine_prediction_equals_the_rk4_stages(pars, substeps):
+    """The RK4 step multiplied out as polynomials in the speed times rotations
+    (``rk4_coefficients``, ``affine_prediction``) is the four-stage ``predict_currents`` to
+    rounding, for any voltage, speed, angle and current."""
+    import casadi as ca
+
+    from tscontrol.control.ptc import affine_prediction, predict_currents, rk4_coefficients, rotor_angles
+
+    i, om, th, v = ca.SX.sym("i", 2), ca.SX.sym("om"), ca.SX.sym("th"), ca.SX.sym("v", 2)
+    n, h = substeps, pars.h
+    ang = rotor_angles(th, om, h / n / 2, 2 * n + 1)
+    i0, M = affine_prediction(rk4_coefficients(pars, om, h / n), i, ang, n)
+    new = ca.vertcat(*[i0[r] + M[r][0] * v[0] + M[r][1] * v[1] for r in range(2)])
+    f = ca.Function("f", [i, om, th, v], [predict_currents(pars, i, om, th, v, h, n, ang), new])
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        args = [rng.normal(0, 20, 2), rng.normal(0, 3000), rng.uniform(-4, 4), rng.normal(0, 400, 2)]
+        ref, got = (np.asarray(x).ravel() for x in f(*args))
+        assert np.max(np.abs(got - ref)) <= 1e-13 * max(1.0, np.max(np.abs(ref)))

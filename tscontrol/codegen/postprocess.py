@@ -20,6 +20,11 @@ CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
   write them into the caller's arrays, instead of into its work vector followed by a
   ``casadi_copy`` of each (the controller step's 108 outputs: about 500 instructions per
   call on x86-64); the values are the same;
+* :func:`int_free_switches`: the case index of an MX switch (``casadi.Function.conditional``)
+  is a real; CasADi converts it with ``casadi_to_int``, a cast to the 64-bit ``casadi_int``,
+  which 32-bit ARM makes a library call (``__aeabi_f2lz``, ``__aeabi_d2lz``); a two-case
+  switch tests ``|index| >= 1`` instead (the same truth value for every index the cast
+  defines) and a multi-case one casts to ``int`` (one instruction);
 * :func:`float_code` (``float_type=True``, CasADi option ``casadi_real: "float"``): every
   floating literal gets the suffix ``f`` and every ``<math.h>`` call its ``float`` variant
   (``sin`` -> ``sinf``, ``fmax`` -> ``fmaxf``, ...); CasADi itself writes double literals
@@ -323,6 +328,23 @@ def direct_outputs(text: str) -> str:
     return "".join(out)
 
 
+_IF_INDEX = "  if (arg[0] ? casadi_to_int(*arg[0]) : 0) {\n"
+_SWITCH_INDEX = "  switch (arg[0] ? casadi_to_int(*arg[0]) : 0) {\n"
+
+
+def int_free_switches(text: str) -> str:
+    """The case index of CasADi's MX switches without the cast to the 64-bit ``casadi_int``.
+
+    A two-case switch, ``if (arg[0] ? casadi_to_int(*arg[0]) : 0)``, becomes ``if (arg[0] ?
+    (*arg[0] >= 1. || *arg[0] <= -1.) : 0)``: the cast is nonzero exactly when the index is
+    at least 1 in magnitude (for every index the cast defines, |index| < 2^63).  A switch
+    with more cases casts to ``int`` instead (``switch (arg[0] ? (int) *arg[0] : 0)``): the
+    same case for every index of ``int``'s range (the controller's cases are 0, 1, 2).
+    """
+    text = text.replace(_IF_INDEX, "  if (arg[0] ? (*arg[0] >= 1. || *arg[0] <= -1.) : 0) {\n")
+    return text.replace(_SWITCH_INDEX, "  switch (arg[0] ? (int) *arg[0] : 0) {\n")
+
+
 def postprocess(text: str, float_type: bool, notes: list | None = None, header: str | None = None) -> str:
     """CasADi's C ``text`` as the strict flags accept it, with gcc and clang (see the module
     docstring).
@@ -336,6 +358,7 @@ def postprocess(text: str, float_type: bool, notes: list | None = None, header: 
         text = direct_outputs(text)  # before static_helpers: a helper it leaves unused stays non-static
         text = static_helpers(text)
         text = inline_fmin_fmax(text)
+        text = int_free_switches(text)
     text = explicit_truth_values(text)
     text = mark_unused_parameters(text)
     if float_type:

@@ -540,13 +540,14 @@ def delay_compensation(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est:
     """The PTC's delay compensation: ``i_dq_next`` (2,) [A] and ``T_e_next`` [Nm] at ``t_{k+1}``
     under the duty cycles loaded for ``[t_k, t_{k+1}]``, ``T_mean`` [Nm], the period-mean
     torque the filter predicts with, and ``angles2``, the rotor angles ``(cos, sin)`` of the
-    PTC's second prediction (:func:`ptc_stage` reuses them) (SX)."""
+    PTC's second prediction, and ``rk``, the RK4 step at the speed
+    (:func:`~tscontrol.control.ptc.rk4_coefficients`; :func:`ptc_stage` reuses both) (SX)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
     pre = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
-                          cs_theta=(cur.cos_theta, cur.sin_theta))
+                          cs_theta=(cur.cos_theta, cur.sin_theta), v_dc_boxed=True)
     return {"i_dq_next": pre["i_dq_next"], "T_e_next": pre["T_e_next"],
-            "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"]), "angles2": pre["angles2"]}
+            "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"]), "angles2": pre["angles2"], "rk": pre["rk"]}
 
 
 def kalman_next(pars: DrivePars, cfg: ControllerConfig, x_upd_raw, P_upd, T_mean):
@@ -750,7 +751,7 @@ def ptc_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
     out = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
                           i_next=pred.ptc["i_dq_next"], cs_theta=(cur.cos_theta, cur.sin_theta),
-                          angles2=pred.ptc["angles2"])
+                          angles2=pred.ptc["angles2"], rk=pred.ptc["rk"], v_dc_boxed=True)
     return {k: out[k] for k in PTC_USED}
 
 
@@ -1016,6 +1017,13 @@ def _to_sx(obj):
     raise TypeError(f"a case returns {type(obj).__name__}")
 
 
+#: Memory entries the MX step reads without the memory's box ``+-1e6``: every reader gives the
+#: same result for any value, NaN and inf included.  The loaded duty cycles are boxed into
+#: ``[0, 1]`` by the PTC, and that box alone gives what the two give; the LQR flag and
+#: ``coasting`` are only compared with 0.5 (a NaN compares false, boxed to ``-1e6`` too).
+_BOX_FREE = ("duty_loaded", "lqr_prev", "coasting")
+
+
 def _law_index(safe, hold):
     """The outer-law case: 0 the safe state (no law), 1 the LQR holds, 2 the SQTOC (SX)."""
     return ca.if_else(safe, 0.0, ca.if_else(hold, 1.0, 2.0))
@@ -1049,8 +1057,14 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
     steady = cfg.kalman.steady_state
     hold_lqr = use_default and cfg.sqtoc.use_lqr
 
-    def boxed(mem):  # every stage boxes the entries it reads (the same values as boxing all once)
-        return ca.fmin(ca.fmax(mem, -1e6), 1e6)
+    raw = {k for name in _BOX_FREE for k in range(N_MEM)[M.slice(name)]}
+
+    def boxed(mem):
+        """Every stage boxes the entries it reads (the same values as boxing all once); the
+        entries of :data:`_BOX_FREE`, whose readers give the same result without the box, are
+        read as they are."""
+        b = ca.fmin(ca.fmax(mem, -1e6), 1e6)
+        return ca.vertcat(*[mem[k] if k in raw else b[k] for k in range(mem.numel())])
 
     def checks(i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq):
         mem = boxed(mem)

@@ -144,6 +144,116 @@ def predict_currents(pars: DrivePars, i0, omega, theta0, v_ab, h, n=1, angles=No
     return i
 
 
+@lru_cache(maxsize=32)
+def _rk4_polynomials(pars: DrivePars, hs: float) -> dict:
+    """One RK4 step ``hs`` of the rotor-frame current ODE at constant speed, ``i' = A i + c +
+    D R(theta) v`` (:func:`_elec_rhs`: ``A = A_0 + omega A_1``, ``c = omega c_1``, ``D =
+    diag(1/L_d, 1/L_q)``, ``R`` the Park rotation), as polynomials in ``omega`` (numpy, lists of
+    coefficients of ``omega^k``):
+
+    ``i_+ = Phi i + g + F_0 R(theta_0) v + F_1 R(theta_1) v + F_2 R(theta_2) v``, with the stage
+    angles ``theta_0, theta_1, theta_2`` (start, middle, end), ``Phi = I + hs A + hs^2/2 A^2 +
+    hs^3/6 A^3 + hs^4/24 A^4``, ``g = hs (I + hs/2 A + hs^2/6 A^2 + hs^3/24 A^3) c``, ``F_0 = hs/6
+    (I + hs A + hs^2/2 A^2 + hs^3/4 A^3) D``, ``F_1 = hs/6 (4 I + 2 hs A + hs^2/2 A^2) D`` and
+    ``F_2 = hs/6 D``: the same affine map as the four stages of :func:`predict_currents`
+    (multiplied out; equal to rounding).  ``A_0`` is diagonal and ``A_1`` anti-diagonal, so the
+    diagonal entries hold even powers of ``omega`` only and the others odd ones (exact zeros).
+    """
+    A0 = np.diag([-pars.r_s / pars.L_d, -pars.r_s / pars.L_q])
+    A1 = np.array([[0.0, pars.L_q / pars.L_d], [-pars.L_d / pars.L_q, 0.0]])
+
+    def mul(P, Q):
+        out = [np.zeros((2, 2)) for _ in range(len(P) + len(Q) - 1)]
+        for a, Pa in enumerate(P):
+            for b, Qb in enumerate(Q):
+                out[a + b] = out[a + b] + Pa @ Qb
+        return out
+
+    def comb(*terms):
+        out = [np.zeros((2, 2)) for _ in range(max(len(q) for _, q in terms))]
+        for c, q in terms:
+            for k, qk in enumerate(q):
+                out[k] = out[k] + c * qk
+        return out
+
+    eye, A = [np.eye(2)], [A0, A1]
+    A2 = mul(A, A)
+    A3 = mul(A2, A)
+    A4 = mul(A3, A)
+    D = np.diag([1.0 / pars.L_d, 1.0 / pars.L_q])
+    c1 = np.array([0.0, -pars.psi_m / pars.L_q])
+    Pg = comb((hs, eye), (hs**2 / 2, A), (hs**3 / 6, A2), (hs**4 / 24, A3))
+    return {
+        "Phi": comb((1.0, eye), (hs, A), (hs**2 / 2, A2), (hs**3 / 6, A3), (hs**4 / 24, A4)),
+        "g": [np.zeros(2)] + [Pk @ c1 for Pk in Pg],
+        "F0": [hs / 6 * Ek @ D for Ek in comb((1.0, eye), (hs, A), (hs**2 / 2, A2), (hs**3 / 4, A3))],
+        "F1": [hs / 6 * Ek @ D for Ek in comb((4.0, eye), (2 * hs, A), (hs**2 / 2, A2))],
+        "F2": np.diag(hs / 6 * D),
+    }
+
+
+def _poly(coefs, omega, w2):
+    """``sum_k coefs[k] omega^k`` (SX) by Horner in ``w2 = omega^2`` over the even and the odd
+    coefficients, exact zeros left out."""
+    def horner(cs):
+        out = None
+        for c in reversed(cs):
+            if out is None:
+                out = None if c == 0.0 else ca.SX(float(c))
+            else:
+                out = out * w2 if c == 0.0 else out * w2 + float(c)
+        return out
+
+    even, odd = horner(list(coefs[0::2])), horner(list(coefs[1::2]))
+    odd = None if odd is None else odd * omega
+    if even is None:
+        return ca.SX(0.0) if odd is None else odd
+    return even if odd is None else even + odd
+
+
+def rk4_coefficients(pars: DrivePars, omega, hs: float) -> dict:
+    """The RK4 step of :func:`_rk4_polynomials` at the speed ``omega`` (SX): ``Phi`` and ``F0``,
+    ``F1`` as 2x2 nested lists of SX, ``g`` a list of two SX, ``F2`` the constant diagonal."""
+    P = _rk4_polynomials(pars, float(hs))
+    w2 = omega * omega
+
+    def mat(key):
+        return [[_poly([C[i, j] for C in P[key]], omega, w2) for j in range(2)] for i in range(2)]
+
+    return {"Phi": mat("Phi"), "g": [_poly([G[i] for G in P["g"]], omega, w2) for i in range(2)],
+            "F0": mat("F0"), "F1": mat("F1"), "F2": P["F2"]}
+
+
+def _input_matrix(rk, a0, a1, a2):
+    """``F_0 R(theta_0) + F_1 R(theta_1) + F_2 R(theta_2)`` (2x2 nested list of SX) of one RK4
+    step (:func:`rk4_coefficients`) with the ``(cos, sin)`` of its stage angles."""
+    def fr(F, cs):  # F R(theta), R = [[c, s], [-s, c]]
+        c, s = cs
+        return [[F[i][0] * c - F[i][1] * s, F[i][0] * s + F[i][1] * c] for i in range(2)]
+
+    d0, d1 = float(rk["F2"][0]), float(rk["F2"][1])
+    c2, s2 = a2
+    A, B = fr(rk["F0"], a0), fr(rk["F1"], a1)
+    C = [[d0 * c2, d0 * s2], [(-d1) * s2, d1 * c2]]
+    return [[(A[i][j] + B[i][j]) + C[i][j] for j in range(2)] for i in range(2)]
+
+
+def affine_prediction(rk, i_start, angles, n: int):
+    """The RK4 prediction over ``n`` steps as ``i(v) = i_0 + M v`` (SX): ``(i_0, M)`` with
+    ``i_0`` (2,) and ``M`` (2x2 nested list), from :func:`rk4_coefficients` of the step and the
+    ``2 n + 1`` rotor angles ``(cos, sin)`` of the stages (:func:`rotor_angles`).  The same map
+    as :func:`predict_currents` to rounding."""
+    Phi, g = rk["Phi"], rk["g"]
+    i = [i_start[0], i_start[1]]
+    M = None
+    for j in range(n):
+        i = [(Phi[r][0] * i[0] + Phi[r][1] * i[1]) + g[r] for r in range(2)]
+        Mj = _input_matrix(rk, angles[2 * j], angles[2 * j + 1], angles[2 * j + 2])
+        M = Mj if M is None else [[(Phi[r][0] * M[0][c] + Phi[r][1] * M[1][c]) + Mj[r][c] for c in range(2)]
+                                  for r in range(2)]
+    return i, M
+
+
 def mtpa_residual(pars: DrivePars, i_d, i_q):
     """``e_d`` of eq. (48): zero on the MTPA curve."""
     return i_d + (pars.L_d - pars.L_q) / pars.psi_m * (i_d**2 - i_q**2)
@@ -163,7 +273,7 @@ def scale_into_hexagon(v, v_dc, scale):
 
 
 def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, duty_prev, T_e_ref, v_dc,
-                    i_next=None, cs_theta=None, angles2=None):
+                    i_next=None, cs_theta=None, angles2=None, v_dc_boxed: bool = False, rk=None):
     """The PTC as SX expressions (dict of the outputs of :func:`ptc_function`).
 
     ``i_next`` (2,): the delay compensation's currents at ``t_{k+1}`` (output
@@ -175,6 +285,10 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     of the second prediction (from ``t_{k+1}``) if the caller has them from a call with the
     same ``theta_m``, ``omega_m`` and ``cs_theta`` (the dict's ``"angles2"``, not an output of
     :func:`ptc_function`); the controller's PTC reuses those of its delay compensation.
+    ``rk``: the RK4 step of a call with the same ``omega_m`` (the dict's ``"rk"``,
+    :func:`rk4_coefficients`; with ``i_next``), reused by the controller's PTC.
+    ``v_dc_boxed``: ``v_dc`` is in ``[1, 1e5]`` already (the controller's checks box it so),
+    and the PTC's own box of it, which would change nothing, is left out.
     """
     h = pars.h
     scale = pars.modulation_margin if cfg.hexagon_scale is None else float(cfg.hexagon_scale)
@@ -187,7 +301,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     omega_m = ca.fmin(ca.fmax(omega_m, -1e5), 1e5)
     theta_m = ca.fmin(ca.fmax(theta_m, -1e6), 1e6)
     duty_prev = ca.fmin(ca.fmax(duty_prev, 0.0), 1.0)
-    v_dc = ca.fmin(ca.fmax(v_dc, 1.0), 1e5)
+    v_dc = v_dc if v_dc_boxed else ca.fmin(ca.fmax(v_dc, 1.0), 1e5)
     T_ref = ca.fmin(ca.fmax(T_e_ref, -T_max), T_max)
 
     # 1. delay compensation: currents at t_{k+1} under the voltage already loaded
@@ -196,19 +310,24 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         angles2 = angles[2 * n:]
     elif i_next is None:
         raise ValueError("ptc_expressions: angles2 needs i_next")
+    # the RK4 step at the (constant) speed as an affine map, the same for both predictions
+    if rk is None:
+        rk = rk4_coefficients(pars, omega_m, h / n)
+    elif i_next is None:
+        raise ValueError("ptc_expressions: rk needs i_next")
     if i_next is None:
         v_prev = inverter_voltage(duty_prev, v_dc)
-        i1 = predict_currents(pars, i_dq, omega_m, theta_m, v_prev, h, n, angles[: 2 * n + 1])
+        ip, Mp = affine_prediction(rk, i_dq, angles[: 2 * n + 1], n)
+        i1 = ca.vertcat(*[ip[r] + (Mp[r][0] * v_prev[0] + Mp[r][1] * v_prev[1]) for r in range(2)])
     else:
         i1 = i_next
     T_e1 = torque_expr(pars, i1[0], i1[1])
 
-    # 2. affine prediction to t_{k+2}: i(v) = i0 + M v
-    vs = ca.SX.sym("v_sym", 2)
-    i2 = predict_currents(pars, i1, omega_m, theta_m + omega_m * h, vs, h, n, angles2)
-    M = ca.jacobian(i2, vs)
-    i0 = ca.substitute(i2, vs, ca.DM.zeros(2))
-    M = ca.substitute(M, vs, ca.DM.zeros(2))
+    # 2. affine prediction to t_{k+2}: i(v) = i0 + M v (M: the rotations by the stage angles
+    # times matrices of the speed alone, rk4_coefficients)
+    i0, Ml = affine_prediction(rk, i1, angles2, n)
+    i0 = ca.vertcat(*i0)
+    M = ca.vertcat(ca.horzcat(*Ml[0]), ca.horzcat(*Ml[1]))
 
     def e_point(i):
         return ca.vertcat(T_ref - torque_expr(pars, i[0], i[1]), mtpa_residual(pars, i[0], i[1]))
@@ -255,12 +374,13 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         valid = ca.logic_and(a >= -1e-9, b >= -1e-9)
         sel = valid if found is None else ca.logic_and(valid, ca.logic_not(found))
         found = valid if found is None else ca.logic_or(found, valid)
-        wa.append(ca.if_else(sel, ca.fmax(a, 0.0), 0.0))
-        wb.append(ca.if_else(sel, ca.fmax(b, 0.0), 0.0))
+        wa.append(ca.if_else(sel, a, 0.0))
+        wb.append(ca.if_else(sel, b, 0.0))
         sk = ca.if_else(sel, float(k + 1), 0.0)
         sector = sk if sector is None else sector + sk
-    # the weight of vertex j: a of sector j or b of sector j-1 (at most one is nonzero)
-    W = [wa[j] + wb[(j - 1) % 6] for j in range(6)]
+    # the weight of vertex j: a of sector j or b of sector j-1, at least 0 (one sector is
+    # selected, so one of the two terms is 0: the same as clamping a and b before the selection)
+    W = [ca.fmax(wa[j] + wb[(j - 1) % 6], 0.0) for j in range(6)]
     s_ab = (W[0] + W[1]) + (W[2] + W[3]) + (W[4] + W[5])
     lam = 1.0 / ca.fmax(1.0, s_ab)
     lam_sel = ca.if_else(found, lam, 0.0)
@@ -299,6 +419,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         current_limited=limited,
         T_e_ref_lim=T_ref,
         angles2=angles2,
+        rk=rk,
     )
 
 

@@ -185,7 +185,11 @@ def safety_expressions(pars: DrivePars, cfg: SafetyConfig, i_abc, i_s, v_dc, fau
     I_trip = cfg.trip_current * pars.I_max
     over = ca.logic_or(ca.mmax(ca.fabs(i_abc)) > I_trip, i_s > I_trip)
     dc_bad = ca.logic_or(v_dc < cfg.v_dc_min * pars.v_dc, v_dc > cfg.v_dc_max * pars.v_dc)
-    oc_prev = ca.fmod(ca.fmax(fault_prev, 0.0), 2.0) > 0.5  # bit 1 (an old memory's 1.0 is over-current)
+    # bit 1 (an old memory's 1.0 is over-current): fmod(f, 2) > 0.5 of f = max(fault_prev, 0), written
+    # f - 2 floor(f/2), which is exact for every f >= 0 (f/2 and 2 floor(f/2) are, and so is the
+    # difference of two reals within a factor 2 of each other), without the library's fmod
+    f = ca.fmax(fault_prev, 0.0)
+    oc_prev = f - 2.0 * ca.floor(0.5 * f) > 0.5
     dc_prev = fault_prev > 1.5  # bit 2
     oc = ca.logic_or(oc_prev, over)
     dc = ca.logic_or(dc_prev, dc_bad)

@@ -66,8 +66,14 @@ def hexagon_projection(v_ab, floor=None):
 def svm_duty(v_ab, v_dc):
     """Centred space-vector modulation (min-max zero-sequence injection) of ``v_ab`` [V],
     duty cycles (3,) clipped to [0, 1] (SX): the exact inverse of eq. (5) inside the hexagon."""
-    v_abc = ca.DM(CLARKE.T) @ v_ab
-    v0 = 0.5 * (ca.mmax(v_abc) + ca.mmin(v_abc))
+    # the phase voltages v_a = v_alpha, v_b,c = h +- t (h = -v_alpha/2, t = sqrt(3)/2 v_beta):
+    # the larger of v_b, v_c is h + |t| and the smaller h - |t|, so the extremes of the three
+    # take one fmax and one fmin (the same values as over all three)
+    h = -0.5 * v_ab[0]
+    t = (math.sqrt(3.0) / 2.0) * v_ab[1]
+    at = ca.fabs(t)
+    v_abc = ca.vertcat(v_ab[0], h + t, h - t)
+    v0 = 0.5 * (ca.fmax(v_ab[0], h + at) + ca.fmin(v_ab[0], h - at))
     dd = 0.5 + (v_abc - v0) / v_dc
     return ca.fmin(ca.fmax(dd, 0.0), 1.0)
 
