@@ -1085,7 +1085,9 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
         # the covariances travel as upper triangles, and only to the filter's prediction (the
         # prior's is read from the memory where it is needed)
         P_upd = None if est.P_upd is None else sym_upper(est.P_upd)
-        est = dataclasses.replace(est, P_prior=None, P_upd=None) if not adapt else est
+        # and what the later stages do not read stays here
+        est = dataclasses.replace(est, P_prior=None, P_upd=None, theta_meas=None, reinit=None) if not adapt else est
+        cur = dataclasses.replace(cur, cos_theta=None, sin_theta=None)  # the PTC has its rotor angles in pre
         return {"est": est, "cur": cur, "pre": pre, "P_upd": P_upd}, est.valid_meas
 
     P2, valid = _stage("ctl_estimate", front, P1, XP, mem, n_index=1)
