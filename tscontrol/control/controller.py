@@ -427,7 +427,7 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
     count_prev = M.get(mem, "valid_count")
     steady = cfg.kalman.steady_state
     P_prior = None if steady else sym_full(M.get(mem, "P_prior"))
-    lqr_prev = ca.if_else(M.get(mem, "lqr_prev") > 0.5, 1.0, 0.0)
+    lqr_prev = M.get(mem, "lqr_prev") > 0.5  # 0 or 1
     theta_meas = wrap(pars.p * (inp.theta_enc + math.pi / lines) + float(cfg.encoder_offset))
     if x_prior_mem is None:
         x_prior_mem = catch_up_prior(pars, cfg, M.get(mem, "x_prior"), M.get(mem, "i_dq_pred"), inp.missed_periods)
@@ -789,7 +789,7 @@ def trips_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estima
     # a fault *event*: a transient fault out of normal operation, or a new trip
     event = ca.logic_or(ca.logic_and(ca.logic_not(est.valid), M.get(mem, "valid_count") > K - 0.5),
                         fault > fault_prev + 0.5)  # a new trip bit (bits only add)
-    fault_count = M.get(mem, "fault_count") + ca.if_else(event, 1.0, 0.0)
+    fault_count = M.get(mem, "fault_count") + event  # a truth value is 0 or 1
     return Trips(fault=fault, latched=latched, off=off, flags=flags, fault_count=fault_count)
 
 
@@ -833,10 +833,10 @@ def _outputs(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate,
     mem_next = MEM_LAYOUT.pack(
         x_prior=pred.x_next, P_prior=_stored_covariance(pars, cfg, pred.P_next), duty_loaded=prot.duty,
         pi_integrator=ca.if_else(off, MEM_LAYOUT.get(mem, "pi_integrator"), rf.integ_next),
-        lqr_prev=ca.if_else(ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)), 1.0, 0.0),
+        lqr_prev=ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)),
         i_dq_pred=pred.ptc["i_dq_next"], fault=prot.fault, last_tick=inp.tick_next, last_seq=inp.seq_next,
         valid_count=est.count_next, fault_count=prot.fault_count,
-        coasting=ca.if_else(est.valid_meas, 0.0, 1.0), T_s_ref_prev=rf.T_s_ref,
+        coasting=ca.logic_not(est.valid_meas), T_s_ref_prev=rf.T_s_ref,
         a_prior=pred.adapt_mem[:N_ADAPT], Pa_prior=pred.adapt_mem[N_ADAPT:],
     )
     out = prot.ptc
@@ -846,7 +846,7 @@ def _outputs(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate,
         x_hat=est.x_upd, v_ab=out["v_ab"], hexagon_margin=prot.hexagon_margin, sector=out["sector"],
         lam=out["lambda"], current_limited=out["current_limited"], innovation=est.innov, x_abs=pred.x_abs,
         pi_saturated=ca.if_else(inp.speed_mode, rf.saturated, 0.0), i_dq_meas=cur.i_dq_meas,
-        fault=ca.if_else(prot.latched, 1.0, 0.0), fault_flags=prot.flags, safe_state=ca.if_else(off, 1.0, 0.0),
+        fault=prot.latched, fault_flags=prot.flags, safe_state=off,
         fault_count=prot.fault_count, a_hat=pred.a_hat,
     )
     return prot.duty, mem_next, diag

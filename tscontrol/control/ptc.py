@@ -400,7 +400,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     v_back = ca.vertcat((M[1, 1] * r[0] - M[0, 1] * r[1]) / detM, (-M[1, 0] * r[0] + M[0, 0] * r[1]) / detM)
     v_back = scale_into_hexagon(v_back, v_dc, scale)
     v = ca.if_else(over, v_back, v_sel)
-    limited = ca.if_else(over, 1.0, 0.0)
+    limited = over  # 0 or 1
 
     i_pred = i0 + M @ v
     duty = svm_duty(v, v_dc)
