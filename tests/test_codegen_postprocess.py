@@ -324,3 +324,52 @@ int main(void) {{
     subprocess.run([compiler(), "-std=c99", "-O2", "-o", str(exe), str(c)], check=True)
     proc = subprocess.run([str(exe)], capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stdout.strip() == "0", proc.stdout
+
+
+def test_null_tests_go_only_where_every_call_passes_a_work_pointer():
+    """A part called with work-vector pointers loses its null tests; an exported function, an
+    output handed through (res1[1]=res[0]) and a part called with a caller's pointer keep them."""
+    src = """/* part:(i0[2],i1)->(o0[2],o1) */
+static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  a0=arg[0]? arg[0][1] : 0;
+  a1=arg[1]? arg[1][0] : 0;
+  if (res[0]!=0) res[0][0]=a0;
+  if (res[1]!=0) res[1][0]=a1;
+  return 0;
+}
+
+/* other:(i0)->(o0) */
+static int casadi_f3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  a0=arg[0]? arg[0][0] : 0;
+  if (res[0]!=0) res[0][0]=a0;
+  return 0;
+}
+
+/* main:(x[2],y)->(r[2],s) */
+static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real **res1=res+2, *w00=w+4, w01;
+  const casadi_real **arg1=arg+2, *wr02;
+  wr02 = arg[1] ? arg[1] : casadi_zeros;
+  arg1[0]=w00;
+  arg1[1]=wr02;
+  res1[0]=w00;
+  res1[1]=res[1];
+  if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
+  arg1[0]=arg[0];
+  res1[0]=(&w01);
+  if (casadi_f3(arg1, res1, iw, w, 0)) return 1;
+  return 0;
+}
+
+/* main:(x[2],y)->(r[2],s) */
+CASADI_SYMBOL_EXPORT int main_f(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f1(arg, res, iw, w, mem);
+}
+"""
+    out = postprocess.nonnull_internal_pointers(src)
+    part = out[out.index("casadi_f2("):out.index("/* other")]
+    assert "a0=arg[0][1];" in part and "a1=arg[1][0];" in part and "  res[0][0]=a0;" in part
+    assert "if (res[1]!=0) res[1][0]=a1;" in part  # handed the caller's output
+    other = out[out.index("casadi_f3("):out.index("/* main")]
+    assert "a0=arg[0]? arg[0][0] : 0;" in other and "  res[0][0]=a0;" in other  # the caller's input
+    assert out[out.index("/* main"):] == src[src.index("/* main"):]  # the MX body and the export as they were

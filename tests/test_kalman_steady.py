@@ -4,6 +4,7 @@ the closed loops of Fig. 4 and Fig. 5 and the fault scenarios against the full f
 unknown start angle, and the generated C."""
 
 import math
+import re
 
 import casadi as ca
 import numpy as np
@@ -158,4 +159,6 @@ def test_generated_c_equals_the_function(pars, fig4_steady, tmp_path):
     text = gen.source.read_text()
     body = text[text.index("/* ctl_kalman_predict_default:"):]
     body = body[:body.index("\n}\n")]
-    assert body.count("if (res[0]!=0)") == 5  # the prediction writes the state, no covariance
+    # the prediction writes the state, no covariance (its output pointer is a work vector, so the
+    # post-processing dropped the null tests: count the writes)
+    assert len(re.findall(r"\bres\[0\]\[\d+\]=", body)) == 5

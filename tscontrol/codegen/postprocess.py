@@ -25,6 +25,11 @@ CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
   which 32-bit ARM makes a library call (``__aeabi_f2lz``, ``__aeabi_d2lz``); a two-case
   switch tests ``|index| >= 1`` instead (the same truth value for every index the cast
   defines) and a multi-case one casts to ``int`` (one instruction);
+* :func:`nonnull_internal_pointers`: CasADi's functions test every input and output pointer
+  for null (``arg[1]? arg[1][5] : 0``, ``if (res[0]!=0) res[0][3]=a;``), as its calling
+  convention allows; a static function whose every call passes a work-vector pointer for an
+  argument or result needs no test of it (the controller step's stages: about 60 tests and
+  branches of the estimate stage alone);
 * :func:`float_code` (``float_type=True``, CasADi option ``casadi_real: "float"``): every
   floating literal gets the suffix ``f`` and every ``<math.h>`` call its ``float`` variant
   (``sin`` -> ``sinf``, ``fmax`` -> ``fmaxf``, ...); CasADi itself writes double literals
@@ -345,6 +350,105 @@ def int_free_switches(text: str) -> str:
     return text.replace(_SWITCH_INDEX, "  switch (arg[0] ? (int) *arg[0] : 0) {\n")
 
 
+_SIGNATURE = re.compile(r"/\* (\w+):\((.*?)\)->\((.*?)\) \*/\n(static int|CASADI_SYMBOL_EXPORT int) (casadi_f\d+)\(")
+_CALL = re.compile(r"\b(casadi_f\d+)\(([^(),]+), ([^(),]+), iw, w, (?:0|mem)\)")
+_PTR_SET = re.compile(r"\b(arg1|res1)\[(\d+)\]=([^;]+);")
+
+
+def _ports(spec: str) -> int:
+    return 0 if not spec.strip() else len(spec.split(","))
+
+
+def nonnull_internal_pointers(text: str) -> str:
+    """Drop the null tests of the pointers that every call of a static CasADi function passes
+    non-null.
+
+    An MX function calls its parts as ``arg1[k]=w12; res1[k]=(&w09); casadi_fN(arg1, res1, iw,
+    w, 0)`` (pointers into its work vector, never null; an input it was given may be null and is
+    passed on as ``wr05 = arg[5] ? arg[5] : casadi_zeros``), and a switch passes its own pointers
+    on (``casadi_fN(arg+1, res, ...)``).  Where every call of ``casadi_fN`` gives argument
+    ``k`` (result ``k``) such a pointer, ``arg[k]? arg[k][j] : 0`` becomes ``arg[k][j]`` and ``if
+    (res[k]!=0) res[k][j]=`` becomes ``res[k][j]=`` in its body: the same values, fewer tests.
+    An exported function's own pointers, an output handed to a part (``res1[k]=res[2]``) and a
+    pointer set to 0 stay tested.
+    """
+    funcs = {}  # C name -> (n_in, n_out, exported, body start, body end)
+    for m in _SIGNATURE.finditer(text):
+        open_brace = text.index("{", m.end())
+        funcs[m.group(5)] = (_ports(m.group(2)), _ports(m.group(3)), m.group(4) != "static int", open_brace,
+                             _matching_brace(text, open_brace))
+    if not funcs:
+        return text
+
+    def safe_value(body, v):
+        v = v.strip()
+        if re.fullmatch(r"\(&w\d+\)", v):
+            return True
+        if re.fullmatch(r"w\d+", v):
+            return re.search(rf"\*{v}=w\+\d+\b", body) is not None
+        if re.fullmatch(r"wr\d+", v):
+            return re.search(rf"\b{v} = arg\[\d+\] \? arg\[\d+\] : casadi_zeros;", body) is not None
+        return False
+
+    # per call: which argument / result positions are non-null, in terms of the caller's own
+    # (a pass-through "arg+1, res" call depends on what the caller itself is given)
+    calls = {f: [] for f in funcs}
+    for caller, (_, _, _, b0, b1) in funcs.items():
+        body = text[b0:b1]
+        for m in _CALL.finditer(body):
+            callee, a, r = m.group(1), m.group(2).strip(), m.group(3).strip()
+            if callee not in funcs:
+                continue
+            n_in, n_out = funcs[callee][:2]
+            if a == "arg1" and r == "res1":
+                last = {}
+                for pm in _PTR_SET.finditer(body, 0, m.start()):
+                    last[(pm.group(1), int(pm.group(2)))] = pm.group(3)
+                args = [("const", safe_value(body, last.get(("arg1", k), "0"))) for k in range(n_in)]
+                ress = [("const", safe_value(body, last.get(("res1", k), "0"))) for k in range(n_out)]
+            elif a.startswith("arg+") and r == "res":
+                off = int(a[4:])
+                args = [("arg", caller, k + off) for k in range(n_in)]
+                ress = [("res", caller, k) for k in range(n_out)]
+            else:
+                args = [("const", False)] * n_in
+                ress = [("const", False)] * n_out
+            calls[callee].append((args, ress))
+
+    known = {}
+
+    def nonnull(kind, f, k, depth=0):
+        key = (kind, f, k)
+        if key in known:
+            return known[key]
+        if funcs[f][2] or not calls[f] or depth > 20:  # exported, never called, or too deep
+            return False
+        ok = True
+        for args, ress in calls[f]:
+            src = (args if kind == "arg" else ress)[k]
+            ok = ok and (src[1] if src[0] == "const" else nonnull(src[0], src[1], src[2], depth + 1))
+        known[key] = ok
+        return ok
+
+    edits = []
+    for f, (n_in, n_out, exported, b0, b1) in funcs.items():
+        if exported:
+            continue
+        body = text[b0:b1]
+        new = body
+        for k in range(n_in):
+            if nonnull("arg", f, k):
+                new = re.sub(rf"\barg\[{k}\]\? arg\[{k}\]\[(\d+)\] : 0", rf"arg[{k}][\1]", new)
+        for k in range(n_out):
+            if nonnull("res", f, k):
+                new = re.sub(rf"if \(res\[{k}\]!=0\) res\[{k}\]\[", f"res[{k}][", new)
+        if new != body:
+            edits.append((b0, b1, new))
+    for b0, b1, new in reversed(edits):
+        text = text[:b0] + new + text[b1:]
+    return text
+
+
 def postprocess(text: str, float_type: bool, notes: list | None = None, header: str | None = None) -> str:
     """CasADi's C ``text`` as the strict flags accept it, with gcc and clang (see the module
     docstring).
@@ -359,6 +463,7 @@ def postprocess(text: str, float_type: bool, notes: list | None = None, header: 
         text = static_helpers(text)
         text = inline_fmin_fmax(text)
         text = int_free_switches(text)
+        text = nonnull_internal_pointers(text)
     text = explicit_truth_values(text)
     text = mark_unused_parameters(text)
     if float_type:
