@@ -454,7 +454,7 @@ def estimate_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, mem, x_p
     count_prev = M.get(mem, "valid_count")
     steady = cfg.kalman.steady_state
     P_prior = None if steady else sym_full(M.get(mem, "P_prior"))
-    lqr_prev = ca.if_else(M.get(mem, "lqr_prev") > 0.5, 1.0, 0.0)
+    lqr_prev = M.get(mem, "lqr_prev") > 0.5  # 0 or 1
     theta_meas = wrap(pars.p * (inp.theta_enc + math.pi / lines) + float(cfg.encoder_offset))
     if x_prior_mem is None:
         x_prior_mem = catch_up_prior(pars, cfg, M.get(mem, "x_prior"), M.get(mem, "i_dq_pred"), inp.missed_periods)
@@ -567,13 +567,14 @@ def delay_compensation(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est:
     """The PTC's delay compensation: ``i_dq_next`` (2,) [A] and ``T_e_next`` [Nm] at ``t_{k+1}``
     under the duty cycles loaded for ``[t_k, t_{k+1}]``, ``T_mean`` [Nm], the period-mean
     torque the filter predicts with, and ``angles2``, the rotor angles ``(cos, sin)`` of the
-    PTC's second prediction (:func:`ptc_stage` reuses them) (SX)."""
+    PTC's second prediction, and ``rk``, the RK4 step at the speed
+    (:func:`~tscontrol.control.ptc.rk4_coefficients`; :func:`ptc_stage` reuses both) (SX)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
     pre = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
-                          cs_theta=(cur.cos_theta, cur.sin_theta))
+                          cs_theta=(cur.cos_theta, cur.sin_theta), v_dc_boxed=True)
     return {"i_dq_next": pre["i_dq_next"], "T_e_next": pre["T_e_next"],
-            "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"]), "angles2": pre["angles2"]}
+            "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"]), "angles2": pre["angles2"], "rk": pre["rk"]}
 
 
 def kalman_next(pars: DrivePars, cfg: ControllerConfig, x_upd_raw, P_upd, T_mean):
@@ -777,7 +778,7 @@ def ptc_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
     out = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
                           i_next=pred.ptc["i_dq_next"], cs_theta=(cur.cos_theta, cur.sin_theta),
-                          angles2=pred.ptc["angles2"])
+                          angles2=pred.ptc["angles2"], rk=pred.ptc["rk"], v_dc_boxed=True)
     return {k: out[k] for k in PTC_USED}
 
 
@@ -815,7 +816,7 @@ def trips_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estima
     # a fault *event*: a transient fault out of normal operation, or a new trip
     event = ca.logic_or(ca.logic_and(ca.logic_not(est.valid), M.get(mem, "valid_count") > K - 0.5),
                         fault > fault_prev + 0.5)  # a new trip bit (bits only add)
-    fault_count = M.get(mem, "fault_count") + ca.if_else(event, 1.0, 0.0)
+    fault_count = M.get(mem, "fault_count") + event  # a truth value is 0 or 1
     return Trips(fault=fault, latched=latched, off=off, flags=flags, fault_count=fault_count)
 
 
@@ -859,10 +860,10 @@ def _outputs(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate,
     mem_next = MEM_LAYOUT.pack(
         x_prior=pred.x_next, P_prior=_stored_covariance(pars, cfg, pred.P_next), duty_loaded=prot.duty,
         pi_integrator=ca.if_else(off, MEM_LAYOUT.get(mem, "pi_integrator"), rf.integ_next),
-        lqr_prev=ca.if_else(ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)), 1.0, 0.0),
+        lqr_prev=ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)),
         i_dq_pred=pred.ptc["i_dq_next"], fault=prot.fault, last_tick=inp.tick_next, last_seq=inp.seq_next,
         valid_count=est.count_next, fault_count=prot.fault_count,
-        coasting=ca.if_else(est.valid_meas, 0.0, 1.0), T_s_ref_prev=rf.T_s_ref,
+        coasting=ca.logic_not(est.valid_meas), T_s_ref_prev=rf.T_s_ref,
         a_prior=pred.adapt_mem[:N_ADAPT], Pa_prior=pred.adapt_mem[N_ADAPT:],
     )
     out = prot.ptc
@@ -872,7 +873,7 @@ def _outputs(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate,
         x_hat=est.x_upd, v_ab=out["v_ab"], hexagon_margin=prot.hexagon_margin, sector=out["sector"],
         lam=out["lambda"], current_limited=out["current_limited"], innovation=est.innov, x_abs=pred.x_abs,
         pi_saturated=ca.if_else(inp.speed_mode, rf.saturated, 0.0), i_dq_meas=cur.i_dq_meas,
-        fault=ca.if_else(prot.latched, 1.0, 0.0), fault_flags=prot.flags, safe_state=ca.if_else(off, 1.0, 0.0),
+        fault=prot.latched, fault_flags=prot.flags, safe_state=off,
         fault_count=prot.fault_count, a_hat=pred.a_hat,
     )
     return prot.duty, mem_next, diag
@@ -1043,6 +1044,13 @@ def _to_sx(obj):
     raise TypeError(f"a case returns {type(obj).__name__}")
 
 
+#: Memory entries the MX step reads without the memory's box ``+-1e6``: every reader gives the
+#: same result for any value, NaN and inf included.  The loaded duty cycles are boxed into
+#: ``[0, 1]`` by the PTC, and that box alone gives what the two give; the LQR flag and
+#: ``coasting`` are only compared with 0.5 (a NaN compares false, boxed to ``-1e6`` too).
+_BOX_FREE = ("duty_loaded", "lqr_prev", "coasting")
+
+
 def _law_index(safe, hold):
     """The outer-law case: 0 the safe state (no law), 1 the LQR holds, 2 the SQTOC (SX)."""
     return ca.if_else(safe, 0.0, ca.if_else(hold, 1.0, 2.0))
@@ -1076,8 +1084,14 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
     steady = cfg.kalman.steady_state
     hold_lqr = use_default and cfg.sqtoc.use_lqr
 
-    def boxed(mem):  # every stage boxes the entries it reads (the same values as boxing all once)
-        return ca.fmin(ca.fmax(mem, -1e6), 1e6)
+    raw = {k for name in _BOX_FREE for k in range(N_MEM)[M.slice(name)]}
+
+    def boxed(mem):
+        """Every stage boxes the entries it reads (the same values as boxing all once); the
+        entries of :data:`_BOX_FREE`, whose readers give the same result without the box, are
+        read as they are."""
+        b = ca.fmin(ca.fmax(mem, -1e6), 1e6)
+        return ca.vertcat(*[mem[k] if k in raw else b[k] for k in range(mem.numel())])
 
     def checks(i_abc, theta_enc, v_dc, ref, mode_sel, mem, tick, sample_seq):
         mem = boxed(mem)
@@ -1098,7 +1112,9 @@ def controller_step_mx(pars: DrivePars, cfg: ControllerConfig, i_abc, theta_enc,
         # the covariances travel as upper triangles, and only to the filter's prediction (the
         # prior's is read from the memory where it is needed)
         P_upd = None if est.P_upd is None else sym_upper(est.P_upd)
-        est = dataclasses.replace(est, P_prior=None, P_upd=None) if not adapt else est
+        # and what the later stages do not read stays here
+        est = dataclasses.replace(est, P_prior=None, P_upd=None, theta_meas=None, reinit=None) if not adapt else est
+        cur = dataclasses.replace(cur, cos_theta=None, sin_theta=None)  # the PTC has its rotor angles in pre
         return {"est": est, "cur": cur, "pre": pre, "P_upd": P_upd}, est.valid_meas
 
     P2, valid = _stage("ctl_estimate", front, P1, XP, mem, n_index=1)
