@@ -88,7 +88,15 @@ def test_derived_tuning_meets_its_margin_or_names_why_on_drawn_drives(seed):
         pars = DrivePars(**d)
     except ParameterError:
         return
-    t = derive_tuning(pars)
+    try:
+        t = derive_tuning(pars)
+    except ParameterError as exc:
+        # accepted at I_max, refused at the planning current 0.98 I_max (just above the
+        # negligible-torque bound): the deployed-loop check refuses it for the same reason
+        assert exc.key in d and exc.key in str(exc), str(exc)
+        with pytest.raises(ParameterError, match=str(exc.key)):
+            check_deployable(pars)
+        return
     assert t.sigma_Te > 0 and 0 < t.sigma_Tl_rate <= t.sigma_Tl_rate_scaled
     assert 2.0 <= t.leave_fraction <= TuningConfig().max_leave_fraction
     if t.noise_level > MAX_NOISE_LEVEL:  # refused by the deployed-loop check, naming why

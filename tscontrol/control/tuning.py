@@ -568,6 +568,11 @@ def derive_tuning(pars: DrivePars, noise: float = TABLE1_NOISE, base: Controller
     ------
     InputError
         ``noise`` not finite and ``>= 0``, or an adaptive filter in ``base``.
+    ParameterError
+        The parameters the cascade plans with (``current_margin I_max``,
+        :func:`~tscontrol.control.controller.planning_pars`) are refused, naming the parameter
+        (a drive just above the negligible-torque bound at ``I_max``): the deployed-loop check
+        :func:`~tscontrol.sim.scenarios.check_deployable` refuses it for the same reason.
     """
     noise, base = _checked(noise, base)
     return _derive_cached(pars, noise, base, config or TuningConfig())
