@@ -16,7 +16,7 @@ the lazy decision (``tscontrol.codegen.icount.profile_x86``, ``-fno-inline``) fo
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import sys
 import tempfile
 import timeit
 from pathlib import Path
@@ -29,14 +29,8 @@ from tscontrol.codegen import icount
 from tscontrol.codegen.generate import generate
 from tscontrol.control import sqtoc as sq
 
-
-def sqtoc_samples(pars, n, rng):
-    """The tests' SQTOC inputs (``tests/sqtoc_inputs.py``, loaded by path: tests are no package)."""
-    path = Path(__file__).resolve().parents[1] / "tests" / "sqtoc_inputs.py"
-    spec = importlib.util.spec_from_file_location("sqtoc_inputs", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.sqtoc_samples(pars, n, rng)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_codegen import sqtoc_samples  # noqa: E402 (the tests' SQTOC inputs, one loader)
 
 
 def main(argv=None):
