@@ -366,7 +366,7 @@ def test_margin_pulls_both_shares_in_and_is_nothing_without_estimation_noise(par
     cfg = base.with_estimate(pars)
     assert cfg.estimate_std == estimate_std(pars) and cfg.margin_sigmas == 2.5
     ss, cs = settle_margin(pars, cfg)
-    m = 3.0 * cfg.estimate_std / hw3
+    m = cfg.margin_sigmas * cfg.estimate_std / hw3
     assert ss == pytest.approx(0.95 - m, rel=1e-12) and cs == pytest.approx(0.95 - m, rel=1e-12)
     same = SQTOCConfig.settle(settle_share=ss, capture_share=cs)
     f, g = sqtoc_function(pars, cfg), sqtoc_function(pars, same)
