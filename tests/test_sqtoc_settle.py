@@ -364,7 +364,7 @@ def test_margin_pulls_both_shares_in_and_is_nothing_without_estimation_noise(par
     given = SQTOCConfig(estimate_std=0.02)
     assert given.with_estimate(pars) == given  # an explicit value is kept
     cfg = base.with_estimate(pars)
-    assert cfg.estimate_std == estimate_std(pars) and cfg.margin_sigmas == 2.5
+    assert cfg.estimate_std == estimate_std(pars) and cfg.margin_sigmas == 3.0
     ss, cs = settle_margin(pars, cfg)
     m = cfg.margin_sigmas * cfg.estimate_std / hw3
     assert ss == pytest.approx(0.95 - m, rel=1e-12) and cs == pytest.approx(0.95 - m, rel=1e-12)

@@ -166,12 +166,7 @@ class SQTOCConfig:
         brake (``capture_share``) are pulled in from the band edge by
         ``margin_sigmas * estimate_std`` (:func:`settle_margin`).
     margin_sigmas : float
-        ``k``: the margin is this many standard deviations of the estimate's error (2.5,
-        measured on the 60 deployed cases of ``bench_sqtoc_gap.py --drive 60 --fig4`` and the
-        sweep of ``bench_drives.py``: with 3 the small steps lose 1-2 periods to the margin
-        and Fig. 4 settles at 1.052x its drive optimum, with 2.5 at 1.043x and no case later
-        by more than one period; with 2 the capture's swings leave the band, case 26 at 2x;
-        docs/sqtoc.md).
+        ``k``: the margin is this many standard deviations of the estimate's error.
     lqr_in_capture : bool
         Settle-aware only: the LQR may take over inside its region while the capture applies
         (default on; off: the capture holds its swing until ``TOP_SHARE`` of ``x_ss``).
@@ -200,7 +195,7 @@ class SQTOCConfig:
     capture_slew_periods: float = 30.0
     capture_rest: float = 0.05
     estimate_std: float | None = None
-    margin_sigmas: float = 2.5
+    margin_sigmas: float = 3.0
     lqr_in_capture: bool = True
     lqr_band_entry: bool = True
 
