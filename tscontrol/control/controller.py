@@ -312,10 +312,7 @@ def _outer_law_switch(name: str, index, cases, outer: ca.Function, p3: "_Packed"
     other index the outer law ``outer`` (an MX or SX Function, called as it is: the lazy SQTOC
     keeps its own branches) on the law's inputs ``p3["oi"]``."""
     args_sx, syms, ins = _sx_args((p3,))
-    fs, struct = [], None
-    for k, fn in enumerate(cases):
-        struct = _to_sx(fn(*args_sx))
-        fs.append(ca.Function(f"{name}_{k}", syms, ca.cse([_pack(struct)])))
+    fs, struct = _case_functions(name, cases, len(cases), args_sx, syms)
     mx = [ca.MX.sym(f"a{k}", z.sparsity()) for k, z in enumerate(syms)]
     oi = _unpack(p3.template, mx[0])["oi"]  # P3 is one packed symbol (_sx_args)
     # an MX law (the lazy SQTOC) is spliced in, so that its stages are called from this case
@@ -1019,16 +1016,23 @@ def _switch(name: str, index, cases, default, *args) -> _Packed:
     ``casadi.Function.conditional``: only the selected case is evaluated (a C branch in the
     generated code).  Every case returns the same structure (constants become SX)."""
     args_sx, syms, ins = _sx_args(args)
+    fs, struct = _case_functions(name, [*cases, default], len(cases), args_sx, syms)
+    sw = ca.Function.conditional(name, fs[:-1], fs[-1])
+    return _Packed(sw.call([index, *ins])[0], struct)
+
+
+def _case_functions(name: str, fns, n_cases: int, args_sx, syms) -> tuple:
+    """The SX Functions ``name_k`` (``name_default`` from index ``n_cases`` on) of the cases
+    ``fns`` on the stand-ins ``args_sx`` (symbols ``syms``), and their common structure."""
     fs, struct, shapes = [], None, None
-    for k, fn in enumerate([*cases, default]):
+    for k, fn in enumerate(fns):
         struct = _to_sx(fn(*args_sx))
         sh = [x.shape for x in _sx_leaves(struct)]
         if shapes is not None and sh != shapes:
             raise TscontrolError(f"{name}: the cases return different structures")
         shapes = sh
-        fs.append(ca.Function(f"{name}_{k}" if k < len(cases) else f"{name}_default", syms, ca.cse([_pack(struct)])))
-    sw = ca.Function.conditional(name, fs[:-1], fs[-1])
-    return _Packed(sw.call([index, *ins])[0], struct)
+        fs.append(ca.Function(f"{name}_{k}" if k < n_cases else f"{name}_default", syms, ca.cse([_pack(struct)])))
+    return fs, struct
 
 
 def _to_sx(obj):
