@@ -259,11 +259,6 @@ def mtpa_residual(pars: DrivePars, i_d, i_q):
     return i_d + (pars.L_d - pars.L_q) / pars.psi_m * (i_d**2 - i_q**2)
 
 
-def hexagon_vertices(scale: float) -> np.ndarray:
-    """The six active vectors (6, 2) per volt of dc link, times ``scale``."""
-    return scale * np.array([[2 / 3 * np.cos(k * np.pi / 3), 2 / 3 * np.sin(k * np.pi / 3)] for k in range(6)])
-
-
 def scale_into_hexagon(v, v_dc, scale):
     """Scale ``v`` towards the origin until it lies in the hexagon of inner radius ``scale v_dc/sqrt(3)``."""
     proj = hexagon_projection(v, 0.0)
