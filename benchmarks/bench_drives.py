@@ -191,11 +191,12 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
             res["not_measured"] = res.get("not_measured", 0) + 1
             continue
         run = run_drive_step(pars, ref, duration=duration, noise_std=step_noise)
-        ratio = run.settle_time() / T_opt
+        t_settle = run.settle_time()
+        ratio = t_settle / T_opt
         i_s = float(run.i_s.max() / pars.I_max)
         exits = _exits_after_takeover(run["lqr_active"])
         res[key] = {"ratio": ratio, "i_s": i_s, "exits": exits, "duration": duration, "T_band": T_band,
-                    "T_settle": T_settle, "ratio_band": run.settle_time() / T_band}
+                    "T_settle": T_settle, "ratio_band": t_settle / T_band}
         if not ratio <= STEP_GOAL:
             res["fails"].append(f"{key} time {ratio:.2f}x")
         if i_s > I_S_GOAL:
