@@ -71,7 +71,7 @@ from tscontrol.control.safety import (
     safety_expressions,
 )
 from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
-from tscontrol.control.sqtoc import MODES as SQTOC_MODES, SQTOCConfig, settle_margin, sqtoc_function
+from tscontrol.control.sqtoc import MODES as SQTOC_MODES, SQTOCConfig, settle_margin, sqtoc_function, sqtoc_lazy_function
 from tscontrol.errors import InputError, ParameterError, TscontrolError
 from tscontrol.models.abstract import abstract_state
 from tscontrol.models.drive import torque_expr
@@ -301,8 +301,6 @@ def outer_function(pars: DrivePars, cfg: ControllerConfig, lazy: bool = False) -
     :func:`~tscontrol.control.sqtoc.sqtoc_lazy_function` (``T_e_ref, mode, lqr_active``,
     the same values), which the controller step runs.
     """
-    from tscontrol.control.sqtoc import sqtoc_lazy_function
-
     make = sqtoc_lazy_function if lazy else sqtoc_function
     return make(planning_pars(pars, cfg), config=deployed_sqtoc_config(pars, cfg))
 
