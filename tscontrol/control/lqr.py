@@ -20,7 +20,12 @@ and ``(q0, q2, q3) = (1, 0.01, 0.1)``, ``R = 1/(0.05 x0_hat)^2``.  The light wei
 ``x2, x3`` give a gentle LQR (spectral radius 0.9978) whose safe ellipsoid is long in
 ``x2, x3`` (about 0.73 rad/s and 0.19 Nm at ``x0_ss = 0``), so the SQTOC's end state is
 caught; with plain Bryson weights the ellipsoid is 0.45 rad/s, 0.10 Nm wide and 10 % of
-the cases chatter out of the band once before the LQR catches them (docs/sqtoc.md).
+the cases chatter out of the band once before the LQR catches them (docs/sqtoc.md).  The
+weights scale with the band, so the loop is nearly the same on every drive: its shaft mode has
+damping 0.14 (:func:`shaft_damping`; 0.142-0.53 over the drives of ``benchmarks/bench_drives.py``,
+median 0.143).  Where the settle-aware capture cannot be certified and the LQR
+takes over swinging states, the derived tuning raises the ``x3`` weight to a damping of 0.25
+(:func:`damped_lqr_config`; rule 6 of :mod:`tscontrol.control.tuning`).
 
 Takeover region
 ---------------
@@ -53,6 +58,7 @@ by a dozen pairs of facets.  The settle-aware SQTOC enters the LQR only inside i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -188,6 +194,51 @@ def lqr_design(pars: DrivePars, config: LQRConfig | None = None) -> LQRDesign:
         slew_bound=a.u_hat * a.h / a.tau0,
         x0_hat=a.x0_hat,
     )
+
+
+
+def shaft_damping(design: LQRDesign, h: float) -> float:
+    """Damping ratio of the shaft's mode in the LQR's closed loop ``A_cl`` (the complex pair
+    of its eigenvalues, mapped to continuous time by ``s = ln(lambda)/h``); 1 if none is
+    complex.  Bryson's weights on the band with ``LQRConfig``'s defaults give 0.14 on most
+    drives (the weights scale with the band; 0.142-0.53 over the drives of
+    ``benchmarks/bench_drives.py``, median 0.143): a swing the LQR is handed keeps 41 % of its
+    amplitude after one shaft period."""
+    s = np.log(np.linalg.eigvals(design.A_cl).astype(complex)) / h
+    pair = [v for v in s if abs(v.imag) > 1e-9 * max(1.0, abs(v))]
+    return float(min(-v.real / abs(v) for v in pair)) if pair else 1.0
+
+
+def damped_lqr_config(pars: DrivePars, config: LQRConfig, zeta: float, max_scale: float = 1e4) -> LQRConfig:
+    """``config`` with its ``x3`` weight ``q_scale[2]`` raised (never lowered) until the
+    shaft's mode in the closed loop has damping ``zeta`` (:func:`shaft_damping`; bisection on
+    a log scale, to 1e-3 relative in the weight), at most ``max_scale`` times the given weight.
+
+    The ``x3`` weight is the one that damps the swing: on the drives of
+    ``benchmarks/bench_drives.py`` the ``x2`` weight moves the damping by less than 0.01 over
+    two decades.  A stronger LQR has a smaller safe region ``c`` (it needs more torque for the
+    same deviation), so the time-optimal law hands over later.
+    """
+    def damping(scale):
+        q = (config.q_scale[0], config.q_scale[1], config.q_scale[2] * scale)
+        return shaft_damping(lqr_design(pars, LQRConfig(q, config.r_frac, config.enter_fraction,
+                                                        config.leave_fraction)), pars.h)
+
+    if damping(1.0) >= zeta:
+        return config
+    lo, hi = 0.0, math.log(max_scale)
+    if damping(max_scale) < zeta:
+        lo = hi
+    else:
+        while hi - lo > 1e-3:
+            mid = 0.5 * (lo + hi)
+            if damping(math.exp(mid)) >= zeta:
+                hi = mid
+            else:
+                lo = mid
+    scale = math.exp(hi)
+    return LQRConfig((config.q_scale[0], config.q_scale[1], config.q_scale[2] * scale), config.r_frac,
+                     config.enter_fraction, config.leave_fraction)
 
 
 #: At rest, the estimation error may fill at most this fraction of the hand-back level
