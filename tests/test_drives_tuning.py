@@ -24,6 +24,13 @@ TABLE1 = DrivePars()
 NOISY = DrivePars(p=7, r_s=5.703132262710874, psi_m=0.4652029963412848, L_d=0.010644571691529724,
                   L_q=0.01586514489315329, J_m=0.0011999236191664344, J_l=0.0015769965587764622,
                   c=326.4486413844483, h=6.318147799662388e-05, v_dc=717.4941019792003, I_max=4.164107896828042)
+#: Drive 67 of ``benchmarks/bench_drives.py`` (seed 0): an estimate too noisy for the capture's
+#: margin (``estimate_std`` 0.56 of the x3 band's half-width), so the paper's Gamma runs with the
+#: LQR (rule 6 of the derived tuning).
+UNCERTIFIED = DrivePars(p=3, r_s=2.7527597174142158, psi_m=0.6076030606880439, L_d=0.004206532991900834,
+                        L_q=0.01279115267980134, J_m=0.0074529226323765945, J_l=0.003244559026750672,
+                        c=177.42410950503384, h=0.00010798912811609488, v_dc=533.333269842805,
+                        I_max=10.22096534821551)
 #: The drives of issue 16 that chatter at standstill with Table 1's speed PI.
 DRIVES = {"c800": DrivePars(c=800.0), "J x2": TABLE1.scaled(J_m=2.0, J_l=2.0), "v_dc 320": DrivePars(v_dc=320.0)}
 
@@ -163,7 +170,8 @@ def test_the_cli_runs_c800_at_standstill_in_the_lqr(tmp_path):
 @pytest.mark.parametrize("kwargs", [dict(decay_fraction=0.0), dict(decay_fraction=1.0), dict(f_n_ratio=0.6),
                                     dict(f_n_min_ratio=0.2), dict(zeta=0.0), dict(zeta=math.nan),
                                     dict(noise_level_target=0.0), dict(min_load_rate_fraction=2.0),
-                                    dict(max_leave_fraction=0.5)])
+                                    dict(max_leave_fraction=0.5), dict(uncertified_damping=1.0),
+                                    dict(uncertified_damping=-0.1)])
 def test_tuning_choices_are_range_checked(kwargs):
     with pytest.raises(InputError, match="TuningConfig." + next(iter(kwargs))):
         TuningConfig(**kwargs)
@@ -231,3 +239,59 @@ def test_cli_codegen_bakes_in_the_tuning_the_simulators_use(tmp_path):
     table1 = generate_controller(pars, tmp_path / "table1", controller_config=ControllerConfig())
     src = {d: (tmp_path / d / "tscontrol_casadi.c").read_text() for d in ("cli", "derived", "table1")}
     assert src["cli"] == src["derived"] != src["table1"]
+
+
+def test_damped_lqr_config_raises_the_x3_weight_to_the_damping_and_never_lowers_it():
+    from tscontrol.control.lqr import LQRConfig, damped_lqr_config, lqr_design, shaft_damping
+
+    base = LQRConfig()
+    z0 = shaft_damping(lqr_design(TABLE1, base), TABLE1.h)
+    assert z0 == pytest.approx(0.143, abs=0.001)  # Bryson's weights on the band: the same on every drive
+    for pars in (TABLE1, UNCERTIFIED):
+        for zeta in (0.25, 0.4):
+            cfg = damped_lqr_config(pars, base, zeta)
+            assert cfg.q_scale[:2] == base.q_scale[:2] and cfg.q_scale[2] > base.q_scale[2]
+            assert (cfg.r_frac, cfg.enter_fraction, cfg.leave_fraction) == (base.r_frac, base.enter_fraction,
+                                                                            base.leave_fraction)
+            z = shaft_damping(lqr_design(pars, cfg), pars.h)
+            assert zeta <= z <= zeta + 0.002
+        assert damped_lqr_config(pars, base, 0.1) is base  # already damped enough: unchanged
+
+
+def test_rule6_damps_the_lqr_only_where_the_capture_is_not_certified():
+    t1 = derive_tuning(TABLE1)
+    assert t1.capture_certified and t1.config.sqtoc.lqr.q_scale == ControllerConfig().sqtoc.lqr.q_scale
+    assert t1.lqr_damping == pytest.approx(0.143, abs=0.001)
+    t = derive_tuning(UNCERTIFIED)
+    assert not t.capture_certified
+    assert t.lqr_damping == pytest.approx(0.25, abs=0.002) and t.config.sqtoc.lqr.q_scale[2] > 0.3
+    assert any("rule 6" in n for n in t.notes)
+    # with the rule off the weights are base's, and the rest of the derivation is the same rules
+    off = derive_tuning(UNCERTIFIED, config=TuningConfig(uncertified_damping=0.0))
+    assert off.config.sqtoc.lqr.q_scale == ControllerConfig().sqtoc.lqr.q_scale
+    assert off.lqr_damping == pytest.approx(0.142, abs=0.001) and not any("rule 6" in n for n in off.notes)
+
+
+def test_rule6_settles_the_uncertified_drives_step_and_keeps_its_standstill():
+    """The 30 % step of ``bench_drives.py`` on drive 67 with 0.05 A current noise: within the
+    sweep's 1.5x of its settle optimum with the damped LQR (measured 1.13x); above 4x with the
+    weights as given (measured 6.0x: the LQR takes over a swing it damps at 0.14).  At
+    standstill it stays in the LQR within 2 % of x0_hat."""
+    from tscontrol.models.abstract import steady_state
+    from tscontrol.optimal import AbstractSTPM
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step, run_speed_scenario
+
+    pars = UNCERTIFIED
+    a = pars.abstract
+    ref = -round(0.3 * deployed_reachable_range(pars)[1], 4)
+    T_opt = AbstractSTPM(pars).solve(np.asarray(steady_state(a, 0.0, 0.0), float), ref, 0.0, target="settle").T
+    for seed in (0, 1):
+        run = run_drive_step(pars, ref, duration=0.032, noise_std=0.05, seed=seed)
+        assert run.settle_time() <= 1.5 * T_opt, seed
+    off = derived_controller_config(pars, config=TuningConfig(uncertified_damping=0.0))
+    run = run_drive_step(pars, ref, duration=0.032, noise_std=0.05, seed=0, controller_config=off)
+    assert run.settle_time() > 4 * T_opt
+    run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=0.05)
+    late = run.t >= 0.005
+    assert np.all(run["sqtoc_mode"][late] == 5)
+    assert np.abs(run.T_e[late]).max() <= 0.02 * a.x0_hat

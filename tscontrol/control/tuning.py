@@ -55,9 +55,24 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    ``g = 1`` and at 1.22x with the derived ``g = 0.139``).  ``sigma_Te`` (rule 1) stays the
    unfiltered noise's: the filter's torque input is then pessimistic, not optimistic.
 
-Only the filter's noise model, the LQR's hand-back level, the current observer's gain and
-the speed PI are derived; the rest of the configuration (LQR weights, band aim, PTC, safety)
-stays as given (``base``).
+6. **The LQR's damping where the capture cannot be certified.**  The settle-aware SQTOC
+   needs an estimate that fits its band: where the filter's margin leaves less than 5 % of the
+   band to the capture (:func:`~tscontrol.control.controller.deployed_sqtoc_config`), the
+   controller runs the paper's Gamma, whose LQR takes over anywhere in its region ``V <= c``,
+   swinging shaft included.  Bryson's weights on the band give that LQR a shaft damping of 0.14
+   on most drives (:func:`~tscontrol.control.lqr.shaft_damping`; 0.142-0.53 over the sweep's
+   171 measured drives, median 0.143): a swing keeps 41 % of its amplitude over a shaft
+   period, and on a slow shaft that is many times the step's optimum
+   (drive 67 of ``benchmarks/bench_drives.py``: its 30 % step 6.0x its settle optimum).  There
+   the ``x3`` weight is raised until the damping is :attr:`TuningConfig.uncertified_damping`
+   (:func:`~tscontrol.control.lqr.damped_lqr_config`; drive 67: 1.13x), and rules 3 and 4 are
+   derived with that LQR, unless its smaller region would then refuse the drive (rule 3's
+   noise check) or its filter fits the capture after all.  Where the capture is certified
+   (Table 1) the LQR enters only inside its band-keeping set and keeps its weights.
+
+Only the filter's noise model, the LQR's hand-back level (and its ``x3`` weight by rule 6),
+the current observer's gain and the speed PI are derived; the rest of the configuration
+(band aim, PTC, safety) stays as given (``base``).
 """
 
 from __future__ import annotations
@@ -71,9 +86,11 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from tscontrol.control.controller import MEM_LAYOUT, ControllerConfig, controller_step_function, initial_memory, planning_pars
+from tscontrol.control.controller import (
+    MEM_LAYOUT, ControllerConfig, controller_step_function, deployed_sqtoc_config, initial_memory, planning_pars,
+)
 from tscontrol.control.kalman import kalman_design
-from tscontrol.control.lqr import MAX_NOISE_LEVEL, estimation_noise_level, lqr_design
+from tscontrol.control.lqr import MAX_NOISE_LEVEL, damped_lqr_config, estimation_noise_level, lqr_design, shaft_damping
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.errors import InputError
 from tscontrol.models.drive import drive_model, inverse_park, rotation
@@ -135,6 +152,14 @@ class TuningConfig:
         The LQR's hand-back level ``leave_fraction c`` is raised at most to this multiple of
         ``c`` [>= 1].  20: with the refusal threshold 0.05 of the hand-back level, the mean
         level of the estimation noise then stays within the proven invariant region ``c``.
+    uncertified_damping : float
+        Rule 6: the shaft damping of the LQR where the capture cannot be certified [in
+        [0, 1); 0 keeps ``base``'s weights].  0.25, measured on the 43 drives of the sweep
+        where rule 6 applies (``benchmarks/bench_drives.py``, seed 0; docs/deployment.md): with
+        the weights as given (0.14) 16 of them meet every goal of issue 16, with the rule at
+        0.25 18; a prototype that kept the speed PI derived for the given weights gave 18 at
+        0.25 and 15 at 0.365: a stronger LQR settles the steps sooner and passes more of the
+        estimate's noise to the torque at standstill.
     """
 
     decay_fraction: float = 0.7
@@ -145,6 +170,7 @@ class TuningConfig:
     noise_level_target: float = 0.1
     min_load_rate_fraction: float = 0.01
     max_leave_fraction: float = 20.0
+    uncertified_damping: float = 0.25
 
     def __post_init__(self):
         checks = (
@@ -157,6 +183,7 @@ class TuningConfig:
             ("noise_level_target", 0.0 < self.noise_level_target <= 1.0, "in (0, 1]"),
             ("min_load_rate_fraction", 0.0 < self.min_load_rate_fraction <= 1.0, "in (0, 1]"),
             ("max_leave_fraction", 1.0 <= self.max_leave_fraction < math.inf, "finite and >= 1"),
+            ("uncertified_damping", 0.0 <= self.uncertified_damping < 1.0, "in [0, 1)"),
         )
         for name, ok, what in checks:
             if not ok:
@@ -198,6 +225,11 @@ class DerivedTuning:
     speed_refusal : str or None
         Why speed mode cannot be tuned (no ``f_n`` down to ``f_n_min_ratio f_c`` meets the
         margin); ``None`` when it can.
+    capture_certified : bool
+        Whether the settle-aware SQTOC runs its capture with this filter (rule 6 applies where
+        it does not).
+    lqr_damping : float
+        The shaft damping of the LQR the configuration runs (:func:`~tscontrol.control.lqr.shaft_damping`).
     notes : tuple of str
         One line per derived quantity: the rule and the value.
     """
@@ -218,6 +250,8 @@ class DerivedTuning:
     spectral_radius: float
     margin: float
     speed_refusal: str | None = None
+    capture_certified: bool = True
+    lqr_damping: float = math.nan
     notes: tuple = field(default_factory=tuple)
 
 
@@ -455,11 +489,38 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
     return f_ok, z, rate, tc.decay_fraction * 2 * math.pi * f_ok, None
 
 
+def _certified(pars: DrivePars, cc: ControllerConfig) -> bool:
+    """Whether the controller runs ``cc``'s settle-aware capture (rule 6 of the module docstring)."""
+    return cc.sqtoc.settle_share == 0 or deployed_sqtoc_config(pars, cc).settle_share > 0
+
+
 @lru_cache(maxsize=64)
 def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> tuple:
-    """Rules 1-3 of the module docstring (what torque mode runs with): ``(config, notes,
-    sigma_Te, sigma_Tl_rate, sigma_Tl_rate_scaled, leave_fraction, noise_level)``; the
+    """Rules 1-3, 5 and 6 of the module docstring (what torque mode runs with): ``(config,
+    notes, sigma_Te, sigma_Tl_rate, sigma_Tl_rate_scaled, leave_fraction, noise_level)``; the
     config's speed PI is ``base``'s."""
+    out = _derive_filter(pars, noise, base, tc)
+    if tc.uncertified_damping == 0 or not base.sqtoc.use_lqr or _certified(pars, out[0]):
+        return out
+    lqr0 = base.sqtoc.lqr
+    pp = planning_pars(pars, out[0])
+    lqr = damped_lqr_config(pp, lqr0, tc.uncertified_damping)
+    if lqr == lqr0:
+        return out
+    damped = _derive_filter(pars, noise, dataclasses.replace(base, sqtoc=dataclasses.replace(base.sqtoc, lqr=lqr)), tc)
+    if _certified(pars, damped[0]):  # the damped LQR's filter fits the capture after all: keep the weights
+        return out
+    if damped[6] > MAX_NOISE_LEVEL >= out[6]:  # the damped LQR's smaller region would refuse the drive
+        return out
+    z0, z = shaft_damping(lqr_design(pp, lqr0), pars.h), shaft_damping(lqr_design(pp, lqr), pars.h)
+    note = (f"LQR q_scale[2] = {lqr.q_scale[2]:.4g} (from {lqr0.q_scale[2]:g}): the filter's margin leaves the "
+            f"capture less than 5 % of the band, so the paper's Gamma runs with the LQR, whose shaft damping is raised "
+            f"from {z0:.3g} to {z:.3g} (rule 6)")
+    return (damped[0], damped[1] + (note,)) + tuple(damped[2:])
+
+
+def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> tuple:
+    """Rules 1-3 and 5 of the module docstring on ``base``'s LQR weights (as :func:`_derive_torque`)."""
     notes = []
     s_te = sigma_Te_rule(pars, noise)
     notes.append(f"sigma_Te = {s_te:.4g} Nm: {noise:g} A current noise through k_t = {torque_constant(pars):.4g} Nm/A, "
@@ -529,7 +590,10 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
         rho, margin = math.exp(-rate * pars.h), math.nan
     return DerivedTuning(config=cc, noise=noise, sigma_Te=s_te, sigma_Tl_rate=s_tl, sigma_Tl_rate_scaled=s_tl0,
                          leave_fraction=leave, current_filter_gain=cc.current_filter_gain, noise_level=level, f_n=f_n, zeta=zeta, f_n_max=f_max, decay_rate=rate, required_rate=req,
-                         spectral_radius=rho, margin=margin, speed_refusal=refusal, notes=tuple(notes))
+                         spectral_radius=rho, margin=margin, speed_refusal=refusal,
+                         capture_certified=_certified(pars, cc),
+                         lqr_damping=shaft_damping(lqr_design(planning_pars(pars, cc), cc.sqtoc.lqr), pars.h),
+                         notes=tuple(notes))
 
 
 @lru_cache(maxsize=64)
