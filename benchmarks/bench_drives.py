@@ -143,7 +143,8 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
     if pars != TABLE1:  # the tuning the scenarios use (tscontrol.control.tuning.default_controller_config)
         tun = derive_tuning(pars)
         res.update(f_n=tun.f_n, f_n_max=tun.f_n_max, sigma_Te=tun.sigma_Te, sigma_Tl_rate=tun.sigma_Tl_rate,
-                   noise_level=tun.noise_level, current_filter_gain=tun.current_filter_gain)
+                   noise_level=tun.noise_level, current_filter_gain=tun.current_filter_gain,
+                   capture_certified=tun.capture_certified, lqr_damping=tun.lqr_damping)
     stpm = AbstractSTPM(pars)
     # 1. STPM and the SQTOC's gap on the abstract plant
     cases = generate_cases(pars, n_cases, seed=0)
