@@ -494,11 +494,13 @@ def _wrapper(infos: dict, real: str, defines: dict, extra) -> tuple[str, str]:
                    OUT_FIELDS=_fields(i.outputs))
         )
         args = [f"  {w}_arg[{j}] = {'&' if p.nnz == 1 else ''}in->{p.field};" for j, p in enumerate(i.inputs)]
-        args += [f"  {w}_arg[{j}] = 0;" for j in range(len(i.inputs), i.sz_arg)]
         args += [f"  {w}_res[{j}] = {'&' if p.nnz == 1 else ''}out->{p.field};" for j, p in enumerate(i.outputs)]
-        args += [f"  {w}_res[{j}] = 0;" for j in range(len(i.outputs), i.sz_res)]
+        # the pointer slots past the ports are CasADi's scratch (its code sets each one before
+        # the call that reads it): cleared once in tsc_init, not in every call
+        scratch = [f"  {w}_arg[{j}] = 0;" for j in range(len(i.inputs), i.sz_arg)]
+        scratch += [f"  {w}_res[{j}] = 0;" for j in range(len(i.outputs), i.sz_res)]
         c_funcs.append(render("wrapper_function.c", SIGNATURE=i.signature(), UP=up, W=w, NAME=n, ARGS=_block(args)))
-        init.append(render("wrapper_init.c", NAME=n, W=w))
+        init.append(render("wrapper_init.c", NAME=n, W=w) + (_block(scratch) + "\n" if scratch else ""))
         check.append(render("wrapper_check.c", NAME=n, UP=up, K=k))
     guard = WRAPPER_NAME.upper() + "_H"
     h = render(
