@@ -373,3 +373,177 @@ CASADI_SYMBOL_EXPORT int main_f(const casadi_real** arg, casadi_real** res, casa
     other = out[out.index("casadi_f3("):out.index("/* main")]
     assert "a0=arg[0]? arg[0][0] : 0;" in other and "  res[0][0]=a0;" in other  # the caller's input
     assert out[out.index("/* main"):] == src[src.index("/* main"):]  # the MX body and the export as they were
+
+
+_SCRATCH_SRC = """/* part:(i0[2],i1)->(o0[3],o1) */
+static int casadi_f2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1;
+  a0=arg[0]? arg[0][1] : 0;
+  a1=arg[1]? arg[1][0] : 0;
+  if (res[0]!=0) res[0][0]=a0;
+  if (res[0]!=0) res[0][2]=a1;
+  if (res[1]!=0) res[1][0]=a1;
+  return 0;
+}
+
+/* main:(x[2],y)->(r[3],s) */
+static int casadi_f1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real **res1=res+2, *w00=w+4, w01;
+  const casadi_real **arg1=arg+2;
+  casadi_copy(arg[0], 2, w00);
+  w01 = arg[1] ? arg[1][0] : 0;
+  arg1[0]=w00;
+  arg1[1]=(&w01);
+  res1[0]=res[0];
+  res1[1]=res[1];
+  if (casadi_f2(arg1, res1, iw, w, 0)) return 1;
+  return 0;
+}
+"""
+
+
+def test_null_outputs_of_the_last_call_get_a_scratch_and_lose_their_tests():
+    """The last call's outputs handed through from the caller point at w[0..4) when null (no input
+    lies there, the SX callee uses no work vector); the callee then stores without tests."""
+    out = postprocess.scratch_null_outputs(_SCRATCH_SRC)
+    assert "  res1[0]=res[0] ? res[0] : w;\n  res1[1]=res[1] ? res[1] : w;\n" in out
+    out = postprocess.nonnull_internal_pointers(out)
+    part = out[:out.index("/* main")]
+    assert "  res[0][0]=a0;" in part and "  res[0][2]=a1;" in part and "  res[1][0]=a1;" in part
+    assert "if (res[" not in part
+    # a callee that uses the work vector, or an output larger than the free part: unchanged
+    uses_w = _SCRATCH_SRC.replace("  a0=arg[0]? arg[0][1] : 0;", "  a0=w[0];")
+    assert postprocess.scratch_null_outputs(uses_w) == uses_w
+    small = _SCRATCH_SRC.replace("*w00=w+4", "*w00=w+2")
+    assert postprocess.scratch_null_outputs(small) == small
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler")
+def test_controller_step_with_null_outputs_writes_the_others_unchanged(tmp_path):
+    """The generated step called with each output pointer null in turn (CasADi's convention allows
+    it) writes the other outputs exactly as with all three, and writes nothing through a null one."""
+    from tscontrol import DrivePars
+    from tscontrol.codegen import generate_controller
+
+    gen = generate_controller(DrivePars(), tmp_path / "gen")
+    c = tmp_path / "nullout.c"
+    c.write_text("""#include <stdio.h>
+#include <string.h>
+#include "tscontrol_controller.h"
+#include "tscontrol_casadi.h"
+static const casadi_real *arg[TSC_CONTROLLER_STEP_SZ_ARG];
+static casadi_real *res[TSC_CONTROLLER_STEP_SZ_RES];
+static casadi_real w[TSC_CONTROLLER_STEP_SZ_W];
+int main(void) {
+  casadi_real i_abc[3] = {1.5, -0.5, -1.0}, th = 0.3, vdc = 560., ref = -2., mode = 0., tick = 0., seq = 0.;
+  casadi_real mem[TSC_N_MEM], out[3][TSC_N_MEM + 3], ref_out[3][TSC_N_MEM + 3];
+  int n[3] = {3, TSC_N_MEM, TSC_N_DIAG}, j, k;
+  memcpy(mem, tsc_controller_mem_init, sizeof mem);
+  arg[0] = i_abc; arg[1] = &th; arg[2] = &vdc; arg[3] = &ref; arg[4] = &mode; arg[5] = mem;
+  arg[6] = &tick; arg[7] = &seq;
+  for (k = 0; k < 3; ++k) res[k] = ref_out[k];
+  if (controller_step(arg, res, 0, w, 0)) return 1;
+  for (j = 0; j < 3; ++j) {
+    for (k = 0; k < 3; ++k) { memset(out[k], 0x7f, sizeof out[k]); res[k] = k == j ? 0 : out[k]; }
+    if (controller_step(arg, res, 0, w, 0)) return 1;
+    for (k = 0; k < 3; ++k)
+      if (k != j && memcmp(out[k], ref_out[k], n[k] * sizeof(casadi_real))) { printf("differs %d %d\\n", j, k); return 2; }
+  }
+  printf("ok\\n");
+  return 0;
+}
+""")
+    exe = tmp_path / "nullout"
+    subprocess.run([compiler(), "-std=c99", "-O2", "-I", str(gen.out_dir), "-o", str(exe), str(c),
+                    *map(str, gen.library_sources), "-lm"], check=True)
+    r = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stdout
+
+
+def test_truth_values_become_int_variables():
+    src = """static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2;
+  a0=arg[0]? arg[0][0] : 0;
+  a1=arg[1]? arg[1][0] : 0;
+  a2=(a0<a1);
+  a1=(a2?a0:0);
+  a2=(!a2);
+  a0=(a2&&a0);
+  a1=(a1+a0);
+  if (res[0]!=0) res[0][0]=a1;
+  return 0;
+}
+"""
+    out = postprocess.int_truth_values(src)
+    body = out[out.index("{"):]
+    assert "  casadi_real a0, a1, a2, a3;\n  int b0, b1, b2;\n" in body
+    assert "b0=(a0<a1);" in body and "a2=(b0?a0:0);" in body and "b1=(!b0);" in body
+    assert "b2=(b1&&a0!=0.);" in body and "a3=(a2+(casadi_real)b2);" in body and "res[0][0]=a3;" in body
+    # CasADi's if_else(c, x, y): one selection, +0. as the sum added it
+    pair = src.replace("  a2=(!a2);\n  a0=(a2&&a0);\n  a1=(a1+a0);",
+                       "  a2=(!a2);\n  a0=(a2?a0:0);\n  a1=(a1+a0);")
+    fused = postprocess.int_truth_values(pair)
+    assert "  a4=((b0?a0:a0)+0.);\n  if (res[0]!=0) res[0][0]=a4;" in fused and "b1=" not in fused
+    assert "  casadi_real a0, a1, a4;\n  int b0;\n" in fused  # the variables that are still assigned
+    # not a straight-line SX body: unchanged
+    loop = src.replace("  return 0;", "  for (;;) {}\n  return 0;")
+    assert postprocess.int_truth_values(loop) == loop
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler")
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_int_truth_values_keep_every_value(tmp_path, real):
+    """A CasADi SX function full of tests, compiled with and without the int truth values: the
+    same bits of every output on special values (NaN, +-0, +-inf), signed zeros included (a NaN
+    is compared as NaN: gcc does not keep the sign of a NaN through a negation or a selection)."""
+    import casadi as ca
+
+    x, y, z = (ca.SX.sym(n) for n in "xyz")
+    c = ca.logic_or(x < y, ca.logic_and(y <= z, ca.logic_not(x == z)))
+    outs = [ca.if_else(c, x * y, z - x), c + x, ca.if_else(ca.logic_not(x != y), -0.0 * z, y) + (z > 0),
+            ca.fmax(ca.if_else(c, x, 0.0), z) * c, ca.logic_and(x, y) - ca.logic_or(z, x),
+            ca.if_else(x < y, z, -z), ca.if_else(y >= z, ca.fmax(x, 0.0), ca.sin(z)) * 2.0]
+    f = ca.Function("f", [x, y, z], [ca.vertcat(*outs)])
+    cg = ca.CodeGenerator("t_raw", {"with_header": False, "casadi_real": real})
+    cg.add(f)
+    # fmin/fmax as the pipeline writes them (libm's may return either zero of fmax(+0, -0))
+    raw = postprocess.inline_fmin_fmax(postprocess.static_helpers(cg.dump()))
+    variants = {"plain": raw, "int": postprocess.int_truth_values(raw)}
+    assert variants["int"] != raw and "int b0" in variants["int"]
+    assert variants["int"].count("+0.);") >= 3  # the if_else pairs fused
+    vals = "0., -0., 1., -2.5, NAN, INFINITY, -INFINITY, 3."
+    results = {}
+    for name, text in variants.items():
+        text = postprocess.mark_unused_parameters(postprocess.explicit_truth_values(text))
+        if real == "float":
+            text = postprocess.float_code(text)
+        (tmp_path / f"{name}.c").write_text(text + f"""
+#include <stdio.h>
+#include <string.h>
+int main(void) {{
+  const {real} v[] = {{{vals}}};
+  {real} a[3], r[7];
+  const {real} *arg[3] = {{a, a + 1, a + 2}};
+  {real} *res[1] = {{r}};
+  unsigned char b[sizeof r[0]];
+  int i, j, k, m;
+  for (i = 0; i < 8; ++i) for (j = 0; j < 8; ++j) for (k = 0; k < 8; ++k) {{
+    a[0] = v[i]; a[1] = v[j]; a[2] = v[k];
+    f(arg, res, 0, 0, 0);
+    for (m = 0; m < 7; ++m) {{
+      unsigned int q;
+      if (r[m] != r[m]) {{ printf(" nan"); continue; }}  /* any NaN (gcc keeps no NaN sign) */
+      memcpy(b, &r[m], sizeof r[m]);
+      printf(" ");
+      for (q = 0; q < sizeof r[m]; ++q) printf("%02x", b[q]);
+    }}
+    printf("\\n");
+  }}
+  return 0;
+}}
+""")
+        exe = tmp_path / name
+        subprocess.run([compiler(), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
+                        "-Wno-unused-function", "-o", str(exe), str(tmp_path / f"{name}.c"), "-lm"], check=True)
+        results[name] = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout
+    assert results["int"] == results["plain"] and len(results["int"].splitlines()) == 512

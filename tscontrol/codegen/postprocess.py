@@ -20,6 +20,17 @@ CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
   write them into the caller's arrays, instead of into its work vector followed by a
   ``casadi_copy`` of each (the controller step's 108 outputs: about 500 instructions per
   call on x86-64); the values are the same;
+* :func:`scratch_null_outputs`: where such a last call writes the caller's arrays
+  (``res1[k]=res[j];``), a null output pointer of the caller is replaced by the start of the
+  work vector (``res1[k]=res[j] ? res[j] : w;``, a part of the work vector no input of that
+  call lies in, and which the callee, an SX function, does not use), so that the callee need
+  not test the pointer before each store (the controller step's memory and diagnostics: 98
+  tests); a null output still receives nothing the caller sees;
+* :func:`int_truth_values`: in the SX functions, every assignment gets its own variable and
+  the results of comparisons and logic ops are ``int`` variables, not reals that are tested
+  against ``0.`` again (about 100 Thumb-2 instructions of the controller step's LQR period);
+  CasADi's ``if_else(c, x, y)`` pairs, ``(c?x:0)+(!c?y:0)``, become ``((c?x:y)+0.)``; the
+  same values;
 * :func:`int_free_switches`: the case index of an MX switch (``casadi.Function.conditional``)
   is a real; CasADi converts it with ``casadi_to_int``, a cast to the 64-bit ``casadi_int``,
   which 32-bit ARM makes a library call (``__aeabi_f2lz``, ``__aeabi_d2lz``); a two-case
@@ -333,6 +344,62 @@ def direct_outputs(text: str) -> str:
     return "".join(out)
 
 
+_DECL_OFFSET = re.compile(r"\*w\d+=w\+(\d+)\b")
+
+
+def scratch_null_outputs(text: str) -> str:
+    """Give the last call of an MX function a work-vector scratch for a null output of its caller.
+
+    After :func:`direct_outputs` the last call of an MX function may write straight into the
+    caller's arrays (``res1[1]=res[1];``), which CasADi's convention allows to be null; the
+    callee then tests the pointer before every store.  Where the callee uses no work vector (an
+    SX function: ``w`` appears only in its parameter list) and every work pointer of the caller
+    starts at ``w+n`` or later, with ``n`` at least the size of each such output, ``res1[k]=res[j]
+    ? res[j] : w;`` points a null output at ``w[0 .. n)``: no input of the call lies there (the
+    inputs are the work pointers, the caller's scalars and its own inputs), the callee only
+    writes its outputs (never reads them), and the values written to a real output are the same.
+    :func:`nonnull_internal_pointers` then drops the callee's tests.
+    """
+    sigs = {m.group(5): m for m in _SIGNATURE.finditer(text)}
+    sizes = {}  # C name -> sizes of its outputs
+    for name, m in sigs.items():
+        sizes[name] = [int(x.group(1)) if x else 1 for x in
+                       (re.search(r"\[(\d+)\]", o) for o in m.group(3).split(","))] if m.group(3).strip() else []
+
+    def callee_uses_w(name):
+        m = sigs[name]
+        b0 = text.index("{", m.end())
+        body = text[b0 + 1:_matching_brace(text, b0)]
+        return re.search(r"\bw\b", body.replace("(void)w;", "")) is not None
+
+    out, pos = [], 0
+    for f in _FUNC_DEF.finditer(text):
+        open_brace = f.end() - 1
+        close = _matching_brace(text, open_brace)
+        body = text[open_brace : close + 1]
+        m = _LAST_CALL_DIRECT.search(body)
+        if m is None or m.end() != len(body) or m.group("callee") not in sigs or callee_uses_w(m.group("callee")):
+            continue
+        offs = [int(o) for o in _DECL_OFFSET.findall(body)]
+        outs = sizes[m.group("callee")]
+        n = min(offs) if offs else 0
+        sets = re.findall(r"res1\[(\d+)\]=res\[(\d+)\];", m.group("set"))
+        if not sets or not offs or any(int(k) >= len(outs) or outs[int(k)] > n for k, _ in sets):
+            continue
+        new_set = re.sub(r"res1\[(\d+)\]=res\[(\d+)\];", r"res1[\1]=res[\2] ? res[\2] : w;", m.group("set"))
+        out += [text[pos:open_brace], body[: m.start("set")], new_set, body[m.end("set"):]]
+        pos = close + 1
+    out.append(text[pos:])
+    return "".join(out)
+
+
+_LAST_CALL_DIRECT = re.compile(
+    r"(?P<set>(?:  res1\[\d+\]=(?:w\d+|res\[\d+\]);\n)+)"
+    r"  if \((?P<callee>casadi_f\d+)\(arg1, res1, iw, w, 0\)\) return 1;\n"
+    r"  return 0;\n\}"
+)
+
+
 _IF_INDEX = "  if (arg[0] ? casadi_to_int(*arg[0]) : 0) {\n"
 _SWITCH_INDEX = "  switch (arg[0] ? casadi_to_int(*arg[0]) : 0) {\n"
 
@@ -348,6 +415,156 @@ def int_free_switches(text: str) -> str:
     """
     text = text.replace(_IF_INDEX, "  if (arg[0] ? (*arg[0] >= 1. || *arg[0] <= -1.) : 0) {\n")
     return text.replace(_SWITCH_INDEX, "  switch (arg[0] ? (int) *arg[0] : 0) {\n")
+
+
+_SX_DECL = re.compile(r"^  casadi_real (a\d+(?:, a\d+)*);$")
+_SX_ASSIGN = re.compile(r"^  (a\d+)=(.*);$")
+_WORK_VAR = re.compile(r"\ba\d+\b")
+_CMP = re.compile(r"^\((a\d+)(<|<=|==|!=)(a\d+)\)$")
+_LOGIC = re.compile(r"^\((a\d+)(&&|\|\|)(a\d+)\)$")
+_NEG = re.compile(r"^\(!(a\d+)\)$")
+_SELECT = re.compile(r"^\((a\d+)\?(a\d+):0\)$")
+
+
+def int_truth_values(text: str) -> str:
+    """Truth values of CasADi's SX code as ``int`` variables instead of reals.
+
+    CasADi keeps every intermediate in a real work variable, truth values too: ``a3=(a1<a2);``
+    stores ``1.`` or ``0.`` and ``a5=(a3?a4:0);`` tests it against zero again (on ARMv7 VFP a
+    compare, a flag transfer and two conditional moves to make the real, then another compare
+    and transfer to test it).  In a straight-line SX body (assignments to ``aN``, output
+    stores, ``return``), every assignment gets a variable of its own (static single
+    assignment: ``a3`` assigned twice becomes two variables), and the results of comparisons,
+    ``!``, ``&&`` and ``||`` become ``int`` variables ``bN`` (the C value of the test, 0 or
+    1).  Where such a value is tested it is used as it is; where it enters arithmetic, a
+    store or a call it converts to exactly ``0.`` or ``1.``, the value the real held.  A real
+    tested as a truth value is compared with ``0.`` (as :func:`explicit_truth_values` writes
+    it; ``NaN`` is true in both); an ``int`` read as a value is converted explicitly,
+    ``(casadi_real)bN`` (two of them would otherwise be added or multiplied as integers).
+    CasADi's ``if_else`` pairs then become one selection (:func:`_fused_selections`).  The same
+    values, signed zeros included (a NaN stays a NaN; gcc keeps no NaN's sign either way).
+    Bodies of any other shape are left as they are.
+    """
+    out, pos = [], 0
+    for f in _FUNC_DEF.finditer(text):
+        open_brace = f.end() - 1
+        close = _matching_brace(text, open_brace)
+        new = _int_truth_body(text[open_brace + 1 : close])
+        if new is not None:
+            out += [text[pos : open_brace + 1], new]
+            pos = close
+    out.append(text[pos:])
+    return "".join(out)
+
+
+def _int_truth_body(body: str):
+    lines = body.split("\n")
+    decl = [i for i, ln in enumerate(lines) if _SX_DECL.match(ln)]
+    if not decl:
+        return None
+    for i, ln in enumerate(lines):
+        st = ln.strip()
+        if i in decl or not st or st.startswith("(void)") or st == "return 0;" or _SX_ASSIGN.match(ln):
+            continue
+        if re.fullmatch(r"(?:if \(res\[\d+\]!=0\) )?res\[\d+\]\[\d+\]=a\d+;", st):
+            continue
+        return None  # not a straight-line SX body
+    cur = {}  # CasADi's variable -> (new name, is int)
+    reals, ints = [], []
+
+    def ref(v):
+        if v not in cur:
+            raise TscontrolError(f"codegen: {v} read before it is assigned")
+        return cur[v]
+
+    def truth(v):  # v in a truth context
+        name, is_int = ref(v)
+        return name if is_int else f"{name}!=0."
+
+    def value(v):  # v where a value is read: an int converted (C would add two ints as ints)
+        name, is_int = ref(v)
+        return f"(casadi_real){name}" if is_int else name
+
+    new_lines = []
+    for i, ln in enumerate(lines):
+        if i in decl:
+            continue
+        m = _SX_ASSIGN.match(ln)
+        if not m:
+            new_lines.append(_WORK_VAR.sub(lambda x: value(x.group(0)), ln) if "=a" in ln else ln)
+            continue
+        target, rhs = m.group(1), m.group(2)
+        is_int = True
+        if mm := _CMP.match(rhs):
+            expr = f"({value(mm.group(1))}{mm.group(2)}{value(mm.group(3))})"
+        elif mm := _LOGIC.match(rhs):
+            expr = f"({truth(mm.group(1))}{mm.group(2)}{truth(mm.group(3))})"
+        elif mm := _NEG.match(rhs):
+            name, was_int = ref(mm.group(1))
+            expr = f"(!{name})" if was_int else f"({name}==0.)"
+        elif mm := _SELECT.match(rhs):
+            expr, is_int = f"({truth(mm.group(1))}?{value(mm.group(2))}:0)", False
+        else:
+            expr, is_int = _WORK_VAR.sub(lambda x: value(x.group(0)), rhs), False
+        names = ints if is_int else reals
+        name = f"{'b' if is_int else 'a'}{len(names)}"
+        names.append(name)
+        cur[target] = (name, is_int)
+        new_lines.append(f"  {name}={expr};")
+    new_lines = _fused_selections(new_lines)
+    assigned = {m.group(1) for m in map(re.compile(r"^  ([ab]\d+)=").match, new_lines) if m}
+    head = []
+    for kind, names in (("casadi_real", reals), ("int", ints)):
+        names = [n for n in names if n in assigned]
+        for k in range(0, len(names), 12):
+            head.append(f"  {kind} {', '.join(names[k:k + 12])};")
+    at = decl[0]
+    return "\n".join(new_lines[:at] + head + new_lines[at:])
+
+
+_SSA_DEF = re.compile(r"^  ([ab]\d+)=(.*);$")
+_SSA_NAME = re.compile(r"\b[ab]\d+\b")
+
+
+def _fused_selections(lines):
+    """``if_else`` pairs of :func:`int_truth_values`'s single-assignment body as one selection.
+
+    ``p=(c?x:0); n=(!c); q=(n?y:0); r=(p+q);`` (CasADi's ``if_else(c, x, y)``) becomes
+    ``r=((c?x:y)+0.);`` where ``p`` and ``q`` are read only by the sum (``n`` goes too if nothing
+    else reads it): the sum added ``+0`` to the selected operand, as ``+0.`` does (``-0`` gives
+    ``+0``, NaN stays NaN); the other operand is not read in either form."""
+    defs, uses = {}, {}
+    for i, ln in enumerate(lines):
+        m = _SSA_DEF.match(ln)
+        rhs = m.group(2) if m else ln
+        for v in _SSA_NAME.findall(rhs):
+            uses[v] = uses.get(v, 0) + 1
+        if m:
+            defs[m.group(1)] = (i, m.group(2))
+    drop, edit = set(), {}
+    for r, (i, rhs) in defs.items():
+        m = re.fullmatch(r"\((a\d+)\+(a\d+)\)", rhs)
+        if not m:
+            continue
+        for p, q in ((m.group(1), m.group(2)), (m.group(2), m.group(1))):
+            if p not in defs or q not in defs or uses.get(p) != 1 or uses.get(q) != 1 or {p, q} & drop:
+                continue
+            sp = re.fullmatch(r"\((b\d+|a\d+!=0\.)\?(a\d+):0\)", defs[p][1])
+            sq = re.fullmatch(r"\((b\d+)\?(a\d+):0\)", defs[q][1])
+            if not (sp and sq) or sq.group(1) not in defs:
+                continue
+            c, n = sp.group(1), sq.group(1)
+            neg = defs[n][1]
+            if neg != (f"(!{c})" if c.startswith("b") else f"({c[:-4]}==0.)"):
+                continue
+            edit[i] = f"  {r}=(({c}?{sp.group(2)}:{sq.group(2)})+0.);"
+            drop |= {defs[p][0], defs[q][0]}
+            uses[n] -= 1
+            break
+    for n, (i, rhs) in defs.items():  # negations no longer read
+        if n.startswith("b") and uses.get(n, 0) == 0 and re.fullmatch(r"\(!b\d+\)|\(a\d+==0\.\)", rhs):
+            drop.add(i)
+    return [edit.get(i, ln) for i, ln in enumerate(lines) if i not in drop]
 
 
 _SIGNATURE = re.compile(r"/\* (\w+):\((.*?)\)->\((.*?)\) \*/\n(static int|CASADI_SYMBOL_EXPORT int) (casadi_f\d+)\(")
@@ -388,6 +605,8 @@ def nonnull_internal_pointers(text: str) -> str:
             return re.search(rf"\*{v}=w\+\d+\b", body) is not None
         if re.fullmatch(r"wr\d+", v):
             return re.search(rf"\b{v} = arg\[\d+\] \? arg\[\d+\] : casadi_zeros;", body) is not None
+        if re.fullmatch(r"res\[(\d+)\] \? res\[\1\] : w", v):  # scratch_null_outputs
+            return True
         return False
 
     # per call: which argument / result positions are non-null, in terms of the caller's own
@@ -460,10 +679,12 @@ def postprocess(text: str, float_type: bool, notes: list | None = None, header: 
     if header is not None:
         text = include_own_header(text, header)
         text = direct_outputs(text)  # before static_helpers: a helper it leaves unused stays non-static
+        text = scratch_null_outputs(text)
         text = static_helpers(text)
         text = inline_fmin_fmax(text)
         text = int_free_switches(text)
         text = nonnull_internal_pointers(text)
+        text = int_truth_values(text)
     text = explicit_truth_values(text)
     text = mark_unused_parameters(text)
     if float_type:
