@@ -29,8 +29,10 @@ CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
 * :func:`int_truth_values`: in the SX functions, every assignment gets its own variable and
   the results of comparisons and logic ops are ``int`` variables, not reals that are tested
   against ``0.`` again (about 100 Thumb-2 instructions of the controller step's LQR period);
-  CasADi's ``if_else(c, x, y)`` pairs, ``(c?x:0)+(!c?y:0)``, become ``((c?x:y)+0.)``; the
-  same values;
+  CasADi's ``if_else(c, x, y)`` pairs, ``(c?x:0)+(!c?y:0)``, become ``((c?x:y)+0.)``, and a
+  symmetric box ``fmin(fmax(x, -c), c)`` becomes ``(fabs(x)<=c?x:(x>0.?c:-c))`` (the memory's
+  and the measurements' boxes: about 240 Thumb-2 instructions of the LQR period); the same
+  values;
 * :func:`int_free_switches`: the case index of an MX switch (``casadi.Function.conditional``)
   is a real; CasADi converts it with ``casadi_to_int``, a cast to the 64-bit ``casadi_int``,
   which 32-bit ARM makes a library call (``__aeabi_f2lz``, ``__aeabi_d2lz``); a two-case
@@ -51,6 +53,7 @@ Comments and string literals are left untouched.
 
 from __future__ import annotations
 
+import math
 import re
 
 from tscontrol.errors import TscontrolError
@@ -441,7 +444,8 @@ def int_truth_values(text: str) -> str:
     tested as a truth value is compared with ``0.`` (as :func:`explicit_truth_values` writes
     it; ``NaN`` is true in both); an ``int`` read as a value is converted explicitly,
     ``(casadi_real)bN`` (two of them would otherwise be added or multiplied as integers).
-    CasADi's ``if_else`` pairs then become one selection (:func:`_fused_selections`).  The same
+    CasADi's ``if_else`` pairs then become one selection (:func:`_fused_selections`) and the
+    symmetric boxes one test of the absolute value (:func:`_boxes`).  The same
     values, signed zeros included (a NaN stays a NaN; gcc keeps no NaN's sign either way).
     Bodies of any other shape are left as they are.
     """
@@ -511,7 +515,7 @@ def _int_truth_body(body: str):
         names.append(name)
         cur[target] = (name, is_int)
         new_lines.append(f"  {name}={expr};")
-    new_lines = _fused_selections(new_lines)
+    new_lines = _boxes(_fused_selections(new_lines))
     assigned = {m.group(1) for m in map(re.compile(r"^  ([ab]\d+)=").match, new_lines) if m}
     head = []
     for kind, names in (("casadi_real", reals), ("int", ints)):
@@ -564,6 +568,45 @@ def _fused_selections(lines):
     for n, (i, rhs) in defs.items():  # negations no longer read
         if n.startswith("b") and uses.get(n, 0) == 0 and re.fullmatch(r"\(!b\d+\)|\(a\d+==0\.\)", rhs):
             drop.add(i)
+    return [edit.get(i, ln) for i, ln in enumerate(lines) if i not in drop]
+
+
+_NUMBER = re.compile(r"-?(?:\d+\.\d*(?:e[+-]?\d+)?|\.\d+(?:e[+-]?\d+)?|\d+e[+-]?\d+)")
+
+
+def _boxes(lines):
+    """A symmetric box ``casadi_fmin(casadi_fmax(x, -c), c)`` (``c > 0`` a literal) as
+    ``(fabs(x)<=c?x:(x>0.?c:-c))`` in :func:`int_truth_values`'s single-assignment body, where
+    the inner ``fmax`` is read only by the ``fmin``: one compare of ``|x|`` on the way of a value
+    inside the box instead of two compares and two selections.  The same value for every ``x``:
+    inside the box, its ends and ``-0`` included, ``x`` (``fmax(-0, -c)`` is ``-0``, and a tie
+    returns the end, the same number); above it ``c``; below it and NaN ``-c`` (``fmax(NaN, -c)``
+    is ``-c``).  (An asymmetric box as ``x>lo&&x<hi`` made no difference on Thumb-2.)"""
+    consts, defs, uses = {}, {}, {}
+    for i, ln in enumerate(lines):
+        m = _SSA_DEF.match(ln)
+        rhs = m.group(2) if m else ln
+        for v in _SSA_NAME.findall(rhs):
+            uses[v] = uses.get(v, 0) + 1
+        if m:
+            defs[m.group(1)] = (i, rhs)
+            if _NUMBER.fullmatch(rhs):
+                consts[m.group(1)] = float(rhs)
+    drop, edit = set(), {}
+    for z, (i, rhs) in defs.items():
+        m = re.fullmatch(r"casadi_fmin\((a\d+),(a\d+)\)", rhs)
+        if not m or m.group(1) not in defs or uses.get(m.group(1)) != 1:
+            continue
+        y, hi = m.groups()
+        mi = re.fullmatch(r"casadi_fmax\((a\d+),(a\d+)\)", defs[y][1])
+        if not mi:
+            continue
+        x, lo = mi.groups()
+        c = consts.get(hi)
+        if c is None or not 0.0 < c < math.inf or consts.get(lo) != -c:
+            continue
+        edit[i] = f"  {z}=(fabs({x})<={hi}?{x}:({x}>0.?{hi}:{lo}));"
+        drop.add(defs[y][0])
     return [edit.get(i, ln) for i, ln in enumerate(lines) if i not in drop]
 
 
