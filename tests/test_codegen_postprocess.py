@@ -503,7 +503,9 @@ def test_int_truth_values_keep_every_value(tmp_path, real):
     outs = [ca.if_else(c, x * y, z - x), c + x, ca.if_else(ca.logic_not(x != y), -0.0 * z, y) + (z > 0),
             ca.fmax(ca.if_else(c, x, 0.0), z) * c, ca.logic_and(x, y) - ca.logic_or(z, x),
             ca.if_else(x < y, z, -z), ca.if_else(y >= z, ca.fmax(x, 0.0), ca.sin(z)) * 2.0,
-            ca.fmin(ca.fmax(x, -2.5), 2.5), ca.fmin(ca.fmax(y * z, -1.0), 1.0) + ca.fmin(ca.fmax(z, 0.0), 1.0)]
+            ca.fmin(ca.fmax(x, -2.5), 2.5), ca.fmin(ca.fmax(y * z, -1.0), 1.0) + ca.fmin(ca.fmax(z, 0.0), 1.0),
+            x / ca.copysign(ca.fmax(ca.fabs(y), 1.0), y),
+            ca.if_else(ca.fabs(z) <= 2.5, z, 0.0) + ca.if_else(z > 2.5, 2.5, 0.0) - ca.if_else(z < -2.5, 2.5, 0.0)]
     f = ca.Function("f", [x, y, z], [ca.vertcat(*outs)])
     cg = ca.CodeGenerator("t_raw", {"with_header": False, "casadi_real": real})
     cg.add(f)
@@ -512,7 +514,9 @@ def test_int_truth_values_keep_every_value(tmp_path, real):
     variants = {"plain": raw, "int": postprocess.int_truth_values(raw)}
     assert variants["int"] != raw and "int b0" in variants["int"]
     assert variants["int"].count("+0.);") >= 3  # the if_else pairs fused
-    assert variants["int"].count("=(fabs(a") == 2  # the symmetric boxes (not the box [0, 1])
+    assert variants["int"].count("=(fabs(a") == 4  # two symmetric boxes (not [0, 1]), the divisor, the saturation
+    assert "?a" in variants["int"] and ":copysign(" in variants["int"]
+    assert "+0.:(a" in variants["int"]  # the saturation that maps NaN to 0, one chain of tests
     vals = "0., -0., 1., -2.5, NAN, INFINITY, -INFINITY, 3., 2.5, -1."  # the boxes' ends too
     results = {}
     for name, text in variants.items():
@@ -524,7 +528,7 @@ def test_int_truth_values_keep_every_value(tmp_path, real):
 #include <string.h>
 int main(void) {{
   const {real} v[] = {{{vals}}};
-  {real} a[3], r[9];
+  {real} a[3], r[11];
   const {real} *arg[3] = {{a, a + 1, a + 2}};
   {real} *res[1] = {{r}};
   unsigned char b[sizeof r[0]];
@@ -532,7 +536,7 @@ int main(void) {{
   for (i = 0; i < 10; ++i) for (j = 0; j < 10; ++j) for (k = 0; k < 10; ++k) {{
     a[0] = v[i]; a[1] = v[j]; a[2] = v[k];
     f(arg, res, 0, 0, 0);
-    for (m = 0; m < 9; ++m) {{
+    for (m = 0; m < 11; ++m) {{
       unsigned int q;
       if (r[m] != r[m]) {{ printf(" nan"); continue; }}  /* any NaN (gcc keeps no NaN sign) */
       memcpy(b, &r[m], sizeof r[m]);

@@ -31,8 +31,10 @@ CasADi writes C that ``-std=c99 -O2 -Wall -Wextra -Werror -pedantic`` (and, for
   against ``0.`` again (about 100 Thumb-2 instructions of the controller step's LQR period);
   CasADi's ``if_else(c, x, y)`` pairs, ``(c?x:0)+(!c?y:0)``, become ``((c?x:y)+0.)``, and a
   symmetric box ``fmin(fmax(x, -c), c)`` becomes ``(fabs(x)<=c?x:(x>0.?c:-c))`` (the memory's
-  and the measurements' boxes: about 240 Thumb-2 instructions of the LQR period); the same
-  values;
+  and the measurements' boxes: about 240 Thumb-2 instructions of the LQR period) and a guarded
+  divisor ``copysign(fmax(fabs(d), c), d)`` ``(fabs(d)>=c?d:copysign(c,d))`` (the PTC's: 50),
+  and the saturation ``(|x|<=B?x:0)+(B<x?B:0)-(x<-B?B:0)`` one chain of tests (the LQR test's
+  sanitised inputs: 55); the same values;
 * :func:`int_free_switches`: the case index of an MX switch (``casadi.Function.conditional``)
   is a real; CasADi converts it with ``casadi_to_int``, a cast to the 64-bit ``casadi_int``,
   which 32-bit ARM makes a library call (``__aeabi_f2lz``, ``__aeabi_d2lz``); a two-case
@@ -581,7 +583,13 @@ def _boxes(lines):
     inside the box instead of two compares and two selections.  The same value for every ``x``:
     inside the box, its ends and ``-0`` included, ``x`` (``fmax(-0, -c)`` is ``-0``, and a tie
     returns the end, the same number); above it ``c``; below it and NaN ``-c`` (``fmax(NaN, -c)``
-    is ``-c``).  (An asymmetric box as ``x>lo&&x<hi`` made no difference on Thumb-2.)"""
+    is ``-c``).  (An asymmetric box as ``x>lo&&x<hi`` made no difference on Thumb-2.)  Likewise a
+    guarded divisor ``copysign(fmax(fabs(d), c), d)`` becomes ``(fabs(d)>=c?d:copysign(c,d))``:
+    ``d`` where ``|d| >= c`` (``fmax`` gives ``|d|``, or ``c = |d|`` on a tie, and ``copysign``
+    restores ``d``), else ``copysign(c, d)``, a NaN ``d`` included (``fmax(NaN, c)`` is ``c``).
+    And the saturation ``(|x|<=B?x:0) + (B<x?B:0) - (x<-B?B:0)`` (NaN to 0; the SQTOC's
+    ``_sanitise``) becomes ``(fabs(x)<=B?x+0.:(B<x?B:(x<-B?-B:0.)))``: inside ``x+0`` (as the
+    sums added ``+0``), above ``B``, below ``-B``, NaN ``+0``, as before."""
     consts, defs, uses = {}, {}, {}
     for i, ln in enumerate(lines):
         m = _SSA_DEF.match(ln)
@@ -607,6 +615,61 @@ def _boxes(lines):
             continue
         edit[i] = f"  {z}=(fabs({x})<={hi}?{x}:({x}>0.?{hi}:{lo}));"
         drop.add(defs[y][0])
+    # a saturation that maps NaN to 0, (|x|<=B?x:0) + (B<x?B:0) - (x<-B?B:0): one chain of tests
+    for w_, (i, rhs) in defs.items():
+        m = re.fullmatch(r"\((a\d+)-(a\d+)\)", rhs)
+        if not m or i in edit:
+            continue
+        t, v = m.groups()
+        chain = [t, v]
+        if any(n not in defs or uses.get(n) != 1 for n in chain):
+            continue
+        mt = re.fullmatch(r"\((a\d+)\+(a\d+)\)", defs[t][1])
+        mv = re.fullmatch(r"\((b\d+)\?(a\d+):0\)", defs[v][1])
+        if not (mt and mv):
+            continue
+        q, s_ = mt.groups()
+        u, bv = mv.groups()
+        chain += [q, s_, u]
+        if any(n not in defs or uses.get(n) != 1 for n in (q, s_, u)):
+            continue
+        mq = re.fullmatch(r"\((b\d+)\?(a\d+):0\)", defs[q][1])
+        ms = re.fullmatch(r"\((b\d+)\?(a\d+):0\)", defs[s_][1])
+        if not (mq and ms):
+            continue
+        p_, x = mq.groups()
+        r_, bs = ms.groups()
+        chain += [p_, r_]
+        if any(n not in defs or uses.get(n) != 1 for n in (p_, r_)):
+            continue
+        mp = re.fullmatch(r"\((a\d+)<=(a\d+)\)", defs[p_][1])
+        mr = re.fullmatch(r"\((a\d+)<(a\d+)\)", defs[r_][1])
+        mu = re.fullmatch(r"\((a\d+)<(a\d+)\)", defs[u][1])
+        if not (mp and mr and mu) or defs.get(mp.group(1), (0, ""))[1] != f"casadi_fabs({x})":
+            continue
+        big = consts.get(mp.group(2))
+        if (big is None or not 0.0 < big < math.inf or mr.groups() != (mp.group(2), x) or bs != mp.group(2)
+                or bv != mp.group(2) or mu.group(1) != x or consts.get(mu.group(2)) != -big):
+            continue
+        b_, nb = mp.group(2), mu.group(2)
+        edit[i] = f"  {w_}=(fabs({x})<={b_}?{x}+0.:({b_}<{x}?{b_}:({x}<{nb}?{nb}:0.)));"
+        drop |= {defs[n][0] for n in chain}
+        if uses.get(mp.group(1)) == 1:
+            drop.add(defs[mp.group(1)][0])
+    # the guarded divisors
+    for z, (i, rhs) in defs.items():
+        m = re.fullmatch(r"copysign\((a\d+),(a\d+)\)", rhs)
+        if not m or m.group(1) not in defs or uses.get(m.group(1)) != 1 or i in edit:
+            continue
+        g, d = m.groups()
+        mg = re.fullmatch(r"casadi_fmax\((a\d+),(a\d+)\)", defs[g][1])
+        if not mg or mg.group(1) not in defs or uses.get(mg.group(1)) != 1:
+            continue
+        a, c = mg.groups()
+        if defs[a][1] != f"casadi_fabs({d})" or not 0.0 < consts.get(c, -1.0) < math.inf:
+            continue
+        edit[i] = f"  {z}=(fabs({d})>={c}?{d}:copysign({c},{d}));"
+        drop |= {defs[g][0], defs[a][0]}
     return [edit.get(i, ln) for i, ln in enumerate(lines) if i not in drop]
 
 
