@@ -7,8 +7,12 @@ reaching the target in ``N`` samples is a linear feasibility problem::
     |x0_k| <= x0_hat,  k = 1..N    (x0 is linear between samples: exact)
     |u_k| <= u_hat
 
-solved by scipy's HiGHS (``linprog(method="highs")``); ``N*`` is found by doubling and
-bisection on ``N``.  The point target is imposed on ``(x0, x2, x3)`` (``x1`` follows from
+solved by HiGHS (``highspy``); ``N*`` is found by doubling and bisection on ``N``.  The LPs
+are not rebuilt per ``N``: one HiGHS model per horizon (``64 2^k`` samples), indexed from the
+end so that ``N`` only changes variable bounds, is kept per solver and every bisection step
+starts the dual simplex from the last basis; a case's first LP starts from the geometric
+guess (:func:`tscontrol.optimal.stpm.geometric_guesses`) sampled onto the LP.  Each case starts
+afresh, so a result does not depend on the cases solved before it.  The point target is imposed on ``(x0, x2, x3)`` (``x1`` follows from
 the invariant of eq. (11)).  No sampled controller with this period reaches the target
 sooner, and ``N* h >= T_STPM`` (a sampled control is one admissible continuous one).
 
@@ -30,11 +34,9 @@ tightens with ``M``.
 from __future__ import annotations
 
 import time
-from collections import OrderedDict
 
+import highspy
 import numpy as np
-import scipy.sparse as sp
-from scipy.optimize import linprog
 
 from tscontrol.errors import InputError, SolverError
 from tscontrol.models.abstract import abstract_model
@@ -45,25 +47,85 @@ from tscontrol.targets import BAND_FRACTION, band_halfwidth
 
 #: Default number of samples the settle bracket holds the state in the band.
 SETTLE_M = 120
-#: Constraint matrices kept per solver (keyed by the LP's shape: target and N, or N and M).
-LP_CACHE_SIZE = 256
+#: Smallest horizon (samples) a kept HiGHS model is built for; it is built again, twice as long, when
+#: a longer horizon is asked for.
+MODEL_MIN_HORIZON = 64
+
+_INF = highspy.kHighsInf
+_OPTIMAL, _INFEASIBLE = highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible
 
 
-class _LP:
-    """One feasibility LP shape ``A_ub z <= b_ub``, ``A_eq z = b_eq``, ``lb <= z <= ub`` (zero
-    objective): the constraint matrices are built once per shape and reused for every right-hand
-    side and bound; :meth:`solve` calls ``scipy.optimize.linprog(method="highs" | "highs-ipm")``.
+class _Model:
+    """One feasibility LP (zero objective) kept in a HiGHS model between solves.
+
+    ``row_lo <= A z <= row_hi``, ``col_lo <= z <= col_hi``: the matrix ``A`` (scipy COO parts)
+    is passed once; :meth:`solve` changes only the bounds named and runs HiGHS's dual simplex
+    from the last basis (any basis is dual feasible with a zero objective, so a warm start is
+    exact).  :meth:`reset` drops the basis (every case starts from scratch, so a result does not
+    depend on the cases solved before it).  If the simplex cannot decide, it is run again from
+    scratch and then with the interior point method before ``SolverError`` is raised.
     """
 
-    def __init__(self, n, A_ub, A_eq):
-        self.n = int(n)
-        self.A_ub, self.A_eq = A_ub, A_eq
-        self.n_ub = 0 if A_ub is None else A_ub.shape[0]
+    def __init__(self, n_col, n_row, rows, cols, vals, row_lo, row_hi):
+        self.n_col, self.n_row = int(n_col), int(n_row)
+        order = np.lexsort((rows, cols))  # column-wise, as HiGHS stores it
+        rows, cols, vals = rows[order], cols[order], vals[order]
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = self.n_col, self.n_row
+        lp.col_cost_ = np.zeros(self.n_col)
+        lp.col_lower_, lp.col_upper_ = np.zeros(self.n_col), np.zeros(self.n_col)
+        lp.row_lower_, lp.row_upper_ = np.asarray(row_lo, float), np.asarray(row_hi, float)
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = np.searchsorted(cols, np.arange(self.n_col + 1)).astype(np.int32)
+        lp.a_matrix_.index_ = rows.astype(np.int32)
+        lp.a_matrix_.value_ = np.asarray(vals, float)
+        self.highs = h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        # no presolve: it would run again at every solve and discard the basis the next solve
+        # starts from (measured: 0-4 dual simplex iterations per bisection step instead of ~100)
+        h.setOptionValue("presolve", "off")
+        h.passModel(lp)
+        self._cols = np.arange(self.n_col, dtype=np.int32)
+        self._cold = True
 
-    def solve(self, b_ub, b_eq, lb, ub, method="highs"):
-        r = linprog(np.zeros(self.n), A_ub=self.A_ub, b_ub=b_ub, A_eq=self.A_eq, b_eq=b_eq,
-                    bounds=list(zip(lb, ub)), method=method)
-        return r.status, r.x, r.message
+    def reset(self):
+        self.highs.clearSolver()
+        self._cold = True
+
+    def solve(self, col_lo, col_hi, row_idx=None, row_lo=None, row_hi=None, what="LP", basis=None):
+        """The solution ``z`` (array), or None if the LP is infeasible (``what`` names it in errors).
+
+        ``basis`` (a callable returning the column and row statuses, lists of
+        ``highspy.HighsBasisStatus``) is the start after :meth:`reset`; later solves start from
+        the last basis.
+        """
+        h = self.highs
+        h.changeColsBounds(self.n_col, self._cols, np.asarray(col_lo, float), np.asarray(col_hi, float))
+        if row_idx is not None:
+            row_idx = np.asarray(row_idx, dtype=np.int32)
+            h.changeRowsBounds(row_idx.size, row_idx, np.asarray(row_lo, float), np.asarray(row_hi, float))
+        if self._cold and basis is not None:
+            start = highspy.HighsBasis()
+            start.col_status, start.row_status = basis()
+            start.valid = True
+            h.setBasis(start)
+        self._cold = False
+        h.run()
+        status = h.getModelStatus()
+        if status not in (_OPTIMAL, _INFEASIBLE):  # the simplex cannot decide: from scratch, then interior point
+            for solver in ("simplex", "ipm"):
+                h.clearSolver()
+                h.setOptionValue("solver", solver)
+                h.run()
+                status = h.getModelStatus()
+                if status in (_OPTIMAL, _INFEASIBLE):
+                    break
+            h.setOptionValue("solver", "choose")
+        if status == _OPTIMAL:
+            return np.asarray(h.getSolution().col_value)
+        if status == _INFEASIBLE:
+            return None
+        raise SolverError(f"HiGHS failed on the {what}: {h.modelStatusToString(status)}", status=f"highs:{status.name}")
 
 
 class SampledLimit:
@@ -102,18 +164,24 @@ class SampledLimit:
         hw = self.halfwidth  # the settle LPs' deviation coordinates (scaled by the half-width)
         self._As = self.Ad * (hw[None, :] / hw[:, None])
         self._Bs = self.Bd * self.a.u_hat / hw
-        self._lps: OrderedDict = OrderedDict()
+        self._models: dict = {}  # kept HiGHS models, keyed (target, horizon) or ("settle", horizon)
 
-    def _cached(self, key, build):
-        """The :class:`_LP` of one shape, built once per solver (the least recently used dropped)."""
-        lp = self._lps.get(key)
-        if lp is None:
-            lp = self._lps[key] = build()
-            while len(self._lps) > LP_CACHE_SIZE:
-                self._lps.popitem(last=False)
-        else:
-            self._lps.move_to_end(key)
-        return lp
+    def __getstate__(self):  # a HiGHS model is not picklable: a copy builds its own
+        state = self.__dict__.copy()
+        state["_models"] = {}
+        return state
+
+    def _reset_models(self):
+        """Drop every kept basis: each case starts from scratch (results independent of history)."""
+        for m in self._models.values():
+            m.reset()
+
+    def _horizon(self, L):
+        """The horizon a model for ``L`` samples is built for: the smallest ``MODEL_MIN_HORIZON 2^k >= L``."""
+        H = MODEL_MIN_HORIZON
+        while H < L:
+            H *= 2
+        return H
 
     def _grow(self, N):
         while len(self._P) <= N:
@@ -121,29 +189,56 @@ class SampledLimit:
             self._AB.append(self.Ad @ self._AB[-1])
             self._sumE.append(self._sumE[-1] + self._P[-2] @ self.Ed)
 
+    def _settle_model(self, H) -> _Model:
+        """The kept settle LP over a horizon of ``H`` steps, aligned at its end (:meth:`_settle_lp`).
+
+        Variables ``z = [v_0 .. v_{H-1}, y_0 .. y_H]`` (4 per state), rows ``y_{k+1} - As y_k - Bs v_k``
+        (4 per step).  An ``L``-sample LP uses the last ``L`` steps: the state ``y_{H-L}`` is fixed
+        to the initial one, everything before it is fixed to zero and its rows are free, so only
+        the bounds change with ``N`` (the band and end conditions sit at fixed places from the end),
+        and both LPs of the bracket, for any ``M``, share the model.
+        """
+        key = ("settle", H)
+        m = self._models.get(key)
+        if m is None:
+            k = np.arange(H)
+            yk = H + 4 * k[:, None] + np.arange(4)[None, :]  # columns of y_k, (H, 4)
+            r = 4 * k[:, None] + np.arange(4)[None, :]  # rows of step k, (H, 4)
+            # +y_{k+1}
+            rows = [r.ravel()]
+            cols = [(yk + 4).ravel()]
+            vals = [np.ones(4 * H)]
+            # -As y_k (row i of step k, column j of y_k)
+            rows.append(np.repeat(r, 4, axis=1).ravel())
+            cols.append(np.tile(yk, (1, 4)).ravel())
+            vals.append(np.tile(-self._As.ravel(), H))
+            # -Bs v_k
+            rows.append(r.ravel())
+            cols.append(np.repeat(k, 4))
+            vals.append(np.tile(-self._Bs, H))
+            rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
+            keep = vals != 0.0
+            m = self._models[key] = _Model(5 * H + 4, 4 * H, rows[keep], cols[keep], vals[keep],
+                                           np.zeros(4 * H), np.zeros(4 * H))
+        return m
+
     def _settle_lp(self, N, M, x_init, d, x_ss, end):
         """Feasibility LP of the settle bracket (``end``: the upper LP); scaled ``u`` (N+M,) or None.
 
         Samples ``k = N .. N+M`` in the band, ``|x0_k| <= x0_hat`` at ``k = 1 .. N+M``,
         ``|u_k| <= u_hat``; with ``end``, ``x_{N+M} = x_ss`` on ``(x0, x2, x3)``.  Written in
         state-space form (the sampled states are variables, the ZOH step ``Ad, Bd, Ed``
-        built once per solver is the only model data): sparse, so HiGHS solves the
-        ``N + M``-sample problem in milliseconds, and the band is a set of variable bounds.
+        built once per solver is the only model data): sparse, and the band is a set of
+        variable bounds.  One HiGHS model per horizon (:meth:`_settle_model`) serves every
+        ``N`` of the search with its last basis; only the bounds change.
         """
         a = self.a
         L = N + M
         hw = self.halfwidth
         if N == 0 and np.any(np.abs(x_init - x_ss) > hw):
             return None
-        # variables z = [v (L), y_1 .. y_L (4 L)]: u_k = u_hat v_k, x_k = x_ss + hw * y_k (the band is |y| <= 1;
-        # x_ss is an equilibrium with u = 0, so the deviation obeys y_{k+1} = As y_k + Bs v_k exactly)
-        As = self._As
-        lp = self._cached(("settle", N, M), lambda: _LP(5 * L, None, sp.hstack([
-            sp.kron(sp.eye(L), -self._Bs.reshape(4, 1)),
-            sp.eye(4 * L) - sp.kron(sp.eye(L, k=-1), As),
-        ], format="csr")))
-        b_eq = np.zeros(4 * L)
-        b_eq[:4] = As @ ((x_init - x_ss) / hw) + (self.Ad @ x_ss + self.Ed * d - x_ss) / hw
+        # u_k = u_hat v_k, x_k = x_ss + hw * y_k (the band is |y| <= 1; x_ss is an equilibrium with
+        # u = 0, so the deviation obeys y_{k+1} = As y_k + Bs v_k exactly)
         lo = np.full((L, 4), -np.inf)
         hi = np.full((L, 4), np.inf)
         lo[:, 0], hi[:, 0] = (-a.x0_hat - x_ss[0]) / hw[0], (a.x0_hat - x_ss[0]) / hw[0]
@@ -154,17 +249,20 @@ class SampledLimit:
             lo[-1, [0, 2, 3]] = hi[-1, [0, 2, 3]] = 0.0
         if np.any(lo > hi):
             return None
-        lb = np.concatenate([np.full(L, -1.0), lo.ravel()])
-        ub = np.concatenate([np.full(L, 1.0), hi.ravel()])
-        for method in ("highs", "highs-ipm"):  # the dual simplex first; interior point if it cannot decide
-            status, x, message = lp.solve(None, b_eq, lb, ub, method)
-            if status in (0, 2):
-                break
-        if status == 0:
-            return x[:L]
-        if status == 2:
-            return None
-        raise SolverError(f"HiGHS failed on the N={N}, M={M} settle LP: {message}", status=f"highs:{status}")
+        H = self._horizon(L)
+        m = self._settle_model(H)
+        s0 = H - L  # the step the LP starts at
+        y0 = (x_init - x_ss) / hw
+        col_lo, col_hi = np.zeros(5 * H + 4), np.zeros(5 * H + 4)
+        col_lo[s0:H], col_hi[s0:H] = -1.0, 1.0
+        col_lo[H + 4 * s0:H + 4 * s0 + 4] = col_hi[H + 4 * s0:H + 4 * s0 + 4] = y0
+        col_lo[H + 4 * s0 + 4:] = np.where(np.isinf(lo), -_INF, lo).ravel()
+        col_hi[H + 4 * s0 + 4:] = np.where(np.isinf(hi), _INF, hi).ravel()
+        row_lo, row_hi = np.zeros(4 * H), np.zeros(4 * H)
+        row_lo[:4 * s0], row_hi[:4 * s0] = -_INF, _INF
+        row_lo[4 * s0:4 * s0 + 4] = row_hi[4 * s0:4 * s0 + 4] = (self.Ad @ x_ss + self.Ed * d - x_ss) / hw
+        z = m.solve(col_lo, col_hi, np.arange(4 * H), row_lo, row_hi, what=f"N={N}, M={M} settle LP")
+        return None if z is None else z[s0:H]
 
     def _fewest(self, lp, N_hint, lo=0, guard=False, floor=-1, what="settle target"):
         """Fewest ``N`` with ``lp(N)`` feasible: grow from ``N_hint``, bisect; ``guard`` checks
@@ -230,6 +328,7 @@ class SampledLimit:
         M = int(M)
         x_init = check_abstract_case(self.pars, x_init, x3_ref, d, "settle", self.band)
         x_ss = self.am.x_ss(x3_ref, d)
+        self._reset_models()
         cache = {True: {}, False: {}}
 
         def lp_of(end):
@@ -245,6 +344,9 @@ class SampledLimit:
         if not N_hint:
             N_hint = max(1, int(np.ceil(np.sum(geometric_guesses(self.pars, x_init, x3_ref, d)[0][1]) / self.h)))
         N_up = 0 if up(0) is not None else self._fewest(up, N_hint, lo=0)
+        # the upper LP is the lower one with the end condition: its solution at N_up is feasible for both
+        reused = N_up not in cache[False]
+        cache[False].setdefault(N_up, cache[True][N_up])
         N_lo = 0 if low(0) is not None else self._fewest(low, N_up, lo=0, guard=True)
         N_lo = min(N_lo, N_up)
 
@@ -257,58 +359,86 @@ class SampledLimit:
         u_up, u_lo = up(N_up) * self.a.u_hat, low(N_lo) * self.a.u_hat
         return SettleBracketResult(
             N_lower=int(N_lo), N_upper=int(N_up), h=self.h, M=M, u_lower=u_lo, x_lower=traj(u_lo),
-            u_upper=u_up, x_upper=traj(u_up), status="Optimal", n_lp=len(cache[True]) + len(cache[False]),
+            u_upper=u_up, x_upper=traj(u_up), status="Optimal", n_lp=len(cache[True]) + len(cache[False]) - reused,
             solve_time=time.perf_counter() - t0,
         )
 
-    def _lp_matrices(self, N, target) -> _LP:
-        """The constraint matrices of the ``N``-sample LP (they depend on ``N`` and the target only).
+    def _model(self, target, H) -> _Model:
+        """The kept ``H``-sample LP of the band or point target, indexed from the end (:meth:`_lp`).
 
-        Variables ``z = [v (N), s (N)]``: ``u_k = u_hat v_k`` and the cumulative sums
-        ``s_k = s_{k-1} + v_k`` (``x0_k = x0_0 + c s_k``, bounded by the x0 limit, sparse).
+        Variables ``z = [w (H), r (H)]``: ``w_j = u_{N-1-j} / u_hat`` (``j`` samples before the
+        end, so the final state's coefficients ``Ad^j Bd`` do not depend on ``N``) and the sums
+        ``r_j = w_j + r_{j+1}`` (``x0`` after sample ``N-1-j`` is ``x0_0 + c r_j``).  An
+        ``N``-sample LP fixes ``w_j = r_j = 0`` for ``j >= N``; the final-state rows come last.
         """
-        a = self.a
-        G = np.column_stack([self._AB[N - 1 - j] for j in range(N)]) * a.u_hat  # (4, N)
-        eye = sp.eye(N, format="csr")
-        low = sp.eye(N, k=-1, format="csr")
-        A_eq = [sp.hstack([-eye, eye - low])]
-        if target == "point":
-            rows = [0, 2, 3]
-            Gs = G[rows] / self.ranges[rows, None]
-            A_eq.append(sp.hstack([sp.csr_matrix(Gs), sp.csr_matrix((3, N))]))
-            A_ub = None
-        else:
-            Gs = G / self.ranges[:, None]
-            A_ub = sp.vstack([sp.hstack([sp.csr_matrix(Gs), sp.csr_matrix((4, N))]),
-                              sp.hstack([sp.csr_matrix(-Gs), sp.csr_matrix((4, N))])])
-        return _LP(2 * N, A_ub, sp.vstack(A_eq))
+        key = (target, H)
+        m = self._models.get(key)
+        if m is None:
+            a = self.a
+            self._grow(H)
+            j = np.arange(H)
+            # chain rows j: r_j - w_j - r_{j+1} = 0
+            rows = [j, j, j[:-1]]
+            cols = [H + j, j, H + j[1:]]
+            vals = [np.ones(H), -np.ones(H), -np.ones(H - 1)]
+            out = [0, 2, 3] if target == "point" else [0, 1, 2, 3]
+            G = np.column_stack(self._AB[:H]) * a.u_hat  # (4, H), column j: Ad^j Bd u_hat
+            Gs = G[out] / self.ranges[out, None]
+            rows.append(H + np.repeat(np.arange(len(out)), H))
+            cols.append(np.tile(j, len(out)))
+            vals.append(Gs.ravel())
+            rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
+            n_row = H + len(out)
+            m = self._models[key] = _Model(2 * H, n_row, rows, cols, vals, np.zeros(n_row), np.zeros(n_row))
+        return m
 
-    def _lp(self, N, x_init, d, x_ss, target):
+    def _guess_basis(self, N, H, n_out, x_init, x3_ref, d):
+        """The start of a case's first LP: the geometric guess sampled onto its ``N`` samples.
+
+        A sample on a ramp (``u = +-u_hat``) has its ``w_j`` nonbasic at that bound and its
+        sum ``r_j`` basic; a sample on a hold (``u = 0`` on the torque limit) the reverse, ``r_j``
+        at the bound of that limit.  Past ``N`` every ``r_j`` is basic; the final-state rows'
+        slacks are basic.  Any such basis is nonsingular (the chain rows are triangular in it).
+        """
+        B, Lo, Up = highspy.HighsBasisStatus.kBasic, highspy.HighsBasisStatus.kLower, highspy.HighsBasisStatus.kUpper
+        sgn, dt = geometric_guesses(self.pars, x_init, x3_ref, d)[0][:2]
+        dt = np.asarray(dt, float)
+        u = np.array([sgn, 0.0, -sgn, 0.0, sgn])
+        limit = np.array([0.0, sgn, 0.0, -sgn, 0.0])  # the torque limit a hold sits on
+        t = (np.arange(N) + 0.5) * (np.sum(dt) / N if np.sum(dt) > 0 else 1.0)  # the guess stretched onto N samples
+        arc = np.minimum(np.searchsorted(np.cumsum(dt), t), 4)[::-1]  # by j = N-1-k
+        w = [Lo] * H
+        r = [B] * H
+        for j, i in enumerate(arc):
+            if u[i] != 0.0:
+                w[j] = Up if u[i] > 0 else Lo
+            else:
+                w[j], r[j] = B, Up if limit[i] > 0 else Lo
+        return w + r, [Lo] * H + [B] * n_out
+
+    def _lp(self, N, x_init, d, x_ss, target, x3_ref=None):
         """Feasibility LP for ``N`` samples; returns the scaled ``u`` (N,) or None."""
         a = self.a
         self._grow(N)
         c = self.h * a.u_hat / a.tau0  # x0 step per sample at full actuation
-        lp = self._cached((target, N), lambda: self._lp_matrices(N, target))
+        H = self._horizon(N)
+        m = self._model(target, H)
         free = self._P[N] @ x_init + self._sumE[N] * d
         s_lo = (-a.x0_hat - x_init[0]) / c
         s_hi = (a.x0_hat - x_init[0]) / c
-        lb = np.concatenate([np.full(N, -1.0), np.full(N, s_lo)])
-        ub = np.concatenate([np.full(N, 1.0), np.full(N, s_hi)])
+        col_lo, col_hi = np.zeros(2 * H), np.zeros(2 * H)
+        col_lo[:N], col_hi[:N] = -1.0, 1.0
+        col_lo[H:H + N], col_hi[H:H + N] = s_lo, s_hi
         if target == "point":
             rows = [0, 2, 3]
-            b_eq = np.concatenate([np.zeros(N), (x_ss[rows] - free[rows]) / self.ranges[rows]])
-            b_ub = None
+            lo = hi = (x_ss[rows] - free[rows]) / self.ranges[rows]
         else:
             hw = self.halfwidth / self.ranges
             e = (x_ss - free) / self.ranges
-            b_eq = np.zeros(N)
-            b_ub = np.concatenate([e + hw, -(e - hw)])
-        status, x, message = lp.solve(b_ub, b_eq, lb, ub)
-        if status == 0:
-            return x[:N]
-        if status == 2:
-            return None
-        raise SolverError(f"HiGHS failed on the N={N} feasibility LP: {message}", status=f"highs:{status}")
+            lo, hi = e - hw, e + hw
+        z = m.solve(col_lo, col_hi, H + np.arange(len(lo)), lo, hi, what=f"N={N} feasibility LP",
+                    basis=None if x3_ref is None else lambda: self._guess_basis(N, H, len(lo), x_init, x3_ref, d))
+        return None if z is None else z[N - 1::-1]
 
     def solve(self, x_init, x3_ref: float, d: float = 0.0, target: str = "band", N_hint: int | None = None) -> SampledLimitResult:
         """``N*`` from ``x_init`` to the target around ``x_ss(x3_ref, d)`` (see the module docstring).
@@ -323,6 +453,7 @@ class SampledLimit:
             raise InputError("the settle target is bracketed by SampledLimit.settle_bracket (or sampled_limit)")
         x_init = check_abstract_case(self.pars, x_init, x3_ref, d, target, self.band)
         x_ss = self.am.x_ss(x3_ref, d)
+        self._reset_models()
         dev = np.abs(x_init - x_ss)
         if target == "band" and np.all(dev <= self.halfwidth) or target == "point" and np.all(dev[[0, 2, 3]] <= 1e-12):
             return SampledLimitResult(0, self.h, 0.0, np.zeros(0), x_init[None, :], "Optimal", target, 0, time.perf_counter() - t0)
@@ -332,7 +463,7 @@ class SampledLimit:
 
         def lp(N):
             if N not in feasible:
-                feasible[N] = self._lp(N, x_init, d, x_ss, target)
+                feasible[N] = self._lp(N, x_init, d, x_ss, target, x3_ref)
             return feasible[N]
 
         # bracket: lo infeasible (0 always is), hi feasible; grow from 1 or from the hint; the
