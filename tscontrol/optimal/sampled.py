@@ -108,7 +108,8 @@ class _Model:
             start = highspy.HighsBasis()
             start.col_status, start.row_status = basis()
             start.valid = True
-            h.setBasis(start)
+            if h.setBasis(start) != highspy.HighsStatus.kOk:  # not a basis HiGHS accepts: the slack basis
+                h.clearSolver()
         self._cold = False
         h.run()
         status = h.getModelStatus()
