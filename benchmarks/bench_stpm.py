@@ -34,6 +34,11 @@ same script times an older checkout (``PYTHONPATH=<old checkout> python benchmar
     python benchmarks/bench_stpm.py [--cases 60] [--cobyla-cases 10] [--drive-cases 5] [--target band]
     python benchmarks/bench_stpm.py --settle-sweep 300 [--settle-sweep-out before.json]
     python benchmarks/bench_stpm.py --speed 100 [--speed-out new.json] [--speed-against old.json] [--speed-only band,point]
+    python benchmarks/bench_stpm.py --ipopt-sweep 40 [--ipopt-targets band,point,settle] [--ipopt-variants default,jit...]
+
+Ipopt sweep (``--ipopt-sweep N``): Ipopt's iterations per STPM solve (all its NLP solves summed),
+CPU time and the largest relative change of T under each option set of ``IPOPT_VARIANTS``
+against the defaults, on N cases of ``generate_cases``.
 """
 
 from __future__ import annotations
@@ -241,6 +246,66 @@ def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | No
                       f"cpu {1e3 * oc:.2f} -> {1e3 * nc:.2f} ms ({oc / nc:.2f}x)")
 
 
+#: Ipopt option sets of ``--ipopt-sweep`` (each merged over the defaults of ``switching.DEFAULT_IPOPT``).
+IPOPT_VARIANTS = {
+    "default": {},
+    "adaptive": {"ipopt.mu_strategy": "adaptive"},
+    "warm": {"ipopt.warm_start_init_point": "yes"},
+    "push": {"ipopt.bound_push": 1e-8, "ipopt.bound_frac": 1e-8},
+    "noscale": {"ipopt.nlp_scaling_method": "none"},
+    "mu1e-5": {"ipopt.mu_init": 1e-5},
+    "jit": {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"]}},  # compiled NLP (gcc)
+}
+
+
+def ipopt_sweep(pars, n: int, seed: int, targets, variants):
+    """Ipopt iterations per STPM solve (all its NLP solves summed) and CPU time under each option
+    set of ``IPOPT_VARIANTS``, with the largest relative change of T against the defaults
+    (``--ipopt-sweep``); the per-process memo is cleared before every solve."""
+    import tscontrol.optimal.settle as settle_mod
+    import tscontrol.optimal.stpm as stpm_mod
+    import tscontrol.optimal.switching as switching_mod
+
+    iters = []
+    for cls in (switching_mod.SwitchingTimeProblem, settle_mod.SettleProblem):
+        def counted(self, *a, _solve=cls.solve, **k):
+            r = _solve(self, *a, **k)
+            iters.append(r.iterations)
+            return r
+        cls.solve = counted
+    cases = generate_cases(pars, n + 1, seed=seed)
+    base = {}
+    print(f"\nIpopt sweep: {n} cases of generate_cases(seed={seed}); iterations per STPM solve (all its NLP solves)")
+    print(f"{'options':<10}{'target':<8}{'cpu med ms':>11}{'p95':>9}{'iter med':>10}{'p95':>6}{'failed':>8}"
+          f"{'max rel dT':>12}")
+    for v in variants:
+        opts = IPOPT_VARIANTS[v]
+        s = AbstractSTPM(pars, solver_options=opts or None)
+        for tg in targets:
+            c0 = cases[0]
+            s.solve(c0.x_init, c0.x3_ref, c0.d, target=tg)  # builds (and for jit compiles) the NLPs
+            Ts, ts, its = [], [], []
+            for c in cases[1:]:
+                memo = getattr(stpm_mod, "_MEMO", None)
+                if memo is not None:
+                    memo.clear()
+                iters.clear()
+                t0 = time.process_time()
+                try:
+                    Ts.append(s.solve(c.x_init, c.x3_ref, c.d, target=tg).T)
+                except SolverError:
+                    Ts.append(None)
+                ts.append(time.process_time() - t0)
+                its.append(sum(iters))
+            if v == "default":
+                base[tg] = Ts
+            ref = base.get(tg)
+            rel = max((abs(a - b) / b for a, b in zip(Ts, ref) if a and b), default=float("nan")) if ref else float("nan")
+            ts = 1e3 * np.asarray(ts)
+            print(f"{v:<10}{tg:<8}{np.median(ts):>11.2f}{np.percentile(ts, 95):>9.2f}{np.median(its):>10.0f}"
+                  f"{np.percentile(its, 95):>6.0f}{sum(T is None for T in Ts):>8}{rel:>12.1e}", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=60)
@@ -265,8 +330,16 @@ def main():
     ap.add_argument("--speed-against", help="compare the speed run with such a JSON file")
     ap.add_argument("--speed-only", default="band,point,settle,sampled,bracket",
                     help="references of the speed run, comma-separated (default all five)")
+    ap.add_argument("--ipopt-sweep", type=int, default=0, metavar="N",
+                    help="only Ipopt's iterations and time per STPM solve under IPOPT_VARIANTS on N cases")
+    ap.add_argument("--ipopt-targets", default="band,point", help="targets of the Ipopt sweep (band,point,settle)")
+    ap.add_argument("--ipopt-variants", default=",".join(IPOPT_VARIANTS),
+                    help="option sets of the Ipopt sweep, comma-separated (default all)")
     args = ap.parse_args()
     pars = DrivePars()
+    if args.ipopt_sweep:
+        ipopt_sweep(pars, args.ipopt_sweep, args.seed, args.ipopt_targets.split(","), args.ipopt_variants.split(","))
+        return
     if args.speed:
         speed(pars, args.speed, args.seed, args.speed_out, args.speed_against, tuple(args.speed_only.split(",")))
         return
