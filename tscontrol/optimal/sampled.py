@@ -165,7 +165,7 @@ class SampledLimit:
         hw = self.halfwidth  # the settle LPs' deviation coordinates (scaled by the half-width)
         self._As = self.Ad * (hw[None, :] / hw[:, None])
         self._Bs = self.Bd * self.a.u_hat / hw
-        self._models: dict = {}  # kept HiGHS models, keyed (target, horizon) or ("settle", horizon)
+        self._models: dict = {}  # kept HiGHS models, keyed (target, horizon) or ("settle", entry horizon, M)
 
     def __getstate__(self):  # a HiGHS model is not picklable: a copy builds its own
         state = self.__dict__.copy()
@@ -178,7 +178,9 @@ class SampledLimit:
             m.reset()
 
     def _horizon(self, L):
-        """The horizon a model for ``L`` samples is built for: the smallest ``MODEL_MIN_HORIZON 2^k >= L``."""
+        """The horizon a model for ``L`` samples is built for: the smallest ``MODEL_MIN_HORIZON 2^k >= L``
+        (measured: sizing it from the case's hint instead, so that a search seldom changes model,
+        was slower, the larger models costing more than the starts it saved)."""
         H = MODEL_MIN_HORIZON
         while H < L:
             H *= 2
@@ -190,80 +192,87 @@ class SampledLimit:
             self._AB.append(self.Ad @ self._AB[-1])
             self._sumE.append(self._sumE[-1] + self._P[-2] @ self.Ed)
 
-    def _settle_model(self, H) -> _Model:
-        """The kept settle LP over a horizon of ``H`` steps, aligned at its end (:meth:`_settle_lp`).
+    def _settle_model(self, He, M) -> _Model:
+        """The kept settle LP for up to ``He`` entry samples and ``M`` stay samples (:meth:`_settle_lp`).
 
-        Variables ``z = [v_0 .. v_{H-1}, y_0 .. y_H]`` (4 per state), rows ``y_{k+1} - As y_k - Bs v_k``
-        (4 per step).  An ``L``-sample LP uses the last ``L`` steps: the state ``y_{H-L}`` is fixed
-        to the initial one, everything before it is fixed to zero and its rows are free, so only
-        the bounds change with ``N`` (the band and end conditions sit at fixed places from the end),
-        and both LPs of the bracket, for any ``M``, share the model.
+        Variables ``z = [w (He), r (He), y_N .. y_{N+M} (4 each), v_N .. v_{N+M-1}]``.  The entry
+        is condensed as in :meth:`_model` (``w_j = v_{N-1-j}``, running sums ``r_j`` for ``x0``): the
+        4 rows ``y_N - sum_j As^j Bs w_j`` equal ``As^N y_0``, so ``N`` changes only bounds and
+        those 4 right-hand sides.  The stay is in state-space form, rows ``y_{k+1} - As y_k - Bs v_k``
+        (the band and the end condition are bounds).  Both LPs of the bracket share the model.
         """
-        key = ("settle", H)
+        key = ("settle", He, M)
         m = self._models.get(key)
         if m is None:
-            k = np.arange(H)
-            yk = H + 4 * k[:, None] + np.arange(4)[None, :]  # columns of y_k, (H, 4)
-            r = 4 * k[:, None] + np.arange(4)[None, :]  # rows of step k, (H, 4)
-            # +y_{k+1}
-            rows = [r.ravel()]
-            cols = [(yk + 4).ravel()]
-            vals = [np.ones(4 * H)]
-            # -As y_k (row i of step k, column j of y_k)
-            rows.append(np.repeat(r, 4, axis=1).ravel())
-            cols.append(np.tile(yk, (1, 4)).ravel())
-            vals.append(np.tile(-self._As.ravel(), H))
-            # -Bs v_k
-            rows.append(r.ravel())
-            cols.append(np.repeat(k, 4))
-            vals.append(np.tile(-self._Bs, H))
+            self._grow(He)
+            j, c4, i = np.arange(He), np.arange(4), np.arange(M)
+            Y = 2 * He  # first column of the stay states
+            V = Y + 4 * (M + 1)  # first column of the stay inputs
+            # chain rows j: r_j - w_j - r_{j+1} = 0
+            rows, cols, vals = [j, j, j[:-1]], [He + j, j, He + j[1:]], [np.ones(He), -np.ones(He), -np.ones(He - 1)]
+            # coupling rows He + c: y_N - sum_j (As^j Bs) w_j, with As^j Bs = Ad^j Bd u_hat / hw
+            G = np.column_stack(self._AB[:He]) * (self.a.u_hat / self.halfwidth[:, None])  # (4, He)
+            rows += [He + c4, He + np.repeat(c4, He)]
+            cols += [Y + c4, np.tile(j, 4)]
+            vals += [np.ones(4), -G.ravel()]
+            # stay rows: y_{k+1} - As y_k - Bs v_k (row c of step i, column c' of y_{N+i})
+            r = He + 4 + 4 * i[:, None] + c4[None, :]
+            y = Y + 4 * i[:, None] + c4[None, :]
+            rows += [r.ravel(), np.repeat(r, 4, axis=1).ravel(), r.ravel()]
+            cols += [(y + 4).ravel(), np.tile(y, (1, 4)).ravel(), np.repeat(V + i, 4)]
+            vals += [np.ones(4 * M), np.tile(-self._As.ravel(), M), np.tile(-self._Bs, M)]
             rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
             keep = vals != 0.0
-            m = self._models[key] = _Model(5 * H + 4, 4 * H, rows[keep], cols[keep], vals[keep],
-                                           np.zeros(4 * H), np.zeros(4 * H))
+            n_row = He + 4 + 4 * M
+            m = self._models[key] = _Model(V + M, n_row, rows[keep], cols[keep], vals[keep],
+                                           np.zeros(n_row), np.zeros(n_row))
         return m
 
     def _settle_lp(self, N, M, x_init, d, x_ss, end):
         """Feasibility LP of the settle bracket (``end``: the upper LP); scaled ``u`` (N+M,) or None.
 
         Samples ``k = N .. N+M`` in the band, ``|x0_k| <= x0_hat`` at ``k = 1 .. N+M``,
-        ``|u_k| <= u_hat``; with ``end``, ``x_{N+M} = x_ss`` on ``(x0, x2, x3)``.  Written in
-        state-space form (the sampled states are variables, the ZOH step ``Ad, Bd, Ed``
-        built once per solver is the only model data): sparse, and the band is a set of
-        variable bounds.  One HiGHS model per horizon (:meth:`_settle_model`) serves every
-        ``N`` of the search with its last basis; only the bounds change.
+        ``|u_k| <= u_hat``; with ``end``, ``x_{N+M} = x_ss`` on ``(x0, x2, x3)``.  In the
+        deviation ``x_k = x_ss + hw * y_k`` (the band is ``|y| <= 1``; ``x_ss`` is an equilibrium
+        with ``u = 0``, so ``y_{k+1} = As y_k + Bs v_k``), built from the ZOH step ``Ad, Bd, Ed``
+        of this solver: the entry condensed, the stay samples as variables
+        (:meth:`_settle_model`, one kept HiGHS model per entry horizon and ``M``).
         """
         a = self.a
-        L = N + M
         hw = self.halfwidth
         if N == 0 and np.any(np.abs(x_init - x_ss) > hw):
             return None
-        # u_k = u_hat v_k, x_k = x_ss + hw * y_k (the band is |y| <= 1; x_ss is an equilibrium with
-        # u = 0, so the deviation obeys y_{k+1} = As y_k + Bs v_k exactly)
-        lo = np.full((L, 4), -np.inf)
-        hi = np.full((L, 4), np.inf)
-        lo[:, 0], hi[:, 0] = (-a.x0_hat - x_ss[0]) / hw[0], (a.x0_hat - x_ss[0]) / hw[0]
-        k0 = max(N, 1) - 1  # row of sample max(N, 1)
-        lo[k0:] = np.maximum(lo[k0:], -1.0)
-        hi[k0:] = np.minimum(hi[k0:], 1.0)
+        lo0, hi0 = (-a.x0_hat - x_ss[0]) / hw[0], (a.x0_hat - x_ss[0]) / hw[0]  # |x0| <= x0_hat in y
+        lo = np.full((M + 1, 4), -1.0)  # samples N .. N+M: the band and the x0 limit
+        hi = np.full((M + 1, 4), 1.0)
+        lo[:, 0], hi[:, 0] = np.maximum(lo0, -1.0), np.minimum(hi0, 1.0)
         if end:
             lo[-1, [0, 2, 3]] = hi[-1, [0, 2, 3]] = 0.0
+        if N == 0:
+            lo[0], hi[0] = -np.inf, np.inf  # sample 0 is the initial state (the coupling rows fix it)
         if np.any(lo > hi):
             return None
-        H = self._horizon(L)
-        m = self._settle_model(H)
-        s0 = H - L  # the step the LP starts at
+        He = self._horizon(max(N, 1))
+        m = self._settle_model(He, M)
+        self._grow(N)
         y0 = (x_init - x_ss) / hw
-        col_lo, col_hi = np.zeros(5 * H + 4), np.zeros(5 * H + 4)
-        col_lo[s0:H], col_hi[s0:H] = -1.0, 1.0
-        col_lo[H + 4 * s0:H + 4 * s0 + 4] = col_hi[H + 4 * s0:H + 4 * s0 + 4] = y0
-        col_lo[H + 4 * s0 + 4:] = np.where(np.isinf(lo), -_INF, lo).ravel()
-        col_hi[H + 4 * s0 + 4:] = np.where(np.isinf(hi), _INF, hi).ravel()
-        row_lo, row_hi = np.zeros(4 * H), np.zeros(4 * H)
-        row_lo[:4 * s0], row_hi[:4 * s0] = -_INF, _INF
-        row_lo[4 * s0:4 * s0 + 4] = row_hi[4 * s0:4 * s0 + 4] = (self.Ad @ x_ss + self.Ed * d - x_ss) / hw
-        z = m.solve(col_lo, col_hi, np.arange(4 * H), row_lo, row_hi, what=f"N={N}, M={M} settle LP")
-        return None if z is None else z[s0:H]
+        off = (self.Ad @ x_ss + self.Ed * d - x_ss) / hw  # rounding only: x_ss is an equilibrium
+        b0 = self._Bs[0]  # x0 step in y per unit v (As's first row is [1, 0, 0, 0])
+        Y = 2 * He
+        col_lo, col_hi = np.zeros(m.n_col), np.zeros(m.n_col)
+        col_lo[:N], col_hi[:N] = -1.0, 1.0
+        col_lo[He:He + N], col_hi[He:He + N] = (lo0 - y0[0]) / b0, (hi0 - y0[0]) / b0
+        col_lo[Y:Y + 4 * (M + 1)] = np.where(np.isinf(lo), -_INF, lo).ravel()
+        col_hi[Y:Y + 4 * (M + 1)] = np.where(np.isinf(hi), _INF, hi).ravel()
+        col_lo[Y + 4 * (M + 1):], col_hi[Y + 4 * (M + 1):] = -1.0, 1.0
+        if N >= 1:  # y_N's free response, the offset of the first step carried along
+            rhs, first = (self._P[N] @ (x_init - x_ss) + self._P[N - 1] @ (off * hw)) / hw, np.zeros(4)
+        else:
+            rhs, first = y0, off
+        b = np.concatenate([rhs, first])
+        z = m.solve(col_lo, col_hi, np.concatenate([He + np.arange(4), He + 4 + np.arange(4)]), b, b,
+                    what=f"N={N}, M={M} settle LP")
+        return None if z is None else np.concatenate([z[N - 1::-1] if N else np.zeros(0), z[Y + 4 * (M + 1):]])
 
     def _fewest(self, lp, N_hint, lo=0, guard=False, floor=-1, what="settle target"):
         """Fewest ``N`` with ``lp(N)`` feasible: grow from ``N_hint``, bisect; ``guard`` checks
