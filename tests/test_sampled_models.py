@@ -127,3 +127,17 @@ def test_bad_input_errors_are_unchanged(pars):
         s.settle_bracket(np.zeros(4), 1.0, 0.0, M=0)
     with pytest.raises(SolverError, match="N_max"):
         SampledLimit(pars, N_max=5).solve(step_case(pars, -7.3).x_init, -7.3, 0.0, target="point")
+
+
+def test_threads_sharing_a_solver_get_each_case_right(pars):
+    """The kept models hold one case at a time: threads sharing a solver (as the tasks of one
+    Dask worker share ``sampled_limit``'s cache) get what a solver of their own gives."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    shared = SampledLimit(pars)
+    cases = generate_cases(pars, 6, seed=8)
+    with ThreadPoolExecutor(3) as pool:
+        got = list(pool.map(lambda c: shared.solve(c.x_init, c.x3_ref, c.d, target="point"), cases))
+    for c, r in zip(cases, got):
+        own = SampledLimit(pars).solve(c.x_init, c.x3_ref, c.d, target="point")
+        assert r.N == own.N and np.array_equal(r.u, own.u)

@@ -33,6 +33,7 @@ tightens with ``M``.
 
 from __future__ import annotations
 
+import threading
 import time
 
 import highspy
@@ -165,12 +166,18 @@ class SampledLimit:
         hw = self.halfwidth  # the settle LPs' deviation coordinates (scaled by the half-width)
         self._As = self.Ad * (hw[None, :] / hw[:, None])
         self._Bs = self.Bd * self.a.u_hat / hw
+        self._lock = threading.Lock()  # one case at a time on the kept models (threads of one worker)
         self._models: dict = {}  # kept HiGHS models, keyed (target, horizon) or ("settle", entry horizon, M)
 
-    def __getstate__(self):  # a HiGHS model is not picklable: a copy builds its own
+    def __getstate__(self):  # a HiGHS model (and a lock) is not picklable: a copy builds its own
         state = self.__dict__.copy()
         state["_models"] = {}
+        del state["_lock"]
         return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
     def _reset_models(self):
         """Drop every kept basis: each case starts from scratch (results independent of history)."""
@@ -332,6 +339,10 @@ class SampledLimit:
         SolverError
             No admissible input settles within ``N_max`` samples, or HiGHS failed.
         """
+        with self._lock:
+            return self._settle_bracket(x_init, x3_ref, d, M, N_hint)
+
+    def _settle_bracket(self, x_init, x3_ref, d, M, N_hint) -> SettleBracketResult:
         t0 = time.perf_counter()
         if int(M) != M or M < 1:
             raise InputError(f"M must be an integer >= 1, got {M!r}")
@@ -458,6 +469,10 @@ class SampledLimit:
         one, the search starts at the duration of the geometric expansion / rollback /
         contraction guess of :func:`tscontrol.optimal.stpm.geometric_guesses`.
         """
+        with self._lock:
+            return self._solve(x_init, x3_ref, d, target, N_hint)
+
+    def _solve(self, x_init, x3_ref, d, target, N_hint) -> SampledLimitResult:
         t0 = time.perf_counter()
         if target == "settle":
             raise InputError("the settle target is bracketed by SampledLimit.settle_bracket (or sampled_limit)")
