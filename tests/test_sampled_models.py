@@ -141,3 +141,14 @@ def test_threads_sharing_a_solver_get_each_case_right(pars):
     for c, r in zip(cases, got):
         own = SampledLimit(pars).solve(c.x_init, c.x3_ref, c.d, target="point")
         assert r.N == own.N and np.array_equal(r.u, own.u)
+
+
+def test_a_dropped_model_is_rebuilt_with_the_same_results(pars, monkeypatch):
+    monkeypatch.setattr(sampled_mod, "MODEL_CACHE_SIZE", 1)
+    c = step_case(pars, -7.3)
+    s, fresh = SampledLimit(pars), SampledLimit(pars)
+    first = [s.solve(c.x_init, c.x3_ref, c.d, target=t) for t in ("band", "point")]
+    assert len(s._models) == 1
+    again = s.solve(c.x_init, c.x3_ref, c.d, target="band")
+    assert again.N == first[0].N == fresh.solve(c.x_init, c.x3_ref, c.d, target="band").N
+    assert np.array_equal(again.u, first[0].u)

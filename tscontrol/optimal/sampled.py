@@ -51,6 +51,8 @@ SETTLE_M = 120
 #: Smallest horizon (samples) a kept HiGHS model is built for; it is built again, twice as long, when
 #: a longer horizon is asked for.
 MODEL_MIN_HORIZON = 64
+#: Kept HiGHS models per solver (horizons and settle ``M`` values), the oldest dropped beyond it.
+MODEL_CACHE_SIZE = 32
 
 _INF = highspy.kHighsInf
 _OPTIMAL, _INFEASIBLE = highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible
@@ -179,6 +181,14 @@ class SampledLimit:
         self.__dict__.update(state)
         self._lock = threading.Lock()
 
+    def _keep(self, key, model) -> _Model:
+        """Keep a new model; past ``MODEL_CACHE_SIZE`` the oldest is dropped (built again if needed:
+        every case starts afresh, so a rebuilt model gives the same results)."""
+        self._models[key] = model
+        while len(self._models) > MODEL_CACHE_SIZE:
+            del self._models[next(iter(self._models))]
+        return model
+
     def _reset_models(self):
         """Drop every kept basis: each case starts from scratch (results independent of history)."""
         for m in self._models.values():
@@ -231,8 +241,8 @@ class SampledLimit:
             rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
             keep = vals != 0.0
             n_row = He + 4 + 4 * M
-            m = self._models[key] = _Model(V + M, n_row, rows[keep], cols[keep], vals[keep],
-                                           np.zeros(n_row), np.zeros(n_row))
+            m = self._keep(key, _Model(V + M, n_row, rows[keep], cols[keep], vals[keep],
+                                       np.zeros(n_row), np.zeros(n_row)))
         return m
 
     def _settle_lp(self, N, M, x_init, d, x_ss, end):
@@ -410,7 +420,7 @@ class SampledLimit:
             vals.append(Gs.ravel())
             rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
             n_row = H + len(out)
-            m = self._models[key] = _Model(2 * H, n_row, rows, cols, vals, np.zeros(n_row), np.zeros(n_row))
+            m = self._keep(key, _Model(2 * H, n_row, rows, cols, vals, np.zeros(n_row), np.zeros(n_row)))
         return m
 
     def _guess_basis(self, N, H, n_out, x_init, x3_ref, d):
