@@ -7,14 +7,18 @@ reaching the target in ``N`` samples is a linear feasibility problem::
     |x0_k| <= x0_hat,  k = 1..N    (x0 is linear between samples: exact)
     |u_k| <= u_hat
 
-solved by HiGHS (``highspy``); ``N*`` is found by doubling and bisection on ``N``.  The LPs
-are not rebuilt per ``N``: one HiGHS model per horizon (``64 2^k`` samples), indexed from the
-end so that ``N`` only changes variable bounds, is kept per solver and every bisection step
-starts the dual simplex from the last basis; a case's first LP starts from the geometric
-guess (:func:`tscontrol.optimal.stpm.geometric_guesses`) sampled onto the LP.  Each case starts
-afresh, so a result does not depend on the cases solved before it.  The point target is imposed on ``(x0, x2, x3)`` (``x1`` follows from
-the invariant of eq. (11)).  No sampled controller with this period reaches the target
-sooner, and ``N* h >= T_STPM`` (a sampled control is one admissible continuous one).
+solved by HiGHS (``highspy``); ``N*`` is found by doubling and bisection on ``N``.  The point
+target is imposed on ``(x0, x2, x3)`` (``x1`` follows from the invariant of eq. (11)).  No
+sampled controller with this period reaches the target sooner, and ``N* h >= T_STPM`` (a
+sampled control is one admissible continuous one).
+
+The LPs are not rebuilt per ``N``.  One HiGHS model per horizon (``64 2^k`` samples) and kind
+is kept per solver, its inputs indexed from the end so that ``N`` changes only bounds and
+right-hand sides, and every bisection step starts the dual simplex from the last basis; a
+case's first band or point LP starts from the geometric guess
+(:func:`tscontrol.optimal.stpm.geometric_guesses`) sampled onto it.  Each case starts afresh,
+so a result does not depend on the cases solved before it, and a solver serves one case at a
+time (a lock: threads may share it).
 
 Feasibility is monotone in ``N`` for the point target (``x_ss`` is an equilibrium).  For the
 band, reaching the box at ``N`` does not imply reaching it at ``N + 1`` in general, so after
