@@ -57,6 +57,9 @@ SETTLE_M = 120
 MODEL_MIN_HORIZON = 64
 #: Kept HiGHS models per solver (horizons and settle ``M`` values), the oldest dropped beyond it.
 MODEL_CACHE_SIZE = 32
+#: Grid of the geometric guess a case's first band or point LP starts from (``geometric_guesses``'s
+#: ``n_grid``; 8 was about 10 % faster per solve than its default 16, with the same N*).
+GUESS_GRID = 8
 
 _INF = highspy.kHighsInf
 _OPTIMAL, _INFEASIBLE = highspy.HighsModelStatus.kOptimal, highspy.HighsModelStatus.kInfeasible
@@ -91,8 +94,10 @@ class _Model:
         # no presolve: it would run again at every solve and discard the basis the next solve
         # starts from (measured: 0-4 dual simplex iterations per bisection step instead of ~100)
         h.setOptionValue("presolve", "off")
+        # devex pricing: the dual steepest edge weights of a given start basis cost one solve per row
+        h.setOptionValue("simplex_dual_edge_weight_strategy", 1)
         h.passModel(lp)
-        self._cols = np.arange(self.n_col, dtype=np.int32)
+        self._col_lo, self._col_hi = np.zeros(self.n_col), np.zeros(self.n_col)  # as passed to HiGHS
         self._cold = True
 
     def reset(self):
@@ -107,7 +112,11 @@ class _Model:
         the last basis.
         """
         h = self.highs
-        h.changeColsBounds(self.n_col, self._cols, np.asarray(col_lo, float), np.asarray(col_hi, float))
+        col_lo, col_hi = np.asarray(col_lo, float), np.asarray(col_hi, float)
+        changed = np.flatnonzero((col_lo != self._col_lo) | (col_hi != self._col_hi)).astype(np.int32)
+        if changed.size:  # only the bounds that changed (a bisection step changes a few)
+            h.changeColsBounds(changed.size, changed, col_lo[changed], col_hi[changed])
+            self._col_lo, self._col_hi = col_lo, col_hi
         if row_idx is not None:
             row_idx = np.asarray(row_idx, dtype=np.int32)
             h.changeRowsBounds(row_idx.size, row_idx, np.asarray(row_lo, float), np.asarray(row_hi, float))
@@ -436,7 +445,7 @@ class SampledLimit:
         slacks are basic.  Any such basis is nonsingular (the chain rows are triangular in it).
         """
         B, Lo, Up = highspy.HighsBasisStatus.kBasic, highspy.HighsBasisStatus.kLower, highspy.HighsBasisStatus.kUpper
-        sgn, dt = geometric_guesses(self.pars, x_init, x3_ref, d)[0][:2]
+        sgn, dt = geometric_guesses(self.pars, x_init, x3_ref, d, n_grid=GUESS_GRID)[0][:2]
         dt = np.asarray(dt, float)
         u = np.array([sgn, 0.0, -sgn, 0.0, sgn])
         limit = np.array([0.0, sgn, 0.0, -sgn, 0.0])  # the torque limit a hold sits on
