@@ -226,8 +226,9 @@ class DerivedTuning:
         Why speed mode cannot be tuned (no ``f_n`` down to ``f_n_min_ratio f_c`` meets the
         margin); ``None`` when it can.
     capture_certified : bool
-        Whether the settle-aware SQTOC runs its capture with this filter (rule 6 applies where
-        it does not).
+        ``False`` where the settle-aware SQTOC asked for its capture and the controller drops
+        it for this filter's margin (rule 6 applies there); ``True`` where the capture runs or
+        was not asked for (``settle_share = 0``, e.g. ``SQTOCConfig.paper()``).
     lqr_damping : float
         The shaft damping of the LQR the configuration runs (:func:`~tscontrol.control.lqr.shaft_damping`).
     notes : tuple of str
