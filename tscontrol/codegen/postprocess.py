@@ -601,50 +601,34 @@ def _boxes(lines):
             if _NUMBER.fullmatch(rhs):
                 consts[m.group(1)] = float(rhs)
     drop, edit = set(), {}
+
+    def once(name, pattern):
+        """The match of ``pattern`` on the definition of ``name``, where it is defined and read once."""
+        return re.fullmatch(pattern, defs[name][1]) if name in defs and uses.get(name) == 1 else None
+
+    fmax, sel, lt = r"casadi_fmax\((a\d+),(a\d+)\)", r"\((b\d+)\?(a\d+):0\)", r"\((a\d+)<(a\d+)\)"
     for z, (i, rhs) in defs.items():
         m = re.fullmatch(r"casadi_fmin\((a\d+),(a\d+)\)", rhs)
-        if not m or m.group(1) not in defs or uses.get(m.group(1)) != 1:
-            continue
-        y, hi = m.groups()
-        mi = re.fullmatch(r"casadi_fmax\((a\d+),(a\d+)\)", defs[y][1])
+        mi = m and once(m.group(1), fmax)
         if not mi:
             continue
-        x, lo = mi.groups()
+        (y, hi), (x, lo) = m.groups(), mi.groups()
         c = consts.get(hi)
         if c is None or not 0.0 < c < math.inf or consts.get(lo) != -c:
             continue
         edit[i] = f"  {z}=(fabs({x})<={hi}?{x}:({x}>0.?{hi}:{lo}));"
         drop.add(defs[y][0])
     # a saturation that maps NaN to 0, (|x|<=B?x:0) + (B<x?B:0) - (x<-B?B:0): one chain of tests
+    # w = t - v, t = q + s, v = (u ? B : 0), q = (p ? x : 0), s = (r ? B : 0), p = |x| <= B,
+    # r = B < x, u = x < -B; each of them read only there
     for w_, (i, rhs) in defs.items():
-        m = re.fullmatch(r"\((a\d+)-(a\d+)\)", rhs)
-        if not m or i in edit:
-            continue
-        t, v = m.groups()
-        chain = [t, v]
-        if any(n not in defs or uses.get(n) != 1 for n in chain):
-            continue
-        mt = re.fullmatch(r"\((a\d+)\+(a\d+)\)", defs[t][1])
-        mv = re.fullmatch(r"\((b\d+)\?(a\d+):0\)", defs[v][1])
-        if not (mt and mv):
-            continue
-        q, s_ = mt.groups()
-        u, bv = mv.groups()
-        chain += [q, s_, u]
-        if any(n not in defs or uses.get(n) != 1 for n in (q, s_, u)):
-            continue
-        mq = re.fullmatch(r"\((b\d+)\?(a\d+):0\)", defs[q][1])
-        ms = re.fullmatch(r"\((b\d+)\?(a\d+):0\)", defs[s_][1])
+        m = None if i in edit else re.fullmatch(r"\((a\d+)-(a\d+)\)", rhs)
+        mt, mv = (once(m.group(1), r"\((a\d+)\+(a\d+)\)"), once(m.group(2), sel)) if m else (None, None)
+        mq, ms = (once(mt.group(1), sel), once(mt.group(2), sel)) if mt and mv else (None, None)
         if not (mq and ms):
             continue
-        p_, x = mq.groups()
-        r_, bs = ms.groups()
-        chain += [p_, r_]
-        if any(n not in defs or uses.get(n) != 1 for n in (p_, r_)):
-            continue
-        mp = re.fullmatch(r"\((a\d+)<=(a\d+)\)", defs[p_][1])
-        mr = re.fullmatch(r"\((a\d+)<(a\d+)\)", defs[r_][1])
-        mu = re.fullmatch(r"\((a\d+)<(a\d+)\)", defs[u][1])
+        (p_, x), (r_, bs), (u, bv) = mq.groups(), ms.groups(), mv.groups()
+        mp, mr, mu = once(p_, r"\((a\d+)<=(a\d+)\)"), once(r_, lt), once(u, lt)
         if not (mp and mr and mu) or defs.get(mp.group(1), (0, ""))[1] != f"casadi_fabs({x})":
             continue
         big = consts.get(mp.group(2))
@@ -653,23 +637,22 @@ def _boxes(lines):
             continue
         b_, nb = mp.group(2), mu.group(2)
         edit[i] = f"  {w_}=(fabs({x})<={b_}?{x}+0.:({b_}<{x}?{b_}:({x}<{nb}?{nb}:0.)));"
-        drop |= {defs[n][0] for n in chain}
+        drop |= {defs[n][0] for n in (*m.groups(), *mt.groups(), u, p_, r_)}
         if uses.get(mp.group(1)) == 1:
             drop.add(defs[mp.group(1)][0])
     # the guarded divisors
     for z, (i, rhs) in defs.items():
-        m = re.fullmatch(r"copysign\((a\d+),(a\d+)\)", rhs)
-        if not m or m.group(1) not in defs or uses.get(m.group(1)) != 1 or i in edit:
+        m = None if i in edit else re.fullmatch(r"copysign\((a\d+),(a\d+)\)", rhs)
+        mg = m and once(m.group(1), fmax)
+        if not mg:
             continue
-        g, d = m.groups()
-        mg = re.fullmatch(r"casadi_fmax\((a\d+),(a\d+)\)", defs[g][1])
-        if not mg or mg.group(1) not in defs or uses.get(mg.group(1)) != 1:
-            continue
-        a, c = mg.groups()
-        if defs[a][1] != f"casadi_fabs({d})" or not 0.0 < consts.get(c, -1.0) < math.inf:
+        (g, d), (a, c) = m.groups(), mg.groups()
+        if defs.get(a, (0, ""))[1] != f"casadi_fabs({d})" or not 0.0 < consts.get(c, -1.0) < math.inf:
             continue
         edit[i] = f"  {z}=(fabs({d})>={c}?{d}:copysign({c},{d}));"
-        drop |= {defs[g][0], defs[a][0]}
+        drop.add(defs[g][0])
+        if uses.get(a) == 1:
+            drop.add(defs[a][0])
     return [edit.get(i, ln) for i, ln in enumerate(lines) if i not in drop]
 
 
