@@ -327,14 +327,10 @@ def direct_outputs(text: str) -> str:
         new_set = "".join(f"  res1[{k}]=" + (f"res[{target[w]}]" if w in target else w) + ";\n" for k, w in sets)
         return new_set + m.group("call") + "".join(keep) + m.group("end"), list(target)
 
-    out, pos = [], 0
-    for f in _FUNC_DEF.finditer(text):
-        open_brace = f.end() - 1
-        close = _matching_brace(text, open_brace)
-        body = text[open_brace : close + 1]
+    def edit(body):
         m = _LAST_CALL.search(body)
         if m is None or m.end() != len(body):
-            continue
+            return None
         new_tail, moved = body_edit(m)
         body = body[: m.start()] + new_tail
         for w in moved:  # the work pointer's declaration goes if nothing uses it any more
@@ -342,8 +338,22 @@ def direct_outputs(text: str) -> str:
                 body = re.sub(rf"(?:, \*{w}=w\+\d+(?=[,;]))|(?:\*{w}=w\+\d+, )", "", body, count=1)
             if re.search(rf"\b{w}\b", body) and not re.search(rf"\b{w}\b(?!=w\+)", body):
                 raise TscontrolError(f"codegen: could not drop the declaration of {w}")
-        out.append(text[pos:open_brace])
-        out.append(body)
+        return body
+
+    return _edit_function_bodies(text, edit)
+
+
+def _edit_function_bodies(text: str, edit) -> str:
+    """``text`` with the body ``{...}`` of every function definition replaced by ``edit(body)``
+    where that is not ``None``."""
+    out, pos = [], 0
+    for f in _FUNC_DEF.finditer(text):
+        open_brace = f.end() - 1
+        close = _matching_brace(text, open_brace)
+        body = edit(text[open_brace : close + 1])
+        if body is None:
+            continue
+        out += [text[pos:open_brace], body]
         pos = close + 1
     out.append(text[pos:])
     return "".join(out)
@@ -377,25 +387,20 @@ def scratch_null_outputs(text: str) -> str:
         body = text[b0 + 1:_matching_brace(text, b0)]
         return re.search(r"\bw\b", body.replace("(void)w;", "")) is not None
 
-    out, pos = [], 0
-    for f in _FUNC_DEF.finditer(text):
-        open_brace = f.end() - 1
-        close = _matching_brace(text, open_brace)
-        body = text[open_brace : close + 1]
+    def edit(body):
         m = _LAST_CALL_DIRECT.search(body)
         if m is None or m.end() != len(body) or m.group("callee") not in sigs or callee_uses_w(m.group("callee")):
-            continue
+            return None
         offs = [int(o) for o in _DECL_OFFSET.findall(body)]
         outs = sizes[m.group("callee")]
         n = min(offs) if offs else 0
         sets = re.findall(r"res1\[(\d+)\]=res\[(\d+)\];", m.group("set"))
         if not sets or not offs or any(int(k) >= len(outs) or outs[int(k)] > n for k, _ in sets):
-            continue
+            return None
         new_set = re.sub(r"res1\[(\d+)\]=res\[(\d+)\];", r"res1[\1]=res[\2] ? res[\2] : w;", m.group("set"))
-        out += [text[pos:open_brace], body[: m.start("set")], new_set, body[m.end("set"):]]
-        pos = close + 1
-    out.append(text[pos:])
-    return "".join(out)
+        return body[: m.start("set")] + new_set + body[m.end("set"):]
+
+    return _edit_function_bodies(text, edit)
 
 
 _LAST_CALL_DIRECT = re.compile(
