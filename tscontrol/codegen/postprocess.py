@@ -535,7 +535,23 @@ def _int_truth_body(body: str):
 
 _SSA_DEF = re.compile(r"^  ([ab]\d+)=(.*);$")
 _SSA_NAME = re.compile(r"\b[ab]\d+\b")
+_NUMBER = re.compile(r"-?(?:\d+\.\d*(?:e[+-]?\d+)?|\.\d+(?:e[+-]?\d+)?|\d+e[+-]?\d+)")
 
+
+def _ssa_index(lines):
+    """``(defs, uses, consts)`` of a single-assignment body: ``name -> (line index, right-hand
+    side)``, how often each name is read, and the names defined as a number literal."""
+    defs, uses, consts = {}, {}, {}
+    for i, ln in enumerate(lines):
+        m = _SSA_DEF.match(ln)
+        rhs = m.group(2) if m else ln
+        for v in _SSA_NAME.findall(rhs):
+            uses[v] = uses.get(v, 0) + 1
+        if m:
+            defs[m.group(1)] = (i, rhs)
+            if _NUMBER.fullmatch(rhs):
+                consts[m.group(1)] = float(rhs)
+    return defs, uses, consts
 
 def _fused_selections(lines):
     """``if_else`` pairs of :func:`int_truth_values`'s single-assignment body as one selection.
@@ -544,14 +560,7 @@ def _fused_selections(lines):
     ``r=((c?x:y)+0.);`` where ``p`` and ``q`` are read only by the sum (``n`` goes too if nothing
     else reads it): the sum added ``+0`` to the selected operand, as ``+0.`` does (``-0`` gives
     ``+0``, NaN stays NaN); the other operand is not read in either form."""
-    defs, uses = {}, {}
-    for i, ln in enumerate(lines):
-        m = _SSA_DEF.match(ln)
-        rhs = m.group(2) if m else ln
-        for v in _SSA_NAME.findall(rhs):
-            uses[v] = uses.get(v, 0) + 1
-        if m:
-            defs[m.group(1)] = (i, m.group(2))
+    defs, uses, _ = _ssa_index(lines)
     drop, edit = set(), {}
     for r, (i, rhs) in defs.items():
         m = re.fullmatch(r"\((a\d+)\+(a\d+)\)", rhs)
@@ -578,8 +587,6 @@ def _fused_selections(lines):
     return [edit.get(i, ln) for i, ln in enumerate(lines) if i not in drop]
 
 
-_NUMBER = re.compile(r"-?(?:\d+\.\d*(?:e[+-]?\d+)?|\.\d+(?:e[+-]?\d+)?|\d+e[+-]?\d+)")
-
 
 def _boxes(lines):
     """A symmetric box ``casadi_fmin(casadi_fmax(x, -c), c)`` (``c > 0`` a literal) as
@@ -595,16 +602,7 @@ def _boxes(lines):
     And the saturation ``(|x|<=B?x:0) + (B<x?B:0) - (x<-B?B:0)`` (NaN to 0; the SQTOC's
     ``_sanitise``) becomes ``(fabs(x)<=B?x+0.:(B<x?B:(x<-B?-B:0.)))``: inside ``x+0`` (as the
     sums added ``+0``), above ``B``, below ``-B``, NaN ``+0``, as before."""
-    consts, defs, uses = {}, {}, {}
-    for i, ln in enumerate(lines):
-        m = _SSA_DEF.match(ln)
-        rhs = m.group(2) if m else ln
-        for v in _SSA_NAME.findall(rhs):
-            uses[v] = uses.get(v, 0) + 1
-        if m:
-            defs[m.group(1)] = (i, rhs)
-            if _NUMBER.fullmatch(rhs):
-                consts[m.group(1)] = float(rhs)
+    defs, uses, consts = _ssa_index(lines)
     drop, edit = set(), {}
 
     def once(name, pattern):
