@@ -587,7 +587,6 @@ def _fused_selections(lines):
     return [edit.get(i, ln) for i, ln in enumerate(lines) if i not in drop]
 
 
-
 def _boxes(lines):
     """A symmetric box ``casadi_fmin(casadi_fmax(x, -c), c)`` (``c > 0`` a literal) as
     ``(fabs(x)<=c?x:(x>0.?c:-c))`` in :func:`int_truth_values`'s single-assignment body, where
