@@ -58,6 +58,7 @@ by a dozen pairs of facets.  The settle-aware SQTOC enters the LQR only inside i
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -219,10 +220,11 @@ def damped_lqr_config(pars: DrivePars, config: LQRConfig, zeta: float, max_scale
     two decades.  A stronger LQR has a smaller safe region ``c`` (it needs more torque for the
     same deviation), so the time-optimal law hands over later.
     """
+    def scaled(scale):
+        return dataclasses.replace(config, q_scale=(config.q_scale[0], config.q_scale[1], config.q_scale[2] * scale))
+
     def damping(scale):
-        q = (config.q_scale[0], config.q_scale[1], config.q_scale[2] * scale)
-        return shaft_damping(lqr_design(pars, LQRConfig(q, config.r_frac, config.enter_fraction,
-                                                        config.leave_fraction)), pars.h)
+        return shaft_damping(lqr_design(pars, scaled(scale)), pars.h)
 
     if damping(1.0) >= zeta:
         return config
@@ -236,9 +238,7 @@ def damped_lqr_config(pars: DrivePars, config: LQRConfig, zeta: float, max_scale
                 hi = mid
             else:
                 lo = mid
-    scale = math.exp(hi)
-    return LQRConfig((config.q_scale[0], config.q_scale[1], config.q_scale[2] * scale), config.r_frac,
-                     config.enter_fraction, config.leave_fraction)
+    return scaled(math.exp(hi))
 
 
 #: At rest, the estimation error may fill at most this fraction of the hand-back level
