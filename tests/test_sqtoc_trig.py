@@ -8,6 +8,7 @@ comparison with a constant.  The outputs must stay those of the old expressions 
 the discrete outputs identical.
 """
 
+import dataclasses
 
 import numpy as np
 import pytest
@@ -25,7 +26,10 @@ NAMES = ["T_e_ref", "mode", "lqr_active", *PREDICTION_OUTPUTS]
 
 
 def _configs(pars):
-    return {
+    """The configurations, each with the paper's miss (``saturation_aware=False``): the reference
+    is the geometry before the rewrite, and the saturation-aware miss came later (a change of
+    the law, ``tests/test_sqtoc_saturation.py``)."""
+    cfgs = {
         "equilibrium": sqtoc_preset("equilibrium"),
         "settle": sqtoc_preset("settle", pars),
         "settle-exact-state": sqtoc_preset("settle"),
@@ -35,6 +39,7 @@ def _configs(pars):
                                            lqr_in_capture=False, back_emf=False),
         "settle-no-back_emf": SQTOCConfig(lqr_in_capture=False, back_emf=False),
     }
+    return {k: dataclasses.replace(v, saturation_aware=False) for k, v in cfgs.items()}
 
 
 CONFIGS = ["equilibrium", "settle", "settle-exact-state", "paper", "back_emf", "first-settle", "settle-no-back_emf"]

@@ -180,6 +180,17 @@ class SQTOCConfig:
         swings that the capture keeps in the band and let them out again (3-6x the band
         optimum on the abstract plant, ``docs/sqtoc.md``).  Holding (``lqr_prev = 1``) is
         unchanged.  Default on; on Table 1 it changes none of the measured loops.
+    saturation_aware : bool
+        A plan whose rollback runs into the torque limit (eq. (46)) before it lands, at a
+        point beyond the tip of Gamma's hold arc (``s x2 > r_b``, where ``Gamma_23`` is only
+        extended by its tip value), is judged by the swing the state then holds at the limit
+        (``u = 0``, ``x0 = -s x0_hat``): the hold circle about ``(x1_ss, 0)`` through the cut
+        point, radius ``rho``, against Gamma's hold arc, radius ``r_b``, ``miss = (rho -
+        r_b)/(k1 sigma)`` [Nm], the distance of the two swings' peaks in ``x3`` (positive
+        there: the held swing overshoots, so the expansion stops).  Beyond the paper (whose
+        miss compares the cut point with the tip value); it matters where ``x0_ss`` lies
+        near the limit the rollback runs into and the shaft swings (``docs/sqtoc.md``).
+        Default on; off in the ``paper`` and ``equilibrium`` presets.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -198,6 +209,7 @@ class SQTOCConfig:
     margin_sigmas: float = 3.0
     lqr_in_capture: bool = True
     lqr_band_entry: bool = True
+    saturation_aware: bool = True
 
     def __post_init__(self):
         checks = {
@@ -222,7 +234,8 @@ class SQTOCConfig:
     def paper(cls, **changes) -> "SQTOCConfig":
         """The paper's SQTOC (section 4): aim at ``x3_ref`` itself, no settle capture."""
         base = cls(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
-                   capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False)
+                   capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False,
+                   saturation_aware=False)
         return dataclasses.replace(base, **changes)
 
     @classmethod
@@ -451,7 +464,8 @@ class _Geometry:
         return ca.if_else(meet, phi, _BIG)
 
     def rollback(self, x_e, s, u_hat_dir):
-        """``x_r`` and ``t_r``: rollback with ``u = -s u_hat`` cut at the torque limit, eq. (46).
+        """``(x_r, t_r, cut)``: rollback with ``u = -s u_hat`` cut at the torque limit, eq. (46);
+        ``cut``: it reaches the limit before it lands on Gamma's final-arc circle.
 
         Landing first: ``x_r`` is the landing point of :meth:`landing` (``x0`` and ``x3`` from the
         time ``phi/omega_c``, no rotation to it); cut at the limit: the closed-form response over
@@ -477,7 +491,18 @@ class _Geometry:
         x1_r = ca.if_else(lands, self.x1_ss + y1, x1_cut)
         x2_r = ca.if_else(lands, y2 - s * rr, x2_cut)
         x3_r = x_e[3] + (x0_r - x_e[0]) / ap.sigma - (x1_r - x_e[1]) / (ap.k1 * ap.sigma)
-        return ca.vertcat(x0_r, x1_r, x2_r, x3_r), t_r
+        cut = ca.logic_and(ca.logic_not(lands), t_c <= 2 * math.pi / w)
+        return ca.vertcat(x0_r, x1_r, x2_r, x3_r), t_r, cut
+
+    def hold_miss(self, x_r, s, m):
+        """``saturation_aware``: the miss ``m`` of a rollback cut at ``x0 = -s x0_hat`` whose cut
+        point lies beyond the tip of Gamma's hold arc (``s x2_r > r_b``, where ``Gamma_23`` is
+        only extended by its tip value) becomes that of the swing held at the limit against
+        Gamma's hold arc, ``(rho - r_b)/(k1 sigma)`` [Nm] (``rho``: the hold circle's radius
+        about ``(x1_ss, 0)``; positive there: the held swing overshoots)."""
+        r_b = ca.if_else(s > 0, self._branches[0][3], self._branches[1][3])
+        rho = ca.sqrt((x_r[1] - self.x1_ss) ** 2 + x_r[2] ** 2)
+        return ca.if_else(s * x_r[2] > r_b, (rho - r_b) / (self.ap.k1 * self.ap.sigma), m)
 
 
 def _past_top(a_now, wt):
@@ -672,8 +697,10 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     def plan(alpha):
         a_eff = _clip(alpha, a_lo, a_hi)
         x_e = ca.vertcat(*(x_free[i] + b_h[i] * a_eff for i in range(4)))
-        x_r, t_r = geo.rollback(x_e, s, u_r_mag)
+        x_r, t_r, cut = geo.rollback(x_e, s, u_r_mag)
         m = s * (x_r[3] - geo.gamma23(x_r[2]))
+        if config.saturation_aware:
+            m = ca.if_else(cut, geo.hold_miss(x_r, s, m), m)
         return a_eff, x_e, x_r, t_r, m
 
     ae, x_e, x_r, t_r, m_e = plan(u_e)
