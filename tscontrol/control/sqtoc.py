@@ -494,15 +494,17 @@ class _Geometry:
         cut = ca.logic_and(ca.logic_not(lands), t_c <= 2 * math.pi / w)
         return ca.vertcat(x0_r, x1_r, x2_r, x3_r), t_r, cut
 
-    def hold_miss(self, x_r, s, m):
-        """``saturation_aware``: the miss ``m`` of a rollback cut at ``x0 = -s x0_hat`` whose cut
-        point lies beyond the tip of Gamma's hold arc (``s x2_r > r_b``, where ``Gamma_23`` is
-        only extended by its tip value) becomes that of the swing held at the limit against
-        Gamma's hold arc, ``(rho - r_b)/(k1 sigma)`` [Nm] (``rho``: the hold circle's radius
-        about ``(x1_ss, 0)``; positive there: the held swing overshoots)."""
+    def hold_miss(self, x_r, s):
+        """``saturation_aware``: ``(beyond, miss)`` of a rollback cut at ``x0 = -s x0_hat``.
+
+        ``beyond``: the cut point lies beyond the tip of Gamma's hold arc (``s x2_r > r_b``), where
+        ``Gamma_23`` is only extended by its tip value; ``miss``: that of the swing held at the
+        limit against Gamma's hold arc, ``(rho - r_b)/(k1 sigma)`` [Nm] (``rho``: the hold
+        circle's radius about ``(x1_ss, 0)``; positive where ``beyond``: the held swing
+        overshoots)."""
         r_b = ca.if_else(s > 0, self._branches[0][3], self._branches[1][3])
         rho = ca.sqrt((x_r[1] - self.x1_ss) ** 2 + x_r[2] ** 2)
-        return ca.if_else(s * x_r[2] > r_b, (rho - r_b) / (self.ap.k1 * self.ap.sigma), m)
+        return s * x_r[2] > r_b, (rho - r_b) / (self.ap.k1 * self.ap.sigma)
 
 
 def _past_top(a_now, wt):
@@ -700,7 +702,8 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         x_r, t_r, cut = geo.rollback(x_e, s, u_r_mag)
         m = s * (x_r[3] - geo.gamma23(x_r[2]))
         if config.saturation_aware:
-            m = ca.if_else(cut, geo.hold_miss(x_r, s, m), m)
+            beyond, m_hold = geo.hold_miss(x_r, s)
+            m = ca.if_else(ca.logic_and(cut, beyond), m_hold, m)
         return a_eff, x_e, x_r, t_r, m
 
     ae, x_e, x_r, t_r, m_e = plan(u_e)
