@@ -131,6 +131,16 @@ def _refusal(exc: ParameterError) -> str:
     return msg[:70]
 
 
+def _deploy_refusal(exc: ParameterError) -> str:
+    """A short reason for a drive :func:`~tscontrol.sim.scenarios.check_deployable` refuses."""
+    msg = str(exc)
+    if "PTC misses" in msg:
+        return "deployed loop: the PTC misses its one-period torque step"
+    if "estimation noise fills" in msg:
+        return "deployed loop: estimation noise fills the LQR region"
+    return "deployed loop: " + msg[:60]
+
+
 def _goal(failure: str) -> str:
     """The goal a failure line belongs to (its words without the measured numbers)."""
     first, *rest = failure.split()
@@ -321,8 +331,7 @@ def main():
         try:
             check_deployable(pars)
         except ParameterError as exc:
-            rows.append({"i": i, "refused": str(exc), "reason": "deployed loop: estimation noise fills the LQR region",
-                         **d})
+            rows.append({"i": i, "refused": str(exc), "reason": _deploy_refusal(exc), **d})
             print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
             continue
         try:

@@ -184,3 +184,74 @@ def test_affine_prediction_equals_the_rk4_stages(pars, substeps):
         args = [rng.normal(0, 20, 2), rng.normal(0, 3000), rng.uniform(-4, 4), rng.normal(0, 400, 2)]
         ref, got = (np.asarray(x).ravel() for x in f(*args))
         assert np.max(np.abs(got - ref)) <= 1e-13 * max(1.0, np.max(np.abs(ref)))
+
+
+# ---------------------------------------------------------------- the one-period torque error
+
+#: Drive 80 of ``benchmarks/bench_drives.py`` (seed 0): one period's voltage moves the d current by
+#: 12 A (I_max 3.2 A) on a saliency L_q/L_d = 7.7; its deployed steps never settled.
+DRIVE_80 = dict(p=7, r_s=5.622398244297016, psi_m=0.2044970007614485, L_d=0.0029511541096597415,
+                L_q=0.02263823823088906, J_m=0.005841585065937081, J_l=0.010009930161874962,
+                c=257.40384371147866, h=0.00010937843494440269, v_dc=547.8111362239258, I_max=3.2248486136803844)
+
+
+def test_torque_step_error_is_tiny_on_table_1(pars):
+    from tscontrol.control.ptc import torque_step_error
+    from tscontrol.targets import band_halfwidth
+
+    assert torque_step_error(pars) < 0.01 * band_halfwidth(pars)[0]  # measured 0.002
+
+
+def test_a_ptc_that_misses_its_own_step_is_refused_naming_why():
+    """On drive 80 the PTC reports a torque step from rest reached in one period (lambda = 1) and
+    predicts a torque more than the torque band's half-width away from it, although a voltage in
+    its hexagon reaches that torque exactly (a grid search on the same affine prediction): the
+    interpolation fails, not the reach.  The deployed loop refuses the drive with the reason."""
+    from tscontrol.control.ptc import STEP_ERROR_ANGLES, STEP_ERROR_REFERENCES, torque_step_error
+    from tscontrol.errors import ParameterError
+    from tscontrol.params import DrivePars
+    from tscontrol.sim.scenarios import check_deployable, run_drive_step
+    from tscontrol.targets import band_halfwidth
+
+    p = DrivePars(**DRIVE_80)
+    hw0 = band_halfwidth(p)[0]
+    err = torque_step_error(p)
+    assert err > hw0  # measured 1.18 half-widths
+    f = ptc_function(p)
+    x0_hat = p.abstract.x0_hat
+    worst = None
+    for theta in STEP_ERROR_ANGLES:
+        for frac in STEP_ERROR_REFERENCES:
+            o = f(i_dq=[0.0, 0.0], omega_m=0.0, theta_m=theta, duty_prev=[0.5, 0.5, 0.5], T_e_ref=frac * x0_hat,
+                  v_dc=p.v_dc)
+            miss = abs(float(o["T_e_pred"]) - frac * x0_hat)
+            if float(o["lambda"]) == 1.0 and float(o["current_limited"]) == 0.0 and miss == pytest.approx(err):
+                worst = (theta, frac)
+    assert worst is not None
+    theta, frac = worst
+    # the prediction is affine in the voltage: i(v) = i(0) + M v; a grid over the PTC's hexagon
+    i_zero = np.asarray(f(i_dq=[0.0, 0.0], omega_m=0.0, theta_m=theta, duty_prev=[0.5, 0.5, 0.5],
+                          T_e_ref=frac * x0_hat, v_dc=p.v_dc)["i_dq_next"]).ravel()
+    assert np.allclose(i_zero, 0.0, atol=1e-12)  # from rest with the zero mean voltage loaded
+    from tscontrol.control.ptc import affine_prediction, rk4_coefficients, rotor_angles
+    from tscontrol.models.drive import torque_expr
+    import casadi as ca
+
+    rk = rk4_coefficients(p, 0.0, p.h)
+    angles = rotor_angles(theta, 0.0, p.h / 2, 5)
+    i0, Ml = affine_prediction(rk, ca.DM([0.0, 0.0]), angles[2:], 1)
+    i0 = np.array([float(v) for v in i0])
+    M = np.array([[float(Ml[0][0]), float(Ml[0][1])], [float(Ml[1][0]), float(Ml[1][1])]])
+    w = 2.0 / 3.0 * p.modulation_margin * p.v_dc
+    g = np.linspace(-w, w, 801)
+    va, vb = np.meshgrid(g, g)
+    inside = (np.abs(vb) <= np.sqrt(3) / 2 * w) & (np.abs(np.sqrt(3) * va) + np.abs(vb) <= np.sqrt(3) * w)
+    i_d = i0[0] + M[0, 0] * va + M[0, 1] * vb
+    i_q = i0[1] + M[1, 0] * va + M[1, 1] * vb
+    T = np.array(torque_expr(p, i_d, i_q))
+    ok = inside & (np.hypot(i_d, i_q) <= p.I_max)
+    assert np.min(np.abs(T[ok] - frac * x0_hat)) < 0.05 * hw0
+    with pytest.raises(ParameterError, match="PTC misses a torque step from rest"):
+        check_deployable(p)
+    with pytest.raises(ParameterError, match="quadratic terms of the torque"):
+        run_drive_step(p, -0.3 * x0_hat, duration=0.001)

@@ -320,7 +320,7 @@ def _outer_law_switch(name: str, index, cases, outer: ca.Function, p3: "_Packed"
     return _Packed(sw.call([index, *ins])[0], struct)
 
 
-def _ptc_config(cfg: ControllerConfig) -> PTCConfig:
+def deployed_ptc_config(cfg: ControllerConfig) -> PTCConfig:
     """The PTC's config with the cascade's current margin."""
     return dataclasses.replace(cfg.ptc, I_lim_fraction=cfg.ptc.I_lim_fraction * cfg.current_margin)
 
@@ -566,7 +566,7 @@ def delay_compensation(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est:
     (:func:`~tscontrol.control.ptc.rk4_coefficients`; :func:`ptc_stage` reuses both) (SX)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
-    pre = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
+    pre = ptc_expressions(pars, deployed_ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
                           cs_theta=(cur.cos_theta, cur.sin_theta), v_dc_boxed=True)
     return {"i_dq_next": pre["i_dq_next"], "T_e_next": pre["T_e_next"],
             "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"]), "angles2": pre["angles2"], "rk": pre["rk"]}
@@ -771,7 +771,7 @@ def ptc_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate
     :data:`PTC_USED`)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
-    out = ptc_expressions(pars, _ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
+    out = ptc_expressions(pars, deployed_ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
                           i_next=pred.ptc["i_dq_next"], cs_theta=(cur.cos_theta, cur.sin_theta),
                           angles2=pred.ptc["angles2"], rk=pred.ptc["rk"], v_dc_boxed=True)
     return {k: out[k] for k in PTC_USED}

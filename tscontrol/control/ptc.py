@@ -463,3 +463,35 @@ def ptc_function(pars: DrivePars, config: PTCConfig | None = None) -> ca.Functio
     T_e_ref_lim : the torque reference after the limit ``+-T_max``
     """
     return _ptc_function(pars, config or PTCConfig())
+
+
+#: Torque references (fractions of ``x0_hat``) and rotor angles [rad el.] of :func:`torque_step_error`.
+STEP_ERROR_REFERENCES = (-0.3, -0.1, -0.03, 0.03, 0.1, 0.3)
+STEP_ERROR_ANGLES = tuple(k * math.pi / 12 for k in range(4))  # 0-45 deg: the hexagon repeats every 60
+
+
+@lru_cache(maxsize=64)
+def torque_step_error(pars: DrivePars, config: PTCConfig | None = None) -> float:
+    """[Nm] The PTC's largest one-period torque error from rest where it reports the target reached.
+
+    From standstill (``i_dq = 0``, ``omega_m = 0``, the duty cycles at 0.5) at the rotor angles
+    :data:`STEP_ERROR_ANGLES`, for the torque references :data:`STEP_ERROR_REFERENCES` of
+    ``x0_hat``: ``|T_e_pred - T_e*|`` over the calls with ``lambda = 1`` and no current limit,
+    i.e. where the modulation says the origin of the ``e_T e_d`` plane is reached in one
+    period (0 if there is none).  The modulation interpolates ``e_T`` and the MTPA residual
+    ``e_d`` (quadratic in the currents, eqs. (47)-(48)) linearly between the predictions of the
+    hexagon's vertices; where one period's voltage moves the current by much more than its
+    range (a short period against a small inductance with a strong saliency) that
+    interpolation misses the target, and this is by how much.  Table 1: 3.8e-5 of ``x0_hat``
+    (0.002 of the torque band's half-width).
+    """
+    f = ptc_function(pars, config)
+    x0_hat = pars.abstract.x0_hat
+    worst = 0.0
+    for theta in STEP_ERROR_ANGLES:
+        for frac in STEP_ERROR_REFERENCES:
+            o = f(i_dq=[0.0, 0.0], omega_m=0.0, theta_m=theta, duty_prev=[0.5, 0.5, 0.5],
+                  T_e_ref=frac * x0_hat, v_dc=pars.v_dc)
+            if float(o["lambda"]) >= 1.0 - 1e-12 and float(o["current_limited"]) == 0.0:
+                worst = max(worst, abs(float(o["T_e_pred"]) - frac * x0_hat))
+    return worst

@@ -24,9 +24,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, planning_pars
+from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, deployed_ptc_config, planning_pars
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import check_takeover_region, lqr_design
+from tscontrol.control.ptc import torque_step_error
 from tscontrol.control.tuning import default_controller_config, speed_mode_refusal, torque_mode_config
 from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
 from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
@@ -122,6 +123,9 @@ def get_loop(pars: DrivePars, plant: str, controller_config: ControllerConfig | 
 MAX_SPEED_BANDWIDTH = 0.5
 #: The encoder-glitch threshold must span at least this many encoder steps (electrical).
 MIN_INNOVATION_STEPS = 10.0
+#: The PTC's one-period torque error from rest (:func:`~tscontrol.control.ptc.torque_step_error`)
+#: may be at most this fraction of the torque band's half-width.
+MAX_PTC_STEP_ERROR = 0.5
 
 
 def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None = None,
@@ -131,6 +135,12 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
 
     * the estimation noise against the LQR's region
       (:func:`tscontrol.control.lqr.check_takeover_region`);
+    * the PTC's one-period torque error from rest
+      (:func:`tscontrol.control.ptc.torque_step_error`) at most :data:`MAX_PTC_STEP_ERROR` of the
+      torque band's half-width (:func:`tscontrol.targets.band_halfwidth`): where one period's
+      voltage moves the current by much more than its range, the modulation's linear
+      interpolation misses its target by more, and the loop cannot place the torque in the band
+      (the three drives of the sweep above it never settled; docs/deployment.md);
     * ``SafetyConfig.innovation_max`` at least :data:`MIN_INNOVATION_STEPS` encoder steps
       ``2 pi p/lines`` (else quantisation alone reads as an encoder glitch);
     * with ``speed_mode``: the speed PI's ``f_n`` at most :data:`MAX_SPEED_BANDWIDTH` of the
@@ -155,6 +165,16 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
         pp = planning_pars(pars, cc)
         check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
                               cc.sqtoc.lqr.leave_fraction)
+    err, hw0 = torque_step_error(pars, deployed_ptc_config(cc)), float(band_halfwidth(pars)[0])
+    if err > MAX_PTC_STEP_ERROR * hw0:
+        reach = 2.0 / 3.0 * pars.modulation_margin * pars.v_dc * pars.h / min(pars.L_d, pars.L_q)
+        raise ParameterError(
+            f"the PTC misses a torque step from rest by {err:.3g} Nm in one period, {err / hw0:.2f} of the torque "
+            f"band's half-width {hw0:.3g} Nm (at most {MAX_PTC_STEP_ERROR:g}): one period's voltage moves the "
+            f"current by up to {reach:.3g} A (I_max = {pars.I_max:g} A), over which the quadratic terms of the torque "
+            f"and the MTPA residual are {abs(pars.L_d - pars.L_q) / pars.psi_m * reach:.2f} times their linear ones, "
+            "too far for the modulation's linear interpolation (a shorter period h, a larger inductance or a lower "
+            "v_dc)", "h", pars.h)
     step = 2 * math.pi * pars.p / cc.kalman.encoder_lines
     if cc.safety.enabled and cc.safety.innovation_max is not None and cc.safety.innovation_max < MIN_INNOVATION_STEPS * step:
         raise ParameterError(
