@@ -255,3 +255,18 @@ def test_a_ptc_that_misses_its_own_step_is_refused_naming_why():
         check_deployable(p)
     with pytest.raises(ParameterError, match="quadratic terms of the torque"):
         run_drive_step(p, -0.3 * x0_hat, duration=0.001)
+
+
+def test_cli_codegen_refuses_a_drive_whose_ptc_misses_its_step(tmp_path, capsys):
+    """`tscontrol codegen --params` runs the deployed loop's checks: drive 80 gets exit 2 and one
+    line naming why, and no files."""
+    from tscontrol.cli import main
+    from tscontrol.params import DrivePars
+
+    pfile = tmp_path / "drive80.toml"
+    DrivePars(**DRIVE_80).to_toml(pfile)
+    out = tmp_path / "c"
+    assert main(["codegen", "--params", str(pfile), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "PTC misses a torque step from rest" in err[0]
+    assert not out.exists() or not any(out.iterdir())

@@ -36,12 +36,16 @@ def run(args) -> int:
     from tscontrol import codegen
     from tscontrol.control.tuning import default_controller_config
 
+    from tscontrol.sim.scenarios import check_deployable
+
     pars = load_params(args)
     check_output_folder(args.out)
     # the tuning the simulators use for this drive (Table 1's own, else derived from the parameters)
+    cc = default_controller_config(pars)
+    check_deployable(pars, cc)  # the drives the simulators refuse get no C either (ParameterError: exit 2)
     gen = codegen.generate_controller(
         pars, args.out, float_type=args.float, sqtoc_all_outputs=args.sqtoc_diagnostics,
-        controller_config=default_controller_config(pars),
+        controller_config=cc,
     )
     print(f"wrote {len(gen.files)} files to {gen.out_dir} (real type {gen.real}, parameters sha256 {gen.params_hash[:16]}...)")
     for info in gen.functions.values():
