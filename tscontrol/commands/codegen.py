@@ -35,7 +35,6 @@ def add_parser(sub):
 def run(args) -> int:
     from tscontrol import codegen
     from tscontrol.control.tuning import default_controller_config
-
     from tscontrol.sim.scenarios import check_deployable
 
     pars = load_params(args)
