@@ -259,6 +259,19 @@ def mtpa_residual(pars: DrivePars, i_d, i_q):
     return i_d + (pars.L_d - pars.L_q) / pars.psi_m * (i_d**2 - i_q**2)
 
 
+def hexagon_scale(pars: DrivePars, cfg: PTCConfig) -> float:
+    """The fraction of the inverter hexagon the PTC uses: ``cfg.hexagon_scale``, else ``modulation_margin``."""
+    return pars.modulation_margin if cfg.hexagon_scale is None else float(cfg.hexagon_scale)
+
+
+def current_reach(pars: DrivePars, config: PTCConfig | None = None) -> float:
+    """[A] How far one period's voltage at a vertex of the PTC's hexagon moves the current along
+    the axis of the smaller inductance: ``2/3 scale v_dc h / min(L_d, L_q)`` (resistance and
+    back-EMF left out)."""
+    cfg = config or PTCConfig()
+    return 2.0 / 3.0 * hexagon_scale(pars, cfg) * pars.v_dc * pars.h / min(pars.L_d, pars.L_q)
+
+
 def scale_into_hexagon(v, v_dc, scale):
     """Scale ``v`` towards the origin until it lies in the hexagon of inner radius ``scale v_dc/sqrt(3)``."""
     proj = hexagon_projection(v, 0.0)
@@ -286,7 +299,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     and the PTC's own box of it, which would change nothing, is left out.
     """
     h = pars.h
-    scale = pars.modulation_margin if cfg.hexagon_scale is None else float(cfg.hexagon_scale)
+    scale = hexagon_scale(pars, cfg)
     I_lim = cfg.I_lim_fraction * pars.I_max
     T_max = mtpa_torque(pars, I_lim)
     n = int(cfg.substeps)

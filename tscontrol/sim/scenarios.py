@@ -27,7 +27,7 @@ import numpy as np
 from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQUE, deployed_ptc_config, planning_pars
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import check_takeover_region, lqr_design
-from tscontrol.control.ptc import torque_step_error
+from tscontrol.control.ptc import current_reach, torque_step_error
 from tscontrol.control.tuning import default_controller_config, speed_mode_refusal, torque_mode_config
 from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
 from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
@@ -165,9 +165,10 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
         pp = planning_pars(pars, cc)
         check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
                               cc.sqtoc.lqr.leave_fraction)
-    err, hw0 = torque_step_error(pars, deployed_ptc_config(cc)), float(band_halfwidth(pars)[0])
+    ptc_cfg = deployed_ptc_config(cc)
+    err, hw0 = torque_step_error(pars, ptc_cfg), float(band_halfwidth(pars)[0])
     if err > MAX_PTC_STEP_ERROR * hw0:
-        reach = 2.0 / 3.0 * pars.modulation_margin * pars.v_dc * pars.h / min(pars.L_d, pars.L_q)
+        reach = current_reach(pars, ptc_cfg)
         raise ParameterError(
             f"the PTC misses a torque step from rest by {err:.3g} Nm in one period, {err / hw0:.2f} of the torque "
             f"band's half-width {hw0:.3g} Nm (at most {MAX_PTC_STEP_ERROR:g}): one period's voltage moves the "
