@@ -494,15 +494,18 @@ class _Geometry:
         cut = ca.logic_and(ca.logic_not(lands), t_c <= 2 * math.pi / w)
         return ca.vertcat(x0_r, x1_r, x2_r, x3_r), t_r, cut
 
-    def hold_miss(self, x_r, s):
+    def hold_radius(self, s):
+        """``r_b``: the radius of Gamma's hold arc of the branch ``s`` about ``(x1_ss, 0)``."""
+        return ca.if_else(s > 0, self._branches[0][3], self._branches[1][3])
+
+    def hold_miss(self, x_r, s, r_b):
         """``saturation_aware``: ``(beyond, miss)`` of a rollback cut at ``x0 = -s x0_hat``.
 
-        ``beyond``: the cut point lies beyond the tip of Gamma's hold arc (``s x2_r > r_b``), where
-        ``Gamma_23`` is only extended by its tip value; ``miss``: that of the swing held at the
-        limit against Gamma's hold arc, ``(rho - r_b)/(k1 sigma)`` [Nm] (``rho``: the hold
-        circle's radius about ``(x1_ss, 0)``; positive where ``beyond``: the held swing
-        overshoots)."""
-        r_b = ca.if_else(s > 0, self._branches[0][3], self._branches[1][3])
+        ``beyond``: the cut point lies beyond the tip of Gamma's hold arc (``s x2_r > r_b``,
+        ``r_b`` of :meth:`hold_radius`), where ``Gamma_23`` is only extended by its tip value;
+        ``miss``: that of the swing held at the limit against Gamma's hold arc, ``(rho -
+        r_b)/(k1 sigma)`` [Nm] (``rho``: the hold circle's radius about ``(x1_ss, 0)``; positive
+        where ``beyond``: the held swing overshoots)."""
         rho = ca.sqrt((x_r[1] - self.x1_ss) ** 2 + x_r[2] ** 2)
         return s * x_r[2] > r_b, (rho - r_b) / (self.ap.k1 * self.ap.sigma)
 
@@ -682,6 +685,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
                                  ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0))))
     u_e = ca.if_else(s > 0, u_up, -u_dn)
     u_r_mag = ca.if_else(s > 0, u_dn, u_up)  # magnitude of the rollback actuation -u_e
+    r_hold = cut("plan_e", geo.hold_radius(s)) if config.saturation_aware else None  # once, for the three plans
 
     # 2. expansion predictions, cut at the torque limit
     a_lo = ca.fmax(ap.tau0 * (-ap.x0_hat - x[0]) / h, -u_dn)
@@ -702,7 +706,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         x_r, t_r, cut = geo.rollback(x_e, s, u_r_mag)
         m = s * (x_r[3] - geo.gamma23(x_r[2]))
         if config.saturation_aware:
-            beyond, m_hold = geo.hold_miss(x_r, s)
+            beyond, m_hold = geo.hold_miss(x_r, s, r_hold)
             m = ca.if_else(ca.logic_and(cut, beyond), m_hold, m)
         return a_eff, x_e, x_r, t_r, m
 
