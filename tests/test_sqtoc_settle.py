@@ -92,11 +92,13 @@ def test_presets_and_validation():
     filter's margin filled in by the controller); paper and equilibrium have no capture."""
     assert SQTOCConfig.paper() == SQTOCConfig(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
                                               capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False,
-                                              saturation_aware=False)
+                                              saturation_aware=False, capture_speed_band=False,
+                                              capture_holds_top=False)
     cfg = SQTOCConfig()
     assert cfg == SQTOCConfig.settle() == sqtoc_preset("settle")
     assert cfg.settle_share == 0.95 and cfg.band_aim == 0.0 and cfg.corner_capture and cfg.lqr_in_capture
     assert cfg.back_emf and cfg.estimate_std is None and cfg.lqr_band_entry and cfg.saturation_aware
+    assert cfg.capture_speed_band and cfg.capture_holds_top
     assert cfg.capture_slew_periods >= 26  # more than a ramp across +-x0_hat: no ramp limit
     eq = SQTOCConfig.equilibrium()
     assert eq == sqtoc_preset("equilibrium") and eq == dataclasses.replace(SQTOCConfig.paper(), band_aim=0.05)

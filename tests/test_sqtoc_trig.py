@@ -26,9 +26,10 @@ NAMES = ["T_e_ref", "mode", "lqr_active", *PREDICTION_OUTPUTS]
 
 
 def _configs(pars):
-    """The configurations, each with the paper's miss (``saturation_aware=False``): the reference
-    is the geometry before the rewrite, and the saturation-aware miss came later (a change of
-    the law, ``tests/test_sqtoc_saturation.py``)."""
+    """The configurations, each with the paper's miss (``saturation_aware=False``) and the capture
+    as it was (``capture_speed_band=False``, ``capture_holds_top=False``): the reference is the
+    geometry before the rewrite, and these came later (changes of the law,
+    ``tests/test_sqtoc_saturation.py``, ``tests/test_sqtoc_capture.py``)."""
     cfgs = {
         "equilibrium": sqtoc_preset("equilibrium"),
         "settle": sqtoc_preset("settle", pars),
@@ -39,7 +40,8 @@ def _configs(pars):
                                            lqr_in_capture=False, back_emf=False),
         "settle-no-back_emf": SQTOCConfig(lqr_in_capture=False, back_emf=False),
     }
-    return {k: dataclasses.replace(v, saturation_aware=False) for k, v in cfgs.items()}
+    return {k: dataclasses.replace(v, saturation_aware=False, capture_speed_band=False, capture_holds_top=False)
+            for k, v in cfgs.items()}
 
 
 CONFIGS = ["equilibrium", "settle", "settle-exact-state", "paper", "back_emf", "first-settle", "settle-no-back_emf"]

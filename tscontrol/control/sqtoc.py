@@ -191,6 +191,23 @@ class SQTOCConfig:
         miss compares the cut point with the tip value); it matters where ``x0_ss`` lies
         near the limit the rollback runs into and the shaft swings (``docs/sqtoc.md``).
         Default on; off in the ``paper`` and ``equilibrium`` presets.
+    capture_speed_band : bool
+        The band-corner capture applies only where its swing's radius ``R`` in the ``(x3, q =
+        x2/(k1 sigma))`` plane is at most ``capture_share`` of the ``x2`` band in ``q`` units
+        (:func:`speed_halfwidth`), so that ``x2`` stays in the band all along the swing, not
+        only at its peak.  The brake swings (centre at the ``x0`` band edge, peak beyond
+        ``x3_ref``) have radii beyond their peak's distance; where the ``x2`` band is about as
+        narrow as the ``x3`` band (``k1 sigma w3 ~ w2``, slow or soft shafts) such a swing spent
+        a quarter turn with ``x2`` outside the band (up to 2x the settle optimum on the
+        abstract plant, ``docs/sqtoc.md``).  On Table 1 the ``x2`` band is 5.2 ``x3`` bands wide
+        and this changes none of the measured loops.  Default on.
+    capture_holds_top : bool
+        With ``lqr_in_capture``: the capture also applies at the top of its last swing (within
+        ``TOP_SHARE`` of ``x_ss`` in ``x3`` and ``q``), where it ramps ``x0`` to ``x0_ss`` until the
+        LQR takes over (the LQR has priority wherever it may take over).  Off: that top is left to
+        the time-optimal law, which may fire one period of reversal there (seen on drives whose
+        LQR cannot take the held ``x0`` offset at once).  Default on; without
+        ``lqr_in_capture`` the top stays the LQR's (it may only enter outside the capture).
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -210,6 +227,8 @@ class SQTOCConfig:
     lqr_in_capture: bool = True
     lqr_band_entry: bool = True
     saturation_aware: bool = True
+    capture_speed_band: bool = True
+    capture_holds_top: bool = True
 
     def __post_init__(self):
         checks = {
@@ -235,7 +254,7 @@ class SQTOCConfig:
         """The paper's SQTOC (section 4): aim at ``x3_ref`` itself, no settle capture."""
         base = cls(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
                    capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False,
-                   saturation_aware=False)
+                   saturation_aware=False, capture_speed_band=False, capture_holds_top=False)
         return dataclasses.replace(base, **changes)
 
     @classmethod
@@ -328,6 +347,19 @@ def settle_halfwidth(pars: DrivePars) -> float:
     w = band_halfwidth(pars)
     a = pars.abstract
     return float(min(w[3], w[2] / (a.k1 * a.sigma)))
+
+
+def speed_halfwidth(pars: DrivePars) -> float:
+    """[Nm] The ``x2`` band's half-width in the units of ``q = x2/(k1 sigma)``: ``w2/(k1 sigma)``.
+
+    A swing of radius ``R`` in the ``(x3, q)`` plane (:func:`settle_halfwidth`) keeps ``x2`` (and
+    ``x1``) in the band all along it where ``R`` is at most this; the band-corner capture's brake
+    swings (radius beyond their in-band peak) are held to it.  Table 1: 5.2 times the ``x3``
+    band (never binding); drives whose ``k1 sigma w3`` is near ``w2`` or beyond: about ``w3``.
+    """
+    w = band_halfwidth(pars)
+    a = pars.abstract
+    return float(w[2] / (a.k1 * a.sigma))
 
 
 def settle_margin(pars: DrivePars, config: SQTOCConfig) -> tuple:
@@ -527,7 +559,7 @@ def _swing_ahead(a_now, wt):
     return ca.if_else(_past_top(a_now, wt), 1.0, ahead)
 
 
-def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share):
+def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
     """Band-corner swing capture (beyond the paper, ``docs/sqtoc.md``): ``(applies, T_sw)``.
 
     With ``x0`` held at ``x0_ss + sigma (x3_c - x3_ref)`` (``u = 0``) the point
@@ -586,10 +618,16 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share):
     enters = ca.logic_or(ca.fabs(dlt) <= hw3, ca.logic_and(approach, ahead >= a_edge))
     T_sw = x0_ss - ap.sigma * off
     ok = ca.logic_and(enters, m * peak <= W)
+    if config.capture_speed_band:
+        # |q| <= R all along the swing: within the x2 band (hq in q units) all along it
+        ok = ca.logic_and(ok, R <= capture_share * hq)
     ok = ca.logic_and(ok, t_ramp <= config.capture_slew_periods * h)
     ok = ca.logic_and(ok, ca.fabs(T_sw) <= ap.x0_hat)
-    # at the top of the last swing (within TOP_SHARE of the band in x3 and q) the LQR finishes
-    ok = ca.logic_and(ok, ca.logic_or(ca.fabs(dlt) > TOP_SHARE * hw3, ca.fabs(q) > TOP_SHARE * hw3))
+    if not (config.lqr_in_capture and config.capture_holds_top):
+        # at the top of the last swing (within TOP_SHARE of the band in x3 and q) the LQR
+        # finishes (it may take over only outside the capture); with lqr_in_capture it takes
+        # over wherever it may, and the capture holds on until it does
+        ok = ca.logic_and(ok, ca.logic_or(ca.fabs(dlt) > TOP_SHARE * hw3, ca.fabs(q) > TOP_SHARE * hw3))
     return ok, T_sw
 
 
@@ -780,7 +818,8 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # sigma (x3_c - x3_ref), inside the x0 band); m is the direction of motion.  Approaching
         # x3_ref with A <= W it is the swing that peaks exactly at x3_ref (then x_ss); otherwise
         # the brake at the band edge W, whose swing peaks beyond x3_ref and comes back with A <= W
-        swing, T_sw = (cut("capture", v) for v in _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share))
+        swing, T_sw = (cut("capture", v) for v in _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share,
+                                                                  speed_halfwidth(pars)))
         T_sq = ca.if_else(swing, T_sw, T_sq)
         mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
 

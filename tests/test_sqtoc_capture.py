@@ -1,0 +1,95 @@
+"""The band-corner capture on drives whose shaft-speed band binds (``SQTOCConfig.capture_speed_band``,
+``SQTOCConfig.capture_holds_top``; beyond the paper, ``docs/sqtoc.md``).
+
+Drive 168 of the sweep (``benchmarks/bench_drives.py``): ``k1 sigma w3 = 0.955 w2``, so a swing in
+the ``(x3, q = x2/(k1 sigma))`` plane wider than the ``x3`` band has ``x2`` outside its band, and
+one turn of the shaft is about 430 periods.  Case 2 of ``generate_cases(drive, 20, 0)``; the
+reference is the admissible sampled settle optimum (an exact LP, HiGHS).
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tscontrol.cases import generate_cases
+from tscontrol.control.sqtoc import MODES, SQTOCConfig, settle_halfwidth, speed_halfwidth
+from tscontrol.optimal import sampled_limit
+from tscontrol.params import DrivePars
+from tscontrol.sim.abstract_loop import simulate_abstract
+from tscontrol.targets import band_halfwidth
+
+DRIVE_168 = dict(p=5, r_s=1.4810467676265775, psi_m=0.34698256727101534, L_d=0.0039158796323336175,
+                 L_q=0.02394419154426652, J_m=0.0031044770024844883, J_l=0.025206280073329947,
+                 c=373.8808698943188, h=3.968765436252132e-05, v_dc=313.7285416150337, I_max=14.402316074799247)
+
+NO_SPEED_BAND = dataclasses.replace(SQTOCConfig(), capture_speed_band=False)
+TOP_TO_LAW = dataclasses.replace(SQTOCConfig(), capture_holds_top=False)
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return DrivePars(**DRIVE_168)
+
+
+@pytest.fixture(scope="module")
+def case(drive):
+    return generate_cases(drive, 20, seed=0)[2]
+
+
+@pytest.fixture(scope="module")
+def optimum(drive, case):
+    return sampled_limit(drive, case.x_init, case.x3_ref, case.d, target="settle", M=120)
+
+
+def test_presets_and_halfwidths(pars, drive):
+    assert SQTOCConfig().capture_speed_band and SQTOCConfig().capture_holds_top
+    assert not SQTOCConfig.paper().capture_speed_band and not SQTOCConfig.equilibrium().capture_holds_top
+    a, w = drive.abstract, band_halfwidth(drive)
+    assert speed_halfwidth(drive) == pytest.approx(w[2] / (a.k1 * a.sigma), rel=1e-12)
+    # the drive: the x2 band is about as narrow as the x3 band (settle_halfwidth keeps w3);
+    # Table 1: 5.2 x3 bands wide
+    assert settle_halfwidth(drive) == pytest.approx(w[3]) and speed_halfwidth(drive) < 1.1 * w[3]
+    assert speed_halfwidth(pars) > 5 * band_halfwidth(pars)[3]
+
+
+def test_the_capture_keeps_x2_in_the_band_and_settles_at_the_optimum(drive, case, optimum):
+    """Default: 102 samples, the admissible optimum's 102; it never leaves the band once in it.
+    Without the speed band the capture took a brake swing of 1.5 x2 bands and waited a quarter
+    turn for x2 (205 samples)."""
+    h = drive.h
+    run = simulate_abstract(drive, case, duration=0.03, config=SQTOCConfig())
+    assert run.time_to_band() <= optimum.T + 0.5 * h
+    assert run.time_to_band() == run.entry_time()
+    assert run.max_abs_x0() <= drive.abstract.x0_hat + 1e-9
+    wide = simulate_abstract(drive, case, duration=0.03, config=NO_SPEED_BAND)
+    assert wide.time_to_band() >= 1.8 * optimum.T
+    # while it waited, the capture held the state with x3 in its band and x2 out of it
+    w = band_halfwidth(drive)
+    err = np.abs(wide.x[:-1] - wide.x_ss) / w
+    waiting = (wide.mode == MODES["capture"]) & (err[:, 3] <= 1) & (err[:, 2] > 1)
+    assert waiting.sum() >= 50
+
+
+def test_the_capture_holds_the_top_until_the_lqr_takes_over(drive, case):
+    """Handing the top of the last swing to the time-optimal law fired a period of reversal there
+    (with x0 held at the edge of its band, the LQR could not take over yet): the state left the
+    band and settled 100 samples later.  The default has no time-optimal mode after the entry."""
+    run = simulate_abstract(drive, case, duration=0.03, config=SQTOCConfig())
+    k_in = int(round(run.entry_time() / drive.h))
+    after = run.mode[k_in:]
+    assert set(np.unique(after).astype(int)) <= {MODES["capture"], MODES["lqr"]}
+    top = simulate_abstract(drive, case, duration=0.03, config=TOP_TO_LAW)
+    assert top.entry_time() == run.entry_time()
+    assert MODES["reversal"] in top.mode[k_in:]
+    assert top.time_to_band() >= top.entry_time() + 90 * drive.h
+
+
+def test_table1_loops_unchanged(pars):
+    """On Table 1 neither rule changes a closed loop (here the first 40 cases; all 1050 of
+    ``benchmarks/bench_sqtoc_gap.py`` are the same bit for bit)."""
+    old = dataclasses.replace(SQTOCConfig(), capture_speed_band=False, capture_holds_top=False)
+    for c in generate_cases(pars, 40, 0):
+        a = simulate_abstract(pars, c, duration=0.02, config=SQTOCConfig())
+        b = simulate_abstract(pars, c, duration=0.02, config=old)
+        assert np.array_equal(a.T_e_ref, b.T_e_ref), c.index
