@@ -23,6 +23,11 @@ DRIVE_168 = dict(p=5, r_s=1.4810467676265775, psi_m=0.34698256727101534, L_d=0.0
                  L_q=0.02394419154426652, J_m=0.0031044770024844883, J_l=0.025206280073329947,
                  c=373.8808698943188, h=3.968765436252132e-05, v_dc=313.7285416150337, I_max=14.402316074799247)
 
+#: Drive 93 of the sweep: ``k1 sigma w3 = 1.30 w2`` too, but a quarter turn of the shaft is 15 periods.
+DRIVE_93 = dict(p=6, r_s=4.984326016812998, psi_m=0.16649831449857996, L_d=0.02162905855847949,
+                L_q=0.023601911171557948, J_m=0.001320457909423379, J_l=0.003847922175896627,
+                c=1053.3733824256071, h=0.00010401278026602023, v_dc=445.414416820344, I_max=12.182593469361155)
+
 NO_SPEED_BAND = dataclasses.replace(SQTOCConfig(), capture_speed_band=False)
 TOP_TO_LAW = dataclasses.replace(SQTOCConfig(), capture_holds_top=False)
 
@@ -69,6 +74,20 @@ def test_the_capture_keeps_x2_in_the_band_and_settles_at_the_optimum(drive, case
     err = np.abs(wide.x[:-1] - wide.x_ss) / w
     waiting = (wide.mode == MODES["capture"]) & (err[:, 3] <= 1) & (err[:, 2] > 1)
     assert waiting.sum() >= 50
+
+
+def test_a_brake_swing_whose_x2_enters_the_band_soon_is_still_taken():
+    """Drive 93, case 8: the brake swing has ``x2`` out of its band for 5 periods after the ramp
+    (within ``capture_periods``), and the capture takes it: 19 samples, the admissible optimum's
+    19.  Refusing every swing wider than the ``x2`` band gave 30 samples (measured before the
+    rule allowed the entry within ``capture_periods``)."""
+    drive = DrivePars(**DRIVE_93)
+    c = generate_cases(drive, 20, seed=0)[8]
+    opt = sampled_limit(drive, c.x_init, c.x3_ref, c.d, target="settle", M=120)
+    run = simulate_abstract(drive, c, duration=0.03, config=SQTOCConfig())
+    assert run.time_to_band() <= opt.T + 0.5 * drive.h
+    err = np.abs(run.x[:-1] - run.x_ss) / band_halfwidth(drive)
+    assert np.sum((run.mode == MODES["capture"]) & (err[:, 2] > 1)) >= 3
 
 
 def test_the_capture_holds_the_top_until_the_lqr_takes_over(drive, case):

@@ -192,13 +192,13 @@ class SQTOCConfig:
         near the limit the rollback runs into and the shaft swings (``docs/sqtoc.md``).
         Default on; off in the ``paper`` and ``equilibrium`` presets.
     capture_speed_band : bool
-        The band-corner capture applies only where its swing's radius ``R`` in the ``(x3, q =
-        x2/(k1 sigma))`` plane is at most ``capture_share`` of the ``x2`` band in ``q`` units
-        (:func:`speed_halfwidth`), so that ``x2`` stays in the band all along the swing, not
-        only at its peak.  The brake swings (centre at the ``x0`` band edge, peak beyond
-        ``x3_ref``) have radii beyond their peak's distance; where the ``x2`` band is about as
-        narrow as the ``x3`` band (``k1 sigma w3 ~ w2``, slow or soft shafts) such a swing spent
-        a quarter turn with ``x2`` outside the band (up to 2x the settle optimum on the
+        The band-corner capture applies only where its swing brings ``x2`` into its band within
+        ``capture_periods`` as well (``|q| <= capture_share`` of the ``x2`` band in ``q = x2/(k1
+        sigma)`` units, :func:`speed_halfwidth`; always where the swing's radius ``R`` is at most
+        that).  The brake swings (centre at the ``x0`` band edge, peak beyond ``x3_ref``) have
+        radii beyond their peak's distance; where the ``x2`` band is about as narrow as the
+        ``x3`` band (``k1 sigma w3 ~ w2``, slow or soft shafts) such a swing could spend a quarter
+        turn with ``x3`` in its band and ``x2`` outside (up to 2x the settle optimum on the
         abstract plant, ``docs/sqtoc.md``).  On Table 1 the ``x2`` band is 5.2 ``x3`` bands wide
         and this changes none of the measured loops.  Default on.
     capture_holds_top : bool
@@ -619,8 +619,12 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
     T_sw = x0_ss - ap.sigma * off
     ok = ca.logic_and(enters, m * peak <= W)
     if config.capture_speed_band:
-        # |q| <= R all along the swing: within the x2 band (hq in q units) all along it
-        ok = ca.logic_and(ok, R <= capture_share * hq)
+        # x2 in its band (hq in q units) within capture_periods too: |q| = R |cos(psi)| <=
+        # capture_share hq where sin(psi) >= a_q (rising to the top); all along the swing if R
+        # is at most that
+        Wq = capture_share * hq
+        a_q = ca.sqrt(ca.fmax(1.0 - Wq**2 / ca.fmax(R**2, tiny**2), 0.0))
+        ok = ca.logic_and(ok, ca.logic_or(R <= Wq, ahead >= a_q))
     ok = ca.logic_and(ok, t_ramp <= config.capture_slew_periods * h)
     ok = ca.logic_and(ok, ca.fabs(T_sw) <= ap.x0_hat)
     if not (config.lqr_in_capture and config.capture_holds_top):
