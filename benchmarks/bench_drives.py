@@ -10,7 +10,11 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
 * **STPM**: the abstract STPM (band target) on ``--cases`` cases of
   :func:`tscontrol.cases.generate_cases`; goal: every solution verified;
 * **SQTOC gap**: the closed loop on the sampled abstract model on the same cases, time to
-  band over the STPM optimum (reported, median and worst);
+  band over the STPM band optimum (reported, median and worst) and over the admissible
+  sampled settle optimum (``sampled_limit(target="settle", M=120)``, the reference of issue 12;
+  every case, summarised over the sweep); ``--abstract-only`` measures only these two, and
+  ``--set FIELD=VALUE`` changes the abstract closed loop's ``SQTOCConfig`` (to compare a change
+  of the law in one command);
 * **steps**: the deployed loop on ``drive-avg`` (noise ``--step-noise``, default 0.05 A), 0 -> -30 % and 0 ->
   -80 % of the deployed reference limit (Fig. 4-like, from rest; without load the drive
   accelerates, so the run is short enough that the speed stays below half the speed where
@@ -38,6 +42,7 @@ one.  Usage::
 
     python benchmarks/bench_drives.py [--drives 200] [--seed 0] [--cases 20] [--build-every 10]
                                       [--json FILE] [--step-noise 0.05]
+    python benchmarks/bench_drives.py --abstract-only [--set capture_speed_band=False ...]
     python benchmarks/bench_drives.py --issue-drives
     python benchmarks/bench_drives.py --drives 100 --json a.json &       # a sweep in two parts
     python benchmarks/bench_drives.py --first 100 --json b.json; python benchmarks/bench_drives.py --summary a.json b.json
@@ -62,6 +67,7 @@ from tscontrol import DrivePars
 from tscontrol.cases import generate_cases
 from tscontrol.errors import ParameterError, SolverError
 from tscontrol.models.abstract import steady_state
+from tscontrol.optimal import sampled_limit
 from tscontrol.optimal.stpm import AbstractSTPM
 from tscontrol.params import mtpa_currents_for_torque
 from tscontrol.control.tuning import derive_tuning
@@ -76,6 +82,8 @@ STANDSTILL_AFTER = 0.005
 I_S_GOAL = 1.02
 MAX_EXITS = 3
 SPEED_FRACTION = 0.5
+#: Samples the admissible sampled settle optimum stays in the band (the issue-12 reference).
+SETTLE_M = 120
 
 
 def _logu(rng, lo, hi):
@@ -147,7 +155,40 @@ def _goal(failure: str) -> str:
     return " ".join([first] + [w for w in rest if not any(ch.isdigit() for ch in w) and w != "infx"])
 
 
-def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05) -> dict:
+def abstract_gaps(pars: DrivePars, n_cases: int, sqtoc_config=None) -> dict:
+    """The STPM (band target) and the SQTOC on the sampled abstract model, on ``n_cases`` cases of
+    :func:`~tscontrol.cases.generate_cases`: ``stpm_verified``, the gap to the band optimum
+    (``gap_median``, ``gap_worst``) and to the admissible sampled settle optimum (M = 120, an exact
+    LP; ``settle_gaps``, one per case, ``nan`` where the LP found none)."""
+    stpm = AbstractSTPM(pars)
+    cases = generate_cases(pars, n_cases, seed=0)
+    verified, gaps, settle = 0, [], []
+    for c in cases:
+        try:
+            r = stpm.solve(c.x_init, c.x3_ref, c.d, target="band")
+        except SolverError:
+            r = None
+        ok = r is not None and r.success
+        verified += ok
+        try:
+            T_settle = sampled_limit(pars, c.x_init, c.x3_ref, c.d, target="settle", M=SETTLE_M).T
+        except SolverError:
+            T_settle = math.nan
+        T_ref = r.T if ok else T_settle
+        if not math.isfinite(T_ref):
+            settle.append(math.nan)
+            continue
+        run = simulate_abstract(pars, c, duration=max(0.03, 8 * T_ref), config=sqtoc_config)
+        t = run.time_to_band()
+        if ok:
+            gaps.append(t / r.T - 1.0)
+        settle.append(t / T_settle - 1.0)
+    return {"stpm_verified": f"{verified}/{len(cases)}", "gap_median": float(np.median(gaps)) if gaps else math.nan,
+            "gap_worst": float(np.max(gaps)) if gaps else math.nan, "settle_gaps": settle}
+
+
+def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05, abstract_only: bool = False,
+            sqtoc_config=None) -> dict:
     a = pars.abstract
     res = {"fails": []}
     if pars != TABLE1:  # the tuning the scenarios use (tscontrol.control.tuning.default_controller_config)
@@ -156,24 +197,13 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
                    noise_level=tun.noise_level, current_filter_gain=tun.current_filter_gain,
                    capture_certified=tun.capture_certified, lqr_damping=tun.lqr_damping)
     stpm = AbstractSTPM(pars)
-    # 1. STPM and the SQTOC's gap on the abstract plant
-    cases = generate_cases(pars, n_cases, seed=0)
-    verified, gaps = 0, []
-    for c in cases:
-        try:
-            r = stpm.solve(c.x_init, c.x3_ref, c.d, target="band")
-        except SolverError:
-            continue
-        if not r.success:
-            continue
-        verified += 1
-        run = simulate_abstract(pars, c, duration=max(0.03, 6 * r.T))
-        gaps.append(run.time_to_band() / r.T - 1.0)
-    res["stpm_verified"] = f"{verified}/{len(cases)}"
-    if verified < len(cases):
+    # 1. STPM and the SQTOC's gaps on the abstract plant
+    res.update(abstract_gaps(pars, n_cases, sqtoc_config))
+    n_ok, n_all = (int(v) for v in res["stpm_verified"].split("/"))
+    if n_ok < n_all:
         res["fails"].append("STPM")
-    res["gap_median"] = float(np.median(gaps)) if gaps else math.nan
-    res["gap_worst"] = float(np.max(gaps)) if gaps else math.nan
+    if abstract_only:
+        return res
     # 2. deployed steps
     _, hi = deployed_reachable_range(pars)
     x0 = np.asarray(steady_state(a, 0.0, 0.0), float)
@@ -296,6 +326,11 @@ def main():
     ap.add_argument("--first", type=int, default=0,
                     help="draw the first FIRST drives without measuring them (a sweep in parts)")
     ap.add_argument("--summary", nargs="+", metavar="JSON", help="the table of sweeps written by --json")
+    ap.add_argument("--abstract-only", action="store_true",
+                    help="measure the STPM and the SQTOC on the abstract plant only (no deployed loop, no C)")
+    ap.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                    help="SQTOCConfig fields of the abstract closed loop (e.g. capture_speed_band=False), to "
+                         "compare a change in one command")
     ap.add_argument("--issue-drives", action="store_true",
                     help="the derived tuning and the standstill of Table 1 and the drives of issue 16")
     args = ap.parse_args()
@@ -309,6 +344,7 @@ def main():
                 rows += json.load(f)
         summary(sorted(rows, key=lambda r: r["i"]), args.build_every, math.nan)
         return
+    sqtoc_config = _sqtoc_config(args.set)
     rng = np.random.default_rng(args.seed)
     rows = []
     t_start = time.perf_counter()
@@ -335,15 +371,19 @@ def main():
             print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
             continue
         try:
-            r = measure(pars, args.cases, build, args.step_noise)
+            r = measure(pars, args.cases, build and not args.abstract_only, args.step_noise, args.abstract_only,
+                        sqtoc_config)
         except Exception as exc:  # noqa: BLE001 - an error is a failure of that drive, listed
             r = {"fails": [f"error {type(exc).__name__}: {str(exc)[:80]}"]}
         r.update(i=i, f_res=f_res, seconds=time.perf_counter() - t0, **d)
         rows.append(r)
         s30, s80 = r.get("step30", {}), r.get("step80", {})
         st, stn = r.get("still", {}), r.get("still_noise", {})
+        sg = np.asarray(r.get("settle_gaps", [math.nan]), float)
+        sg_med, sg_max = (f(sg) if np.isfinite(sg).any() else math.nan for f in (np.nanmedian, np.nanmax))
         print(f"{i:4d} f_res {f_res:6.1f} Hz  STPM {r.get('stpm_verified', '-'):>5}  gap med/worst "
               f"{100 * r.get('gap_median', math.nan):5.1f}/{100 * r.get('gap_worst', math.nan):5.1f} %  "
+              f"settle gap {100 * sg_med:5.1f}/{100 * sg_max:5.1f} %  "
               f"steps {s30.get('ratio', math.nan):4.2f}x {s80.get('ratio', math.nan):4.2f}x  still |T_e| "
               f"{100 * st.get('Te_frac', math.nan):4.1f}/{100 * stn.get('Te_frac', math.nan):4.1f} %  "
               f"f_n {r.get('f_n', math.nan):5.2f} Hz  "
@@ -355,15 +395,35 @@ def main():
     summary(rows, args.build_every, time.perf_counter() - t_start, args.seed)
 
 
+def _sqtoc_config(settings):
+    """The default :class:`~tscontrol.control.sqtoc.SQTOCConfig` with ``FIELD=VALUE`` changes (or ``None``)."""
+    if not settings:
+        return None
+    import dataclasses
+
+    from tscontrol.control.sqtoc import SQTOCConfig
+
+    base, changes = SQTOCConfig(), {}
+    for item in settings:
+        key, _, value = item.partition("=")
+        if not hasattr(base, key):
+            raise SystemExit(f"bench_drives: --set: SQTOCConfig has no field {key!r}")
+        old = getattr(base, key)
+        changes[key] = value in ("True", "true", "1") if isinstance(old, bool) else type(old)(value)
+    return dataclasses.replace(base, **changes)
+
+
 def summary(rows, build_every, seconds, seed=None):
     """The table of a sweep (``rows``: one dict per drive, as ``--json`` writes them)."""
     refused = collections.Counter(r.get("reason", r["refused"][:70]) for r in rows if "refused" in r)
     measured = [r for r in rows if "refused" not in r]
     met = [r for r in measured if not r["fails"]]
+    abstract_only = bool(measured) and not any("step30" in r or "still" in r for r in measured)
     print()
     print(f"drives tried {len(rows)}" + (f" (seed {seed})" if seed is not None else "") +
-          f", refused {sum(refused.values())}, measured {len(measured)}, met every goal {len(met)}, failed "
-          f"{len(measured) - len(met)}  ({seconds:.0f} s)")
+          f", refused {sum(refused.values())}, measured {len(measured)}, " +
+          ("abstract plant only (the deployed loop's goals not measured)" if abstract_only else
+           f"met every goal {len(met)}, failed {len(measured) - len(met)}") + f"  ({seconds:.0f} s)")
     for reason, n in refused.most_common():
         print(f"  refused {n:3d}: {reason}")
     goals = collections.Counter(_goal(f) for r in measured for f in r["fails"])
@@ -371,6 +431,16 @@ def summary(rows, build_every, seconds, seed=None):
         print(f"  failed  {n:3d}: {goal}")
     stpm_ok = [r for r in measured if "stpm_verified" in r and r["stpm_verified"].split("/")[0] == r["stpm_verified"].split("/")[1]]
     print(f"  STPM verified on every case: {len(stpm_ok)}/{len(measured)}")
+    sg = np.array([g for r in measured for g in r.get("settle_gaps", [])], float)
+    if sg.size:
+        fin = sg[np.isfinite(sg)]
+        meds = np.array([np.nanmedian(r["settle_gaps"]) for r in measured
+                         if np.isfinite(np.asarray(r.get("settle_gaps", []), float)).any()])
+        print(f"  SQTOC on the abstract plant vs the admissible sampled settle optimum (M = {SETTLE_M}), "
+              f"{fin.size} cases of {len(meds)} drives: median {100 * np.median(fin):.2f} %, p95 "
+              f"{100 * np.percentile(fin, 95):.1f} %, worst {100 * fin.max():.0f} %; over 50 %: {int(np.sum(fin > 0.5))}; "
+              f"drives whose median is within 5 %: {int(np.sum(meds <= 0.05))}, p90 of the drives' medians "
+              f"{100 * np.percentile(meds, 90):.1f} %; no settle optimum: {int(np.sum(~np.isfinite(sg)))}")
     for key in ("step30", "step80"):
         runs = [r[key] for r in measured if key in r and "not_measured" not in r[key]]
         ok = [x for x in runs if x["ratio"] <= STEP_GOAL]

@@ -112,3 +112,22 @@ def test_table1_loops_unchanged(pars):
         a = simulate_abstract(pars, c, duration=0.02, config=SQTOCConfig())
         b = simulate_abstract(pars, c, duration=0.02, config=old)
         assert np.array_equal(a.T_e_ref, b.T_e_ref), c.index
+
+
+def test_the_sweeps_settle_gap_sees_the_change(drive):
+    """``benchmarks/bench_drives.py --abstract-only [--set ...]`` reports the SQTOC's gap to the
+    admissible sampled settle optimum per case: on drive 168's case 2 about 0 with the default and
+    above +80 % with both capture rules off (``--set capture_speed_band=False capture_holds_top=False``)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_drives import _sqtoc_config, abstract_gaps
+
+    new = abstract_gaps(drive, 3)
+    old = abstract_gaps(drive, 3, _sqtoc_config(["capture_speed_band=False", "capture_holds_top=False"]))
+    assert new["stpm_verified"] == old["stpm_verified"] == "3/3"
+    assert len(new["settle_gaps"]) == 3 and abs(new["settle_gaps"][2]) <= 0.01
+    assert old["settle_gaps"][2] >= 0.8
+    with pytest.raises(SystemExit, match="no field"):
+        _sqtoc_config(["capture_speed_bands=False"])
