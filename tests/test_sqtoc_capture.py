@@ -78,9 +78,9 @@ def test_the_capture_keeps_x2_in_the_band_and_settles_at_the_optimum(drive, case
 
 def test_a_brake_swing_whose_x2_enters_the_band_soon_is_still_taken():
     """Drive 93, case 8: the brake swing has ``x2`` out of its band for 5 periods after the ramp
-    (within ``capture_periods``), and the capture takes it: 19 samples, the admissible optimum's
-    19.  Refusing every swing wider than the ``x2`` band gave 30 samples (measured before the
-    rule allowed the entry within ``capture_periods``)."""
+    (within ``capture_periods`` plus the ramp's time), and the capture takes it: 19 samples, the
+    admissible optimum's 19.  Refusing every swing wider than the ``x2`` band gave 30 samples
+    (measured before the rule allowed the later entry)."""
     drive = DrivePars(**DRIVE_93)
     c = generate_cases(drive, 20, seed=0)[8]
     opt = sampled_limit(drive, c.x_init, c.x3_ref, c.d, target="settle", M=120)

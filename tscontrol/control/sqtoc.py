@@ -192,10 +192,12 @@ class SQTOCConfig:
         near the limit the rollback runs into and the shaft swings (``docs/sqtoc.md``).
         Default on; off in the ``paper`` and ``equilibrium`` presets.
     capture_speed_band : bool
-        The band-corner capture applies only where its swing brings ``x2`` into its band within
-        ``capture_periods`` as well (``|q| <= capture_share`` of the ``x2`` band in ``q = x2/(k1
-        sigma)`` units, :func:`speed_halfwidth`; always where the swing's radius ``R`` is at most
-        that).  The brake swings (centre at the ``x0`` band edge, peak beyond ``x3_ref``) have
+        The band-corner capture applies only where its swing brings ``x2`` into its band as well
+        (``|q| <= capture_share`` of the ``x2`` band in ``q = x2/(k1 sigma)`` units,
+        :func:`speed_halfwidth`; always so where the swing's radius ``R`` is at most that) within
+        ``capture_periods`` plus the torque ramp's own time ``t_ramp`` after the ramp: no input
+        brings ``x0`` to the swing's torque sooner than the ramp (full slew), so the capture then
+        takes at most about twice that least time.  The brake swings (centre at the ``x0`` band edge, peak beyond ``x3_ref``) have
         radii beyond their peak's distance; where the ``x2`` band is about as narrow as the
         ``x3`` band (``k1 sigma w3 ~ w2``, slow or soft shafts) such a swing could spend a quarter
         turn with ``x3`` in its band and ``x2`` outside (up to 2x the settle optimum on the
@@ -619,12 +621,15 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
     T_sw = x0_ss - ap.sigma * off
     ok = ca.logic_and(enters, m * peak <= W)
     if config.capture_speed_band:
-        # x2 in its band (hq in q units) within capture_periods too: |q| = R |cos(psi)| <=
-        # capture_share hq where sin(psi) >= a_q (rising to the top); all along the swing if R
-        # is at most that
+        # x2 in its band (hq in q units) too, within capture_periods plus the ramp's own time:
+        # |q| = R |cos(psi)| <= capture_share hq where sin(psi) >= a_q (rising to the top);
+        # all along the swing if R is at most that
         Wq = capture_share * hq
         a_q = ca.sqrt(ca.fmax(1.0 - Wq**2 / ca.fmax(R**2, tiny**2), 0.0))
-        ok = ca.logic_and(ok, ca.logic_or(R <= Wq, ahead >= a_q))
+        wq = ap.omega_c * (config.capture_periods * h + t_ramp)
+        past = ca.logic_or(wq >= math.pi, a_now >= ca.cos(wq))  # _past_top with a variable angle
+        ahead_q = ca.if_else(past, 1.0, a_now * ca.cos(wq) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * ca.sin(wq))
+        ok = ca.logic_and(ok, ca.logic_or(R <= Wq, ahead_q >= a_q))
     ok = ca.logic_and(ok, t_ramp <= config.capture_slew_periods * h)
     ok = ca.logic_and(ok, ca.fabs(T_sw) <= ap.x0_hat)
     if not (config.lqr_in_capture and config.capture_holds_top):
