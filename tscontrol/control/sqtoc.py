@@ -603,11 +603,12 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
         dT = x0_ss - ap.sigma * off - x[0]
         t_ramp = ap.tau0 * ca.fabs(dT) / ap.u_hat
         u_r = ca.if_else(dT >= 0, ap.u_hat, -ap.u_hat)
-        return ca.vertcat(*closed_form_response(ap, t_ramp, x, d, u_r)), t_ramp
+        cs_sn = (ca.cos(ap.omega_c * t_ramp), ca.sin(ap.omega_c * t_ramp))
+        return ca.vertcat(*closed_form_response(ap, t_ramp, x, d, u_r, cs_sn)), t_ramp, cs_sn
 
     xs = x
     for _ in range(2):
-        xs, t_ramp = ramp_end(centre(xs)[0])
+        xs, t_ramp, cs_ramp = ramp_end(centre(xs)[0])
     off, dlt, q, m, approach = centre(xs)
     x3_c = x3_ref - off
     R = ca.sqrt((xs[3] - x3_c) ** 2 + q**2)
@@ -626,9 +627,14 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
         # all along the swing if R is at most that
         Wq = capture_share * hq
         a_q = ca.sqrt(ca.fmax(1.0 - Wq**2 / ca.fmax(R**2, tiny**2), 0.0))
-        wq = ap.omega_c * (config.capture_periods * h + t_ramp)
-        past = ca.logic_or(wq >= math.pi, a_now >= ca.cos(wq))  # _past_top with a variable angle
-        ahead_q = ca.if_else(past, 1.0, a_now * ca.cos(wq) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * ca.sin(wq))
+        # the angle wq = omega_c (capture_periods h + t_ramp): its cos and sin by the addition
+        # theorem from those of the ramp's flow (no trig call of its own)
+        wc = ap.omega_c * config.capture_periods * h
+        wq = wc + ap.omega_c * t_ramp
+        c_q = math.cos(wc) * cs_ramp[0] - math.sin(wc) * cs_ramp[1]
+        s_q = math.sin(wc) * cs_ramp[0] + math.cos(wc) * cs_ramp[1]
+        past = ca.logic_or(wq >= math.pi, a_now >= c_q)  # _past_top with a variable angle
+        ahead_q = ca.if_else(past, 1.0, a_now * c_q + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * s_q)
         ok = ca.logic_and(ok, ca.logic_or(R <= Wq, ahead_q >= a_q))
     ok = ca.logic_and(ok, t_ramp <= config.capture_slew_periods * h)
     ok = ca.logic_and(ok, ca.fabs(T_sw) <= ap.x0_hat)

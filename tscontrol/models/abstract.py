@@ -127,7 +127,7 @@ def abstract_state(ap: AbstractPars, T_e, omega_m, T_s, omega_l):
     return T_e, ap.k1 * (T_e - ap.sigma * T_s), omega_m - omega_l, T_s
 
 
-def closed_form_response(ap: AbstractPars, t, x, d, u):
+def closed_form_response(ap: AbstractPars, t, x, d, u, cs_sn=None):
     """The exact response eqs. (17)-(19) of eq. (11) to constant ``u`` [V] and ``d`` [Nm] after ``t`` [s].
 
     ``x`` (4,) or (4, K) is the state at 0; ``t`` may be negative (backward time).  The
@@ -135,6 +135,7 @@ def closed_form_response(ap: AbstractPars, t, x, d, u):
     x3 follows from the invariant ``x1 - k1 (x0 - sigma x3)`` carried along from ``x``
     (so a state off the invariant manifold is propagated exactly too).  Returns the four
     components as a tuple; SX (or MX) when any input is CasADi, numpy otherwise.
+    ``cs_sn``: ``(cos, sin)`` of ``omega_c t`` if the caller has them (computed here if ``None``).
     """
     cos, sin = (ca.cos, ca.sin) if _is_casadi(t, x, d, u) else (np.cos, np.sin)
     w = ap.omega_c
@@ -142,7 +143,7 @@ def closed_form_response(ap: AbstractPars, t, x, d, u):
     c2 = ap.k_u / w * u
     y1 = x[1] - x1_ss
     y2 = x[2] - c2
-    cs, sn = cos(w * t), sin(w * t)
+    cs, sn = (cos(w * t), sin(w * t)) if cs_sn is None else cs_sn
     x0t = x[0] + u / ap.tau0 * t
     x1t = x1_ss + cs * y1 - sn * y2
     x2t = c2 + sn * y1 + cs * y2
