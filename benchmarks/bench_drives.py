@@ -437,7 +437,7 @@ def summary(rows, build_every, seconds, seed=None):
         meds = np.array([np.nanmedian(r["settle_gaps"]) for r in measured
                          if np.isfinite(np.asarray(r.get("settle_gaps", []), float)).any()])
         print(f"  SQTOC on the abstract plant vs the admissible sampled settle optimum (M = {SETTLE_M}), "
-              f"{fin.size} cases of {len(meds)} drives: median {100 * np.median(fin):.2f} %, p95 "
+              f"{fin.size} cases of {len(meds)} drives: mean {100 * np.mean(fin):.2f} %, median {100 * np.median(fin):.2f} %, p95 "
               f"{100 * np.percentile(fin, 95):.1f} %, worst {100 * fin.max():.0f} %; over 50 %: {int(np.sum(fin > 0.5))}; "
               f"drives whose median is within 5 %: {int(np.sum(meds <= 0.05))}, p90 of the drives' medians "
               f"{100 * np.percentile(meds, 90):.1f} %; no settle optimum: {int(np.sum(~np.isfinite(sg)))}")
