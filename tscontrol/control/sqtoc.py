@@ -197,8 +197,8 @@ class SQTOCConfig:
         :func:`speed_halfwidth`; always so where the swing's radius ``R`` is at most that) within
         ``capture_periods`` plus the torque ramp's own time ``t_ramp`` after the ramp: no input
         brings ``x0`` to the swing's torque sooner than the ramp (full slew), so the capture then
-        takes at most about twice that least time.  The brake swings (centre at the ``x0`` band edge, peak beyond ``x3_ref``) have
-        radii beyond their peak's distance; where the ``x2`` band is about as narrow as the
+        takes at most about twice that least time.  The brake swings (centre at the ``x0`` band
+        edge, peak beyond ``x3_ref``) have radii beyond their peak's distance; where the ``x2`` band is about as narrow as the
         ``x3`` band (``k1 sigma w3 ~ w2``, slow or soft shafts) such a swing could spend a quarter
         turn with ``x3`` in its band and ``x2`` outside (up to 2x the settle optimum on the
         abstract plant, ``docs/sqtoc.md``).  On Table 1 the ``x2`` band is 5.2 ``x3`` bands wide
@@ -356,7 +356,8 @@ def speed_halfwidth(pars: DrivePars) -> float:
 
     A swing of radius ``R`` in the ``(x3, q)`` plane (:func:`settle_halfwidth`) keeps ``x2`` (and
     ``x1``) in the band all along it where ``R`` is at most this; the band-corner capture's brake
-    swings (radius beyond their in-band peak) are held to it.  Table 1: 5.2 times the ``x3``
+    swings (radius beyond their in-band peak) must bring ``x2`` within it soon after their ramp
+    (``SQTOCConfig.capture_speed_band``).  Table 1: 5.2 times the ``x3``
     band (never binding); drives whose ``k1 sigma w3`` is near ``w2`` or beyond: about ``w3``.
     """
     w = band_halfwidth(pars)
@@ -544,21 +545,25 @@ class _Geometry:
         return s * x_r[2] > r_b, (rho - r_b) / (self.ap.k1 * self.ap.sigma)
 
 
-def _past_top(a_now, wt):
-    """``asin(a_now) + wt >= pi/2`` for ``a_now`` in ``[-1, 1]`` and a constant ``wt >= 0``,
-    without ``asin``: ``asin`` is increasing, so it is ``a_now >= sin(pi/2 - wt) = cos(wt)``
-    for ``wt < pi`` (and always true beyond)."""
-    if wt >= math.pi:
-        return ca.SX(1.0)
-    return a_now >= math.cos(wt)
+def _past_top(a_now, wt, cos_wt=None):
+    """``asin(a_now) + wt >= pi/2`` for ``a_now`` in ``[-1, 1]`` and ``wt >= 0``, without
+    ``asin``: ``asin`` is increasing, so it is ``a_now >= sin(pi/2 - wt) = cos(wt)`` for ``wt <
+    pi`` (and always true beyond).  ``wt`` a constant, or SX with its ``cos_wt``."""
+    if cos_wt is None:
+        if wt >= math.pi:
+            return ca.SX(1.0)
+        return a_now >= math.cos(wt)
+    return ca.logic_or(wt >= math.pi, a_now >= cos_wt)
 
 
-def _swing_ahead(a_now, wt):
+def _swing_ahead(a_now, wt, cs_wt=None):
     """``sin(psi + wt)`` for ``sin(psi) = a_now`` on the rising half of a swing (``cos(psi) >= 0``),
     capped at 1 once the swing passes its top within ``wt`` [rad] (:func:`_past_top`): where the
-    swing is ``wt`` ahead, for the captures' "enters the band within ``capture_periods``" test."""
-    ahead = a_now * math.cos(wt) + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * math.sin(wt)
-    return ca.if_else(_past_top(a_now, wt), 1.0, ahead)
+    swing is ``wt`` ahead, for the captures' "enters the band within ``capture_periods``" test.
+    ``wt`` a constant, or SX with ``cs_wt = (cos(wt), sin(wt))``."""
+    c, s = (math.cos(wt), math.sin(wt)) if cs_wt is None else cs_wt
+    ahead = a_now * c + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * s
+    return ca.if_else(_past_top(a_now, wt, None if cs_wt is None else c), 1.0, ahead)
 
 
 def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
@@ -583,7 +588,8 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
     ``x3`` band or its swing reaches it within ``capture_periods`` periods, the ramp takes at
     most ``capture_slew_periods`` periods and ``|T_sw| <= x0_hat``.  The centre is a continuous
     function of the state while ``m`` is constant, and along the swing its peak stays put, so
-    the region is invariant (``tests/test_sqtoc_settle.py``).
+    the region is invariant (``tests/test_sqtoc_settle.py``).  ``hq``: the ``x2`` band in ``q``
+    units (:func:`speed_halfwidth`), for ``config.capture_speed_band``.
     """
     h = ap.h
     W = capture_share * hw3
@@ -627,14 +633,12 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
         # all along the swing if R is at most that
         Wq = capture_share * hq
         a_q = ca.sqrt(ca.fmax(1.0 - Wq**2 / ca.fmax(R**2, tiny**2), 0.0))
-        # the angle wq = omega_c (capture_periods h + t_ramp): its cos and sin by the addition
-        # theorem from those of the ramp's flow (no trig call of its own)
+        # the swing wq = omega_c (capture_periods h + t_ramp) ahead: cos and sin by the addition
+        # theorem from those of the ramp's flow (no trig call of their own)
         wc = ap.omega_c * config.capture_periods * h
-        wq = wc + ap.omega_c * t_ramp
-        c_q = math.cos(wc) * cs_ramp[0] - math.sin(wc) * cs_ramp[1]
-        s_q = math.sin(wc) * cs_ramp[0] + math.cos(wc) * cs_ramp[1]
-        past = ca.logic_or(wq >= math.pi, a_now >= c_q)  # _past_top with a variable angle
-        ahead_q = ca.if_else(past, 1.0, a_now * c_q + ca.sqrt(ca.fmax(1.0 - a_now**2, 0.0)) * s_q)
+        cs_q = (math.cos(wc) * cs_ramp[0] - math.sin(wc) * cs_ramp[1],
+                math.sin(wc) * cs_ramp[0] + math.cos(wc) * cs_ramp[1])
+        ahead_q = _swing_ahead(a_now, wc + ap.omega_c * t_ramp, cs_q)
         ok = ca.logic_and(ok, ca.logic_or(R <= Wq, ahead_q >= a_q))
     ok = ca.logic_and(ok, t_ramp <= config.capture_slew_periods * h)
     ok = ca.logic_and(ok, ca.fabs(T_sw) <= ap.x0_hat)
