@@ -396,21 +396,19 @@ def main():
 
 
 def _sqtoc_config(settings):
-    """The default :class:`~tscontrol.control.sqtoc.SQTOCConfig` with ``FIELD=VALUE`` changes (or ``None``)."""
+    """The default :class:`~tscontrol.control.sqtoc.SQTOCConfig` with ``FIELD=VALUE`` changes (or
+    ``None``), parsed as ``bench_sqtoc_gap.py --set`` parses them."""
     if not settings:
         return None
     import dataclasses
 
+    from bench_sqtoc_gap import sqtoc_changes
     from tscontrol.control.sqtoc import SQTOCConfig
 
-    base, changes = SQTOCConfig(), {}
-    for item in settings:
-        key, _, value = item.partition("=")
-        if not hasattr(base, key):
-            raise SystemExit(f"bench_drives: --set: SQTOCConfig has no field {key!r}")
-        old = getattr(base, key)
-        changes[key] = value in ("True", "true", "1") if isinstance(old, bool) else type(old)(value)
-    return dataclasses.replace(base, **changes)
+    try:
+        return dataclasses.replace(SQTOCConfig(), **sqtoc_changes(settings))
+    except ValueError as exc:
+        raise SystemExit(f"bench_drives: --set: {exc}") from None
 
 
 def summary(rows, build_every, seconds, seed=None):

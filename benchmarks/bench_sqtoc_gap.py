@@ -101,6 +101,23 @@ def references(pars: DrivePars, stpm, c, M: int) -> dict:
     return row
 
 
+
+def sqtoc_changes(items) -> dict:
+    """``FIELD=VALUE`` strings as changes of scalar :class:`SQTOCConfig` fields (``true``/``false``
+    for the switches, numbers otherwise); ``ValueError`` names a field that is not one."""
+    base, changes = SQTOCConfig(), {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in {f.name for f in dataclasses.fields(SQTOCConfig)} or name == "lqr":
+            raise ValueError(f"{name!r} is not a scalar field of SQTOCConfig")
+        if isinstance(getattr(base, name), bool):
+            if value.lower() not in ("true", "false"):
+                raise ValueError(f"{name} takes true or false, not {value!r}")
+            changes[name] = value.lower() == "true"
+        else:
+            changes[name] = float(value)
+    return changes
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=200, help="cases of generate_cases")
@@ -129,12 +146,10 @@ def main(argv=None):
     a = pars.abstract
     presets = dict(PRESETS)
     if args.set:
-        changes = {}
-        for item in args.set:
-            name, _, value = item.partition("=")
-            if name not in {f.name for f in dataclasses.fields(SQTOCConfig)} or name == "lqr":
-                ap.error(f"--set: {name!r} is not a scalar field of SQTOCConfig")
-            changes[name] = value.lower() == "true" if value.lower() in ("true", "false") else float(value)
+        try:
+            changes = sqtoc_changes(args.set)
+        except ValueError as exc:
+            ap.error(f"--set: {exc}")
         presets["settle"] = dataclasses.replace(presets["settle"], **changes)
         print(f"settle preset: {presets['settle']}\n")
     sets = {"generate_cases": generate_cases(pars, args.n, args.seed), "small steps": small_steps(pars, args.small)}

@@ -129,5 +129,5 @@ def test_the_sweeps_settle_gap_sees_the_change(drive):
     assert new["stpm_verified"] == old["stpm_verified"] == "3/3"
     assert len(new["settle_gaps"]) == 3 and abs(new["settle_gaps"][2]) <= 0.01
     assert old["settle_gaps"][2] >= 0.8
-    with pytest.raises(SystemExit, match="no field"):
+    with pytest.raises(SystemExit, match="not a scalar field"):
         _sqtoc_config(["capture_speed_bands=False"])
