@@ -155,12 +155,13 @@ def _goal(failure: str) -> str:
     return " ".join([first] + [w for w in rest if not any(ch.isdigit() for ch in w) and w != "infx"])
 
 
-def abstract_gaps(pars: DrivePars, n_cases: int, sqtoc_config=None) -> dict:
+def abstract_gaps(pars: DrivePars, n_cases: int, sqtoc_config=None, stpm=None) -> dict:
     """The STPM (band target) and the SQTOC on the sampled abstract model, on ``n_cases`` cases of
-    :func:`~tscontrol.cases.generate_cases`: ``stpm_verified``, the gap to the band optimum
-    (``gap_median``, ``gap_worst``) and to the admissible sampled settle optimum (M = 120, an exact
-    LP; ``settle_gaps``, one per case, ``nan`` where the LP found none)."""
-    stpm = AbstractSTPM(pars)
+    :func:`~tscontrol.cases.generate_cases`: ``stpm_verified`` (``"k/n"``) and ``stpm_all`` (every
+    case verified), the gap to the band optimum (``gap_median``, ``gap_worst``) and to the
+    admissible sampled settle optimum (M = 120, an exact LP; ``settle_gaps``, one per case, ``nan``
+    where the LP found none).  ``stpm``: the drive's :class:`AbstractSTPM` if the caller has one."""
+    stpm = stpm or AbstractSTPM(pars)
     cases = generate_cases(pars, n_cases, seed=0)
     verified, gaps, settle = 0, [], []
     for c in cases:
@@ -183,7 +184,7 @@ def abstract_gaps(pars: DrivePars, n_cases: int, sqtoc_config=None) -> dict:
         if ok:
             gaps.append(t / r.T - 1.0)
         settle.append(t / T_settle - 1.0)
-    return {"stpm_verified": f"{verified}/{len(cases)}", "gap_median": float(np.median(gaps)) if gaps else math.nan,
+    return {"stpm_verified": f"{verified}/{len(cases)}", "stpm_all": verified == len(cases), "gap_median": float(np.median(gaps)) if gaps else math.nan,
             "gap_worst": float(np.max(gaps)) if gaps else math.nan, "settle_gaps": settle}
 
 
@@ -198,9 +199,8 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
                    capture_certified=tun.capture_certified, lqr_damping=tun.lqr_damping)
     stpm = AbstractSTPM(pars)
     # 1. STPM and the SQTOC's gaps on the abstract plant
-    res.update(abstract_gaps(pars, n_cases, sqtoc_config))
-    n_ok, n_all = (int(v) for v in res["stpm_verified"].split("/"))
-    if n_ok < n_all:
+    res.update(abstract_gaps(pars, n_cases, sqtoc_config, stpm))
+    if not res["stpm_all"]:
         res["fails"].append("STPM")
     if abstract_only:
         return res
@@ -371,8 +371,7 @@ def main():
             print(f"{i:4d} f_res {f_res:6.1f} Hz  refused: {exc}", flush=True)
             continue
         try:
-            r = measure(pars, args.cases, build and not args.abstract_only, args.step_noise, args.abstract_only,
-                        sqtoc_config)
+            r = measure(pars, args.cases, build, args.step_noise, args.abstract_only, sqtoc_config)
         except Exception as exc:  # noqa: BLE001 - an error is a failure of that drive, listed
             r = {"fails": [f"error {type(exc).__name__}: {str(exc)[:80]}"]}
         r.update(i=i, f_res=f_res, seconds=time.perf_counter() - t0, **d)

@@ -8,6 +8,8 @@ reference is the admissible sampled settle optimum (an exact LP, HiGHS).
 """
 
 import dataclasses
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,9 @@ from tscontrol.optimal import sampled_limit
 from tscontrol.params import DrivePars
 from tscontrol.sim.abstract_loop import simulate_abstract
 from tscontrol.targets import band_halfwidth
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bench_drives import _sqtoc_config, abstract_gaps  # noqa: E402
 
 DRIVE_168 = dict(p=5, r_s=1.4810467676265775, psi_m=0.34698256727101534, L_d=0.0039158796323336175,
                  L_q=0.02394419154426652, J_m=0.0031044770024844883, J_l=0.025206280073329947,
@@ -118,12 +123,6 @@ def test_the_sweeps_settle_gap_sees_the_change(drive):
     """``benchmarks/bench_drives.py --abstract-only [--set ...]`` reports the SQTOC's gap to the
     admissible sampled settle optimum per case: on drive 168's case 2 about 0 with the default and
     above +80 % with both capture rules off (``--set capture_speed_band=False capture_holds_top=False``)."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from bench_drives import _sqtoc_config, abstract_gaps
-
     new = abstract_gaps(drive, 3)
     old = abstract_gaps(drive, 3, _sqtoc_config(["capture_speed_band=False", "capture_holds_top=False"]))
     assert new["stpm_verified"] == old["stpm_verified"] == "3/3"
