@@ -198,10 +198,10 @@ class SQTOCConfig:
         ``capture_periods`` plus the torque ramp's own time ``t_ramp`` after the ramp: no input
         brings ``x0`` to the swing's torque sooner than the ramp (full slew), so the capture then
         takes at most about twice that least time.  The brake swings (centre at the ``x0`` band
-        edge, peak beyond ``x3_ref``) have radii beyond their peak's distance; where the ``x2`` band is about as narrow as the
-        ``x3`` band (``k1 sigma w3 ~ w2``, slow or soft shafts) such a swing could spend a quarter
-        turn with ``x3`` in its band and ``x2`` outside (up to 2x the settle optimum on the
-        abstract plant, ``docs/sqtoc.md``).  On Table 1 the ``x2`` band is 5.2 ``x3`` bands wide
+        edge, peak beyond ``x3_ref``) have radii beyond their peak's distance; where the ``x2``
+        band is about as narrow as the ``x3`` band (``k1 sigma w3 ~ w2``, slow or soft shafts)
+        such a swing could spend a quarter turn with ``x3`` in its band and ``x2`` outside (up to
+        2x the settle optimum on the abstract plant, ``docs/sqtoc.md``).  On Table 1 the ``x2`` band is 5.2 ``x3`` bands wide
         and this changes none of the measured loops.  Default on.
     capture_holds_top : bool
         With ``lqr_in_capture``: the capture also applies at the top of its last swing (within
