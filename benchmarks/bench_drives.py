@@ -146,6 +146,8 @@ def _deploy_refusal(exc: ParameterError) -> str:
         return "deployed loop: the PTC misses its one-period torque step"
     if "estimation noise fills" in msg:
         return "deployed loop: estimation noise fills the LQR region"
+    if "cannot even be held" in msg:
+        return "deployed loop: the resistive drop at I_max takes the whole voltage"
     return "deployed loop: " + msg[:60]
 
 

@@ -13,7 +13,7 @@ from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.control.tuning import (
     TuningConfig, current_gain_for_noise, decay_rate, default_controller_config, derive_tuning,
     derived_controller_config, noise_level, nominal_current_noise, speed_cascade_jacobian, speed_cascade_rates,
-    torque_constant,
+    torque_constant, torque_mode_config,
 )
 from tscontrol.targets import band_halfwidth
 from tscontrol.errors import InputError
@@ -221,7 +221,8 @@ def test_derived_config_keeps_what_is_not_derived():
     base = ControllerConfig(sqtoc=SQTOCConfig(back_emf=True), current_filter_gain=0.5)
     cc = derived_controller_config(DRIVES["J x2"], base=base)
     assert cc.sqtoc.back_emf and cc.current_filter_gain == 0.5
-    assert dataclasses.replace(cc, kalman=base.kalman, speed=base.speed, sqtoc=base.sqtoc) == base
+    assert dataclasses.replace(cc, kalman=base.kalman, speed=base.speed, sqtoc=base.sqtoc,
+                               planning_modulation_margin=None) == base
 
 
 def test_cli_codegen_bakes_in_the_tuning_the_simulators_use(tmp_path):
@@ -295,3 +296,88 @@ def test_rule6_settles_the_uncertified_drives_step_and_keeps_its_standstill():
     late = run.t >= 0.005
     assert np.all(run["sqtoc_mode"][late] == 5)
     assert np.abs(run.T_e[late]).max() <= 0.02 * a.x0_hat
+
+
+#: Table 1 with an inverse-salient rotor (``L_d/L_q = 4.05``): MTPA needs ``i_d > 0``, and a share
+#: of the voltage goes to the slow d axis (as on drives 29, 33 and 36 of ``benchmarks/bench_drives.py``).
+SALIENT = DrivePars(L_d=0.045)
+
+
+def _slew_factor_by_bisection(pars, n=64):
+    """Independent of :func:`mtpa_slew_factor`: MTPA by finite differences of ``mtpa_currents`` and
+    ``mtpa_torque``, the torque rate at ``|v| = u_hat`` by bisection on the current's rate."""
+    from tscontrol.params import mtpa_currents, mtpa_torque
+
+    a = pars.abstract
+    worst = np.inf
+    for I in np.linspace(pars.I_max / n, pars.I_max, n):
+        dI = 1e-6 * pars.I_max
+        (d0, q0), (d1, q1) = mtpa_currents(pars, I - dI), mtpa_currents(pars, I + dI)
+        did, diq = (d1 - d0) / (2 * dI), (q1 - q0) / (2 * dI)
+        dT = (mtpa_torque(pars, I + dI) - mtpa_torque(pars, I - dI)) / (2 * dI)
+        lo, hi = 0.0, 1e9
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if math.hypot(pars.L_d * did * mid, pars.L_q * diq * mid) <= a.u_hat else (lo, mid)
+        worst = min(worst, dT * lo / (a.u_hat / a.tau0))
+    return worst
+
+
+def test_mtpa_slew_factor_is_the_least_torque_slew_along_mtpa():
+    from tscontrol.params import mtpa_slew_factor
+
+    # a round rotor slews as eq. (7) says; so does Table 1 (L_d < L_q) near zero current
+    assert mtpa_slew_factor(DrivePars(L_d=TABLE1.L_q)) == pytest.approx(1.0, abs=1e-12)
+    assert mtpa_slew_factor(TABLE1) == pytest.approx(1.0, abs=1e-3)
+    for pars in (TABLE1, SALIENT, NOISY, UNCERTIFIED, DrivePars(L_d=0.002)):
+        assert mtpa_slew_factor(pars) == pytest.approx(_slew_factor_by_bisection(pars, 256), rel=1e-5)
+    assert mtpa_slew_factor(SALIENT) < 0.55
+    # the PTC makes about that slew, not eq. (7)'s: a step from rest to -60 % of x0_hat slews at
+    # 0.45-0.59 of eq. (7) (the resistive drop, left out of f, takes some 10 % more)
+    from tscontrol.sim.scenarios import run_drive_step
+
+    a = SALIENT.abstract
+    eq7 = dataclasses.replace(torque_mode_config(SALIENT), planning_modulation_margin=None)
+    run = run_drive_step(SALIENT, -0.6 * a.x0_hat, duration=0.002, controller_config=eq7)
+    k0 = int(np.argmin(np.abs(run.t)))
+    rates = -np.diff(run.T_e[k0 + 2:k0 + 8]) / (a.u_hat * SALIENT.h / a.tau0)
+    f = mtpa_slew_factor(SALIENT)
+    assert np.all(rates >= 0.85 * f) and np.all(rates <= 1.2 * f)
+
+
+def test_a_resistive_drop_beyond_the_voltage_is_refused_naming_r_s():
+    from tscontrol.control.tuning import torque_mode_config
+    from tscontrol.errors import ParameterError
+    from tscontrol.sim.scenarios import check_deployable
+
+    u_hat = TABLE1.abstract.u_hat
+    weak = DrivePars(r_s=1.01 * u_hat / TABLE1.I_max)  # a valid drive (the abstract model has no r_s) ...
+    for refuse in (lambda: check_deployable(weak), lambda: check_deployable(weak, ControllerConfig()),
+                   lambda: torque_mode_config(weak)):  # ... that the deployed loop refuses
+        with pytest.raises(ParameterError, match="r_s I_max") as exc:
+            refuse()
+        assert exc.value.key == "r_s"
+    check_deployable(DrivePars(r_s=0.99 * u_hat / TABLE1.I_max))  # below: accepted
+
+
+def test_rule7_plans_with_the_slew_the_ptc_makes_along_mtpa():
+    from tscontrol.control.tuning import slew_planning_margin, torque_mode_config
+    from tscontrol.params import mtpa_slew_factor
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    cc = torque_mode_config(SALIENT)
+    f = mtpa_slew_factor(SALIENT.replace(I_max=SALIENT.I_max * cc.current_margin))
+    assert cc.planning_modulation_margin == pytest.approx(f * SALIENT.modulation_margin, rel=1e-12)
+    assert default_controller_config(SALIENT).planning_modulation_margin == cc.planning_modulation_margin
+    # a margin the user set is kept; Table 1 and the drives like it keep the paper's planning voltage
+    assert slew_planning_margin(SALIENT, ControllerConfig(planning_modulation_margin=0.7)) == (None, "")
+    assert default_controller_config(TABLE1).planning_modulation_margin is None
+    assert all(torque_mode_config(p).planning_modulation_margin is None for p in DRIVES.values())
+    assert any("rule 7" in n for n in derive_tuning(SALIENT).notes)
+    # the 80 % step: planned with eq. (7)'s slew the PTC cannot follow the plan and the shaft
+    # swings on (14.9 ms); with rule 7 it settles in 7.8 ms
+    ref = -0.8 * deployed_reachable_range(SALIENT)[1]
+    t_new = run_drive_step(SALIENT, ref, duration=0.03, controller_config=cc).settle_time()
+    t_old = run_drive_step(SALIENT, ref, duration=0.03,
+                           controller_config=dataclasses.replace(cc, planning_modulation_margin=None)).settle_time()
+    assert t_new < 0.6 * t_old

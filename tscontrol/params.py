@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
+import numpy as np
+
 from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
 
 
@@ -307,6 +309,56 @@ def mtpa_torque(pars: DrivePars, I_s: float) -> float:
     """Electromagnetic torque eq. (2) at the MTPA point of amplitude ``I_s`` [Nm]."""
     i_d, i_q = mtpa_currents(pars, I_s)
     return electromagnetic_torque(pars, i_d, i_q)
+
+
+def check_current_holdable(pars: DrivePars) -> None:
+    """Refuse a drive whose inverter cannot hold its current limit at standstill: the resistive
+    drop ``r_s I_max`` at least ``u_hat = modulation_margin v_dc/sqrt(3)`` (the deployed
+    loop's check, :func:`tscontrol.sim.scenarios.check_deployable`; the abstract model of
+    eq. (7) has no resistance).  Raises :class:`~tscontrol.errors.ParameterError` naming
+    ``r_s``; Table 1: 33 V against 291 V."""
+    u_hat = pars.modulation_margin * pars.v_dc / math.sqrt(3.0)
+    if pars.r_s * pars.I_max >= u_hat:
+        raise ParameterError(
+            f"parameter 'r_s' = {pars.r_s!r} Ohm: the resistive drop at the current limit, r_s I_max = "
+            f"{pars.r_s * pars.I_max:.4g} V, is at least the voltage the inverter gives, u_hat = {u_hat:.4g} V "
+            "(modulation_margin v_dc/sqrt(3)): the current limit cannot even be held at standstill "
+            "(lower I_max or raise v_dc)",
+            "r_s",
+            pars.r_s,
+        )
+
+
+def mtpa_slew_factor(pars: DrivePars, n: int = 256) -> float:
+    """Least torque slew of the inner loop along MTPA, over the slew eq. (7) assumes [-].
+
+    The abstract model (eqs. (7), (12)) slews the torque at ``u_hat/tau0 = u_hat 3 p psi_m /
+    (2 L_q)``: the whole voltage on the q axis, ``i_d = 0``.  An inner loop that follows
+    MTPA (eq. (48), the PTC) moves ``i_d`` with ``i_q``; at standstill the voltage
+    ``(L_d i_d', L_q i_q')`` with ``(i_d', i_q')`` along the MTPA curve, ``|v| <= u_hat``,
+    gives the torque rate ``dT/dI I'``.  The result is the least ratio of that rate to
+    ``u_hat/tau0`` over ``n`` amplitudes in ``(0, I_max]``.
+
+    The resistive drop is left out, as in eq. (7): it takes its share of the voltage only at
+    large currents (Table 1: 33 V of 291 V at ``I_max``), and counted in this least value it
+    would slow every plan for what happens near the limit; a drop that takes the whole voltage
+    is refused (:func:`check_current_holdable`).  1 where ``L_d = L_q``; where ``L_d < L_q``
+    (Table 1) the torque rises faster than eq. (7) at large currents but not near zero, so
+    also 1; where ``L_d > L_q`` MTPA needs ``i_d > 0`` and a share of the voltage goes to the
+    slow d axis: 0.3-0.6 on such drives of ``benchmarks/bench_drives.py``.
+    """
+    a = pars.abstract
+    u_hat, model = a.u_hat, a.u_hat / a.tau0
+    dL = pars.L_q - pars.L_d
+    I = np.linspace(pars.I_max / n, pars.I_max, n)
+    s = np.sqrt(pars.psi_m**2 + 8.0 * dL**2 * I**2)
+    i_d = -2.0 * dL * I**2 / (pars.psi_m + s)                     # mtpa_currents
+    i_q = np.sqrt(np.maximum(I**2 - i_d**2, 0.0))
+    did = -2.0 * dL * (2.0 * I * (pars.psi_m + s) - I**2 * 8.0 * dL**2 * I / s) / (pars.psi_m + s) ** 2
+    diq = (I - i_d * did) / np.maximum(i_q, 1e-300)
+    dT = 1.5 * pars.p * ((pars.psi_m - dL * i_d) * diq - dL * i_q * did)
+    rate = dT * u_hat / np.hypot(pars.L_d * did, pars.L_q * diq)  # |v| = u_hat along the curve
+    return float(np.min(rate)) / model
 
 
 def mtpa_currents_for_torque(pars: DrivePars, T_e: float) -> tuple[float, float]:

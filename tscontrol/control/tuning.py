@@ -70,9 +70,22 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    noise check) or its filter fits the capture after all.  Where the capture is certified
    (Table 1) the LQR enters only inside its band-keeping set and keeps its weights.
 
+7. **The planning voltage against the torque slew along MTPA** (:func:`slew_planning_margin`,
+   applied first: the other rules see the slew the SQTOC plans with).  The SQTOC plans every
+   ramp with the slew of eq. (7), ``u_hat/tau0``: the whole voltage on the q axis.  The PTC
+   follows MTPA, and where ``L_d > L_q`` MTPA moves ``i_d > 0`` with the torque, so that a
+   share of the voltage goes to the slow d axis.  :func:`tscontrol.params.mtpa_slew_factor`
+   ``f`` is the least ratio of the slew the PTC can make along MTPA at standstill to eq. (7)'s,
+   over the planned currents; where ``f < 1`` the outer loops plan with
+   ``planning_modulation_margin = f modulation_margin``.  Table 1 with ``L_d = 0.045 H`` (``f
+   = 0.50``): its 80 % step settled in 14.9 ms planned with eq. (7), the shaft swinging on
+   while the torque lagged the plan, and in 7.8 ms with the rule.  Where ``L_d <= L_q`` (Table
+   1) ``f = 1`` and nothing changes.  A drive whose resistive drop at ``I_max`` takes the whole
+   voltage is refused (:func:`tscontrol.params.check_current_holdable`).
+
 Only the filter's noise model, the LQR's hand-back level (and its ``x3`` weight by rule 6),
-the current observer's gain and the speed PI are derived; the rest of the configuration
-(band aim, PTC, safety) stays as given (``base``).
+the current observer's gain, the speed PI and the planning voltage are derived; the rest of
+the configuration (band aim, PTC, safety) stays as given (``base``).
 """
 
 from __future__ import annotations
@@ -95,7 +108,7 @@ from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.errors import InputError
 from tscontrol.models.drive import drive_model, inverse_park, rotation
 from tscontrol.models.inverter import CLARKE, inverter_voltage
-from tscontrol.params import DrivePars
+from tscontrol.params import DrivePars, check_current_holdable, mtpa_slew_factor
 from tscontrol.targets import band_halfwidth
 
 #: The drive whose tuning the relative rules are scaled from (Table 1).
@@ -499,7 +512,43 @@ def _certified(pars: DrivePars, cc: ControllerConfig) -> bool:
 def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> tuple:
     """Rules 1-3, 5 and 6 of the module docstring (what torque mode runs with): ``(config,
     notes, sigma_Te, sigma_Tl_rate, sigma_Tl_rate_scaled, leave_fraction, noise_level)``; the
-    config's speed PI is ``base``'s."""
+    config's speed PI is ``base``'s.  Rule 7 (:func:`slew_planning_margin`) first: the rules
+    after it see the slew the SQTOC plans with."""
+    margin, note = slew_planning_margin(pars, base)
+    if margin is not None:
+        base = dataclasses.replace(base, planning_modulation_margin=margin)
+    out = _derive_torque_rules(pars, noise, base, tc)
+    return (out[0], ((note,) if note else ()) + tuple(out[1])) + tuple(out[2:])
+
+
+def slew_planning_margin(pars: DrivePars, base: ControllerConfig) -> tuple:
+    """Rule 7: ``(planning_modulation_margin or None, note)``.
+
+    The SQTOC plans the torque slew of eq. (7), ``u_hat/tau0``; the PTC slews along MTPA,
+    :func:`tscontrol.params.mtpa_slew_factor` ``f`` times as fast at the least (over the
+    planned current range ``(0, current_margin I_max]``).  Where ``f < 1`` the planning
+    voltage becomes ``f`` times the drive's, ``planning_modulation_margin = f
+    modulation_margin``, so that every plan's slew is one the inner loop makes.  ``None``
+    where ``f >= 1`` or ``base`` sets the margin itself.
+
+    Raises
+    ------
+    ParameterError
+        The resistive drop at ``I_max`` leaves no voltage (:func:`tscontrol.params.check_current_holdable`).
+    """
+    check_current_holdable(pars)  # else no slew is left at I_max: refused, naming r_s
+    if base.planning_modulation_margin is not None:
+        return None, ""
+    f = mtpa_slew_factor(pars.replace(I_max=pars.I_max * base.current_margin))
+    if f >= 1.0:
+        return None, ""
+    margin = f * pars.modulation_margin
+    return margin, (f"planning_modulation_margin = {margin:.4g}: the PTC slews the torque along MTPA at least {f:.3g} "
+                    f"times the slew of eq. (7) (rule 7)")
+
+
+def _derive_torque_rules(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> tuple:
+    """Rules 1-3, 5 and 6 on ``base`` (:func:`_derive_torque`)."""
     out = _derive_filter(pars, noise, base, tc)
     if tc.uncertified_damping == 0 or not base.sqtoc.use_lqr or _certified(pars, out[0]):
         return out

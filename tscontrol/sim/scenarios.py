@@ -33,7 +33,7 @@ from tscontrol.errors import InputError, ParameterError, UnreachableReferenceErr
 from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
 from tscontrol.models.drive import inverse_park
 from tscontrol.models.inverter import inverter_model
-from tscontrol.params import DrivePars, electromagnetic_torque, mtpa_currents_for_torque
+from tscontrol.params import DrivePars, check_current_holdable, electromagnetic_torque, mtpa_currents_for_torque
 from tscontrol.sim.drive_loop import DriveLoop, U_LABELS, U_LAYOUT, Y_LABELS
 from tscontrol.sim.plants import PlantConfig
 from tscontrol.targets import band_halfwidth, time_to_band
@@ -133,6 +133,8 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
     """Refuse a drive the deployed cascade cannot hold, naming why; raises
     :class:`~tscontrol.errors.ParameterError`.
 
+    * the resistive drop at the current limit below the voltage
+      (:func:`tscontrol.params.check_current_holdable`);
     * the estimation noise against the LQR's region
       (:func:`tscontrol.control.lqr.check_takeover_region`);
     * the PTC's one-period torque error from rest
@@ -155,6 +157,7 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
     :func:`~tscontrol.control.tuning.torque_mode_config`, the same without the speed PI's
     derivation, which no torque-mode check reads).
     """
+    check_current_holdable(pars)
     if speed_mode and controller_config is None:
         refusal = speed_mode_refusal(pars)
         if refusal is not None:
