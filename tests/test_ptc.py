@@ -270,3 +270,58 @@ def test_cli_codegen_refuses_a_drive_whose_ptc_misses_its_step(tmp_path, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "PTC misses a torque step from rest" in err[0]
     assert not out.exists() or not any(out.iterdir())
+
+
+#: Drive 104 of ``benchmarks/bench_drives.py`` (seed 0): strongly salient (``L_d/L_q = 0.19``) with a
+#: small flux, so the vertex of eq. (48)'s parabola lies at 2.3 A against ``I_max`` 9.3 A.
+TRAPPED = dict(p=4, psi_m=0.09636723998476285, L_d=0.004825431918551939, L_q=0.026026450533763946,
+               r_s=1.4619114148846906, v_dc=353.5222600223694, I_max=9.305638514016229, h=8.166782860196687e-05,
+               J_m=0.0031434657066178938, J_l=0.012675754379645092, c=55.07823850120527)
+
+
+@pytest.mark.parametrize("L_d", [0.004, 0.045])  # L_d < L_q (kap < 0) and L_d > L_q (kap > 0)
+def test_guarded_mtpa_residual_has_one_zero_the_mtpa_branch(L_d):
+    import casadi as ca
+
+    from tscontrol.control.ptc import guarded_mtpa_residual, mtpa_residual, mtpa_vertex
+    from tscontrol.params import DrivePars, mtpa_currents
+
+    pars = DrivePars(L_d=L_d)
+    v = mtpa_vertex(pars)
+    i_d, i_q = ca.SX.sym("i_d"), ca.SX.sym("i_q")
+    g = ca.Function("g", [i_d, i_q], [guarded_mtpa_residual(pars, mtpa_residual(pars, i_d, i_q), i_d, i_q)])
+    e = ca.Function("e", [i_d, i_q], [mtpa_residual(pars, i_d, i_q)])
+    for I in (2.0, 8.0, 15.0):
+        d_mtpa, q_mtpa = mtpa_currents(pars, I)
+        ids = np.linspace(v - 60.0, v + 60.0, 2401)
+        vals = np.asarray(g(ids, q_mtpa)).ravel()
+        assert np.all(np.diff(vals) > 0)  # monotone in i_d: one zero
+        k = np.flatnonzero(np.diff(np.sign(vals)))
+        assert k.size == 1 and abs(ids[k[0]] - d_mtpa) < 0.06  # ... the MTPA current
+        raw = np.asarray(e(ids, q_mtpa)).ravel()
+        assert np.sum(np.diff(np.sign(raw)) != 0) == 2  # eq. (48) has two
+        side = (1.0 + 2.0 * (pars.L_d - pars.L_q) / pars.psi_m * ids) >= 0
+        assert np.array_equal(vals[side], raw[side])  # unchanged on the MTPA side
+        assert float(g(v, q_mtpa)) == pytest.approx(float(e(v, q_mtpa)), abs=1e-12)  # continuous
+
+
+def test_the_guard_frees_the_torque_of_a_strongly_salient_drive():
+    """Drive 104: without the guard its 30 % step ends with the current on eq. (48)'s second branch
+    (i_d beyond the vertex, where the torque constant vanishes) and the torque stuck far from its
+    reference; with it the current stays on the MTPA side and the step settles (2.4x sooner)."""
+    import dataclasses
+
+    from tscontrol.control.ptc import mtpa_guard_needed, mtpa_vertex
+    from tscontrol.control.tuning import torque_mode_config
+    from tscontrol.params import DrivePars
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    pars = DrivePars(**TRAPPED)
+    cc = torque_mode_config(pars)
+    assert mtpa_guard_needed(pars, cc.ptc) and not mtpa_guard_needed(DrivePars(), cc.ptc)
+    ref = -round(0.3 * deployed_reachable_range(pars)[1], 4)
+    runs = {g: run_drive_step(pars, ref, duration=0.03, noise_std=0.0, controller_config=dataclasses.replace(
+        cc, ptc=dataclasses.replace(cc.ptc, mtpa_guard=g))) for g in (False, True)}
+    v = mtpa_vertex(pars)
+    assert runs[False]["i_d"].max() > 1.5 * v and runs[True]["i_d"].max() < v
+    assert runs[True].settle_time() < runs[False].settle_time() / 2

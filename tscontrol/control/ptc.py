@@ -12,7 +12,10 @@ One period of the inner loop, as a pure SX function (:func:`ptc_function`):
    so the prediction is ``i(v) = i_0 + M v`` with ``M`` its exact Jacobian.
 3. **e_T e_d plane.**  Each prediction gives ``e_T = T_e* - T_e`` (eq. (47)) and the
    MTPA residual ``e_d = i_d + (L_d - L_q)/psi_m (i_d^2 - i_q^2)`` (eq. (48)); the six
-   active predictions span a hexagon around the zero-vector prediction ``P_0``.
+   active predictions span a hexagon around the zero-vector prediction ``P_0``.  Where the
+   vertex of eq. (48)'s parabola lies within the predicted currents (a strongly salient
+   drive, :func:`mtpa_guard_needed`), ``e_d`` is reflected beyond it
+   (:func:`guarded_mtpa_residual`), so that its only zero is the MTPA branch.
 4. **Modulation.**  For each sector (triangle ``P_0, P_k, P_k+1``) the ray from ``P_0``
    towards the origin is written as ``a (P_k - P_0) + b (P_k+1 - P_0)``; the sector
    with ``a, b >= 0`` holds the ray.  The origin is inside the hexagon if ``a + b <= 1``
@@ -80,11 +83,17 @@ class PTCConfig:
         Current limit as a fraction of ``I_max``.
     substeps : int
         RK4 steps per period in the predictions.
+    mtpa_guard : bool
+        The MTPA residual made monotone beyond the vertex of eq. (48)'s parabola where that
+        vertex lies within the predicted currents (:func:`guarded_mtpa_residual`, a strongly
+        salient drive; default on).  Off: eq. (48) as printed.  Table 1 is built without it
+        either way (:func:`mtpa_guard_needed`).
     """
 
     hexagon_scale: float | None = None
     I_lim_fraction: float = 1.0
     substeps: int = 1
+    mtpa_guard: bool = True
 
 
 def _safe_den(den, tiny=1e-12):
@@ -259,6 +268,44 @@ def mtpa_residual(pars: DrivePars, i_d, i_q):
     return i_d + (pars.L_d - pars.L_q) / pars.psi_m * (i_d**2 - i_q**2)
 
 
+def mtpa_vertex(pars: DrivePars) -> float:
+    """[A] The ``i_d`` of the vertex of eq. (48)'s parabola, ``-psi_m/(2 (L_d - L_q))`` (``inf`` for
+    ``L_d = L_q``).
+
+    ``e_d = i_d + kap (i_d^2 - i_q^2)``, ``kap = (L_d - L_q)/psi_m``, is zero on two branches:
+    MTPA, on the side of the vertex where ``de_d/di_d = 1 + 2 kap i_d > 0``, and a second one
+    beyond it, near ``i_d = -1/kap = psi_m/(L_q - L_d)``, where the torque constant ``psi_m +
+    (L_d - L_q) i_d`` of eq. (2) vanishes.  On a strongly salient drive (``|L_d - L_q|`` large
+    against ``psi_m``) the vertex lies within the currents the PTC predicts, and driving ``e_d``
+    to zero can take the current onto that second branch, where the torque no longer follows
+    its reference (drive 104 of ``benchmarks/bench_drives.py``: ``L_d/L_q = 0.19``, vertex at
+    2.3 A, ``I_max`` 9.3 A; the torque stuck at 15 band widths from its reference).
+    :func:`guarded_mtpa_residual` removes it.
+    """
+    kap = (pars.L_d - pars.L_q) / pars.psi_m
+    return math.inf if kap == 0 else -1.0 / (2.0 * kap)
+
+
+def mtpa_guard_needed(pars: DrivePars, cfg: "PTCConfig") -> bool:
+    """Whether the PTC is built with :func:`guarded_mtpa_residual`: ``cfg.mtpa_guard`` and the
+    vertex of eq. (48) (:func:`mtpa_vertex`) within twice the currents the PTC can predict,
+    ``I_lim + current_reach``; elsewhere (Table 1: vertex 41.9 A, ``I_max`` 15 A) the guard would
+    never act and the PTC is built without it."""
+    reach = cfg.I_lim_fraction * pars.I_max + current_reach(pars, cfg)
+    return cfg.mtpa_guard and abs(mtpa_vertex(pars)) < 2.0 * reach
+
+
+def guarded_mtpa_residual(pars: DrivePars, e_d, i_d, i_q):
+    """``e_d`` (:func:`mtpa_residual` at ``(i_d, i_q)``) made monotone in ``i_d``: beyond the
+    parabola's vertex (:func:`mtpa_vertex`, ``1 + 2 kap i_d < 0``) it is reflected about the
+    vertex's value, ``2 e_d(vertex) - e_d``, with ``e_d(vertex) = -1/(4 kap) - kap i_q^2``.  The
+    same value and slope (zero) at the vertex; one zero, the MTPA branch; unchanged on the MTPA
+    side (SX)."""
+    kap = (pars.L_d - pars.L_q) / pars.psi_m
+    e_v = -1.0 / (4.0 * kap) - kap * i_q * i_q
+    return ca.if_else(1.0 + (2.0 * kap) * i_d >= 0.0, e_d, 2.0 * e_v - e_d)
+
+
 def hexagon_scale(pars: DrivePars, cfg: PTCConfig) -> float:
     """The fraction of the inverter hexagon the PTC uses: ``cfg.hexagon_scale``, else ``modulation_margin``."""
     return pars.modulation_margin if cfg.hexagon_scale is None else float(cfg.hexagon_scale)
@@ -337,10 +384,16 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     i0 = ca.vertcat(*i0)
     M = ca.vertcat(ca.horzcat(*Ml[0]), ca.horzcat(*Ml[1]))
 
+    guard = mtpa_guard_needed(pars, cfg)
+
     def e_point(i):
-        return ca.vertcat(T_ref - torque_expr(pars, i[0], i[1]), mtpa_residual(pars, i[0], i[1]))
+        e_d = mtpa_residual(pars, i[0], i[1])
+        if guard:
+            e_d = guarded_mtpa_residual(pars, e_d, i[0], i[1])
+        return ca.vertcat(T_ref - torque_expr(pars, i[0], i[1]), e_d)
 
     P0 = e_point(i0)
+    e_d0 = mtpa_residual(pars, i0[0], i0[1])  # unguarded, for the edges below
     D = -P0
     # the six predictions i0 + M V_k: the vertices are V_k = w (cos k pi/3, sin k pi/3) with
     # w = 2/3 scale v_dc, so V_{k+3} = -V_k and V_2 = V_1 - V_0: two products M V_k, and the
@@ -366,6 +419,11 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         Qd = kap * (m[0] * m[0] - m[1] * m[1])
         U[j] = (QTn - LT, Qd + Ld)  # e_T = T_ref - T_e: its edge is -dT
         U[j + 3] = (QTn + LT, Qd - Ld)
+    if guard:  # the edges of the guarded residual: its values at the vertices minus P0's
+        for j, m in enumerate((m0, m1, m2)):
+            for k, sg in ((j, 1.0), (j + 3, -1.0)):
+                e_k = guarded_mtpa_residual(pars, e_d0 + U[k][1], i0[0] + sg * m[0], i0[1] + sg * m[1])
+                U[k] = (U[k][0], e_k - P0[1])
 
     # 3.-4. sector search along the ray P0 -> origin: sector k (triangle P0, P_k, P_k+1) holds
     # the ray if a, b >= -1e-9 in D = a U_k + b U_k+1; the first such sector is taken.  The
