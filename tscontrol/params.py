@@ -347,6 +347,13 @@ def mtpa_slew_factor(pars: DrivePars, n: int = 256) -> float:
     also 1; where ``L_d > L_q`` MTPA needs ``i_d > 0`` and a share of the voltage goes to the
     slow d axis: 0.3-0.6 on such drives of ``benchmarks/bench_drives.py``.
     """
+    return mtpa_slew_range(pars, n)[0]
+
+
+def mtpa_slew_range(pars: DrivePars, n: int = 256) -> tuple[float, float]:
+    """``(least, most)`` torque slew along MTPA over eq. (7)'s (:func:`mtpa_slew_factor`, the same
+    ``n`` amplitudes).  Table 1: (1.000, 1.056); where ``L_d < L_q`` strongly the torque rises up
+    to several times faster than eq. (7) at large currents."""
     a = pars.abstract
     u_hat, model = a.u_hat, a.u_hat / a.tau0
     dL = pars.L_q - pars.L_d
@@ -357,8 +364,8 @@ def mtpa_slew_factor(pars: DrivePars, n: int = 256) -> float:
     did = -2.0 * dL * (2.0 * I * (pars.psi_m + s) - I**2 * 8.0 * dL**2 * I / s) / (pars.psi_m + s) ** 2
     diq = (I - i_d * did) / np.maximum(i_q, 1e-300)
     dT = 1.5 * pars.p * ((pars.psi_m - dL * i_d) * diq - dL * i_q * did)
-    rate = dT * u_hat / np.hypot(pars.L_d * did, pars.L_q * diq)  # |v| = u_hat along the curve
-    return float(np.min(rate)) / model
+    rate = dT * u_hat / np.hypot(pars.L_d * did, pars.L_q * diq) / model  # |v| = u_hat along the curve
+    return float(np.min(rate)), float(np.max(rate))
 
 
 def mtpa_currents_for_torque(pars: DrivePars, T_e: float) -> tuple[float, float]:
