@@ -325,3 +325,27 @@ def test_the_guard_frees_the_torque_of_a_strongly_salient_drive():
     v = mtpa_vertex(pars)
     assert runs[False]["i_d"].max() > 1.5 * v and runs[True]["i_d"].max() < v
     assert runs[True].settle_time() < runs[False].settle_time() / 2
+
+
+def test_the_guarded_ptc_generates_strict_c(tmp_path):
+    """`tscontrol codegen --check` on the drive with the guard: the C compiles warning-free under the
+    strict flags and holds the guard (it differs from the C built without it)."""
+    import dataclasses
+    import shutil
+
+    from tscontrol.cli import main
+    from tscontrol.codegen import generate_controller
+    from tscontrol.control.tuning import default_controller_config
+    from tscontrol.params import DrivePars
+
+    if shutil.which("gcc") is None or shutil.which("make") is None:
+        pytest.skip("needs gcc and make (apt-get install gcc make)")
+    pars = DrivePars(**TRAPPED)
+    pfile = tmp_path / "trapped.toml"
+    pars.to_toml(pfile)
+    assert main(["codegen", "--params", str(pfile), "--out", str(tmp_path / "cli"), "--check"]) == 0
+    cc = default_controller_config(pars)
+    plain = generate_controller(pars, tmp_path / "plain", controller_config=dataclasses.replace(
+        cc, ptc=dataclasses.replace(cc.ptc, mtpa_guard=False)))
+    src = {d: (tmp_path / d / "tscontrol_casadi.c").read_text() for d in ("cli", "plain")}
+    assert plain is not None and src["cli"] != src["plain"]
