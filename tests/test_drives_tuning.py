@@ -381,3 +381,26 @@ def test_rule7_plans_with_the_slew_the_ptc_makes_along_mtpa():
     t_old = run_drive_step(SALIENT, ref, duration=0.03,
                            controller_config=dataclasses.replace(cc, planning_modulation_margin=None)).settle_time()
     assert t_new < 0.6 * t_old
+
+
+def test_rule7_keeps_the_planning_voltage_where_its_smaller_lqr_region_would_refuse_the_drive():
+    """Drive 64 of ``benchmarks/bench_drives.py`` (``L_d/L_q = 2.1``, ``f = 0.84``): planned with the
+    MTPA slew its LQR region is so small that the estimation noise fills it (the noise check
+    refuses the drive); with eq. (7)'s slew the drive meets every goal of the sweep, so rule 7
+    keeps that, and says so."""
+    from tscontrol.control.tuning import slew_planning_margin
+    from tscontrol.errors import ParameterError
+    from tscontrol.sim.scenarios import check_deployable
+
+    pars = DrivePars(p=5, r_s=2.623269211592988, psi_m=0.07619462664475883, L_d=0.012309032668699206,
+                     L_q=0.005828484822559732, J_m=0.006445391785138057, J_l=0.0014526212420522926,
+                     c=1388.5192474151486, h=4.9567749270908686e-05, v_dc=465.9069593292519, I_max=41.03317010036195)
+    margin, _ = slew_planning_margin(pars, ControllerConfig())
+    assert margin == pytest.approx(0.835 * pars.modulation_margin, rel=1e-3)
+    tun = derive_tuning(pars)
+    assert tun.config.planning_modulation_margin is None
+    assert any(n.startswith("planning_modulation_margin kept") for n in tun.notes)
+    check_deployable(pars)  # accepted
+    forced = dataclasses.replace(ControllerConfig(), planning_modulation_margin=margin)
+    with pytest.raises(ParameterError, match="estimation noise fills"):
+        check_deployable(pars, torque_mode_config(pars, base=forced))

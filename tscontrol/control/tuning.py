@@ -80,8 +80,10 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    ``planning_modulation_margin = f modulation_margin``.  Table 1 with ``L_d = 0.045 H`` (``f
    = 0.50``): its 80 % step settled in 14.9 ms planned with eq. (7), the shaft swinging on
    while the torque lagged the plan, and in 7.8 ms with the rule.  Where ``L_d <= L_q`` (Table
-   1) ``f = 1`` and nothing changes.  A drive whose resistive drop at ``I_max`` takes the whole
-   voltage is refused (:func:`tscontrol.params.check_current_holdable`).
+   1) ``f = 1`` and nothing changes.  Where the slower plan's smaller LQR region would leave the
+   drive to the noise check's refusal (rule 3) and eq. (7)'s would not, the planning voltage is
+   kept.  A drive whose resistive drop at ``I_max`` takes the whole voltage is refused
+   (:func:`tscontrol.params.check_current_holdable`).
 
 Only the filter's noise model, the LQR's hand-back level (and its ``x3`` weight by rule 6),
 the current observer's gain, the speed PI and the planning voltage are derived; the rest of
@@ -513,12 +515,21 @@ def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
     """Rules 1-3, 5 and 6 of the module docstring (what torque mode runs with): ``(config,
     notes, sigma_Te, sigma_Tl_rate, sigma_Tl_rate_scaled, leave_fraction, noise_level)``; the
     config's speed PI is ``base``'s.  Rule 7 (:func:`slew_planning_margin`) first: the rules
-    after it see the slew the SQTOC plans with."""
+    after it see the slew the SQTOC plans with, unless the smaller LQR region of that slower
+    plan would leave the drive to the noise check's refusal where eq. (7)'s would not (then
+    ``base``'s planning voltage is kept, as rule 6 keeps its weights)."""
     margin, note = slew_planning_margin(pars, base)
-    if margin is not None:
-        base = dataclasses.replace(base, planning_modulation_margin=margin)
-    out = _derive_torque_rules(pars, noise, base, tc)
-    return (out[0], ((note,) if note else ()) + tuple(out[1])) + tuple(out[2:])
+    if margin is None:
+        return _derive_torque_rules(pars, noise, base, tc)
+    out = _derive_torque_rules(pars, noise, dataclasses.replace(base, planning_modulation_margin=margin), tc)
+    if base.sqtoc.use_lqr and out[6] > MAX_NOISE_LEVEL:
+        plain = _derive_torque_rules(pars, noise, base, tc)
+        if plain[6] <= MAX_NOISE_LEVEL:
+            note = (f"planning_modulation_margin kept: rule 7's {margin:.4g} would leave the estimation noise "
+                    f"{out[6]:.3g} of the smaller LQR region's hand-back level (at most {MAX_NOISE_LEVEL:g}), "
+                    f"eq. (7)'s slew {plain[6]:.3g}")
+            return (plain[0], (note,) + tuple(plain[1])) + tuple(plain[2:])
+    return (out[0], (note,) + tuple(out[1])) + tuple(out[2:])
 
 
 def slew_planning_margin(pars: DrivePars, base: ControllerConfig) -> tuple:
