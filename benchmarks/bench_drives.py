@@ -234,12 +234,15 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
             res["not_measured"] = res.get("not_measured", 0) + 1
             continue
         run = run_drive_step(pars, ref, duration=duration, noise_std=step_noise)
-        t_settle = run.settle_time()
+        # the band around the reference (not run.settle_time(), which is convergence to the run's
+        # own final state: a drive that never moves "settles" at once)
+        t_settle = run.metrics()["time_to_band"]
         ratio = t_settle / T_opt
         i_s = float(run.i_s.max() / pars.I_max)
         exits = _exits_after_takeover(run["lqr_active"])
         res[key] = {"ratio": ratio, "i_s": i_s, "exits": exits, "duration": duration, "T_band": T_band,
-                    "T_settle": T_settle, "ratio_band": t_settle / T_band}
+                    "T_settle": T_settle, "ratio_band": t_settle / T_band,
+                    "ratio_converge": run.settle_time() / T_opt}
         if not ratio <= STEP_GOAL:
             res["fails"].append(f"{key} time {ratio:.2f}x")
         if i_s > I_S_GOAL:
