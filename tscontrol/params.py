@@ -345,7 +345,7 @@ def mtpa_slew_factor(pars: DrivePars, n: int = 256) -> float:
     is refused (:func:`check_current_holdable`).  1 where ``L_d = L_q``; where ``L_d < L_q``
     (Table 1) the torque rises faster than eq. (7) at large currents but not near zero, so
     also 1; where ``L_d > L_q`` MTPA needs ``i_d > 0`` and a share of the voltage goes to the
-    slow d axis: 0.3-0.6 on such drives of ``benchmarks/bench_drives.py``.
+    slow d axis: down to 0.3 on such drives of ``benchmarks/bench_drives.py``.
     """
     return mtpa_slew_range(pars, n)[0]
 

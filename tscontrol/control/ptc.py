@@ -279,7 +279,7 @@ def mtpa_vertex(pars: DrivePars) -> float:
     against ``psi_m``) the vertex lies within the currents the PTC predicts, and driving ``e_d``
     to zero can take the current onto that second branch, where the torque no longer follows
     its reference (drive 104 of ``benchmarks/bench_drives.py``: ``L_d/L_q = 0.19``, vertex at
-    2.3 A, ``I_max`` 9.3 A; the torque stuck at 15 band widths from its reference).
+    2.3 A, ``I_max`` 9.3 A; the torque stuck 15 half-widths of its band from its reference).
     :func:`guarded_mtpa_residual` removes it.
     """
     kap = (pars.L_d - pars.L_q) / pars.psi_m
