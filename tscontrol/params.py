@@ -297,12 +297,13 @@ def mtpa_currents(pars: DrivePars, I_s: float) -> tuple[float, float]:
     """MTPA dq currents for a current amplitude ``I_s`` [A] (positive torque).
 
     The maximum-torque-per-ampere point solves eq. (48) = 0 on the circle
-    ``i_d^2 + i_q^2 = I_s^2``; written in a form that stays exact for ``L_d = L_q``.
+    ``i_d^2 + i_q^2 = I_s^2``; written in a form that stays exact for ``L_d = L_q``.  ``I_s``
+    may be an array (numpy).
     """
     dL = pars.L_q - pars.L_d
-    i_d = -2.0 * dL * I_s**2 / (pars.psi_m + math.sqrt(pars.psi_m**2 + 8.0 * dL**2 * I_s**2))
-    i_q = math.sqrt(max(I_s**2 - i_d**2, 0.0))
-    return i_d, i_q
+    i_d = -2.0 * dL * I_s**2 / (pars.psi_m + np.sqrt(pars.psi_m**2 + 8.0 * dL**2 * I_s**2))
+    i_q = np.sqrt(np.maximum(I_s**2 - i_d**2, 0.0))
+    return (float(i_d), float(i_q)) if np.ndim(I_s) == 0 else (i_d, i_q)
 
 
 def mtpa_torque(pars: DrivePars, I_s: float) -> float:
@@ -359,8 +360,7 @@ def mtpa_slew_range(pars: DrivePars, n: int = 256) -> tuple[float, float]:
     dL = pars.L_q - pars.L_d
     I = np.linspace(pars.I_max / n, pars.I_max, n)
     s = np.sqrt(pars.psi_m**2 + 8.0 * dL**2 * I**2)
-    i_d = -2.0 * dL * I**2 / (pars.psi_m + s)                     # mtpa_currents
-    i_q = np.sqrt(np.maximum(I**2 - i_d**2, 0.0))
+    i_d, i_q = mtpa_currents(pars, I)
     did = -2.0 * dL * (2.0 * I * (pars.psi_m + s) - I**2 * 8.0 * dL**2 * I / s) / (pars.psi_m + s) ** 2
     diq = (I - i_d * did) / np.maximum(i_q, 1e-300)
     dT = 1.5 * pars.p * ((pars.psi_m - dL * i_d) * diq - dL * i_q * did)

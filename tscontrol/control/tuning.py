@@ -518,6 +518,7 @@ def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
     after it see the slew the SQTOC plans with, unless the smaller LQR region of that slower
     plan would leave the drive to the noise check's refusal where eq. (7)'s would not (then
     ``base``'s planning voltage is kept, as rule 6 keeps its weights)."""
+    check_current_holdable(pars)  # the current limit held at standstill, else refused naming r_s
     margin, note = slew_planning_margin(pars, base)
     if margin is None:
         return _derive_torque_rules(pars, noise, base, tc)
@@ -541,13 +542,7 @@ def slew_planning_margin(pars: DrivePars, base: ControllerConfig) -> tuple:
     voltage becomes ``f`` times the drive's, ``planning_modulation_margin = f
     modulation_margin``, so that every plan's slew is one the inner loop makes.  ``None``
     where ``f >= 1`` or ``base`` sets the margin itself.
-
-    Raises
-    ------
-    ParameterError
-        The resistive drop at ``I_max`` leaves no voltage (:func:`tscontrol.params.check_current_holdable`).
     """
-    check_current_holdable(pars)  # else no slew is left at I_max: refused, naming r_s
     if base.planning_modulation_margin is not None:
         return None, ""
     f = mtpa_slew_factor(pars.replace(I_max=pars.I_max * base.current_margin))
