@@ -186,7 +186,8 @@ def abstract_gaps(pars: DrivePars, n_cases: int, sqtoc_config=None, stpm=None) -
         if ok:
             gaps.append(t / r.T - 1.0)
         settle.append(t / T_settle - 1.0)
-    return {"stpm_verified": f"{verified}/{len(cases)}", "stpm_all": verified == len(cases), "gap_median": float(np.median(gaps)) if gaps else math.nan,
+    return {"stpm_verified": f"{verified}/{len(cases)}", "stpm_all": verified == len(cases),
+            "gap_median": float(np.median(gaps)) if gaps else math.nan,
             "gap_worst": float(np.max(gaps)) if gaps else math.nan, "settle_gaps": settle}
 
 
@@ -439,8 +440,9 @@ def summary(rows, build_every, seconds, seed=None):
         meds = np.array([np.nanmedian(r["settle_gaps"]) for r in measured
                          if np.isfinite(np.asarray(r.get("settle_gaps", []), float)).any()])
         print(f"  SQTOC on the abstract plant vs the admissible sampled settle optimum (M = {SETTLE_M}), "
-              f"{fin.size} cases of {len(meds)} drives: mean {100 * np.mean(fin):.2f} %, median {100 * np.median(fin):.2f} %, p95 "
-              f"{100 * np.percentile(fin, 95):.1f} %, worst {100 * fin.max():.0f} %; over 50 %: {int(np.sum(fin > 0.5))}; "
+              f"{fin.size} cases of {len(meds)} drives: mean {100 * np.mean(fin):.2f} %, median "
+              f"{100 * np.median(fin):.2f} %, p95 {100 * np.percentile(fin, 95):.1f} %, worst {100 * fin.max():.0f} %; "
+              f"over 50 %: {int(np.sum(fin > 0.5))}; "
               f"drives whose median is within 5 %: {int(np.sum(meds <= 0.05))}, p90 of the drives' medians "
               f"{100 * np.percentile(meds, 90):.1f} %; no settle optimum: {int(np.sum(~np.isfinite(sg)))}")
     for key in ("step30", "step80"):

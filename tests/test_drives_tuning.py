@@ -374,12 +374,12 @@ def test_rule7_plans_with_the_slew_the_ptc_makes_along_mtpa():
     assert default_controller_config(TABLE1).planning_modulation_margin is None
     assert all(torque_mode_config(p).planning_modulation_margin is None for p in DRIVES.values())
     assert any("rule 7" in n for n in derive_tuning(SALIENT).notes)
-    # the 80 % step: planned with eq. (7)'s slew the PTC cannot follow the plan and the shaft
-    # swings on (14.9 ms); with rule 7 it settles in 7.8 ms
+    # the 80 % step, timed to the band around the reference: derived with eq. (7)'s slew the PTC
+    # cannot follow the plan and the shaft swings on (14.9 ms); with rule 7 it settles in 7.9 ms
     ref = -0.8 * deployed_reachable_range(SALIENT)[1]
-    t_new = run_drive_step(SALIENT, ref, duration=0.03, controller_config=cc).settle_time()
-    t_old = run_drive_step(SALIENT, ref, duration=0.03,
-                           controller_config=dataclasses.replace(cc, planning_modulation_margin=None)).settle_time()
+    eq7 = torque_mode_config(SALIENT, base=ControllerConfig(planning_modulation_margin=SALIENT.modulation_margin))
+    t_new, t_old = (run_drive_step(SALIENT, ref, duration=0.03, controller_config=c).metrics()["time_to_band"]
+                    for c in (cc, eq7))
     assert t_new < 0.6 * t_old
 
 

@@ -308,7 +308,8 @@ def test_guarded_mtpa_residual_has_one_zero_the_mtpa_branch(L_d):
 def test_the_guard_frees_the_torque_of_a_strongly_salient_drive():
     """Drive 104: without the guard its 30 % step ends with the current on eq. (48)'s second branch
     (i_d beyond the vertex, where the torque constant vanishes) and the torque stuck far from its
-    reference; with it the current stays on the MTPA side and the step settles (2.4x sooner)."""
+    reference, never in the band; with it the current stays on the MTPA side and the step reaches
+    the band in 124 periods."""
     import dataclasses
 
     from tscontrol.control.ptc import mtpa_guard_needed, mtpa_vertex
@@ -324,7 +325,8 @@ def test_the_guard_frees_the_torque_of_a_strongly_salient_drive():
         cc, ptc=dataclasses.replace(cc.ptc, mtpa_guard=g))) for g in (False, True)}
     v = mtpa_vertex(pars)
     assert runs[False]["i_d"].max() > 1.5 * v and runs[True]["i_d"].max() < v
-    assert runs[True].settle_time() < runs[False].settle_time() / 2
+    t = {g: r.metrics()["time_to_band"] for g, r in runs.items()}  # the band around the reference
+    assert t[True] < t[False] / 2
 
 
 def test_the_guarded_ptc_generates_strict_c(tmp_path):

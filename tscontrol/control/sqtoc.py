@@ -201,8 +201,8 @@ class SQTOCConfig:
         edge, peak beyond ``x3_ref``) have radii beyond their peak's distance; where the ``x2``
         band is about as narrow as the ``x3`` band (``k1 sigma w3 ~ w2``, slow or soft shafts)
         such a swing could spend a quarter turn with ``x3`` in its band and ``x2`` outside (up to
-        2x the settle optimum on the abstract plant, ``docs/sqtoc.md``).  On Table 1 the ``x2`` band is 5.2 ``x3`` bands wide
-        and this changes none of the measured loops.  Default on.
+        2x the settle optimum on the abstract plant, ``docs/sqtoc.md``).  On Table 1 the ``x2``
+        band is 5.2 ``x3`` bands wide and this changes none of the measured loops.  Default on.
     capture_holds_top : bool
         With ``lqr_in_capture``: the capture also applies at the top of its last swing (within
         ``TOP_SHARE`` of ``x_ss`` in ``x3`` and ``q``), where it ramps ``x0`` to ``x0_ss`` until the

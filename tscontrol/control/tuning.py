@@ -79,7 +79,7 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    over the planned currents; where ``f < 1`` the outer loops plan with
    ``planning_modulation_margin = f modulation_margin``.  Table 1 with ``L_d = 0.045 H`` (``f
    = 0.50``): its 80 % step settled in 14.9 ms planned with eq. (7), the shaft swinging on
-   while the torque lagged the plan, and in 7.8 ms with the rule.  Where ``L_d <= L_q`` (Table
+   while the torque lagged the plan, and in 7.9 ms with the rule.  Where ``L_d <= L_q`` (Table
    1) ``f = 1`` and nothing changes.  Where the slower plan's smaller LQR region would leave the
    drive to the noise check's refusal (rule 3) and eq. (7)'s would not, the planning voltage is
    kept.  A drive whose resistive drop at ``I_max`` takes the whole voltage is refused
@@ -523,7 +523,7 @@ def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
     if margin is None:
         return _derive_torque_rules(pars, noise, base, tc)
     out = _derive_torque_rules(pars, noise, dataclasses.replace(base, planning_modulation_margin=margin), tc)
-    if base.sqtoc.use_lqr and out[6] > MAX_NOISE_LEVEL:
+    if out[6] > MAX_NOISE_LEVEL:  # 0 without the LQR
         plain = _derive_torque_rules(pars, noise, base, tc)
         if plain[6] <= MAX_NOISE_LEVEL:
             note = (f"planning_modulation_margin kept: rule 7's {margin:.4g} would leave the estimation noise "
