@@ -1,7 +1,9 @@
 import contextlib
+import dataclasses
 import importlib.util
 import io
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -18,6 +20,33 @@ os.environ["MPLBACKEND"] = "Agg"
 @pytest.fixture(scope="session")
 def pars():
     return DrivePars()
+
+
+@pytest.fixture(scope="session")
+def table1_c(tmp_path_factory):
+    """``table1_c(out_dir, float_type=False)``: what ``generate_controller(DrivePars(), out_dir,
+    float_type=float_type)`` writes, with the defaults otherwise, and its ``GeneratedCode``.
+
+    Generated once per test process and real type into a folder nothing compiles in, then copied
+    into ``out_dir`` (the generation is deterministic and its files hold no paths,
+    ``tests/test_codegen_controller.py``); the returned paths point into ``out_dir``.
+    """
+    from tscontrol.codegen import generate_controller
+
+    cache = {}
+
+    def get(out_dir, float_type=False):
+        key = bool(float_type)
+        if key not in cache:
+            cache[key] = generate_controller(DrivePars(), tmp_path_factory.mktemp("table1_c"), float_type=key)
+        gen = cache[key]
+        out_dir = Path(out_dir)
+        shutil.copytree(gen.out_dir, out_dir, dirs_exist_ok=True)
+        paths = {f.name: out_dir / getattr(gen, f.name).relative_to(gen.out_dir)
+                 for f in dataclasses.fields(gen) if isinstance(getattr(gen, f.name), Path) and f.name != "out_dir"}
+        return dataclasses.replace(gen, out_dir=out_dir, **paths)
+
+    return get
 
 
 @pytest.fixture

@@ -7,6 +7,7 @@ Makefile, the CLI, and the closed loop of the Fig. 4 step with the compiled cont
 """
 
 import ctypes
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -37,10 +38,10 @@ def pars():
 
 
 @pytest.fixture(scope="module", params=[False, True], ids=["double", "float"])
-def built(request, pars, tmp_path_factory):
+def built(request, table1_c, tmp_path_factory):
     float_type = request.param
     out = tmp_path_factory.mktemp("ctl_float" if float_type else "ctl_double")
-    gen = codegen.generate_controller(pars, out, float_type=float_type)
+    gen = table1_c(out, float_type=float_type)
     objs = codegen.compile_objects(gen)
     so = codegen.compile_shared(gen)
     return gen, objs, so
@@ -95,6 +96,21 @@ def as_list(r):
 
 
 # ------------------------------------------------------------------ clean C, sizes
+def test_the_shared_generation_is_a_fresh_one(built, pars, tmp_path):
+    """The tests share one generation per real type (``conftest.table1_c``, copied into each
+    test's folder): it is what a fresh ``generate_controller`` writes, byte for byte."""
+    gen, _, _ = built
+    fresh = codegen.generate_controller(pars, tmp_path, float_type=gen.float_type)
+    names = sorted(p.name for p in fresh.out_dir.iterdir())
+    assert names == sorted(p.name for p in (fresh.source, fresh.header, fresh.wrapper_source, fresh.wrapper_header,
+                                            fresh.main, fresh.makefile, fresh.params_file, fresh.manifest))
+    for name in names:
+        assert (gen.out_dir / name).read_bytes() == (tmp_path / name).read_bytes(), name
+    assert dataclasses.replace(fresh, out_dir=gen.out_dir, **{
+        f: gen.out_dir / getattr(fresh, f).name for f in ("source", "header", "wrapper_source", "wrapper_header",
+                                                          "main", "makefile", "params_file", "manifest")}) == gen
+
+
 def test_generates_both_functions_with_banners(built, pars):
     gen, _, _ = built
     assert list(gen.functions) == ["sqtoc", "controller_step"]

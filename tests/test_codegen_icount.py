@@ -23,9 +23,9 @@ needs_arm = pytest.mark.skipif(TOOLS["arm"] is not None, reason=f"no ARM cross t
 
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory):
+def setup(tmp_path_factory, table1_c):
     pars = DrivePars()
-    gen = codegen.generate_controller(pars, tmp_path_factory.mktemp("icount"))
+    gen = table1_c(tmp_path_factory.mktemp("icount"))
     S = sqtoc_samples(pars, 4, np.random.default_rng(7))
     sq = [tuple(x[:, k] for x in S) for k in range(4)]
     mem0 = ctl.initial_memory(pars)

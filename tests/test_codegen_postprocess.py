@@ -419,13 +419,13 @@ def test_null_outputs_of_the_last_call_get_a_scratch_and_lose_their_tests():
 
 
 @pytest.mark.skipif(compiler() is None, reason="no C compiler")
-def test_controller_step_with_null_outputs_writes_the_others_unchanged(tmp_path):
+def test_controller_step_with_null_outputs_writes_the_others_unchanged(tmp_path, table1_c):
     """The generated step called with each output pointer null in turn (CasADi's convention allows
     it) writes the other outputs exactly as with all three, and writes nothing through a null one."""
     from tscontrol import DrivePars
     from tscontrol.codegen import generate_controller
 
-    gen = generate_controller(DrivePars(), tmp_path / "gen")
+    gen = table1_c(tmp_path / "gen")
     c = tmp_path / "nullout.c"
     c.write_text("""#include <stdio.h>
 #include <string.h>

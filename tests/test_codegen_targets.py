@@ -10,7 +10,7 @@ import subprocess
 
 import pytest
 
-from tscontrol import DrivePars, codegen
+from tscontrol import codegen
 
 CLANG = shutil.which("clang")
 ARM_CC = shutil.which("arm-none-eabi-gcc")
@@ -27,14 +27,14 @@ FIXED_CLASSES = ("-Wfloat-conversion", "-Wmissing-prototypes", "-Wdeclaration-af
 
 
 @pytest.fixture(scope="module")
-def variants(tmp_path_factory):
-    """``variants(float_type)``: the controller's C, generated once per real type."""
+def variants(tmp_path_factory, table1_c):
+    """``variants(float_type)``: the controller's C, one folder per real type."""
     cache = {}
 
     def get(float_type):
         if float_type not in cache:
             out = tmp_path_factory.mktemp("float" if float_type else "double")
-            cache[float_type] = codegen.generate_controller(DrivePars(), out, float_type=float_type)
+            cache[float_type] = table1_c(out, float_type=float_type)
         return cache[float_type]
 
     return get

@@ -23,9 +23,9 @@ def pars():
 
 
 @pytest.fixture(scope="module", params=[False, True], ids=["double", "float"])
-def built(request, pars, tmp_path_factory):
+def built(request, table1_c, tmp_path_factory):
     out = tmp_path_factory.mktemp("safety_c")
-    gen = codegen.generate_controller(pars, out, float_type=request.param)
+    gen = table1_c(out, float_type=request.param)
     return gen, codegen.compile_shared(gen)
 
 

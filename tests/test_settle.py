@@ -373,7 +373,7 @@ def test_cli_settle_json_and_text(capsys, pars):
         (["--ref", "12", "--target", "settle"], "unreachable reference"),
         (["--ref", "1", "--state", "0,1,0,0", "--target", "settle"], "invariant"),
         (["--ref", "1", "--target", "settle", "--sampled", "--stay-samples", "0"], "--stay-samples"),
-        (["--ref", "-7.3", "--target", "settle", "--arcs", "3"], "no verified entry + tail"),  # no settle found
+        (["--ref", "8", "--from-ref", "-8", "--target", "settle", "--arcs", "3"], "no verified entry + tail"),  # no settle found
     ],
 )
 def test_cli_settle_bad_input_exits_2_with_one_line(capsys, argv, needle):

@@ -122,12 +122,12 @@ def _c_bodies(text):
     return dict(re.findall(r"/\* (\w+):\(.*?\*/\nstatic int \w+\(.*?\{\n(.*?)\n\}\n", text, re.S))
 
 
-def test_generated_decision_branches(pars, tmp_path):
+def test_generated_decision_branches(table1_c, tmp_path):
     """The C of the decision: each stage is a function of its own behind a C branch; the LQR and
     capture cases have no trigonometry; the prediction with ``u_e`` and its rollback (one atan,
     the acos of Gamma at the state and at the landing) are in the ``plan_e`` stage only, and the
     plans with ``0`` and ``-u_e`` (two atan, two acos) in the final case only."""
-    gen = codegen.generate_controller(pars, tmp_path / "gen")
+    gen = table1_c(tmp_path / "gen")
     text = gen.source.read_text()
     text = text[: text.index("CASADI_SYMBOL_EXPORT int sqtoc(")]
     text = text[: text.index("/* ctl_")] if "/* ctl_" in text else text
