@@ -199,7 +199,8 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
         tun = derive_tuning(pars)
         res.update(f_n=tun.f_n, f_n_max=tun.f_n_max, sigma_Te=tun.sigma_Te, sigma_Tl_rate=tun.sigma_Tl_rate,
                    noise_level=tun.noise_level, current_filter_gain=tun.current_filter_gain,
-                   capture_certified=tun.capture_certified, lqr_damping=tun.lqr_damping)
+                   capture_certified=tun.capture_certified, lqr_damping=tun.lqr_damping,
+                   encoder_cycle_level=tun.encoder_cycle_level)
     stpm = AbstractSTPM(pars)
     # 1. STPM and the SQTOC's gaps on the abstract plant
     res.update(abstract_gaps(pars, n_cases, sqtoc_config, stpm))

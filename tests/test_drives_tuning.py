@@ -12,8 +12,8 @@ from tscontrol.control.kalman import KalmanConfig
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.control.tuning import (
     TuningConfig, current_gain_for_noise, decay_rate, default_controller_config, derive_tuning,
-    derived_controller_config, noise_level, nominal_current_noise, speed_cascade_jacobian, speed_cascade_rates,
-    torque_constant, torque_mode_config,
+    derived_controller_config, encoder_cycle_level, encoder_limit_cycles, noise_level, nominal_current_noise,
+    speed_cascade_jacobian, speed_cascade_rates, torque_constant, torque_mode_config,
 )
 from tscontrol.targets import band_halfwidth
 from tscontrol.errors import InputError
@@ -404,3 +404,57 @@ def test_rule7_keeps_the_planning_voltage_where_its_smaller_lqr_region_would_ref
     forced = dataclasses.replace(ControllerConfig(), planning_modulation_margin=margin)
     with pytest.raises(ParameterError, match="estimation noise fills"):
         check_deployable(pars, torque_mode_config(pars, base=forced))
+
+
+#: Drive 37 of ``benchmarks/bench_drives.py`` (seed 0): a heavy load on a 77 Hz shaft
+#: (``J_l/J_m`` 5.3), 4096 lines.  With the speed PI of the decay condition alone (8.98 Hz)
+#: it hunted across the encoder's count edge at rest and left the LQR.
+HUNTING = DrivePars(p=1, r_s=4.626257625092326, psi_m=0.40898278218745393, L_d=0.01304820482657263,
+                    L_q=0.028727450486835233, J_m=0.0015593581454517874, J_l=0.008239828495870608,
+                    c=305.647189782626, h=3.3668132311454284e-05, v_dc=674.1121375406224, I_max=32.55258471879679)
+#: Drive 195 of the same sweep: the count edge's cycle fills more than the LQR's hand-back level
+#: at any speed-PI f_n (it is the filter's and the LQR's loop through the encoder).
+COARSE = DrivePars(p=3, r_s=5.7973809134950605, psi_m=0.08172344277578715, L_d=0.011808803135758538,
+                   L_q=0.025486398575308218, J_m=0.003148382717381834, J_l=0.019869043720527398,
+                   c=56.75618437214296, h=2.8565117932836116e-05, v_dc=501.5517179537853, I_max=30.62231499157991)
+
+
+def _standstill(pars, cc):
+    from tscontrol.sim.scenarios import run_speed_scenario
+
+    run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=0.0, controller_config=cc)
+    late = run.t >= 0.005
+    q = 2 * math.pi / cc.kalman.encoder_lines
+    theta = np.asarray(run["theta_m"])[late] / pars.p / q  # [counts] from the edge at 0
+    flips = int(np.sum(np.diff(np.floor(theta)) != 0))
+    return int(np.sum(run["sqtoc_mode"][late] != 5)), float(np.max(np.abs(theta))), flips / 2 / (0.05 - 0.005)
+
+
+def test_the_encoder_count_edge_lowers_the_speed_pi_until_its_limit_cycle_stays_in_the_lqr():
+    """Rule 4's encoder condition: the describing function's cycle is the one the loop runs
+    (amplitude and frequency within a factor 1.5), it takes the state out of the LQR where it
+    fills more than the hand-back level, and the derived f_n keeps it inside."""
+    loose = derive_tuning(HUNTING, config=TuningConfig(encoder_cycle_max=1e9))
+    tight = derive_tuning(HUNTING)
+    assert tight.speed_refusal is None and tight.f_n < 0.5 * loose.f_n
+    assert loose.encoder_cycle_level > 2.0 and tight.encoder_cycle_level <= 1.0
+    assert tight.encoder_cycle_level == pytest.approx(encoder_cycle_level(HUNTING, tight.config))
+    cycles = [c for c in encoder_limit_cycles(HUNTING, loose.config) if c.amplitude < 1.0]
+    big = max(cycles, key=lambda c: c.level)
+    periods, amplitude, frequency = _standstill(HUNTING, loose.config)
+    assert periods > 50  # it left the LQR
+    assert big.amplitude / 1.5 < amplitude < 1.5 * big.amplitude < 1.0  # hunting within one count of the edge
+    assert min(c.frequency for c in cycles) / 1.5 < frequency < 1.5 * max(c.frequency for c in cycles)
+    periods, amplitude, _ = _standstill(HUNTING, tight.config)
+    assert periods == 0 and amplitude < 0.6 * big.amplitude
+
+
+def test_an_encoder_too_coarse_for_the_lqr_refuses_speed_mode_naming_the_lines():
+    t = derive_tuning(COARSE)
+    assert t.f_n != t.f_n and t.encoder_cycle_level != t.encoder_cycle_level  # nan
+    assert "encoder's count edge" in t.speed_refusal and "encoder_lines, now 4096" in t.speed_refusal
+    finer = dataclasses.replace(ControllerConfig(), kalman=dataclasses.replace(KalmanConfig(), encoder_lines=8192))
+    t2 = derive_tuning(COARSE, base=finer)
+    assert t2.speed_refusal is None and t2.encoder_cycle_level <= 1.0
+    with pytest.raises(InputError, match="encoder_cycle_max"):
+        TuningConfig(encoder_cycle_max=0.0)

@@ -42,6 +42,26 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    (:func:`speed_cascade_rates`), so the search costs one Jacobian per drive.  Table 1 with
    its 8.67 Hz has a mode at 53 Hz that grows at 7.1 1/s in this model.
 
+   **The encoder's count edge.**  At rest the rotor may stop on an edge between two counts;
+   there the quantised angle is a relay, ``+-q/2`` about the edge, and the loop hunts across
+   it.  :func:`encoder_limit_cycles` predicts that limit cycle by the relay's describing
+   function ``N(A) = 2 q/(pi A)`` on the cascade opened at the encoder: a cycle where the
+   loop's frequency response from the encoder reading to the rotor angle is real and
+   positive, ``A = 2 q G/pi``, and the LQR's deviation at the fundamental of the relay's
+   square wave.  ``f_n`` is lowered (by the same scan and bisection) until every such cycle
+   that stays within one count keeps the LQR's level at most
+   :attr:`TuningConfig.encoder_cycle_max` of its hand-back level (a cycle of more than a
+   count crosses several edges: the quantiser is then near its linear gain, which the decay
+   condition covers).  Drive 37 of ``benchmarks/bench_drives.py`` (``J_l/J_m`` 5.3, 77 Hz
+   shaft, 4096 lines): at the decay condition's 8.98 Hz the predicted cycles (71-92 Hz, 0.25-0.28
+   counts) fill up to 2.4 times the hand-back level, and without current noise the loop left the
+   LQR for 159 periods of its standstill, hunting across the edge at 100 Hz and 0.23 counts;
+   with 65,536 lines it held the LQR, and with the rule's 3.16 Hz it does (0.12 counts).  Where
+   no ``f_n`` down to ``f_n_min_ratio f_c`` brings the cycle inside (the filter's and the LQR's
+   loop through the encoder sustains it without the PI), speed mode is refused, naming an
+   estimate of the encoder lines that would do (the level scales about with the count squared;
+   the filter's gains move with the count too, so it is a first estimate).
+
 5. **Current observer gain** ``current_filter_gain`` ``g``: the phase-current noise reaches the
    torque the PTC makes as ``k_t sigma_i sqrt(g/(2-g))`` (the observer
    ``i = i_pred + g (i_meas - i_pred)`` is a first-order filter of the white noise).  Table 1
@@ -102,12 +122,15 @@ import numpy as np
 import scipy.linalg
 
 from tscontrol.control.controller import (
-    MEM_LAYOUT, ControllerConfig, controller_step_function, deployed_sqtoc_config, initial_memory, planning_pars,
+    DIAG_LAYOUT, MEM_LAYOUT, ControllerConfig, controller_step_function, deployed_sqtoc_config, initial_memory,
+    planning_pars,
 )
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import MAX_NOISE_LEVEL, damped_lqr_config, estimation_noise_level, lqr_design, shaft_damping
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
+from tscontrol.control.sqtoc import lqr_error
 from tscontrol.errors import InputError
+from tscontrol.models.abstract import steady_state
 from tscontrol.models.drive import drive_model, inverse_park, rotation
 from tscontrol.models.inverter import CLARKE, inverter_voltage
 from tscontrol.params import DrivePars, check_current_holdable, mtpa_slew_factor
@@ -167,6 +190,14 @@ class TuningConfig:
         The LQR's hand-back level ``leave_fraction c`` is raised at most to this multiple of
         ``c`` [>= 1].  20: with the refusal threshold 0.05 of the hand-back level, the mean
         level of the estimation noise then stays within the proven invariant region ``c``.
+    encoder_cycle_max : float
+        Rule 4: the LQR's level the predicted limit cycle of the encoder's count edge
+        (:func:`encoder_limit_cycles`) may reach, over the hand-back level [> 0].  1: the
+        cycle stays inside the region the LQR keeps.  On the 156 drives of the sweep whose
+        standstill was run (``benchmarks/bench_drives.py``, seed 0, before the rule) the five
+        whose loop left the LQR at standstill without current noise predicted 1.49-3.38; of
+        those that held it none predicted more than 1.19 (#81), one other more than 1 (#130,
+        1.02), the next 0.80.
     uncertified_damping : float
         Rule 6: the shaft damping of the LQR where the capture cannot be certified [in
         [0, 1); 0 keeps ``base``'s weights].  0.25, measured on the 43 drives of the sweep
@@ -186,6 +217,7 @@ class TuningConfig:
     min_load_rate_fraction: float = 0.01
     max_leave_fraction: float = 20.0
     uncertified_damping: float = 0.25
+    encoder_cycle_max: float = 1.0
 
     def __post_init__(self):
         checks = (
@@ -199,6 +231,7 @@ class TuningConfig:
             ("min_load_rate_fraction", 0.0 < self.min_load_rate_fraction <= 1.0, "in (0, 1]"),
             ("max_leave_fraction", 1.0 <= self.max_leave_fraction < math.inf, "finite and >= 1"),
             ("uncertified_damping", 0.0 <= self.uncertified_damping < 1.0, "in [0, 1)"),
+            ("encoder_cycle_max", 0.0 < self.encoder_cycle_max < math.inf, "finite and > 0"),
         )
         for name, ok, what in checks:
             if not ok:
@@ -246,6 +279,10 @@ class DerivedTuning:
         was not asked for (``settle_share = 0``, e.g. ``SQTOCConfig.paper()``).
     lqr_damping : float
         The shaft damping of the LQR the configuration runs (:func:`~tscontrol.control.lqr.shaft_damping`).
+    encoder_cycle_level : float
+        The largest LQR level over the hand-back level of the encoder's predicted limit cycles
+        with the derived PI (:func:`encoder_cycle_level`; 0 if none is predicted, ``nan`` if
+        speed mode is refused).
     notes : tuple of str
         One line per derived quantity: the rule and the value.
     """
@@ -268,6 +305,7 @@ class DerivedTuning:
     speed_refusal: str | None = None
     capture_certified: bool = True
     lqr_damping: float = math.nan
+    encoder_cycle_level: float = math.nan
     notes: tuple = field(default_factory=tuple)
 
 
@@ -382,20 +420,12 @@ class SpeedCascade:
         return self.J + (K_p - self.K_p) * np.outer(self.u, self.g) + (K_i - self.K_i) * self.h * np.outer(e_I, self.g)
 
 
-def speed_cascade_jacobian(pars: DrivePars, cc: ControllerConfig) -> SpeedCascade:
-    """The deployed loop of one period linearised at rest, in speed mode (zero reference).
+def _rest_loop(pars: DrivePars, cc: ControllerConfig, theta_enc=None):
+    """One period of the speed-mode loop at rest (see :func:`speed_cascade_jacobian`), in SX:
+    ``(X, X_next, diag, X0, y0)`` with ``X`` the plant, the loaded duty cycles and the memory.
 
-    Plant: the dq model of eq. (1) (:func:`tscontrol.models.drive.drive_model`), linearised
-    at rest and discretised exactly (ZOH) with the period-mean voltage of the loaded duty
-    cycles (average inverter); measurement: its phase currents, and its angle as the encoder
-    reads it without quantisation (the half count the controller adds is taken off).
-    Controller: :func:`~tscontrol.control.controller.controller_step_function` of ``cc``
-    with the LQR flag set, the filter at the steady-state covariance.  The common rotation
-    of the plant's and the filter's angle (eigenvalue 1: nothing holds the absolute angle)
-    is in ``J``; :func:`speed_cascade_rates` leaves it out.
-    """
-    if cc.kalman.adapt:
-        raise InputError("the speed-mode cascade is linearised for the linear Kalman filter (KalmanConfig(adapt=False))")
+    ``theta_enc``: ``None`` (the encoder reads the plant's angle without quantisation) or an
+    SX symbol that replaces the encoder's reading (the loop opened there, at ``y0``)."""
     ctrl = controller_step_function(pars, cc)
     M = MEM_LAYOUT
     x = ca.SX.sym("x", _N_PLANT)
@@ -410,14 +440,32 @@ def speed_cascade_jacobian(pars: DrivePars, cc: ControllerConfig) -> SpeedCascad
     E = scipy.linalg.expm(Mx * pars.h)
     Ad, Bd = E[:_N_PLANT, :_N_PLANT], E[:_N_PLANT, _N_PLANT:]
     i_abc = ca.DM(CLARKE.T) @ ca.vertcat(*inverse_park(x[0], x[1], x[3]))
-    theta_enc = (x[3] - float(cc.encoder_offset)) / pars.p - math.pi / cc.kalman.encoder_lines
-    duty_new, mem_next, _ = ctrl(i_abc, theta_enc, pars.v_dc, 0.0, 1.0, mem, -1.0, -1.0)
+    y0 = -float(cc.encoder_offset) / pars.p - math.pi / cc.kalman.encoder_lines
+    reading = (x[3] - float(cc.encoder_offset)) / pars.p - math.pi / cc.kalman.encoder_lines if theta_enc is None \
+        else theta_enc
+    duty_new, mem_next, diag = ctrl(i_abc, reading, pars.v_dc, 0.0, 1.0, mem, -1.0, -1.0)
     x_next = ca.DM(Ad) @ x + ca.DM(Bd) @ (rotation(x[3]).T @ inverter_voltage(duty, pars.v_dc))
-    X = ca.vertcat(x, duty, mem)
-    X_next = ca.vertcat(x_next, duty_new, mem_next)
     m0 = initial_memory(pars, cc, x_hat=np.zeros(5), i_dq=np.zeros(2))
     M.set(m0, "lqr_prev", 1.0)
     X0 = np.r_[np.zeros(_N_PLANT), 0.5 * np.ones(3), m0]
+    return ca.vertcat(x, duty, mem), ca.vertcat(x_next, duty_new, mem_next), diag, X0, y0
+
+
+def speed_cascade_jacobian(pars: DrivePars, cc: ControllerConfig) -> SpeedCascade:
+    """The deployed loop of one period linearised at rest, in speed mode (zero reference).
+
+    Plant: the dq model of eq. (1) (:func:`tscontrol.models.drive.drive_model`), linearised
+    at rest and discretised exactly (ZOH) with the period-mean voltage of the loaded duty
+    cycles (average inverter); measurement: its phase currents, and its angle as the encoder
+    reads it without quantisation (the half count the controller adds is taken off).
+    Controller: :func:`~tscontrol.control.controller.controller_step_function` of ``cc``
+    with the LQR flag set, the filter at the steady-state covariance.  The common rotation
+    of the plant's and the filter's angle (eigenvalue 1: nothing holds the absolute angle)
+    is in ``J``; :func:`speed_cascade_rates` leaves it out.
+    """
+    if cc.kalman.adapt:
+        raise InputError("the speed-mode cascade is linearised for the linear Kalman filter (KalmanConfig(adapt=False))")
+    X, X_next, _, X0, _ = _rest_loop(pars, cc)
     F = ca.Function("speed_cascade", [X], [X_next, ca.jacobian(X_next, X)])
     X1, J = F(X0)
     err = float(np.max(np.abs(np.asarray(X1, float).ravel() - X0)))
@@ -425,7 +473,7 @@ def speed_cascade_jacobian(pars: DrivePars, cc: ControllerConfig) -> SpeedCascad
         raise InputError(f"the rest state is not an equilibrium of the loop (step moves it by {err:.3g})")
     keep = _kept_indices()
     J = np.asarray(J, float)[np.ix_(keep, keep)]
-    names = ("i_d", "i_q", "omega_m", "theta_m", "T_s", "omega_l", "duty_a", "duty_b", "duty_c") + tuple(M.labels)
+    names = ("i_d", "i_q", "omega_m", "theta_m", "T_s", "omega_l", "duty_a", "duty_b", "duty_c") + tuple(MEM_LAYOUT.labels)
     labels = tuple(names[i] for i in keep)
     i_I = labels.index("pi_integrator")
     i_w = labels.index("omega_l_prior")
@@ -452,21 +500,109 @@ def decay_rate(cascade: SpeedCascade, K_p: float, K_i: float) -> float:
     return float(np.min(-np.log(ev[ev > 0.0])) / cascade.h)
 
 
+@dataclass(frozen=True)
+class EncoderCycle:
+    """A limit cycle of the encoder's count edge predicted by :func:`encoder_limit_cycles`.
+
+    Attributes
+    ----------
+    frequency : float
+        [Hz].
+    amplitude : float
+        Of the rotor angle, in encoder counts.
+    level : float
+        Peak LQR level ``e' P e`` of the cycle's fundamental over the hand-back level
+        ``leave_fraction c`` (``> 1``: the cycle takes the state out of the LQR).
+    """
+
+    frequency: float
+    amplitude: float
+    level: float
+
+
+def encoder_limit_cycles(pars: DrivePars, cc: ControllerConfig, n_freq: int = 4000) -> tuple:
+    """Limit cycles of the speed-mode loop at rest across an encoder count edge (rule 4).
+
+    Where the rotor rests on the edge between two counts, the reading (with the controller's
+    half count) is ``+-q/2`` by the sign of the angle from the edge, ``q = 2 pi/lines``: a
+    relay.  The loop of :func:`speed_cascade_jacobian` is opened at the reading ``y``:
+    ``G(w)`` is its frequency response from ``y`` to the rotor angle as the encoder reads it,
+    ``H(w)`` that to the LQR's deviation ``e = (x0 - x0_ss, x2, x3 - x3_ref)`` (``x3_ref`` the
+    PI's output).  By the relay's describing function ``N(A) = 2 q/(pi A)`` a cycle
+    ``y = N theta`` exists where ``G`` is real and positive, with the amplitude ``A = 2 q
+    G/pi``; there ``e`` is ``H`` times the fundamental of the square wave, ``2 q/pi``, and its
+    peak level over a period is the larger eigenvalue of the quadratic form of its real and
+    imaginary parts.  Frequencies on ``n_freq`` points of ``(0, pi/h]``, crossings
+    interpolated.  Returns a tuple of :class:`EncoderCycle`, by frequency.
+    """
+    if cc.kalman.adapt:
+        raise InputError("the speed-mode cascade is linearised for the linear Kalman filter (KalmanConfig(adapt=False))")
+    y = ca.SX.sym("y")
+    X, X_next, diag, X0, y0 = _rest_loop(pars, cc, theta_enc=y)
+    pp = planning_pars(pars, cc)
+    x_abs = DIAG_LAYOUT.get(diag, "x_abs")
+    T_s_ref = DIAG_LAYOUT.get(diag, "T_s_ref")
+    d_hat = DIAG_LAYOUT.get(diag, "x_hat")[4]
+    e = lqr_error(x_abs, T_s_ref, steady_state(pp.abstract, T_s_ref, d_hat)[0])
+    F = ca.Function("encoder_loop", [X, y], [ca.jacobian(X_next, X), ca.jacobian(X_next, y), ca.jacobian(e, X),
+                                             ca.jacobian(e, y)])
+    J, b, C, D = (np.asarray(m, float) for m in F(X0, y0))
+    keep = _kept_indices()
+    J, b, C, D = J[np.ix_(keep, keep)], b[keep, 0], C[:, keep], D[:, 0]
+    c_theta = np.zeros(len(keep))
+    c_theta[keep.index(3)] = 1.0 / pars.p  # the rotor's angle as the encoder reads it [rad mech.]
+    lq = lqr_design(pp, cc.sqtoc.lqr)
+    c_out = cc.sqtoc.lqr.leave_fraction * lq.c_value(0.0)
+    q = 2 * math.pi / cc.kalman.encoder_lines
+    lam, V = np.linalg.eig(J)
+    Vb = np.linalg.solve(V, b.astype(complex))
+    g_row, h_rows = c_theta @ V, C @ V
+    wh = np.linspace(math.pi / n_freq, math.pi, n_freq)
+    R = Vb[None, :] / (np.exp(1j * wh)[:, None] - lam[None, :])  # (zI - J)^-1 b in the eigenbasis
+    G = R @ g_row
+    H = R @ h_rows.T + D[None, :]
+    cycles = []
+    for k in np.flatnonzero(np.sign(G.imag[:-1]) * np.sign(G.imag[1:]) < 0):
+        t = G.imag[k] / (G.imag[k] - G.imag[k + 1])
+        g = G[k] + t * (G[k + 1] - G[k])
+        if g.real <= 0:
+            continue
+        he = (H[k] + t * (H[k + 1] - H[k])) * (2 * q / math.pi)
+        quad = np.array([[he.real @ lq.P @ he.real, he.real @ lq.P @ he.imag],
+                         [he.imag @ lq.P @ he.real, he.imag @ lq.P @ he.imag]])
+        cycles.append(EncoderCycle(frequency=float((wh[k] + t * (wh[k + 1] - wh[k])) / (2 * math.pi * pars.h)),
+                                   amplitude=float(2 * g.real / math.pi),
+                                   level=float(np.max(np.linalg.eigvalsh(quad)) / c_out)))
+    return tuple(cycles)
+
+
+def encoder_cycle_level(pars: DrivePars, cc: ControllerConfig) -> float:
+    """The largest :attr:`EncoderCycle.level` over the predicted cycles of less than one
+    count (:func:`encoder_limit_cycles`; a larger cycle crosses several edges); 0 if none."""
+    return max((c.level for c in encoder_limit_cycles(pars, cc) if c.amplitude < 1.0), default=0.0)
+
+
 def _pi_gains(pars: DrivePars, cc: ControllerConfig, f_n: float, zeta: float) -> tuple[float, float]:
     return pi_gains(planning_pars(pars, cc), SpeedPIConfig(f_n=f_n, zeta=zeta))
 
 
 def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig | None = None):
-    """Rule 4 of the module docstring: ``(f_n, zeta, decay_rate, required_rate, refusal)``.
+    """Rule 4 of the module docstring: ``(f_n, zeta, decay_rate, required_rate, refusal,
+    encoder_level)``.
 
     For each ``f_n`` the damping is the one of :attr:`TuningConfig.zetas` with the most slack
     (``zeta`` first among equals).  ``f_n`` is scanned down from ``f_n_ratio f_c`` by factors
     of 0.8 to the first that meets the margin, then bisected (30 steps) between it and the
-    last that did not: the largest ``f_n`` of the scan's bracket that meets it.
+    last that did not: the largest ``f_n`` of the scan's bracket that meets it.  Where the
+    encoder's predicted cycle (:func:`encoder_cycle_level`) exceeds
+    :attr:`TuningConfig.encoder_cycle_max` there, the scan goes on down by 0.8 to the first
+    ``f_n`` that meets both, then bisects (5 steps) between it and the last that did not.
+    ``encoder_level`` is that level at the returned ``f_n`` (``nan`` with a refusal).
     """
     tc = config or TuningConfig()
     cascade = speed_cascade_jacobian(pars, cc)
     f_c = pars.abstract.f_c
+    f_min = tc.f_n_min_ratio * f_c
     zetas = (tc.zeta,) + tuple(z for z in tc.zetas if z != tc.zeta)
 
     def slack(f):
@@ -478,31 +614,66 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
                 best = (s, z, rate)
         return best
 
+    def encoder(f, z):
+        return encoder_cycle_level(pars, dataclasses.replace(cc, speed=dataclasses.replace(cc.speed, f_n=f, zeta=z)))
+
+    def refuse(what, f, detail):
+        return math.nan, math.nan, rate, math.nan, (
+            f"speed mode: no speed-PI f_n between {f_min:.3g} and {f_hi:.3g} Hz (damping "
+            f"{min(zetas):g}-{max(zetas):g}) {what} (at {f:.3g} Hz: {detail})"), math.nan
+
     f_hi = tc.f_n_ratio * f_c
     s, z, rate = slack(f_hi)
-    if s >= 0:
-        return f_hi, z, rate, tc.decay_fraction * 2 * math.pi * f_hi, None
-    f_bad, f = f_hi, f_hi
-    while True:
-        f *= 0.8
-        if f < tc.f_n_min_ratio * f_c:
-            return math.nan, math.nan, rate, math.nan, (
-                f"speed mode: no speed-PI f_n between {tc.f_n_min_ratio * f_c:.3g} and {f_hi:.3g} Hz (damping "
-                f"{min(zetas):g}-{max(zetas):g}) makes every mode of the linearised speed cascade decay at "
-                f"{tc.decay_fraction:g} omega_n (at {f / 0.8:.3g} Hz: {rate:.3g} 1/s)")
-        s, z, rate = slack(f)
-        if s >= 0:
-            break
-        f_bad = f
-    f_ok = f
-    for _ in range(30):
-        mid = math.sqrt(f_ok * f_bad)
-        if slack(mid)[0] >= 0:
-            f_ok = mid
-        else:
-            f_bad = mid
-    _, z, rate = slack(f_ok)
-    return f_ok, z, rate, tc.decay_fraction * 2 * math.pi * f_ok, None
+    f_ok = f_hi
+    if s < 0:
+        f_bad, f = f_hi, f_hi
+        while True:
+            f *= 0.8
+            if f < f_min:
+                return refuse(f"makes every mode of the linearised speed cascade decay at {tc.decay_fraction:g} omega_n",
+                              f / 0.8, f"{rate:.3g} 1/s")
+            s, z, rate = slack(f)
+            if s >= 0:
+                break
+            f_bad = f
+        f_ok = f
+        for _ in range(30):
+            mid = math.sqrt(f_ok * f_bad)
+            if slack(mid)[0] >= 0:
+                f_ok = mid
+            else:
+                f_bad = mid
+        _, z, rate = slack(f_ok)
+    level = encoder(f_ok, z)
+    if level > tc.encoder_cycle_max:
+        f_bad, f = f_ok, f_ok
+        while True:
+            f *= 0.8
+            if f < f_min:
+                lines = cc.kalman.encoder_lines
+                need = math.ceil(lines * math.sqrt(level / tc.encoder_cycle_max))  # the level scales with q^2
+                return math.nan, math.nan, rate, math.nan, (
+                    f"speed mode: the encoder's count edge sustains a limit cycle at rest that fills {level:.3g} "
+                    f"(at most {tc.encoder_cycle_max:g}) of the LQR's hand-back level at every speed-PI f_n between "
+                    f"{f_min:.3g} and {f_hi:.3g} Hz (at {f / 0.8:.3g} Hz); it scales about with the count squared: an "
+                    f"encoder of about {need} lines or more (KalmanConfig.encoder_lines, now {lines})"), math.nan
+            s, z, rate = slack(f)
+            if s >= 0:
+                level = encoder(f, z)
+                if level <= tc.encoder_cycle_max:
+                    break
+            f_bad = f
+        f_ok = f
+        for _ in range(5):  # to 0.7 % of f_n
+            mid = math.sqrt(f_ok * f_bad)
+            s, zm, _ = slack(mid)
+            if s >= 0 and encoder(mid, zm) <= tc.encoder_cycle_max:
+                f_ok = mid
+            else:
+                f_bad = mid
+        _, z, rate = slack(f_ok)
+        level = encoder(f_ok, z)
+    return f_ok, z, rate, tc.decay_fraction * 2 * math.pi * f_ok, None, level
 
 
 def _certified(pars: DrivePars, cc: ControllerConfig) -> bool:
@@ -632,13 +803,15 @@ def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
 def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> DerivedTuning:
     cc, notes, s_te, s_tl, s_tl0, leave, level = _derive_torque(pars, noise, base, tc)
     notes = list(notes)
-    f_n, zeta, rate, req, refusal = derive_speed_pi(pars, cc, tc)
+    f_n, zeta, rate, req, refusal, enc = derive_speed_pi(pars, cc, tc)
     f_max = tc.f_n_ratio * pars.abstract.f_c
     if refusal is None:
         cc = dataclasses.replace(cc, speed=dataclasses.replace(cc.speed, f_n=f_n, zeta=zeta))
         notes.append(f"speed PI f_n = {f_n:.4g} Hz, zeta {zeta:.3g}: the largest <= {f_max:.4g} Hz (f_c/"
                      f"{1 / tc.f_n_ratio:.3g}) whose linearised speed cascade decays at >= {tc.decay_fraction:g} "
-                     f"omega_n = {req:.4g} 1/s (slowest mode {rate:.4g} 1/s)")
+                     f"omega_n = {req:.4g} 1/s (slowest mode {rate:.4g} 1/s) and whose encoder count edge's "
+                     f"predicted limit cycle fills {enc:.3g} (at most {tc.encoder_cycle_max:g}) of the LQR's "
+                     f"hand-back level")
         rho = math.exp(-rate * pars.h)
         margin = 1.0 - math.exp(-req * pars.h)
     else:
@@ -649,7 +822,7 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
                          spectral_radius=rho, margin=margin, speed_refusal=refusal,
                          capture_certified=_certified(pars, cc),
                          lqr_damping=shaft_damping(lqr_design(planning_pars(pars, cc), cc.sqtoc.lqr), pars.h),
-                         notes=tuple(notes))
+                         encoder_cycle_level=enc, notes=tuple(notes))
 
 
 @lru_cache(maxsize=64)
