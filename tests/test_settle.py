@@ -373,10 +373,24 @@ def test_cli_settle_json_and_text(capsys, pars):
         (["--ref", "12", "--target", "settle"], "unreachable reference"),
         (["--ref", "1", "--state", "0,1,0,0", "--target", "settle"], "invariant"),
         (["--ref", "1", "--target", "settle", "--sampled", "--stay-samples", "0"], "--stay-samples"),
-        (["--ref", "8", "--from-ref", "-8", "--target", "settle", "--arcs", "3"], "no verified entry + tail"),  # no settle found
     ],
 )
 def test_cli_settle_bad_input_exits_2_with_one_line(capsys, argv, needle):
     code, out, err = _run(capsys, "solve", *argv)
     assert code == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and needle in err
+
+
+def test_cli_settle_solver_failure_exits_2_with_its_status(capsys, monkeypatch):
+    """No verified settle found: Ipopt allowed one iteration (every start and the retry ladder
+    stop there), so the CLI's report of a failed solve is reached in a second: the report a
+    settle NLP that fails on its own gets too (e.g. ``--arcs 3`` for the Fig. 4 step, after about 20 s)."""
+    import functools
+
+    import tscontrol.optimal as optimal
+
+    monkeypatch.setattr(optimal, "AbstractSTPM", functools.partial(optimal.AbstractSTPM,
+                                                                   solver_options={"ipopt.max_iter": 1}))
+    code, out, err = _run(capsys, "solve", "--ref", "-7.3", "--target", "settle")
+    assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert "no verified entry + tail" in err and "status=Maximum_Iterations_Exceeded" in err
