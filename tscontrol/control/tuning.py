@@ -426,6 +426,8 @@ def _rest_loop(pars: DrivePars, cc: ControllerConfig, theta_enc=None):
 
     ``theta_enc``: ``None`` (the encoder reads the plant's angle without quantisation) or an
     SX symbol that replaces the encoder's reading (the loop opened there, at ``y0``)."""
+    if cc.kalman.adapt:
+        raise InputError("the speed-mode cascade is linearised for the linear Kalman filter (KalmanConfig(adapt=False))")
     ctrl = controller_step_function(pars, cc)
     M = MEM_LAYOUT
     x = ca.SX.sym("x", _N_PLANT)
@@ -463,8 +465,6 @@ def speed_cascade_jacobian(pars: DrivePars, cc: ControllerConfig) -> SpeedCascad
     of the plant's and the filter's angle (eigenvalue 1: nothing holds the absolute angle)
     is in ``J``; :func:`speed_cascade_rates` leaves it out.
     """
-    if cc.kalman.adapt:
-        raise InputError("the speed-mode cascade is linearised for the linear Kalman filter (KalmanConfig(adapt=False))")
     X, X_next, _, X0, _ = _rest_loop(pars, cc)
     F = ca.Function("speed_cascade", [X], [X_next, ca.jacobian(X_next, X)])
     X1, J = F(X0)
@@ -473,7 +473,7 @@ def speed_cascade_jacobian(pars: DrivePars, cc: ControllerConfig) -> SpeedCascad
         raise InputError(f"the rest state is not an equilibrium of the loop (step moves it by {err:.3g})")
     keep = _kept_indices()
     J = np.asarray(J, float)[np.ix_(keep, keep)]
-    names = ("i_d", "i_q", "omega_m", "theta_m", "T_s", "omega_l", "duty_a", "duty_b", "duty_c") + tuple(MEM_LAYOUT.labels)
+    names = ("i_d", "i_q", "omega_m", "theta_m", "T_s", "omega_l", "duty_a", "duty_b", "duty_c") + MEM_LAYOUT.labels
     labels = tuple(names[i] for i in keep)
     i_I = labels.index("pi_integrator")
     i_w = labels.index("omega_l_prior")
@@ -535,8 +535,6 @@ def encoder_limit_cycles(pars: DrivePars, cc: ControllerConfig, n_freq: int = 40
     imaginary parts.  Frequencies on ``n_freq`` points of ``(0, pi/h]``, crossings
     interpolated.  Returns a tuple of :class:`EncoderCycle`, by frequency.
     """
-    if cc.kalman.adapt:
-        raise InputError("the speed-mode cascade is linearised for the linear Kalman filter (KalmanConfig(adapt=False))")
     y = ca.SX.sym("y")
     X, X_next, diag, X0, y0 = _rest_loop(pars, cc, theta_enc=y)
     pp = planning_pars(pars, cc)
@@ -614,13 +612,13 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
                 best = (s, z, rate)
         return best
 
-    def encoder(f, z):
-        return encoder_cycle_level(pars, dataclasses.replace(cc, speed=dataclasses.replace(cc.speed, f_n=f, zeta=z)))
+    levels = {}
 
-    def refuse(what, f, detail):
-        return math.nan, math.nan, rate, math.nan, (
-            f"speed mode: no speed-PI f_n between {f_min:.3g} and {f_hi:.3g} Hz (damping "
-            f"{min(zetas):g}-{max(zetas):g}) {what} (at {f:.3g} Hz: {detail})"), math.nan
+    def encoder(f, z):
+        if (f, z) not in levels:
+            levels[f, z] = encoder_cycle_level(pars, dataclasses.replace(cc, speed=dataclasses.replace(cc.speed, f_n=f,
+                                                                                                         zeta=z)))
+        return levels[f, z]
 
     f_hi = tc.f_n_ratio * f_c
     s, z, rate = slack(f_hi)
@@ -630,8 +628,10 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
         while True:
             f *= 0.8
             if f < f_min:
-                return refuse(f"makes every mode of the linearised speed cascade decay at {tc.decay_fraction:g} omega_n",
-                              f / 0.8, f"{rate:.3g} 1/s")
+                return math.nan, math.nan, rate, math.nan, (
+                    f"speed mode: no speed-PI f_n between {f_min:.3g} and {f_hi:.3g} Hz (damping "
+                    f"{min(zetas):g}-{max(zetas):g}) makes every mode of the linearised speed cascade decay at "
+                    f"{tc.decay_fraction:g} omega_n (at {f / 0.8:.3g} Hz: {rate:.3g} 1/s)"), math.nan
             s, z, rate = slack(f)
             if s >= 0:
                 break
