@@ -458,3 +458,24 @@ def test_an_encoder_too_coarse_for_the_lqr_refuses_speed_mode_naming_the_lines()
     assert t2.speed_refusal is None and t2.encoder_cycle_level <= 1.0
     with pytest.raises(InputError, match="encoder_cycle_max"):
         TuningConfig(encoder_cycle_max=0.0)
+
+
+def test_the_cli_takes_the_encoder_lines_its_refusal_names(tmp_path, run_main):
+    """``--encoder-lines``: the filter's and the simulated encoder's counts.  Drive 195 at 4096
+    lines is refused speed mode naming the lines (exit 2, one line); at 8192 it holds the LQR
+    at standstill; a count the filter cannot take is refused."""
+    import json
+
+    f = tmp_path / "d195.toml"
+    COARSE.to_toml(f)
+    argv = ("simulate", "speed", "--params", f, "--speed", "0", "--load-impact", "0", "--duration", "0.03",
+            "--noise", "0", "--json")
+    r = run_main(*argv)
+    assert r.returncode == 2 and r.stdout == "" and len(r.stderr.strip().splitlines()) == 1
+    assert "encoder of about" in r.stderr and "now 4096" in r.stderr
+    r = run_main(*argv, "--encoder-lines", "8192")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert rep["encoder_lines"] == 8192 and set(rep["modes"]) == {"5"}
+    r = run_main(*argv, "--encoder-lines", "2")
+    assert r.returncode == 2 and "encoder_lines" in r.stderr

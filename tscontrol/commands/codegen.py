@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from tscontrol.commands import add_params_option, check_output_folder, load_params
+from tscontrol.commands.simulate_drive import add_encoder_option, encoder_config
 
 
 def add_parser(sub):
@@ -18,6 +19,7 @@ def add_parser(sub):
     p.add_argument("--out", metavar="DIR", required=True, help="output folder (created if missing)")
     add_params_option(p)
     p.add_argument("--float", action="store_true", help="single precision (casadi_real = float)")
+    add_encoder_option(p)
     p.add_argument(
         "--sqtoc-diagnostics",
         action="store_true",
@@ -40,7 +42,9 @@ def run(args) -> int:
     pars = load_params(args)
     check_output_folder(args.out)
     # the tuning the simulators use for this drive (Table 1's own, else derived from the parameters)
-    cc = default_controller_config(pars)
+    from tscontrol.control.controller import ControllerConfig
+
+    cc = default_controller_config(pars, encoder_config(args, ControllerConfig()))
     check_deployable(pars, cc)  # the drives the simulators refuse get no C either (ParameterError: exit 2)
     gen = codegen.generate_controller(
         pars, args.out, float_type=args.float, sqtoc_all_outputs=args.sqtoc_diagnostics,

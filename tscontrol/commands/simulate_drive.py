@@ -31,6 +31,7 @@ def add_drive_options(p, speed: bool = False):
     g.add_argument("--noise", type=float, default=0.05, metavar="A",
                    help="rms noise on each measured phase current [A] (default 0.05)")
     g.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
+    add_encoder_option(g)
     g.add_argument("--no-back-emf", action="store_true",
                    help="SQTOC predictions without the back-EMF (the settle preset has it by default)")
     if not speed:
@@ -40,6 +41,31 @@ def add_drive_options(p, speed: bool = False):
                        help="time at the initial reference before the step, for the plot [s]")
 
 
+def add_encoder_option(p):
+    """``--encoder-lines N``: the encoder's counts per revolution, the filter's and the plant's."""
+    p.add_argument("--encoder-lines", type=int, default=None, metavar="N",
+                   help="encoder counts per mechanical revolution, of the controller's filter and of the "
+                        "simulated encoder (default 4096)")
+
+
+def encoder_config(args, base):
+    """``base`` (a ``ControllerConfig``) with ``--encoder-lines`` in its filter (``base`` as it
+    is without the option); the filter checks the value (``InputError``: exit 2)."""
+    from tscontrol.control.kalman import KalmanConfig
+
+    lines = getattr(args, "encoder_lines", None)
+    if lines is None:
+        return base
+    return dataclasses.replace(base, kalman=KalmanConfig(**{**dataclasses.asdict(base.kalman), "encoder_lines": lines}))
+
+
+def _plant_config(args):
+    from tscontrol.sim.plants import PlantConfig
+
+    lines = getattr(args, "encoder_lines", None)
+    return None if lines is None else PlantConfig(encoder_lines=lines)
+
+
 def _base_config(args):
     from tscontrol.control.controller import ControllerConfig
     from tscontrol.control.sqtoc import SQTOCConfig
@@ -47,7 +73,7 @@ def _base_config(args):
     sq = sqtoc_config_from_args(args)
     if getattr(args, "no_back_emf", False):
         sq = dataclasses.replace(sq, back_emf=False)
-    return ControllerConfig(sqtoc=sq)
+    return encoder_config(args, ControllerConfig(sqtoc=sq))
 
 
 def sqtoc_config_from_args(args):
@@ -106,7 +132,7 @@ def run_step_drive(args, pars) -> dict:
     cc = _controller_config(args, pars)
     run = run_drive_step(pars, args.ref, x3_from=args.from_ref, d=args.load, omega_l0=args.omega_l0,
                          plant=args.plant, duration=args.duration, t_pre=max(0.0, args.t_pre),
-                         noise_std=args.noise, seed=args.seed, controller_config=cc)
+                         noise_std=args.noise, seed=args.seed, controller_config=cc, plant_config=_plant_config(args))
     m = run.metrics()
     a = pars.abstract
     x_init = x_ss(a, args.from_ref, args.load)
@@ -134,7 +160,7 @@ def run_step_drive(args, pars) -> dict:
         "duration": args.duration,
         "noise": args.noise,
         "seed": args.seed,
-        "sqtoc": args.sqtoc, "back_emf": cc.sqtoc.back_emf,
+        "sqtoc": args.sqtoc, "back_emf": cc.sqtoc.back_emf, "encoder_lines": cc.kalman.encoder_lines,
         "time_to_band": T if math.isfinite(T) else None,
         "optimal_time_abstract": T_abs,
         "optimal_status_abstract": st_abs,
@@ -181,11 +207,12 @@ def run_speed_drive(args, pars) -> dict:
     cc = _controller_config(args, pars)
     run = run_speed_scenario(pars, plant=args.plant, duration=args.duration, omega_ref=args.speed,
                              t_start=0.05 * args.duration, t_reverse=t_rev, t_load=t_load, T_load=args.load_impact,
-                             noise_std=args.noise, seed=args.seed, controller_config=cc)
+                             noise_std=args.noise, seed=args.seed, controller_config=cc,
+                             plant_config=_plant_config(args))
     m = run.metrics()
     report = {"scenario": "speed", "plant": args.plant, "duration": args.duration, "omega_ref": args.speed,
               "load_impact": args.load_impact, "noise": args.noise, "seed": args.seed,
-              "sqtoc": args.sqtoc, "back_emf": cc.sqtoc.back_emf}
+              "sqtoc": args.sqtoc, "back_emf": cc.sqtoc.back_emf, "encoder_lines": cc.kalman.encoder_lines}
     report.update({k: v for k, v in m.items() if k not in ("plant", "duration")})
     report = _clean(report)
     lines = [f"speed scenario on {args.plant}: 0 -> {args.speed:g} rad/s el. at {0.05 * args.duration:g} s, "
