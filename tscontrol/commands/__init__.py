@@ -16,6 +16,24 @@ def add_params_option(parser):
     )
 
 
+def add_encoder_option(parser):
+    """The shared ``--encoder-lines N`` option (:func:`encoder_config`)."""
+    parser.add_argument("--encoder-lines", type=int, default=None, metavar="N",
+                        help="encoder counts per mechanical revolution (default 4096): the controller's filter's "
+                             "and, in simulate, the simulated encoder's")
+
+
+def encoder_config(args, base):
+    """``base`` (a ``ControllerConfig``) with ``--encoder-lines`` in its filter (``base`` as it
+    is without the option); the filter checks the value (``InputError``: exit 2)."""
+    import dataclasses
+
+    lines = getattr(args, "encoder_lines", None)
+    if lines is None:
+        return base
+    return dataclasses.replace(base, kalman=dataclasses.replace(base.kalman, encoder_lines=lines))
+
+
 def load_params(args) -> DrivePars:
     """Drive parameters from ``--params`` or the built-in Table 1 defaults."""
     return DrivePars.from_toml(args.params) if getattr(args, "params", None) else DrivePars()

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from tscontrol.commands import add_params_option, check_output_folder, load_params
-from tscontrol.commands.simulate_drive import add_encoder_option, encoder_config
+from tscontrol.commands import add_encoder_option, add_params_option, check_output_folder, encoder_config, load_params
 
 
 def add_parser(sub):

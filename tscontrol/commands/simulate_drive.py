@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from tscontrol.commands import check_drive_speed
+from tscontrol.commands import add_encoder_option, check_drive_speed, encoder_config
 from tscontrol.errors import InputError
 from tscontrol.models.abstract import x_ss
 
@@ -39,24 +39,6 @@ def add_drive_options(p, speed: bool = False):
                        help="initial load speed [rad/s el.] (default 0; 1000 rpm = 314.16)")
         g.add_argument("--t-pre", type=float, default=0.002, metavar="S",
                        help="time at the initial reference before the step, for the plot [s]")
-
-
-def add_encoder_option(p):
-    """``--encoder-lines N``: the encoder's counts per revolution, the filter's and the plant's."""
-    p.add_argument("--encoder-lines", type=int, default=None, metavar="N",
-                   help="encoder counts per mechanical revolution, of the controller's filter and of the "
-                        "simulated encoder (default 4096)")
-
-
-def encoder_config(args, base):
-    """``base`` (a ``ControllerConfig``) with ``--encoder-lines`` in its filter (``base`` as it
-    is without the option); the filter checks the value (``InputError``: exit 2)."""
-    from tscontrol.control.kalman import KalmanConfig
-
-    lines = getattr(args, "encoder_lines", None)
-    if lines is None:
-        return base
-    return dataclasses.replace(base, kalman=KalmanConfig(**{**dataclasses.asdict(base.kalman), "encoder_lines": lines}))
 
 
 def _plant_config(args):
