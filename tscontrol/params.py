@@ -270,7 +270,7 @@ def validate(pars: DrivePars) -> None:
             "h",
             pars.h,
         )
-    u_hat = pars.modulation_margin * pars.v_dc / math.sqrt(3.0)
+    u_hat = voltage_limit(pars)
     slew = u_hat * pars.h * 3.0 * pars.p * pars.psi_m / (2.0 * pars.L_q)  # u_hat h / tau0, eqs. (7), (12)
     if T_max < MIN_TORQUE_SLEW_PERIODS * slew:
         raise ParameterError(
@@ -312,13 +312,19 @@ def mtpa_torque(pars: DrivePars, I_s: float) -> float:
     return electromagnetic_torque(pars, i_d, i_q)
 
 
+def voltage_limit(pars: DrivePars) -> float:
+    """``u_hat = modulation_margin v_dc/sqrt(3)`` [V]: the phase voltage the cascade uses (eq. (8),
+    section 5's 90 % of the hexagon's inscribed circle)."""
+    return pars.modulation_margin * pars.v_dc / math.sqrt(3.0)
+
+
 def check_current_holdable(pars: DrivePars) -> None:
     """Refuse a drive whose inverter cannot hold its current limit at standstill: the resistive
     drop ``r_s I_max`` at least ``u_hat = modulation_margin v_dc/sqrt(3)`` (the deployed
     loop's check, :func:`tscontrol.sim.scenarios.check_deployable`; the abstract model of
     eq. (7) has no resistance).  Raises :class:`~tscontrol.errors.ParameterError` naming
     ``r_s``; Table 1: 33 V against 291 V."""
-    u_hat = pars.modulation_margin * pars.v_dc / math.sqrt(3.0)
+    u_hat = voltage_limit(pars)
     if pars.r_s * pars.I_max >= u_hat:
         raise ParameterError(
             f"parameter 'r_s' = {pars.r_s!r} Ohm: the resistive drop at the current limit, r_s I_max = "
@@ -445,7 +451,7 @@ class AbstractPars:
         k_u = 3.0 * pars.p**2 * pars.psi_m / (2.0 * pars.L_q * pars.J_m * omega_c)  # (12)
         tau3 = pars.p / pars.c  # (13)
         k_d = pars.p / pars.J_l  # (13)
-        u_hat = pars.modulation_margin * pars.v_dc / math.sqrt(3.0)  # (8), section 5
+        u_hat = voltage_limit(pars)  # (8), section 5
         i_d, i_q = mtpa_currents(pars, pars.I_max)
         x0_hat = mtpa_torque(pars, pars.I_max)
         r = k_u * u_hat / omega_c  # (34)

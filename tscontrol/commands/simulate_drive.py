@@ -180,12 +180,9 @@ def run_speed_drive(args, pars) -> dict:
     if not math.isfinite(args.speed) or not math.isfinite(args.load_impact):
         raise InputError("--speed and --load-impact must be finite")
     t_rev, t_load = 0.35 * args.duration, 0.7 * args.duration
-    from tscontrol.control.tuning import speed_mode_refusal
-    from tscontrol.errors import ParameterError
+    from tscontrol.control.tuning import check_speed_mode
 
-    refusal = speed_mode_refusal(pars, _base_config(args))
-    if refusal is not None:  # no speed PI meets the derived tuning's margin
-        raise ParameterError(refusal, "c", pars.c)
+    check_speed_mode(pars, _base_config(args))  # no speed PI meets the derived tuning's conditions
     cc = _controller_config(args, pars)
     run = run_speed_scenario(pars, plant=args.plant, duration=args.duration, omega_ref=args.speed,
                              t_start=0.05 * args.duration, t_reverse=t_rev, t_load=t_load, T_load=args.load_impact,

@@ -129,13 +129,15 @@ from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import MAX_NOISE_LEVEL, damped_lqr_config, estimation_noise_level, lqr_design, shaft_damping
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.control.sqtoc import lqr_error
-from tscontrol.errors import InputError
+from tscontrol.errors import InputError, ParameterError
 from tscontrol.models.abstract import steady_state
 from tscontrol.models.drive import drive_model, inverse_park, rotation
 from tscontrol.models.inverter import CLARKE, inverter_voltage
 from tscontrol.params import DrivePars, check_current_holdable, mtpa_slew_factor
 from tscontrol.targets import band_halfwidth
 
+#: How rule 4's refusal for the encoder's count edge begins (:func:`check_speed_mode` keys it).
+ENCODER_REFUSAL = "speed mode: the encoder's count edge"
 #: The drive whose tuning the relative rules are scaled from (Table 1).
 TABLE1 = DrivePars()
 #: Table 1's filter tuning and the current noise it was chosen for [A rms per phase].
@@ -653,7 +655,7 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
                 lines = cc.kalman.encoder_lines
                 need = math.ceil(lines * math.sqrt(level / tc.encoder_cycle_max))  # the level scales with q^2
                 return math.nan, math.nan, rate, math.nan, (
-                    f"speed mode: the encoder's count edge sustains a limit cycle at rest that fills {level:.3g} "
+                    f"{ENCODER_REFUSAL} sustains a limit cycle at rest that fills {level:.3g} "
                     f"(at most {tc.encoder_cycle_max:g}) of the LQR's hand-back level at every speed-PI f_n between "
                     f"{f_min:.3g} and {f_hi:.3g} Hz (at {f / 0.8:.3g} Hz); it scales about with the count squared: an "
                     f"encoder of about {need} lines or more (KalmanConfig.encoder_lines, now {lines})"), math.nan
@@ -915,3 +917,15 @@ def speed_mode_refusal(pars: DrivePars, base: ControllerConfig | None = None,
     if pars == TABLE1:
         return None
     return derive_tuning(pars, noise, base).speed_refusal
+
+
+def check_speed_mode(pars: DrivePars, base: ControllerConfig | None = None, noise: float = TABLE1_NOISE) -> None:
+    """Raise :class:`~tscontrol.errors.ParameterError` with :func:`speed_mode_refusal`'s reason,
+    keyed by its cause: ``encoder_lines`` (``base``'s filter, ``KalmanConfig``) where the encoder's
+    count edge is why (rule 4), else ``c`` (no speed PI meets the decay margin)."""
+    refusal = speed_mode_refusal(pars, base, noise)
+    if refusal is None:
+        return
+    if refusal.startswith(ENCODER_REFUSAL):
+        raise ParameterError(refusal, "encoder_lines", (base or ControllerConfig()).kalman.encoder_lines)
+    raise ParameterError(refusal, "c", pars.c)

@@ -28,7 +28,7 @@ from tscontrol.control.controller import ControllerConfig, MODE_SPEED, MODE_TORQ
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import check_takeover_region, lqr_design
 from tscontrol.control.ptc import current_reach, torque_step_error
-from tscontrol.control.tuning import default_controller_config, speed_mode_refusal, torque_mode_config
+from tscontrol.control.tuning import check_speed_mode, default_controller_config, torque_mode_config
 from tscontrol.errors import InputError, ParameterError, UnreachableReferenceError
 from tscontrol.models.abstract import abstract_state, reachable_limits, x_ss
 from tscontrol.models.drive import inverse_park
@@ -159,9 +159,7 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
     """
     check_current_holdable(pars)
     if speed_mode and controller_config is None:
-        refusal = speed_mode_refusal(pars)
-        if refusal is not None:
-            raise ParameterError(refusal, "c", pars.c)
+        check_speed_mode(pars)
     # torque mode reads no speed-PI field: the default configuration without rule 4's derivation
     cc = controller_config or (default_controller_config(pars) if speed_mode else torque_mode_config(pars))
     if cc.sqtoc.use_lqr:
