@@ -479,3 +479,152 @@ def test_the_cli_takes_the_encoder_lines_its_refusal_names(tmp_path, run_main):
     assert rep["encoder_lines"] == 8192 and set(rep["modes"]) == {"5"}
     r = run_main(*argv, "--encoder-lines", "2")
     assert r.returncode == 2 and "encoder_lines" in r.stderr
+
+
+#: Drive 99 of ``benchmarks/bench_drives.py`` (seed 0): an 11 Hz shaft, so the settle capture
+#: holds its torque for hundreds of periods (its 30 % step's settle optimum is 459 periods).
+SLOW_SHAFT = DrivePars(p=5, r_s=2.7110492843861764, psi_m=0.08805634856024817, L_d=0.0057229862185632484,
+                       L_q=0.01697069533356197, J_m=0.004742537521396391, J_l=0.0019802026130846277,
+                       c=7.0404405973420765, h=3.59780536951107e-05, v_dc=527.2975654602295, I_max=17.47895847457182)
+#: Drive 153 of the same sweep: I_max = 1.54 A, so 0.2 I_max is only 3.6 standard deviations of
+#: the three phases' summed 0.05 A noise.
+SMALL_CURRENT = DrivePars(p=6, r_s=2.0701906697258274, psi_m=0.6533377457018484, L_d=0.018599493416607323,
+                          L_q=0.023016239519961977, J_m=0.005613616011174048, J_l=0.022195537880535313,
+                          c=18.448647295224838, h=3.635424479789537e-05, v_dc=544.5795517227153,
+                          I_max=1.5378747484283788)
+
+
+def _step(pars, frac, cc=None, noise=0.05, duration=None):
+    from tscontrol.models.abstract import steady_state
+    from tscontrol.optimal import AbstractSTPM
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    ref = -round(frac * deployed_reachable_range(pars)[1], 4)
+    x0 = np.asarray(steady_state(pars.abstract, 0.0, 0.0), float)
+    T_opt = None if duration else AbstractSTPM(pars).solve(x0, ref, 0.0, target="settle").T
+    run = run_drive_step(pars, ref, duration=duration or 8 * T_opt, noise_std=noise, controller_config=cc)
+    return run, T_opt
+
+
+def test_the_torque_jitter_is_what_the_current_noise_makes_through_the_ptc():
+    """``torque_jitter_std``: the true torque's scatter about the commanded one in the LQR phase
+    of the Fig. 4 step on drive-avg (0.05 A) and of the slow (salient) shaft's 30 % step, within
+    25 % at the operating torque; the capture's margin takes the torque limit, the largest."""
+    from tscontrol.control.controller import torque_jitter_std
+
+    for pars, frac in ((TABLE1, 7.3 / 11.304), (SLOW_SHAFT, 0.3)):
+        run, _ = _step(pars, frac, duration=0.03 if pars == TABLE1 else 0.1)
+        lqr = np.flatnonzero(np.asarray(run["lqr_active"]) > 0)
+        lqr = lqr[lqr > lqr[0] + 50]
+        ref = np.asarray(run["T_e_ref_lim"])[lqr]
+        cc = default_controller_config(pars)
+        pred = torque_jitter_std(pars, cc, T_e=float(np.mean(ref)))
+        assert lqr.size > 300
+        assert np.std(run.T_e[lqr] - ref) == pytest.approx(pred, rel=0.25), pars == TABLE1
+        assert torque_jitter_std(pars, cc) >= pred
+    from tscontrol.control.controller import ControllerConfig as CC
+    assert torque_jitter_std(TABLE1, CC(current_noise=0.1)) == pytest.approx(2 * torque_jitter_std(TABLE1, CC()))
+    assert torque_jitter_std(TABLE1, CC(current_filter_gain=0.5)) == pytest.approx(
+        math.sqrt(1 / 3) * torque_jitter_std(TABLE1, CC()))
+
+
+def test_the_capture_holds_its_torque_inside_the_band_by_the_torque_margin():
+    """The slow shaft's 30 % step with 0.05 A noise: the capture held ``x0_ss`` plus 0.83 of the
+    torque band for 1,185 periods and the noise took the torque out of it (3.58x the settle
+    optimum); with the torque's margin the step settles within the sweep's 1.5x."""
+    from tscontrol.control.controller import deployed_sqtoc_config, planning_pars
+    from tscontrol.control.sqtoc import capture_torque_offset, settle_halfwidth, settle_margin
+
+    cc = default_controller_config(SLOW_SHAFT)
+    assert cc.current_noise == 0.05
+    sq = deployed_sqtoc_config(SLOW_SHAFT, cc)
+    pp = planning_pars(SLOW_SHAFT, cc)
+    w0 = band_halfwidth(pp)[0]
+    from tscontrol.control.controller import torque_jitter_std
+
+    T_held = 0.3 * pp.abstract.x0_hat
+    off = capture_torque_offset(pp, sq, T_held)
+    s = torque_jitter_std(SLOW_SHAFT, cc, T_held)
+    assert pp.abstract.sigma * off == pytest.approx(sq.capture_share * w0 - sq.margin_sigmas * s)
+    assert off < settle_margin(pp, sq)[1] * settle_halfwidth(pp)  # the torque's margin binds here
+    run, T_opt = _step(SLOW_SHAFT, 0.3, cc)
+    assert run.metrics()["time_to_band"] <= 1.5 * T_opt
+    bare = dataclasses.replace(cc, sqtoc=dataclasses.replace(sq, current_std=0.0))
+    run, _ = _step(SLOW_SHAFT, 0.3, bare)
+    assert run.metrics()["time_to_band"] > 3 * T_opt
+
+
+def test_the_torque_margin_is_zero_on_the_abstract_plant_and_refused_where_it_leaves_no_capture():
+    from tscontrol.control.controller import deployed_sqtoc_config, planning_pars
+    from tscontrol.control.sqtoc import SQTOCConfig, capture_torque_offset, settle_halfwidth
+    from tscontrol.errors import ParameterError
+
+    from tscontrol.control.sqtoc import torque_gradient_table
+
+    from tscontrol.control.sqtoc import capture_torque_min
+
+    assert capture_torque_offset(TABLE1, SQTOCConfig()) == SQTOCConfig().capture_share * settle_halfwidth(TABLE1)
+    w0 = band_halfwidth(TABLE1)[0]
+    g_rest = torque_gradient_table(TABLE1)[1][0]
+    with pytest.raises(ParameterError, match="torque's margin"):
+        capture_torque_offset(TABLE1, SQTOCConfig(current_std=0.31 * w0 / g_rest))
+    capture_torque_offset(TABLE1, SQTOCConfig(current_std=0.29 * w0 / g_rest))
+    # a salient rotor: the gradient grows with the torque, and so the margin; where it leaves less
+    # than 5 % of the x0 band the capture's test is off (capture_torque_min), not the whole capture
+    pp = SLOW_SHAFT
+    T, g = torque_gradient_table(pp)
+    assert g[-1] > 1.5 * g[0] and all(b >= a for a, b in zip(g, g[1:]))
+    w0 = band_halfwidth(pp)[0]
+    cfg = SQTOCConfig(current_std=0.2 * w0 / g[0])  # 0.6 of the band at rest, beyond 0.9 at the limit
+    assert capture_torque_offset(pp, cfg, 0.0) > capture_torque_min(pp)
+    assert capture_torque_offset(pp, cfg, T[-1]) < capture_torque_min(pp)
+    # a sensor too noisy for the capture: the deployed controller runs without it
+    loud = ControllerConfig(current_noise=0.5)
+    sq = deployed_sqtoc_config(TABLE1, loud)
+    assert sq.settle_share == 0 and not sq.corner_capture
+    assert deployed_sqtoc_config(TABLE1, ControllerConfig()).current_std > 0
+    with pytest.raises(InputError, match="current_noise"):
+        ControllerConfig(current_noise=-1.0)
+    with pytest.raises(InputError, match="current_std"):
+        SQTOCConfig(current_std=math.nan)
+
+
+def test_rule8_raises_the_current_sum_tolerance_to_the_noise():
+    """Drive 153's 80 % step took 16 safe-state periods from false current-sum faults (0.2 I_max
+    is 3.6 sigma of the summed noise) and never stayed in the band; with rule 8 it takes none."""
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    sigma_sum = math.sqrt(3.0) * 0.05 / SMALL_CURRENT.I_max
+    cc = torque_mode_config(SMALL_CURRENT)  # the steps run in torque mode
+    assert cc.safety.current_sum_tolerance == pytest.approx(6.0 * sigma_sum)
+    assert default_controller_config(TABLE1).safety.current_sum_tolerance == 0.2
+    assert torque_mode_config(TABLE1.scaled(J_m=2.0)).safety.current_sum_tolerance == 0.2
+    ref = -round(0.8 * deployed_reachable_range(SMALL_CURRENT)[1], 4)
+    run = run_drive_step(SMALL_CURRENT, ref, duration=0.1444, noise_std=0.05, controller_config=cc)
+    assert int(np.sum(np.asarray(run["safe_state"]) != 0)) == 0
+    # the same measured currents against the old tolerance: samples it would have taken for faults
+    i_sum = np.abs(np.asarray(run["i_a_meas"]) + np.asarray(run["i_b_meas"]) + np.asarray(run["i_c_meas"]))
+    assert np.sum(i_sum > 0.2 * SMALL_CURRENT.I_max) > 0
+    assert np.all(i_sum <= cc.safety.current_sum_tolerance * SMALL_CURRENT.I_max)
+
+
+def test_the_torque_gradient_table_bounds_the_gradient_of_eq2_along_mtpa():
+    """``torque_gradient_table``: its interpolant is nowhere below ``|grad T_e|`` at the MTPA
+    currents (here by central differences of eq. (2), independent of the closed form), and at most
+    2 % above it; without saliency it is ``k_t`` everywhere."""
+    from tscontrol.control.sqtoc import SQTOCConfig, torque_gradient_table, torque_jitter
+    from tscontrol.params import electromagnetic_torque, mtpa_currents_for_torque
+
+    rng = np.random.default_rng(3)
+    for pars in (SLOW_SHAFT, SALIENT, TABLE1):
+        T, g = torque_gradient_table(pars)
+        for t in rng.uniform(0.0, pars.abstract.x0_hat, 40):
+            i_d, i_q = mtpa_currents_for_torque(pars, t)
+            e = 1e-6
+            dq = (electromagnetic_torque(pars, i_d, i_q + e) - electromagnetic_torque(pars, i_d, i_q - e)) / (2 * e)
+            dd = (electromagnetic_torque(pars, i_d + e, i_q) - electromagnetic_torque(pars, i_d - e, i_q)) / (2 * e)
+            true = math.hypot(dq, dd)
+            got = torque_jitter(pars, SQTOCConfig(current_std=1.0), float(t))
+            assert true * (1 - 1e-6) <= got <= 1.02 * true
+    flat = DrivePars(L_d=DrivePars().L_q)
+    assert np.allclose(torque_gradient_table(flat)[1], torque_constant(flat))

@@ -264,6 +264,53 @@ def test_corner_capture_region_is_invariant_on_its_boundary(pars, rng, with_esti
         assert np.all(np.abs(run.x[-1] - x_ss)[[0, 2, 3]] <= 0.05 * hw[[0, 2, 3]])
 
 
+def test_corner_capture_with_a_torque_margin_holds_its_torque_inside_it_and_stays_invariant(pars, rng):
+    """With the torque's margin (``current_std``) the swing centre's offset is at most
+    ``Wo = capture_torque_offset(x0_ss)`` < W and a brake's peak at most ``min(W, 2 Wo)``: states
+    on that boundary (and on the switch A = Wo) are captured, the state just beyond is not, the
+    closed loop never leaves the band, and the torque stays within ``sigma Wo`` of ``x0_ss``."""
+    from tscontrol.control.sqtoc import capture_torque_offset, torque_gradient_table
+
+    ap = pars.abstract
+    hw = band_halfwidth(pars)
+    g0 = torque_gradient_table(pars)[1][0]
+    for share in (0.7, 0.4):  # Wo about share W: the peak bound W, then 2 Wo
+        W = CAPTURE.capture_share * hw[3]
+        std = (CAPTURE.capture_share - share * CAPTURE.capture_share * ap.sigma * hw[3] / hw[0]) * hw[0] / 3.0 / g0
+        cfg = dataclasses.replace(CAPTURE, current_std=std)
+        for i in range(12):
+            d = rng.uniform(-3.0, 3.0)
+            x3_ref = rng.uniform(-6.0, 6.0)
+            m = rng.choice([-1.0, 1.0])
+            x_ss = np.asarray(abstract_model(pars).steady_state(x3_ref, d)).ravel()
+            Wo = capture_torque_offset(pars, cfg, float(x_ss[0]))
+            assert Wo == pytest.approx(share * W, rel=0.06) and Wo < W
+            P = min(W, 2.0 * Wo)
+
+            def on_swing(peak, psi):  # centre x3_ref - m Wo, radius Wo + peak, x0 on its torque
+                R = Wo + peak
+                x3 = x3_ref - m * Wo + m * R * math.sin(psi)
+                return _x_init(pars, x_ss[0] - ap.sigma * m * Wo, m * R * math.cos(psi) * ap.k1 * ap.sigma, x3)
+
+            psi_in = math.asin(max(-1.0, (Wo - hw[3]) / (Wo + P)))
+            if i % 2 == 0:  # a brake whose peak is on the boundary, in the band, before its peak
+                psi = rng.uniform(psi_in, 0.49 * math.pi)
+                x = on_swing(P * (1 - 1e-9), psi)
+                assert sqtoc_numeric(pars, on_swing(P * (1 + 1e-6), psi), d, x3_ref, 0.0, 0.0, cfg)["mode"] \
+                    != MODES["capture"]
+            else:  # on the switch A = Wo: the swing about x3_ref - m Wo that peaks at x3_ref
+                psi = rng.uniform(math.asin(max(-1.0, 1 - hw[3] / Wo)), 0.49 * math.pi)
+                x = on_swing(0.0, psi)
+            assert in_band(x, x_ss, hw)[0]
+            assert sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, cfg)["mode"] == MODES["capture"], (share, i)
+            run = simulate_abstract(pars, x, x3_ref, d, duration=0.06, config=cfg)
+            assert run.time_to_band() == 0.0 and not run.leaves_band_after_entry(), (share, i)
+            held = np.asarray(run.mode) == MODES["capture"]
+            assert held.sum() > 10  # the state after each held period: on the held torque
+            assert np.all(np.abs(run.x[1:, 0][held] - x_ss[0]) <= ap.sigma * Wo * (1 + 1e-9) + 1e-12)
+            assert run.lqr_active[-1] == 1.0
+
+
 def test_corner_capture_predicts_the_swing_after_the_torque_ramp(pars, rng):
     """States outside the band that a torque ramp of up to 20 periods brings exactly onto the
     boundary swing (peak W beyond x3_ref) at the band edge, built by running the exact flow
@@ -422,18 +469,21 @@ def test_the_controller_fills_in_its_filters_margin_or_runs_without_the_capture(
     filter too noisy for the band (the margin leaves < 5 % of it) gives the SQTOC without the
     capture (never a refused drive, never a capture that is not certified); an explicit
     estimate is kept, and the paper's law is left alone."""
-    from tscontrol.control.controller import ControllerConfig, deployed_sqtoc_config
+    from tscontrol.control.controller import ControllerConfig, current_jitter_std, deployed_sqtoc_config
 
     cc = ControllerConfig()
     sq = deployed_sqtoc_config(pars, cc)
     assert sq.estimate_std == estimate_std(pars, cc.kalman) and sq.settle_share == 0.95
+    assert sq.current_std == current_jitter_std(cc)
     noisy = ControllerConfig(kalman=KalmanConfig(sigma_Te=1.0, sigma_Tl_rate=20.0))
     assert 3 * estimate_std(pars, noisy.kalman) > band_halfwidth(pars)[3]
     sq = deployed_sqtoc_config(pars, noisy)
     assert sq.settle_share == 0.0 and not sq.corner_capture and sq.estimate_std is None
     x = _x_init(pars, 0.0, 0.0, 0.0)
     assert float(sqtoc_function(pars, sq)(x, 0.0, 2.0, 0.0, 0.0)[1]) != MODES["capture"]
-    given = ControllerConfig(sqtoc=SQTOCConfig(estimate_std=0.01))
+    given = ControllerConfig(sqtoc=SQTOCConfig(estimate_std=0.01))  # the torque's margin is filled in
+    assert deployed_sqtoc_config(pars, given) == dataclasses.replace(given.sqtoc, current_std=current_jitter_std(given))
+    given = ControllerConfig(sqtoc=SQTOCConfig(estimate_std=0.01, current_std=0.0))
     assert deployed_sqtoc_config(pars, given) == given.sqtoc
     paper = ControllerConfig(sqtoc=SQTOCConfig.paper())
     assert deployed_sqtoc_config(pars, paper) == paper.sqtoc

@@ -71,7 +71,8 @@ from tscontrol.control.safety import (
     safety_expressions,
 )
 from tscontrol.control.speed import SpeedPIConfig, reachable_limits, speed_pi_expressions
-from tscontrol.control.sqtoc import MODES as SQTOC_MODES, SQTOCConfig, settle_margin, sqtoc_function, sqtoc_lazy_function
+from tscontrol.control.sqtoc import (MODES as SQTOC_MODES, SQTOCConfig, capture_torque_offset, settle_margin,
+                                     sqtoc_function, sqtoc_lazy_function, torque_gradient_table, torque_jitter)
 from tscontrol.errors import InputError, ParameterError, TscontrolError
 from tscontrol.models.abstract import abstract_state
 from tscontrol.models.drive import torque_expr
@@ -158,6 +159,13 @@ class ControllerConfig:
         ``modulation_margin`` (the PTC's hexagon).  A smaller value tells the SQTOC that the
         inner loop slews slower than eq. (7) (resistive drop, back-EMF).
 
+    current_noise : float
+        [A rms per phase] The phase-current measurement noise the cascade is designed for (the
+        sensor's specification; the scenarios' 0.05 A).  The settle capture keeps the torque it
+        holds inside the band by ``margin_sigmas`` times the torque noise it makes
+        (:func:`current_jitter_std`, :func:`torque_jitter_std`, :func:`deployed_sqtoc_config`);
+        :func:`tscontrol.control.tuning.derive_tuning` sets it to the noise it derives for.
+
     The margins and the gain are in ``(0, 1]`` (else :class:`~tscontrol.errors.InputError`).
     The defaults are Table 1's; :func:`tscontrol.control.tuning.derived_controller_config`
     derives the filter's noise model and the speed PI for another drive.
@@ -173,6 +181,7 @@ class ControllerConfig:
     current_filter_gain: float = 1.0
     encoder_offset: float = 0.0
     planning_modulation_margin: float | None = None
+    current_noise: float = 0.05
 
     def __post_init__(self):
         def frac(v):
@@ -187,6 +196,9 @@ class ControllerConfig:
                 raise InputError(f"ControllerConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
         if not (isinstance(self.encoder_offset, (int, float)) and math.isfinite(self.encoder_offset)):
             raise InputError(f"ControllerConfig.encoder_offset must be finite [rad el.], got {self.encoder_offset!r}")
+        if not (isinstance(self.current_noise, (int, float)) and math.isfinite(self.current_noise)
+                and self.current_noise >= 0):
+            raise InputError(f"ControllerConfig.current_noise must be finite and >= 0 [A rms], got {self.current_noise!r}")
 
     @classmethod
     def robust(cls, **changes) -> "ControllerConfig":
@@ -278,19 +290,56 @@ def deployed_sqtoc_config(pars: DrivePars, cfg: ControllerConfig) -> SQTOCConfig
     :meth:`~tscontrol.control.sqtoc.SQTOCConfig.with_estimate`).  Where that margin leaves less
     than 5 % of the band to the capture (:func:`~tscontrol.control.sqtoc.settle_margin`: a
     drive whose estimate is too noisy for its band), the capture cannot be certified and the
-    controller runs without it (``settle_share = 0``, the paper's Gamma with the LQR).  An
-    explicit ``estimate_std`` is used as it is (and refused with ParameterError if it does not
-    fit); any other config is returned as it is.
+    controller runs without it (``settle_share = 0``, the paper's Gamma with the LQR).  Likewise
+    ``current_std`` ``None`` gets the current noise the PTC steers with
+    (:func:`current_jitter_std`, from ``cfg.current_noise``), and the capture is dropped where the
+    torque's margin leaves it less than 5 % of the torque band at rest
+    (:func:`~tscontrol.control.sqtoc.capture_torque_offset`).  An explicit ``estimate_std`` and
+    ``current_std`` are used as they are (and refused with ParameterError if they do not fit);
+    any other config is returned as it is.
     """
     sq = cfg.sqtoc
-    if sq.settle_share == 0 or sq.estimate_std is not None:
+    if sq.settle_share == 0 or (sq.estimate_std is not None and sq.current_std is not None):
         return sq
     est = sq.with_estimate(pars, cfg.kalman)
+    if est.current_std is None:
+        est = dataclasses.replace(est, current_std=current_jitter_std(cfg))
     try:
-        settle_margin(planning_pars(pars, cfg), est)  # the band the SQTOC plans with
+        pp = planning_pars(pars, cfg)  # the band the SQTOC plans with
+        settle_margin(pp, est)
+        capture_torque_offset(pp, est)
     except ParameterError:
         return dataclasses.replace(sq, settle_share=0.0, corner_capture=False)
     return est
+
+
+def current_jitter_std(cfg: ControllerConfig) -> float:
+    """[A] Standard deviation of the error of the dq currents the PTC steers with.
+
+    The PTC steers the current it estimates, ``i = i_pred + g (i_meas - i_pred)``, to the
+    reference (dead-beat), so the true current misses it by the estimate's noise: the white
+    phase noise ``sigma_i`` (``cfg.current_noise``) is ``sqrt(2/3) sigma_i`` per dq axis
+    (amplitude-invariant Clarke transform) and ``sqrt(g/(2-g))`` of that after the observer
+    (``g = cfg.current_filter_gain``).  Table 1: 0.0408 A.
+    """
+    g = cfg.current_filter_gain
+    return float(cfg.current_noise * math.sqrt(2.0 / 3.0) * math.sqrt(g / (2.0 - g)))
+
+
+def torque_jitter_std(pars: DrivePars, cfg: ControllerConfig, T_e: float | None = None) -> float:
+    """[Nm] Standard deviation of the true torque about the commanded ``T_e`` [Nm] from the current
+    noise: :func:`current_jitter_std` through eq. (2), ``|grad T_e|`` at the MTPA currents of
+    ``T_e`` (:func:`~tscontrol.control.sqtoc.torque_gradient_table`; ``None``: the largest on the
+    planned range).  Table 1: 0.042 Nm at the Fig. 4 step's torque, 0.138 of the torque band's
+    half-width (measured in its LQR phase on drive-avg: 0.136, ``tests/test_drives_tuning.py``).
+    On a salient rotor the gradient grows with the current: drive 99 of
+    ``benchmarks/bench_drives.py``, 0.043 Nm at its 30 % step, 0.078 Nm at its torque limit.
+    """
+    pp = planning_pars(pars, cfg)
+    sq = dataclasses.replace(SQTOCConfig(), current_std=current_jitter_std(cfg))
+    if T_e is None:
+        return float(sq.current_std * max(torque_gradient_table(pp)[1]))
+    return float(torque_jitter(pp, sq, float(T_e)))
 
 
 def outer_function(pars: DrivePars, cfg: ControllerConfig, lazy: bool = False) -> ca.Function:

@@ -60,7 +60,7 @@ from tscontrol.control.lqr import band_keeping_rows, LQRConfig, lqr_design
 from tscontrol.errors import InputError, ParameterError, TscontrolError
 from tscontrol.models.abstract import closed_form_response, reachable_limits, steady_state
 from tscontrol.models.gamma import gamma_branches, gamma_expressions, settle_gamma_expressions
-from tscontrol.params import DrivePars
+from tscontrol.params import DrivePars, mtpa_currents_for_torque
 from tscontrol.targets import band_halfwidth
 
 #: Mode codes of the ``mode`` output.
@@ -166,7 +166,19 @@ class SQTOCConfig:
         brake (``capture_share``) are pulled in from the band edge by
         ``margin_sigmas * estimate_std`` (:func:`settle_margin`).
     margin_sigmas : float
-        ``k``: the margin is this many standard deviations of the estimate's error.
+        ``k``: the margin is this many standard deviations of the estimate's error (and of
+        the torque's, ``current_std``).
+    current_std : float or None
+        [A] Settle-aware only: the standard deviation of the error of the dq currents the PTC
+        steers to their reference (the phase-current noise through the current observer,
+        :func:`tscontrol.control.controller.current_jitter_std`); through eq. (2) the true torque
+        scatters about the commanded one by ``current_std |grad T_e|`` (:func:`torque_jitter`).
+        The capture holds the torque ``x0_ss + sigma (x3_c - x3_ref)`` for as long as its swing
+        lasts (hundreds of periods on a slow shaft), so its offset from ``x0_ss`` is kept within
+        ``capture_share`` of the ``x0`` band less ``margin_sigmas`` times that scatter at the
+        torque held (:func:`capture_torque_offset`); the true torque then stays in its band.
+        ``None`` (default) counts as 0 (an exact torque: the abstract plant); the deployed
+        controller fills it in (:func:`tscontrol.control.controller.deployed_sqtoc_config`).
     lqr_in_capture : bool
         Settle-aware only: the LQR may take over inside its region while the capture applies
         (default on; off: the capture holds its swing until ``TOP_SHARE`` of ``x_ss``).
@@ -226,6 +238,7 @@ class SQTOCConfig:
     capture_rest: float = 0.05
     estimate_std: float | None = None
     margin_sigmas: float = 3.0
+    current_std: float | None = None
     lqr_in_capture: bool = True
     lqr_band_entry: bool = True
     saturation_aware: bool = True
@@ -243,10 +256,11 @@ class SQTOCConfig:
             "capture_rest": self.capture_rest >= 0,
             "estimate_std": self.estimate_std is None or self.estimate_std >= 0,
             "margin_sigmas": self.margin_sigmas >= 0,
+            "current_std": self.current_std is None or self.current_std >= 0,
         }
         for name, ok in checks.items():
             v = getattr(self, name)
-            if name == "estimate_std" and v is None:
+            if name in ("estimate_std", "current_std") and v is None:
                 continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and ok):
                 raise InputError(f"SQTOCConfig.{name} = {v!r} is out of range")
@@ -385,6 +399,93 @@ def settle_margin(pars: DrivePars, config: SQTOCConfig) -> tuple:
             f"{m:.3g} of the x3 band) leaves settle_share {ss:.3g}, capture_share {cs:.3g} (at least 0.05 each)"
         )
     return ss, cs
+
+
+@lru_cache(maxsize=64)
+def torque_gradient_table(pars: DrivePars, n: int = 17) -> tuple:
+    """``(T, g)``: ``|grad T_e|`` [Nm/A] of eq. (2) at the MTPA currents of the torque ``T`` [Nm],
+    ``n`` points on ``[0, x0_hat]``, raised so that the piecewise-linear interpolant between
+    them is nowhere below the gradient (checked on a grid eight times finer).
+
+    ``grad T_e = 3/2 p (psi_m + (L_d - L_q) i_d, (L_d - L_q) i_q)`` (derivatives by ``i_q`` and
+    ``i_d``); on a rotor without saliency it is ``k_t`` at every torque, on a salient one it
+    grows with the current (the reluctance term): drive 104 of ``benchmarks/bench_drives.py``
+    2.7 times its value at rest at the torque limit, Table 1 1.04.
+    """
+    def grad(T):
+        i_d, i_q = mtpa_currents_for_torque(pars, T)
+        dL = pars.L_d - pars.L_q
+        return 1.5 * pars.p * math.hypot(pars.psi_m + dL * i_d, dL * i_q)
+
+    x0_hat = pars.abstract.x0_hat
+    T = np.linspace(0.0, x0_hat, n)
+    g = np.array([grad(t) for t in T])
+    fine = np.linspace(0.0, x0_hat, 8 * (n - 1) + 1)
+    short = max(0.0, float(np.max(np.array([grad(t) for t in fine]) - np.interp(fine, T, g))))
+    return tuple(T), tuple(g + short)
+
+
+def torque_jitter(pars: DrivePars, config: SQTOCConfig, T_e):
+    """[Nm] The true torque's scatter about the commanded ``T_e`` [Nm]: ``current_std`` times
+    :func:`torque_gradient_table` (piecewise linear in ``|T_e|``, clipped to ``[0, x0_hat]``;
+    floats and SX).  0 where ``current_std`` is ``None`` or 0."""
+    std = config.current_std or 0.0
+    if std == 0:
+        return 0.0 * T_e
+    T, g = torque_gradient_table(pars)
+    if isinstance(T_e, (int, float)):
+        return float(std * np.interp(min(abs(T_e), pars.abstract.x0_hat), T, g))
+    return std * ca.pw_lin(ca.fmin(ca.fabs(T_e), pars.abstract.x0_hat), ca.DM(T), ca.DM(g))
+
+
+def capture_torque_offset(pars: DrivePars, config: SQTOCConfig, T_e=None):
+    """[Nm, in ``x3``] The largest offset ``|x3_c - x3_ref|`` of the capture's swing centre where
+    the torque held is about ``T_e`` [Nm] (``None``: the worst torque of ``[0, x0_hat]``; floats
+    and SX).
+
+    The capture holds ``x0 = x0_ss - sigma (x3_ref - x3_c)`` (:func:`_corner_capture`), so the
+    true torque, which scatters about it by ``s = torque_jitter(T_e)``, stays in the ``x0`` band
+    (half-width ``w0``, :func:`tscontrol.targets.band_halfwidth`) where
+    ``sigma |x3_c - x3_ref| <= capture_share w0 - margin_sigmas s``.  The result is that bound
+    and never more than the capture's swing share ``capture_share w3`` (:func:`settle_margin`,
+    :func:`settle_halfwidth`); with ``current_std`` 0 or ``None`` it is that share.
+
+    Where the margin leaves less than 5 % of the ``x0`` band at the torque held the capture does
+    not apply (:func:`capture_torque_min`: the capture's test holds the offset to at least that).
+
+    Raises
+    ------
+    ParameterError
+        The torque's margin leaves less than 5 % of the ``x0`` band to the capture at every
+        torque (the least scatter, at rest; checked whatever ``T_e`` is).
+    """
+    a = pars.abstract
+    w0 = float(band_halfwidth(pars)[0])
+    _, cs = settle_margin(pars, config)
+    share = cs * settle_halfwidth(pars)
+    std = config.current_std or 0.0
+    if std == 0:
+        return share
+    g = torque_gradient_table(pars)[1]
+    least = std * min(g)
+    left = config.capture_share - config.margin_sigmas * least / w0
+    if not left >= 0.05:
+        raise ParameterError(
+            f"settle capture: the torque's margin ({config.margin_sigmas:g} x {least:.3g} Nm = "
+            f"{config.margin_sigmas * least / w0:.3g} of the x0 band at rest) leaves {left:.3g} of it to the "
+            f"capture (at least 0.05)"
+        )
+    if T_e is None:
+        worst = std * max(g)
+        return float(min(share, (config.capture_share * w0 - config.margin_sigmas * worst) / a.sigma))
+    off = (config.capture_share * w0 - config.margin_sigmas * torque_jitter(pars, config, T_e)) / a.sigma
+    return min(share, off) if isinstance(off, float) else ca.fmin(share, off)
+
+
+def capture_torque_min(pars: DrivePars) -> float:
+    """[Nm, in ``x3``] The least offset bound the capture applies with (:func:`capture_torque_offset`):
+    5 % of the ``x0`` band, ``0.05 w0/sigma``."""
+    return float(0.05 * band_halfwidth(pars)[0] / pars.abstract.sigma)
 
 
 def _clip(v, lo, hi):
@@ -566,7 +667,7 @@ def _swing_ahead(a_now, wt, cs_wt=None):
     return ca.if_else(_past_top(a_now, wt, None if cs_wt is None else c), 1.0, ahead)
 
 
-def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
+def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_off=None, w_min=None):
     """Band-corner swing capture (beyond the paper, ``docs/sqtoc.md``): ``(applies, T_sw)``.
 
     With ``x0`` held at ``x0_ss + sigma (x3_c - x3_ref)`` (``u = 0``) the point
@@ -589,10 +690,16 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
     most ``capture_slew_periods`` periods and ``|T_sw| <= x0_hat``.  The centre is a continuous
     function of the state while ``m`` is constant, and along the swing its peak stays put, so
     the region is invariant (``tests/test_sqtoc_settle.py``).  ``hq``: the ``x2`` band in ``q``
-    units (:func:`speed_halfwidth`), for ``config.capture_speed_band``.
+    units (:func:`speed_halfwidth`), for ``config.capture_speed_band``.  ``w_off``
+    (:func:`capture_torque_offset`, at most ``W``; default ``W``): the centre's offset
+    ``|x3_ref - x3_c|`` is at most this (the torque held stays inside its band less the
+    torque's margin), both the approach's ``A`` and the brake's; the peak is held to ``min(W, 2 Wo)``
+    (a brake's overshoot then comes back with ``A <= Wo``, the first case).  ``w_min``: the
+    capture does not apply where ``Wo`` is below it (:func:`capture_torque_min`).
     """
     h = ap.h
     W = capture_share * hw3
+    Wo = W if w_off is None else ca.fmin(W, w_off)
     tiny = 1e-9 * hw3
 
     def centre(xs):
@@ -602,7 +709,7 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
         m = ca.if_else(q > tiny, 1.0, ca.if_else(q < -tiny, -1.0, s_m))
         approach = m * dlt > 0
         A = (dlt**2 + q**2) / (2.0 * ca.fmax(ca.fabs(dlt), tiny))
-        off = m * ca.if_else(ca.logic_and(approach, A <= W), A, W)  # x3_ref - x3_c
+        off = m * ca.if_else(ca.logic_and(approach, A <= Wo), A, Wo)  # x3_ref - x3_c
         return off, dlt, q, m, approach
 
     def ramp_end(off):
@@ -626,7 +733,10 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq):
     ahead = _swing_ahead(a_now, ap.omega_c * config.capture_periods * h)
     enters = ca.logic_or(ca.fabs(dlt) <= hw3, ca.logic_and(approach, ahead >= a_edge))
     T_sw = x0_ss - ap.sigma * off
-    ok = ca.logic_and(enters, m * peak <= W)
+    # the peak within the band, and (a brake) its overshoot comes back with A <= Wo: 2 Wo at most
+    ok = ca.logic_and(enters, m * peak <= ca.fmin(W, 2.0 * Wo))
+    if w_off is not None and w_min is not None:  # the torque's margin leaves the capture too little here
+        ok = ca.logic_and(ok, Wo >= w_min)
     if config.capture_speed_band:
         # x2 in its band (hq in q units) too, within capture_periods plus the ramp's own time:
         # |q| = R |cos(psi)| <= capture_share hq where sin(psi) >= a_q (rising to the top);
@@ -838,7 +948,9 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # x3_ref with A <= W it is the swing that peaks exactly at x3_ref (then x_ss); otherwise
         # the brake at the band edge W, whose swing peaks beyond x3_ref and comes back with A <= W
         swing, T_sw = (cut("capture", v) for v in _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share,
-                                                                  speed_halfwidth(pars)))
+                                                                  speed_halfwidth(pars),
+                                                                  capture_torque_offset(pars, config, x0_ss),
+                                                                  capture_torque_min(pars) if config.current_std else None))
         T_sq = ca.if_else(swing, T_sw, T_sq)
         mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
 

@@ -105,9 +105,20 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    kept.  A drive whose resistive drop at ``I_max`` takes the whole voltage is refused
    (:func:`tscontrol.params.check_current_holdable`).
 
+8. **The current-sum check against the noise.**  The safety layer takes a sample whose three
+   phase currents do not sum to about zero for a faulty one
+   (:attr:`~tscontrol.control.safety.SafetyConfig.current_sum_tolerance`, 0.2 ``I_max``).
+   The sum of three noisy phases scatters by ``sqrt(3) noise``; where 0.2 ``I_max`` is less
+   than :attr:`TuningConfig.fault_sigmas` (6) of that, the tolerance is raised to it.  Drive 153
+   of ``benchmarks/bench_drives.py`` (``I_max`` = 1.54 A: 0.2 ``I_max`` is 3.6 of them) took
+   16 safe-state periods in its 80 % step and left the band for good.  ``noise`` is also the
+   configuration's ``current_noise``, from which the settle capture's torque margin comes
+   (:func:`~tscontrol.control.controller.torque_jitter_std`).
+
 Only the filter's noise model, the LQR's hand-back level (and its ``x3`` weight by rule 6),
-the current observer's gain, the speed PI and the planning voltage are derived; the rest of
-the configuration (band aim, PTC, safety) stays as given (``base``).
+the current observer's gain, the speed PI, the planning voltage, the current-sum tolerance and
+the design noise are derived; the rest of the configuration (band aim, PTC, the other safety
+levels) stays as given (``base``).
 """
 
 from __future__ import annotations
@@ -208,6 +219,12 @@ class TuningConfig:
         0.25 18; a prototype that kept the speed PI derived for the given weights gave 18 at
         0.25 and 15 at 0.365: a stronger LQR settles the steps sooner and passes more of the
         estimate's noise to the torque at standstill.
+    fault_sigmas : float
+        Rule 8: the current-sum check (:attr:`~tscontrol.control.safety.SafetyConfig.current_sum_tolerance`)
+        accepts at least this many standard deviations of the sum of three noisy phase
+        currents, ``sqrt(3) noise`` [> 0].  6: a Gaussian noise then trips it falsely with a
+        probability of 2e-9 a sample (about once in 6 hours at 46 us).  Table 1's 0.2 ``I_max``
+        is 35 of them.
     """
 
     decay_fraction: float = 0.7
@@ -220,6 +237,7 @@ class TuningConfig:
     max_leave_fraction: float = 20.0
     uncertified_damping: float = 0.25
     encoder_cycle_max: float = 1.0
+    fault_sigmas: float = 6.0
 
     def __post_init__(self):
         checks = (
@@ -234,6 +252,7 @@ class TuningConfig:
             ("max_leave_fraction", 1.0 <= self.max_leave_fraction < math.inf, "finite and >= 1"),
             ("uncertified_damping", 0.0 <= self.uncertified_damping < 1.0, "in [0, 1)"),
             ("encoder_cycle_max", 0.0 < self.encoder_cycle_max < math.inf, "finite and > 0"),
+            ("fault_sigmas", 0.0 < self.fault_sigmas < math.inf, "finite and > 0"),
         )
         for name, ok, what in checks:
             if not ok:
@@ -792,13 +811,18 @@ def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
         level = noise_level(pars, with_(s_tl, leave))
         notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (a slower load estimate) so "
                      f"that the estimation noise fills {level:.3g} (target {target:.3g}) of the hand-back level")
-    cc = with_(s_tl, leave)
+    cc = dataclasses.replace(with_(s_tl, leave), current_noise=noise)
     nominal = nominal_current_noise(pars)
     gain = min(base.current_filter_gain, current_gain_for_noise(noise, nominal))
     if gain != base.current_filter_gain:
         cc = dataclasses.replace(cc, current_filter_gain=gain)
         notes.append(f"current_filter_gain = {gain:.4g}: the {noise:g} A current noise fills {noise / nominal:.3g}x "
                      f"Table 1's share of the torque band through k_t (its {nominal:.4g} A); the observer brings it back")
+    sum_tol = tc.fault_sigmas * math.sqrt(3.0) * noise / pars.I_max
+    if sum_tol > cc.safety.current_sum_tolerance:
+        cc = dataclasses.replace(cc, safety=dataclasses.replace(cc.safety, current_sum_tolerance=sum_tol))
+        notes.append(f"current_sum_tolerance = {sum_tol:.4g} I_max: {tc.fault_sigmas:g} standard deviations of the "
+                     f"three phases' summed {noise:g} A noise (rule 8)")
     return cc, tuple(notes), s_te, s_tl, s_tl0, leave, level
 
 
