@@ -402,10 +402,15 @@ def settle_margin(pars: DrivePars, config: SQTOCConfig) -> tuple:
 
 
 @lru_cache(maxsize=64)
-def torque_gradient_table(pars: DrivePars, n: int = 17) -> tuple:
-    """``(T, g)``: ``|grad T_e|`` [Nm/A] of eq. (2) at the MTPA currents of the torque ``T`` [Nm],
-    ``n`` points on ``[0, x0_hat]``, raised so that the piecewise-linear interpolant between
-    them is nowhere below the gradient (checked on a grid eight times finer).
+def torque_gradient_table(pars: DrivePars) -> tuple:
+    """``(T, g)``: ``|grad T_e|`` [Nm/A] of eq. (2) at the MTPA currents of the torque ``T`` [Nm]
+    on ``[0, x0_hat]``, raised so that the piecewise-linear interpolant between the points is
+    nowhere below the gradient (checked on 129 points, then 0.1 % more); the fewest points of 2, 3,
+    5, 9 and 17 whose raise and whose excess (the chords over the convex stretches) are together
+    at most 1 % of the gradient at rest, else 17 (each point costs the generated C a few
+    instructions in every period that evaluates the capture).  The excess is the margin's
+    conservatism: 0.4 % on Table 1 (3 points), 2.1 % on the salient drives of
+    ``tests/test_drives_tuning.py`` (17 points, which do not get to 1 %).
 
     ``grad T_e = 3/2 p (psi_m + (L_d - L_q) i_d, (L_d - L_q) i_q)`` (derivatives by ``i_q`` and
     ``i_d``); on a rotor without saliency it is ``k_t`` at every torque, on a salient one it
@@ -418,11 +423,18 @@ def torque_gradient_table(pars: DrivePars, n: int = 17) -> tuple:
         return 1.5 * pars.p * math.hypot(pars.psi_m + dL * i_d, dL * i_q)
 
     x0_hat = pars.abstract.x0_hat
-    T = np.linspace(0.0, x0_hat, n)
-    g = np.array([grad(t) for t in T])
-    fine = np.linspace(0.0, x0_hat, 8 * (n - 1) + 1)
-    short = max(0.0, float(np.max(np.array([grad(t) for t in fine]) - np.interp(fine, T, g))))
-    return tuple(T), tuple(g + short)
+    fine = np.linspace(0.0, x0_hat, 8 * 16 + 1)
+    g_fine = np.array([grad(t) for t in fine])
+    for n in (2, 3, 5, 9, 17):
+        T = fine[:: 128 // (n - 1)]
+        g = g_fine[:: 128 // (n - 1)]
+        interp = np.interp(fine, T, g)
+        short = max(0.0, float(np.max(g_fine - interp)))
+        over = max(0.0, float(np.max(interp - g_fine)))
+        if short + over <= 0.01 * g_fine[0]:
+            break
+    # and 0.1 % of the gradient at rest for what lies between the check's points
+    return tuple(T), tuple(g + short + 1e-3 * g_fine[0])
 
 
 def torque_jitter(pars: DrivePars, config: SQTOCConfig, T_e):
