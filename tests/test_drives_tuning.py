@@ -630,3 +630,14 @@ def test_the_torque_gradient_table_bounds_the_gradient_of_eq2_along_mtpa():
     flat = DrivePars(L_d=DrivePars().L_q)
     assert np.allclose(torque_gradient_table(flat)[1], 1.001 * torque_constant(flat), rtol=1e-12)
     assert len(torque_gradient_table(TABLE1)[0]) == 3 and len(torque_gradient_table(SLOW_SHAFT)[0]) == 17
+
+
+def test_the_vectorised_mtpa_currents_are_those_of_the_scalar_bisection():
+    from tscontrol.control.sqtoc import _mtpa_currents_for_torques
+    from tscontrol.params import mtpa_currents_for_torque
+
+    for pars in (TABLE1, SLOW_SHAFT, SALIENT):
+        T = np.linspace(0.0, pars.abstract.x0_hat, 33)
+        i_d, i_q = _mtpa_currents_for_torques(pars, T)
+        ref = np.array([mtpa_currents_for_torque(pars, t) for t in T])
+        assert np.allclose(i_d, ref[:, 0], rtol=1e-14, atol=1e-12) and np.allclose(i_q, ref[:, 1], rtol=1e-14, atol=1e-12)
