@@ -613,7 +613,7 @@ def test_the_torque_gradient_table_bounds_the_gradient_of_eq2_along_mtpa():
     currents (here by central differences of eq. (2), independent of the closed form), and little
     above it (the chords over the convex stretches and the raise: 2.1 % on the two salient drives,
     17 points, 0.4 % on Table 1, 3 points); without saliency it is ``k_t`` (and 0.1 %) everywhere."""
-    from tscontrol.control.sqtoc import SQTOCConfig, torque_gradient_table, torque_jitter
+    from tscontrol.control.sqtoc import torque_gradient_table, torque_jitter
     from tscontrol.params import electromagnetic_torque, mtpa_currents_for_torque
 
     rng = np.random.default_rng(3)
@@ -625,7 +625,7 @@ def test_the_torque_gradient_table_bounds_the_gradient_of_eq2_along_mtpa():
             dq = (electromagnetic_torque(pars, i_d, i_q + e) - electromagnetic_torque(pars, i_d, i_q - e)) / (2 * e)
             dd = (electromagnetic_torque(pars, i_d + e, i_q) - electromagnetic_torque(pars, i_d - e, i_q)) / (2 * e)
             true = math.hypot(dq, dd)
-            got = torque_jitter(pars, SQTOCConfig(current_std=1.0), float(t))
+            got = torque_jitter(pars, 1.0, float(t))
             assert true * (1 - 1e-6) <= got <= (1.025 if pars != TABLE1 else 1.005) * true
     flat = DrivePars(L_d=DrivePars().L_q)
     assert np.allclose(torque_gradient_table(flat)[1], 1.001 * torque_constant(flat), rtol=1e-12)

@@ -336,10 +336,9 @@ def torque_jitter_std(pars: DrivePars, cfg: ControllerConfig, T_e: float | None 
     ``benchmarks/bench_drives.py``, 0.043 Nm at its 30 % step, 0.078 Nm at its torque limit.
     """
     pp = planning_pars(pars, cfg)
-    sq = dataclasses.replace(SQTOCConfig(), current_std=current_jitter_std(cfg))
     if T_e is None:
-        return float(sq.current_std * max(torque_gradient_table(pp)[1]))
-    return float(torque_jitter(pp, sq, float(T_e)))
+        return float(current_jitter_std(cfg) * max(torque_gradient_table(pp)[1]))
+    return torque_jitter(pp, current_jitter_std(cfg), float(T_e))
 
 
 def outer_function(pars: DrivePars, cfg: ControllerConfig, lazy: bool = False) -> ca.Function:

@@ -456,17 +456,15 @@ def torque_gradient_table(pars: DrivePars) -> tuple:
     return tuple(T), tuple(g + short + 1e-3 * g_fine[0])
 
 
-def torque_jitter(pars: DrivePars, config: SQTOCConfig, T_e):
-    """[Nm] The true torque's scatter about the commanded ``T_e`` [Nm]: ``current_std`` times
+def torque_jitter(pars: DrivePars, current_std: float, T_e):
+    """[Nm] The true torque's scatter about the commanded ``T_e`` [Nm] for a dq current error of
+    ``current_std`` [A] (:attr:`SQTOCConfig.current_std`): ``current_std`` times
     :func:`torque_gradient_table` (piecewise linear in ``|T_e|``, clipped to ``[0, x0_hat]``;
-    floats and SX).  0 where ``current_std`` is ``None`` or 0."""
-    std = config.current_std or 0.0
-    if std == 0:
-        return 0.0 * T_e
+    floats and SX)."""
     T, g = torque_gradient_table(pars)
     if isinstance(T_e, (int, float)):
-        return float(std * np.interp(min(abs(T_e), pars.abstract.x0_hat), T, g))
-    return std * ca.pw_lin(ca.fmin(ca.fabs(T_e), pars.abstract.x0_hat), ca.DM(T), ca.DM(g))
+        return float(current_std * np.interp(min(abs(T_e), pars.abstract.x0_hat), T, g))
+    return current_std * ca.pw_lin(ca.fmin(ca.fabs(T_e), pars.abstract.x0_hat), ca.DM(T), ca.DM(g))
 
 
 def capture_torque_offset(pars: DrivePars, config: SQTOCConfig, T_e=None):
@@ -509,7 +507,7 @@ def capture_torque_offset(pars: DrivePars, config: SQTOCConfig, T_e=None):
     if T_e is None:
         worst = std * max(g)
         return float(min(share, (config.capture_share * w0 - config.margin_sigmas * worst) / a.sigma))
-    off = (config.capture_share * w0 - config.margin_sigmas * torque_jitter(pars, config, T_e)) / a.sigma
+    off = (config.capture_share * w0 - config.margin_sigmas * torque_jitter(pars, std, T_e)) / a.sigma
     return min(share, off) if isinstance(off, float) else ca.fmin(share, off)
 
 
