@@ -330,7 +330,7 @@ def torque_jitter_std(pars: DrivePars, cfg: ControllerConfig, T_e: float | None 
     """[Nm] Standard deviation of the true torque about the commanded ``T_e`` [Nm] from the current
     noise: :func:`current_jitter_std` through eq. (2), ``|grad T_e|`` at the MTPA currents of
     ``T_e`` (:func:`~tscontrol.control.sqtoc.torque_gradient_table`; ``None``: the largest on the
-    planned range).  Table 1: 0.042 Nm at the Fig. 4 step's torque, 0.135 of the torque band's
+    planned range).  Table 1: 0.042 Nm at the Fig. 4 step's torque, 0.136 of the torque band's
     half-width (measured in its LQR phase on drive-avg: 0.136, ``tests/test_drives_tuning.py``).
     On a salient rotor the gradient grows with the current: drive 99 of
     ``benchmarks/bench_drives.py``, 0.043 Nm at its 30 % step, 0.078 Nm at its torque limit.
