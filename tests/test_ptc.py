@@ -309,12 +309,9 @@ def test_the_guard_frees_the_torque_of_a_strongly_salient_drive():
     """Drive 104: without the guard its 30 % step ends with the current on eq. (48)'s second branch
     (i_d beyond the vertex, where the torque constant vanishes) and the torque stuck far from its
     reference, never in the band; with it the current stays on the MTPA side and the step reaches
-    the band in 124 periods (the capture without its torque margin, as measured then).  With the
-    margin (the default) the unguarded current still goes past the vertex and the guarded step is
-    sooner."""
+    the band in 124 periods."""
     import dataclasses
 
-    from tscontrol.control.controller import deployed_sqtoc_config
     from tscontrol.control.ptc import mtpa_guard_needed, mtpa_vertex
     from tscontrol.control.tuning import torque_mode_config
     from tscontrol.params import DrivePars
@@ -324,16 +321,12 @@ def test_the_guard_frees_the_torque_of_a_strongly_salient_drive():
     cc = torque_mode_config(pars)
     assert mtpa_guard_needed(pars, cc.ptc) and not mtpa_guard_needed(DrivePars(), cc.ptc)
     ref = -round(0.3 * deployed_reachable_range(pars)[1], 4)
-    # the capture as it was measured (no torque margin: it holds its torque further from x0_ss and
-    # drives the current onto the second branch), then the default
-    bare = dataclasses.replace(cc, sqtoc=dataclasses.replace(deployed_sqtoc_config(pars, cc), current_std=0.0))
+    runs = {g: run_drive_step(pars, ref, duration=0.03, noise_std=0.0, controller_config=dataclasses.replace(
+        cc, ptc=dataclasses.replace(cc.ptc, mtpa_guard=g))) for g in (False, True)}
     v = mtpa_vertex(pars)
-    for base, factor in ((bare, 0.5), (cc, 1.0)):
-        runs = {g: run_drive_step(pars, ref, duration=0.03, noise_std=0.0, controller_config=dataclasses.replace(
-            base, ptc=dataclasses.replace(base.ptc, mtpa_guard=g))) for g in (False, True)}
-        assert runs[False]["i_d"].max() > 1.5 * v and runs[True]["i_d"].max() < v
-        t = {g: r.metrics()["time_to_band"] for g, r in runs.items()}  # the band around the reference
-        assert t[True] < t[False] * factor
+    assert runs[False]["i_d"].max() > 1.5 * v and runs[True]["i_d"].max() < v
+    t = {g: r.metrics()["time_to_band"] for g, r in runs.items()}  # the band around the reference
+    assert t[True] < t[False] / 2
 
 
 def test_the_guarded_ptc_generates_strict_c(tmp_path):

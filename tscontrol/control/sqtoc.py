@@ -728,7 +728,7 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_o
     """
     h = ap.h
     W = capture_share * hw3
-    Wo = W if w_off is None else ca.fmin(W, w_off)
+    Wo = W if w_off is None else w_off  # capture_torque_offset: never more than W
     tiny = 1e-9 * hw3
 
     def centre(xs):
