@@ -49,6 +49,9 @@ def add_parser(sub):
     p.add_argument("--stay-samples", type=int, default=120, metavar="M",
                    help="--target settle --sampled: samples the bracket holds the state in the band (default 120)")
     p.add_argument("--arcs", type=int, default=None, metavar="M", help="number of arcs (default 7 abstract, 11 drive)")
+    p.add_argument("--nlp", choices=("ipopt", "sqp"), default="ipopt",
+                   help="band and point NLP on the abstract model: Ipopt (default) or SQP with qpOASES, "
+                        "Ipopt from the same start where it fails (about 2x faster)")
     p.add_argument("--sampled", action="store_true",
                    help="also the sampled-time limit N* (abstract model; for settle the bracket of two LPs)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -80,11 +83,13 @@ def run(args) -> int:
     if args.model == "abstract":
         from tscontrol.optimal import AbstractSTPM
 
-        res = AbstractSTPM(pars, n_arcs=args.arcs or 7, band=band).solve(x_init, args.ref, args.load,
-                                                                         target=args.target)
+        res = AbstractSTPM(pars, n_arcs=args.arcs or 7, band=band, nlp_method=args.nlp).solve(
+            x_init, args.ref, args.load, target=args.target)
     else:
         if args.sampled:
             raise InputError("--sampled is the abstract model's sampled-time limit; use it with --model abstract")
+        if args.nlp != "ipopt":
+            raise InputError("--nlp sqp is for the abstract model's band and point NLP; the drive's runs on Ipopt")
         from tscontrol.optimal.drive import DriveSTPM
 
         x_ss0 = a.sigma * args.ref - (a.sigma - 1.0) * args.load

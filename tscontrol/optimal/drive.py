@@ -182,7 +182,10 @@ class DriveSTPM:
             "band": lambda: SwitchingTimeProblem(flow, n_arcs, target="box", target_map=self.y, y_scale=self.ranges,
                                                  name="stpm_drive_band", **common),
         })
-        self.abstract = AbstractSTPM(pars, band=band, n_tail=n_tail, n_sub_tail=n_sub_tail, tail_max=tail_max)
+        # the abstract optima that start the drive's NLP: Ipopt's, as before the SQP path (the drive's
+        # settle NLP follows its start's path, as the abstract one does: docs/performance.md)
+        self.abstract = AbstractSTPM(pars, band=band, n_tail=n_tail, n_sub_tail=n_sub_tail, tail_max=tail_max,
+                                     nlp_method="ipopt")
         self.cvodes = CvodesArcs(self.f5, n_per_arc=16)
         self._settle_args = (flow, y_point, common)
 

@@ -19,8 +19,11 @@ flow, so the problem has no discretisation error:
 Robust solving: each solve starts from geometric guesses (the expansion / hold /
 rollback / hold / contraction pattern of section 3, both signs, hold times and turning
 points from a vectorised grid over the closed form) and, when those disagree or fail,
-from generic duration guesses.  Every Ipopt solution is re-simulated independently
-(matrix exponential by scipy, or ``solve_ivp``) and accepted only within tolerance.
+from generic duration guesses.  Each start is solved by Ipopt, or (band and point,
+``nlp_method="sqp"``) by SQP (CasADi's ``sqpmethod`` with qpOASES) and, where the SQP does not
+converge or its solution does not verify, again by Ipopt from the same start.  Every solution
+is re-simulated independently (matrix exponential by scipy, or ``solve_ivp``) and accepted only
+within tolerance.  The settle NLP runs on Ipopt.
 """
 
 from __future__ import annotations
@@ -45,6 +48,8 @@ from tscontrol.params import DrivePars
 from tscontrol.targets import BAND_FRACTION, band_halfwidth
 
 IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: ``AbstractSTPM(nlp_method=...)``: the band and point NLP's solver (Ipopt, or SQP with an Ipopt fallback).
+NLP_METHODS = ("ipopt", "sqp")
 TARGETS = ("band", "point", "settle")
 #: Arc counts of the retry ladder of :meth:`AbstractSTPM.solve` (band and point): tried in turn only
 #: after the default ``n_arcs`` found no verified solution (some strongly oscillating starts need more).
@@ -147,21 +152,25 @@ def geometric_guesses(pars: DrivePars, x_init, x3_ref: float, d: float, n_grid: 
         (F1.ravel(), zero, zero, H2.ravel()),  # second hold only
     ]
     f1, h1, f2, h2 = (np.concatenate(v) for v in zip(*fam))
-    out = []
+    n = f1.size
     k = a.tau0 / a.u_hat
-    for s in (1.0, -1.0):
-        lim1 = s * a.x0_hat
-        y1 = x0i + f1 * (lim1 - x0i)
-        ext = s * np.minimum(s * y1, s * x0s)
-        y2 = -s * a.x0_hat + f2 * (ext + s * a.x0_hat)
-        dts = np.array([k * np.abs(y1 - x0i), h1, k * np.abs(y1 - y2), h2, k * np.abs(x0s - y2)])
-        us = np.array([s, 0.0, -s, 0.0, s]) * a.u_hat
-        xk = np.repeat(x_init[:, None], f1.size, axis=1)
-        for i in range(5):
-            xk = _S_np(dts[i], xk, d, us[i], a)
-        e = np.hypot((xk[2] - x_ss[2]) / ranges[2], (xk[3] - x_ss[3]) / ranges[3])
-        j = int(np.argmin(e))
-        out.append((s, dts[:, j], float(e[j])))
+    # both initial signs in one pass: the first n columns s = +1, the next n s = -1
+    s = np.repeat([1.0, -1.0], n)
+    f1, h1, f2, h2 = (np.tile(v, 2) for v in (f1, h1, f2, h2))
+    lim1 = s * a.x0_hat
+    y1 = x0i + f1 * (lim1 - x0i)
+    ext = s * np.minimum(s * y1, s * x0s)
+    y2 = -s * a.x0_hat + f2 * (ext + s * a.x0_hat)
+    dts = np.array([k * np.abs(y1 - x0i), h1, k * np.abs(y1 - y2), h2, k * np.abs(x0s - y2)])
+    us = np.array([s, 0.0 * s, -s, 0.0 * s, s]) * a.u_hat
+    xk = np.repeat(x_init[:, None], 2 * n, axis=1)
+    for i in range(5):
+        xk = _S_np(dts[i], xk, d, us[i], a)
+    e = np.hypot((xk[2] - x_ss[2]) / ranges[2], (xk[3] - x_ss[3]) / ranges[3])
+    out = []
+    for half, sign in enumerate((1.0, -1.0)):
+        j = half * n + int(np.argmin(e[half * n:(half + 1) * n]))
+        out.append((sign, dts[:, j], float(e[j])))
     out.sort(key=lambda v: v[2])
     return out
 
@@ -200,8 +209,19 @@ class AbstractSTPM:
         grid, relative to the half-width.
     n_verify : int
         ``"settle"``: fine-grid points per tail arc of the verification.
+    nlp_method : {"ipopt", "sqp"}
+        Band and point targets: ``"ipopt"`` (the default) solves each start by Ipopt;
+        ``"sqp"`` by SQP (``sqpmethod`` with qpOASES,
+        :data:`tscontrol.optimal.switching.SQP_OPTIONS`), falling back on Ipopt from the same
+        start where the SQP does not converge or its solution does not verify.  The SQP is about
+        2x faster, with the same T to 1e-8 relative (never below Ipopt's by more than 1e-9: Ipopt
+        stops more often just outside the band, within its constraint tolerance); but qpOASES hot-starts every
+        QP from the last one it solved, so its result depends on the solves before it in the
+        process in the last bits, which is why it is not the default (the comparison harness
+        promises a case the same row whatever ran before it; ``docs/performance.md``).  The
+        settle NLP and the settle target's band and point starts run on Ipopt either way.
     early_stop : bool or None
-        Band and point targets: a first start that Ipopt solves (``Solve_Succeeded``) and the
+        Band and point targets: a first start that the NLP solver solves (``Solve_Succeeded``) and the
         verification accepts is returned without solving more (True; the same T as with
         False to 1e-9 relative on 1000 cases of ``generate_cases`` on Table 1,
         ``docs/performance.md``).  False: at least ``min_starts`` starts, always.  None (the
@@ -230,9 +250,13 @@ class AbstractSTPM:
         band_tol: float = 1e-5,
         n_verify: int = 64,
         early_stop: bool | None = None,
+        nlp_method: str = "ipopt",
     ):
         if n_arcs < 3:
             raise InputError(f"n_arcs must be >= 3, got {n_arcs}")
+        if nlp_method not in NLP_METHODS:
+            raise InputError(f"nlp_method must be one of {NLP_METHODS}, got {nlp_method!r}")
+        self.nlp_method = nlp_method
         if n_tail < 1 or n_sub_tail < 0:
             raise InputError(f"n_tail must be >= 1 and n_sub_tail >= 0, got {n_tail}, {n_sub_tail}")
         self.pars, self.a = pars, pars.abstract
@@ -246,7 +270,7 @@ class AbstractSTPM:
             early_stop = torque_slew_ratio(pars) <= EARLY_STOP_SLEW_RATIO
         self._config = (pars, int(n_arcs), int(min_starts), int(max_starts), verify, terminal_tol, path_tol,
                         repr(sorted((solver_options or {}).items())), band, self.n_tail, self.n_sub_tail,
-                        self.tail_max, band_tol, self.n_verify, bool(early_stop))
+                        self.tail_max, band_tol, self.n_verify, bool(early_stop), nlp_method)
         self.early_stop = bool(early_stop)
         self.am = abstract_model(pars)
         self.n_arcs, self.min_starts, self.max_starts = int(n_arcs), int(min_starts), int(max_starts)
@@ -266,6 +290,7 @@ class AbstractSTPM:
             t_scale=1.0 / a.omega_c,
             dt_max=8 * np.pi / a.omega_c,
             solver_options=solver_options,
+            sqp=nlp_method == "sqp",
         )
         flow = abstract_flow(self.am)
         reduced = ca.Function("y_point", [x], [ca.vertcat(x[0], x[2], x[3])])
@@ -448,6 +473,24 @@ class AbstractSTPM:
         while len(_MEMO) > MEMO_SIZE:
             _MEMO.popitem(last=False)
 
+    def _ipopt_solver(self) -> "AbstractSTPM":
+        """This solver with ``nlp_method="ipopt"`` (itself if it is one; built on first use).
+
+        The settle target starts from Ipopt's band and point optima: the settle NLP has several
+        local optima and its result follows Ipopt's path from the start it is given (a start moved
+        by 1e-9 moved T by up to 0.6 % on 21 of 40 cases, ``docs/performance.md``), so the settle
+        optimum stays the one it was before the SQP path."""
+        if self.nlp_method == "ipopt":
+            return self
+        if getattr(self, "_ipopt", None) is None:
+            self._ipopt = AbstractSTPM(
+                self.pars, self.n_arcs, min_starts=self.min_starts, max_starts=self.max_starts,
+                verify=self.verify_method, terminal_tol=self.terminal_tol, path_tol=self.path_tol,
+                solver_options=self._solver_options, band=self.band, n_tail=self.n_tail,
+                n_sub_tail=self.n_sub_tail, tail_max=self.tail_max, band_tol=self.band_tol, n_verify=self.n_verify,
+                early_stop=self.early_stop, nlp_method="ipopt")
+        return self._ipopt
+
     def _ladder_solver(self, n_arcs: int) -> "AbstractSTPM":
         """The same solver with ``n_arcs`` arcs (built on first use; the retry ladder)."""
         ladder = self.__dict__.setdefault("_ladder", {})
@@ -457,7 +500,7 @@ class AbstractSTPM:
                 verify=self.verify_method, terminal_tol=self.terminal_tol, path_tol=self.path_tol,
                 solver_options=self._solver_options, band=self.band, n_tail=self.n_tail,
                 n_sub_tail=self.n_sub_tail, tail_max=self.tail_max, band_tol=self.band_tol, n_verify=self.n_verify,
-                early_stop=self.early_stop)
+                early_stop=self.early_stop, nlp_method=self.nlp_method)
         return ladder[n_arcs]
 
     def _solve_once(self, x_init, x3_ref, d, target, full=True):
@@ -493,11 +536,9 @@ class AbstractSTPM:
         best, tried, verified = None, 0, []
         last_status, best_residual = "not started", np.inf
         for ctrl, dt0 in self._starts(x_init, x3_ref, d)[: self.max_starts]:
-            raw = prob.solve(x_init, d, y_ref, dt0, ctrl * u_hat, halfwidth=self.halfwidth)
             tried += 1
+            raw, res = self._solve_start(prob, x_init, d, x_ss, y_ref, target, ctrl, tried, t_start, dt0=dt0)
             last_status = raw.status
-            res = self._result(raw.durations, ctrl * u_hat, x_init, d, x_ss, target, raw.status,
-                               raw.iterations, tried, t_start)
             best_residual = min(best_residual, max(res.terminal_error, res.max_constraint_violation))
             if raw.status in IPOPT_OK and res.success:
                 verified.append(res.T)
@@ -538,12 +579,29 @@ class AbstractSTPM:
             return None
         fix = remnant | ~live
         w0 = np.where(fix, 0.0, raw.durations) / prob.t_scale
-        pol = prob.solve(x_init, d, y_ref, None, ctrl * self.a.u_hat, halfwidth=self.halfwidth, w0=w0, fix_zero=fix)
+        pol, res = self._solve_start(prob, x_init, d, x_ss, y_ref, target, ctrl, tried, t_start, w0=w0, fix_zero=fix)
         if pol.status not in IPOPT_OK:
             return None
-        res = self._result(pol.durations, ctrl * self.a.u_hat, x_init, d, x_ss, target, pol.status,
-                           pol.iterations, tried, t_start)
         return res if res.success else None
+
+    def _solve_start(self, prob, x_init, d, x_ss, y_ref, target, ctrl, tried, t_start, dt0=None, w0=None,
+                     fix_zero=None):
+        """One start of a band or point solve: ``(raw, result)``.  With ``nlp_method="sqp"`` the
+        SQP first; where it does not converge or its solution does not verify, Ipopt from the same
+        start (its iterations added to the SQP's)."""
+        u = ctrl * self.a.u_hat
+        kw = dict(halfwidth=self.halfwidth, w0=w0, fix_zero=fix_zero)
+        spent = 0
+        if self.nlp_method == "sqp":
+            raw = prob.solve(x_init, d, y_ref, dt0, u, method="sqp", **kw)
+            res = self._result(raw.durations, u, x_init, d, x_ss, target, raw.status, raw.iterations, tried, t_start)
+            if raw.status in IPOPT_OK and res.success:
+                return raw, res
+            spent = raw.iterations
+        raw = prob.solve(x_init, d, y_ref, dt0, u, **kw)
+        res = self._result(raw.durations, u, x_init, d, x_ss, target, raw.status, spent + raw.iterations, tried,
+                           t_start)
+        return raw, res
 
     # ------------------------------------------------------------ settle
     def _simulate(self, x_start, durations, controls, d, n_per_arc):
@@ -652,7 +710,7 @@ class AbstractSTPM:
         rest = self._split_tail([], [])
         for tg in ("point", "band"):
             try:
-                ref = self._memo_solve(x_init, x3_ref, d, tg, full=True)
+                ref = self._ipopt_solver()._memo_solve(x_init, x3_ref, d, tg, full=True)
             except SolverError:
                 continue
             if ref.T == 0.0 or len(ref.raw_durations) != self.n_arcs:

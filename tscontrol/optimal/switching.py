@@ -1,4 +1,4 @@
-"""The general switching-time problem (STPM, section 3, eqs. (26)-(32)) on Ipopt.
+"""The general switching-time problem (STPM, section 3, eqs. (26)-(32)) on Ipopt or SQP.
 
 For a model given by its arc flow ``flow(dt, x, u, d) -> x(dt)`` (see
 :mod:`tscontrol.optimal.flows`), a sequence of ``m`` arcs with durations
@@ -10,7 +10,11 @@ For a model given by its arc flow ``flow(dt, x, u, d) -> x(dt)`` (see
          path_lb <= path(x) <= path_ub at every arc end and sub-node
          u_i prescribed (eq. (26), NLP parameters) or free in [u_lb, u_ub] with c(u_i) <= 0
 
-with Ipopt on exact first and second derivatives.  The NLP is built once; the
+with Ipopt on exact first and second derivatives, or (``sqp=True``, :meth:`SwitchingTimeProblem.solve`
+with ``method="sqp"``) with CasADi's ``sqpmethod`` and the active-set QP solver qpOASES on the
+same derivatives (:data:`SQP_OPTIONS`): on the abstract model's few durations it converges in
+fewer, cheaper iterations than the interior point, and its active set leaves no nanosecond
+remnants at the switching instants.  The NLP is built once; the
 initial state, disturbance, target and (prescribed) controls are NLP parameters, so
 one solver object serves any number of solves.
 
@@ -22,6 +26,10 @@ expressions of the durations (single shooting, leanest for exact LTI flows).
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import sys
 import time
 from dataclasses import dataclass
 
@@ -38,10 +46,73 @@ DEFAULT_IPOPT = {
     "ipopt.max_iter": 300,
 }
 
+#: ``sqpmethod`` options of the SQP path: exact Hessian, convexified by clipping its eigenvalues
+#: (the QP solver needs a convex QP), the same tolerance as Ipopt's ``tol`` above, qpOASES silent
+#: and never raising (a failed solve is reported by its status, and the caller falls back on Ipopt).
+SQP_OPTIONS = {
+    "qpsol": "qpoases",
+    "qpsol_options": {"printLevel": "none", "error_on_fail": False},
+    "hessian_approximation": "exact",
+    "convexify_strategy": "eigen-clip",
+    "convexify_margin": 1e-7,
+    "tol_pr": 1e-10,
+    "tol_du": 1e-8,
+    "min_step_size": 1e-14,
+    "max_iter": 100,
+    "error_on_fail": False,
+    "print_time": False,
+    "print_header": False,
+    "print_iteration": False,
+    "print_status": False,
+}
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Python's ``sys.stdout`` and the process's file descriptor 1 on the null device, restored
+    on exit: qpOASES prints its licence banner when a solver is built (through CasADi's output
+    stream, which CasADi's Python module sends to ``sys.stdout``, or from C)."""
+    with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink), _quiet_fd():
+        yield
+
+
+@contextlib.contextmanager
+def _quiet_fd():
+    """The process's file descriptor 1 on the null device; restored on exit."""
+    fd = 1
+    for stream in (sys.stdout, sys.__stdout__):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    try:
+        saved = os.dup(fd)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+            try:
+                yield
+            finally:
+                _flush_c_stdout()  # what the C library still buffers goes to the null device too
+                os.dup2(saved, fd)
+    finally:
+        os.close(saved)
+
+
+def _flush_c_stdout():
+    """``fflush(NULL)`` of the C library (where ctypes can reach it)."""
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):
+        pass
+
 
 @dataclass
 class RawSolution:
-    """One Ipopt solve of a :class:`SwitchingTimeProblem` (unverified, unmerged)."""
+    """One solve of a :class:`SwitchingTimeProblem` (unverified, unmerged), by Ipopt or the SQP."""
 
     durations: np.ndarray  # (m,) [s]
     controls: np.ndarray  # (m, nu)
@@ -50,6 +121,7 @@ class RawSolution:
     success: bool
     iterations: int
     solve_time: float
+    method: str = "ipopt"
 
     @property
     def T(self) -> float:
@@ -89,6 +161,9 @@ class SwitchingTimeProblem:
     multiple_shooting : bool
     solver_options : dict, optional
         Extra options for ``casadi.nlpsol(..., "ipopt", ...)``.
+    sqp : bool
+        Also build the SQP solver of the same NLP (``sqpmethod`` with qpOASES,
+        :data:`SQP_OPTIONS`), used by ``solve(..., method="sqp")``.
     """
 
     def __init__(
@@ -114,6 +189,7 @@ class SwitchingTimeProblem:
         u_scale=None,
         multiple_shooting: bool = False,
         solver_options: dict | None = None,
+        sqp: bool = False,
         name: str = "stpm",
     ):
         if target not in ("point", "box"):
@@ -204,7 +280,12 @@ class SwitchingTimeProblem:
         wv, pv = ca.vertcat(*w), ca.vertcat(*params)
         opts = dict(DEFAULT_IPOPT)
         opts.update(solver_options or {})
-        self.solver = ca.nlpsol(name, "ipopt", {"x": wv, "p": pv, "f": ca.sum1(tau), "g": ca.vertcat(*g)}, opts)
+        nlp = {"x": wv, "p": pv, "f": ca.sum1(tau), "g": ca.vertcat(*g)}
+        self.solver = ca.nlpsol(name, "ipopt", nlp, opts)
+        self.sqp_solver = None
+        if sqp:
+            with _quiet_stdout():
+                self.sqp_solver = ca.nlpsol(name + "_sqp", "sqpmethod", nlp, SQP_OPTIONS)
         self._nodes = ca.Function("nodes", [wv, pv], [ca.horzcat(*nodes).T, U.T])
         #: ``g(w, p)``: the constraint vector (bounds ``lbg``, ``ubg``), for other optimisers.
         self.constraints = ca.Function("g", [wv, pv], [ca.vertcat(*g)], ["w", "p"], ["g"])
@@ -235,13 +316,20 @@ class SwitchingTimeProblem:
             w.append(np.concatenate(xs))
         return np.concatenate(w)
 
-    def solve(self, x_init, d, y_ref, dt_guess, controls, halfwidth=None, w0=None, fix_zero=None) -> RawSolution:
+    def solve(self, x_init, d, y_ref, dt_guess, controls, halfwidth=None, w0=None, fix_zero=None,
+              method: str = "ipopt") -> RawSolution:
         """Solve once from the guess ``dt_guess`` (m,) [s] with ``controls`` (m, nu).
 
         For prescribed controls, ``controls`` is the arc sequence; for free controls it is
         the initial guess of the arc controls.  ``fix_zero`` (bool mask (m,)) pins those
-        arcs to zero duration.
+        arcs to zero duration.  ``method``: ``"ipopt"`` or ``"sqp"`` (built with ``sqp=True``;
+        an error inside the SQP is returned as the status ``"SQP_Error"``, never raised).
         """
+        if method not in ("ipopt", "sqp"):
+            raise ValueError(f"method must be 'ipopt' or 'sqp', got {method!r}")
+        if method == "sqp" and self.sqp_solver is None:
+            raise ValueError("this problem was built without its SQP solver (sqp=True)")
+        solver = self.sqp_solver if method == "sqp" else self.solver
         p = self._params(x_init, d, y_ref, halfwidth, controls)
         if w0 is None:
             w0 = self.initial_guess(x_init, d, dt_guess, controls)
@@ -251,9 +339,14 @@ class SwitchingTimeProblem:
             ubw = ubw.copy()
             ubw[: self.m][np.asarray(fix_zero, bool)] = 0.0
             w0 = np.minimum(w0, ubw)
-        r = self.solver(x0=w0, p=p, lbx=self.lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
+        try:
+            r = solver(x0=w0, p=p, lbx=self.lbw, ubx=ubw, lbg=self.lbg, ubg=self.ubg)
+            st = solver.stats()
+        except RuntimeError:
+            if method == "ipopt":
+                raise
+            r, st = {"x": w0}, {"return_status": "SQP_Error", "success": False, "iter_count": 0}
         elapsed = time.perf_counter() - t0
-        st = self.solver.stats()
         wopt = np.asarray(r["x"]).ravel()
         nodes, U = self._nodes(wopt, p)
         return RawSolution(
@@ -264,4 +357,5 @@ class SwitchingTimeProblem:
             success=bool(st["success"]),
             iterations=int(st["iter_count"]),
             solve_time=elapsed,
+            method=method,
         )
