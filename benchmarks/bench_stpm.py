@@ -33,7 +33,7 @@ same script times an older checkout (``PYTHONPATH=<old checkout> python benchmar
 
     python benchmarks/bench_stpm.py [--cases 60] [--cobyla-cases 10] [--drive-cases 5] [--target band]
     python benchmarks/bench_stpm.py --settle-sweep 300 [--settle-sweep-out before.json]
-    python benchmarks/bench_stpm.py --speed 100 [--speed-out new.json] [--speed-against old.json] [--speed-only band,point]
+    python benchmarks/bench_stpm.py --speed 100 [--speed-out new.json] [--speed-against old.json] [--speed-only band,point] [--speed-nlp sqp]
     python benchmarks/bench_stpm.py --ipopt-sweep 40 [--ipopt-targets band,point,settle] [--ipopt-variants default,jit...]
 
 Ipopt sweep (``--ipopt-sweep N``): Ipopt's iterations per STPM solve (all its NLP solves summed),
@@ -155,9 +155,11 @@ def compare_sweeps(pars, records: dict, old: dict, name: str = "the saved run"):
 
 
 def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | None = None,
-          only: tuple = ("band", "point", "settle", "sampled", "bracket")):
+          only: tuple = ("band", "point", "settle", "sampled", "bracket"), nlp: str = "ipopt"):
     """Print the cost of every reference per case (module docstring, ``--speed``); ``only`` names the
-    references to solve (``--speed-only``)."""
+    references to solve (``--speed-only``); ``nlp``: the band and point NLP's solver
+    (``AbstractSTPM(nlp_method=...)``, passed only where it is not the default, so an older checkout
+    still runs the default)."""
     import os
 
     import tscontrol.optimal.stpm as stpm_mod
@@ -168,7 +170,8 @@ def speed(pars, n: int, seed: int = 0, out: str | None = None, against: str | No
             memo.clear()
 
     cases = generate_cases(pars, n + 1, seed=seed)
-    stpm, sampled = AbstractSTPM(pars), SampledLimit(pars)
+    stpm = AbstractSTPM(pars) if nlp == "ipopt" else AbstractSTPM(pars, nlp_method=nlp)
+    sampled = SampledLimit(pars)
     c0 = cases[0]
     for tg in ("band", "point", "settle"):  # warm-up: builds the NLPs
         if tg in only:
@@ -328,6 +331,8 @@ def main():
                     help="only the speed table: every reference of the harness on N cases, from scratch")
     ap.add_argument("--speed-out", help="write the speed run's T, N* and inputs per case to this JSON file")
     ap.add_argument("--speed-against", help="compare the speed run with such a JSON file")
+    ap.add_argument("--speed-nlp", choices=("ipopt", "sqp"), default="ipopt",
+                    help="the band and point NLP's solver of the speed run (AbstractSTPM(nlp_method=...))")
     ap.add_argument("--speed-only", default="band,point,settle,sampled,bracket",
                     help="references of the speed run, comma-separated (default all five)")
     ap.add_argument("--ipopt-sweep", type=int, default=0, metavar="N",
@@ -341,7 +346,8 @@ def main():
         ipopt_sweep(pars, args.ipopt_sweep, args.seed, args.ipopt_targets.split(","), args.ipopt_variants.split(","))
         return
     if args.speed:
-        speed(pars, args.speed, args.seed, args.speed_out, args.speed_against, tuple(args.speed_only.split(",")))
+        speed(pars, args.speed, args.seed, args.speed_out, args.speed_against, tuple(args.speed_only.split(",")),
+              args.speed_nlp)
         return
     if args.settle_sweep:
         settle_sweep(pars, args.settle_sweep, args.seed, args.settle_sweep_out, args.settle_sweep_against)
