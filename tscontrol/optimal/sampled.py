@@ -395,10 +395,15 @@ class SampledLimit:
         N_lo = min(N_lo, N_up)
 
         def traj(u):
-            x = [x_init]
-            for uk in u:
-                x.append(self.Ad @ x[-1] + self.Bd * uk + self.Ed * d)
-            return np.array(x)
+            # x_{k+1} = (Ad x_k + Bd u_k) + Ed d, the same operations in the same order as one step
+            # at a time, the input and load terms computed for all samples at once
+            bu, ed = u[:, None] * self.Bd[None, :], self.Ed * d
+            x = np.empty((len(u) + 1, 4))
+            x[0] = x_init
+            Ad = self.Ad
+            for k in range(len(u)):
+                x[k + 1] = Ad @ x[k] + bu[k] + ed
+            return x
 
         u_up, u_lo = up(N_up) * self.a.u_hat, low(N_lo) * self.a.u_hat
         return SettleBracketResult(
