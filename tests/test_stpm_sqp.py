@@ -76,7 +76,9 @@ def test_sqp_and_ipopt_both_failing_raise_with_the_status(pars, monkeypatch):
 
 
 def test_the_settle_target_starts_from_ipopt_whatever_the_method(pars):
-    c = generate_cases(pars, 3, seed=0)[1]
+    # case 2: from the SQP's band and point optima (the same to 1e-9) the settle NLP ends 0.63 %
+    # lower, at another local optimum
+    c = generate_cases(pars, 3, seed=0)[2]
     ri = AbstractSTPM(pars).solve(c.x_init, c.x3_ref, c.d, target="settle")
     rs = AbstractSTPM(pars, nlp_method="sqp").solve(c.x_init, c.x3_ref, c.d, target="settle")
     assert rs.T == ri.T and np.array_equal(rs.tail_durations, ri.tail_durations)

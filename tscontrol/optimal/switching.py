@@ -12,9 +12,8 @@ For a model given by its arc flow ``flow(dt, x, u, d) -> x(dt)`` (see
 
 with Ipopt on exact first and second derivatives, or (``sqp=True``, :meth:`SwitchingTimeProblem.solve`
 with ``method="sqp"``) with CasADi's ``sqpmethod`` and the active-set QP solver qpOASES on the
-same derivatives (:data:`SQP_OPTIONS`): on the abstract model's few durations it converges in
-fewer, cheaper iterations than the interior point, and its active set leaves no nanosecond
-remnants at the switching instants.  The NLP is built once; the
+same derivatives (:data:`SQP_OPTIONS`; about 2x faster than Ipopt on the abstract band and
+point NLPs, ``docs/stpm.md``).  The NLP is built once; the
 initial state, disturbance, target and (prescribed) controls are NLP parameters, so
 one solver object serves any number of solves.
 
@@ -47,8 +46,11 @@ DEFAULT_IPOPT = {
 }
 
 #: ``sqpmethod`` options of the SQP path: exact Hessian, convexified by clipping its eigenvalues
-#: (the QP solver needs a convex QP), the same tolerance as Ipopt's ``tol`` above, qpOASES silent
-#: and never raising (a failed solve is reported by its status, and the caller falls back on Ipopt).
+#: (the QP solver needs a convex QP), the primal tolerance of Ipopt's ``tol`` above and a dual one
+#: of 1e-8 (at 1e-10, 45 of 302 band solves on 300 cases stopped with
+#: ``Search_Direction_Becomes_Too_Small`` and went to Ipopt, at 1e-8 11 of 304, with the same T
+#: to 1e-8), qpOASES silent and never raising (a failed solve is reported by its status, and the
+#: caller falls back on Ipopt).
 SQP_OPTIONS = {
     "qpsol": "qpoases",
     "qpsol_options": {"printLevel": "none", "error_on_fail": False},
