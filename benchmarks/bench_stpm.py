@@ -33,6 +33,7 @@ same script times an older checkout (``PYTHONPATH=<old checkout> python benchmar
 
     python benchmarks/bench_stpm.py [--cases 60] [--cobyla-cases 10] [--drive-cases 5] [--target band]
     python benchmarks/bench_stpm.py --settle-sweep 300 [--settle-sweep-out before.json]
+    python benchmarks/bench_stpm.py --settle-starts 200
     python benchmarks/bench_stpm.py --speed 100 [--speed-out new.json] [--speed-against old.json] [--speed-only band,point] [--speed-nlp sqp]
     python benchmarks/bench_stpm.py --ipopt-sweep 40 [--ipopt-targets band,point,settle] [--ipopt-variants default,jit...]
 
@@ -97,6 +98,27 @@ def settle_sweep_cases(pars, n: int, seed: int = 0) -> dict:
 
     return {"generate_cases": generate_cases(pars, n, seed=seed), "small steps": small_steps(pars, n // 3),
             "in-band swinging": swinging_states(pars, n // 3)}
+
+
+def settle_starts(pars, n: int, seed: int = 0):
+    """The settle NLP's local optima (``--settle-starts``): on ``n`` cases of ``generate_cases``, T of
+    the default settle solve (the best verified of its two starts, the point optimum cut at its last
+    band entry and the band optimum) against T from the first start alone (``max_starts=1``)."""
+    both, first = AbstractSTPM(pars), AbstractSTPM(pars, max_starts=1)
+    rel = []
+    for c in generate_cases(pars, n, seed=seed):
+        try:
+            rel.append(first.solve(c.x_init, c.x3_ref, c.d, target="settle").T
+                       / both.solve(c.x_init, c.x3_ref, c.d, target="settle").T - 1.0)
+        except SolverError:
+            rel.append(math.nan)
+    rel = np.asarray(rel)
+    ok = rel[np.isfinite(rel)]
+    q = np.percentile(ok, [50, 75, 90, 95, 100]) * 100
+    print(f"\nSettle NLP, first start alone vs the best of two, {n} cases of generate_cases(seed={seed}): "
+          f"{len(ok)} solved by both; the second start lower by more than 1e-9 relative on "
+          f"{int(np.sum(ok > 1e-9))}; first / best - 1 at the median, p75, p90, p95, max: "
+          + ", ".join(f"{v:.3f} %" for v in q))
 
 
 def settle_sweep(pars, n: int, seed: int = 0, out: str | None = None, against: str | None = None):
@@ -331,6 +353,8 @@ def main():
                     help="only the speed table: every reference of the harness on N cases, from scratch")
     ap.add_argument("--speed-out", help="write the speed run's T, N* and inputs per case to this JSON file")
     ap.add_argument("--speed-against", help="compare the speed run with such a JSON file")
+    ap.add_argument("--settle-starts", type=int, default=0, metavar="N",
+                    help="the settle NLP's local optima: T from its first start alone against the best of two")
     ap.add_argument("--speed-nlp", choices=("ipopt", "sqp"), default="ipopt",
                     help="the band and point NLP's solver of the speed run (AbstractSTPM(nlp_method=...))")
     ap.add_argument("--speed-only", default="band,point,settle,sampled,bracket",
@@ -348,6 +372,9 @@ def main():
     if args.speed:
         speed(pars, args.speed, args.seed, args.speed_out, args.speed_against, tuple(args.speed_only.split(",")),
               args.speed_nlp)
+        return
+    if args.settle_starts:
+        settle_starts(pars, args.settle_starts, args.seed)
         return
     if args.settle_sweep:
         settle_sweep(pars, args.settle_sweep, args.seed, args.settle_sweep_out, args.settle_sweep_against)
