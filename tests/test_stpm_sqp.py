@@ -101,3 +101,9 @@ def test_cli_solve_with_the_sqp_writes_clean_json(capsys):
     assert d["success"] and d["target"] == "band"
     assert main(["solve", "--ref", "-7.3", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["T"] == pytest.approx(d["T"], rel=1e-8)
+
+
+def test_cli_refuses_the_sqp_for_the_drive_model(capsys):
+    assert main(["solve", "--ref", "-7.3", "--model", "drive", "--nlp", "sqp"]) == 2
+    err = capsys.readouterr().err
+    assert "--nlp sqp" in err and "drive" in err and len(err.strip().splitlines()) == 1
