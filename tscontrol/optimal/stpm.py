@@ -473,6 +473,15 @@ class AbstractSTPM:
         while len(_MEMO) > MEMO_SIZE:
             _MEMO.popitem(last=False)
 
+    def _variant(self, n_arcs: int | None = None, nlp_method: str | None = None) -> "AbstractSTPM":
+        """This solver with another ``n_arcs`` or ``nlp_method``, every other setting the same."""
+        return AbstractSTPM(
+            self.pars, self.n_arcs if n_arcs is None else n_arcs, min_starts=self.min_starts,
+            max_starts=self.max_starts, verify=self.verify_method, terminal_tol=self.terminal_tol,
+            path_tol=self.path_tol, solver_options=self._solver_options, band=self.band, n_tail=self.n_tail,
+            n_sub_tail=self.n_sub_tail, tail_max=self.tail_max, band_tol=self.band_tol, n_verify=self.n_verify,
+            early_stop=self.early_stop, nlp_method=self.nlp_method if nlp_method is None else nlp_method)
+
     def _ipopt_solver(self) -> "AbstractSTPM":
         """This solver with ``nlp_method="ipopt"`` (itself if it is one; built on first use).
 
@@ -483,24 +492,14 @@ class AbstractSTPM:
         if self.nlp_method == "ipopt":
             return self
         if getattr(self, "_ipopt", None) is None:
-            self._ipopt = AbstractSTPM(
-                self.pars, self.n_arcs, min_starts=self.min_starts, max_starts=self.max_starts,
-                verify=self.verify_method, terminal_tol=self.terminal_tol, path_tol=self.path_tol,
-                solver_options=self._solver_options, band=self.band, n_tail=self.n_tail,
-                n_sub_tail=self.n_sub_tail, tail_max=self.tail_max, band_tol=self.band_tol, n_verify=self.n_verify,
-                early_stop=self.early_stop, nlp_method="ipopt")
+            self._ipopt = self._variant(nlp_method="ipopt")
         return self._ipopt
 
     def _ladder_solver(self, n_arcs: int) -> "AbstractSTPM":
         """The same solver with ``n_arcs`` arcs (built on first use; the retry ladder)."""
         ladder = self.__dict__.setdefault("_ladder", {})
         if n_arcs not in ladder:
-            ladder[n_arcs] = AbstractSTPM(
-                self.pars, n_arcs, min_starts=self.min_starts, max_starts=self.max_starts,
-                verify=self.verify_method, terminal_tol=self.terminal_tol, path_tol=self.path_tol,
-                solver_options=self._solver_options, band=self.band, n_tail=self.n_tail,
-                n_sub_tail=self.n_sub_tail, tail_max=self.tail_max, band_tol=self.band_tol, n_verify=self.n_verify,
-                early_stop=self.early_stop, nlp_method=self.nlp_method)
+            ladder[n_arcs] = self._variant(n_arcs=n_arcs)
         return ladder[n_arcs]
 
     def _solve_once(self, x_init, x3_ref, d, target, full=True):
