@@ -44,6 +44,7 @@ one.  Usage::
                                       [--json FILE] [--step-noise 0.05]
     python benchmarks/bench_drives.py --abstract-only [--set capture_speed_band=False ...]
     python benchmarks/bench_drives.py --issue-drives
+    python benchmarks/bench_drives.py --standstill-lines 4096,65536 --only 71,75,170
     python benchmarks/bench_drives.py --drives 100 --json a.json &       # a sweep in two parts
     python benchmarks/bench_drives.py --first 100 --json b.json; python benchmarks/bench_drives.py --summary a.json b.json
 
@@ -320,6 +321,67 @@ def issue_drives():
               f"{r1:.1f} / {r2:.1f} | {cells[0]} | {cells[1]} |", flush=True)
 
 
+def drawn_drives(n: int, seed: int = 0) -> dict:
+    """``{index: DrivePars}`` of the first ``n`` draws that ``DrivePars`` accepts (the sweep's sequence)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for i in range(n):
+        d = draw_drive(rng)
+        d.pop("f_res")
+        try:
+            out[i] = DrivePars(**d)
+        except ParameterError:
+            continue
+    return out
+
+
+def standstill_lines(indices, lines, seed: int = 0):
+    """The standstill of the listed drives with other encoders (``--standstill-lines``): for each
+    line count (the plant's encoder and the filter's model, the tuning derived again with it),
+    max ``|T_e|`` after 5 ms over ``x0_hat`` at rest in speed mode and in torque mode (``x3_ref = 0``),
+    without and with 0.05 A of current noise, and how often the encoder's reading changed after
+    5 ms of the speed-mode run without noise."""
+    import dataclasses
+
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.control.tuning import default_controller_config
+    from tscontrol.sim.plants import PlantConfig
+
+    drives = drawn_drives(max(indices) + 1, seed)
+    print("drive | encoder lines | speed mode at rest: max |T_e|/x0_hat, 0 / 0.05 A | torque mode, x3_ref = 0: "
+          "0 / 0.05 A | encoder reading changes after 5 ms (speed mode, no noise)")
+    print("|".join(["---"] * 5))
+    for i in indices:
+        pars = drives.get(i)
+        if pars is None:
+            print(f"#{i} | refused by DrivePars | | |")
+            continue
+        for n in lines:
+            base = ControllerConfig()
+            base = dataclasses.replace(base, kalman=dataclasses.replace(base.kalman, encoder_lines=int(n)))
+            cells, changes = [], "-"
+            try:
+                cc = default_controller_config(pars, base)
+                plant = PlantConfig(encoder_lines=int(n))
+                for mode in ("speed", "torque"):
+                    vals = []
+                    for noise in (0.0, 0.05):
+                        if mode == "speed":
+                            run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=noise,
+                                                     controller_config=cc, plant_config=plant)
+                        else:
+                            run = run_drive_step(pars, 0.0, duration=0.05, noise_std=noise, controller_config=cc,
+                                                 plant_config=plant)
+                        late = run.t >= STANDSTILL_AFTER
+                        vals.append(f"{100 * np.abs(run.T_e[late]).max() / pars.abstract.x0_hat:.2f} %")
+                        if mode == "speed" and noise == 0.0:
+                            changes = str(int(np.sum(np.diff(run["theta_enc"][late]) != 0)))
+                    cells.append(" / ".join(vals))
+            except ParameterError as exc:
+                cells = [f"refused: {str(exc)[:60]}", ""]
+            print(f"#{i} | {n} | {cells[0]} | {cells[1]} | {changes}", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drives", type=int, default=200, help="drives to draw")
@@ -340,7 +402,16 @@ def main():
                          "compare a change in one command")
     ap.add_argument("--issue-drives", action="store_true",
                     help="the derived tuning and the standstill of Table 1 and the drives of issue 16")
+    ap.add_argument("--standstill-lines", metavar="N,N,...", default=None,
+                    help="with --only: the standstill of those drives with these encoder line counts")
+    ap.add_argument("--only", metavar="I,J,...", default=None, help="drive indices for --standstill-lines")
     args = ap.parse_args()
+    if args.standstill_lines:
+        if not args.only:
+            ap.error("--standstill-lines needs --only")
+        standstill_lines([int(v) for v in args.only.split(",")], [int(v) for v in args.standstill_lines.split(",")],
+                         args.seed)
+        return
     if args.issue_drives:
         issue_drives()
         return
