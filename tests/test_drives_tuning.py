@@ -13,7 +13,7 @@ from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.control.tuning import (
     TuningConfig, current_gain_for_noise, decay_rate, default_controller_config, derive_tuning,
     derived_controller_config, encoder_cycle_level, encoder_limit_cycles, noise_level, nominal_current_noise,
-    speed_cascade_jacobian, speed_cascade_rates, torque_constant, torque_mode_config,
+    load_torque_noise, speed_cascade_jacobian, speed_cascade_rates, torque_constant, torque_mode_config,
 )
 from tscontrol.targets import band_halfwidth
 from tscontrol.errors import InputError
@@ -606,6 +606,65 @@ def test_rule8_raises_the_current_sum_tolerance_to_the_noise():
     i_sum = np.abs(np.asarray(run["i_a_meas"]) + np.asarray(run["i_b_meas"]) + np.asarray(run["i_c_meas"]))
     assert np.sum(i_sum > 0.2 * SMALL_CURRENT.I_max) > 0
     assert np.all(i_sum <= cc.safety.current_sum_tolerance * SMALL_CURRENT.I_max)
+
+
+#: Drive 75 of the same sweep: its load estimate's noise reached the torque held at rest as 0.53 %
+#: of x0_hat, and the standstill with 0.05 A of current noise peaked at 2.88 % (goal 2 %).
+NOISY_LOAD = DrivePars(p=2, r_s=3.1652285551128334, psi_m=0.6766334663082797, L_d=0.006153702704382168,
+                       L_q=0.004254616301715316, J_m=0.005376357091241922, J_l=0.0034567900564755477,
+                       c=109.96106512642096, h=4.613851554498875e-05, v_dc=486.12051209750945,
+                       I_max=11.620902876513654)
+
+
+def test_rule9_holds_the_load_estimates_noise_in_the_torque_at_rest():
+    """The load random walk is lowered until ``(sigma - 1) std(d_hat)`` is 0.3 % of x0_hat; drive 75's
+    standstill then stays inside the 2 % goal (2.88 % before the rule).  Table 1 (0.12 %) and the
+    drives below the bound keep the rate rule 3 gives them."""
+    from tscontrol.control.kalman import kalman_design
+    from tscontrol.sim.scenarios import run_speed_scenario
+
+    tun = derive_tuning(NOISY_LOAD)
+    cc = tun.config
+    assert load_torque_noise(NOISY_LOAD, cc) == pytest.approx(0.003, rel=1e-6)
+    assert tun.sigma_Tl_rate < 0.6 * tun.sigma_Tl_rate_scaled and any("rule 9" in n for n in tun.notes)
+    # the figure is what the filter's covariance says: (sigma - 1) sqrt(P_ss[4, 4]) / x0_hat
+    a = NOISY_LOAD.abstract
+    P = kalman_design(NOISY_LOAD, cc.kalman).P_ss
+    assert load_torque_noise(NOISY_LOAD, cc) == pytest.approx(abs(a.sigma - 1) * math.sqrt(P[4, 4]) / a.x0_hat)
+    # without the rule: the rate of rules 2 and 3, and the loop's torque at rest beyond the goal
+    off = derive_tuning(NOISY_LOAD, config=TuningConfig(rest_load_torque=1.0))
+    assert load_torque_noise(NOISY_LOAD, off.config) > 0.005 and off.sigma_Tl_rate > tun.sigma_Tl_rate
+    peaks = []
+    for c in (cc, off.config):
+        run = run_speed_scenario(NOISY_LOAD, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=0.05,
+                                 controller_config=c)
+        late = run.t >= 0.005
+        peaks.append(float(np.abs(run.T_e[late]).max() / a.x0_hat))
+    assert peaks[0] <= 0.02 < peaks[1]
+    assert load_torque_noise(TABLE1, default_controller_config(TABLE1)) < 0.003
+    with pytest.raises(InputError, match="rest_load_torque"):
+        TuningConfig(rest_load_torque=0.0)
+
+
+#: Drive 116 of the sweep: rule 9's slower load estimate leaves its speed cascade no PI.
+SPEED_KEEPS_LOAD = DrivePars(p=7, r_s=3.533812814267845, psi_m=0.14427716494710655, L_d=0.011667495131774374,
+                             L_q=0.006530276399839875, J_m=0.005116524466064251, J_l=0.00193968527353117,
+                             c=1741.324973079569, h=0.00010846992928069484, v_dc=519.0970380311524,
+                             I_max=12.71616960879226)
+
+
+def test_rule9_never_costs_a_drive_its_speed_mode():
+    """Where the slower load estimate of rule 9 would refuse speed mode (no PI's cascade decays
+    fast enough) and the rate without it would not, the default configuration keeps that rate;
+    torque mode keeps rule 9."""
+    from tscontrol.control.tuning import torque_mode_config
+
+    tun = derive_tuning(SPEED_KEEPS_LOAD)
+    assert tun.speed_refusal is None and any("rule 9 not applied" in n for n in tun.notes)
+    assert load_torque_noise(SPEED_KEEPS_LOAD, tun.config) > 0.003
+    torque = torque_mode_config(SPEED_KEEPS_LOAD)
+    assert load_torque_noise(SPEED_KEEPS_LOAD, torque) == pytest.approx(0.003, rel=1e-6)
+    assert torque.kalman.sigma_Tl_rate < tun.config.kalman.sigma_Tl_rate
 
 
 def test_the_torque_gradient_table_bounds_the_gradient_of_eq2_along_mtpa():

@@ -115,6 +115,18 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    configuration's ``current_noise``, from which the settle capture's torque margin comes
    (:func:`~tscontrol.control.controller.torque_jitter_std`).
 
+9. **The load estimate's noise in the torque held at rest** (:func:`load_torque_noise`).  The
+   torque the cascade holds is ``x0_ss = sigma x3_ref - (sigma - 1) d`` (eq. (14)) with the
+   filter's load estimate for ``d``, so the estimate's steady-state noise reaches the torque
+   reference as ``(sigma - 1) sqrt(P_ss[4, 4])``.  Where that is more than
+   :attr:`TuningConfig.rest_load_torque` (0.3 %) of ``x0_hat``, the load random walk is
+   lowered by bisection until it is not (a slower load estimate), at most to
+   ``min_load_rate_fraction`` of its scaled value.  Drive 75 of ``benchmarks/bench_drives.py``
+   (0.53 %) peaked at 2.88 % of ``x0_hat`` at standstill with 0.05 A of current noise, 1.56 %
+   with the rule.  Table 1: 0.12 %, unchanged.  Where the slower load estimate would leave
+   speed mode no PI (rule 4) and the rate without rule 9 would not, the default configuration
+   keeps that rate (drive 116 of the sweep); torque mode keeps rule 9 (:func:`torque_mode_config`).
+
 Only the filter's noise model, the LQR's hand-back level (and its ``x3`` weight by rule 6),
 the current observer's gain, the speed PI, the planning voltage, the current-sum tolerance and
 the design noise are derived; the rest of the configuration (band aim, PTC, the other safety
@@ -219,6 +231,15 @@ class TuningConfig:
         0.25 18; a prototype that kept the speed PI derived for the given weights gave 18 at
         0.25 and 15 at 0.365: a stronger LQR settles the steps sooner and passes more of the
         estimate's noise to the torque at standstill.
+    rest_load_torque : float
+        Rule 9: the load estimate's noise in the torque the cascade holds at rest,
+        ``(sigma - 1)`` times its standard deviation (:func:`load_torque_noise`), at most this
+        fraction of ``x0_hat`` [> 0].  0.003: on the 153 drives of the sweep whose standstill
+        was run (``benchmarks/bench_drives.py``, seed 0, before the rule) the largest
+        ``|T_e|`` at rest with 0.05 A of current noise was 5.4-6.0 times this figure on the
+        drives that missed the 2 % goal by it (#71, #75, #170); 0.003 leaves that goal about a
+        tenth for the rest of the loop's noise.  It lowers the load random walk on the 29 drives
+        above it (a slower load estimate).
     fault_sigmas : float
         Rule 8: the current-sum check (:attr:`~tscontrol.control.safety.SafetyConfig.current_sum_tolerance`)
         accepts at least this many standard deviations of the sum of three noisy phase
@@ -238,6 +259,7 @@ class TuningConfig:
     uncertified_damping: float = 0.25
     encoder_cycle_max: float = 1.0
     fault_sigmas: float = 6.0
+    rest_load_torque: float = 0.003
 
     def __post_init__(self):
         checks = (
@@ -253,6 +275,7 @@ class TuningConfig:
             ("uncertified_damping", 0.0 <= self.uncertified_damping < 1.0, "in [0, 1)"),
             ("encoder_cycle_max", 0.0 < self.encoder_cycle_max < math.inf, "finite and > 0"),
             ("fault_sigmas", 0.0 < self.fault_sigmas < math.inf, "finite and > 0"),
+            ("rest_load_torque", 0.0 < self.rest_load_torque < math.inf, "finite and > 0"),
         )
         for name, ok, what in checks:
             if not ok:
@@ -391,6 +414,19 @@ def noise_level(pars: DrivePars, cc: ControllerConfig) -> float:
 _STATIC_MEM = ("P_prior", "lqr_prev", "fault", "last_tick", "last_seq", "valid_count", "fault_count", "coasting",
                "a_prior", "Pa_prior")
 _N_PLANT = 6
+
+
+def load_torque_noise(pars: DrivePars, cc: ControllerConfig) -> float:
+    """Rule 9: the load estimate's noise in the torque held at rest, over ``x0_hat``.
+
+    The torque the cascade holds is ``x0_ss = sigma x3_ref - (sigma - 1) d`` (eq. (14)) with the
+    filter's load estimate for ``d``; its steady-state standard deviation ``sqrt(P_ss[4, 4])``
+    (:func:`~tscontrol.control.kalman.kalman_design`) reaches the torque reference as
+    ``(sigma - 1)`` times it.
+    """
+    a = pars.abstract
+    P = kalman_design(pars, cc.kalman).P_ss
+    return float(abs(a.sigma - 1.0) * math.sqrt(max(P[4, 4], 0.0)) / a.x0_hat)
 
 
 def _kept_indices() -> list[int]:
@@ -703,7 +739,8 @@ def _certified(pars: DrivePars, cc: ControllerConfig) -> bool:
 
 
 @lru_cache(maxsize=64)
-def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> tuple:
+def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig,
+                   rest_rule: bool = True) -> tuple:
     """Rules 1-3, 5 and 6 of the module docstring (what torque mode runs with): ``(config,
     notes, sigma_Te, sigma_Tl_rate, sigma_Tl_rate_scaled, leave_fraction, noise_level)``; the
     config's speed PI is ``base``'s.  Rule 7 (:func:`slew_planning_margin`) first: the rules
@@ -713,10 +750,11 @@ def _derive_torque(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
     check_current_holdable(pars)  # the current limit held at standstill, else refused naming r_s
     margin, note = slew_planning_margin(pars, base)
     if margin is None:
-        return _derive_torque_rules(pars, noise, base, tc)
-    out = _derive_torque_rules(pars, noise, dataclasses.replace(base, planning_modulation_margin=margin), tc)
+        return _derive_torque_rules(pars, noise, base, tc, rest_rule)
+    out = _derive_torque_rules(pars, noise, dataclasses.replace(base, planning_modulation_margin=margin), tc,
+                               rest_rule)
     if out[6] > MAX_NOISE_LEVEL:  # 0 without the LQR
-        plain = _derive_torque_rules(pars, noise, base, tc)
+        plain = _derive_torque_rules(pars, noise, base, tc, rest_rule)
         if plain[6] <= MAX_NOISE_LEVEL:
             note = (f"planning_modulation_margin kept: rule 7's {margin:.4g} would leave the estimation noise "
                     f"{out[6]:.3g} of the smaller LQR region's hand-back level (at most {MAX_NOISE_LEVEL:g}), "
@@ -745,9 +783,10 @@ def slew_planning_margin(pars: DrivePars, base: ControllerConfig) -> tuple:
                     f"times the slew of eq. (7) (rule 7)")
 
 
-def _derive_torque_rules(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> tuple:
-    """Rules 1-3, 5 and 6 on ``base`` (:func:`_derive_torque`)."""
-    out = _derive_filter(pars, noise, base, tc)
+def _derive_torque_rules(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig,
+                         rest_rule: bool = True) -> tuple:
+    """Rules 1-3, 5, 6, 8 and 9 on ``base`` (:func:`_derive_torque`; ``rest_rule=False``: not 9)."""
+    out = _derive_filter(pars, noise, base, tc, rest_rule)
     if tc.uncertified_damping == 0 or not base.sqtoc.use_lqr or _certified(pars, out[0]):
         return out
     lqr0 = base.sqtoc.lqr
@@ -755,7 +794,8 @@ def _derive_torque_rules(pars: DrivePars, noise: float, base: ControllerConfig, 
     lqr = damped_lqr_config(pp, lqr0, tc.uncertified_damping)
     if lqr == lqr0:
         return out
-    damped = _derive_filter(pars, noise, dataclasses.replace(base, sqtoc=dataclasses.replace(base.sqtoc, lqr=lqr)), tc)
+    damped = _derive_filter(pars, noise, dataclasses.replace(base, sqtoc=dataclasses.replace(base.sqtoc, lqr=lqr)), tc,
+                            rest_rule)
     if _certified(pars, damped[0]):  # the damped LQR's filter fits the capture after all: keep the weights
         return out
     if damped[6] > MAX_NOISE_LEVEL >= out[6]:  # the damped LQR's smaller region would refuse the drive
@@ -767,8 +807,10 @@ def _derive_torque_rules(pars: DrivePars, noise: float, base: ControllerConfig, 
     return (damped[0], damped[1] + (note,)) + tuple(damped[2:])
 
 
-def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig) -> tuple:
-    """Rules 1-3 and 5 of the module docstring on ``base``'s LQR weights (as :func:`_derive_torque`)."""
+def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig,
+                   rest_rule: bool = True) -> tuple:
+    """Rules 1-3, 5, 8 and (``rest_rule``) 9 of the module docstring on ``base``'s LQR weights (as
+    :func:`_derive_torque`)."""
     notes = []
     s_te = sigma_Te_rule(pars, noise)
     notes.append(f"sigma_Te = {s_te:.4g} Nm: {noise:g} A current noise through k_t = {torque_constant(pars):.4g} Nm/A, "
@@ -811,6 +853,25 @@ def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
         level = noise_level(pars, with_(s_tl, leave))
         notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (a slower load estimate) so "
                      f"that the estimation noise fills {level:.3g} (target {target:.3g}) of the hand-back level")
+    rest = load_torque_noise(pars, with_(s_tl, leave))
+    if rest_rule and rest > tc.rest_load_torque:  # rule 9: the load estimate's noise in the torque held at rest
+        s_hi = s_tl
+        lo, hi = tc.min_load_rate_fraction * s_tl0, s_tl
+        if load_torque_noise(pars, with_(lo, leave)) > tc.rest_load_torque:
+            s_tl = lo
+        else:
+            for _ in range(40):
+                mid = math.sqrt(lo * hi)
+                if load_torque_noise(pars, with_(mid, leave)) <= tc.rest_load_torque:
+                    lo = mid
+                else:
+                    hi = mid
+            s_tl = lo
+        rest = load_torque_noise(pars, with_(s_tl, leave))
+        level = noise_level(pars, with_(s_tl, leave)) if use_lqr else 0.0
+        notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_hi:.4g} (a slower load estimate) so "
+                     f"that the load estimate's noise in the torque held at rest is {100 * rest:.3g} % of x0_hat "
+                     f"(at most {100 * tc.rest_load_torque:.3g} %, rule 9)")
     cc = dataclasses.replace(with_(s_tl, leave), current_noise=noise)
     nominal = nominal_current_noise(pars)
     gain = min(base.current_filter_gain, current_gain_for_noise(noise, nominal))
@@ -830,6 +891,14 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
     cc, notes, s_te, s_tl, s_tl0, leave, level = _derive_torque(pars, noise, base, tc)
     notes = list(notes)
     f_n, zeta, rate, req, refusal, enc = derive_speed_pi(pars, cc, tc)
+    if refusal is not None and any("rule 9" in n for n in notes):
+        # rule 9's slower load estimate must not cost the drive its speed mode: without it, if that derives a PI
+        plain = _derive_torque(pars, noise, base, tc, rest_rule=False)
+        pi = derive_speed_pi(pars, plain[0], tc)
+        if pi[4] is None:
+            cc, notes, s_te, s_tl, s_tl0, leave, level = plain
+            notes = list(notes) + [f"rule 9 not applied: its slower load estimate leaves speed mode no PI ({refusal})"]
+            f_n, zeta, rate, req, refusal, enc = pi
     f_max = tc.f_n_ratio * pars.abstract.f_c
     if refusal is None:
         cc = dataclasses.replace(cc, speed=dataclasses.replace(cc.speed, f_n=f_n, zeta=zeta))
@@ -919,9 +988,11 @@ def torque_mode_config(pars: DrivePars, base: ControllerConfig | None = None,
                        noise: float = TABLE1_NOISE) -> ControllerConfig:
     """:func:`default_controller_config` without the speed PI's derivation (rule 4): the
     derived filter noise model and LQR hand-back level, ``base``'s speed PI.  Every field a
-    torque-mode check reads (Kalman, LQR, margins, safety) is the default configuration's;
-    rule 4 is most of a derivation's cost (:func:`speed_cascade_jacobian` builds the whole
-    controller step).
+    torque-mode check reads (Kalman, LQR, margins, safety) is the default configuration's,
+    except on a drive where rule 9's slower load estimate would leave speed mode no PI: the
+    default configuration then drops rule 9 (its note says so), torque mode keeps it.  Rule 4
+    is most of a derivation's cost (:func:`speed_cascade_jacobian` builds the whole controller
+    step).
 
     Raises
     ------
