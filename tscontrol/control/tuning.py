@@ -238,8 +238,9 @@ class TuningConfig:
         was run (``benchmarks/bench_drives.py``, seed 0, before the rule) the largest
         ``|T_e|`` at rest with 0.05 A of current noise was 5.4-6.0 times this figure on the
         drives that missed the 2 % goal by it (#71, #75, #170); 0.003 leaves that goal about a
-        tenth for the rest of the loop's noise.  It lowers the load random walk on the 29 drives
-        above it (a slower load estimate).
+        tenth for the rest of the loop's noise.  It lowered the load random walk on 30 of the
+        sweep's 164 measured drives (a slower load estimate): 133 then met every goal of issue
+        16, 123 before, none lost (docs/deployment.md).
     fault_sigmas : float
         Rule 8: the current-sum check (:attr:`~tscontrol.control.safety.SafetyConfig.current_sum_tolerance`)
         accepts at least this many standard deviations of the sum of three noisy phase
