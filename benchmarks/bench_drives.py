@@ -321,6 +321,24 @@ def issue_drives():
               f"{r1:.1f} / {r2:.1f} | {cells[0]} | {cells[1]} |", flush=True)
 
 
+def _default_tuning(items):
+    """Make ``FIELD=VALUE`` (floats) the defaults of every :class:`TuningConfig` the run derives
+    with (the scenarios derive with ``TuningConfig()``); ``ValueError`` names a field that is not one."""
+    import dataclasses
+
+    import tscontrol.control.tuning as tuning
+
+    names = {f.name for f in dataclasses.fields(tuning.TuningConfig)}
+    changes = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if name not in names:
+            raise ValueError(f"{name!r} is not a field of TuningConfig")
+        changes[name] = float(value)
+    base = tuning.TuningConfig
+    tuning.TuningConfig = lambda **kw: base(**{**changes, **kw})
+
+
 def drawn_drives(n: int, seed: int = 0) -> dict:
     """``{index: DrivePars}`` of the first ``n`` draws that ``DrivePars`` accepts (the sweep's sequence)."""
     rng = np.random.default_rng(seed)
@@ -402,10 +420,15 @@ def main():
                          "compare a change in one command")
     ap.add_argument("--issue-drives", action="store_true",
                     help="the derived tuning and the standstill of Table 1 and the drives of issue 16")
+    ap.add_argument("--tuning", nargs="+", default=[], metavar="FIELD=VALUE",
+                    help="TuningConfig fields of every derived tuning of the run (e.g. uncertified_damping=0), to "
+                         "measure a rule's share in one command")
     ap.add_argument("--standstill-lines", metavar="N,N,...", default=None,
                     help="with --only: the standstill of those drives with these encoder line counts")
     ap.add_argument("--only", metavar="I,J,...", default=None, help="drive indices for --standstill-lines")
     args = ap.parse_args()
+    if args.tuning:
+        _default_tuning(args.tuning)
     if args.standstill_lines:
         if not args.only:
             ap.error("--standstill-lines needs --only")

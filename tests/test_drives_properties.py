@@ -11,12 +11,13 @@ hold on every drive yet: see the benchmark's table.)
 """
 
 import math
+import re
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from tscontrol import DrivePars, ParameterError, UnreachableReferenceError
@@ -78,6 +79,7 @@ def test_deployed_step_keeps_the_current_limit_on_drawn_drives(seed):
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seeds)
+@example(seed=181665699)  # speed mode refused for the encoder's count edge (rule 4), not for the decay
 def test_derived_tuning_meets_its_margin_or_names_why_on_drawn_drives(seed):
     from tscontrol.control.lqr import MAX_NOISE_LEVEL
     from tscontrol.control.speed import pi_gains
@@ -104,9 +106,12 @@ def test_derived_tuning_meets_its_margin_or_names_why_on_drawn_drives(seed):
             check_deployable(pars)
         return
     check_deployable(pars)
-    if t.speed_refusal is not None:
-        assert "no speed-PI f_n" in t.speed_refusal
-        with pytest.raises(ParameterError, match="no speed-PI f_n"):
+    if t.speed_refusal is not None:  # rule 4's two refusals, each named by the speed-mode check
+        from tscontrol.control.tuning import ENCODER_REFUSAL
+
+        kind = "no speed-PI f_n" if "no speed-PI f_n" in t.speed_refusal else ENCODER_REFUSAL
+        assert kind in t.speed_refusal, t.speed_refusal
+        with pytest.raises(ParameterError, match=re.escape(kind)):
             check_deployable(pars, speed_mode=True)
         return
     check_deployable(pars, speed_mode=True)

@@ -275,9 +275,11 @@ def test_rule6_damps_the_lqr_only_where_the_capture_is_not_certified():
 
 def test_rule6_settles_the_uncertified_drives_step_and_keeps_its_standstill():
     """The 30 % step of ``bench_drives.py`` on drive 67 with 0.05 A current noise: within the
-    sweep's 1.5x of its settle optimum with the damped LQR (measured 1.13x); above 4x with the
-    weights as given (measured 6.0x: the LQR takes over a swing it damps at 0.14).  At
-    standstill it stays in the LQR within 2 % of x0_hat."""
+    sweep's 1.5x of its settle optimum with the damped LQR (measured 1.13x without rule 9); above
+    4x with the weights as given and without rule 9 (measured 6.0x: the LQR takes over a swing it
+    damps at 0.14).  Rule 9's slower load estimate alone brings it within 1.5x too (1.11x: the
+    load estimate's noise no longer reaches the torque it holds).  At standstill it stays in the
+    LQR within 2 % of x0_hat."""
     from tscontrol.models.abstract import steady_state
     from tscontrol.optimal import AbstractSTPM
     from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step, run_speed_scenario
@@ -289,9 +291,11 @@ def test_rule6_settles_the_uncertified_drives_step_and_keeps_its_standstill():
     for seed in (0, 1):
         run = run_drive_step(pars, ref, duration=0.032, noise_std=0.05, seed=seed)
         assert run.settle_time() <= 1.5 * T_opt, seed
-    off = derived_controller_config(pars, config=TuningConfig(uncertified_damping=0.0))
-    run = run_drive_step(pars, ref, duration=0.032, noise_std=0.05, seed=0, controller_config=off)
-    assert run.settle_time() > 4 * T_opt
+    for tc, late_step in ((TuningConfig(uncertified_damping=0.0, rest_load_torque=1.0), True),
+                          (TuningConfig(rest_load_torque=1.0), False), (TuningConfig(uncertified_damping=0.0), False)):
+        run = run_drive_step(pars, ref, duration=0.032, noise_std=0.05, seed=0,
+                             controller_config=derived_controller_config(pars, config=tc))
+        assert (run.settle_time() > 4 * T_opt) if late_step else (run.settle_time() <= 1.5 * T_opt), tc
     run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=0.05)
     late = run.t >= 0.005
     assert np.all(run["sqtoc_mode"][late] == 5)
