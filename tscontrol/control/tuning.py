@@ -808,6 +808,21 @@ def _derive_torque_rules(pars: DrivePars, noise: float, base: ControllerConfig, 
     return (damped[0], damped[1] + (note,)) + tuple(damped[2:])
 
 
+def _largest_rate(lo: float, hi: float, ok) -> float:
+    """The largest load random walk in ``[lo, hi]`` with ``ok(rate)`` (``ok(hi)`` false), by 40 steps
+    of geometric bisection (``ok`` is monotone: a slower load estimate is less noisy); ``lo`` if
+    even ``ok(lo)`` is false."""
+    if not ok(lo):
+        return lo
+    for _ in range(40):
+        mid = math.sqrt(lo * hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningConfig,
                    rest_rule: bool = True) -> tuple:
     """Rules 1-3, 5, 8 and (``rest_rule``) 9 of the module docstring on ``base``'s LQR weights (as
@@ -840,34 +855,16 @@ def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
                      f"{level:.3g} (target {target:.3g}) of the hand-back level (at most {tc.max_leave_fraction:g}: "
                      f"the noise's mean level within the proven region c)")
     if level > target:
-        lo, hi = tc.min_load_rate_fraction * s_tl0, s_tl0
-        if noise_level(pars, with_(lo, leave)) > target:
-            s_tl = lo
-        else:
-            for _ in range(40):
-                mid = math.sqrt(lo * hi)
-                if noise_level(pars, with_(mid, leave)) <= target:
-                    lo = mid
-                else:
-                    hi = mid
-            s_tl = lo
+        s_tl = _largest_rate(tc.min_load_rate_fraction * s_tl0, s_tl0,
+                             lambda rate: noise_level(pars, with_(rate, leave)) <= target)
         level = noise_level(pars, with_(s_tl, leave))
         notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_tl0:.4g} (a slower load estimate) so "
                      f"that the estimation noise fills {level:.3g} (target {target:.3g}) of the hand-back level")
-    rest = load_torque_noise(pars, with_(s_tl, leave))
-    if rest_rule and rest > tc.rest_load_torque:  # rule 9: the load estimate's noise in the torque held at rest
+    if rest_rule and load_torque_noise(pars, with_(s_tl, leave)) > tc.rest_load_torque:
+        # rule 9: the load estimate's noise in the torque held at rest
         s_hi = s_tl
-        lo, hi = tc.min_load_rate_fraction * s_tl0, s_tl
-        if load_torque_noise(pars, with_(lo, leave)) > tc.rest_load_torque:
-            s_tl = lo
-        else:
-            for _ in range(40):
-                mid = math.sqrt(lo * hi)
-                if load_torque_noise(pars, with_(mid, leave)) <= tc.rest_load_torque:
-                    lo = mid
-                else:
-                    hi = mid
-            s_tl = lo
+        s_tl = _largest_rate(tc.min_load_rate_fraction * s_tl0, s_tl,
+                             lambda rate: load_torque_noise(pars, with_(rate, leave)) <= tc.rest_load_torque)
         rest = load_torque_noise(pars, with_(s_tl, leave))
         level = noise_level(pars, with_(s_tl, leave)) if use_lqr else 0.0
         notes.append(f"sigma_Tl_rate = {s_tl:.4g} Nm/s/sqrt(Hz): lowered from {s_hi:.4g} (a slower load estimate) so "
