@@ -89,9 +89,10 @@ def test_an_unknown_method_is_refused(pars):
         AbstractSTPM(pars, nlp_method="snopt")
 
 
-def test_building_the_sqp_prints_nothing(pars, capsys):
+def test_building_the_sqp_prints_nothing(pars, capfd):
+    # capfd: the process's file descriptors too, where a C library's banner would go
     AbstractSTPM(pars, nlp_method="sqp")
-    out, err = capsys.readouterr()
+    out, err = capfd.readouterr()
     assert out == "" and "qpOASES" not in err
 
 

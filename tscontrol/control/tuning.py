@@ -125,7 +125,8 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    (0.53 %) peaked at 2.88 % of ``x0_hat`` at standstill with 0.05 A of current noise, 1.56 %
    with the rule.  Table 1: 0.12 %, unchanged.  Where the slower load estimate would leave
    speed mode no PI (rule 4) and the rate without rule 9 would not, the default configuration
-   keeps that rate (drive 116 of the sweep); torque mode keeps rule 9 (:func:`torque_mode_config`).
+   keeps that rate (drive 116 of the sweep), in either mode; :func:`torque_mode_config`, the
+   configuration the torque-mode checks derive when they are given none, keeps rule 9 there.
 
 Only the filter's noise model, the LQR's hand-back level (and its ``x3`` weight by rule 6),
 the current observer's gain, the speed PI, the planning voltage, the current-sum tolerance and
@@ -889,11 +890,12 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
     cc, notes, s_te, s_tl, s_tl0, leave, level = _derive_torque(pars, noise, base, tc)
     notes = list(notes)
     f_n, zeta, rate, req, refusal, enc = derive_speed_pi(pars, cc, tc)
-    if refusal is not None and any("rule 9" in n for n in notes):
+    if refusal is not None:
         # rule 9's slower load estimate must not cost the drive its speed mode: without it, if that derives a PI
+        # (the same configuration where rule 9 did not apply: nothing to try)
         plain = _derive_torque(pars, noise, base, tc, rest_rule=False)
-        pi = derive_speed_pi(pars, plain[0], tc)
-        if pi[4] is None:
+        pi = derive_speed_pi(pars, plain[0], tc) if plain[0] != cc else (None,) * 6
+        if plain[0] != cc and pi[4] is None:
             cc, notes, s_te, s_tl, s_tl0, leave, level = plain
             notes = list(notes) + [f"rule 9 not applied: its slower load estimate leaves speed mode no PI ({refusal})"]
             f_n, zeta, rate, req, refusal, enc = pi
@@ -988,7 +990,8 @@ def torque_mode_config(pars: DrivePars, base: ControllerConfig | None = None,
     derived filter noise model and LQR hand-back level, ``base``'s speed PI.  Every field a
     torque-mode check reads (Kalman, LQR, margins, safety) is the default configuration's,
     except on a drive where rule 9's slower load estimate would leave speed mode no PI: the
-    default configuration then drops rule 9 (its note says so), torque mode keeps it.  Rule 4
+    default configuration (which the scenarios run in either mode) then drops rule 9 (its note
+    says so), this one keeps it.  Rule 4
     is most of a derivation's cost (:func:`speed_cascade_jacobian` builds the whole controller
     step).
 
