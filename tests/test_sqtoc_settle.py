@@ -508,3 +508,65 @@ def test_the_cli_runs_a_named_preset_and_refuses_another(capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "settle" in err[-1] and "equilibrium" in err[-1] and "paper" in err[-1]
+
+
+# ---------------------------------------------------------------- the late capture
+
+def _small_steps(pars, n, seed):
+    """Seeded steps of 0.2-2 Nm from rest with loads within +-3 Nm, inside 85 % of the range
+    (the distribution of ``benchmarks/bench_sqtoc_gap.py``'s small steps)."""
+    rng = np.random.default_rng(seed)
+    a, out = pars.abstract, []
+    while len(out) < n:
+        d = rng.uniform(-3, 3)
+        lo, hi = a.reachable_range(d)
+        x3_from = rng.uniform(0.85 * lo, 0.85 * hi)
+        step = rng.uniform(0.2, 2.0) * rng.choice([-1, 1])
+        if 0.95 * lo < x3_from + step < 0.95 * hi:
+            out.append(step_case(pars, x3_from + step, x3_from, d))
+    return out
+
+
+def test_late_capture_enters_at_the_band_corner_of_the_sampled_optimum(pars):
+    """The small step 0.828 -> 1.077 Nm (``d = -0.545`` Nm), the abstract plant's worst case
+    before ``capture_late``: the capture that takes the first swing that fits settled after 12
+    samples, one after the admissible sampled settle optimum (11).  Waiting one period longer
+    enters with more speed: 10 samples, the lower bound of every sampled loop that settles."""
+    from tscontrol.optimal import sampled_limit
+
+    ap = pars.abstract
+    x3_from, x3_ref, d = NAMED_STEPS[4]
+    case = step_case(pars, x3_ref, x3_from, d)
+    b = sampled_limit(pars, case.x_init, case.x3_ref, case.d, target="settle", M=120)
+    first = simulate_abstract(pars, case, duration=0.03, config=SQTOCConfig(capture_late=False))
+    late = simulate_abstract(pars, case, duration=0.03, config=SQTOCConfig())
+    assert round(b.T / ap.h) == 11 and round(first.time_to_band() / ap.h) == 12
+    assert round(late.time_to_band() / ap.h) == b.N_lower == 10
+    assert not late.leaves_band_after_entry() and late.max_abs_x0() <= ap.x0_hat + 1e-9
+    # the wait is one more period of the expansion, then the capture's ramp from there
+    k = int(np.flatnonzero(late.mode == MODES["capture"])[0])
+    assert late.T_e_ref[k] > late.x[k, 0] > first.T_e_ref[k]
+
+
+def test_late_capture_is_never_later_and_its_wait_stays_in_the_capture_region(pars):
+    """On 30 seeded small steps and the named steps: the late capture settles no later than the
+    capture of the first swing that fits, never leaves the band after entering it, keeps
+    ``|x0| <= x0_hat``; and every period it waits (its reference differs from the first-fit
+    capture's) is followed by a period of the capture or the LQR: on the exact plant the wait
+    never leaves the capture's region, so the capture it predicted comes."""
+    ap = pars.abstract
+    late_cfg, first_cfg = SQTOCConfig(), SQTOCConfig(capture_late=False)
+    cases = _small_steps(pars, 30, 7) + [step_case(pars, r, f, d) for f, r, d in NAMED_STEPS]
+    waits = sooner = 0
+    for c in cases:
+        late = simulate_abstract(pars, c, duration=0.03, config=late_cfg)
+        first = simulate_abstract(pars, c, duration=0.03, config=first_cfg)
+        assert late.time_to_band() <= first.time_to_band() + 1e-12, c
+        sooner += late.time_to_band() < first.time_to_band() - 1e-12
+        assert not late.leaves_band_after_entry() and late.max_abs_x0() <= ap.x0_hat + 1e-9
+        for k in np.flatnonzero(late.mode[:-1] == MODES["capture"]):
+            o = sqtoc_numeric(pars, late.x[k], c.d, c.x3_ref, late.lqr_active[k - 1] if k else 0.0, 0.0, first_cfg)
+            if o["mode"] == MODES["capture"] and o["T_e_ref"] != late.T_e_ref[k]:
+                waits += 1
+                assert late.mode[k + 1] in (MODES["capture"], MODES["lqr"]), (c, k)
+    assert waits >= 1 and sooner >= 1

@@ -93,9 +93,9 @@ class SQTOCConfig:
 
     The defaults are the settle-aware SQTOC (beyond the paper, ``docs/sqtoc.md``): Gamma ends on
     the in-band swing entry at ``settle_share = 0.95`` of the band, the band-corner capture
-    (``corner_capture``, no ramp limit) takes over as soon as the swing that follows a torque
-    ramp stays in the band, and the LQR may finish inside the capture; the predictions are
-    back-EMF-aware (``back_emf``).  Measured against the
+    (``corner_capture``, no ramp limit) takes over where the swing that follows a torque ramp
+    stays in the band and enters it soonest (``capture_late``), and the LQR may finish inside
+    the capture; the predictions are back-EMF-aware (``back_emf``).  Measured against the
     admissible sampled settle optimum and the previous default in ``docs/sqtoc.md``.
     :meth:`paper` is section 4 as printed; :meth:`equilibrium` the previous default.
 
@@ -222,6 +222,15 @@ class SQTOCConfig:
         the time-optimal law, which may fire one period of reversal there (seen on drives whose
         LQR cannot take the held ``x0`` offset at once).  Default on; without
         ``lqr_in_capture`` the top stays the LQR's (it may only enter outside the capture).
+    capture_late : bool
+        The band-corner capture waits for its soonest band entry (:func:`_late_capture`): where
+        it applies, and one more period of full actuation away from its swing's torque leaves a
+        capture that still applies and whose swing enters the ``x3`` band sooner (counted from
+        now), that period of actuation comes first.  The capture then takes over at the band
+        corner, as the sampled settle optimum does, not at the first period from which its swing
+        fits.  Default on (the abstract plant's worst case against the admissible settle optimum
+        9.09 -> 6.25 %, no case later; as deployed the same loops, ``docs/sqtoc.md``).  Only
+        with ``corner_capture``.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -244,6 +253,7 @@ class SQTOCConfig:
     saturation_aware: bool = True
     capture_speed_band: bool = True
     capture_holds_top: bool = True
+    capture_late: bool = True
 
     def __post_init__(self):
         checks = {
@@ -270,7 +280,7 @@ class SQTOCConfig:
         """The paper's SQTOC (section 4): aim at ``x3_ref`` itself, no settle capture."""
         base = cls(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
                    capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False,
-                   saturation_aware=False, capture_speed_band=False, capture_holds_top=False)
+                   saturation_aware=False, capture_speed_band=False, capture_holds_top=False, capture_late=False)
         return dataclasses.replace(base, **changes)
 
     @classmethod
@@ -696,7 +706,7 @@ def _swing_ahead(a_now, wt, cs_wt=None):
     return ca.if_else(_past_top(a_now, wt, None if cs_wt is None else c), 1.0, ahead)
 
 
-def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_off=None, w_min=None):
+def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_off=None, w_min=None, entry=False):
     """Band-corner swing capture (beyond the paper, ``docs/sqtoc.md``): ``(applies, T_sw)``.
 
     With ``x0`` held at ``x0_ss + sigma (x3_c - x3_ref)`` (``u = 0``) the point
@@ -786,7 +796,46 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_o
         # finishes (it may take over only outside the capture); with lqr_in_capture it takes
         # over wherever it may, and the capture holds on until it does
         ok = ca.logic_and(ok, ca.logic_or(ca.fabs(dlt) > TOP_SHARE * hw3, ca.fabs(q) > TOP_SHARE * hw3))
+    if entry:  # what the swing's band entry time needs (:func:`_entry_time`)
+        return ok, T_sw, (t_ramp, a_now, a_edge, ca.fabs(dlt) <= hw3)
     return ok, T_sw
+
+
+def _entry_time(ap, parts):
+    """[s] When the capture's swing enters the ``x3`` band, from the ``parts`` of
+    :func:`_corner_capture` (``entry=True``): the ramp, then the swing from the ramp's end to
+    the band edge (none where the ramp ends in the band)."""
+    t_ramp, a_now, a_edge, inside = parts
+    t_sw = (ca.asin(ca.fmin(ca.fmax(a_edge, -1.0), 1.0)) - ca.asin(a_now)) / ap.omega_c
+    return t_ramp + ca.if_else(inside, 0.0, ca.fmax(t_sw, 0.0))
+
+
+def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts, v_emf=None):
+    """The band-corner capture's torque where it waits for its soonest band entry
+    (``SQTOCConfig.capture_late``), where :func:`_corner_capture` applies now (its ``T_sw`` and
+    ``parts``, ``entry=True``).
+
+    The state after one more period of full actuation *away* from the swing's torque (the
+    expansion continued; clipped at the torque limit; exact by eq. (18)) is tested too.  If
+    the capture applies from there as well and its swing enters the ``x3`` band sooner,
+    counted from now (:func:`_entry_time`), the capture waits: the reference is that period's
+    torque.  The capture so takes over at the period whose swing enters soonest, with the most
+    speed: the band corner of the sampled settle optimum (``docs/sqtoc.md``).  ``v_emf``: the
+    back-EMF voltage ``omega_m psi_m`` of the back-EMF-aware variant (``None``: symmetric).
+    """
+    h = ap.h
+    up = T_sw < x[0]  # away from the swing's torque: up where it lies below
+    if v_emf is None:
+        u_aw = ca.if_else(up, ap.u_hat, -ap.u_hat)
+    else:
+        u_aw = ca.if_else(up, ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat), -ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat))
+    a_aw = _clip(u_aw, ca.fmin(ap.tau0 * (-ap.x0_hat - x[0]) / h, 0.0), ca.fmax(ap.tau0 * (ap.x0_hat - x[0]) / h, 0.0))
+    cs_h = (math.cos(ap.omega_c * h), math.sin(ap.omega_c * h))
+    x_next = ca.vertcat(*closed_form_response(ap, h, x, d, a_aw, cs_h))
+    ok_next, _, parts_next = _corner_capture(ap, config, hw3, x_next, x0_ss, x3_ref, d, capture_share, *cap_args,
+                                             entry=True)
+    wait = ca.logic_and(ok_next, h + _entry_time(ap, parts_next) < _entry_time(ap, parts))
+    return ca.if_else(wait, x[0] + a_aw * h / ap.tau0, T_sw)
 
 
 def sanitised_inputs(ap, x, d, x3_ref):
@@ -976,10 +1025,17 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # sigma (x3_c - x3_ref), inside the x0 band); m is the direction of motion.  Approaching
         # x3_ref with A <= W it is the swing that peaks exactly at x3_ref (then x_ss); otherwise
         # the brake at the band edge W, whose swing peaks beyond x3_ref and comes back with A <= W
-        swing, T_sw = (cut("capture", v) for v in _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share,
-                                                                  speed_halfwidth(pars),
-                                                                  capture_torque_offset(pars, config, x0_ss),
-                                                                  capture_torque_min(pars) if config.current_std else None))
+        cap_args = (speed_halfwidth(pars), capture_torque_offset(pars, config, x0_ss),
+                    capture_torque_min(pars) if config.current_std else None)
+        res = _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, *cap_args,
+                              entry=config.capture_late)
+        swing, T_sw = cut("capture", res[0]), cut("capture", res[1])
+        if config.capture_late:
+            # the wait's test is evaluated only where the capture applies (the lazy decision's
+            # capture case): the stage passes on what the entry time needs
+            parts = tuple(cut("capture", v) for v in res[2])
+            T_sw = _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts,
+                                 omega_m * pars.psi_m if config.back_emf else None)
         T_sq = ca.if_else(swing, T_sw, T_sq)
         mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
 
