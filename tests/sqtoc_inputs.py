@@ -10,7 +10,7 @@ from tscontrol.params import DrivePars
 
 
 def sqtoc_samples(pars: DrivePars, n: int, rng) -> list[np.ndarray]:
-    """``n`` random inputs ``[x (4, n), d, x3_ref, lqr_prev, omega_m (1, n)]`` of the SQTOC.
+    """``n`` random inputs ``[x (4, n), d, x3_ref, lqr_prev, omega_m, capture_prev (1, n)]`` of the SQTOC.
 
     A mixture meant to reach every mode: a quarter each of
 
@@ -55,4 +55,5 @@ def sqtoc_samples(pars: DrivePars, n: int, rng) -> list[np.ndarray]:
     X[:, k3] = scale[:, None] * rng.uniform(-2, 2, (4, k3.sum()))
     lqr_prev = (rng.uniform(0, 1, n) < 0.5).astype(float)
     omega_m = rng.uniform(-2 * np.pi * 50, 2 * np.pi * 50, n)
-    return [X, d[None, :], x3_ref[None, :], lqr_prev[None, :], omega_m[None, :]]
+    capture_prev = (rng.uniform(0, 1, n) < 0.5).astype(float)
+    return [X, d[None, :], x3_ref[None, :], lqr_prev[None, :], omega_m[None, :], capture_prev[None, :]]

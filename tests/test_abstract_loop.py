@@ -18,11 +18,11 @@ def test_mapaccum_loop_equals_a_python_loop(pars):
     f = sqtoc_function(pars)
     am = abstract_model(pars)
     x = np.array(case.x_init)
-    prev = 0.0
+    prev = cap = 0.0
     for k in range(120):
-        o = f(x, case.d, case.x3_ref, prev, 0.0)
+        o = f(x, case.d, case.x3_ref, prev, 0.0, cap)
         T = float(o[0])
-        prev = float(o[2])
+        prev, cap = float(o[2]), float(float(o[1]) == MODES["capture"])
         u = np.clip(a.tau0 * (T - x[0]) / a.h, -a.u_hat, a.u_hat)
         assert run.T_e_ref[k] == pytest.approx(T, abs=1e-9)
         assert run.u[k] == pytest.approx(u, abs=1e-6)

@@ -28,6 +28,7 @@ def setup(tmp_path_factory, table1_c):
     gen = table1_c(tmp_path_factory.mktemp("icount"))
     S = sqtoc_samples(pars, 4, np.random.default_rng(7))
     sq = [tuple(x[:, k] for x in S) for k in range(4)]
+    sq.append((np.zeros(4), 0.0, 0.0, 0.0, 0.0, 0.0))  # the decision of the drive at rest (input 4)
     mem0 = ctl.initial_memory(pars)
     nan = float("nan")
     # a valid measurement at rest and a NaN current burst (the fault path), same memory
@@ -43,9 +44,10 @@ def _check(counts, samples):
         assert c.dtype.kind == "i" and c.shape == (len(samples[name]),)
         assert np.all(c > 100)
         assert c[-1] == c[0]  # deterministic: the repeated input costs the same
-    # at rest with the latch clear the step runs an SQTOC decision (among the rest): it costs
-    # more than any decision alone (inputs 0 and 2; input 1, the safe state, runs none)
-    assert counts["controller_step"][[0, 2]].min() > counts["sqtoc"].max()
+    # at rest with the latch clear the step runs the SQTOC decision of the drive at rest among the
+    # rest: it costs more than that decision alone (step inputs 0 and 2, decision input 4; step
+    # input 1, the safe state, runs none)
+    assert counts["controller_step"][[0, 2]].min() > counts["sqtoc"][4]
 
 
 def test_harness_source_has_one_mark_per_call_and_the_fault_literals(setup):
@@ -84,9 +86,11 @@ def _sqtoc_body(gen):
 def test_generated_code_makes_fewer_libm_calls(setup):
     """Structure, not speed: no fmin/fmax or floor call is left to libm, and the trig-light
     SQTOC (before: 30 sin/cos call sites, 6 floor, 3 asin, 3 atan2) has one atan per plan (its
-    landing angle), one acos per Gamma point, no asin or atan2, and sin/cos only for the three
+    landing angle), one acos per Gamma point, no atan2, and sin/cos only for the three
     rollback cuts' rotations, one sin per shared Gamma branch and, in the settle-aware
-    default, the corner capture's two ramp ends (a sin and a cos each): 12 sin/cos."""
+    default, the corner capture's two ramp ends (a sin and a cos each): 12 sin/cos; the late
+    capture's wait (``capture_late``, only where a capture starts) adds the two ramp ends of the
+    capture one period on (16) and the four swing angles of the two entry times (4 asin)."""
     import re
 
     gen, _ = setup
@@ -95,8 +99,8 @@ def test_generated_code_makes_fewer_libm_calls(setup):
     body = _sqtoc_body(gen)
     calls = {f: len(re.findall(rf"\b{f}\(", body)) for f in ("sin", "cos", "floor", "atan2", "atan", "asin", "acos")}
     assert calls["floor"] == 0
-    assert calls["sin"] + calls["cos"] <= 12, calls
-    assert calls["atan2"] == calls["asin"] == 0, calls
+    assert calls["sin"] + calls["cos"] <= 16, calls
+    assert calls["atan2"] == 0 and calls["asin"] == 4, calls
     assert calls["atan"] == 3 and calls["acos"] == 4, calls  # one per plan / Gamma point
 
 

@@ -49,7 +49,8 @@ def test_bad_use_raises():
 
 def test_controller_and_loop_layouts_keep_the_documented_order():
     M = ctl.MEM_LAYOUT
-    assert ctl.MEM_LABELS == M.labels and ctl.N_MEM == M.size == 61
+    assert ctl.MEM_LABELS == M.labels and ctl.N_MEM == M.size == 62
+    assert M.index("capture_prev") == M.index("lqr_prev") + 1  # the two latches of the outer law
     # the covariance: its upper triangle, row by row
     assert M.labels[M.slice("P_prior")][:6] == ("P00", "P01", "P02", "P03", "P04", "P11")
     assert len(M.labels[M.slice("P_prior")]) == 15 and M.labels[M.index("P_prior") + 14] == "P44"

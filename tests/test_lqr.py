@@ -69,7 +69,7 @@ def test_takeover_region_is_safe_and_invariant(pars, x3_ref, d, rng):
     E = math.sqrt(c) * (L @ z) * (1 - 1e-9)  # e' P e = c
     X = xss[:, None] + M @ E
     f = sqtoc_function(pars).map(n)
-    out = f(X, d, x3_ref, np.ones(n), 0.0)
+    out = f(X, d, x3_ref, np.ones(n), 0.0, 0.0)
     T, mode = np.asarray(out[0]).ravel(), np.asarray(out[1]).ravel()
     assert np.all(mode == MODES["lqr"])
     assert np.all(np.abs(T) <= a.x0_hat + 1e-9)

@@ -87,8 +87,8 @@ def test_the_sqtoc_hands_over_to_the_lqr_only_inside_the_set():
         x[1] = xs[1] + a.k1 * ((x[0] - xs[0]) - a.sigma * (x[3] - xs[3]))  # the invariant of eq. (11)
         e = np.array([x[0] - xs[0], x[2], x[3] - x3_ref])
         inside = np.max(np.abs(H @ e)) <= 1.0
-        lqr = float(f(x, d, x3_ref, 0.0, 0.0)[2])
-        lqr_old = float(f_old(x, d, x3_ref, 0.0, 0.0)[2])
+        lqr = float(f(x, d, x3_ref, 0.0, 0.0, 0.0)[2])
+        lqr_old = float(f_old(x, d, x3_ref, 0.0, 0.0, 0.0)[2])
         if lqr:
             assert inside
             assert lqr_old  # the set only narrows the entry
@@ -97,7 +97,7 @@ def test_the_sqtoc_hands_over_to_the_lqr_only_inside_the_set():
             assert not inside
             n_refused += 1
         # holding (lqr_prev = 1) is not narrowed: the hysteresis keeps the LQR as before
-        assert float(f(x, d, x3_ref, 1.0, 0.0)[2]) == float(f_old(x, d, x3_ref, 1.0, 0.0)[2])
+        assert float(f(x, d, x3_ref, 1.0, 0.0, 0.0)[2]) == float(f_old(x, d, x3_ref, 1.0, 0.0, 0.0)[2])
     assert n_in > 50 and n_refused > 10
 
 

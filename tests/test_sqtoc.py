@@ -22,7 +22,8 @@ def fig4(pars):
     n = len(run.mode)
     fm = f.map(n)
     prev = np.concatenate([[0.0], run.lqr_active[:-1]])
-    out = fm(run.x[:-1].T, 0.0, -7.3, prev, 0.0)
+    cap = np.concatenate([[0.0], (run.mode[:-1] == MODES["capture"]).astype(float)])
+    out = fm(run.x[:-1].T, 0.0, -7.3, prev, 0.0, cap)
     names = f.name_out()
     res = {k: np.asarray(v) for k, v in zip(names, out)}
     return run, res
@@ -38,7 +39,7 @@ def _samples(fig4, mode):
 def test_interface(pars):
     f = sqtoc_function(pars)
     assert f.name() == "sqtoc"
-    assert f.name_in() == ["x", "d", "x3_ref", "lqr_prev", "omega_m"]
+    assert f.name_in() == ["x", "d", "x3_ref", "lqr_prev", "omega_m", "capture_prev"]
     assert f.name_out()[:3] == ["T_e_ref", "mode", "lqr_active"]
     assert {"x_e", "x_r", "x_e0", "x_r0", "x_em", "x_rm"} <= set(f.name_out())
     assert isinstance(f, ca.Function) and f.is_a("SXFunction")
@@ -276,7 +277,7 @@ def test_finite_bounded_output_over_a_large_box(pars):
     wm[380:440] = np.nan
     for cfg in (SQTOCConfig(), SQTOCConfig(back_emf=True)):
         fm = sqtoc_function(pars, cfg).map(n)
-        T, mode = (np.asarray(v).ravel() for v in fm(X, d, ref, prev, wm)[:2])
+        T, mode = (np.asarray(v).ravel() for v in fm(X, d, ref, prev, wm, prev[::-1])[:2])
         assert np.all(np.isfinite(T))
         assert np.all(np.abs(T) <= a.x0_hat * (1 + 1e-12))
         assert set(np.rint(mode).astype(int)) <= set(MODES.values())

@@ -101,14 +101,15 @@ def test_lazy_decision_on_closed_loop_states(pars, name):
     the loop), with the loop's own LQR latch: the lazy decision gives the loop's outputs; the
     states on Gamma (blended, then sliding along it with misses at rounding level) included."""
     cfg = _configs(pars)[name]
-    S = [[] for _ in range(5)]
+    S = [[] for _ in range(6)]
     modes = []
     for case in generate_cases(pars, 30, 0):
         run = simulate_abstract(pars, case, config=cfg, duration=650 * pars.h)
         n = len(run.mode)
         prev = np.r_[0.0, run.lqr_active[:-1]]
+        cap = np.r_[0.0, (run.mode[:-1] == MODES["capture"]).astype(float)]
         for k, v in enumerate((run.x[:n].T, np.full((1, n), run.d), np.full((1, n), run.x3_ref), prev[None, :],
-                               np.zeros((1, n)))):
+                               np.zeros((1, n)), cap[None, :])):
             S[k].append(v)
         modes.append(run.mode)
     S = [np.hstack(v) for v in S]
@@ -123,25 +124,30 @@ def _c_bodies(text):
 
 
 def test_generated_decision_branches(table1_c, tmp_path):
-    """The C of the decision: each stage is a function of its own behind a C branch; the LQR and
-    capture cases have no trigonometry; the prediction with ``u_e`` and its rollback (one atan,
-    the acos of Gamma at the state and at the landing) are in the ``plan_e`` stage only, and the
-    plans with ``0`` and ``-u_e`` (two atan, two acos) in the final case only."""
+    """The C of the decision: each stage is a function of its own behind a C branch; the LQR's
+    case and a capture under way have no trigonometry, a capture that starts only its wait's
+    (``capture_late``: the flow over one period is constant, the ramp's cos and sin and the swing
+    angles' asin of the capture one period on); the prediction with ``u_e`` and its rollback (one
+    atan, the acos of Gamma at the state and at the landing) are in the ``plan_e`` stage only,
+    and the plans with ``0`` and ``-u_e`` (two atan, two acos) in the final case only."""
     gen = table1_c(tmp_path / "gen")
     text = gen.source.read_text()
     text = text[: text.index("CASADI_SYMBOL_EXPORT int sqtoc(")]
     text = text[: text.index("/* ctl_")] if "/* ctl_" in text else text
     b = _c_bodies(text)
     assert {"sqtoc_stage_base", "sqtoc_stage_capture", "sqtoc_stage_plan_e", "sqtoc_case_lqr", "sqtoc_case_capture",
-            "sqtoc_case_expand", "sqtoc_case_plans", "sqtoc_if_lqr", "sqtoc_if_capture", "sqtoc_if_expand"} <= set(b)
-    for k in ("lqr", "capture", "expand"):
+            "sqtoc_case_held", "sqtoc_case_expand", "sqtoc_case_plans", "sqtoc_if_lqr", "sqtoc_if_held",
+            "sqtoc_if_capture", "sqtoc_if_expand"} <= set(b)
+    for k in ("lqr", "held", "capture", "expand"):
         assert re.search(r"\bif \(", b[f"sqtoc_if_{k}"]) and "else" in b[f"sqtoc_if_{k}"], k
 
     def calls(name, f):
         return len(re.findall(rf"\b{f}\(", b[name]))
 
-    for name in ("sqtoc_stage_base", "sqtoc_case_lqr", "sqtoc_case_capture", "sqtoc_case_expand"):
+    for name in ("sqtoc_stage_base", "sqtoc_case_lqr", "sqtoc_case_held", "sqtoc_case_expand"):
         assert all(calls(name, f) == 0 for f in ("sin", "cos", "atan", "acos", "asin", "atan2")), name
+    assert all(calls("sqtoc_case_capture", f) == 0 for f in ("atan", "acos", "atan2"))
+    assert calls("sqtoc_case_capture", "asin") == 4
     assert calls("sqtoc_stage_plan_e", "atan") == 1 and calls("sqtoc_stage_plan_e", "acos") == 2
     assert calls("sqtoc_case_plans", "atan") == 2 and calls("sqtoc_case_plans", "acos") == 2
     assert sum(calls(n, "atan") for n in b) == 3 and sum(calls(n, "acos") for n in b) == 4
@@ -150,21 +156,28 @@ def test_generated_decision_branches(table1_c, tmp_path):
 @pytest.mark.skipif(icount.tools()["x86"] is not None, reason=f"no x86 counter ({icount.tools()['x86']})")
 def test_instructions_follow_the_mode(pars, tmp_path):
     """Counted (callgrind), not timed: an LQR decision costs less than a fifth of one that needs
-    the three plans (blended, rollback), a capture less than half, an expansion less than the
-    three-plan ones."""
+    the three plans (blended, rollback), a capture under way (``capture_prev = 1``) less than
+    half, a capture that starts (its wait's test, ``capture_late``) and an expansion less than
+    the three-plan ones."""
     cfg = SQTOCConfig()
     S = sqtoc_samples(pars, 2000, np.random.default_rng(13))
     modes = np.asarray(sqtoc_function(pars, cfg)(*S)[1]).ravel().astype(int)
-    pick = {m: [tuple(x[:, k] for x in S) for k in np.flatnonzero(modes == m)[:4]] for m in MODES.values()}
+    held = S[5].ravel() > 0.5
+    keys = [m for m in MODES.values() if m != MODES["capture"]] + ["held", "start"]
+    sel = {m: modes == m for m in MODES.values()}
+    sel["held"], sel["start"] = (modes == MODES["capture"]) & held, (modes == MODES["capture"]) & ~held
+    pick = {m: [tuple(x[:, k] for x in S) for k in np.flatnonzero(sel[m])[:4]] for m in keys}
     gen = codegen.generate_controller(pars, tmp_path / "gen", sqtoc_config=cfg)
-    samples = [u for m in MODES.values() for u in pick[m]]
+    samples = [u for m in keys for u in pick[m]]
     c = icount.count_x86(gen, {"sqtoc": samples}, build_dir=tmp_path)["sqtoc"]
     per, k = {}, 0
-    for m in MODES.values():
+    for m in keys:
+        assert pick[m], m
         per[m] = c[k:k + len(pick[m])]
         k += len(pick[m])
     three = min(per[MODES["blended"]].min(), per[MODES["rollback"]].min())
     assert per[MODES["lqr"]].max() < three / 5, per
-    assert per[MODES["capture"]].max() < three / 2, per
+    assert per["held"].max() < three / 2, per
     for m in ("expansion", "saturation", "reversal"):
         assert per[MODES[m]].max() < three, (m, per)
+    assert per["start"].max() < three, per

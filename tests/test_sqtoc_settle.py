@@ -93,12 +93,12 @@ def test_presets_and_validation():
     assert SQTOCConfig.paper() == SQTOCConfig(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
                                               capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False,
                                               saturation_aware=False, capture_speed_band=False,
-                                              capture_holds_top=False)
+                                              capture_holds_top=False, capture_late=False)
     cfg = SQTOCConfig()
     assert cfg == SQTOCConfig.settle() == sqtoc_preset("settle")
     assert cfg.settle_share == 0.95 and cfg.band_aim == 0.0 and cfg.corner_capture and cfg.lqr_in_capture
     assert cfg.back_emf and cfg.estimate_std is None and cfg.lqr_band_entry and cfg.saturation_aware
-    assert cfg.capture_speed_band and cfg.capture_holds_top
+    assert cfg.capture_speed_band and cfg.capture_holds_top and cfg.capture_late and cfg.capture_hold
     assert cfg.capture_slew_periods >= 26  # more than a ramp across +-x0_hat: no ramp limit
     eq = SQTOCConfig.equilibrium()
     assert eq == sqtoc_preset("equilibrium") and eq == dataclasses.replace(SQTOCConfig.paper(), band_aim=0.05)
@@ -425,7 +425,7 @@ def test_margin_pulls_both_shares_in_and_is_nothing_without_estimation_noise(par
     for _ in range(40):
         x = _x_init(pars, x_ss[0] + rng.uniform(-3, 3) * hw[0], rng.uniform(-2, 2) * hw[2],
                     x_ss[3] + rng.uniform(-3, 3) * hw[3])
-        a, b = f(x, 0.7, -2.0, 0.0, 0.0), g(x, 0.7, -2.0, 0.0, 0.0)
+        a, b = f(x, 0.7, -2.0, 0.0, 0.0, 0.0), g(x, 0.7, -2.0, 0.0, 0.0, 0.0)  # no capture under way
         assert float(a[0]) == float(b[0]) and float(a[1]) == float(b[1])
 
 
@@ -480,7 +480,7 @@ def test_the_controller_fills_in_its_filters_margin_or_runs_without_the_capture(
     sq = deployed_sqtoc_config(pars, noisy)
     assert sq.settle_share == 0.0 and not sq.corner_capture and sq.estimate_std is None
     x = _x_init(pars, 0.0, 0.0, 0.0)
-    assert float(sqtoc_function(pars, sq)(x, 0.0, 2.0, 0.0, 0.0)[1]) != MODES["capture"]
+    assert float(sqtoc_function(pars, sq)(x, 0.0, 2.0, 0.0, 0.0, 0.0)[1]) != MODES["capture"]
     given = ControllerConfig(sqtoc=SQTOCConfig(estimate_std=0.01))  # the torque's margin is filled in
     assert deployed_sqtoc_config(pars, given) == dataclasses.replace(given.sqtoc, current_std=current_jitter_std(given))
     given = ControllerConfig(sqtoc=SQTOCConfig(estimate_std=0.01, current_std=0.0))
@@ -543,17 +543,18 @@ def test_late_capture_enters_at_the_band_corner_of_the_sampled_optimum(pars):
     assert round(b.T / ap.h) == 11 and round(first.time_to_band() / ap.h) == 12
     assert round(late.time_to_band() / ap.h) == b.N_lower == 10
     assert not late.leaves_band_after_entry() and late.max_abs_x0() <= ap.x0_hat + 1e-9
-    # the wait is one more period of the expansion, then the capture's ramp from there
-    k = int(np.flatnonzero(late.mode == MODES["capture"])[0])
-    assert late.T_e_ref[k] > late.x[k, 0] > first.T_e_ref[k]
+    # where the first-fit capture ramps back, the late one expands one more period, then captures
+    k = int(np.flatnonzero(first.mode == MODES["capture"])[0])
+    assert late.mode[k] == MODES["expansion"] and late.T_e_ref[k] > late.x[k, 0] > first.T_e_ref[k]
+    assert late.mode[k + 1] == MODES["capture"]
 
 
 def test_late_capture_is_never_later_and_its_wait_stays_in_the_capture_region(pars):
     """On 30 seeded small steps and the named steps: the late capture settles no later than the
     capture of the first swing that fits, never leaves the band after entering it, keeps
-    ``|x0| <= x0_hat``; and every period it waits (its reference differs from the first-fit
-    capture's) is followed by a period of the capture or the LQR: on the exact plant the wait
-    never leaves the capture's region, so the capture it predicted comes."""
+    ``|x0| <= x0_hat``; and every wait (a period of expansion where the first-fit capture would
+    start) ends in the capture or the LQR: on the exact plant the wait never leaves the
+    capture's region, so the capture it predicted comes."""
     ap = pars.abstract
     late_cfg, first_cfg = SQTOCConfig(), SQTOCConfig(capture_late=False)
     cases = _small_steps(pars, 30, 7) + [step_case(pars, r, f, d) for f, r, d in NAMED_STEPS]
@@ -564,9 +565,51 @@ def test_late_capture_is_never_later_and_its_wait_stays_in_the_capture_region(pa
         assert late.time_to_band() <= first.time_to_band() + 1e-12, c
         sooner += late.time_to_band() < first.time_to_band() - 1e-12
         assert not late.leaves_band_after_entry() and late.max_abs_x0() <= ap.x0_hat + 1e-9
-        for k in np.flatnonzero(late.mode[:-1] == MODES["capture"]):
+        for k in np.flatnonzero(late.mode[:-1] == MODES["expansion"]):
             o = sqtoc_numeric(pars, late.x[k], c.d, c.x3_ref, late.lqr_active[k - 1] if k else 0.0, 0.0, first_cfg)
-            if o["mode"] == MODES["capture"] and o["T_e_ref"] != late.T_e_ref[k]:
+            if o["mode"] == MODES["capture"]:  # the late capture waits here
                 waits += 1
-                assert late.mode[k + 1] in (MODES["capture"], MODES["lqr"]), (c, k)
+                j = k + 1
+                while late.mode[j] == MODES["expansion"]:
+                    j += 1
+                assert late.mode[j] in (MODES["capture"], MODES["lqr"]), (c, k)
     assert waits >= 1 and sooner >= 1
+
+
+def test_a_capture_under_way_holds_within_the_margin_free_share(pars, rng):
+    """``capture_hold`` with the Kalman filter's margin: a braked swing that peaks up to the
+    margin-free share ``capture_share`` of the band (here 1.3 and 1.7 times the pulled-in ``W``)
+    is not a capture that may start, but one under way (``capture_prev = 1``) goes on with it;
+    beyond the margin-free share it ends.  On the exact plant such a held swing stays in the
+    band until the LQR takes over (the hysteresis keeps the region invariant)."""
+    ap = pars.abstract
+    cfg = SQTOCConfig().with_estimate(pars)
+    hw = band_halfwidth(pars)
+    W = settle_margin(pars, cfg)[1] * hw[3]
+    W_hold = cfg.capture_share * hw[3]
+    assert W_hold / W > 1.7
+    am = abstract_model(pars)
+    for i in range(12):
+        d, x3_ref, m = rng.uniform(-3.0, 3.0), rng.uniform(-6.0, 6.0), rng.choice([-1.0, 1.0])
+        share = (1.3, 1.7)[i % 2]
+        psi_in = math.asin((share * W - hw[3] + W) / (W * (1 + share)))  # well inside the x3 band
+        psi = rng.uniform(psi_in, 0.45 * math.pi)
+        x, x_ss = _on_brake_swing(pars, cfg, x3_ref, d, m, psi, share)
+        assert in_band(x, x_ss, hw)[0]
+        start = sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, cfg, capture_prev=0.0)
+        held = sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, cfg, capture_prev=1.0)
+        assert start["mode"] != MODES["capture"] and held["mode"] == MODES["capture"], (i, share)
+        beyond, _ = _on_brake_swing(pars, cfg, x3_ref, d, m, psi, W_hold / W * 1.05 + 0.05)
+        assert sqtoc_numeric(pars, beyond, d, x3_ref, 0.0, 0.0, cfg, capture_prev=1.0)["mode"] != MODES["capture"]
+        # the held loop on the exact plant (dead-beat inner loop, as simulate_abstract)
+        lqr, cap = 0.0, 1.0
+        for k in range(400):
+            o = sqtoc_numeric(pars, x, d, x3_ref, lqr, 0.0, cfg, capture_prev=cap)
+            assert o["mode"] in (MODES["capture"], MODES["lqr"]), (i, k, o["mode"])
+            lqr, cap = o["lqr_active"], float(o["mode"] == MODES["capture"])
+            u = np.clip(ap.tau0 * (o["T_e_ref"] - x[0]) / ap.h, -ap.u_hat, ap.u_hat)
+            x = np.asarray(am.step(x, u, d)).ravel()
+            assert in_band(x, x_ss, hw)[0], (i, k)
+            if lqr:
+                break
+        assert lqr == 1.0, i

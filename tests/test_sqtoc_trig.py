@@ -27,9 +27,11 @@ NAMES = ["T_e_ref", "mode", "lqr_active", *PREDICTION_OUTPUTS]
 
 def _configs(pars):
     """The configurations, each with the paper's miss (``saturation_aware=False``) and the capture
-    as it was (``capture_speed_band=False``, ``capture_holds_top=False``): the reference is the
-    geometry before the rewrite, and these came later (changes of the law,
-    ``tests/test_sqtoc_saturation.py``, ``tests/test_sqtoc_capture.py``)."""
+    as it was (``capture_speed_band=False``, ``capture_holds_top=False``, ``capture_late=False``,
+    ``capture_hold=False``): the reference is the geometry before the rewrite, and these came
+    later (changes of the law, ``tests/test_sqtoc_saturation.py``, ``tests/test_sqtoc_capture.py``,
+    ``tests/test_sqtoc_settle.py``).  The reference has no ``capture_prev`` input; without the
+    capture's hysteresis it changes nothing."""
     cfgs = {
         "equilibrium": sqtoc_preset("equilibrium"),
         "settle": sqtoc_preset("settle", pars),
@@ -40,7 +42,8 @@ def _configs(pars):
                                            lqr_in_capture=False, back_emf=False),
         "settle-no-back_emf": SQTOCConfig(lqr_in_capture=False, back_emf=False),
     }
-    return {k: dataclasses.replace(v, saturation_aware=False, capture_speed_band=False, capture_holds_top=False)
+    return {k: dataclasses.replace(v, saturation_aware=False, capture_speed_band=False, capture_holds_top=False,
+                                   capture_late=False, capture_hold=False)
             for k, v in cfgs.items()}
 
 
@@ -53,7 +56,7 @@ def inputs(pars):
 
 
 def _eval(f, S):
-    out = f.map(S[0].shape[1])(*S)
+    out = f.map(S[0].shape[1])(*S[: f.n_in()])  # the reference has no capture_prev
     return {n: np.asarray(v) for n, v in zip(NAMES, out)}
 
 
@@ -72,7 +75,7 @@ def _near_boundary(f_old, S, k, eps=1e-12, tries=8, seed=0):
     """Input ``k`` lies within relative ``eps`` of a switching boundary of the old law: some
     perturbation of that size changes its mode or LQR flag."""
     rng = np.random.default_rng(seed)
-    x = [v[:, k : k + 1].copy() for v in S]
+    x = [v[:, k : k + 1].copy() for v in S[: f_old.n_in()]]
     o = f_old(*x)
     m0, l0 = float(o[1]), float(o[2])
     for _ in range(tries):
@@ -130,7 +133,7 @@ def _loop(pars, f, cases, n_steps):
     plant = abstract_model(pars).step
     z = ca.SX.sym("z", 5)
     p = ca.SX.sym("p", 2)
-    o = f(z[0:4], p[0], p[1], z[4], 0.0)
+    o = f(z[0:4], p[0], p[1], z[4], 0.0, *([0.0] * (f.n_in() - 5)))
     u = ca.fmin(ca.fmax(a.tau0 * (o[0] - z[0]) / a.h, -a.u_hat), a.u_hat)
     miss = o[NAMES.index("miss")]
     step = ca.Function("step", [z, p], [ca.vertcat(plant(z[0:4], u, p[0]), o[2]), ca.vertcat(o[1], miss[2])])

@@ -89,7 +89,7 @@ def generate_controller(
 
 
 def sqtoc_decision_function(pars: DrivePars, config=None, all_outputs: bool = False) -> ca.Function:
-    """(a) as generated: ``sqtoc(x, d, x3_ref, lqr_prev, omega_m) -> (T_e_ref, mode, lqr_active)``.
+    """(a) as generated: ``sqtoc(x, d, x3_ref, lqr_prev, omega_m, capture_prev) -> (T_e_ref, mode, lqr_active)``.
 
     The lazy SQTOC decision (:func:`tscontrol.control.sqtoc.sqtoc_lazy_function`): the
     outputs of ``sqtoc_function``'s first three, each stage evaluated only where the

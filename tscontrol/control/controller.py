@@ -88,6 +88,7 @@ MEM_LAYOUT = Layout([
     ("duty_loaded", 3, ("duty_a_loaded", "duty_b_loaded", "duty_c_loaded")),
     ("pi_integrator", 1),
     ("lqr_prev", 1),
+    ("capture_prev", 1),
     ("i_dq_pred", 2, ("i_d_pred", "i_q_pred")),
     ("fault", 1),
     ("last_tick", 1),
@@ -730,16 +731,17 @@ MODE_NONE = -1
 
 def outer_inputs(pars: DrivePars, cfg: ControllerConfig, est: Estimate, pred: Prediction, ref: Reference,
                  mem) -> dict:
-    """The outer law's inputs ``x, d, x3_ref, lqr_prev, omega_m`` (SX).
+    """The outer law's inputs ``x, d, x3_ref, lqr_prev, omega_m, capture_prev`` (SX).
 
     A new reference (a move of more than the band half-width of T_s since the last period)
-    always goes back to the time-optimal law, whatever the LQR's hysteresis says (with the
-    default ``leave_fraction`` such a step leaves the region anyway).
+    always goes back to the time-optimal law, whatever the LQR's and the capture's hysteresis
+    say (with the default ``leave_fraction`` such a step leaves the LQR's region anyway).
     """
     ref_moved = ca.fabs(ref.T_s_ref - MEM_LAYOUT.get(mem, "T_s_ref_prev")) > float(band_halfwidth(pars)[3])
     lqr_prev = ca.if_else(ref_moved, 0.0, est.lqr_prev)
+    capture_prev = ca.if_else(ref_moved, 0.0, ca.if_else(MEM_LAYOUT.get(mem, "capture_prev") > 0.5, 1.0, 0.0))
     return {"x": pred.x_abs, "d": ref.d_lim, "x3_ref": ref.T_s_ref, "lqr_prev": lqr_prev,
-            "omega_m": pred.x_next[0]}
+            "omega_m": pred.x_next[0], "capture_prev": capture_prev}
 
 
 def lqr_hold(pars: DrivePars, cfg: ControllerConfig, x, d, x3_ref, lqr_prev):
@@ -904,6 +906,7 @@ def _outputs(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate,
         x_prior=pred.x_next, P_prior=_stored_covariance(pars, cfg, pred.P_next), duty_loaded=prot.duty,
         pi_integrator=ca.if_else(off, MEM_LAYOUT.get(mem, "pi_integrator"), rf.integ_next),
         lqr_prev=ca.logic_and(law.lqr_active > 0.5, ca.logic_not(off)),
+        capture_prev=ca.logic_and(law.mode == float(SQTOC_MODES["capture"]), ca.logic_not(off)),
         i_dq_pred=pred.ptc["i_dq_next"], fault=prot.fault, last_tick=inp.tick_next, last_seq=inp.seq_next,
         valid_count=est.count_next, fault_count=prot.fault_count,
         coasting=ca.logic_not(est.valid_meas), T_s_ref_prev=rf.T_s_ref,
@@ -1098,7 +1101,7 @@ def _to_sx(obj):
 #: same result for any value, NaN and inf included.  The loaded duty cycles are boxed into
 #: ``[0, 1]`` by the PTC, and that box alone gives what the two give; the LQR flag and
 #: ``coasting`` are only compared with 0.5 (a NaN compares false, boxed to ``-1e6`` too).
-_BOX_FREE = ("duty_loaded", "lqr_prev", "coasting")
+_BOX_FREE = ("duty_loaded", "lqr_prev", "capture_prev", "coasting")
 
 
 def _law_index(safe, hold):
@@ -1241,21 +1244,21 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
     v_dc : measured dc-link voltage [V]
     ref : T_s reference [Nm] (torque mode) or load-speed reference [rad/s el.] (speed mode)
     mode : 0 torque mode, 1 speed mode
-    mem : (71,) controller memory, see ``MEM_LABELS``
+    mem : (62,) controller memory, see ``MEM_LABELS``
     tick : the PWM period counter, an integer in ``[0, 65536)`` advancing by one per period
         (modulo 2^16); a finite negative value switches the missed-period check off
     sample_seq : the ADC/encoder sample sequence number in ``[0, 65536)``, advancing with
         every new conversion; a finite negative value switches the stale-sample check off
 
     ``outer``: an outer law to use instead of the SQTOC, any Function with the SQTOC's
-    signature (inputs ``x, d, x3_ref, lqr_prev, omega_m``; outputs beginning ``T_e_ref,
+    signature (inputs ``x, d, x3_ref, lqr_prev, omega_m`` and, if it has it, ``capture_prev``; outputs beginning ``T_e_ref,
     mode, lqr_active``), for tests and experiments (not cached).
 
     Outputs
     -------
     duty : (3,) duty cycles in [0, 1], to be loaded for the *next* period (``0.5, 0.5, 0.5``,
         the zero vector, in the safe state or after a trip)
-    mem_next : (71,) memory for the next call
+    mem_next : (62,) memory for the next call
     diag : diagnostics, see ``DIAG_LABELS`` (``fault_flags``: the bits of
         ``tscontrol.control.safety.FAULT_BITS``; ``safe_state``; ``fault_count``)
     """

@@ -2,7 +2,7 @@
 
 One pure CasADi SX function, :func:`sqtoc_function`, maps the abstract state to the
 reference ``T_e*`` of the inner torque loop.  It has no internal state except the LQR
-hysteresis flag, which the caller feeds back (``lqr_prev``).  Every branch is an
+hysteresis flag and the capture's, which the caller feeds back (``lqr_prev``, ``capture_prev``).  Every branch is an
 ``if_else``; this expression graph is simulated (:mod:`tscontrol.sim.abstract_loop`) and
 tested.  :func:`sqtoc_lazy_function` is its decision (``T_e_ref, mode, lqr_active``) cut from
 the same expressions into stages behind ``casadi.Function.conditional`` cases, evaluated only
@@ -81,6 +81,9 @@ PREDICTION_OUTPUTS = (
 )
 
 _BIG = 1e6
+#: The inputs of :func:`sqtoc_function` and :func:`sqtoc_lazy_function`, in order.
+SQTOC_INPUTS = ("x", "d", "x3_ref", "lqr_prev", "omega_m", "capture_prev")
+
 #: The band-corner capture hands over to the LQR within this share of the x3 band of ``x_ss``
 #: (in ``x3`` and in ``q = x2/(k1 sigma)``): more than the swing moves in one period at its top
 #: (``omega_c h`` = 0.015 of its radius), well inside the LQR's region.
@@ -231,6 +234,14 @@ class SQTOCConfig:
         fits.  Default on (the abstract plant's worst case against the admissible settle optimum
         9.09 -> 6.25 %, no case later; as deployed the same loops, ``docs/sqtoc.md``).  Only
         with ``corner_capture``.
+    capture_hold : bool
+        Hysteresis of the band-corner capture (the ``capture_prev`` input: the capture held the
+        previous period): a capture under way goes on while its swing peaks within the
+        *margin-free* share ``capture_share`` of the band; it starts only within the share
+        pulled in by the estimate's margin (:func:`settle_margin`).  The estimate's noise then
+        does not break a capture off for a period (the time-optimal law's reversal in between
+        cost the deployed loop a period or more on 36 of 60 cases).  Without an estimate's
+        margin (the abstract plant) the two shares are equal and it changes nothing.  Default on.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -254,6 +265,7 @@ class SQTOCConfig:
     capture_speed_band: bool = True
     capture_holds_top: bool = True
     capture_late: bool = True
+    capture_hold: bool = True
 
     def __post_init__(self):
         checks = {
@@ -706,7 +718,8 @@ def _swing_ahead(a_now, wt, cs_wt=None):
     return ca.if_else(_past_top(a_now, wt, None if cs_wt is None else c), 1.0, ahead)
 
 
-def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_off=None, w_min=None, entry=False):
+def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_off=None, w_min=None, entry=False,
+                    w_hold=None):
     """Band-corner swing capture (beyond the paper, ``docs/sqtoc.md``): ``(applies, T_sw)``.
 
     With ``x0`` held at ``x0_ss + sigma (x3_c - x3_ref)`` (``u = 0``) the point
@@ -734,7 +747,9 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_o
     ``|x3_ref - x3_c|`` is at most this (the torque held stays inside its band less the
     torque's margin), both the approach's ``A`` and the brake's; the peak is held to ``min(W, 2 Wo)``
     (a brake's overshoot then comes back with ``A <= Wo``, the first case).  ``w_min``: the
-    capture does not apply where ``Wo`` is below it (:func:`capture_torque_min`).
+    capture does not apply where ``Wo`` is below it (:func:`capture_torque_min`).  ``w_hold``:
+    ``(held, W_hold)``, the peak bound is ``W_hold`` instead of ``W`` where ``held``
+    (``SQTOCConfig.capture_hold``).
     """
     h = ap.h
     W = capture_share * hw3
@@ -773,7 +788,8 @@ def _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, hq, w_o
     enters = ca.logic_or(ca.fabs(dlt) <= hw3, ca.logic_and(approach, ahead >= a_edge))
     T_sw = x0_ss - ap.sigma * off
     # the peak within the band, and (a brake) its overshoot comes back with A <= Wo: 2 Wo at most
-    ok = ca.logic_and(enters, m * peak <= ca.fmin(W, 2.0 * Wo))
+    W_peak = W if w_hold is None else ca.if_else(w_hold[0], w_hold[1], W)
+    ok = ca.logic_and(enters, m * peak <= ca.fmin(W_peak, 2.0 * Wo))
     if w_off is not None and w_min is not None:  # the torque's margin leaves the capture too little here
         ok = ca.logic_and(ok, Wo >= w_min)
     if config.capture_speed_band:
@@ -810,18 +826,21 @@ def _entry_time(ap, parts):
     return t_ramp + ca.if_else(inside, 0.0, ca.fmax(t_sw, 0.0))
 
 
-def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts, v_emf=None):
+def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts, v_emf=None,
+                  held=None):
     """The band-corner capture's torque where it waits for its soonest band entry
     (``SQTOCConfig.capture_late``), where :func:`_corner_capture` applies now (its ``T_sw`` and
     ``parts``, ``entry=True``).
 
-    The state after one more period of full actuation *away* from the swing's torque (the
+    Returns ``(T_e_ref, wait)``.  The state after one more period of full actuation *away* from the swing's torque (the
     expansion continued; clipped at the torque limit; exact by eq. (18)) is tested too.  If
     the capture applies from there as well and its swing enters the ``x3`` band sooner,
     counted from now (:func:`_entry_time`), the capture waits: the reference is that period's
     torque.  The capture so takes over at the period whose swing enters soonest, with the most
     speed: the band corner of the sampled settle optimum (``docs/sqtoc.md``).  ``v_emf``: the
     back-EMF voltage ``omega_m psi_m`` of the back-EMF-aware variant (``None``: symmetric).
+    ``held``: the capture held the previous period (``capture_prev``); a capture under way
+    never waits (the wait times the capture's start).
     """
     h = ap.h
     up = T_sw < x[0]  # away from the swing's torque: up where it lies below
@@ -835,7 +854,9 @@ def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args,
     ok_next, _, parts_next = _corner_capture(ap, config, hw3, x_next, x0_ss, x3_ref, d, capture_share, *cap_args,
                                              entry=True)
     wait = ca.logic_and(ok_next, h + _entry_time(ap, parts_next) < _entry_time(ap, parts))
-    return ca.if_else(wait, x[0] + a_aw * h / ap.tau0, T_sw)
+    if held is not None:
+        wait = ca.logic_and(wait, ca.logic_not(held))
+    return ca.if_else(wait, x[0] + a_aw * h / ap.tau0, T_sw), wait
 
 
 def sanitised_inputs(ap, x, d, x3_ref):
@@ -876,7 +897,8 @@ def lqr_law(pars: DrivePars, lqr_config: LQRConfig, x, x3_ref, x0_ss):
     return level, lq.c_expr(x0_ss), T_lqr
 
 
-def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_prev, omega_m, cut=None):
+def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_prev, omega_m, cut=None,
+                      capture_prev=None):
     """SX expressions of the SQTOC; returns a dict (see :func:`sqtoc_function`).
 
     ``cut``: ``None`` (one SX graph, :func:`sqtoc_function`) or a :class:`_Cuts` that
@@ -889,6 +911,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     # references beyond the holdable range are clipped to it (eq. (14))
     x, d, x3_ref, x3_lo, x3_hi = (cut("base", v) for v in sanitised_inputs(ap, x, d, x3_ref))
     lqr_prev = cut("base", ca.if_else(lqr_prev > 0.5, 1.0, 0.0))
+    capture_prev = cut("base", ca.if_else(capture_prev > 0.5, 1.0, 0.0)) if capture_prev is not None else ca.SX(0.0)
     omega_m = cut("base", _sanitise(omega_m, 1e5))
 
     x0_ss = cut("base", steady_state(ap, x3_ref, d)[0])
@@ -1027,17 +1050,26 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # the brake at the band edge W, whose swing peaks beyond x3_ref and comes back with A <= W
         cap_args = (speed_halfwidth(pars), capture_torque_offset(pars, config, x0_ss),
                     capture_torque_min(pars) if config.current_std else None)
+        hold = (capture_prev, config.capture_share * hw3) if config.capture_hold else None
         res = _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, *cap_args,
-                              entry=config.capture_late)
+                              entry=config.capture_late, w_hold=hold)
         swing, T_sw = cut("capture", res[0]), cut("capture", res[1])
+        held = None
         if config.capture_late:
-            # the wait's test is evaluated only where the capture applies (the lazy decision's
-            # capture case): the stage passes on what the entry time needs
+            # the wait's test is evaluated only where a capture would start (the lazy decision's
+            # capture case; a capture under way, ``held``, never waits): the stage passes on
+            # what the entry time needs
             parts = tuple(cut("capture", v) for v in res[2])
-            T_sw = _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts,
-                                 omega_m * pars.psi_m if config.back_emf else None)
-        T_sq = ca.if_else(swing, T_sw, T_sq)
-        mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
+            held = cut("capture", ca.logic_and(res[0], capture_prev))
+            T_wait, wait = _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts,
+                                         omega_m * pars.psi_m if config.back_emf else None, capture_prev)
+            # the wait: one more period of expansion
+            mode_wait = ca.if_else(wait, MODES["expansion"], MODES["capture"])
+            T_sq = ca.if_else(held, T_sw, ca.if_else(swing, T_wait, T_sq))
+            mode_sq = ca.if_else(held, MODES["capture"], ca.if_else(swing, mode_wait, mode_sq))
+        else:
+            T_sq = ca.if_else(swing, T_sw, T_sq)
+            mode_sq = ca.if_else(swing, MODES["capture"], mode_sq)
 
     # 7. LQR takeover with hysteresis (level, T_lqr: lqr_law above)
     enter = level <= c_in
@@ -1078,6 +1110,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # the decisions the lazy decision branches on (symbols there; not outputs)
         "_active": active,
         "_swing": swing if delta is not None else None,
+        "_held": held if delta is not None and config.corner_capture else None,
         "_expand": expand,
     }
 
@@ -1098,6 +1131,9 @@ def sqtoc_function(pars: DrivePars, config: SQTOCConfig | None = None) -> ca.Fun
         1 if the LQR was active at the previous sample, else 0 (the hysteresis memory).
     omega_m : scalar
         Motor electrical speed [rad/s]; used only with ``SQTOCConfig(back_emf=True)``.
+    capture_prev : scalar
+        1 if the band-corner capture produced the previous sample's reference (``mode ==
+        MODES["capture"]``), else 0: the capture's hysteresis memory (``SQTOCConfig.capture_hold``).
 
     Outputs
     -------
@@ -1118,13 +1154,14 @@ def sqtoc_function(pars: DrivePars, config: SQTOCConfig | None = None) -> ca.Fun
     x3_ref = ca.SX.sym("x3_ref")
     lqr_prev = ca.SX.sym("lqr_prev")
     omega_m = ca.SX.sym("omega_m")
-    ex = sqtoc_expressions(pars, config, x, d, x3_ref, lqr_prev, omega_m)
+    capture_prev = ca.SX.sym("capture_prev")
+    ex = sqtoc_expressions(pars, config, x, d, x3_ref, lqr_prev, omega_m, capture_prev=capture_prev)
     names = ["T_e_ref", "mode", "lqr_active", *PREDICTION_OUTPUTS]
     return ca.Function(
         "sqtoc",
-        [x, d, x3_ref, lqr_prev, omega_m],
+        [x, d, x3_ref, lqr_prev, omega_m, capture_prev],
         [ex[n] for n in names],
-        ["x", "d", "x3_ref", "lqr_prev", "omega_m"],
+        list(SQTOC_INPUTS),
         names,
     )
 
@@ -1173,9 +1210,11 @@ def _lazy_steps(config: SQTOCConfig, cuts: _Cuts, decisions: dict) -> list:
     """The stages of the lazy decision, in order: ``(group, decision)``; after each stage's
     group the ``decision`` (a key of ``decisions``; ``None``: none) ends the evaluation where it is 1."""
     capture = "capture" in cuts.groups
-    active, swing, expand = (k if k in decisions else None for k in ("lqr", "capture", "expand"))
+    active, swing, expand, held = (k if k in decisions else None for k in ("lqr", "capture", "expand", "held"))
     if capture and not config.lqr_in_capture:  # the LQR's entry needs the capture's test
         steps = [("base", None), ("capture", active), (None, swing)]
+    elif capture and held is not None:  # a capture under way first (no wait's test), then one that starts
+        steps = [("base", active), ("capture", held), (None, swing)]
     else:
         steps = [("base", active)] + ([("capture", swing)] if capture else [])
     return steps + [("plan_e", expand), ("plan_rest", None)]
@@ -1183,7 +1222,7 @@ def _lazy_steps(config: SQTOCConfig, cuts: _Cuts, decisions: dict) -> list:
 
 @lru_cache(maxsize=32)
 def sqtoc_lazy_function(pars: DrivePars, config: SQTOCConfig | None = None) -> ca.Function:
-    """The SQTOC decision evaluated lazily: ``sqtoc(x, d, x3_ref, lqr_prev, omega_m) ->
+    """The SQTOC decision evaluated lazily: ``sqtoc(x, d, x3_ref, lqr_prev, omega_m, capture_prev) ->
     (T_e_ref, mode, lqr_active)``, the first three outputs of :func:`sqtoc_function`.
 
     An MX Function of SX stages and ``casadi.Function.conditional`` cases (C branches in the
@@ -1205,14 +1244,16 @@ def sqtoc_lazy_function(pars: DrivePars, config: SQTOCConfig | None = None) -> c
     test comes before the LQR's entry, which needs it.
     """
     config = config or SQTOCConfig()
-    raw = [ca.SX.sym("x", 4), ca.SX.sym("d"), ca.SX.sym("x3_ref"), ca.SX.sym("lqr_prev"), ca.SX.sym("omega_m")]
-    names_in = ["x", "d", "x3_ref", "lqr_prev", "omega_m"]
+    raw = [ca.SX.sym("x", 4), ca.SX.sym("d"), ca.SX.sym("x3_ref"), ca.SX.sym("lqr_prev"), ca.SX.sym("omega_m"),
+           ca.SX.sym("capture_prev")]
+    names_in = list(SQTOC_INPUTS)
     names_out = ["T_e_ref", "mode", "lqr_active"]
     cuts = _Cuts()
-    ex = sqtoc_expressions(pars, config, *raw, cut=cuts)
+    ex = sqtoc_expressions(pars, config, *raw[:5], cut=cuts, capture_prev=raw[5])
     outs = [ex[n] for n in names_out]
     decisions = {}
-    for k, v in (("lqr", ex.get("_active")), ("capture", ex.get("_swing")), ("expand", ex.get("_expand"))):
+    for k, v in (("lqr", ex.get("_active")), ("capture", ex.get("_swing")), ("expand", ex.get("_expand")),
+                 ("held", ex.get("_held"))):
         if isinstance(v, ca.SX) and v.is_symbolic():
             decisions[k] = v
     steps = _lazy_steps(config, cuts, decisions)
@@ -1290,8 +1331,8 @@ def sqtoc_lazy_function(pars: DrivePars, config: SQTOCConfig | None = None) -> c
     return ca.Function("sqtoc", mx, level(0, [], [], mx), names_in, names_out)
 
 
-def sqtoc_numeric(pars: DrivePars, x, d, x3_ref, lqr_prev=0.0, omega_m=0.0, config=None) -> dict:
+def sqtoc_numeric(pars: DrivePars, x, d, x3_ref, lqr_prev=0.0, omega_m=0.0, config=None, capture_prev=0.0) -> dict:
     """Evaluate the SQTOC once and return a dict of numpy values (for tests and plots)."""
     f = sqtoc_function(pars, config)
-    out = f(x=np.asarray(x, float), d=d, x3_ref=x3_ref, lqr_prev=lqr_prev, omega_m=omega_m)
+    out = f(x=np.asarray(x, float), d=d, x3_ref=x3_ref, lqr_prev=lqr_prev, omega_m=omega_m, capture_prev=capture_prev)
     return {k: (np.asarray(v).ravel() if v.numel() > 1 else float(v)) for k, v in out.items()}

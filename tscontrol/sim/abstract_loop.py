@@ -142,14 +142,14 @@ class AbstractRun:
 def step_function(
     pars: DrivePars, plant_pars: DrivePars, config: SQTOCConfig, delay: bool, jit: bool = False, compensate: bool = True
 ) -> ca.Function:
-    """One period: ``(z, p) -> (z_next, y)`` with ``z = [x(4), T_pending, lqr_prev]``,
+    """One period: ``(z, p) -> (z_next, y)`` with ``z = [x(4), T_pending, lqr_prev, capture_prev]``,
     ``p = [d, x3_ref]`` and ``y = [T_e_ref, u, mode, lqr_active]``."""
     ap = plant_pars.abstract
     sq = sqtoc_function(pars, config)
     plant = abstract_model(plant_pars).step
-    z = ca.SX.sym("z", 6)
+    z = ca.SX.sym("z", 7)
     p = ca.SX.sym("p", 2)
-    x, T_pend, lqr_prev = z[0:4], z[4], z[5]
+    x, T_pend, lqr_prev, capture_prev = z[0:4], z[4], z[5], z[6]
     d, x3_ref = p[0], p[1]
     omega_m = 0.0 * x[2]  # the abstract model carries no absolute speed
     T_apply = T_pend
@@ -169,7 +169,7 @@ def step_function(
         x_ctrl = abstract_model(pars).step(x_obs, u_model, d)
     else:
         x_ctrl = x_obs
-    out = sq(x_ctrl, d, x3_ref, lqr_prev, omega_m)
+    out = sq(x_ctrl, d, x3_ref, lqr_prev, omega_m, capture_prev)
     T_new, mode, act = out[0], out[1], out[2]
     if not delay:
         T_apply = T_new
@@ -177,7 +177,7 @@ def step_function(
     else:
         u = u_pend
     x_next = plant(x, u, d)
-    z_next = ca.vertcat(x_next, T_new, act)
+    z_next = ca.vertcat(x_next, T_new, act, ca.if_else(mode == MODES["capture"], 1.0, 0.0))
     y = ca.vertcat(T_apply, u, mode, act)
     f = ca.Function("abstract_loop_step", [z, p], [z_next, y], ["z", "p"], ["z_next", "y"])
     return jit_function(f) if jit else f
@@ -197,7 +197,7 @@ def loop_function(
     step = step_function(pars, plant_pars, config, delay, jit, compensate)
     # mapaccum wants the parameter repeated per step: wrap so that p is broadcast.
     acc = step.mapaccum("abstract_loop", n_steps, [0], [0])
-    z0 = ca.MX.sym("z0", 6)
+    z0 = ca.MX.sym("z0", 7)
     p = ca.MX.sym("p", 2)
     Z, Y = acc(z0, ca.repmat(p, 1, n_steps))
     return ca.Function("abstract_loop", [z0, p], [Z, Y], ["z0", "p"], ["Z", "Y"])
@@ -268,7 +268,7 @@ def simulate_abstract(
     if jit is None:
         jit = duration >= JIT_MIN_DURATION and have_compiler()
     F = loop_function(pars, plant_pars, config, bool(delay), n_alloc, bool(jit), bool(compensate_delay))
-    z0 = np.concatenate([x_init, [x_init[0], 0.0]])
+    z0 = np.concatenate([x_init, [x_init[0], 0.0, 0.0]])
     Z, Y = F(z0, np.array([d, x3_ref]))
     Z = np.asarray(Z)[:, :n]
     Y = np.asarray(Y)[:, :n]

@@ -7,7 +7,7 @@ One period of the loop (:attr:`DriveLoop.step_function`)::
     x_k+1    = plant_step(x_k, duty_loaded, v_dc_k, T_l_k)
     duty_loaded <- duty_new                             # takes effect at t_k+1
 
-The loop state is ``X = [x_plant (6), duty_loaded (3), controller memory (71)]``; the
+The loop state is ``X = [x_plant (6), duty_loaded (3), controller memory (62)]``; the
 per-step inputs ``u = [T_l, v_dc, noise_a, noise_b, noise_c, ref, mode, tick, sample_seq,
 theta_error, v_dc_error, skip]`` carry the load profile, the dc link, the measurement noise
 (drawn in numpy, seeded), the references, the PWM period counter and the sample number the
