@@ -234,14 +234,18 @@ class SQTOCConfig:
         fits.  Default on (the abstract plant's worst case against the admissible settle optimum
         9.09 -> 6.25 %, no case later; as deployed the same loops, ``docs/sqtoc.md``).  Only
         with ``corner_capture``.
-    capture_hold : bool
+    capture_hold : float
         Hysteresis of the band-corner capture (the ``capture_prev`` input: the capture held the
-        previous period): a capture under way goes on while its swing peaks within the
-        *margin-free* share ``capture_share`` of the band; it starts only within the share
-        pulled in by the estimate's margin (:func:`settle_margin`).  The estimate's noise then
-        does not break a capture off for a period (the time-optimal law's reversal in between
-        cost the deployed loop a period or more on 36 of 60 cases).  Without an estimate's
-        margin (the abstract plant) the two shares are equal and it changes nothing.  Default on.
+        previous period), in standard deviations of the estimate's error, the unit of
+        ``margin_sigmas``: a capture under way goes on while its swing peaks within the share of
+        the band pulled in by ``margin_sigmas - capture_hold`` of them; it starts only within the
+        share pulled in by all ``margin_sigmas`` (:func:`settle_margin`).  The default 3.0
+        (``= margin_sigmas``) holds it up to the margin-free share ``capture_share``, so that the
+        estimate's noise does not break a capture off for a period (the time-optimal law's
+        reversal in between cost the deployed loop a period or more on 36 of 60 cases; on Table
+        1's 60 deployed cases 1.0 and 2.0 measured worse, ``docs/sqtoc.md``).  0: no hysteresis.
+        Without an estimate's margin (the abstract plant) both shares are equal and it changes
+        nothing.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -265,7 +269,7 @@ class SQTOCConfig:
     capture_speed_band: bool = True
     capture_holds_top: bool = True
     capture_late: bool = True
-    capture_hold: bool = True
+    capture_hold: float = 3.0
 
     def __post_init__(self):
         checks = {
@@ -278,6 +282,7 @@ class SQTOCConfig:
             "capture_rest": self.capture_rest >= 0,
             "estimate_std": self.estimate_std is None or self.estimate_std >= 0,
             "margin_sigmas": self.margin_sigmas >= 0,
+            "capture_hold": self.capture_hold >= 0,
             "current_std": self.current_std is None or self.current_std >= 0,
         }
         for name, ok in checks.items():
@@ -1050,7 +1055,13 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         # the brake at the band edge W, whose swing peaks beyond x3_ref and comes back with A <= W
         cap_args = (speed_halfwidth(pars), capture_torque_offset(pars, config, x0_ss),
                     capture_torque_min(pars) if config.current_std else None)
-        hold = (capture_prev, config.capture_share * hw3) if config.capture_hold else None
+        hold = None
+        if config.capture_hold > 0:
+            # a capture under way goes on while its peak is within capture_hold standard deviations
+            # of the estimate's error beyond where it may start (at most the margin-free share)
+            pulled = config.capture_share - capture_share
+            widen = pulled * min(1.0, config.capture_hold / config.margin_sigmas) if config.margin_sigmas > 0 else 0.0
+            hold = (capture_prev, (capture_share + widen) * hw3)
         res = _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, *cap_args,
                               entry=config.capture_late, w_hold=hold)
         swing, T_sw = cut("capture", res[0]), cut("capture", res[1])
