@@ -1251,8 +1251,8 @@ def controller_step_function(pars: DrivePars, config: ControllerConfig | None = 
         every new conversion; a finite negative value switches the stale-sample check off
 
     ``outer``: an outer law to use instead of the SQTOC, any Function with the SQTOC's
-    signature (inputs ``x, d, x3_ref, lqr_prev, omega_m`` and, if it has it, ``capture_prev``; outputs beginning ``T_e_ref,
-    mode, lqr_active``), for tests and experiments (not cached).
+    signature (inputs ``x, d, x3_ref, lqr_prev, omega_m`` and, if it has it, ``capture_prev``;
+    outputs beginning ``T_e_ref, mode, lqr_active``), for tests and experiments (not cached).
 
     Outputs
     -------

@@ -837,8 +837,9 @@ def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args,
     (``SQTOCConfig.capture_late``), where :func:`_corner_capture` applies now (its ``T_sw`` and
     ``parts``, ``entry=True``).
 
-    Returns ``(T_e_ref, wait)``.  The state after one more period of full actuation *away* from the swing's torque (the
-    expansion continued; clipped at the torque limit; exact by eq. (18)) is tested too.  If
+    Returns ``(T_e_ref, wait)``.  The state after one more period of full actuation *away* from
+    the swing's torque (the expansion continued; clipped at the torque limit; exact by eq. (18))
+    is tested too.  If
     the capture applies from there as well and its swing enters the ``x3`` band sooner,
     counted from now (:func:`_entry_time`), the capture waits: the reference is that period's
     torque.  The capture so takes over at the period whose swing enters soonest, with the most

@@ -413,8 +413,8 @@ def noise_level(pars: DrivePars, cc: ControllerConfig) -> float:
 
 #: Memory fields that are not dynamics of the loop at rest (covariance: decoupled and
 #: convergent; counters and flags: constant or piecewise constant; adaptive states unused).
-_STATIC_MEM = ("P_prior", "lqr_prev", "capture_prev", "fault", "last_tick", "last_seq", "valid_count", "fault_count", "coasting",
-               "a_prior", "Pa_prior")
+_STATIC_MEM = ("P_prior", "lqr_prev", "capture_prev", "fault", "last_tick", "last_seq", "valid_count", "fault_count",
+               "coasting", "a_prior", "Pa_prior")
 _N_PLANT = 6
 
 
