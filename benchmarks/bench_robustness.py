@@ -25,10 +25,12 @@ For each scenario, measured on the plant's true state:
 Goal (issue 8): every case converges within 3x the optimal time, no current above 1.05 I_max.
 
     python benchmarks/bench_robustness.py [--cases 20] [--plant drive-avg] [--seed 0] [--preset robust]
+                                          [--set FIELD=VALUE ...]
 
 ``--preset robust`` / ``--preset adaptive`` run the opt-in :meth:`ControllerConfig.robust`
 or :meth:`ControllerConfig.adaptive` preset instead of the default controller (the default
-output is unchanged).  ``--nominal N`` prints instead what
+output is unchanged); ``--set`` changes fields of its ``SQTOCConfig`` (e.g. ``--set
+capture_hold=3``, the opt-in capture hysteresis).  ``--nominal N`` prints instead what
 the presets cost on the nominal plant, beside the defaults: the Fig. 4 step's time to band
 (drive-avg and drive-pwm) and the gap of N seeded cases on ``--plant`` to the full-drive STPM
 optimum to the band (as ``tscontrol compare --plant drive-avg`` measures it, 80 ms runs).
@@ -39,6 +41,7 @@ optimum to the band (as ``tscontrol compare --plant drive-avg`` measures it, 80 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 
@@ -177,6 +180,8 @@ def main():
                     help="controller configuration: the defaults, ControllerConfig.robust() or .adaptive()")
     ap.add_argument("--settled", action="store_true",
                     help="add a column: the cases that settle within the run (the medians are over those)")
+    ap.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
+                    help="change SQTOCConfig fields of the controller (e.g. capture_hold=3)")
     ap.add_argument("--nominal", type=int, default=0, metavar="N",
                     help="print the nominal cost of the robust preset on N cases instead")
     args = ap.parse_args()
@@ -184,11 +189,21 @@ def main():
         nominal_cost(DrivePars(), args.nominal, args.seed, args.plant)
         return
     cc = {"default": None, "robust": ControllerConfig.robust(), "adaptive": ControllerConfig.adaptive()}[args.preset]
+    if args.set:
+        from bench_sqtoc_gap import sqtoc_changes
+
+        try:
+            changes = sqtoc_changes(args.set)
+        except ValueError as exc:
+            ap.error(str(exc))
+        base = cc or ControllerConfig()
+        cc = dataclasses.replace(base, sqtoc=dataclasses.replace(base.sqtoc, **changes))
     pars = DrivePars()
     cases = generate_cases(pars, args.cases, args.seed)
     stpm = {}
     print(f"{args.cases} cases (seed {args.seed}) per scenario on {args.plant}, {args.duration * 1e3:.0f} ms each"
-          + (f", controller preset ControllerConfig.{args.preset}()" if cc is not None else "") + "\n")
+          + (f", controller preset ControllerConfig.{args.preset}()" if args.preset != "default" else "")
+          + (f", SQTOCConfig changes {' '.join(args.set)}" if args.set else "") + "\n")
     hw = band_halfwidth(pars)
     head = (f"{'scenario':<28}{'reach band':>11}{'settle t/T* median':>20}{'worst':>8}{'|T_s error| worst':>19}"
             f"{'max |i_s|/I_max':>17}{'within goal':>13}" + (f"{'settled':>10}" if args.settled else ""))

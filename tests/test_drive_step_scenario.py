@@ -111,12 +111,13 @@ def test_encoder_offset_commissioned(pars):
     assert bad["max_T_s_estimation_error"] > 1.0
 
 
-def test_fig4_capture_under_way_is_not_broken_off_by_the_estimates_noise(pars):
+def test_fig4_capture_under_way_is_not_broken_off_with_the_hysteresis(pars):
     """Fig. 4 on drive-pwm (the noise seed of ``examples/fig4_step.py``): without the capture's
-    hysteresis (``SQTOCConfig(capture_hold=0)``) the estimate's noise took the capture's ramp out
-    of its region for a period and the time-optimal law reversed the torque there; with it (the
-    default) the capture runs from its start to the LQR's takeover, and the step settles within
-    1.05 times the full drive's settle optimum (issue goal; measured 1.034, 1.052 without)."""
+    hysteresis (the default, ``capture_hold = 0``) the estimate's noise takes the capture's ramp
+    out of its region for a period and the time-optimal law reverses the torque there; with it
+    (``capture_hold = 3``, opt-in) the capture runs from its start to the LQR's takeover, and the
+    step settles within 1.05 times the full drive's settle optimum (issue goal; measured 1.034,
+    1.052 without)."""
     from tscontrol.cases import step_case
     from tscontrol.compare.evaluate import drive_optimum
     from tscontrol.control.controller import ControllerConfig
@@ -132,7 +133,7 @@ def test_fig4_capture_under_way_is_not_broken_off_by_the_estimates_noise(pars):
 
     T_opt, status = drive_optimum(step_case(pars, -7.3, 0.0, 0.0), pars, "settle")
     assert status == "Solve_Succeeded"
-    T_hold, breaks_hold = run(ControllerConfig())
-    T_none, breaks_none = run(ControllerConfig(sqtoc=SQTOCConfig(capture_hold=0.0)))
+    T_hold, breaks_hold = run(ControllerConfig(sqtoc=SQTOCConfig(capture_hold=3.0)))
+    T_none, breaks_none = run(ControllerConfig())
     assert breaks_hold == 0 and breaks_none >= 1
     assert T_hold < T_none and T_hold <= 1.05 * T_opt

@@ -98,7 +98,7 @@ def test_presets_and_validation():
     assert cfg == SQTOCConfig.settle() == sqtoc_preset("settle")
     assert cfg.settle_share == 0.95 and cfg.band_aim == 0.0 and cfg.corner_capture and cfg.lqr_in_capture
     assert cfg.back_emf and cfg.estimate_std is None and cfg.lqr_band_entry and cfg.saturation_aware
-    assert cfg.capture_speed_band and cfg.capture_holds_top and cfg.capture_late and cfg.capture_hold
+    assert cfg.capture_speed_band and cfg.capture_holds_top and cfg.capture_late and cfg.capture_hold == 0.0
     assert cfg.capture_slew_periods >= 26  # more than a ramp across +-x0_hat: no ramp limit
     eq = SQTOCConfig.equilibrium()
     assert eq == sqtoc_preset("equilibrium") and eq == dataclasses.replace(SQTOCConfig.paper(), band_aim=0.05)
@@ -577,13 +577,13 @@ def test_late_capture_is_never_later_and_its_wait_stays_in_the_capture_region(pa
 
 
 def test_a_capture_under_way_holds_within_the_margin_free_share(pars, rng):
-    """``capture_hold`` with the Kalman filter's margin: a braked swing that peaks up to the
+    """``capture_hold = 3`` (opt-in) with the Kalman filter's margin: a braked swing that peaks up to the
     margin-free share ``capture_share`` of the band (here 1.3 and 1.7 times the pulled-in ``W``)
     is not a capture that may start, but one under way (``capture_prev = 1``) goes on with it;
     beyond the margin-free share it ends.  On the exact plant such a held swing stays in the
     band until the LQR takes over (the hysteresis keeps the region invariant)."""
     ap = pars.abstract
-    cfg = SQTOCConfig().with_estimate(pars)
+    cfg = SQTOCConfig(capture_hold=3.0).with_estimate(pars)
     hw = band_halfwidth(pars)
     W = settle_margin(pars, cfg)[1] * hw[3]
     W_hold = cfg.capture_share * hw[3]

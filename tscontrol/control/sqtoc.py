@@ -239,13 +239,14 @@ class SQTOCConfig:
         previous period), in standard deviations of the estimate's error, the unit of
         ``margin_sigmas``: a capture under way goes on while its swing peaks within the share of
         the band pulled in by ``margin_sigmas - capture_hold`` of them; it starts only within the
-        share pulled in by all ``margin_sigmas`` (:func:`settle_margin`).  The default 3.0
-        (``= margin_sigmas``) holds it up to the margin-free share ``capture_share``, so that the
-        estimate's noise does not break a capture off for a period (the time-optimal law's
-        reversal in between cost the deployed loop a period or more on 36 of 60 cases; on Table
-        1's 60 deployed cases 1.0 and 2.0 measured worse, ``docs/sqtoc.md``).  0: no hysteresis.
-        Without an estimate's margin (the abstract plant) both shares are equal and it changes
-        nothing.
+        share pulled in by all ``margin_sigmas`` (:func:`settle_margin`).  3.0 (``=
+        margin_sigmas``) holds it up to the margin-free share ``capture_share``, so that the
+        estimate's noise does not break a capture off for a period: on Table 1 it settles the
+        deployed loop sooner (Fig. 4 on ``drive-pwm`` 1.052 -> 1.034 times its settle optimum),
+        but it is worse with a coarser encoder and under inertia and inductance errors, and on
+        the drive sweep it gains two drives and loses two (``docs/sqtoc.md``).  Default 0.0, no
+        hysteresis (opt-in).  Without an estimate's margin (the abstract plant) both shares are
+        equal and it changes nothing.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -269,7 +270,7 @@ class SQTOCConfig:
     capture_speed_band: bool = True
     capture_holds_top: bool = True
     capture_late: bool = True
-    capture_hold: float = 3.0
+    capture_hold: float = 0.0
 
     def __post_init__(self):
         checks = {
