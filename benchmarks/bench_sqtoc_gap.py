@@ -42,7 +42,7 @@ import time
 import numpy as np
 
 from tscontrol import DrivePars
-from tscontrol.cases import generate_cases, step_case
+from tscontrol.cases import generate_cases, small_step_cases
 from tscontrol.control.sqtoc import SQTOC_PRESETS, SQTOCConfig, sqtoc_preset
 from tscontrol.errors import TscontrolError
 from tscontrol.sim.abstract_loop import simulate_abstract
@@ -53,18 +53,8 @@ BASE = "equilibrium"
 
 
 def small_steps(pars: DrivePars, n: int, seed: int = 1) -> list:
-    """``n`` seeded steps of 0.2-2 Nm from rest, loads within +-3 Nm, inside 85 % of the range."""
-    rng = np.random.default_rng(seed)
-    a = pars.abstract
-    out = []
-    while len(out) < n:
-        d = rng.uniform(-3, 3)
-        lo, hi = a.reachable_range(d)
-        x3_from = rng.uniform(0.85 * lo, 0.85 * hi)
-        step = rng.uniform(0.2, 2.0) * rng.choice([-1, 1])
-        if 0.95 * lo < x3_from + step < 0.95 * hi:
-            out.append(step_case(pars, x3_from + step, x3_from, d))
-    return out
+    """``n`` seeded steps of 0.2-2 Nm from rest, loads within +-3 Nm (:func:`tscontrol.cases.small_step_cases`)."""
+    return small_step_cases(pars, n, seed)
 
 
 #: Row keys of the optima (:func:`references`), reusable across runs with ``--refs``.

@@ -16,7 +16,7 @@ import scipy.optimize as so
 import scipy.sparse as sp
 from scipy.linalg import expm
 
-from tscontrol.cases import step_case
+from tscontrol.cases import small_step_cases, step_case
 from tscontrol.control.kalman import KalmanConfig, kalman_design
 from tscontrol.control.sqtoc import (
     MODES, SQTOCConfig, estimate_std, settle_margin, sqtoc_function, sqtoc_numeric, sqtoc_preset,
@@ -512,21 +512,6 @@ def test_the_cli_runs_a_named_preset_and_refuses_another(capsys):
 
 # ---------------------------------------------------------------- the late capture
 
-def _small_steps(pars, n, seed):
-    """Seeded steps of 0.2-2 Nm from rest with loads within +-3 Nm, inside 85 % of the range
-    (the distribution of ``benchmarks/bench_sqtoc_gap.py``'s small steps)."""
-    rng = np.random.default_rng(seed)
-    a, out = pars.abstract, []
-    while len(out) < n:
-        d = rng.uniform(-3, 3)
-        lo, hi = a.reachable_range(d)
-        x3_from = rng.uniform(0.85 * lo, 0.85 * hi)
-        step = rng.uniform(0.2, 2.0) * rng.choice([-1, 1])
-        if 0.95 * lo < x3_from + step < 0.95 * hi:
-            out.append(step_case(pars, x3_from + step, x3_from, d))
-    return out
-
-
 def test_late_capture_enters_at_the_band_corner_of_the_sampled_optimum(pars):
     """The small step 0.828 -> 1.077 Nm (``d = -0.545`` Nm), the abstract plant's worst case
     before ``capture_late``: the capture that takes the first swing that fits settled after 12
@@ -557,7 +542,7 @@ def test_late_capture_is_never_later_and_its_wait_stays_in_the_capture_region(pa
     capture's region, so the capture it predicted comes."""
     ap = pars.abstract
     late_cfg, first_cfg = SQTOCConfig(), SQTOCConfig(capture_late=False)
-    cases = _small_steps(pars, 30, 7) + [step_case(pars, r, f, d) for f, r, d in NAMED_STEPS]
+    cases = small_step_cases(pars, 30, 7) + [step_case(pars, r, f, d) for f, r, d in NAMED_STEPS]
     waits = sooner = 0
     for c in cases:
         late = simulate_abstract(pars, c, duration=0.03, config=late_cfg)

@@ -155,3 +155,20 @@ def step_case(pars: DrivePars, x3_ref: float, x3_from: float = 0.0, d: float = 0
     a.check_reachable(x3_ref, d)
     x0, x1, x2, _ = steady_state(a, x3_from, d)
     return Case(seed=-1, index=-1, x_init=(x0, x1, x2, float(x3_from)), x3_ref=float(x3_ref), d=float(d), omega_l0=float(omega_l0))
+
+
+def small_step_cases(pars: DrivePars, n: int, seed: int = 1) -> list[Case]:
+    """``n`` seeded steps of 0.2-2 Nm from rest, loads within +-3 Nm, both ends inside the
+    reachable range (the start within 85 %, the reference within 95 % of it): the small-step set
+    of issue 12's goals (``benchmarks/bench_sqtoc_gap.py``; seed 1 there)."""
+    rng = np.random.default_rng(seed)
+    a = pars.abstract
+    out = []
+    while len(out) < n:
+        d = rng.uniform(-3, 3)
+        lo, hi = a.reachable_range(d)
+        x3_from = rng.uniform(0.85 * lo, 0.85 * hi)
+        step = rng.uniform(0.2, 2.0) * rng.choice([-1, 1])
+        if 0.95 * lo < x3_from + step < 0.95 * hi:
+            out.append(step_case(pars, x3_from + step, x3_from, d))
+    return out
