@@ -832,8 +832,7 @@ def _entry_time(ap, parts):
     return t_ramp + ca.if_else(inside, 0.0, ca.fmax(t_sw, 0.0))
 
 
-def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts, v_emf=None,
-                  held=None):
+def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts, v_emf=None):
     """The band-corner capture's torque where it waits for its soonest band entry
     (``SQTOCConfig.capture_late``), where :func:`_corner_capture` applies now (its ``T_sw`` and
     ``parts``, ``entry=True``).
@@ -846,8 +845,8 @@ def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args,
     torque.  The capture so takes over at the period whose swing enters soonest, with the most
     speed: the band corner of the sampled settle optimum (``docs/sqtoc.md``).  ``v_emf``: the
     back-EMF voltage ``omega_m psi_m`` of the back-EMF-aware variant (``None``: symmetric).
-    ``held``: the capture held the previous period (``capture_prev``); a capture under way
-    never waits (the wait times the capture's start).
+    The caller applies it only where no capture is under way (the wait times the capture's
+    start: :func:`sqtoc_expressions`, ``held``).
     """
     h = ap.h
     up = T_sw < x[0]  # away from the swing's torque: up where it lies below
@@ -861,8 +860,6 @@ def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args,
     ok_next, _, parts_next = _corner_capture(ap, config, hw3, x_next, x0_ss, x3_ref, d, capture_share, *cap_args,
                                              entry=True)
     wait = ca.logic_and(ok_next, h + _entry_time(ap, parts_next) < _entry_time(ap, parts))
-    if held is not None:
-        wait = ca.logic_and(wait, ca.logic_not(held))
     return ca.if_else(wait, x[0] + a_aw * h / ap.tau0, T_sw), wait
 
 
@@ -1075,7 +1072,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
             parts = tuple(cut("capture", v) for v in res[2])
             held = cut("capture", ca.logic_and(res[0], capture_prev))
             T_wait, wait = _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts,
-                                         omega_m * pars.psi_m if config.back_emf else None, capture_prev)
+                                         omega_m * pars.psi_m if config.back_emf else None)
             # the wait: one more period of expansion
             mode_wait = ca.if_else(wait, MODES["expansion"], MODES["capture"])
             T_sq = ca.if_else(held, T_sw, ca.if_else(swing, T_wait, T_sq))
