@@ -704,3 +704,21 @@ def test_the_vectorised_mtpa_currents_are_those_of_the_scalar_bisection():
         i_d, i_q = _mtpa_currents_for_torques(pars, T)
         ref = np.array([mtpa_currents_for_torque(pars, t) for t in T])
         assert np.allclose(i_d, ref[:, 0], rtol=1e-14, atol=1e-12) and np.allclose(i_q, ref[:, 1], rtol=1e-14, atol=1e-12)
+
+
+def test_shaft_damping_ignores_a_dead_beat_mode():
+    """A closed loop with an eigenvalue at 0 (a dead-beat mode, as a drawn drive's LQR may
+    give): the damping is the complex pair's, computed without a log of 0 (no warning)."""
+    import warnings
+    from types import SimpleNamespace
+
+    from tscontrol.control.lqr import shaft_damping
+
+    h, zeta, wn = 1e-4, 0.2, 2 * np.pi * 50
+    s = -zeta * wn + 1j * wn * np.sqrt(1 - zeta**2)
+    lam = np.exp(s * h)
+    A = np.zeros((3, 3))
+    A[1:, 1:] = [[lam.real, -lam.imag], [lam.imag, lam.real]]  # eigenvalues lam, conj(lam); and 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert shaft_damping(SimpleNamespace(A_cl=A), h) == pytest.approx(zeta, rel=1e-9)

@@ -205,7 +205,8 @@ def shaft_damping(design: LQRDesign, h: float) -> float:
     drives (the weights scale with the band; 0.142-0.53 over the drives of
     ``benchmarks/bench_drives.py``, median 0.143): a swing the LQR is handed keeps 41 % of its
     amplitude after one shaft period."""
-    s = np.log(np.linalg.eigvals(design.A_cl).astype(complex)) / h
+    lam = np.linalg.eigvals(design.A_cl).astype(complex)
+    s = np.log(lam[lam != 0]) / h  # an eigenvalue at 0 is a dead-beat mode, never the shaft's pair
     pair = [v for v in s if abs(v.imag) > 1e-9 * max(1.0, abs(v))]
     return float(min(-v.real / abs(v) for v in pair)) if pair else 1.0
 
