@@ -238,6 +238,20 @@ def main(argv=None):
             json.dump({"summary": summary, "rows": rows, "drive": drive_rows}, fh, indent=1)
 
 
+def capture_breaks(modes) -> int:
+    """The periods of neither the capture nor the LQR between the first capture and the LQR's
+    takeover after it (0 where no capture ran): how often a capture was broken off."""
+    from tscontrol.control.sqtoc import MODES
+
+    mo = np.rint(np.asarray(modes)).astype(int)
+    cap = np.flatnonzero(mo == MODES["capture"])
+    if not cap.size:
+        return 0
+    lqr = np.flatnonzero((mo == MODES["lqr"]) & (np.arange(len(mo)) > cap[0]))
+    seg = mo[cap[0]:lqr[0] if lqr.size else len(mo)]
+    return int(np.sum(seg != MODES["capture"]))
+
+
 def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: bool = False) -> list:
     """Time to band of each preset as deployed (Kalman filter, PTC, one-period delay, current
     noise; the settle preset with the filter's margin, as the controller fills it in) on
@@ -274,6 +288,7 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
             row[f"T_{p}"] = m["time_to_band"]
             row[f"x0_{p}"] = m["max_abs_T_e"] / pars.abstract.x0_hat
             row[f"i_s_{p}"] = m["max_i_s_ratio"]
+            row[f"breaks_{p}"] = capture_breaks(run["sqtoc_mode"])
         out.append(row)
         print(f"| {plant} | {case.index} | {case.step:+.3f} | {case.d:+.2f} | {case.omega_l0:+.1f} | "
               f"{1e3 * T_opt:.3f} | " + " | ".join(f"{1e3 * row[f'T_{p}']:.3f}" for p in names) + " |", flush=True)
@@ -290,6 +305,10 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
         fig = (f" {f4[0][f'T_{p}'] / f4[0]['T_drive_settle']:.4f} |" if f4 else "")
         print(f"| {p} | {100 * np.median(g):.2f} % | {100 * np.percentile(g, 95):.2f} % | {100 * g.max():.2f} % | "
               f"{max(r[f'x0_{p}'] for r in out):.4f} | {max(r[f'i_s_{p}'] for r in out):.4f} |{fig}")
+    for p in names:
+        n_broken = sum(1 for r in avg if r[f"breaks_{p}"] > 0)
+        print(f"\n{p}: a capture broken off (a period of neither the capture nor the LQR between a capture's start "
+              f"and the LQR's takeover) in {n_broken} of {len(avg)} drive-avg cases")
     if BASE in names:
         for p in names:
             if p == BASE:
