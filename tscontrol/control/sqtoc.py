@@ -832,6 +832,16 @@ def _entry_time(ap, parts):
     return t_ramp + ca.if_else(inside, 0.0, ca.fmax(t_sw, 0.0))
 
 
+def available_actuation(ap, v_emf=None):
+    """``(u_up, u_dn)`` [V]: the q-axis voltage that raises and lowers the torque.  Symmetric
+    ``u_hat`` (``v_emf = None``); the back-EMF-aware variant (``SQTOCConfig.back_emf``) leaves
+    ``u_hat - v_emf`` up and ``u_hat + v_emf`` down, each floored at 5 % of ``u_hat``
+    (``v_emf = omega_m psi_m``)."""
+    if v_emf is None:
+        return ap.u_hat, ap.u_hat
+    return ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat), ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat)
+
+
 def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args, T_sw, parts, v_emf=None):
     """The band-corner capture's torque where it waits for its soonest band entry
     (``SQTOCConfig.capture_late``), where :func:`_corner_capture` applies now (its ``T_sw`` and
@@ -850,10 +860,8 @@ def _late_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, cap_args,
     """
     h = ap.h
     up = T_sw < x[0]  # away from the swing's torque: up where it lies below
-    if v_emf is None:
-        u_aw = ca.if_else(up, ap.u_hat, -ap.u_hat)
-    else:
-        u_aw = ca.if_else(up, ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat), -ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat))
+    u_up, u_dn = available_actuation(ap, v_emf)
+    u_aw = ca.if_else(up, u_up, -u_dn)
     a_aw = _clip(u_aw, ca.fmin(ap.tau0 * (-ap.x0_hat - x[0]) / h, 0.0), ca.fmax(ap.tau0 * (ap.x0_hat - x[0]) / h, 0.0))
     cs_h = (math.cos(ap.omega_c * h), math.sin(ap.omega_c * h))
     x_next = ca.vertcat(*closed_form_response(ap, h, x, d, a_aw, cs_h))
@@ -939,9 +947,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     x3_aim = cut("plan_e", x3_aim)
     # available actuation (symmetric by default; back-EMF variant: the q-voltage left)
     if config.back_emf:
-        v_emf = omega_m * pars.psi_m
-        u_up = cut("plan_e", ca.fmax(ap.u_hat - v_emf, 0.05 * ap.u_hat))
-        u_dn = cut("plan_e", ca.fmax(ap.u_hat + v_emf, 0.05 * ap.u_hat))
+        u_up, u_dn = (cut("plan_e", u) for u in available_actuation(ap, omega_m * pars.psi_m))
         geo = _Geometry(ap, d, x3_aim, u_up, u_dn, delta)
     else:
         u_up = ap.u_hat
