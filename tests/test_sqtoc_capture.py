@@ -34,7 +34,9 @@ DRIVE_93 = dict(p=6, r_s=4.984326016812998, psi_m=0.16649831449857996, L_d=0.021
                 c=1053.3733824256071, h=0.00010401278026602023, v_dc=445.414416820344, I_max=12.182593469361155)
 
 NO_SPEED_BAND = dataclasses.replace(SQTOCConfig(), capture_speed_band=False)
-TOP_TO_LAW = dataclasses.replace(SQTOCConfig(), capture_holds_top=False)
+#: The top handed to the time-optimal law, as before ``capture_holds_top`` and the final arc's side
+#: rule (``final_arc``, which since keeps that law from reversing at the top as well).
+TOP_TO_LAW = dataclasses.replace(SQTOCConfig(), capture_holds_top=False, final_arc=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -130,3 +132,31 @@ def test_the_sweeps_settle_gap_sees_the_change(drive):
     assert old["settle_gaps"][2] >= 0.8
     with pytest.raises(SystemExit, match="not a scalar field"):
         _sqtoc_config(["capture_speed_bands=False"])
+
+
+#: Drive 10 of ``benchmarks/bench_drives.py`` (seed 0): the x2 band binds (``w2/(k1 sigma)`` is 0.30
+#: of the x3 band), the final arcs last 20-50 periods, so the capture cannot take them over.
+DRIVE_10 = dict(p=2, r_s=0.7426566016245935, psi_m=0.07845473328901764, L_d=0.0143312965168229,
+                L_q=0.014444290881475355, J_m=0.005408825350750501, J_l=0.006114440593727526,
+                c=286.1432463477436, h=0.00010079510023564281, v_dc=307.995864761786, I_max=116.76447636539984)
+
+
+@pytest.mark.parametrize("index", [0, 1, 3])
+def test_the_final_arc_is_followed_to_the_band(index):
+    """The rollback lands on Gamma's final-arc circle inside a period; without the split period
+    and the final arc's side (``final_arc=0``) the next plans saw the state a hair across Gamma
+    and started a second manoeuvre: 20-30 % later than the admissible settle optimum (measured
+    26.2, 19.9, 30.3 %).  With them the loop settles at that optimum."""
+    drive = DrivePars(**DRIVE_10)
+    c = generate_cases(drive, 20, seed=0)[index]
+    opt = sampled_limit(drive, c.x_init, c.x3_ref, c.d, target="settle", M=120)
+    run = simulate_abstract(drive, c, duration=0.05, config=SQTOCConfig())
+    assert run.time_to_band() <= opt.T + 0.5 * drive.h
+    assert not run.leaves_band_after_entry()
+    assert run.max_abs_x0() <= drive.abstract.x0_hat + 1e-9
+    # one manoeuvre: once the rollback is over, no second expansion or reversal before the band
+    k_in = int(round(run.entry_time() / drive.h))
+    rolled = np.flatnonzero(run.mode[:k_in] == MODES["rollback"])
+    assert rolled.size and not np.isin(run.mode[rolled[-1]:k_in], [MODES["reversal"]]).any()
+    old = simulate_abstract(drive, c, duration=0.05, config=dataclasses.replace(SQTOCConfig(), final_arc=0.0))
+    assert old.time_to_band() >= 1.15 * opt.T

@@ -149,8 +149,9 @@ def test_generated_decision_branches(table1_c, tmp_path):
     assert all(calls("sqtoc_case_capture", f) == 0 for f in ("atan", "acos", "atan2"))
     assert calls("sqtoc_case_capture", "asin") == 4
     assert calls("sqtoc_stage_plan_e", "atan") == 1 and calls("sqtoc_stage_plan_e", "acos") == 2
-    assert calls("sqtoc_case_plans", "atan") == 2 and calls("sqtoc_case_plans", "acos") == 2
-    assert sum(calls(n, "atan") for n in b) == 3 and sum(calls(n, "acos") for n in b) == 4
+    # the plans: two landings, and the final arc's landing from the state itself (SQTOCConfig.final_arc)
+    assert calls("sqtoc_case_plans", "atan") == 3 and calls("sqtoc_case_plans", "acos") == 2
+    assert sum(calls(n, "atan") for n in b) == 4 and sum(calls(n, "acos") for n in b) == 4
 
 
 @pytest.mark.skipif(icount.tools()["x86"] is not None, reason=f"no x86 counter ({icount.tools()['x86']})")

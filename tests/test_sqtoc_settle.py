@@ -80,9 +80,10 @@ def test_swing_gamma_is_the_backward_trajectory_from_the_swing_entry(pars, branc
     assert float(g(x[2])[3]) == pytest.approx(0.5 * t_ramp, rel=1e-9)
 
 
-#: The first settle preset (the swing that peaks exactly at x3_ref, within 3 periods of slew).
+#: The first settle preset (the swing that peaks exactly at x3_ref, within 3 periods of slew), as
+#: it was: without the final arc's split and side (``final_arc``), which came later.
 FIRST_SETTLE = SQTOCConfig.settle(settle_share=0.9, corner_capture=False, capture_slew_periods=3.0,
-                                  lqr_in_capture=False)
+                                  lqr_in_capture=False, final_arc=0.0)
 #: The band-corner capture alone: the LQR only at the top of the last swing.
 CAPTURE = SQTOCConfig.settle(lqr_in_capture=False)
 
@@ -93,12 +94,13 @@ def test_presets_and_validation():
     assert SQTOCConfig.paper() == SQTOCConfig(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
                                               capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False,
                                               saturation_aware=False, capture_speed_band=False,
-                                              capture_holds_top=False, capture_late=False)
+                                              capture_holds_top=False, capture_late=False, final_arc=0.0)
     cfg = SQTOCConfig()
     assert cfg == SQTOCConfig.settle() == sqtoc_preset("settle")
     assert cfg.settle_share == 0.95 and cfg.band_aim == 0.0 and cfg.corner_capture and cfg.lqr_in_capture
     assert cfg.back_emf and cfg.estimate_std is None and cfg.lqr_band_entry and cfg.saturation_aware
     assert cfg.capture_speed_band and cfg.capture_holds_top and cfg.capture_late and cfg.capture_hold == 0.0
+    assert cfg.final_arc == 0.05  # the final arc's side within 5 % of the settle band of Gamma (docs/sqtoc.md)
     assert cfg.capture_slew_periods >= 26  # more than a ramp across +-x0_hat: no ramp limit
     eq = SQTOCConfig.equilibrium()
     assert eq == sqtoc_preset("equilibrium") and eq == dataclasses.replace(SQTOCConfig.paper(), band_aim=0.05)
@@ -107,6 +109,7 @@ def test_presets_and_validation():
         sqtoc_preset("default")
     for bad in ({"settle_share": 1.0}, {"settle_share": -0.1}, {"capture_share": 0.0},
                 {"capture_periods": -1.0}, {"capture_slew_periods": 0.0}, {"band_aim": float("nan")},
+                {"final_arc": -0.01}, {"final_arc": 1.0},
                 {"settle_share": 0.0}):  # the corner capture needs settle_share > 0
         with pytest.raises(InputError):
             SQTOCConfig(**bad)

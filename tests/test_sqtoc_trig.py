@@ -28,7 +28,7 @@ NAMES = ["T_e_ref", "mode", "lqr_active", *PREDICTION_OUTPUTS]
 def _configs(pars):
     """The configurations, each with the paper's miss (``saturation_aware=False``) and the capture
     as it was (``capture_speed_band=False``, ``capture_holds_top=False``, ``capture_late=False``,
-    ``capture_hold=False``): the reference is the geometry before the rewrite, and these came
+    ``capture_hold=False``, the final arc's split and side ``final_arc=0``): the reference is the geometry before the rewrite, and these came
     later (changes of the law, ``tests/test_sqtoc_saturation.py``, ``tests/test_sqtoc_capture.py``,
     ``tests/test_sqtoc_settle.py``).  The reference has no ``capture_prev`` input; without the
     capture's hysteresis it changes nothing."""
@@ -43,7 +43,7 @@ def _configs(pars):
         "settle-no-back_emf": SQTOCConfig(lqr_in_capture=False, back_emf=False),
     }
     return {k: dataclasses.replace(v, saturation_aware=False, capture_speed_band=False, capture_holds_top=False,
-                                   capture_late=False, capture_hold=False)
+                                   capture_late=False, capture_hold=False, final_arc=0.0)
             for k, v in cfgs.items()}
 
 

@@ -234,6 +234,23 @@ class SQTOCConfig:
         fits.  Default on (the abstract plant's worst case against the admissible settle optimum
         9.09 -> 6.25 %, no case later; as deployed the same loops, ``docs/sqtoc.md``).  Only
         with ``corner_capture``.
+    final_arc : float
+        The end of the rollback (settle-aware only; 0 switches it off).  Where the rollback
+        from the state itself lands on Gamma's final-arc circle within this period
+        (:meth:`_Geometry.landing`, ``t < h``) and the blend ends at a bound of the actuation
+        (its misses are of landings a turn apart), the period's actuation is split: the
+        rollback's until the landing, the final arc's (``u_e``) for the rest, as their average
+        (the zero-order hold's).  And within ``final_arc`` times the settle half-width
+        (:func:`settle_halfwidth`) of ``Gamma_23`` the expansion's side is the final arc's,
+        ``sgn(x2)`` (Gamma's ``x2 >= 0`` branch ends with ``u = +u_hat``), not the sign of the
+        rounding-sized ``Gamma_23(x2) - x3``.  Without it the sampled loop leaves the final arc:
+        the landing falls inside a period, the next plans see the state a hair across Gamma and
+        start a second manoeuvre.  On drives whose final arc is long and whose ``x2`` band binds
+        (so the capture cannot take the final arc over) that cost 10-30 % of the settle time
+        (``docs/sqtoc.md``).  Default 0.05, a choice: the crossing seen one period after the
+        landing was 1.3 % of the settle band (drive 10 of ``benchmarks/bench_drives.py``); 0.05
+        holds that with room and is small against the band the capture needs
+        (``tests/test_sqtoc_capture.py``).
     capture_hold : float
         Hysteresis of the band-corner capture (the ``capture_prev`` input: the capture held the
         previous period), in standard deviations of the estimate's error, the unit of
@@ -271,6 +288,7 @@ class SQTOCConfig:
     capture_holds_top: bool = True
     capture_late: bool = True
     capture_hold: float = 0.0
+    final_arc: float = 0.05
 
     def __post_init__(self):
         checks = {
@@ -284,6 +302,7 @@ class SQTOCConfig:
             "estimate_std": self.estimate_std is None or self.estimate_std >= 0,
             "margin_sigmas": self.margin_sigmas >= 0,
             "capture_hold": self.capture_hold >= 0,
+            "final_arc": 0 <= self.final_arc < 1,
             "current_std": self.current_std is None or self.current_std >= 0,
         }
         for name, ok in checks.items():
@@ -298,7 +317,8 @@ class SQTOCConfig:
         """The paper's SQTOC (section 4): aim at ``x3_ref`` itself, no settle capture."""
         base = cls(back_emf=False, band_aim=0.0, settle_share=0.0, corner_capture=False,
                    capture_slew_periods=3.0, lqr_in_capture=False, lqr_band_entry=False,
-                   saturation_aware=False, capture_speed_band=False, capture_holds_top=False, capture_late=False)
+                   saturation_aware=False, capture_speed_band=False, capture_holds_top=False, capture_late=False,
+                   final_arc=0.0)
         return dataclasses.replace(base, **changes)
 
     @classmethod
@@ -959,8 +979,12 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
 
     # 1. expansion sign, eq. (33) (sign corrected: below Gamma -> expand upwards)
     g_now = geo.gamma23(x[2])
-    s = cut("plan_e", ca.if_else(g_now - x[3] > 0, 1.0,
-                                 ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0))))
+    s = ca.if_else(g_now - x[3] > 0, 1.0, ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0)))
+    final_arc = delta is not None and config.final_arc > 0
+    if final_arc:
+        # on Gamma (within final_arc of the settle band) the side is the final arc's branch
+        s = ca.if_else(ca.fabs(g_now - x[3]) <= config.final_arc * hw3, ca.if_else(x[2] >= 0, 1.0, -1.0), s)
+    s = cut("plan_e", s)
     u_e = ca.if_else(s > 0, u_up, -u_dn)
     u_r_mag = ca.if_else(s > 0, u_dn, u_up)  # magnitude of the rollback actuation -u_e
     r_hold = cut("plan_e", geo.hold_radius(s)) if config.saturation_aware else None  # once, for the three plans
@@ -1020,6 +1044,18 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
             ca.if_else(ae * s < ca.fabs(u_e) - 1e-9 * ap.u_hat, MODES["saturation"], MODES["expansion"]),
             MODES["rollback"],
         )
+    if final_arc:
+        # the rollback from the state itself lands on the final-arc circle within this period:
+        # its actuation until the landing, the final arc's for the rest (their average)
+        radii = (ap.k_u * u_r_mag / ap.omega_c, ca.if_else(s > 0, geo.ap_up.r, geo.ap_dn.r)) if geo.asym else ()
+        meet_now, phi_now, _, _ = geo.landing(x, s, *radii)
+        t_land = phi_now / ap.omega_c
+        # only where the blend found no actuation inside the range (its misses are of landings
+        # a turn apart, so it ends at a bound): elsewhere its actuation lands on Gamma itself
+        at_bound = ca.logic_or(alpha - a_lo <= 1e-3 * ap.u_hat, a_hi - alpha <= 1e-3 * ap.u_hat)
+        split = ca.logic_and(ca.logic_and(ca.logic_and(meet_now, t_land < h), ca.logic_not(expand)), at_bound)
+        a_split = (t_land * (-s * u_r_mag) + (h - t_land) * u_e) / h
+        alpha = ca.if_else(split, _clip(a_split, a_lo, a_hi), alpha)
     T_sq = x[0] + alpha * h / ap.tau0
 
     # 5. reversal: x2 drives x3 away from its reference (u_e = u_r)
