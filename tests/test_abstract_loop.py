@@ -129,14 +129,15 @@ def test_plant_mismatch_still_settles(pars):
     """5 % plant-parameter mismatch on the abstract plant (no estimator, no load estimate): the
     equilibrium preset settles; the settle-aware default keeps the torque limit and ends with
     T_s in its band, but its capture holds a model-based swing: on case 1 of these four the
-    plant comes to rest with T_e 1.15 band widths off x_ss (T_s inside), outside the LQR's
-    region, where the capture's hold is the plant's equilibrium (2 of 40 cases at 5 %;
-    ``docs/sqtoc.md``)."""
+    plant came to rest with T_e 1.15 band widths off x_ss (T_s inside), outside the LQR's
+    region, where the capture's hold is the plant's equilibrium (2 of 40 cases at 5 %).  Since
+    the final arc's split (``SQTOCConfig.final_arc``) case 1 settles; case 39 of 40 still comes
+    to rest so (``docs/sqtoc.md``), and without the split both do."""
     from tscontrol.control.sqtoc import SQTOCConfig
     from tscontrol.targets import band_halfwidth
 
     hw3 = float(band_halfwidth(pars)[3])
-    held = []
+    held, held_before = [], []
     for case in generate_cases(pars, 4, 0, mismatch=0.05):
         assert case.plant_factors
         run = simulate_abstract(pars, case, duration=0.06, config=SQTOCConfig.equilibrium())
@@ -147,4 +148,7 @@ def test_plant_mismatch_still_settles(pars):
         assert np.abs(run.x[-300:, 3] - case.x3_ref).max() <= hw3
         if not np.isfinite(run.time_to_band()):
             held.append(case.index)
-    assert held == [1]
+        before = simulate_abstract(pars, case, duration=0.06, config=SQTOCConfig(final_arc=0.0))
+        if not np.isfinite(before.time_to_band()):
+            held_before.append(case.index)
+    assert held == [] and held_before == [1]

@@ -86,15 +86,20 @@ def test_the_capture_keeps_x2_in_the_band_and_settles_at_the_optimum(drive, case
 def test_a_brake_swing_whose_x2_enters_the_band_soon_is_still_taken():
     """Drive 93, case 8: the brake swing has ``x2`` out of its band for 5 periods after the ramp
     (within ``capture_periods`` plus the ramp's time), and the capture takes it: 19 samples, the
-    admissible optimum's 19.  Refusing every swing wider than the ``x2`` band gave 30 samples
-    (measured before the rule allowed the later entry)."""
+    admissible optimum's 19, with the rollback's last period as the blend makes it
+    (``final_arc=0``).  Refusing every swing wider than the ``x2`` band gave 30 samples
+    (measured before the rule allowed the later entry).  The default splits that last period
+    at the rollback's landing (``final_arc``) and the capture that follows takes 21 samples:
+    the split's one cost seen, against 10-30 % gained on the drives whose final arc is long
+    (``test_the_final_arc_is_followed_to_the_band``, ``docs/sqtoc.md``)."""
     drive = DrivePars(**DRIVE_93)
     c = generate_cases(drive, 20, seed=0)[8]
     opt = sampled_limit(drive, c.x_init, c.x3_ref, c.d, target="settle", M=120)
-    run = simulate_abstract(drive, c, duration=0.03, config=SQTOCConfig())
-    assert run.time_to_band() <= opt.T + 0.5 * drive.h
-    err = np.abs(run.x[:-1] - run.x_ss) / band_halfwidth(drive)
-    assert np.sum((run.mode == MODES["capture"]) & (err[:, 2] > 1)) >= 3
+    for config, late in ((dataclasses.replace(SQTOCConfig(), final_arc=0.0), 0), (SQTOCConfig(), 2)):
+        run = simulate_abstract(drive, c, duration=0.03, config=config)
+        assert round(run.time_to_band() / drive.h) == round(opt.T / drive.h) + late
+        err = np.abs(run.x[:-1] - run.x_ss) / band_halfwidth(drive)
+        assert np.sum((run.mode == MODES["capture"]) & (err[:, 2] > 1)) >= 3
 
 
 def test_the_capture_holds_the_top_until_the_lqr_takes_over(drive, case):

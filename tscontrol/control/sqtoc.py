@@ -237,15 +237,16 @@ class SQTOCConfig:
     final_arc : float
         The end of the rollback (settle-aware only; 0 switches it off).  Where the rollback
         from the state itself lands on Gamma's final-arc circle within this period
-        (:meth:`_Geometry.landing`, ``t < h``) and the blend ends at a bound of the actuation
-        (its misses are of landings a turn apart), the period's actuation is split: the
-        rollback's until the landing, the final arc's (``u_e``) for the rest, as their average
-        (the zero-order hold's).  And within ``final_arc`` times the settle half-width
-        (:func:`settle_halfwidth`) of ``Gamma_23`` the expansion's side is the final arc's,
-        ``sgn(x2)`` (Gamma's ``x2 >= 0`` branch ends with ``u = +u_hat``), not the sign of the
-        rounding-sized ``Gamma_23(x2) - x3``.  Without it the sampled loop leaves the final arc:
-        the landing falls inside a period, the next plans see the state a hair across Gamma and
-        start a second manoeuvre.  On drives whose final arc is long and whose ``x2`` band binds
+        (:meth:`_Geometry.landing`, ``t < h``), the period's actuation is split: the rollback's
+        until the landing, the final arc's (``u_e``) for the rest, as their average (the
+        zero-order hold's; the blend's actuation interpolates misses that may be of landings a
+        turn apart).  And on Gamma's final arc (the Gamma point of ``x2`` off the torque limit,
+        the state within ``final_arc`` times the settle half-width :func:`settle_halfwidth` of
+        it in ``x3``, and ``sigma`` times that in ``x0``) the expansion's side is the final
+        arc's, ``sgn(x2)`` (Gamma's ``x2 >= 0`` branch ends with ``u = +u_hat``), not the sign
+        of the small ``Gamma_23(x2) - x3`` a sampled landing leaves.  Without them the sampled
+        loop leaves the final arc: the landing falls inside a period, the next plans see the
+        state a hair across Gamma and start a second manoeuvre.  On drives whose final arc is long and whose ``x2`` band binds
         (so the capture cannot take the final arc over) that cost 10-30 % of the settle time
         (``docs/sqtoc.md``).  Default 0.05, a choice: the crossing seen one period after the
         landing was 1.3 % of the settle band (drive 10 of ``benchmarks/bench_drives.py``); 0.05
@@ -617,10 +618,14 @@ class _Geometry:
 
     def gamma23(self, x2):
         """``Gamma_23(x2)`` (eq. (38); settle-aware: ending on the swing entry)."""
+        return self.gamma_point(x2)[2]
+
+    def gamma_point(self, x2):
+        """The Gamma point with abscissa ``x2``: ``(x0, x1, x3, t_go)`` (:func:`gamma_expressions`)."""
         ap_neg = self.ap_dn if self.asym else None
         if self.delta is None:
-            return gamma_expressions(self.ap_up, x2, self.x3_ref, self.d, self._branches, ap_neg)[2]
-        return settle_gamma_expressions(self.ap_up, x2, self.x3_ref, self.d, self.delta, self._branches, ap_neg)[2]
+            return gamma_expressions(self.ap_up, x2, self.x3_ref, self.d, self._branches, ap_neg)
+        return settle_gamma_expressions(self.ap_up, x2, self.x3_ref, self.d, self.delta, self._branches, ap_neg)
 
     def landing(self, x_e, s, rho_r=None, rho_c=None):
         """First landing of the rollback from ``x_e`` (u = -s u_hat) on Gamma's final-arc circle,
@@ -978,12 +983,17 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     geo._branches = tuple(tuple(cut("plan_e", v) for v in b) for b in geo._branches)
 
     # 1. expansion sign, eq. (33) (sign corrected: below Gamma -> expand upwards)
-    g_now = geo.gamma23(x[2])
+    g_pt = geo.gamma_point(x[2])
+    g_now = g_pt[2]
     s = ca.if_else(g_now - x[3] > 0, 1.0, ca.if_else(g_now - x[3] < 0, -1.0, ca.if_else(x3_aim >= x[3], 1.0, -1.0)))
     final_arc = delta is not None and config.final_arc > 0
     if final_arc:
-        # on Gamma (within final_arc of the settle band) the side is the final arc's branch
-        s = ca.if_else(ca.fabs(g_now - x[3]) <= config.final_arc * hw3, ca.if_else(x[2] >= 0, 1.0, -1.0), s)
+        # on Gamma's final arc (the Gamma point off the torque limit, the state within final_arc
+        # of the settle band of it in x3 and x0) the side is the final arc's branch
+        on_arc = ca.logic_and(ca.fabs(g_now - x[3]) <= config.final_arc * hw3,
+                              ca.fabs(g_pt[0] - x[0]) <= config.final_arc * ap.sigma * hw3)
+        on_arc = ca.logic_and(on_arc, ca.fabs(g_pt[0]) < (1.0 - 1e-9) * ap.x0_hat)
+        s = ca.if_else(on_arc, ca.if_else(x[2] >= 0, 1.0, -1.0), s)
     s = cut("plan_e", s)
     u_e = ca.if_else(s > 0, u_up, -u_dn)
     u_r_mag = ca.if_else(s > 0, u_dn, u_up)  # magnitude of the rollback actuation -u_e
@@ -1050,10 +1060,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         radii = (ap.k_u * u_r_mag / ap.omega_c, ca.if_else(s > 0, geo.ap_up.r, geo.ap_dn.r)) if geo.asym else ()
         meet_now, phi_now, _, _ = geo.landing(x, s, *radii)
         t_land = phi_now / ap.omega_c
-        # only where the blend found no actuation inside the range (its misses are of landings
-        # a turn apart, so it ends at a bound): elsewhere its actuation lands on Gamma itself
-        at_bound = ca.logic_or(alpha - a_lo <= 1e-3 * ap.u_hat, a_hi - alpha <= 1e-3 * ap.u_hat)
-        split = ca.logic_and(ca.logic_and(ca.logic_and(meet_now, t_land < h), ca.logic_not(expand)), at_bound)
+        split = ca.logic_and(ca.logic_and(meet_now, t_land < h), ca.logic_not(expand))
         a_split = (t_land * (-s * u_r_mag) + (h - t_land) * u_e) / h
         alpha = ca.if_else(split, _clip(a_split, a_lo, a_hi), alpha)
     T_sq = x[0] + alpha * h / ap.tau0
