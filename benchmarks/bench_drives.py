@@ -511,6 +511,36 @@ def _sqtoc_config(settings):
         raise SystemExit(f"bench_drives: --set: {exc}") from None
 
 
+#: The drive fields a sweep's row carries (``DrivePars`` of the drive from them).
+_PAR_FIELDS = ("p", "psi_m", "L_d", "L_q", "r_s", "J_m", "J_l", "c", "v_dc", "I_max", "h")
+
+
+def x2_band_ratio(pars: DrivePars) -> float:
+    """``w2/(k1 sigma w3)``: the ``x2`` band in ``x3`` units over the ``x3`` band (below 1 the
+    ``x2`` band binds the settle capture, :func:`tscontrol.control.sqtoc.settle_halfwidth`;
+    Table 1: 5.2)."""
+    from tscontrol.targets import band_halfwidth
+
+    w, a = band_halfwidth(pars), pars.abstract
+    return float(w[2] / (a.k1 * a.sigma) / w[3])
+
+
+def _abstract_line(rows, label):
+    """One summary line of the abstract SQTOC's settle gaps over ``rows``."""
+    sg = np.array([g for r in rows for g in r.get("settle_gaps", [])], float)
+    if not sg.size:
+        return
+    fin = sg[np.isfinite(sg)]
+    meds = np.array([np.nanmedian(r["settle_gaps"]) for r in rows
+                     if np.isfinite(np.asarray(r.get("settle_gaps", []), float)).any()])
+    print(f"  SQTOC on the abstract plant vs the admissible sampled settle optimum (M = {SETTLE_M}), {label}"
+          f"{fin.size} cases of {len(meds)} drives: mean {100 * np.mean(fin):.2f} %, median "
+          f"{100 * np.median(fin):.2f} %, p95 {100 * np.percentile(fin, 95):.1f} %, worst {100 * fin.max():.0f} %; "
+          f"over 50 %: {int(np.sum(fin > 0.5))}; "
+          f"drives whose median is within 5 %: {int(np.sum(meds <= 0.05))}, p90 of the drives' medians "
+          f"{100 * np.percentile(meds, 90):.1f} %; no settle optimum: {int(np.sum(~np.isfinite(sg)))}")
+
+
 def summary(rows, build_every, seconds, seed=None):
     """The table of a sweep (``rows``: one dict per drive, as ``--json`` writes them)."""
     refused = collections.Counter(r.get("reason", r["refused"][:70]) for r in rows if "refused" in r)
@@ -529,17 +559,14 @@ def summary(rows, build_every, seconds, seed=None):
         print(f"  failed  {n:3d}: {goal}")
     stpm_ok = [r for r in measured if "stpm_verified" in r and r["stpm_verified"].split("/")[0] == r["stpm_verified"].split("/")[1]]
     print(f"  STPM verified on every case: {len(stpm_ok)}/{len(measured)}")
-    sg = np.array([g for r in measured for g in r.get("settle_gaps", [])], float)
-    if sg.size:
-        fin = sg[np.isfinite(sg)]
-        meds = np.array([np.nanmedian(r["settle_gaps"]) for r in measured
-                         if np.isfinite(np.asarray(r.get("settle_gaps", []), float)).any()])
-        print(f"  SQTOC on the abstract plant vs the admissible sampled settle optimum (M = {SETTLE_M}), "
-              f"{fin.size} cases of {len(meds)} drives: mean {100 * np.mean(fin):.2f} %, median "
-              f"{100 * np.median(fin):.2f} %, p95 {100 * np.percentile(fin, 95):.1f} %, worst {100 * fin.max():.0f} %; "
-              f"over 50 %: {int(np.sum(fin > 0.5))}; "
-              f"drives whose median is within 5 %: {int(np.sum(meds <= 0.05))}, p90 of the drives' medians "
-              f"{100 * np.percentile(meds, 90):.1f} %; no settle optimum: {int(np.sum(~np.isfinite(sg)))}")
+    _abstract_line(measured, "")
+    # the drives whose x2 band binds the capture (x2_band_ratio below 1.5) apart
+    narrow = [r for r in measured if r.get("settle_gaps")
+              and x2_band_ratio(DrivePars(**{k: r[k] for k in _PAR_FIELDS})) < 1.5]
+    if narrow:
+        _abstract_line(narrow, "drives whose x2 band is below 1.5 x3 bands (w2/(k1 sigma) < 1.5 w3): ")
+        failed = [r for r in narrow if r["fails"]]
+        print(f"    of them failing a deployed goal: {len(failed)}")
     for key in ("step30", "step80"):
         runs = [r[key] for r in measured if key in r and "not_measured" not in r[key]]
         ok = [x for x in runs if x["ratio"] <= STEP_GOAL]

@@ -101,7 +101,8 @@ def test_generated_code_makes_fewer_libm_calls(setup):
     assert calls["floor"] == 0
     assert calls["sin"] + calls["cos"] <= 16, calls
     assert calls["atan2"] == 0 and calls["asin"] == 4, calls
-    assert calls["atan"] == 3 and calls["acos"] == 4, calls  # one per plan / Gamma point
+    # one per plan / Gamma point, and the final arc's landing from the state (SQTOCConfig.final_arc)
+    assert calls["atan"] == 4 and calls["acos"] == 4, calls
 
 
 def _branch_inputs(pars):

@@ -67,7 +67,7 @@ def test_the_headline_worst_cases_reproduce():
     """The worst column of the headline, re-run on the cases that set it (seed 0, of 50; docs/harness.md).
 
     The whole default batch (``tscontrol compare``) takes minutes on two cores; its worst cases alone
-    take seconds: case 23 sets the settle gap, 32 the band gap, 38 the gap to x_ss.
+    take seconds: case 33 sets the settle gap, 32 the band gap, 38 the gap to x_ss.
     """
     from tscontrol.compare import CompareConfig, run_batch
 
@@ -78,11 +78,11 @@ def test_the_headline_worst_cases_reproduce():
                       ("gap_point", "gap vs the STPM optimum to x_ss itself")]:
         (row,) = table_rows(readme, name)
         worst[key] = row.strip("|").split("|")[-1].strip()
-    rows = {r["index"]: r for r in run_batch(CompareConfig(only=(23, 32, 38), workers=1)).rows}
+    rows = {r["index"]: r for r in run_batch(CompareConfig(only=(33, 32, 38), workers=1)).rows}
     assert all(r["status"] == "ok" for r in rows.values())
-    assert f"{rows[23]['gap'] * 100:.2f} %" == worst["gap"]
+    assert f"{rows[33]['gap'] * 100:.2f} %" == worst["gap"]
     assert f"{rows[32]['gap_band'] * 100:.2f} %" == worst["gap_band"]
     assert f"{rows[38]['gap_point'] * 100:.2f} %" == worst["gap_point"]
     # each is the largest of the three cases in its own column, as in the full batch
-    assert max(rows, key=lambda i: rows[i]["gap"]) == 23 and max(rows, key=lambda i: rows[i]["gap_band"]) == 32
+    assert max(rows, key=lambda i: rows[i]["gap"]) == 33 and max(rows, key=lambda i: rows[i]["gap_band"]) == 32
     assert max(rows, key=lambda i: rows[i]["gap_point"]) == 38
