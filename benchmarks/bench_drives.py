@@ -22,7 +22,9 @@ I_max 0.5x-3x the current that makes Table 1's torque limit on the drawn motor, 
   than ``1.5 T_opt + 6 ms`` is not measured and counted as such); goals: time to band
   <= 1.5x the STPM settle optimum of that step (reach the band and stay; where the settle NLP
   fails, the band optimum, and the count is printed; the ratio to the band optimum is kept
-  beside it), ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits after the takeover;
+  beside it), ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits after the takeover; a step that
+  misses the time goal is run again without the current noise (``ratio_noise_free``; the
+  summary counts those that meet it there);
 * **standstill**: speed mode, zero speed reference, no load, 50 ms, without and with
   current noise (0.05 A); goals after the first 5 ms: ``|T_e| <= 2 % x0_hat``, no
   time-optimal mode, ``|i_s| <= 1.02 I_max``, fewer than 3 LQR exits;
@@ -248,6 +250,9 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
                     "ratio_converge": run.settle_time() / T_opt}
         if not ratio <= STEP_GOAL:
             res["fails"].append(f"{key} time {ratio:.2f}x")
+            if step_noise > 0:  # a failed step again without the current noise: the law, or the noise?
+                quiet = run_drive_step(pars, ref, duration=duration, noise_std=0.0)
+                res[key]["ratio_noise_free"] = quiet.metrics()["time_to_band"] / T_opt
         if i_s > I_S_GOAL:
             res["fails"].append(f"{key} |i_s| {i_s:.3f}")
         if exits >= MAX_EXITS:
@@ -572,6 +577,12 @@ def summary(rows, build_every, seconds, seed=None):
         ok = [x for x in runs if x["ratio"] <= STEP_GOAL]
         print(f"  {key}: within {STEP_GOAL}x the settle optimum {len(ok)}/{len(runs)} measured" +
               (f" (the band optimum: {sum(x['ratio_band'] <= STEP_GOAL for x in runs)})" if all('ratio_band' in x for x in runs) else ""))
+    failed_steps = [r[k] for r in measured for k in ("step30", "step80")
+                    if k in r and "ratio_noise_free" in r[k]]
+    if failed_steps:
+        quiet = sum(x["ratio_noise_free"] <= STEP_GOAL for x in failed_steps)
+        print(f"  failed steps run again without the current noise: {quiet} of {len(failed_steps)} meet "
+              f"{STEP_GOAL}x there (the current noise makes them miss, not the loop without it)")
     steps = [r[k] for r in measured for k in ("step30", "step80") if k in r and "T_settle" in r[k]]
     if steps:
         no_settle = sum(not math.isfinite(x["T_settle"]) for x in steps)

@@ -165,3 +165,25 @@ def test_the_final_arc_is_followed_to_the_band(index):
     assert rolled.size and not np.isin(run.mode[rolled[-1]:k_in], [MODES["reversal"]]).any()
     old = simulate_abstract(drive, c, duration=0.05, config=dataclasses.replace(SQTOCConfig(), final_arc=0.0))
     assert old.time_to_band() >= 1.15 * opt.T
+
+
+def test_the_final_arc_side_stays_off_gammas_hold_arc(pars):
+    """Deployed case 51 of Table 1 (a -12.9 Nm step with the load turning at -218 rad/s el.): its
+    swing is held at the torque limit next to Gamma's hold arc.  The side rule applied wherever
+    ``x3`` lay near Gamma flipped the side there and started a second manoeuvre (6.36 -> 7.93 ms);
+    held to Gamma's final arc (off the torque limit, near it in ``x0`` too) it leaves the loop
+    as it was without the final arc."""
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.control.sqtoc import sqtoc_preset
+    from tscontrol.sim.scenarios import run_drive_step
+
+    case = generate_cases(pars, 60, 0)[51]
+    times = []
+    for final_arc in (0.05, 0.0):
+        cfg = dataclasses.replace(sqtoc_preset("settle"), final_arc=final_arc)
+        run = run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant="drive-avg", duration=0.03,
+                             x_init=case.x_init, seed=case.index, controller_config=ControllerConfig(sqtoc=cfg),
+                             jit=True)
+        times.append(run.metrics()["time_to_band"])
+        assert MODES["reversal"] not in run["sqtoc_mode"][: int(round(times[-1] / pars.h))]
+    assert times[0] == times[1] == pytest.approx(6.36e-3, abs=0.5 * pars.h)

@@ -98,8 +98,10 @@ class SQTOCConfig:
     the in-band swing entry at ``settle_share = 0.95`` of the band, the band-corner capture
     (``corner_capture``, no ramp limit) takes over where the swing that follows a torque ramp
     stays in the band and enters it soonest (``capture_late``), and the LQR may finish inside
-    the capture; the predictions are back-EMF-aware (``back_emf``).  Measured against the
-    admissible sampled settle optimum and the previous default in ``docs/sqtoc.md``.
+    the capture; the rollback's last period is split at its landing on Gamma's final arc, which
+    the loop then follows (``final_arc``); the predictions are back-EMF-aware (``back_emf``).
+    Measured against the admissible sampled settle optimum and the previous default in
+    ``docs/sqtoc.md``.
     :meth:`paper` is section 4 as printed; :meth:`equilibrium` the previous default.
 
     Parameters
@@ -246,9 +248,9 @@ class SQTOCConfig:
         arc's, ``sgn(x2)`` (Gamma's ``x2 >= 0`` branch ends with ``u = +u_hat``), not the sign
         of the small ``Gamma_23(x2) - x3`` a sampled landing leaves.  Without them the sampled
         loop leaves the final arc: the landing falls inside a period, the next plans see the
-        state a hair across Gamma and start a second manoeuvre.  On drives whose final arc is long and whose ``x2`` band binds
-        (so the capture cannot take the final arc over) that cost 10-30 % of the settle time
-        (``docs/sqtoc.md``).  Default 0.05, a choice: the crossing seen one period after the
+        state a hair across Gamma and start a second manoeuvre.  On drives whose final arc is
+        long and whose ``x2`` band binds (so the capture cannot take the final arc over) that
+        cost 10-30 % of the settle time (``docs/sqtoc.md``, "The final arc").  Default 0.05, a choice: the crossing seen one period after the
         landing was 1.3 % of the settle band (drive 10 of ``benchmarks/bench_drives.py``); 0.05
         holds that with room and is small against the band the capture needs
         (``tests/test_sqtoc_capture.py``).
@@ -681,6 +683,14 @@ class _Geometry:
         meet, phi, _, _ = self.landing(x_e, s, rho_r, rho_c)
         return ca.if_else(meet, phi, _BIG)
 
+    def rollback_radii(self, s, u_hat_dir):
+        """``(rho_r, rho_c)`` of :meth:`landing` for the rollback with ``u = -s u_hat_dir``: the
+        rollback circle's radius and the contraction circle's (``None, None``: both ``r``, the
+        symmetric actuation)."""
+        if not self.asym:
+            return None, None
+        return self.ap.k_u * u_hat_dir / self.ap.omega_c, ca.if_else(s > 0, self.ap_up.r, self.ap_dn.r)
+
     def rollback(self, x_e, s, u_hat_dir):
         """``(x_r, t_r, cut)``: rollback with ``u = -s u_hat`` cut at the torque limit, eq. (46);
         ``cut``: it reaches the limit before it lands on Gamma's final-arc circle.
@@ -691,11 +701,7 @@ class _Geometry:
         ap = self.ap
         w = ap.omega_c
         u_r = -s * u_hat_dir
-        if self.asym:
-            rho_r = ap.k_u * u_hat_dir / w
-            rho_c = ca.if_else(s > 0, self.ap_up.r, self.ap_dn.r)
-        else:
-            rho_r = rho_c = None
+        rho_r, rho_c = self.rollback_radii(s, u_hat_dir)
         meet, phi_land, y1, y2 = self.landing(x_e, s, rho_r, rho_c)
         # eq. (46): time until x0 reaches -s x0_hat at rate u_hat_dir/tau0 (> 0)
         t_c = ap.tau0 * ca.fmax(s * x_e[0] + ap.x0_hat, 0.0) / u_hat_dir
@@ -1057,8 +1063,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
     if final_arc:
         # the rollback from the state itself lands on the final-arc circle within this period:
         # its actuation until the landing, the final arc's for the rest (their average)
-        radii = (ap.k_u * u_r_mag / ap.omega_c, ca.if_else(s > 0, geo.ap_up.r, geo.ap_dn.r)) if geo.asym else ()
-        meet_now, phi_now, _, _ = geo.landing(x, s, *radii)
+        meet_now, phi_now, _, _ = geo.landing(x, s, *geo.rollback_radii(s, u_r_mag))
         t_land = phi_now / ap.omega_c
         split = ca.logic_and(ca.logic_and(meet_now, t_land < h), ca.logic_not(expand))
         a_split = (t_land * (-s * u_r_mag) + (h - t_land) * u_e) / h
