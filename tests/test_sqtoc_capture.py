@@ -159,7 +159,8 @@ def test_the_final_arc_is_followed_to_the_band(index):
     assert run.time_to_band() <= opt.T + 0.5 * drive.h
     assert not run.leaves_band_after_entry()
     assert run.max_abs_x0() <= drive.abstract.x0_hat + 1e-9
-    # one manoeuvre: once the rollback is over, no second expansion or reversal before the band
+    # one manoeuvre: once the rollback is over, no reversal (a second manoeuvre's start) before
+    # the band; the final arc itself runs as expansion (u = u_e) or the capture
     k_in = int(round(run.entry_time() / drive.h))
     rolled = np.flatnonzero(run.mode[:k_in] == MODES["rollback"])
     assert rolled.size and not np.isin(run.mode[rolled[-1]:k_in], [MODES["reversal"]]).any()
