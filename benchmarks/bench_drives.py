@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import json
 import math
 import tempfile
@@ -516,18 +517,19 @@ def _sqtoc_config(settings):
         raise SystemExit(f"bench_drives: --set: {exc}") from None
 
 
-#: The drive fields a sweep's row carries (``DrivePars`` of the drive from them).
-_PAR_FIELDS = ("p", "psi_m", "L_d", "L_q", "r_s", "J_m", "J_l", "c", "v_dc", "I_max", "h")
+def _row_pars(row) -> DrivePars:
+    """The drive of a sweep's row (each row carries the drawn ``DrivePars`` fields)."""
+    return DrivePars(**{f.name: row[f.name] for f in dataclasses.fields(DrivePars) if f.name in row})
 
 
 def x2_band_ratio(pars: DrivePars) -> float:
-    """``w2/(k1 sigma w3)``: the ``x2`` band in ``x3`` units over the ``x3`` band (below 1 the
-    ``x2`` band binds the settle capture, :func:`tscontrol.control.sqtoc.settle_halfwidth`;
-    Table 1: 5.2)."""
+    """``w2/(k1 sigma w3)``: the ``x2`` band in ``x3`` units
+    (:func:`tscontrol.control.sqtoc.speed_halfwidth`) over the ``x3`` band (below 1 the ``x2``
+    band binds the settle capture, :func:`tscontrol.control.sqtoc.settle_halfwidth`; Table 1: 5.2)."""
+    from tscontrol.control.sqtoc import speed_halfwidth
     from tscontrol.targets import band_halfwidth
 
-    w, a = band_halfwidth(pars), pars.abstract
-    return float(w[2] / (a.k1 * a.sigma) / w[3])
+    return float(speed_halfwidth(pars) / band_halfwidth(pars)[3])
 
 
 def _abstract_line(rows, label):
@@ -567,7 +569,7 @@ def summary(rows, build_every, seconds, seed=None):
     _abstract_line(measured, "")
     # the drives whose x2 band binds the capture (x2_band_ratio below 1.5) apart
     narrow = [r for r in measured if r.get("settle_gaps")
-              and x2_band_ratio(DrivePars(**{k: r[k] for k in _PAR_FIELDS})) < 1.5]
+              and x2_band_ratio(_row_pars(r)) < 1.5]
     if narrow:
         _abstract_line(narrow, "drives whose x2 band is below 1.5 x3 bands (w2/(k1 sigma) < 1.5 w3): ")
         failed = [r for r in narrow if r["fails"]]

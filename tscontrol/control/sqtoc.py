@@ -250,10 +250,10 @@ class SQTOCConfig:
         loop leaves the final arc: the landing falls inside a period, the next plans see the
         state a hair across Gamma and start a second manoeuvre.  On drives whose final arc is
         long and whose ``x2`` band binds (so the capture cannot take the final arc over) that
-        cost 10-30 % of the settle time (``docs/sqtoc.md``, "The final arc").  Default 0.05, a choice: the crossing seen one period after the
-        landing was 1.3 % of the settle band (drive 10 of ``benchmarks/bench_drives.py``); 0.05
-        holds that with room and is small against the band the capture needs
-        (``tests/test_sqtoc_capture.py``).
+        cost 10-30 % of the settle time (``docs/sqtoc.md``, "The final arc").  Default 0.05, a
+        choice: the crossing seen one period after the landing was 1.3 % of the settle band
+        (drive 10 of ``benchmarks/bench_drives.py``); 0.05 holds that with room and is small
+        against the band the capture needs (``tests/test_sqtoc_capture.py``).
     capture_hold : float
         Hysteresis of the band-corner capture (the ``capture_prev`` input: the capture held the
         previous period), in standard deviations of the estimate's error, the unit of
