@@ -351,3 +351,51 @@ def test_the_guarded_ptc_generates_strict_c(tmp_path):
         cc, ptc=dataclasses.replace(cc.ptc, mtpa_guard=False)))
     src = {d: (tmp_path / d / "tscontrol_casadi.c").read_text() for d in ("cli", "plain")}
     assert plain is not None and src["cli"] != src["plain"]
+
+
+#: Drive 156 of `benchmarks/bench_drives.py` (seed 0): L_q/L_d = 6.6 and one period's voltage
+#: moves i_d by about 10 A, across the MTPA vertex (+1.9 A) and the current (+3.8 A) where the
+#: torque constant psi_m + (L_d - L_q) i_d changes sign.
+FOLDED = dict(p=1, r_s=0.9122643773228795, psi_m=0.09408438918131602, L_d=0.0043379989297476,
+              L_q=0.02882520308074579, J_m=0.0017244737248042134, J_l=0.0008436413998923493,
+              c=9.696751625367588, h=0.00010310633599451495, v_dc=754.2476382995808, modulation_margin=0.9,
+              I_max=42.77363585771178)
+
+
+def test_where_no_sector_holds_the_ray_the_linearised_deadbeat_moves_the_torque():
+    """A period of drive 156's 30 % step: the e-plane image of the hexagon folds and no sector
+    holds the ray to the origin.  The zero vector (applied before) would leave the torque where it
+    is, 0.23 Nm short of its reference; the linearised deadbeat's voltage, scaled into the hexagon,
+    takes the predicted torque to within 0.02 Nm of it."""
+    from tscontrol.control.tuning import torque_mode_config
+    from tscontrol.models.inverter import hexagon_projection
+    from tscontrol.params import DrivePars
+
+    pars = DrivePars(**FOLDED)
+    f = ptc_function(pars, torque_mode_config(pars).ptc)
+    T_ref = -0.924529
+    r = {k: np.asarray(v).ravel() for k, v in f(
+        i_dq=[-0.773988, -3.033945], omega_m=-0.045909, theta_m=-3.2e-05,
+        duty_prev=[0.411291, 0.428948, 0.588709], T_e_ref=T_ref, v_dc=pars.v_dc).items()}
+    assert r["sector"][0] == 0
+    assert abs(r["T_e_next"][0] - T_ref) > 0.2  # where the zero vector would leave it
+    assert abs(r["T_e_pred"][0] - T_ref) < 0.02
+    assert float(hexagon_projection(r["v_ab"])) <= pars.modulation_margin * pars.v_dc / np.sqrt(3) * (1 + 1e-12)
+    assert 0.0 < r["lambda"][0] <= 1.0
+
+
+def test_the_folded_drives_step_reaches_the_band_near_its_settle_optimum():
+    """Drive 156's 30 % step (no current noise): with the zero vector where no sector held the ray
+    the torque stayed about 0.2 Nm short of its reference for 180 periods, and the step took 2.24x
+    its settle optimum; with the linearised deadbeat it takes at most 1.15x, and no sector is missing
+    for more than two periods."""
+    from tscontrol.optimal.stpm import AbstractSTPM
+    from tscontrol.params import DrivePars
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    pars = DrivePars(**FOLDED)
+    ref = -round(0.3 * deployed_reachable_range(pars)[1], 4)
+    T_opt = AbstractSTPM(pars).solve(np.zeros(4), ref, 0.0, target="settle").T
+    run = run_drive_step(pars, ref, duration=0.06, noise_std=0.0)
+    assert np.sum(run["sector"][1:] == 0) <= 2
+    assert run.metrics()["time_to_band"] < 1.15 * T_opt

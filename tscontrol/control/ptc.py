@@ -23,7 +23,11 @@ One period of the inner loop, as a pure SX function (:func:`ptc_function`):
    (``lambda = 1/(a+b)``).  The voltage is the same combination of the basic vectors:
    ``v = lambda (a V_k + b V_k+1)``, always inside the hexagon.  Both the target and
    the ray are invariant to a scaling of the axes, so ``e_T`` [Nm] and ``e_d`` [A]
-   need no weights.
+   need no weights.  Where no sector holds the ray (one period's reach of a strongly
+   salient drive folds the image: the torque constant ``psi_m + (L_d - L_q) i_d``
+   changes sign within it), the voltage is the linearised deadbeat's,
+   ``e(i_0) + J M v = 0``, scaled into the hexagon (sector 0); the zero vector there
+   would hold the torque where it is, period after period.
 5. **Current limit** (documented in ``docs/deployment.md``):
 
    * the torque reference is clipped to ``+-T_max``, the MTPA torque at ``I_lim``
@@ -449,10 +453,21 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     W = [ca.fmax(wa[j] + wb[(j - 1) % 6], 0.0) for j in range(6)]
     s_ab = (W[0] + W[1]) + (W[2] + W[3]) + (W[4] + W[5])
     lam = 1.0 / ca.fmax(1.0, s_ab)
-    lam_sel = ca.if_else(found, lam, 0.0)
     lw = lam * w
-    v_sel = ca.vertcat(lw * ((W[0] - W[3]) + 0.5 * ((W[1] - W[2]) + (W[5] - W[4]))),
+    v_mod = ca.vertcat(lw * ((W[0] - W[3]) + 0.5 * ((W[1] - W[2]) + (W[5] - W[4]))),
                        lw * ((math.sqrt(3.0) / 2.0) * ((W[1] + W[2]) - (W[4] + W[5]))))
+    # no sector holds the ray: one period's reach folds the e-plane image of the hexagon (the
+    # torque constant psi_m + (L_d - L_q) i_d changes sign within it, or the guarded residual's
+    # reflection), so the sectors leave a gap.  Then the voltage of the linearised deadbeat,
+    # e(i0) + J M v = 0 with J the Jacobian of (e_T, e_d) at i0, scaled into the hexagon (its
+    # scale is the reported lambda); the zero vector would hold the torque where it is.
+    gd = ca.if_else(ad >= 0.0, ad, -ad) if guard else ad  # de_d/di_d (guarded: reflected beyond the vertex)
+    A = [[-(bT * M[0, 0] + aT * M[1, 0]), -(bT * M[0, 1] + aT * M[1, 1])],
+         [gd * M[0, 0] - bd * M[1, 0], gd * M[0, 1] - bd * M[1, 1]]]
+    detA = _safe_den(A[0][0] * A[1][1] - A[0][1] * A[1][0])
+    v_lin = ca.vertcat((A[0][1] * P0[1] - A[1][1] * P0[0]) / detA, (A[1][0] * P0[0] - A[0][0] * P0[1]) / detA)
+    k_lin = ca.fmin(1.0, (scale * v_dc / math.sqrt(3.0)) / hexagon_projection(v_lin, 1e-12))
+    v_sel = ca.if_else(found, v_mod, k_lin * v_lin)
 
     # 5. current limit: a predicted current outside the disc is replaced by its radial
     # projection onto the circle |i_s| = I_lim, reached (or approached) with the voltage
@@ -481,7 +496,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         e_T=e_fin[0],
         e_d=e_fin[1],
         sector=sector,
-        **{"lambda": lam_sel},
+        **{"lambda": ca.if_else(found, lam, k_lin)},
         current_limited=limited,
         T_e_ref_lim=T_ref,
         angles2=angles2,
@@ -527,9 +542,10 @@ def ptc_function(pars: DrivePars, config: PTCConfig | None = None) -> ca.Functio
     i_dq_next, T_e_next : predicted currents / torque at ``t_{k+1}``
     i_dq_pred : predicted currents at ``t_{k+2}``
     e_T, e_d : eqs. (47)-(48) at the predicted ``t_{k+2}`` state
-    sector : 1..6 (0: no sector found, zero vector applied)
+    sector : 1..6 (0: no sector found; then the linearised deadbeat voltage, scaled into
+        the hexagon, is applied)
     lambda : fraction of the way from the zero-vector prediction to the origin reached
-        (1: target reached)
+        (1: target reached; sector 0: the scale of the linearised deadbeat voltage)
     current_limited : 1 when the current limit overrode the modulation, else 0
     T_e_ref_lim : the torque reference after the limit ``+-T_max``
     """
