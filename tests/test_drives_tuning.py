@@ -336,17 +336,21 @@ def test_mtpa_slew_factor_is_the_least_torque_slew_along_mtpa():
     for pars in (TABLE1, SALIENT, NOISY, UNCERTIFIED, DrivePars(L_d=0.002)):
         assert mtpa_slew_factor(pars) == pytest.approx(_slew_factor_by_bisection(pars, 256), rel=1e-5)
     assert mtpa_slew_factor(SALIENT) < 0.55
-    # the PTC makes about that slew, not eq. (7)'s: a step from rest to -60 % of x0_hat slews at
-    # 0.45-0.59 of eq. (7) (the resistive drop, left out of f, takes some 10 % more)
+    # a PTC that follows MTPA in every period makes about that slew, not eq. (7)'s: a step from
+    # rest to -60 % of x0_hat slews at 0.45-0.59 of eq. (7) (the resistive drop, left out of f,
+    # takes some 10 % more); the torque-first PTC (the default there) makes eq. (7)'s
+    from tscontrol.control.ptc import PTCConfig
     from tscontrol.sim.scenarios import run_drive_step
 
     a = SALIENT.abstract
-    eq7 = dataclasses.replace(torque_mode_config(SALIENT), planning_modulation_margin=None)
-    run = run_drive_step(SALIENT, -0.6 * a.x0_hat, duration=0.002, controller_config=eq7)
-    k0 = int(np.argmin(np.abs(run.t)))
-    rates = -np.diff(run.T_e[k0 + 2:k0 + 8]) / (a.u_hat * SALIENT.h / a.tau0)
     f = mtpa_slew_factor(SALIENT)
-    assert np.all(rates >= 0.85 * f) and np.all(rates <= 1.2 * f)
+    for torque_first, lo, hi in ((False, 0.85 * f, 1.2 * f), (None, 0.95, 1.05)):
+        base = ControllerConfig(ptc=PTCConfig(torque_first=torque_first))
+        eq7 = dataclasses.replace(torque_mode_config(SALIENT, base=base), planning_modulation_margin=None)
+        run = run_drive_step(SALIENT, -0.6 * a.x0_hat, duration=0.002, controller_config=eq7)
+        k0 = int(np.argmin(np.abs(run.t)))
+        rates = -np.diff(run.T_e[k0 + 2:k0 + 8]) / (a.u_hat * SALIENT.h / a.tau0)
+        assert np.all(rates >= lo) and np.all(rates <= hi), (torque_first, rates)
 
 
 def test_a_resistive_drop_beyond_the_voltage_is_refused_naming_r_s():
@@ -365,26 +369,37 @@ def test_a_resistive_drop_beyond_the_voltage_is_refused_naming_r_s():
 
 
 def test_rule7_plans_with_the_slew_the_ptc_makes_along_mtpa():
+    """Rule 7 is for a PTC that follows MTPA in every period (``torque_first=False``); the default
+    PTC there is torque-first and makes eq. (7)'s slew, so the plan keeps it."""
+    from tscontrol.control.ptc import PTCConfig, torque_first_on
     from tscontrol.control.tuning import slew_planning_margin, torque_mode_config
     from tscontrol.params import mtpa_slew_factor
     from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
 
-    cc = torque_mode_config(SALIENT)
+    mtpa = ControllerConfig(ptc=PTCConfig(torque_first=False))
+    cc = torque_mode_config(SALIENT, base=mtpa)
     f = mtpa_slew_factor(SALIENT.replace(I_max=SALIENT.I_max * cc.current_margin))
     assert cc.planning_modulation_margin == pytest.approx(f * SALIENT.modulation_margin, rel=1e-12)
-    assert default_controller_config(SALIENT).planning_modulation_margin == cc.planning_modulation_margin
+    assert default_controller_config(SALIENT, base=mtpa).planning_modulation_margin == cc.planning_modulation_margin
+    assert any("rule 7" in n for n in derive_tuning(SALIENT, base=mtpa).notes)
+    # the default: torque-first where MTPA slows the slew, and then no planning margin
+    assert torque_first_on(SALIENT, PTCConfig()) and not torque_first_on(TABLE1, PTCConfig())
+    tf = torque_mode_config(SALIENT)
+    assert tf.planning_modulation_margin is None and slew_planning_margin(SALIENT, ControllerConfig()) == (None, "")
     # a margin the user set is kept; Table 1 and the drives like it keep the paper's planning voltage
-    assert slew_planning_margin(SALIENT, ControllerConfig(planning_modulation_margin=0.7)) == (None, "")
+    assert slew_planning_margin(SALIENT, ControllerConfig(planning_modulation_margin=0.7, ptc=mtpa.ptc)) == (None, "")
     assert default_controller_config(TABLE1).planning_modulation_margin is None
     assert all(torque_mode_config(p).planning_modulation_margin is None for p in DRIVES.values())
-    assert any("rule 7" in n for n in derive_tuning(SALIENT).notes)
-    # the 80 % step, timed to the band around the reference: derived with eq. (7)'s slew the PTC
-    # cannot follow the plan and the shaft swings on (14.9 ms); with rule 7 it settles in 7.9 ms
+    # the 80 % step, timed to the band around the reference: with an MTPA PTC derived with eq. (7)'s
+    # slew the PTC cannot follow the plan and the shaft swings on (14.98 ms); with rule 7 it settles
+    # in 7.88 ms; the torque-first PTC on eq. (7)'s plan in 6.36 ms (settle optimum 6.19 ms)
     ref = -0.8 * deployed_reachable_range(SALIENT)[1]
-    eq7 = torque_mode_config(SALIENT, base=ControllerConfig(planning_modulation_margin=SALIENT.modulation_margin))
-    t_new, t_old = (run_drive_step(SALIENT, ref, duration=0.03, controller_config=c).metrics()["time_to_band"]
-                    for c in (cc, eq7))
+    eq7 = torque_mode_config(SALIENT, base=ControllerConfig(planning_modulation_margin=SALIENT.modulation_margin,
+                                                            ptc=mtpa.ptc))
+    t_tf, t_new, t_old = (run_drive_step(SALIENT, ref, duration=0.03, controller_config=c).metrics()["time_to_band"]
+                          for c in (tf, cc, eq7))
     assert t_new < 0.6 * t_old
+    assert t_tf < 0.85 * t_new
 
 
 def test_rule7_keeps_the_planning_voltage_where_its_smaller_lqr_region_would_refuse_the_drive():
@@ -399,13 +414,17 @@ def test_rule7_keeps_the_planning_voltage_where_its_smaller_lqr_region_would_ref
     pars = DrivePars(p=5, r_s=2.623269211592988, psi_m=0.07619462664475883, L_d=0.012309032668699206,
                      L_q=0.005828484822559732, J_m=0.006445391785138057, J_l=0.0014526212420522926,
                      c=1388.5192474151486, h=4.9567749270908686e-05, v_dc=465.9069593292519, I_max=41.03317010036195)
-    margin, _ = slew_planning_margin(pars, ControllerConfig())
+    from tscontrol.control.ptc import PTCConfig
+
+    mtpa = ControllerConfig(ptc=PTCConfig(torque_first=False))  # rule 7 is for the MTPA PTC
+    margin, _ = slew_planning_margin(pars, mtpa)
     assert margin == pytest.approx(0.835 * pars.modulation_margin, rel=1e-3)
-    tun = derive_tuning(pars)
+    tun = derive_tuning(pars, base=mtpa)
     assert tun.config.planning_modulation_margin is None
     assert any(n.startswith("planning_modulation_margin kept") for n in tun.notes)
-    check_deployable(pars)  # accepted
-    forced = dataclasses.replace(ControllerConfig(), planning_modulation_margin=margin)
+    check_deployable(pars)  # accepted (torque-first: eq. (7)'s slew without rule 7)
+    check_deployable(pars, torque_mode_config(pars, base=mtpa))
+    forced = dataclasses.replace(mtpa, planning_modulation_margin=margin)
     with pytest.raises(ParameterError, match="estimation noise fills"):
         check_deployable(pars, torque_mode_config(pars, base=forced))
 

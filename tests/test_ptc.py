@@ -399,3 +399,85 @@ def test_the_folded_drives_step_reaches_the_band_near_its_settle_optimum():
     run = run_drive_step(pars, ref, duration=0.06, noise_std=0.0)
     assert np.sum(run["sector"][1:] == 0) <= 2
     assert run.metrics()["time_to_band"] < 1.15 * T_opt
+
+
+def _torque_first(A, P0, r_in, w):
+    import casadi as ca
+
+    from tscontrol.control.ptc import torque_first_voltage
+
+    a, p = ca.SX.sym("a", 2, 2), ca.SX.sym("p", 2)
+    v, reached = torque_first_voltage([[a[0, 0], a[0, 1]], [a[1, 0], a[1, 1]]], [p[0], p[1]], r_in, w)
+    f = ca.Function("tf", [a, p], [v, reached])
+    v, reached = f(np.asarray(A, float), np.asarray(P0, float))
+    return np.asarray(v, float).ravel(), bool(float(reached))
+
+
+@pytest.mark.parametrize("A,P0", [([[-0.02, -0.15], [0.01, -0.003]], [0.8, 2.0]),
+                                  ([[0.004, -0.09], [0.03, 0.002]], [-1.1, -0.4]),
+                                  ([[-0.05, 0.01], [-0.002, 0.04]], [0.3, 25.0])])
+def test_torque_first_zeroes_the_torque_error_and_then_the_least_mtpa_error(A, P0):
+    """Where the line e_T = 0 crosses the hexagon: the voltage lies on it and in the hexagon, and no
+    point of the chord has a smaller |e_d| (a scan of the chord)."""
+    from tscontrol.models.inverter import hexagon_projection
+
+    r_in = 300.0
+    w = 2.0 * r_in / np.sqrt(3.0)
+    v, reached = _torque_first(A, P0, r_in, w)
+    A, P0 = np.asarray(A), np.asarray(P0)
+    assert reached
+    assert abs(P0[0] + A[0] @ v) < 1e-9 * (1 + abs(P0[0]))
+    assert float(hexagon_projection(v)) <= r_in * (1 + 1e-12)
+    vp = -P0[0] * A[0] / (A[0] @ A[0])
+    dn = np.array([-A[0, 1], A[0, 0]])
+    chord = [vp + t * dn for t in np.linspace(-1e5, 1e5, 400001)]
+    inside = [c for c in chord if float(hexagon_projection(c)) <= r_in]
+    assert inside
+    best = min(abs(P0[1] + A[1] @ c) for c in inside)
+    assert abs(P0[1] + A[1] @ v) <= best + 1e-6 * (1 + best)
+
+
+def test_torque_first_beyond_reach_takes_the_vertex_with_the_most_torque():
+    r_in = 300.0
+    w = 2.0 * r_in / np.sqrt(3.0)
+    A, P0 = np.array([[-0.02, -0.15], [0.01, -0.003]]), np.array([80.0, 2.0])  # e_T = 80 Nm: out of reach
+    v, reached = _torque_first(A, P0, r_in, w)
+    assert not reached
+    vertices = [w * np.array([np.cos(k * np.pi / 3), np.sin(k * np.pi / 3)]) for k in range(6)]
+    gains = [A[0] @ x for x in vertices]  # e_T moves by A[0] v: the most negative is best for e_T > 0
+    assert np.allclose(v, vertices[int(np.argmin(gains))], atol=1e-9)
+
+
+#: Drive 24 of `benchmarks/bench_drives.py` (seed 0): L_d/L_q = 4.7, so MTPA needs i_d > 0 and
+#: following it slews the torque at 0.45 of eq. (7)'s rate.
+SLOW_SLEW = dict(p=1, r_s=3.5550150017025075, psi_m=0.18911972843166847, L_d=0.020035869389521455,
+                 L_q=0.004286845691430353, J_m=0.0063538624564179365, J_l=0.026995230227368765,
+                 c=7836.422640007509, h=5.7228672473983184e-05, v_dc=699.5981898580574, I_max=70.46699729894894)
+
+
+def test_the_torque_first_ptc_settles_a_drive_that_mtpa_slows():
+    """Drive 24's 30 % step (no current noise): with the PTC that follows MTPA in every period it
+    took 8.5x its settle optimum (on eq. (7)'s plan: rule 7 keeps it here, as its slower plan's LQR
+    region would refuse the drive); torque-first, on the same plan, at most 1.5x (measured 1.39x),
+    within the current limit."""
+    import dataclasses
+
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.control.ptc import torque_first_on
+    from tscontrol.control.tuning import torque_mode_config
+    from tscontrol.optimal.stpm import AbstractSTPM
+    from tscontrol.params import DrivePars, mtpa_slew_factor
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    pars = DrivePars(**SLOW_SLEW)
+    assert mtpa_slew_factor(pars) < 0.5 and torque_first_on(pars, PTCConfig())
+    ref = -round(0.3 * deployed_reachable_range(pars)[1], 4)
+    T_opt = AbstractSTPM(pars).solve(np.zeros(4), ref, 0.0, target="settle").T
+    mtpa = torque_mode_config(pars, base=ControllerConfig(ptc=PTCConfig(torque_first=False)))
+    tf = torque_mode_config(pars)
+    assert mtpa.planning_modulation_margin is None and tf.planning_modulation_margin is None
+    runs = {k: run_drive_step(pars, ref, duration=0.03, noise_std=0.0, controller_config=c)
+            for k, c in (("mtpa", mtpa), ("torque_first", tf))}
+    t = {k: r.metrics()["time_to_band"] / T_opt for k, r in runs.items()}
+    assert t["torque_first"] < 1.5 and t["mtpa"] > 4.0
+    assert runs["torque_first"].i_s.max() <= 1.02 * pars.I_max

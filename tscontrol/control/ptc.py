@@ -66,7 +66,7 @@ import numpy as np
 
 from tscontrol.models.drive import torque_expr
 from tscontrol.models.inverter import hexagon_projection, inverter_voltage, svm_duty
-from tscontrol.params import DrivePars, mtpa_torque
+from tscontrol.params import DrivePars, mtpa_slew_factor, mtpa_torque
 
 PTC_INPUTS = ["i_dq", "omega_m", "theta_m", "duty_prev", "T_e_ref", "v_dc"]
 PTC_OUTPUTS = [
@@ -92,12 +92,22 @@ class PTCConfig:
         vertex lies within the predicted currents (:func:`guarded_mtpa_residual`, a strongly
         salient drive; default on).  Off: eq. (48) as printed.  Table 1 is built without it
         either way (:func:`mtpa_guard_needed`).
+    torque_first : bool or None
+        In a period where the ray does not reach the origin (``lambda < 1``: the torque and
+        the MTPA residual cannot both be zeroed), zero the torque error first and spend what
+        is left of the hexagon on the MTPA residual (:func:`torque_first_voltage`); periods
+        that reach the origin are the ray's either way.  ``None`` (default): on where
+        following MTPA slows the torque slew below eq. (7)'s
+        (:func:`tscontrol.params.mtpa_slew_factor` below 1 at ``I_lim``, ``L_d > L_q``), so
+        that the inner loop makes the slew the SQTOC plans; off elsewhere (Table 1), where
+        the ray is the paper's PTC.
     """
 
     hexagon_scale: float | None = None
     I_lim_fraction: float = 1.0
     substeps: int = 1
     mtpa_guard: bool = True
+    torque_first: bool | None = None
 
 
 def _safe_den(den, tiny=1e-12):
@@ -310,6 +320,61 @@ def guarded_mtpa_residual(pars: DrivePars, e_d, i_d, i_q):
     return ca.if_else(1.0 + (2.0 * kap) * i_d >= 0.0, e_d, 2.0 * e_v - e_d)
 
 
+def torque_first_on(pars: DrivePars, cfg: PTCConfig) -> bool:
+    """Whether the PTC is built torque-first (``cfg.torque_first``; ``None``: where
+    :func:`tscontrol.params.mtpa_slew_factor` at ``I_lim`` is below 1)."""
+    if cfg.torque_first is not None:
+        return bool(cfg.torque_first)
+    return mtpa_slew_factor(pars.replace(I_max=cfg.I_lim_fraction * pars.I_max)) < 1.0
+
+
+#: Unit normals of the hexagon's three pairs of edges (30, 150 and 90 degrees), as in
+#: :func:`tscontrol.models.inverter.hexagon_projection`.
+_EDGE_NORMALS = ((math.sqrt(3.0) / 2.0, 0.5), (-math.sqrt(3.0) / 2.0, 0.5), (0.0, 1.0))
+
+
+def torque_first_voltage(A, P0, r_in, w):
+    """The voltage that zeroes the linearised torque error first (SX, ``(v, reached)``).
+
+    ``e(v) = P0 + A v`` is the linearised ``(e_T, e_d)`` at ``t_{k+2}`` (``A = J M``).  On the
+    line ``e_T(v) = 0`` the point with ``e_d = 0``, clipped to the chord that the hexagon of
+    inner radius ``r_in`` cuts from the line; where the line misses the hexagon (the torque
+    reference is beyond one period's reach), the vertex (radius ``w``) that moves the torque
+    furthest towards it.  ``reached``: the line meets the hexagon.
+    """
+    a0, a1 = A[0], A[1]
+    n2 = _safe_den(a0[0] * a0[0] + a0[1] * a0[1], 1e-300)
+    vp = (-P0[0] * a0[0] / n2, -P0[0] * a0[1] / n2)  # the least voltage with e_T = 0
+    dn = (-a0[1], a0[0])  # along the line (length |a0|)
+    slope = a1[0] * dn[0] + a1[1] * dn[1]
+    t_star = -(P0[1] + a1[0] * vp[0] + a1[1] * vp[1]) / _safe_den(slope, 1e-300)
+    lo, hi = None, None
+    for nx, ny in _EDGE_NORMALS:  # |n . (vp + t dn)| <= r_in
+        c = nx * vp[0] + ny * vp[1]
+        d = _safe_den(nx * dn[0] + ny * dn[1], 1e-300)
+        t1, t2 = (-r_in - c) / d, (r_in - c) / d
+        lo_k, hi_k = ca.fmin(t1, t2), ca.fmax(t1, t2)
+        lo = lo_k if lo is None else ca.fmax(lo, lo_k)
+        hi = hi_k if hi is None else ca.fmin(hi, hi_k)
+    reached = lo <= hi
+    t = ca.fmin(ca.fmax(t_star, lo), hi)
+    v_line = ca.vertcat(vp[0] + t * dn[0], vp[1] + t * dn[1])
+    # beyond reach: the vertex V_k = w (cos k pi/3, sin k pi/3) with the most torque towards the
+    # reference, i.e. the least sgn(e_T) a0 . V_k (V_{k+3} = -V_k)
+    sg = ca.sign(P0[0])
+    best_g, best_v = None, None
+    for k in range(6):
+        vx, vy = w * math.cos(k * math.pi / 3.0), w * math.sin(k * math.pi / 3.0)
+        g = sg * (a0[0] * vx + a0[1] * vy)
+        if best_g is None:
+            best_g, best_v = g, ca.vertcat(vx, vy)
+        else:
+            better = g < best_g
+            best_v = ca.if_else(better, ca.vertcat(vx, vy), best_v)
+            best_g = ca.fmin(g, best_g)
+    return ca.if_else(reached, v_line, best_v), reached
+
+
 def hexagon_scale(pars: DrivePars, cfg: PTCConfig) -> float:
     """The fraction of the inverter hexagon the PTC uses: ``cfg.hexagon_scale``, else ``modulation_margin``."""
     return pars.modulation_margin if cfg.hexagon_scale is None else float(cfg.hexagon_scale)
@@ -468,6 +533,9 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     v_lin = ca.vertcat((A[0][1] * P0[1] - A[1][1] * P0[0]) / detA, (A[1][0] * P0[0] - A[0][0] * P0[1]) / detA)
     k_lin = ca.fmin(1.0, (scale * v_dc / math.sqrt(3.0)) / hexagon_projection(v_lin, 1e-12))
     v_sel = ca.if_else(found, v_mod, k_lin * v_lin)
+    if torque_first_on(pars, cfg):  # the origin out of reach: the torque error first
+        v_tf, _ = torque_first_voltage(A, P0, scale * v_dc / math.sqrt(3.0), w)
+        v_sel = ca.if_else(ca.logic_and(found, s_ab <= 1.0), v_mod, v_tf)
 
     # 5. current limit: a predicted current outside the disc is replaced by its radial
     # projection onto the circle |i_s| = I_lim, reached (or approached) with the voltage

@@ -151,6 +151,7 @@ from tscontrol.control.controller import (
 )
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import MAX_NOISE_LEVEL, damped_lqr_config, estimation_noise_level, lqr_design, shaft_damping
+from tscontrol.control.ptc import torque_first_on
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.control.sqtoc import lqr_error
 from tscontrol.errors import InputError, ParameterError
@@ -773,9 +774,10 @@ def slew_planning_margin(pars: DrivePars, base: ControllerConfig) -> tuple:
     planned current range ``(0, current_margin I_max]``).  Where ``f < 1`` the planning
     voltage becomes ``f`` times the drive's, ``planning_modulation_margin = f
     modulation_margin``, so that every plan's slew is one the inner loop makes.  ``None``
-    where ``f >= 1`` or ``base`` sets the margin itself.
+    where ``f >= 1``, where ``base`` sets the margin itself, or where the PTC is torque-first
+    (:func:`tscontrol.control.ptc.torque_first_on`: then it slews at eq. (7)'s rate).
     """
-    if base.planning_modulation_margin is not None:
+    if base.planning_modulation_margin is not None or torque_first_on(pars, base.ptc):
         return None, ""
     f = mtpa_slew_factor(pars.replace(I_max=pars.I_max * base.current_margin))
     if f >= 1.0:
