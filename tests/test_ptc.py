@@ -481,3 +481,22 @@ def test_the_torque_first_ptc_settles_a_drive_that_mtpa_slows():
     t = {k: r.metrics()["time_to_band"] / T_opt for k, r in runs.items()}
     assert t["torque_first"] < 1.5 and t["mtpa"] > 4.0
     assert runs["torque_first"].i_s.max() <= 1.02 * pars.I_max
+
+
+def test_table_1s_ray_always_finds_a_sector_so_it_is_built_without_the_no_sector_voltage(pars, ptc):
+    """Table 1's vertex of eq. (48) lies far beyond what one period's voltage reaches
+    (`ray_can_miss` false): on 20,000 random inputs over its range the ray always finds its sector,
+    and its PTC is built without the no-sector voltage and without torque-first (the paper's)."""
+    from tscontrol.control.ptc import ray_can_miss, torque_first_on
+
+    assert not ray_can_miss(pars, PTCConfig()) and not torque_first_on(pars, PTCConfig())
+    assert ray_can_miss(__import__("tscontrol").DrivePars(**FOLDED), PTCConfig())
+    rng = np.random.default_rng(0)
+    n = 20000
+    i_dq = rng.uniform(-1.1, 1.1, (2, n)) * pars.I_max
+    omega = rng.uniform(-2000.0, 2000.0, n)
+    theta = rng.uniform(-np.pi, np.pi, n)
+    duty = rng.uniform(0.0, 1.0, (3, n))
+    T_ref = rng.uniform(-1.2, 1.2, n) * pars.abstract.x0_hat
+    out = ptc.map(n)(i_dq, omega, theta, duty, T_ref, np.full(n, pars.v_dc))
+    assert np.all(np.asarray(out[ptc.name_out().index("sector")]).ravel() >= 1)

@@ -309,6 +309,17 @@ def mtpa_guard_needed(pars: DrivePars, cfg: "PTCConfig") -> bool:
     return cfg.mtpa_guard and abs(mtpa_vertex(pars)) < 2.0 * reach
 
 
+def ray_can_miss(pars: DrivePars, cfg: "PTCConfig") -> bool:
+    """Whether the e-plane image of one period's hexagon can fold so that no sector holds the ray:
+    the vertex of eq. (48) (:func:`mtpa_vertex`; the torque constant's zero lies twice as far)
+    within twice the currents the PTC can predict, ``I_lim + current_reach``, as for
+    :func:`mtpa_guard_needed`.  Elsewhere the errors are nearly affine over the hexagon, its image
+    surrounds the zero-vector prediction, and the PTC is built without the no-sector voltage
+    (Table 1: no sector missed on 20,000 random inputs, ``tests/test_ptc.py``)."""
+    reach = cfg.I_lim_fraction * pars.I_max + current_reach(pars, cfg)
+    return abs(mtpa_vertex(pars)) < 2.0 * reach
+
+
 def guarded_mtpa_residual(pars: DrivePars, e_d, i_d, i_q):
     """``e_d`` (:func:`mtpa_residual` at ``(i_d, i_q)``) made monotone in ``i_d``: beyond the
     parabola's vertex (:func:`mtpa_vertex`, ``1 + 2 kap i_d < 0``) it is reflected about the
@@ -526,14 +537,19 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     # reflection), so the sectors leave a gap.  Then the voltage of the linearised deadbeat,
     # e(i0) + J M v = 0 with J the Jacobian of (e_T, e_d) at i0, scaled into the hexagon (its
     # scale is the reported lambda); the zero vector would hold the torque where it is.
-    gd = ca.if_else(ad >= 0.0, ad, -ad) if guard else ad  # de_d/di_d (guarded: reflected beyond the vertex)
-    A = [[-(bT * M[0, 0] + aT * M[1, 0]), -(bT * M[0, 1] + aT * M[1, 1])],
-         [gd * M[0, 0] - bd * M[1, 0], gd * M[0, 1] - bd * M[1, 1]]]
-    detA = _safe_den(A[0][0] * A[1][1] - A[0][1] * A[1][0])
-    v_lin = ca.vertcat((A[0][1] * P0[1] - A[1][1] * P0[0]) / detA, (A[1][0] * P0[0] - A[0][0] * P0[1]) / detA)
-    k_lin = ca.fmin(1.0, (scale * v_dc / math.sqrt(3.0)) / hexagon_projection(v_lin, 1e-12))
-    v_sel = ca.if_else(found, v_mod, k_lin * v_lin)
-    if torque_first_on(pars, cfg):  # the origin out of reach: the torque error first
+    # (where the image cannot fold, ray_can_miss, the PTC is built without it)
+    v_sel, lam_out = v_mod, ca.if_else(found, lam, 0.0)
+    miss, first = ray_can_miss(pars, cfg), torque_first_on(pars, cfg)
+    if miss or first:
+        gd = ca.if_else(ad >= 0.0, ad, -ad) if guard else ad  # de_d/di_d (guarded: reflected beyond the vertex)
+        A = [[-(bT * M[0, 0] + aT * M[1, 0]), -(bT * M[0, 1] + aT * M[1, 1])],
+             [gd * M[0, 0] - bd * M[1, 0], gd * M[0, 1] - bd * M[1, 1]]]
+    if miss:
+        detA = _safe_den(A[0][0] * A[1][1] - A[0][1] * A[1][0])
+        v_lin = ca.vertcat((A[0][1] * P0[1] - A[1][1] * P0[0]) / detA, (A[1][0] * P0[0] - A[0][0] * P0[1]) / detA)
+        k_lin = ca.fmin(1.0, (scale * v_dc / math.sqrt(3.0)) / hexagon_projection(v_lin, 1e-12))
+        v_sel, lam_out = ca.if_else(found, v_mod, k_lin * v_lin), ca.if_else(found, lam, k_lin)
+    if first:  # the origin out of reach: the torque error first
         v_tf, _ = torque_first_voltage(A, P0, scale * v_dc / math.sqrt(3.0), w)
         v_sel = ca.if_else(ca.logic_and(found, s_ab <= 1.0), v_mod, v_tf)
 
@@ -564,7 +580,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         e_T=e_fin[0],
         e_d=e_fin[1],
         sector=sector,
-        **{"lambda": ca.if_else(found, lam, k_lin)},
+        **{"lambda": lam_out},
         current_limited=limited,
         T_e_ref_lim=T_ref,
         angles2=angles2,
@@ -611,7 +627,8 @@ def ptc_function(pars: DrivePars, config: PTCConfig | None = None) -> ca.Functio
     i_dq_pred : predicted currents at ``t_{k+2}``
     e_T, e_d : eqs. (47)-(48) at the predicted ``t_{k+2}`` state
     sector : 1..6 (0: no sector found; then the linearised deadbeat voltage, scaled into
-        the hexagon, is applied)
+        the hexagon, is applied; on a drive where that cannot happen, :func:`ray_can_miss`,
+        the zero vector)
     lambda : fraction of the way from the zero-vector prediction to the origin reached
         (1: target reached; sector 0: the scale of the linearised deadbeat voltage)
     current_limited : 1 when the current limit overrode the modulation, else 0

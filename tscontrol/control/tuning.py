@@ -99,7 +99,11 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    over the planned currents; where ``f < 1`` the outer loops plan with
    ``planning_modulation_margin = f modulation_margin``.  Table 1 with ``L_d = 0.045 H`` (``f
    = 0.50``): its 80 % step settled in 14.9 ms planned with eq. (7), the shaft swinging on
-   while the torque lagged the plan, and in 7.9 ms with the rule.  Where ``L_d <= L_q`` (Table
+   while the torque lagged the plan, and in 7.9 ms with the rule.  The rule is for a PTC that
+   follows MTPA in every period (``PTCConfig(torque_first=False)``): the default PTC is
+   torque-first exactly where ``f < 1`` (:func:`tscontrol.control.ptc.torque_first_on`), makes
+   eq. (7)'s slew, and keeps eq. (7)'s plan (that drive's 80 % step: 6.4 ms, its settle
+   optimum 6.2 ms).  Where ``L_d <= L_q`` (Table
    1) ``f = 1`` and nothing changes.  Where the slower plan's smaller LQR region would leave the
    drive to the noise check's refusal (rule 3) and eq. (7)'s would not, the planning voltage is
    kept.  A drive whose resistive drop at ``I_max`` takes the whole voltage is refused
