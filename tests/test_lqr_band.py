@@ -153,3 +153,31 @@ def test_swings_kept_in_the_x2_band_settle_sooner():
         T = stpm.solve(c.x_init, c.x3_ref, c.d, target="band").T
         run = simulate_abstract(pars, c, duration=max(0.03, 6 * T), config=SQTOCConfig())
         assert run.time_to_band() / T <= 1.35
+
+
+#: Drive 199 of `benchmarks/bench_drives.py` (seed 0): its filter's margin leaves the capture less
+#: than 5 % of the band, so the controller runs the paper's Gamma with the LQR (no capture).
+UNCERTIFIED_199 = dict(p=5, r_s=0.9498963498838409, psi_m=0.08063942160161133, L_d=0.01838673840881325,
+                       L_q=0.004722719862890674, J_m=0.004685140202484999, J_l=0.0015616170075342366,
+                       c=136.5985016932826, h=0.00010308733016964908, v_dc=407.45084499636107,
+                       I_max=9.267011537855112)
+
+
+def test_the_band_keeping_entry_holds_where_the_capture_is_not_certified():
+    """Without the capture the LQR took over wherever its region allowed: on drive 199's 30 % step
+    (no current noise) that let `x3` out of the band for 50 periods and the step took 2.9x its
+    settle optimum; with the band-keeping entry, which the uncertified fallback keeps, 1.2x."""
+    from tscontrol.control.controller import ControllerConfig, deployed_sqtoc_config
+    from tscontrol.control.tuning import torque_mode_config
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    pars = DrivePars(**UNCERTIFIED_199)
+    cc = torque_mode_config(pars)
+    sq = deployed_sqtoc_config(pars, cc)
+    assert sq.settle_share == 0 and sq.lqr_band_entry  # the uncertified fallback, with the entry
+    ref = -round(0.3 * deployed_reachable_range(pars)[1], 4)
+    T_opt = AbstractSTPM(pars).solve(np.zeros(4), ref, 0.0, target="settle").T
+    old = torque_mode_config(pars, base=ControllerConfig(sqtoc=SQTOCConfig(lqr_band_entry=False)))
+    t = {k: run_drive_step(pars, ref, duration=0.03, noise_std=0.0, controller_config=c).metrics()["time_to_band"] / T_opt
+         for k, c in (("entry", cc), ("anywhere", old))}
+    assert t["entry"] < 1.3 and t["anywhere"] > 2.5

@@ -188,7 +188,7 @@ class SQTOCConfig:
         Settle-aware only: the LQR may take over inside its region while the capture applies
         (default on; off: the capture holds its swing until ``TOP_SHARE`` of ``x_ss``).
     lqr_band_entry : bool
-        Settle-aware only: the LQR takes over (from ``lqr_prev = 0``) only where its nominal
+        The LQR takes over (from ``lqr_prev = 0``) only where its nominal
         loop keeps the state in the target band for good from the next sample on, i.e.
         inside the band-keeping set of :func:`tscontrol.control.lqr.band_keeping_rows`
         (``max |H e| <= 1``, 12 rows on Table 1), besides ``V <= enter_fraction c``.  The
@@ -196,7 +196,10 @@ class SQTOCConfig:
         inside the band: on drives where it reaches far beyond the band the LQR took over
         swings that the capture keeps in the band and let them out again (3-6x the band
         optimum on the abstract plant, ``docs/sqtoc.md``).  Holding (``lqr_prev = 1``) is
-        unchanged.  Default on; on Table 1 it changes none of the measured loops.
+        unchanged.  Default on; on Table 1 it changes none of the measured loops.  It applies
+        with and without the settle capture: the controller's fallback where the capture is
+        not certified (``settle_share = 0``, :func:`tscontrol.control.controller.deployed_sqtoc_config`)
+        keeps it; the paper's and the equilibrium presets have it off.
     saturation_aware : bool
         A plan whose rollback runs into the torque limit (eq. (46)) before it lands, at a
         point beyond the tip of Gamma's hold arc (``s x2 > r_b``, where ``Gamma_23`` is only
@@ -1137,7 +1140,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
 
     # 7. LQR takeover with hysteresis (level, T_lqr: lqr_law above)
     enter = level <= c_in
-    if delta is not None and config.lqr_band_entry:
+    if config.lqr_band_entry:
         # the LQR takes over only where its nominal loop keeps the state in the band for good
         H = band_keeping_rows(pars, config.lqr)
         reach = ca.mmax(ca.fabs(ca.mtimes(ca.DM(H), lqr_error(x, x3_ref, x0_ss))))
