@@ -500,3 +500,36 @@ def test_table_1s_ray_always_finds_a_sector_so_it_is_built_without_the_no_sector
     T_ref = rng.uniform(-1.2, 1.2, n) * pars.abstract.x0_hat
     out = ptc.map(n)(i_dq, omega, theta, duty, T_ref, np.full(n, pars.v_dc))
     assert np.all(np.asarray(out[ptc.name_out().index("sector")]).ravel() >= 1)
+
+
+def test_the_torque_first_ptcs_generated_c_equals_python(tmp_path):
+    """Drive 24's controller (torque-first PTC, the no-sector voltage) as double C: on every period
+    of its 30 % step, torque-first periods among them, the compiled step equals the Python one."""
+    import casadi as ca
+
+    from tscontrol import codegen
+    from tscontrol.codegen.controller import generate_controller
+    from tscontrol.control import controller as ctl
+    from tscontrol.control.ptc import ray_can_miss, torque_first_on
+    from tscontrol.control.tuning import default_controller_config
+    from tscontrol.params import DrivePars
+    from tscontrol.sim.drive_loop import replay
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    if codegen.compiler() is None:
+        pytest.skip("no C compiler (apt-get install gcc)")
+    pars = DrivePars(**SLOW_SLEW)
+    cc = default_controller_config(pars)
+    assert torque_first_on(pars, cc.ptc) and ray_can_miss(pars, cc.ptc)
+    so = codegen.compile_shared(generate_controller(pars, tmp_path, controller_config=cc))
+    f = ctl.controller_step_function(pars, cc)
+    ref = -round(0.3 * deployed_reachable_range(pars)[1], 4)
+    run = run_drive_step(pars, ref, duration=0.006, controller_config=cc)
+    assert np.any(run["lambda"][2:] < 1.0)  # periods where the ray falls short: torque-first's
+    inputs = replay(pars, f, run.X0, run.U)["inputs"]
+    n = len(inputs)
+    X = [np.column_stack([np.asarray(row[j], float).ravel() for row in inputs]) for j in range(8)]
+    want = f.map(n)(*X)
+    got = ca.external("controller_step", str(so)).map(n)(*X)
+    worst = max(float(codegen.relative_difference(np.array(g), np.array(w)).max()) for g, w in zip(got, want))
+    assert worst <= 1e-12, worst
