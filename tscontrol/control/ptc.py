@@ -27,7 +27,9 @@ One period of the inner loop, as a pure SX function (:func:`ptc_function`):
    salient drive folds the image: the torque constant ``psi_m + (L_d - L_q) i_d``
    changes sign within it), the voltage is the linearised deadbeat's,
    ``e(i_0) + J M v = 0``, scaled into the hexagon (sector 0); the zero vector there
-   would hold the torque where it is, period after period.
+   would hold the torque where it is, period after period.  On a drive where following
+   MTPA slows the torque slew (``L_d > L_q``, :func:`torque_first_on`), a period whose ray
+   does not reach the origin zeroes the torque error first (:func:`torque_first_voltage`).
 5. **Current limit** (documented in ``docs/deployment.md``):
 
    * the torque reference is clipped to ``+-T_max``, the MTPA torque at ``I_lim``
@@ -100,7 +102,8 @@ class PTCConfig:
         following MTPA slows the torque slew below eq. (7)'s
         (:func:`tscontrol.params.mtpa_slew_factor` below 1 at ``I_lim``, ``L_d > L_q``), so
         that the inner loop makes the slew the SQTOC plans; off elsewhere (Table 1), where
-        the ray is the paper's PTC.
+        the ray is the paper's PTC.  The output ``lambda`` does not change with it (the ray's,
+        or in a period without a sector the no-sector voltage's scale).
     """
 
     hexagon_scale: float | None = None
@@ -305,8 +308,7 @@ def mtpa_guard_needed(pars: DrivePars, cfg: "PTCConfig") -> bool:
     vertex of eq. (48) (:func:`mtpa_vertex`) within twice the currents the PTC can predict,
     ``I_lim + current_reach``; elsewhere (Table 1: vertex 41.9 A, ``I_max`` 15 A) the guard would
     never act and the PTC is built without it."""
-    reach = cfg.I_lim_fraction * pars.I_max + current_reach(pars, cfg)
-    return cfg.mtpa_guard and abs(mtpa_vertex(pars)) < 2.0 * reach
+    return cfg.mtpa_guard and ray_can_miss(pars, cfg)
 
 
 def ray_can_miss(pars: DrivePars, cfg: "PTCConfig") -> bool:
