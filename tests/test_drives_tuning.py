@@ -275,11 +275,13 @@ def test_rule6_damps_the_lqr_only_where_the_capture_is_not_certified():
 
 def test_rule6_settles_the_uncertified_drives_step_and_keeps_its_standstill():
     """The 30 % step of ``bench_drives.py`` on drive 67 with 0.05 A current noise: within the
-    sweep's 1.5x of its settle optimum with the damped LQR (measured 1.13x without rule 9); above
-    4x with the weights as given and without rule 9 (measured 6.0x: the LQR takes over a swing it
-    damps at 0.14).  Rule 9's slower load estimate alone brings it within 1.5x too (1.11x: the
-    load estimate's noise no longer reaches the torque it holds).  At standstill it stays in the
-    LQR within 2 % of x0_hat."""
+    sweep's 1.5x of its settle optimum with the damped LQR (measured 1.32x without rule 9, 1.13x
+    if the LQR may also take over outside its band-keeping set); above 4x with the weights as
+    given, without rule 9 and with the LQR free to take over anywhere in its region (measured
+    6.0x: the LQR takes over a swing it damps at 0.14); the band-keeping entry alone, which the
+    uncertified fallback keeps, brings that within 1.5x (1.38x).  Rule 9's slower load estimate
+    alone brings it within 1.5x too (1.11x: the load estimate's noise no longer reaches the
+    torque it holds).  At standstill it stays in the LQR within 2 % of x0_hat."""
     from tscontrol.models.abstract import steady_state
     from tscontrol.optimal import AbstractSTPM
     from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step, run_speed_scenario
@@ -291,11 +293,15 @@ def test_rule6_settles_the_uncertified_drives_step_and_keeps_its_standstill():
     for seed in (0, 1):
         run = run_drive_step(pars, ref, duration=0.032, noise_std=0.05, seed=seed)
         assert run.settle_time() <= 1.5 * T_opt, seed
-    for tc, late_step in ((TuningConfig(uncertified_damping=0.0, rest_load_torque=1.0), True),
-                          (TuningConfig(rest_load_torque=1.0), False), (TuningConfig(uncertified_damping=0.0), False)):
+    anywhere = ControllerConfig(sqtoc=dataclasses.replace(ControllerConfig().sqtoc, lqr_band_entry=False))
+    for tc, base, late_step in ((TuningConfig(uncertified_damping=0.0, rest_load_torque=1.0), anywhere, True),
+                                (TuningConfig(uncertified_damping=0.0, rest_load_torque=1.0), None, False),
+                                (TuningConfig(rest_load_torque=1.0), anywhere, False),
+                                (TuningConfig(rest_load_torque=1.0), None, False),
+                                (TuningConfig(uncertified_damping=0.0), None, False)):
         run = run_drive_step(pars, ref, duration=0.032, noise_std=0.05, seed=0,
-                             controller_config=derived_controller_config(pars, config=tc))
-        assert (run.settle_time() > 4 * T_opt) if late_step else (run.settle_time() <= 1.5 * T_opt), tc
+                             controller_config=derived_controller_config(pars, base=base, config=tc))
+        assert (run.settle_time() > 4 * T_opt) if late_step else (run.settle_time() <= 1.5 * T_opt), (tc, base)
     run = run_speed_scenario(pars, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=0.05)
     late = run.t >= 0.005
     assert np.all(run["sqtoc_mode"][late] == 5)

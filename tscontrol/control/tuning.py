@@ -78,8 +78,9 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
 6. **The LQR's damping where the capture cannot be certified.**  The settle-aware SQTOC
    needs an estimate that fits its band: where the filter's margin leaves less than 5 % of the
    band to the capture (:func:`~tscontrol.control.controller.deployed_sqtoc_config`), the
-   controller runs the paper's Gamma, whose LQR takes over anywhere in its region ``V <= c``,
-   swinging shaft included.  Bryson's weights on the band give that LQR a shaft damping of 0.14
+   controller runs the paper's Gamma with the LQR, which took over anywhere in its region
+   ``V <= c``, swinging shaft included (it now enters only inside its band-keeping set there
+   too, ``SQTOCConfig.lqr_band_entry``).  Bryson's weights on the band give that LQR a shaft damping of 0.14
    on most drives (:func:`~tscontrol.control.lqr.shaft_damping`; 0.142-0.53 over the sweep's
    171 measured drives, median 0.143): a swing keeps 41 % of its amplitude over a shaft
    period, and on a slow shaft that is many times the step's optimum
@@ -88,7 +89,9 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    (:func:`~tscontrol.control.lqr.damped_lqr_config`; drive 67: 1.13x), and rules 3 and 4 are
    derived with that LQR, unless its smaller region would then refuse the drive (rule 3's
    noise check) or its filter fits the capture after all.  Where the capture is certified
-   (Table 1) the LQR enters only inside its band-keeping set and keeps its weights.
+   (Table 1) the LQR keeps its weights.  With the band-keeping entry drive 67's step is 1.38x
+   without the rule and 1.32x with it (both without rule 9; with rule 9 1.11x either way,
+   ``tests/test_drives_tuning.py``).
 
 7. **The planning voltage against the torque slew along MTPA** (:func:`slew_planning_margin`,
    applied first: the other rules see the slew the SQTOC plans with).  The SQTOC plans every
