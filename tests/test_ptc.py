@@ -401,13 +401,14 @@ def test_the_folded_drives_step_reaches_the_band_near_its_settle_optimum():
     assert run.metrics()["time_to_band"] < 1.15 * T_opt
 
 
-def _torque_first(A, P0, r_in, w):
+def _torque_first(A, P0, r_in, w, disc=None):
     import casadi as ca
 
     from tscontrol.control.ptc import torque_first_voltage
 
     a, p = ca.SX.sym("a", 2, 2), ca.SX.sym("p", 2)
-    v, reached = torque_first_voltage([[a[0, 0], a[0, 1]], [a[1, 0], a[1, 1]]], [p[0], p[1]], r_in, w)
+    d = None if disc is None else (ca.DM(disc[0]), ca.DM(disc[1]), disc[2])
+    v, reached = torque_first_voltage([[a[0, 0], a[0, 1]], [a[1, 0], a[1, 1]]], [p[0], p[1]], r_in, w, disc=d)
     f = ca.Function("tf", [a, p], [v, reached])
     v, reached = f(np.asarray(A, float), np.asarray(P0, float))
     return np.asarray(v, float).ravel(), bool(float(reached))
@@ -533,3 +534,45 @@ def test_the_torque_first_ptcs_generated_c_equals_python(tmp_path):
     got = ca.external("controller_step", str(so)).map(n)(*X)
     worst = max(float(codegen.relative_difference(np.array(g), np.array(w)).max()) for g, w in zip(got, want))
     assert worst <= 1e-12, worst
+
+
+def test_torque_first_keeps_the_current_in_its_disc_or_says_it_cannot():
+    """With the current disc: where the least-|e_d| point of the line e_T = 0 would take the current
+    out of the disc, the voltage is the nearest point of the line whose current stays in it; where
+    no point of the line does (the torque is beyond the current limit), ``ok`` is false."""
+    r_in = 300.0
+    w = 2.0 * r_in / np.sqrt(3.0)
+    A, P0 = np.array([[-0.02, -0.15], [0.01, -0.003]]), np.array([0.8, 2.0])
+    M = np.array([[0.01, 0.0], [0.0, 0.004]])
+    v_free, _ = _torque_first(A, P0, r_in, w)
+    i0 = np.array([0.0, 9.0])
+    I_free = np.linalg.norm(i0 + M @ v_free)
+    I_lim = 0.5 * (I_free + np.linalg.norm(i0 + M @ (-P0[0] * A[0] / (A[0] @ A[0]))))
+    v, ok = _torque_first(A, P0, r_in, w, disc=(i0, M, I_lim))
+    assert ok and I_lim < I_free
+    assert abs(P0[0] + A[0] @ v) < 1e-9  # still on the line
+    assert np.linalg.norm(i0 + M @ v) <= I_lim * (1 + 1e-9)  # in the disc, at its edge
+    assert np.linalg.norm(i0 + M @ v) >= I_lim * (1 - 1e-9)
+    _, ok = _torque_first(A, P0, r_in, w, disc=(i0, M, 0.5 * np.linalg.norm(i0)))
+    assert not ok
+
+
+def test_torque_first_does_not_slow_speed_mode_at_the_current_limit():
+    """Fig. 5's speed run on Table 1 with ``L_d = 0.045 H`` (torque-first): start-up and reversal
+    spend long arcs at the torque limit, where the torque is the MTPA torque at ``I_lim``.
+    Torque-first without the current disc parked the current off MTPA on the circle (start-up 0.170
+    s, reversal 0.237 s against the MTPA PTC's 0.151 s and 0.198 s); with it (where the line
+    e_T = 0 leaves the disc, the current sent along the torque's gradient to the circle) the
+    settling times are within 5 % of the MTPA PTC's."""
+    from tscontrol.control.controller import ControllerConfig
+    from tscontrol.control.tuning import default_controller_config
+    from tscontrol.params import DrivePars
+    from tscontrol.sim.scenarios import run_speed_scenario
+
+    pars = DrivePars(L_d=0.045)
+    t = {}
+    for tf in (None, False):
+        cc = default_controller_config(pars, base=ControllerConfig(ptc=PTCConfig(torque_first=tf)))
+        m = run_speed_scenario(pars, duration=1.0, controller_config=cc).metrics()
+        t[tf] = (m["startup_settling_time"], m["reversal_settling_time"], m["load_settling_time"])
+    assert all(a <= 1.05 * b for a, b in zip(t[None], t[False])), t

@@ -29,7 +29,10 @@ One period of the inner loop, as a pure SX function (:func:`ptc_function`):
    ``e(i_0) + J M v = 0``, scaled into the hexagon (sector 0); the zero vector there
    would hold the torque where it is, period after period.  On a drive where following
    MTPA slows the torque slew (``L_d > L_q``, :func:`torque_first_on`), a period whose ray
-   does not reach the origin zeroes the torque error first (:func:`torque_first_voltage`).
+   does not reach the origin zeroes the torque error first (:func:`torque_first_voltage`),
+   within the current disc; where the disc does not allow it, the current goes to the circle
+   ``|i_s| = I_lim`` along the torque's gradient (the MTPA point at ``I_lim`` where that is
+   radial).
 5. **Current limit** (documented in ``docs/deployment.md``):
 
    * the torque reference is clipped to ``+-T_max``, the MTPA torque at ``I_lim``
@@ -346,14 +349,17 @@ def torque_first_on(pars: DrivePars, cfg: PTCConfig) -> bool:
 _EDGE_NORMALS = ((math.sqrt(3.0) / 2.0, 0.5), (-math.sqrt(3.0) / 2.0, 0.5), (0.0, 1.0))
 
 
-def torque_first_voltage(A, P0, r_in, w):
-    """The voltage that zeroes the linearised torque error first (SX, ``(v, reached)``).
+def torque_first_voltage(A, P0, r_in, w, disc=None):
+    """The voltage that zeroes the linearised torque error first (SX, ``(v, ok)``).
 
     ``e(v) = P0 + A v`` is the linearised ``(e_T, e_d)`` at ``t_{k+2}`` (``A = J M``).  On the
     line ``e_T(v) = 0`` the point with ``e_d = 0``, clipped to the chord that the hexagon of
-    inner radius ``r_in`` cuts from the line; where the line misses the hexagon (the torque
-    reference is beyond one period's reach), the vertex (radius ``w``) that moves the torque
-    furthest towards it.  ``reached``: the line meets the hexagon.
+    inner radius ``r_in`` cuts from the line (and, with ``disc = (i0, M, I_lim)``, the chord
+    whose predicted current ``i0 + M v`` stays in ``|i| <= I_lim``); where the line misses the
+    hexagon (the torque reference is beyond one period's reach), the vertex (radius ``w``) that
+    moves the torque furthest towards it.  ``ok``: the voltage returned is one of these and, with
+    ``disc``, its current stays in the disc (else the caller keeps its own voltage: near the
+    current limit the torque reached off MTPA is the lesser one).
     """
     a0, a1 = A[0], A[1]
     n2 = _safe_den(a0[0] * a0[0] + a0[1] * a0[1], 1e-300)
@@ -370,8 +376,7 @@ def torque_first_voltage(A, P0, r_in, w):
         lo = lo_k if lo is None else ca.fmax(lo, lo_k)
         hi = hi_k if hi is None else ca.fmin(hi, hi_k)
     reached = lo <= hi
-    t = ca.fmin(ca.fmax(t_star, lo), hi)
-    v_line = ca.vertcat(vp[0] + t * dn[0], vp[1] + t * dn[1])
+    ok = reached
     # beyond reach: the vertex V_k = w (cos k pi/3, sin k pi/3) with the most torque towards the
     # reference, i.e. the least sgn(e_T) a0 . V_k (V_{k+3} = -V_k)
     sg = ca.sign(P0[0])
@@ -385,7 +390,21 @@ def torque_first_voltage(A, P0, r_in, w):
             better = g < best_g
             best_v = ca.if_else(better, ca.vertcat(vx, vy), best_v)
             best_g = ca.fmin(g, best_g)
-    return ca.if_else(reached, v_line, best_v), reached
+    if disc is not None:  # |c0 + t c1| <= I_lim on the line: a t^2 + 2 b t + c <= 0
+        i0, M, I_lim = disc
+        c0 = i0 + M @ ca.vertcat(vp[0], vp[1])
+        c1 = M @ ca.vertcat(dn[0], dn[1])
+        qa = _safe_den(ca.sumsqr(c1), 1e-300)
+        qb = ca.dot(c0, c1)
+        qd = qb * qb - qa * (ca.sumsqr(c0) - I_lim * I_lim)
+        root = ca.sqrt(ca.fmax(qd, 0.0))
+        lo = ca.fmax(lo, (-qb - root) / qa)
+        hi = ca.fmin(hi, (-qb + root) / qa)
+        i_v = i0 + M @ best_v
+        ok = ca.if_else(reached, ca.logic_and(qd >= 0.0, lo <= hi), ca.sumsqr(i_v) <= I_lim * I_lim)
+    t = ca.fmin(ca.fmax(t_star, lo), hi)
+    v_line = ca.vertcat(vp[0] + t * dn[0], vp[1] + t * dn[1])
+    return ca.if_else(reached, v_line, best_v), ok
 
 
 def hexagon_scale(pars: DrivePars, cfg: PTCConfig) -> float:
@@ -551,9 +570,17 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         v_lin = ca.vertcat((A[0][1] * P0[1] - A[1][1] * P0[0]) / detA, (A[1][0] * P0[0] - A[0][0] * P0[1]) / detA)
         k_lin = ca.fmin(1.0, (scale * v_dc / math.sqrt(3.0)) / hexagon_projection(v_lin, 1e-12))
         v_sel, lam_out = ca.if_else(found, v_mod, k_lin * v_lin), ca.if_else(found, lam, k_lin)
-    if first:  # the origin out of reach: the torque error first
-        v_tf, _ = torque_first_voltage(A, P0, scale * v_dc / math.sqrt(3.0), w)
-        v_sel = ca.if_else(ca.logic_and(found, s_ab <= 1.0), v_mod, v_tf)
+    if first:  # the origin out of reach: the torque error first, where its current stays in the disc
+        v_tf, ok = torque_first_voltage(A, P0, scale * v_dc / math.sqrt(3.0), w, disc=(i0, M, I_lim))
+        # beyond the disc: towards the most torque on its circle, I_lim along the torque's gradient
+        # at i0 (where the gradient is radial, the MTPA point at I_lim)
+        gT = ca.vertcat(bT, aT) * ca.sign(P0[0])
+        i_gr = I_lim * gT / ca.fmax(ca.norm_2(gT), 1e-12)
+        detM = _safe_den(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
+        r = i_gr - i0
+        v_gr = scale_into_hexagon(ca.vertcat((M[1, 1] * r[0] - M[0, 1] * r[1]) / detM,
+                                             (-M[1, 0] * r[0] + M[0, 0] * r[1]) / detM), v_dc, scale)
+        v_sel = ca.if_else(ca.logic_and(found, s_ab <= 1.0), v_mod, ca.if_else(ok, v_tf, v_gr))
 
     # 5. current limit: a predicted current outside the disc is replaced by its radial
     # projection onto the circle |i_s| = I_lim, reached (or approached) with the voltage
