@@ -580,7 +580,8 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         r = i_gr - i0
         v_gr = scale_into_hexagon(ca.vertcat((M[1, 1] * r[0] - M[0, 1] * r[1]) / detM,
                                              (-M[1, 0] * r[0] + M[0, 0] * r[1]) / detM), v_dc, scale)
-        v_sel = ca.if_else(ca.logic_and(found, s_ab <= 1.0), v_mod, ca.if_else(ok, v_tf, v_gr))
+        v_beyond = ca.if_else(P0[0] != 0.0, v_gr, v_sel)  # no torque error: no gradient to follow
+        v_sel = ca.if_else(ca.logic_and(found, s_ab <= 1.0), v_mod, ca.if_else(ok, v_tf, v_beyond))
 
     # 5. current limit: a predicted current outside the disc is replaced by its radial
     # projection onto the circle |i_s| = I_lim, reached (or approached) with the voltage
