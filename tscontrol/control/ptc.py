@@ -420,6 +420,15 @@ def current_reach(pars: DrivePars, config: PTCConfig | None = None) -> float:
     return 2.0 / 3.0 * hexagon_scale(pars, cfg) * pars.v_dc * pars.h / min(pars.L_d, pars.L_q)
 
 
+def voltage_towards(M, di, v_dc, scale):
+    """The voltage ``M^-1 di`` that moves the predicted current ``i0 + M v`` by ``di`` [A] (SX),
+    scaled into the hexagon (:func:`scale_into_hexagon`): the current limit's voltage, and
+    torque-first's beyond the disc."""
+    detM = _safe_den(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
+    v = ca.vertcat((M[1, 1] * di[0] - M[0, 1] * di[1]) / detM, (-M[1, 0] * di[0] + M[0, 0] * di[1]) / detM)
+    return scale_into_hexagon(v, v_dc, scale)
+
+
 def scale_into_hexagon(v, v_dc, scale):
     """Scale ``v`` towards the origin until it lies in the hexagon of inner radius ``scale v_dc/sqrt(3)``."""
     proj = hexagon_projection(v, 0.0)
@@ -576,10 +585,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         # at i0 (where the gradient is radial, the MTPA point at I_lim)
         gT = ca.vertcat(bT, aT) * ca.sign(P0[0])
         i_gr = I_lim * gT / ca.fmax(ca.norm_2(gT), 1e-12)
-        detM = _safe_den(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
-        r = i_gr - i0
-        v_gr = scale_into_hexagon(ca.vertcat((M[1, 1] * r[0] - M[0, 1] * r[1]) / detM,
-                                             (-M[1, 0] * r[0] + M[0, 0] * r[1]) / detM), v_dc, scale)
+        v_gr = voltage_towards(M, i_gr - i0, v_dc, scale)
         v_beyond = ca.if_else(P0[0] != 0.0, v_gr, v_sel)  # no torque error: no gradient to follow
         v_sel = ca.if_else(ca.logic_and(found, s_ab <= 1.0), v_mod, ca.if_else(ok, v_tf, v_beyond))
 
@@ -590,10 +596,7 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
     n_cand = ca.sqrt(ca.sumsqr(i_cand))
     over = n_cand > I_lim
     i_target = i_cand * ca.fmin(1.0, I_lim / ca.fmax(n_cand, 1e-12))  # n_cand >= 0
-    detM = _safe_den(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
-    r = i_target - i0
-    v_back = ca.vertcat((M[1, 1] * r[0] - M[0, 1] * r[1]) / detM, (-M[1, 0] * r[0] + M[0, 0] * r[1]) / detM)
-    v_back = scale_into_hexagon(v_back, v_dc, scale)
+    v_back = voltage_towards(M, i_target - i0, v_dc, scale)
     v = ca.if_else(over, v_back, v_sel)
     limited = over  # 0 or 1
 
