@@ -394,3 +394,32 @@ def test_cli_settle_solver_failure_exits_2_with_its_status(capsys, monkeypatch):
     code, out, err = _run(capsys, "solve", "--ref", "-7.3", "--target", "settle")
     assert code == 2 and out == "" and len(err.strip().splitlines()) == 1
     assert "no verified entry + tail" in err and "status=Maximum_Iterations_Exceeded" in err
+
+
+def test_cvodes_verification_of_a_trajectory_it_cannot_integrate_is_nan_not_an_error():
+    """Drive 1 of `benchmarks/bench_drives.py` (seed 0), its 80 % step: a start's feedforward guess
+    blew up (non-finite voltages), and the cvodes re-simulation of Ipopt's answer raised CasADi's
+    RuntimeError out of `DriveSTPM.solve`. Such a trajectory now fails verification like any
+    other, and the solve reports `SolverError` with its status."""
+    from tscontrol import DrivePars
+    from tscontrol.optimal.drive import drive5_model, solve_drive_step
+    from tscontrol.optimal.verify import CvodesArcs
+    from tscontrol.sim.scenarios import deployed_reachable_range
+
+    pars = DrivePars()
+    arcs = CvodesArcs(drive5_model(pars))
+    _, X = arcs(np.zeros(5), [1e-4, 1e-4], [[np.nan, 0.0], [0.0, 0.0]], 0.0)
+    assert X.shape[0] == 1 + 2 * arcs.n_per_arc and np.all(np.isnan(X[1:]))
+    _, X = arcs(np.zeros(5), [1e-4], [[10.0, 20.0]], 0.0)
+    assert np.all(np.isfinite(X))
+    drive1 = DrivePars(p=1, r_s=5.076935000049661, psi_m=0.07721363787287765, L_d=0.014253933637009473,
+                       L_q=0.005259913466199038, J_m=0.0035920668117184096, J_l=0.020562624699904435,
+                       c=12.271762398093218, h=6.726872211976585e-05, v_dc=449.8559452686924,
+                       I_max=24.00544019515796)
+    ref = -round(0.8 * deployed_reachable_range(drive1)[1], 4)
+    try:
+        res = solve_drive_step(drive1, ref, target="settle")
+    except SolverError as exc:
+        assert exc.status
+    else:
+        assert res.success

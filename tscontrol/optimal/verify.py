@@ -109,7 +109,9 @@ class CvodesArcs:
     """Re-simulation of arc sequences of a CasADi model ``f(x, u, d)`` with cvodes (built once).
 
     The arc is integrated on the unit interval with the duration as a parameter,
-    output on ``n_per_arc`` equal sub-steps.
+    output on ``n_per_arc`` equal sub-steps.  An arc that cvodes cannot integrate (a state, a
+    duration or a control that is not finite, or a failed step) comes back as NaN, and so does
+    everything after it: such a trajectory fails every verification instead of raising.
     """
 
     def __init__(self, f: ca.Function, n_per_arc: int = 16, reltol: float = 1e-10, abstol: float = 1e-10):
@@ -124,7 +126,14 @@ class CvodesArcs:
         dvec = np.atleast_1d(d)
 
         def arc(xk, dt, u):
-            r = np.asarray(self.F(x0=xk, p=np.concatenate([[dt], u, dvec]))["xf"]).T
-            return dt * np.arange(1, self.n_per_arc + 1) / self.n_per_arc, r
+            p = np.concatenate([[dt], np.ravel(u), dvec])
+            t = dt * np.arange(1, self.n_per_arc + 1) / self.n_per_arc
+            nan = np.full((self.n_per_arc, np.size(xk)), np.nan)
+            if not (np.all(np.isfinite(xk)) and np.all(np.isfinite(p))):
+                return t, nan
+            try:
+                return t, np.asarray(self.F(x0=xk, p=p)["xf"]).T
+            except RuntimeError:  # cvodes gave up (e.g. its right-hand side not finite): not verified
+                return t, nan
 
         return _walk(x_init, durations, controls, arc)
