@@ -49,6 +49,13 @@ one.  Usage::
     python benchmarks/bench_drives.py --standstill-lines 4096,65536 --only 71,75,170
     python benchmarks/bench_drives.py --drives 100 --json a.json &       # a sweep in two parts
     python benchmarks/bench_drives.py --first 100 --json b.json; python benchmarks/bench_drives.py --summary a.json b.json
+    python benchmarks/bench_drives.py --summary a.json b.json --drive-optimum
+
+``--drive-optimum`` judges the measured steps of a sweep's JSON against the full dq drive's
+settle optimum as well (:func:`tscontrol.optimal.drive.solve_drive_step`, ``target="settle"``,
+where it verifies; solved once per step, about 2 s each, and kept in ``JSON.drive.json``): the
+abstract model's slew ``u_hat/tau0`` is not the drive's where the rotor is salient or the
+resistance large, so the abstract optimum can be above or below what the drive can do.
 
 The default 200 drives, run in two parts of 100 at the same time on a loaded 2-core machine,
 took 2721 s and 2805 s (15 % refused; a measured drive takes 10-60 s, most of it compiling
@@ -69,7 +76,7 @@ import numpy as np
 
 from tscontrol import DrivePars
 from tscontrol.cases import generate_cases
-from tscontrol.errors import ParameterError, SolverError
+from tscontrol.errors import InputError, ParameterError, SolverError
 from tscontrol.models.abstract import steady_state
 from tscontrol.optimal import sampled_limit
 from tscontrol.optimal.stpm import AbstractSTPM
@@ -432,6 +439,9 @@ def main():
     ap.add_argument("--standstill-lines", metavar="N,N,...", default=None,
                     help="with --only: the standstill of those drives with these encoder line counts")
     ap.add_argument("--only", metavar="I,J,...", default=None, help="drive indices for --standstill-lines")
+    ap.add_argument("--drive-optimum", action="store_true",
+                    help="with --summary: judge the measured steps against the full drive's settle optimum "
+                         "too (DriveSTPM, solved once per step and kept in JSON.drive.json beside each file)")
     args = ap.parse_args()
     if args.tuning:
         _default_tuning(args.tuning)
@@ -448,8 +458,13 @@ def main():
         rows = []
         for path in args.summary:
             with open(path) as f:
-                rows += json.load(f)
+                part = json.load(f)
+            if args.drive_optimum:
+                attach_drive_optima(part, path + ".drive.json")
+            rows += part
         summary(sorted(rows, key=lambda r: r["i"]), args.build_every, math.nan)
+        if args.drive_optimum:
+            drive_optimum_summary(rows)
         return
     sqtoc_config = _sqtoc_config(args.set)
     rng = np.random.default_rng(args.seed)
@@ -546,6 +561,65 @@ def _abstract_line(rows, label):
           f"over 50 %: {int(np.sum(fin > 0.5))}; "
           f"drives whose median is within 5 %: {int(np.sum(meds <= 0.05))}, p90 of the drives' medians "
           f"{100 * np.percentile(meds, 90):.1f} %; no settle optimum: {int(np.sum(~np.isfinite(sg)))}")
+
+
+def attach_drive_optima(rows, cache_path):
+    """``T_drive_settle`` [s] of every measured step of ``rows``: the full dq drive's settle optimum
+    (:func:`tscontrol.optimal.drive.solve_drive_step`, ``target="settle"``; NaN where no start
+    verifies), from ``cache_path`` or solved and written there."""
+    from tscontrol.optimal.drive import solve_drive_step
+
+    try:
+        with open(cache_path) as f:
+            cache = json.load(f)
+    except FileNotFoundError:
+        cache = {}
+    for r in rows:
+        if "refused" in r:
+            continue
+        for key in ("step30", "step80"):
+            st = r.get(key)
+            if not st or "not_measured" in st:
+                continue
+            k = f"{r['i']}:{key}"
+            if k not in cache:
+                pars = _row_pars(r)
+                ref = -round(int(key[4:]) / 100 * deployed_reachable_range(pars)[1], 4)
+                try:
+                    res = solve_drive_step(pars, ref, target="settle")
+                    cache[k] = res.T if res.success else math.nan
+                except (SolverError, InputError):  # no verified start, or a target the drive refuses
+                    cache[k] = math.nan
+                print(f"  drive settle optimum #{k}: {cache[k]:.6g} s", flush=True)
+                with open(cache_path, "w") as f:
+                    json.dump(cache, f, default=float)
+            st["T_drive_settle"] = cache[k]
+
+
+def drive_optimum_summary(rows):
+    """The steps against the full drive's settle optimum (:func:`attach_drive_optima`) where it
+    verifies, against the abstract one elsewhere; and the drives that meet every goal so judged."""
+    measured = [r for r in rows if "refused" not in r]
+    steps, verified, within = 0, 0, 0
+    met = 0
+    for r in measured:
+        other = [f for f in r["fails"] if not f.startswith("step")]
+        ok_steps = True
+        for key in ("step30", "step80"):
+            st = r.get(key)
+            if not st or "not_measured" in st:
+                continue
+            steps += 1
+            T_abs = st["T_settle"] if math.isfinite(st["T_settle"]) else st["T_band"]
+            t_run = st["ratio"] * T_abs
+            T_drv = st.get("T_drive_settle", math.nan)
+            verified += math.isfinite(T_drv)
+            ratio = t_run / (T_drv if math.isfinite(T_drv) else T_abs)
+            within += ratio <= STEP_GOAL
+            ok_steps &= ratio <= STEP_GOAL and not any(f.startswith(key) and "time" not in f for f in r["fails"])
+        met += ok_steps and not other
+    print(f"  against the full drive's settle optimum (DriveSTPM, verified on {verified} of {steps} steps; the "
+          f"abstract one elsewhere): steps within {STEP_GOAL}x {within}/{steps}; drives meeting every goal {met}")
 
 
 def summary(rows, build_every, seconds, seed=None):
