@@ -202,6 +202,11 @@ def abstract_gaps(pars: DrivePars, n_cases: int, sqtoc_config=None, stpm=None) -
             "gap_worst": float(np.max(gaps)) if gaps else math.nan, "settle_gaps": settle}
 
 
+def step_reference(pars: DrivePars, frac: float) -> float:
+    """[Nm] The sweep's step reference: ``-frac`` of the deployed reference limit, to 0.1 mNm."""
+    return -round(frac * deployed_reachable_range(pars)[1], 4)
+
+
 def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05, abstract_only: bool = False,
             sqtoc_config=None) -> dict:
     a = pars.abstract
@@ -220,10 +225,9 @@ def measure(pars: DrivePars, n_cases: int, build: bool, step_noise: float = 0.05
     if abstract_only:
         return res
     # 2. deployed steps
-    _, hi = deployed_reachable_range(pars)
     x0 = np.asarray(steady_state(a, 0.0, 0.0), float)
     for frac in STEP_FRACTIONS:
-        ref = -round(frac * hi, 4)
+        ref = step_reference(pars, frac)
         # the reference: the settle optimum (reach the band and stay), the point of comparison
         # of issue 16; the band optimum (reach it, may fly through) beside it
         T_band = stpm.solve(x0, ref, 0.0, target="band").T
@@ -584,7 +588,7 @@ def attach_drive_optima(rows, cache_path):
             k = f"{r['i']}:{key}"
             if k not in cache:
                 pars = _row_pars(r)
-                ref = -round(int(key[4:]) / 100 * deployed_reachable_range(pars)[1], 4)
+                ref = step_reference(pars, int(key[4:]) / 100)
                 try:
                     res = solve_drive_step(pars, ref, target="settle")
                     cache[k] = res.T if res.success else math.nan
