@@ -489,9 +489,10 @@ def test_table_1s_ray_always_finds_a_sector_so_it_is_built_without_the_no_sector
     (`ray_can_miss` false): on 20,000 random inputs over its range the ray always finds its sector,
     and its PTC is built without the no-sector voltage and without torque-first (the paper's)."""
     from tscontrol.control.ptc import ray_can_miss, torque_first_on
+    from tscontrol.params import DrivePars
 
     assert not ray_can_miss(pars, PTCConfig()) and not torque_first_on(pars, PTCConfig())
-    assert ray_can_miss(__import__("tscontrol").DrivePars(**FOLDED), PTCConfig())
+    assert ray_can_miss(DrivePars(**FOLDED), PTCConfig())
     rng = np.random.default_rng(0)
     n = 20000
     i_dq = rng.uniform(-1.1, 1.1, (2, n)) * pars.I_max

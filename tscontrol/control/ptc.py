@@ -420,13 +420,17 @@ def current_reach(pars: DrivePars, config: PTCConfig | None = None) -> float:
     return 2.0 / 3.0 * hexagon_scale(pars, cfg) * pars.v_dc * pars.h / min(pars.L_d, pars.L_q)
 
 
+def _solve2(m00, m01, m10, m11, b0, b1):
+    """``x`` with ``[[m00, m01], [m10, m11]] x = b`` (SX, Cramer's rule, the determinant kept off zero)."""
+    det = _safe_den(m00 * m11 - m01 * m10)
+    return ca.vertcat((m11 * b0 - m01 * b1) / det, (-m10 * b0 + m00 * b1) / det)
+
+
 def voltage_towards(M, di, v_dc, scale):
     """The voltage ``M^-1 di`` that moves the predicted current ``i0 + M v`` by ``di`` [A] (SX),
     scaled into the hexagon (:func:`scale_into_hexagon`): the current limit's voltage, and
     torque-first's beyond the disc."""
-    detM = _safe_den(M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0])
-    v = ca.vertcat((M[1, 1] * di[0] - M[0, 1] * di[1]) / detM, (-M[1, 0] * di[0] + M[0, 0] * di[1]) / detM)
-    return scale_into_hexagon(v, v_dc, scale)
+    return scale_into_hexagon(_solve2(M[0, 0], M[0, 1], M[1, 0], M[1, 1], di[0], di[1]), v_dc, scale)
 
 
 def scale_into_hexagon(v, v_dc, scale):
@@ -574,13 +578,13 @@ def ptc_expressions(pars: DrivePars, cfg: PTCConfig, i_dq, omega_m, theta_m, dut
         gd = ca.if_else(ad >= 0.0, ad, -ad) if guard else ad  # de_d/di_d (guarded: reflected beyond the vertex)
         A = [[-(bT * M[0, 0] + aT * M[1, 0]), -(bT * M[0, 1] + aT * M[1, 1])],
              [gd * M[0, 0] - bd * M[1, 0], gd * M[0, 1] - bd * M[1, 1]]]
+    r_in = scale * v_dc / math.sqrt(3.0)  # the PTC's hexagon's inner radius
     if miss:
-        detA = _safe_den(A[0][0] * A[1][1] - A[0][1] * A[1][0])
-        v_lin = ca.vertcat((A[0][1] * P0[1] - A[1][1] * P0[0]) / detA, (A[1][0] * P0[0] - A[0][0] * P0[1]) / detA)
-        k_lin = ca.fmin(1.0, (scale * v_dc / math.sqrt(3.0)) / hexagon_projection(v_lin, 1e-12))
+        v_lin = _solve2(A[0][0], A[0][1], A[1][0], A[1][1], -P0[0], -P0[1])
+        k_lin = ca.fmin(1.0, r_in / hexagon_projection(v_lin, 1e-12))
         v_sel, lam_out = ca.if_else(found, v_mod, k_lin * v_lin), ca.if_else(found, lam, k_lin)
     if first:  # the origin out of reach: the torque error first, where its current stays in the disc
-        v_tf, ok = torque_first_voltage(A, P0, scale * v_dc / math.sqrt(3.0), w, disc=(i0, M, I_lim))
+        v_tf, ok = torque_first_voltage(A, P0, r_in, w, disc=(i0, M, I_lim))
         # beyond the disc: towards the most torque on its circle, I_lim along the torque's gradient
         # at i0 (where the gradient is radial, the MTPA point at I_lim)
         gT = ca.vertcat(bT, aT) * ca.sign(P0[0])
