@@ -20,14 +20,16 @@ gives each one's gap, and the last lines compare each preset's time to band with
 
     python benchmarks/bench_sqtoc_gap.py [--n 200] [--small 50] [--seed 0] [--preset settle equilibrium] [--json FILE]
                                           [--refs FILE ...] [--set FIELD=VALUE ...] [--drive N] [--fig4]
+                                          [--current-margin M|derived]
 
 ``--refs`` reuses the optima of the cases an earlier ``--json`` already solved (the slow part);
 ``--set FIELD=VALUE ...`` changes fields of the settle preset (design studies, e.g. ``margin_sigmas=2.5``);
 ``--drive N`` runs the presets as deployed (the controller on ``drive-avg``, as ``tscontrol compare
 --plant drive-avg`` runs a case) on the first ``N`` cases of ``generate_cases`` and gives each one's gap
 to the full drive's settle optimum (``DriveSTPM``, ``target="settle"``); ``--fig4`` does the same for
-the Fig. 4 step on ``drive-pwm``; ``--no-stpm`` computes only the sampled settle bracket for cases
-not in ``--refs`` (the long runs).
+the Fig. 4 step on ``drive-pwm``; ``--current-margin`` is the deployed runs'
+``ControllerConfig.current_margin`` (``derived``: from the current noise); ``--no-stpm`` computes
+only the sampled settle bracket for cases not in ``--refs`` (the long runs).
 """
 
 from __future__ import annotations
@@ -43,8 +45,9 @@ import numpy as np
 
 from tscontrol import DrivePars
 from tscontrol.cases import generate_cases, small_step_cases
+from tscontrol.control.controller import ControllerConfig
 from tscontrol.control.sqtoc import SQTOC_PRESETS, SQTOCConfig, sqtoc_preset
-from tscontrol.errors import TscontrolError
+from tscontrol.errors import InputError, TscontrolError
 from tscontrol.sim.abstract_loop import simulate_abstract
 
 PRESETS = {name: sqtoc_preset(name) for name in SQTOC_PRESETS}
@@ -126,6 +129,9 @@ def main(argv=None):
                     help="cases not in --refs get only the sampled settle bracket (the headline), no STPM optima")
     ap.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
                     help="change SQTOCConfig fields of the settle preset (e.g. capture_slew_periods=8)")
+    ap.add_argument("--current-margin", default="0.98", metavar="M",
+                    help="ControllerConfig.current_margin of the deployed runs (--drive, --fig4): a fraction of I_max, "
+                         "or 'derived' for the margin from the current noise (default 0.98)")
     ap.add_argument("--refs", nargs="+", metavar="FILE",
                     help="reuse the optima of matching cases (same set, index, step, load and M) from earlier --json files")
     args = ap.parse_args(argv)
@@ -135,6 +141,11 @@ def main(argv=None):
     pars = DrivePars()
     a = pars.abstract
     presets = dict(PRESETS)
+    try:
+        margin = None if args.current_margin == "derived" else float(args.current_margin)
+        ControllerConfig(current_margin=margin)
+    except (ValueError, InputError) as exc:
+        ap.error(f"--current-margin: {exc}")
     if args.set:
         try:
             changes = sqtoc_changes(args.set)
@@ -232,7 +243,8 @@ def main(argv=None):
             print(f"\n{p} against {BASE}, case by case: median {100 * np.median(r_):+.2f} %, "
                   f"p5 {100 * np.percentile(r_, 5):+.2f} %, p95 {100 * np.percentile(r_, 95):+.2f} %, "
                   f"worst {100 * r_.max():+.2f} %")
-    drive_rows = deployed(pars, presets, args.preset, args.drive, args.seed, args.fig4) if args.drive or args.fig4 else []
+    drive_rows = (deployed(pars, presets, args.preset, args.drive, args.seed, args.fig4, margin)
+                  if args.drive or args.fig4 else [])
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"summary": summary, "rows": rows, "drive": drive_rows}, fh, indent=1)
@@ -252,7 +264,8 @@ def capture_breaks(modes) -> int:
     return int(np.sum(seg != MODES["capture"]))
 
 
-def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: bool = False) -> list:
+def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: bool = False,
+             current_margin: float | None = 0.98) -> list:
     """Time to band of each preset as deployed (Kalman filter, PTC, one-period delay, current
     noise; the settle preset with the filter's margin, as the controller fills it in) on
     ``drive-avg``, with the arguments ``tscontrol compare --plant drive-avg`` runs a case with
@@ -260,10 +273,10 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
     ``target="settle"``, :func:`tscontrol.compare.evaluate.drive_optimum`, as the harness takes it),
     and each preset against ``BASE`` case by case.  ``fig4``: also the Fig. 4
     step (0 -> -7.3 Nm from rest, no load) on ``drive-pwm``, with the noise seed 0 of
-    ``examples/fig4_step.py``."""
+    ``examples/fig4_step.py``.  ``current_margin``: the controller's ``ControllerConfig.current_margin``
+    (``None``: derived from the current noise)."""
     from tscontrol.cases import step_case
     from tscontrol.compare.evaluate import drive_optimum
-    from tscontrol.control.controller import ControllerConfig
     from tscontrol.sim.scenarios import run_drive_step
 
     names = list(dict.fromkeys(names))
@@ -272,7 +285,8 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
     if fig4:
         runs.append(("drive-pwm", step_case(pars, -7.3, 0.0, 0.0)))
     print(f"\n### as deployed: drive-avg, {n} cases of generate_cases(seed={seed})"
-          + (", and Fig. 4 on drive-pwm" if fig4 else "") + "\n")
+          + (", and Fig. 4 on drive-pwm" if fig4 else "")
+          + ("" if current_margin == 0.98 else f"; current margin {current_margin or 'derived from the noise'}") + "\n")
     print("| plant | case | step [Nm] | d [Nm] | omega_l0 [rad/s] | drive settle optimum [ms] | "
           + " | ".join(f"{p} [ms]" for p in names) + " |")
     print("|---|---|---|---|---|---|" + "---|" * len(names))
@@ -283,7 +297,8 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
         for p in names:
             run = run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=plant, duration=0.08,
                                  plant_pars=case.plant_pars(pars), x_init=case.x_init, seed=max(case.index, 0),
-                                 controller_config=ControllerConfig(sqtoc=presets[p]), jit=True)
+                                 controller_config=ControllerConfig(sqtoc=presets[p], current_margin=current_margin),
+                                 jit=True)
             m = run.metrics()
             row[f"T_{p}"] = m["time_to_band"]
             row[f"x0_{p}"] = m["max_abs_T_e"] / pars.abstract.x0_hat

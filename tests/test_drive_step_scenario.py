@@ -117,7 +117,9 @@ def test_fig4_capture_under_way_is_not_broken_off_with_the_hysteresis(pars):
     out of its region for a period and the time-optimal law reverses the torque there; with it
     (``capture_hold = 3``, opt-in) the capture runs from its start to the LQR's takeover, and the
     step settles within 1.05 times the full drive's settle optimum (issue goal; measured 1.034,
-    1.052 without)."""
+    1.052 without).  So does the default with the opt-in current margin derived from the noise
+    (``ControllerConfig(current_margin=None)``: 0.9918 instead of 0.98, the planning torque limit
+    15.36 Nm instead of 15.17 Nm; measured 1.043)."""
     from tscontrol.cases import step_case
     from tscontrol.compare.evaluate import drive_optimum
     from tscontrol.control.controller import ControllerConfig
@@ -137,3 +139,5 @@ def test_fig4_capture_under_way_is_not_broken_off_with_the_hysteresis(pars):
     T_none, breaks_none = run(ControllerConfig())
     assert breaks_hold == 0 and breaks_none >= 1
     assert T_hold < T_none and T_hold <= 1.05 * T_opt
+    T_derived, _ = run(ControllerConfig(current_margin=None))
+    assert T_derived < T_none and T_derived <= 1.05 * T_opt

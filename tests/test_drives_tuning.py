@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from tscontrol import DrivePars
-from tscontrol.control.controller import ControllerConfig
+from tscontrol.control.controller import ControllerConfig, current_jitter_std, current_margin, planning_pars
 from tscontrol.control.kalman import KalmanConfig
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
 from tscontrol.control.tuning import (
@@ -16,7 +16,7 @@ from tscontrol.control.tuning import (
     load_torque_noise, speed_cascade_jacobian, speed_cascade_rates, torque_constant, torque_mode_config,
 )
 from tscontrol.targets import band_halfwidth
-from tscontrol.errors import InputError
+from tscontrol.errors import InputError, ParameterError
 
 TABLE1 = DrivePars()
 #: Drive 23 of ``benchmarks/bench_drives.py`` (seed 0): a narrow torque band against its
@@ -188,6 +188,30 @@ def test_tuning_choices_are_range_checked(kwargs):
 def test_config_fields_are_range_checked(make, field):
     with pytest.raises(InputError, match=field):
         make()
+
+
+def test_the_derived_current_margin_is_three_sigma_of_the_current_noise():
+    """``ControllerConfig(current_margin=None)`` (opt-in; the default is 0.98): ``1 - k s /
+    I_max`` with ``s`` the true dq current's scatter about the PTC's target
+    (:func:`current_jitter_std`) and ``k`` the SQTOC's ``margin_sigmas``; Table 1: 0.9918, the
+    planning torque limit 15.36 Nm.  It follows the noise and the observer's gain, a given margin
+    is used as it is, and a noise that leaves less than 0.8 of the current is refused, naming
+    why."""
+    assert current_margin(TABLE1, ControllerConfig()) == 0.98
+    cc = ControllerConfig(current_margin=None)
+    s = current_jitter_std(cc)
+    assert s == pytest.approx(0.05 * math.sqrt(2.0 / 3.0), rel=1e-12)  # g = 1
+    m = current_margin(TABLE1, cc)
+    assert m == pytest.approx(1.0 - 3.0 * s / TABLE1.I_max, rel=1e-15)
+    assert m == pytest.approx(0.99184, abs=1e-5)
+    assert planning_pars(TABLE1, cc).abstract.x0_hat == pytest.approx(15.3608, abs=1e-4)
+    assert current_margin(TABLE1, dataclasses.replace(cc, current_noise=0.0)) == 1.0
+    assert m < current_margin(TABLE1, dataclasses.replace(cc, current_filter_gain=0.5)) < 1.0
+    assert current_margin(TABLE1, dataclasses.replace(cc, sqtoc=dataclasses.replace(cc.sqtoc, margin_sigmas=2.0))) > m
+    assert current_margin(TABLE1, dataclasses.replace(cc, current_margin=0.98)) == 0.98
+    assert planning_pars(TABLE1, dataclasses.replace(cc, current_margin=1.0)).I_max == TABLE1.I_max
+    with pytest.raises(ParameterError, match="current margin: 3 x the current noise"):
+        current_margin(TABLE1, dataclasses.replace(cc, current_noise=2.0))
 
 
 def test_derive_rejects_bad_noise_and_the_adaptive_filter():
@@ -384,7 +408,7 @@ def test_rule7_plans_with_the_slew_the_ptc_makes_along_mtpa():
 
     mtpa = ControllerConfig(ptc=PTCConfig(torque_first=False))
     cc = torque_mode_config(SALIENT, base=mtpa)
-    f = mtpa_slew_factor(SALIENT.replace(I_max=SALIENT.I_max * cc.current_margin))
+    f = mtpa_slew_factor(SALIENT.replace(I_max=SALIENT.I_max * current_margin(SALIENT, cc)))
     assert cc.planning_modulation_margin == pytest.approx(f * SALIENT.modulation_margin, rel=1e-12)
     assert default_controller_config(SALIENT, base=mtpa).planning_modulation_margin == cc.planning_modulation_margin
     assert any("rule 7" in n for n in derive_tuning(SALIENT, base=mtpa).notes)

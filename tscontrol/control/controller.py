@@ -138,13 +138,14 @@ class ControllerConfig:
         different outer law is an argument of :func:`controller_step_function`, not a config.
     ref_margin : float
         Torque-mode references are clipped to this fraction of the reachable range.
-    current_margin : float
+    current_margin : float or None
         The cascade works with the current limit ``current_margin * I_max``: the PTC limits
         the predicted current to it, and the SQTOC, the reachable range and the speed PI
         plan with the torque limit ``x0_hat`` of that current (so the outer loop never
-        asks for a torque the inner loop will not make).  The 2 % margin keeps the *true*
-        current below ``I_max`` under the measurement noise (0.05 A rms per phase) the
-        PTC's prediction starts from.
+        asks for a torque the inner loop will not make).  The default 2 % keeps the *true*
+        current below ``I_max`` under the measurement noise (0.05 A rms per phase) the PTC's
+        prediction starts from, with room for the inner loop's transients.  ``None`` (opt-in):
+        derived from the current noise alone (:func:`current_margin`, Table 1: 0.9918).
     current_filter_gain : float
         The currents the cascade uses are ``i = i_pred + g (i_meas - i_pred)``, with
         ``i_pred`` the PTC's own one-period prediction made at the previous sample (a
@@ -178,7 +179,7 @@ class ControllerConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     sqtoc: SQTOCConfig = field(default_factory=SQTOCConfig)
     ref_margin: float = 0.98
-    current_margin: float = 0.98
+    current_margin: float | None = 0.98
     current_filter_gain: float = 1.0
     encoder_offset: float = 0.0
     planning_modulation_margin: float | None = None
@@ -188,7 +189,8 @@ class ControllerConfig:
         def frac(v):
             return isinstance(v, (int, float)) and math.isfinite(v) and 0.0 < v <= 1.0
 
-        checks = (("ref_margin", frac(self.ref_margin)), ("current_margin", frac(self.current_margin)),
+        checks = (("ref_margin", frac(self.ref_margin)),
+                  ("current_margin", self.current_margin is None or frac(self.current_margin)),
                   ("current_filter_gain", frac(self.current_filter_gain)),
                   ("planning_modulation_margin", self.planning_modulation_margin is None
                    or frac(self.planning_modulation_margin)))
@@ -272,12 +274,49 @@ class ControllerConfig:
         return dataclasses.replace(base, **changes) if changes else base
 
 
+#: Least derived :func:`current_margin`: a current noise that takes more of ``I_max`` than this
+#: leaves the drive too little current to plan with, and the drive is refused.
+MIN_CURRENT_MARGIN = 0.8
+
+
+def current_margin(pars: DrivePars, cfg: ControllerConfig) -> float:
+    """The fraction of ``I_max`` the cascade works with (``cfg.current_margin`` where given).
+
+    Derived (``current_margin=None``, opt-in): ``1 - k s / I_max``, ``s`` =
+    :func:`current_jitter_std` (the true dq current scatters about the PTC's target by the noise
+    of the current its prediction starts from; near the limit that scatter is radial), ``k`` =
+    ``cfg.sqtoc.margin_sigmas`` (3), the same count of standard deviations as the settle
+    capture's margins.  Table 1 (0.05 A rms per phase, ``g = 1``, 15 A): 0.9918, the planning
+    torque limit 15.36 Nm instead of the default 0.98's 15.17 Nm.  On Table 1 it settles the
+    deployed steps sooner (Fig. 4 on ``drive-pwm`` 1.043 times its settle optimum instead of
+    1.052); it is not the default because the drive sweep loses as many drives as it gains
+    (where the inner loop's transients near the limit need the room, docs/sqtoc.md).
+
+    Raises
+    ------
+    ParameterError
+        Where the derived margin is below :data:`MIN_CURRENT_MARGIN` (the noise takes more than
+        a fifth of the current).
+    """
+    if cfg.current_margin is not None:
+        return float(cfg.current_margin)
+    s = current_jitter_std(cfg)
+    m = 1.0 - cfg.sqtoc.margin_sigmas * s / pars.I_max
+    if m < MIN_CURRENT_MARGIN:
+        raise ParameterError(
+            f"current margin: {cfg.sqtoc.margin_sigmas:g} x the current noise's {s:.3g} A leaves {m:.3g} of "
+            f"I_max = {pars.I_max:g} A (at least {MIN_CURRENT_MARGIN:g}); a quieter current measurement "
+            f"(ControllerConfig.current_noise, current_filter_gain) or an explicit current_margin")
+    return float(min(1.0, m))
+
+
 def planning_pars(pars: DrivePars, cfg: ControllerConfig) -> DrivePars:
-    """The parameters the outer loops plan with: ``I_max`` reduced by ``current_margin``
+    """The parameters the outer loops plan with: ``I_max`` reduced by :func:`current_margin`
     (and ``planning_modulation_margin`` if given)."""
     changes = {}
-    if cfg.current_margin != 1.0:
-        changes["I_max"] = pars.I_max * cfg.current_margin
+    margin = current_margin(pars, cfg)
+    if margin != 1.0:
+        changes["I_max"] = pars.I_max * margin
     if cfg.planning_modulation_margin is not None:
         changes["modulation_margin"] = float(cfg.planning_modulation_margin)
     return pars.replace(**changes) if changes else pars
@@ -369,9 +408,9 @@ def _outer_law_switch(name: str, index, cases, outer: ca.Function, p3: "_Packed"
     return _Packed(sw.call([index, *ins])[0], struct)
 
 
-def deployed_ptc_config(cfg: ControllerConfig) -> PTCConfig:
-    """The PTC's config with the cascade's current margin."""
-    return dataclasses.replace(cfg.ptc, I_lim_fraction=cfg.ptc.I_lim_fraction * cfg.current_margin)
+def deployed_ptc_config(pars: DrivePars, cfg: ControllerConfig) -> PTCConfig:
+    """The PTC's config with the cascade's current margin (:func:`current_margin`)."""
+    return dataclasses.replace(cfg.ptc, I_lim_fraction=cfg.ptc.I_lim_fraction * current_margin(pars, cfg))
 
 
 def _recovery_count(cfg: ControllerConfig) -> float:
@@ -615,7 +654,7 @@ def delay_compensation(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est:
     (:func:`~tscontrol.control.ptc.rk4_coefficients`; :func:`ptc_stage` reuses both) (SX)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
-    pre = ptc_expressions(pars, deployed_ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
+    pre = ptc_expressions(pars, deployed_ptc_config(pars, cfg), cur.i_dq, omega_m, theta_m, duty_loaded, 0.0, inp.v_dc,
                           cs_theta=(cur.cos_theta, cur.sin_theta), v_dc_boxed=True)
     return {"i_dq_next": pre["i_dq_next"], "T_e_next": pre["T_e_next"],
             "T_mean": 0.5 * (cur.T_e_meas + pre["T_e_next"]), "angles2": pre["angles2"], "rk": pre["rk"]}
@@ -821,7 +860,7 @@ def ptc_stage(pars: DrivePars, cfg: ControllerConfig, inp: Inputs, est: Estimate
     :data:`PTC_USED`)."""
     omega_m, theta_m = est.x_upd[0], est.x_upd[1]
     duty_loaded = MEM_LAYOUT.get(mem, "duty_loaded")  # the PTC boxes it into [0, 1]
-    out = ptc_expressions(pars, deployed_ptc_config(cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
+    out = ptc_expressions(pars, deployed_ptc_config(pars, cfg), cur.i_dq, omega_m, theta_m, duty_loaded, T_e_ref, inp.v_dc,
                           i_next=pred.ptc["i_dq_next"], cs_theta=(cur.cos_theta, cur.sin_theta),
                           angles2=pred.ptc["angles2"], rk=pred.ptc["rk"], v_dc_boxed=True)
     return {k: out[k] for k in PTC_USED}

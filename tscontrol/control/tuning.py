@@ -153,8 +153,8 @@ import numpy as np
 import scipy.linalg
 
 from tscontrol.control.controller import (
-    DIAG_LAYOUT, MEM_LAYOUT, ControllerConfig, controller_step_function, deployed_sqtoc_config, initial_memory,
-    planning_pars,
+    DIAG_LAYOUT, MEM_LAYOUT, ControllerConfig, controller_step_function, current_margin, deployed_sqtoc_config,
+    initial_memory, planning_pars,
 )
 from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import MAX_NOISE_LEVEL, damped_lqr_config, estimation_noise_level, lqr_design, shaft_damping
@@ -786,7 +786,7 @@ def slew_planning_margin(pars: DrivePars, base: ControllerConfig) -> tuple:
     """
     if base.planning_modulation_margin is not None or torque_first_on(pars, base.ptc):
         return None, ""
-    f = mtpa_slew_factor(pars.replace(I_max=pars.I_max * base.current_margin))
+    f = mtpa_slew_factor(pars.replace(I_max=pars.I_max * current_margin(pars, base)))
     if f >= 1.0:
         return None, ""
     margin = f * pars.modulation_margin

@@ -166,7 +166,7 @@ def check_deployable(pars: DrivePars, controller_config: ControllerConfig | None
         pp = planning_pars(pars, cc)
         check_takeover_region(pp, lqr_design(pp, cc.sqtoc.lqr), kalman_design(pars, cc.kalman).P_ss,
                               cc.sqtoc.lqr.leave_fraction)
-    ptc_cfg = deployed_ptc_config(cc)
+    ptc_cfg = deployed_ptc_config(pars, cc)
     err, hw0 = torque_step_error(pars, ptc_cfg), float(band_halfwidth(pars)[0])
     if err > MAX_PTC_STEP_ERROR * hw0:
         reach = current_reach(pars, ptc_cfg)
