@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from tscontrol import DrivePars
 from tscontrol.sim.scenarios import get_loop, run_drive_step, run_speed_scenario
 
 KEYS = {"time_to_band", "overshoot", "max_i_s_ratio", "max_duty", "hexagon_violation", "max_T_s_estimation_error"}
@@ -141,3 +142,34 @@ def test_fig4_capture_under_way_is_not_broken_off_with_the_hysteresis(pars):
     assert T_hold < T_none and T_hold <= 1.05 * T_opt
     T_derived, _ = run(ControllerConfig(current_margin=None))
     assert T_derived < T_none and T_derived <= 1.05 * T_opt
+
+
+#: Drive 5 of ``benchmarks/bench_drives.py`` (seed 0): a 2.8 Nm/rad shaft, its 30 % step's capture
+#: lasts hundreds of periods.
+DRIVE_5 = dict(p=4, r_s=1.1832183322843246, psi_m=0.10101547400035306, L_d=0.0074923602780054025,
+               L_q=0.021960754100304253, J_m=0.0011638700341678407, J_l=0.00086693649606656, c=2.7859960634167726,
+               h=4.485130445092554e-05, v_dc=502.27591991076406, I_max=10.409906856790288)
+
+
+def test_the_in_band_hold_keeps_a_long_capture_through_the_estimates_noise():
+    """Drive 5's 30 % step (-1.1688 Nm) on drive-avg with 0.05 A current noise (the sweep's seed
+    0): the state enters the band at its settle optimum (14.86 ms), but 30 ms later the noise
+    takes the held capture's estimated peak past its bound, and the law's one-period reversals,
+    alternating with the capture, throw the torque out of its band (the step settles at 33.9 ms,
+    2.28x).  With the opt-in in-band hold (``SQTOCConfig.capture_hold_band``) the capture goes
+    on inside the band and the step settles at 14.6 ms."""
+    import dataclasses
+
+    from tscontrol.control.sqtoc import MODES
+    from tscontrol.control.tuning import default_controller_config
+
+    drive = DrivePars(**DRIVE_5)
+    cc = default_controller_config(drive)
+    held = dataclasses.replace(cc, sqtoc=dataclasses.replace(cc.sqtoc, capture_hold_band=True))
+    runs = {cfg.sqtoc.capture_hold_band: run_drive_step(drive, -1.1688, duration=0.06, seed=0, controller_config=cfg,
+                                                        jit=False) for cfg in (cc, held)}
+    T = {k: r.metrics()["time_to_band"] for k, r in runs.items()}
+    assert T[True] < 0.016 < 0.03 < T[False]
+    k_in = int(np.searchsorted(runs[True].t, runs[True].t_step + T[True]))
+    assert MODES["reversal"] not in runs[True]["sqtoc_mode"][k_in:]
+    assert MODES["reversal"] in runs[False]["sqtoc_mode"][k_in:]

@@ -34,9 +34,10 @@ DRIVE_93 = dict(p=6, r_s=4.984326016812998, psi_m=0.16649831449857996, L_d=0.021
                 c=1053.3733824256071, h=0.00010401278026602023, v_dc=445.414416820344, I_max=12.182593469361155)
 
 NO_SPEED_BAND = dataclasses.replace(SQTOCConfig(), capture_speed_band=False)
-#: The top handed to the time-optimal law, as before ``capture_holds_top`` and the final arc's side
-#: rule (``final_arc``, which since keeps that law from reversing at the top as well).
-TOP_TO_LAW = dataclasses.replace(SQTOCConfig(), capture_holds_top=False, final_arc=0.0)
+#: The top handed to the time-optimal law, as before ``capture_holds_top``, the final arc's side
+#: rule (``final_arc``) and the in-band hold (``capture_hold_band``), each of which since keeps
+#: that law from reversing at the top.
+TOP_TO_LAW = dataclasses.replace(SQTOCConfig(), capture_holds_top=False, final_arc=0.0, capture_hold_band=False)
 
 
 @pytest.fixture(scope="module")

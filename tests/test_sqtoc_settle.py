@@ -564,14 +564,45 @@ def test_late_capture_is_never_later_and_its_wait_stays_in_the_capture_region(pa
     assert waits >= 1 and sooner >= 1
 
 
+def test_a_capture_under_way_goes_on_while_the_state_is_in_the_band(pars, rng):
+    """``capture_hold_band`` (opt-in), with the Kalman filter's margin: a braked swing that
+    peaks beyond even the margin-free share (where ``capture_hold`` would end it) is not a capture
+    that may start, but one under way (``capture_prev = 1``) goes on while the state is in the
+    band (``x0``, ``x2``, ``x3``): from there any period of the time-optimal law takes the torque
+    out of its band.  Off, the capture ends at once; out of the band it ends either way."""
+    off = SQTOCConfig().with_estimate(pars)
+    assert not off.capture_hold_band and off.capture_hold == 0.0
+    cfg = dataclasses.replace(off, capture_hold_band=True)
+    hw = band_halfwidth(pars)
+    W = settle_margin(pars, cfg)[1] * hw[3]
+    share = cfg.capture_share * hw[3] / W * 1.05 + 0.05  # beyond the margin-free share
+    R = W * (1.0 + share)
+    psi_in = math.asin((W - hw[3]) / R)  # the swing's rise enters the x3 band here
+    n = 0
+    for i in range(12):
+        d, x3_ref, m = rng.uniform(-3.0, 3.0), rng.uniform(-6.0, 6.0), rng.choice([-1.0, 1.0])
+        x, x_ss = _on_brake_swing(pars, cfg, x3_ref, d, m, rng.uniform(psi_in + 0.05, 0.45 * math.pi), share)
+        assert in_band(x, x_ss, hw)[0], i
+        on = {prev: sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, cfg, capture_prev=prev)["mode"] for prev in (0.0, 1.0)}
+        assert on[1.0] == MODES["capture"] and on[0.0] != MODES["capture"], (i, on)
+        assert sqtoc_numeric(pars, x, d, x3_ref, 0.0, 0.0, off, capture_prev=1.0)["mode"] != MODES["capture"], i
+        # the same swing before its rise enters the x3 band: a capture under way ends
+        before, _ = _on_brake_swing(pars, cfg, x3_ref, d, m, psi_in - 0.05, share)
+        assert not in_band(before, x_ss, hw)[0]
+        assert sqtoc_numeric(pars, before, d, x3_ref, 0.0, 0.0, cfg, capture_prev=1.0)["mode"] != MODES["capture"], i
+        n += 1
+    assert n == 12
+
+
 def test_a_capture_under_way_holds_within_the_margin_free_share(pars, rng):
     """``capture_hold = 3`` (opt-in) with the Kalman filter's margin: a braked swing that peaks up to the
     margin-free share ``capture_share`` of the band (here 1.3 and 1.7 times the pulled-in ``W``)
     is not a capture that may start, but one under way (``capture_prev = 1``) goes on with it;
     beyond the margin-free share it ends.  On the exact plant such a held swing stays in the
-    band until the LQR takes over (the hysteresis keeps the region invariant)."""
+    band until the LQR takes over (the hysteresis keeps the region invariant).  (Without the
+    in-band hold, ``capture_hold_band``, which would hold the last one too.)"""
     ap = pars.abstract
-    cfg = SQTOCConfig(capture_hold=3.0).with_estimate(pars)
+    cfg = SQTOCConfig(capture_hold=3.0, capture_hold_band=False).with_estimate(pars)
     hw = band_halfwidth(pars)
     W = settle_margin(pars, cfg)[1] * hw[3]
     W_hold = cfg.capture_share * hw[3]

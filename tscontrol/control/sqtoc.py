@@ -270,6 +270,18 @@ class SQTOCConfig:
         the drive sweep it gains two drives and loses two (``docs/sqtoc.md``).  Default 0.0, no
         hysteresis (opt-in).  Without an estimate's margin (the abstract plant) both shares are
         equal and it changes nothing.
+    capture_hold_band : bool
+        The in-band hold (opt-in): a capture under way (``capture_prev``) goes on, whatever its
+        region test says, while the state is in the band in ``x0``, ``x2`` and ``x3``
+        (:func:`tscontrol.targets.band_halfwidth`): from inside the band one period of the
+        time-optimal law takes the torque out of its band (on Table 1 the ``x0`` band is a
+        quarter of one period's slew).  The LQR's takeover is unchanged (where
+        ``lqr_in_capture`` is off it still sees the region itself).  On the drive sweep the
+        estimate's noise takes a long capture's peak past its bound inside the band, and the
+        law's one-period reversals throw the torque out again and again (drive 5's 30 % step:
+        2.28x its settle optimum, 0.98x with it); Table 1's loops are the same with and without,
+        but under inertia and stiffness errors the hold keeps a swing planned on the wrong model
+        where a re-plan does better (``docs/sqtoc.md``).  Default off.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -294,6 +306,7 @@ class SQTOCConfig:
     capture_holds_top: bool = True
     capture_late: bool = True
     capture_hold: float = 0.0
+    capture_hold_band: bool = False
     final_arc: float = 0.05
 
     def __post_init__(self):
@@ -1120,7 +1133,17 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
             hold = (capture_prev, (capture_share + widen) * hw3)
         res = _corner_capture(ap, config, hw3, x, x0_ss, x3_ref, d, capture_share, *cap_args,
                               entry=config.capture_late, w_hold=hold)
+        region = res[0]
+        if config.capture_hold_band:
+            # a capture under way goes on while the state is in the band (x0, x2, x3): from there
+            # a period of the time-optimal law takes the torque out of its band; the LQR's entry
+            # still sees the region itself (without lqr_in_capture the capture's end lets it in)
+            wb = band_halfwidth(pars)
+            inside = ca.logic_and(ca.logic_and(ca.fabs(x[0] - x0_ss) <= wb[0], ca.fabs(x[2]) <= wb[2]),
+                                  ca.fabs(x[3] - x3_ref) <= wb[3])
+            res = (ca.logic_or(region, ca.logic_and(capture_prev, inside)),) + tuple(res[1:])
         swing, T_sw = cut("capture", res[0]), cut("capture", res[1])
+        in_region = cut("capture", region) if config.capture_hold_band else swing
         held = None
         if config.capture_late:
             # the wait's test is evaluated only where a capture would start (the lazy decision's
@@ -1146,7 +1169,7 @@ def sqtoc_expressions(pars: DrivePars, config: SQTOCConfig, x, d, x3_ref, lqr_pr
         reach = ca.mmax(ca.fabs(ca.mtimes(ca.DM(H), lqr_error(x, x3_ref, x0_ss))))
         enter = ca.logic_and(enter, reach <= 1.0)
     if delta is not None and not config.lqr_in_capture:
-        enter = ca.logic_and(enter, ca.logic_not(swing))
+        enter = ca.logic_and(enter, ca.logic_not(in_region if config.corner_capture else swing))
     if config.use_lqr:
         active = ca.if_else(lqr_prev > 0.5, level <= c_out, enter)
         active = cut("capture" if delta is not None and not config.lqr_in_capture else "base", active)
