@@ -27,7 +27,9 @@ gives each one's gap, and the last lines compare each preset's time to band with
 ``--drive N`` runs the presets as deployed (the controller on ``drive-avg``, as ``tscontrol compare
 --plant drive-avg`` runs a case) on the first ``N`` cases of ``generate_cases`` and gives each one's gap
 to the full drive's settle optimum (``DriveSTPM``, ``target="settle"``); ``--fig4`` does the same for
-the Fig. 4 step on ``drive-pwm``; ``--current-margin`` is the deployed runs'
+the Fig. 4 step on ``drive-pwm``; ``--breakdown I,J,...`` shows where those cases' deployed time to
+band goes (the abstract loop, then the deployed loop's delay, margins and noise one at a time);
+``--current-margin`` is the deployed runs'
 ``ControllerConfig.current_margin`` (``derived``: from the current noise); ``--no-stpm`` computes
 only the sampled settle bracket for cases not in ``--refs`` (the long runs).
 """
@@ -132,6 +134,10 @@ def main(argv=None):
     ap.add_argument("--current-margin", default="0.98", metavar="M",
                     help="ControllerConfig.current_margin of the deployed runs (--drive, --fig4): a fraction of I_max, "
                          "or 'derived' for the margin from the current noise (default 0.98)")
+    ap.add_argument("--breakdown", metavar="I,J,...",
+                    help="where the deployed time to band of these cases of generate_cases goes, stage by stage "
+                         "(the abstract loop, the delay, the current margin, the estimate's margins, the drive, the "
+                         "noise), in periods against the drive's settle optimum")
     ap.add_argument("--refs", nargs="+", metavar="FILE",
                     help="reuse the optima of matching cases (same set, index, step, load and M) from earlier --json files")
     args = ap.parse_args(argv)
@@ -245,6 +251,14 @@ def main(argv=None):
                   f"worst {100 * r_.max():+.2f} %")
     drive_rows = (deployed(pars, presets, args.preset, args.drive, args.seed, args.fig4, margin)
                   if args.drive or args.fig4 else [])
+    if args.breakdown:
+        try:
+            picked = [int(v) for v in args.breakdown.split(",")]
+        except ValueError:
+            ap.error(f"--breakdown: case indices such as 33,24,26, not {args.breakdown!r}")
+        if min(picked) < 0:
+            ap.error("--breakdown: case indices are >= 0")
+        breakdown(pars, picked, args.seed)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"summary": summary, "rows": rows, "drive": drive_rows}, fh, indent=1)
@@ -333,6 +347,45 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
                   f"{int(np.sum(r_ < -0.01))} cases more than 1 % sooner, {int(np.sum(r_ > 0.01))} more than 1 % later "
                   f"(worst {100 * r_.max():+.2f} %)")
     return out
+
+
+def breakdown(pars: DrivePars, indices, seed: int) -> None:
+    """Where the deployed time to band of the cases ``indices`` of ``generate_cases(seed)`` goes, in
+    periods: the drive's settle optimum (``DriveSTPM``), the admissible sampled settle optimum
+    (M = 120), then the default SQTOC closed loop on the sampled abstract model with one thing of
+    the deployed loop added at a time: the one-period delay (compensated), the planning current
+    limit ``current_margin I_max``, the estimate's and the torque's margins of the deployed SQTOC
+    (:func:`~tscontrol.control.controller.deployed_sqtoc_config`); then the deployed loop on
+    ``drive-avg`` without current noise and, as :func:`deployed` runs it, with it."""
+    from tscontrol.compare.evaluate import drive_optimum
+    from tscontrol.control.controller import deployed_sqtoc_config, planning_pars
+    from tscontrol.control.tuning import default_controller_config
+    from tscontrol.optimal import sampled_limit
+    from tscontrol.sim.scenarios import run_drive_step
+
+    h = pars.h
+    cc = default_controller_config(pars)
+    sq, pp = deployed_sqtoc_config(pars, cc), planning_pars(pars, cc)
+    cases = generate_cases(pars, max(indices) + 1, seed)
+    print("\n### where the deployed time to band goes, in periods\n")
+    print("| case | step [Nm] | drive settle optimum | admissible sampled settle optimum | abstract loop | "
+          "+ one-period delay | + the current margin | + the estimate's and torque's margins | deployed, no noise | "
+          "deployed, 0.05 A (gap) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for i in indices:
+        c = cases[i]
+        T_d = drive_optimum(c, pars, "settle")[0] / h
+        N_s = sampled_limit(pars, c.x_init, c.x3_ref, c.d, target="settle", M=120).N
+        loops = [simulate_abstract(pars, c, duration=0.03), simulate_abstract(pars, c, duration=0.03, delay=True),
+                 simulate_abstract(pp, c.x_init, c.x3_ref, c.d, duration=0.03, delay=True, plant_pars=pars),
+                 simulate_abstract(pp, c.x_init, c.x3_ref, c.d, duration=0.03, delay=True, plant_pars=pars, config=sq)]
+        n = [r.time_to_band() / h for r in loops]
+        dep = [run_drive_step(pars, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant="drive-avg", duration=0.08,
+                              plant_pars=c.plant_pars(pars), x_init=c.x_init, seed=max(c.index, 0), noise_std=noise,
+                              controller_config=ControllerConfig(), jit=True).metrics()["time_to_band"] / h
+               for noise in (0.0, 0.05)]
+        print(f"| {i} | {c.step:+.3f} | {T_d:.1f} | {N_s} | " + " | ".join(f"{v:.0f}" for v in n + dep[:1])
+              + f" | {dep[1]:.0f} ({100 * (dep[1] / T_d - 1):.1f} %) |", flush=True)
 
 
 if __name__ == "__main__":
