@@ -289,8 +289,9 @@ def current_margin(pars: DrivePars, cfg: ControllerConfig) -> float:
     capture's margins.  Table 1 (0.05 A rms per phase, ``g = 1``, 15 A): 0.9918, the planning
     torque limit 15.36 Nm instead of the default 0.98's 15.17 Nm.  On Table 1 it settles the
     deployed steps sooner (Fig. 4 on ``drive-pwm`` 1.043 times its settle optimum instead of
-    1.052); it is not the default because the drive sweep loses as many drives as it gains
-    (where the inner loop's transients near the limit need the room, docs/sqtoc.md).
+    1.052); it is not the default because the drive sweep loses more drives than it gains (140
+    -> 138 meet every goal: steps near the current limit, where the inner loop's transients need
+    the room, docs/sqtoc.md).
 
     Raises
     ------

@@ -271,8 +271,9 @@ class SQTOCConfig:
         hysteresis (opt-in).  Without an estimate's margin (the abstract plant) both shares are
         equal and it changes nothing.
     capture_hold_band : bool
-        The in-band hold (opt-in): a capture under way (``capture_prev``) goes on, whatever its
-        region test says, while the state is in the band in ``x0``, ``x2`` and ``x3``
+        The in-band hold (opt-in; the band-corner capture, ``corner_capture``): a capture under
+        way (``capture_prev``) goes on, whatever its region test says, while the state is in the
+        band in ``x0``, ``x2`` and ``x3``
         (:func:`tscontrol.targets.band_halfwidth`): from inside the band one period of the
         time-optimal law takes the torque out of its band (on Table 1 the ``x0`` band is a
         quarter of one period's slew).  The LQR's takeover is unchanged (where
