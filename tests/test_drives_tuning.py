@@ -171,7 +171,8 @@ def test_the_cli_runs_c800_at_standstill_in_the_lqr(tmp_path):
                                     dict(f_n_min_ratio=0.2), dict(zeta=0.0), dict(zeta=math.nan),
                                     dict(noise_level_target=0.0), dict(min_load_rate_fraction=2.0),
                                     dict(max_leave_fraction=0.5), dict(uncertified_damping=1.0),
-                                    dict(uncertified_damping=-0.1)])
+                                    dict(uncertified_damping=-0.1), dict(pi_noise_max=0.0),
+                                    dict(pi_noise_max=math.inf)])
 def test_tuning_choices_are_range_checked(kwargs):
     with pytest.raises(InputError, match="TuningConfig." + next(iter(kwargs))):
         TuningConfig(**kwargs)
@@ -771,3 +772,44 @@ def test_shaft_damping_ignores_a_dead_beat_mode():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert shaft_damping(SimpleNamespace(A_cl=A), h) == pytest.approx(zeta, rel=1e-9)
+
+
+#: Drive 39 of ``benchmarks/bench_drives.py`` (seed 0): a stiff 8-pole drive whose speed PI (rule 4)
+#: came out at 15.7 Hz, 1.9 times Table 1's response to the filter's speed noise.
+DRIVE_39 = DrivePars(p=8, r_s=4.780460263201994, psi_m=0.6833078567626935, L_d=0.009973232305844494,
+                     L_q=0.03377984755712203, J_m=0.006196285380379223, J_l=0.020440706415505955, c=5852.48701079724,
+                     h=8.814915172616166e-05, v_dc=744.2449434557501, I_max=2.622095926437579)
+
+
+def test_rule10_holds_the_speed_pis_noise_to_table1s_share_and_keeps_the_standstill_in_its_band():
+    """Rule 10: the speed PI's proportional response to the filter's load-speed noise, over Table
+    1's as it runs (1 by definition).  Drive 39's decay and encoder conditions give 15.7 Hz (1.9
+    times Table 1's share): its standstill with 0.05 A of current noise peaked at 2.1 % of
+    ``x0_hat`` (issue 16's goal: 2 %).  The rule lowers ``f_n`` to 8.2 Hz (the share 1.0), the
+    note says so, and the standstill peaks at 1.25 %."""
+    from tscontrol.control.tuning import pi_noise_share
+    from tscontrol.sim.scenarios import run_speed_scenario
+
+    assert pi_noise_share(TABLE1, ControllerConfig()) == pytest.approx(1.0, rel=1e-12)
+    with_rule = derive_tuning(DRIVE_39)
+    without = derive_tuning(DRIVE_39, config=TuningConfig(pi_noise_max=100.0))
+    assert without.f_n == pytest.approx(15.71, abs=0.01) and pi_noise_share(DRIVE_39, without.config) > 1.8
+    assert with_rule.f_n == pytest.approx(8.21, abs=0.02) and with_rule.zeta == without.zeta
+    assert 0.95 < pi_noise_share(DRIVE_39, with_rule.config) <= 1.0
+    assert any("rule 10" in n for n in with_rule.notes)
+    peaks = {}
+    for name, t in (("with", with_rule), ("without", without)):
+        run = run_speed_scenario(DRIVE_39, duration=0.05, omega_ref=0.0, T_load=0.0, noise_std=0.05,
+                                 controller_config=t.config)
+        late = run.t >= 0.005
+        peaks[name] = float(np.abs(run.T_e[late]).max() / DRIVE_39.abstract.x0_hat)
+        assert np.all(run["sqtoc_mode"][late] == 5), name  # the LQR throughout
+    assert peaks["with"] <= 0.02 < peaks["without"], peaks
+
+
+def test_rule10_refuses_speed_mode_naming_the_noise_where_no_f_n_is_quiet_enough():
+    """Where no ``f_n`` down to the search's floor brings the PI's noise share under the bound,
+    speed mode is refused and the reason names the noise (here a bound no PI meets)."""
+    t = derive_tuning(DRIVE_39, config=TuningConfig(pi_noise_max=1e-6))
+    assert t.speed_refusal is not None and math.isnan(t.f_n)
+    assert "turns the filter's load-speed noise" in t.speed_refusal and "Table 1's share" in t.speed_refusal

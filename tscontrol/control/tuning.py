@@ -135,6 +135,17 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    keeps that rate (drive 116 of the sweep), in either mode; :func:`torque_mode_config`, the
    configuration the torque-mode checks derive when they are given none, keeps rule 9 there.
 
+10. **The speed PI against the filter's speed noise** (:func:`pi_noise_share`, in the search of
+    rule 4).  In speed mode the PI turns the error of the load-speed estimate into the ``T_s``
+    reference by ``K_p``, and the cascade into the torque by ``sigma``: ``sigma K_p
+    sqrt(P_ss[3, 3])`` over ``x0_hat``.  At rest that is not all of the loop's torque noise (the
+    encoder's quantisation is not white there), so it is held to at most
+    :attr:`TuningConfig.pi_noise_max` times Table 1's as it runs, whose standstill peaks at 1.7 %
+    of ``x0_hat`` with 0.05 A of current noise: ``f_n`` is lowered until it is.  Drive 39 of
+    ``benchmarks/bench_drives.py`` (a 15.7 Hz PI, 1.9 times Table 1's share) peaked at 2.1-2.8 %
+    over five noise seeds, at 1.3-1.9 % with the rule's 8.2 Hz.  Table 1 keeps its PI
+    (``ControllerConfig()``: the reference itself).
+
 Only the filter's noise model, the LQR's hand-back level (and its ``x3`` weight by rule 6),
 the current observer's gain, the speed PI, the planning voltage, the current-sum tolerance and
 the design noise are derived; the rest of the configuration (band aim, PTC, the other safety
@@ -250,6 +261,15 @@ class TuningConfig:
         tenth for the rest of the loop's noise.  It lowered the load random walk on 30 of the
         sweep's 164 measured drives (a slower load estimate): 133 then met every goal of issue
         16, 123 before, none lost (docs/deployment.md).
+    pi_noise_max : float
+        Rule 10: the speed PI's proportional response to the filter's load-speed noise in the
+        torque reference, :func:`pi_noise_share`, at most this multiple of Table 1's as it runs
+        (``ControllerConfig()``'s 8.67 Hz, ``zeta = 1``; its standstill with 0.05 A of current
+        noise peaks at 1.7 % of ``x0_hat``, within issue 16's 2 %) [> 0].  1: on the 153
+        drives of the sweep whose standstill was run (``benchmarks/bench_drives.py``, seed 0,
+        before the rule) one was above it, #39 at 1.9 (the next 0.83), and it was the one that
+        missed the 2 % with its 15.7 Hz PI (2.1-2.8 % over five noise seeds; 1.3-1.9 % at the
+        rule's 8.2 Hz).
     fault_sigmas : float
         Rule 8: the current-sum check (:attr:`~tscontrol.control.safety.SafetyConfig.current_sum_tolerance`)
         accepts at least this many standard deviations of the sum of three noisy phase
@@ -270,6 +290,7 @@ class TuningConfig:
     encoder_cycle_max: float = 1.0
     fault_sigmas: float = 6.0
     rest_load_torque: float = 0.003
+    pi_noise_max: float = 1.0
 
     def __post_init__(self):
         checks = (
@@ -286,6 +307,7 @@ class TuningConfig:
             ("encoder_cycle_max", 0.0 < self.encoder_cycle_max < math.inf, "finite and > 0"),
             ("fault_sigmas", 0.0 < self.fault_sigmas < math.inf, "finite and > 0"),
             ("rest_load_torque", 0.0 < self.rest_load_torque < math.inf, "finite and > 0"),
+            ("pi_noise_max", 0.0 < self.pi_noise_max < math.inf, "finite and > 0"),
         )
         for name, ok, what in checks:
             if not ok:
@@ -651,6 +673,39 @@ def _pi_gains(pars: DrivePars, cc: ControllerConfig, f_n: float, zeta: float) ->
     return pi_gains(planning_pars(pars, cc), SpeedPIConfig(f_n=f_n, zeta=zeta))
 
 
+def _pi_noise(pars: DrivePars, cc: ControllerConfig, f_n: float, zeta: float) -> float:
+    """``sigma K_p sqrt(P_ss[3, 3]) / x0_hat``: the PI's proportional response to the filter's
+    steady-state load-speed error, through ``x0 = sigma x3``, over the torque limit."""
+    K_p = _pi_gains(pars, cc, f_n, zeta)[0]
+    P = kalman_design(pars, cc.kalman).P_ss
+    a = planning_pars(pars, cc).abstract
+    return float(a.sigma * K_p * math.sqrt(max(P[3, 3], 0.0)) / a.x0_hat)
+
+
+@lru_cache(maxsize=1)
+def _table1_pi_noise() -> float:
+    cc = ControllerConfig()
+    return _pi_noise(TABLE1, cc, cc.speed.f_n, cc.speed.zeta)
+
+
+def pi_noise_share(pars: DrivePars, cc: ControllerConfig, f_n: float | None = None, zeta: float | None = None) -> float:
+    """Rule 10: the speed PI's proportional response to the filter's load-speed noise in the
+    torque reference, over Table 1's as it runs (``ControllerConfig()``).
+
+    In speed mode the PI turns the error of the load-speed estimate into the ``T_s``
+    reference by ``K_p = 2 zeta omega_n J_l/p`` (:func:`~tscontrol.control.speed.pi_gains`),
+    and the cascade into the torque by ``sigma``; with the filter's steady-state standard
+    deviation of that estimate (:func:`~tscontrol.control.kalman.kalman_design`) that is
+    ``sigma K_p sqrt(P_ss[3, 3])``, here over ``x0_hat``.  At rest the encoder's quantisation is
+    not white and the loop's torque noise is several times this linear figure, so the rule
+    compares it with Table 1's (0.0024), whose standstill with 0.05 A of current noise peaks at
+    1.7 % of ``x0_hat``.  ``f_n``, ``zeta``: the PI's (default ``cc.speed``'s).
+    """
+    f_n = cc.speed.f_n if f_n is None else f_n
+    zeta = cc.speed.zeta if zeta is None else zeta
+    return _pi_noise(pars, cc, f_n, zeta) / _table1_pi_noise()
+
+
 def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig | None = None):
     """Rule 4 of the module docstring: ``(f_n, zeta, decay_rate, required_rate, refusal,
     encoder_level)``.
@@ -711,12 +766,20 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
             else:
                 f_bad = mid
         _, z, rate = slack(f_ok)
+    def quiet(f, z):  # rule 10: the PI's response to the filter's speed noise
+        return pi_noise_share(pars, cc, f, z) <= tc.pi_noise_max
+
     level = encoder(f_ok, z)
-    if level > tc.encoder_cycle_max:
+    if level > tc.encoder_cycle_max or not quiet(f_ok, z):
         f_bad, f = f_ok, f_ok
         while True:
             f *= 0.8
             if f < f_min:
+                if level <= tc.encoder_cycle_max:  # only the noise share: below f_min too
+                    return math.nan, math.nan, rate, math.nan, (
+                        f"speed mode: the speed PI turns the filter's load-speed noise into {pi_noise_share(pars, cc, f / 0.8, z):.3g} "
+                        f"times Table 1's share of the torque limit (at most {tc.pi_noise_max:g}) at every f_n between "
+                        f"{f_min:.3g} and {f_hi:.3g} Hz that meets the decay margin"), math.nan
                 lines = cc.kalman.encoder_lines
                 need = math.ceil(lines * math.sqrt(level / tc.encoder_cycle_max))  # the level scales with q^2
                 return math.nan, math.nan, rate, math.nan, (
@@ -725,7 +788,7 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
                     f"{f_min:.3g} and {f_hi:.3g} Hz (at {f / 0.8:.3g} Hz); it scales about with the count squared: an "
                     f"encoder of about {need} lines or more (KalmanConfig.encoder_lines, now {lines})"), math.nan
             s, z, rate = slack(f)
-            if s >= 0:
+            if s >= 0 and quiet(f, z):
                 level = encoder(f, z)
                 if level <= tc.encoder_cycle_max:
                     break
@@ -734,7 +797,7 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
         for _ in range(5):  # to 0.7 % of f_n
             mid = math.sqrt(f_ok * f_bad)
             s, zm, _ = slack(mid)
-            if s >= 0 and encoder(mid, zm) <= tc.encoder_cycle_max:
+            if s >= 0 and quiet(mid, zm) and encoder(mid, zm) <= tc.encoder_cycle_max:
                 f_ok = mid
             else:
                 f_bad = mid
@@ -915,7 +978,8 @@ def _derive(pars: DrivePars, noise: float, base: ControllerConfig, tc: TuningCon
                      f"{1 / tc.f_n_ratio:.3g}) whose linearised speed cascade decays at >= {tc.decay_fraction:g} "
                      f"omega_n = {req:.4g} 1/s (slowest mode {rate:.4g} 1/s) and whose encoder count edge's "
                      f"predicted limit cycle fills {enc:.3g} (at most {tc.encoder_cycle_max:g}) of the LQR's "
-                     f"hand-back level")
+                     f"hand-back level, and whose response to the filter's speed noise is "
+                     f"{pi_noise_share(pars, cc):.3g} times Table 1's (at most {tc.pi_noise_max:g}, rule 10)")
         rho = math.exp(-rate * pars.h)
         margin = 1.0 - math.exp(-req * pars.h)
     else:
