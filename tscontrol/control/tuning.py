@@ -766,8 +766,12 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
             else:
                 f_bad = mid
         _, z, rate = slack(f_ok)
-    def quiet(f, z):  # rule 10: the PI's response to the filter's speed noise
-        return pi_noise_share(pars, cc, f, z) <= tc.pi_noise_max
+
+    # rule 10: the PI's response to the filter's speed noise, proportional to zeta f_n (K_p)
+    share_unit = pi_noise_share(pars, cc, 1.0, 1.0)
+
+    def quiet(f, z):
+        return share_unit * z * f <= tc.pi_noise_max
 
     level = encoder(f_ok, z)
     if level > tc.encoder_cycle_max or not quiet(f_ok, z):
@@ -777,7 +781,7 @@ def derive_speed_pi(pars: DrivePars, cc: ControllerConfig, config: TuningConfig 
             if f < f_min:
                 if level <= tc.encoder_cycle_max:  # only the noise share: below f_min too
                     return math.nan, math.nan, rate, math.nan, (
-                        f"speed mode: the speed PI turns the filter's load-speed noise into {pi_noise_share(pars, cc, f / 0.8, z):.3g} "
+                        f"speed mode: the speed PI turns the filter's load-speed noise into {share_unit * z * f / 0.8:.3g} "
                         f"times Table 1's share of the torque limit (at most {tc.pi_noise_max:g}) at every f_n between "
                         f"{f_min:.3g} and {f_hi:.3g} Hz that meets the decay margin"), math.nan
                 lines = cc.kalman.encoder_lines
