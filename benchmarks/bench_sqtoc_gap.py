@@ -131,9 +131,9 @@ def main(argv=None):
                     help="cases not in --refs get only the sampled settle bracket (the headline), no STPM optima")
     ap.add_argument("--set", nargs="+", default=[], metavar="FIELD=VALUE",
                     help="change SQTOCConfig fields of the settle preset (e.g. capture_slew_periods=8)")
-    ap.add_argument("--current-margin", default="0.98", metavar="M",
+    ap.add_argument("--current-margin", metavar="M",
                     help="ControllerConfig.current_margin of the deployed runs (--drive, --fig4): a fraction of I_max, "
-                         "or 'derived' for the margin from the current noise (default 0.98)")
+                         "or 'derived' for the margin from the current noise (default: ControllerConfig's)")
     ap.add_argument("--breakdown", metavar="I,J,...",
                     help="where the deployed time to band of these cases of generate_cases goes, stage by stage "
                          "(the abstract loop, the delay, the current margin, the estimate's margins, the drive, the "
@@ -148,7 +148,8 @@ def main(argv=None):
     a = pars.abstract
     presets = dict(PRESETS)
     try:
-        margin = None if args.current_margin == "derived" else float(args.current_margin)
+        margin = (DEFAULT_MARGIN if args.current_margin is None
+                  else None if args.current_margin == "derived" else float(args.current_margin))
         ControllerConfig(current_margin=margin)
     except (ValueError, InputError) as exc:
         ap.error(f"--current-margin: {exc}")
@@ -264,6 +265,20 @@ def main(argv=None):
             json.dump({"summary": summary, "rows": rows, "drive": drive_rows}, fh, indent=1)
 
 
+#: ``ControllerConfig``'s own current margin (the deployed runs' default).
+DEFAULT_MARGIN = ControllerConfig().current_margin
+
+
+def deployed_run(pars: DrivePars, case, plant: str, cc: ControllerConfig, noise_std: float = 0.05):
+    """``case`` on ``plant`` with the controller ``cc``, as ``tscontrol compare --plant drive-avg``
+    runs a case (80 ms, the case's plant and initial state, the noise seeded by its index)."""
+    from tscontrol.sim.scenarios import run_drive_step
+
+    return run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=plant, duration=0.08,
+                          plant_pars=case.plant_pars(pars), x_init=case.x_init, seed=max(case.index, 0),
+                          noise_std=noise_std, controller_config=cc, jit=True)
+
+
 def capture_breaks(modes) -> int:
     """The periods of neither the capture nor the LQR between the first capture and the LQR's
     takeover after it (0 where no capture ran): how often a capture was broken off."""
@@ -279,7 +294,7 @@ def capture_breaks(modes) -> int:
 
 
 def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: bool = False,
-             current_margin: float | None = 0.98) -> list:
+             current_margin: float | None = DEFAULT_MARGIN) -> list:
     """Time to band of each preset as deployed (Kalman filter, PTC, one-period delay, current
     noise; the settle preset with the filter's margin, as the controller fills it in) on
     ``drive-avg``, with the arguments ``tscontrol compare --plant drive-avg`` runs a case with
@@ -291,7 +306,6 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
     (``None``: derived from the current noise)."""
     from tscontrol.cases import step_case
     from tscontrol.compare.evaluate import drive_optimum
-    from tscontrol.sim.scenarios import run_drive_step
 
     names = list(dict.fromkeys(names))
     out = []
@@ -300,7 +314,8 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
         runs.append(("drive-pwm", step_case(pars, -7.3, 0.0, 0.0)))
     print(f"\n### as deployed: drive-avg, {n} cases of generate_cases(seed={seed})"
           + (", and Fig. 4 on drive-pwm" if fig4 else "")
-          + ("" if current_margin == 0.98 else f"; current margin {current_margin or 'derived from the noise'}") + "\n")
+          + ("" if current_margin == DEFAULT_MARGIN else f"; current margin {current_margin or 'derived from the noise'}")
+          + "\n")
     print("| plant | case | step [Nm] | d [Nm] | omega_l0 [rad/s] | drive settle optimum [ms] | "
           + " | ".join(f"{p} [ms]" for p in names) + " |")
     print("|---|---|---|---|---|---|" + "---|" * len(names))
@@ -309,10 +324,7 @@ def deployed(pars: DrivePars, presets: dict, names, n: int, seed: int, fig4: boo
         row = {"plant": plant, "index": case.index, "step": case.step, "d": case.d, "omega_l0": case.omega_l0,
                "T_drive_settle": T_opt, "drive_settle_status": status}
         for p in names:
-            run = run_drive_step(pars, case.x3_ref, d=case.d, omega_l0=case.omega_l0, plant=plant, duration=0.08,
-                                 plant_pars=case.plant_pars(pars), x_init=case.x_init, seed=max(case.index, 0),
-                                 controller_config=ControllerConfig(sqtoc=presets[p], current_margin=current_margin),
-                                 jit=True)
+            run = deployed_run(pars, case, plant, ControllerConfig(sqtoc=presets[p], current_margin=current_margin))
             m = run.metrics()
             row[f"T_{p}"] = m["time_to_band"]
             row[f"x0_{p}"] = m["max_abs_T_e"] / pars.abstract.x0_hat
@@ -361,7 +373,6 @@ def breakdown(pars: DrivePars, indices, seed: int) -> None:
     from tscontrol.control.controller import deployed_sqtoc_config, planning_pars
     from tscontrol.control.tuning import default_controller_config
     from tscontrol.optimal import sampled_limit
-    from tscontrol.sim.scenarios import run_drive_step
 
     h = pars.h
     cc = default_controller_config(pars)
@@ -380,9 +391,7 @@ def breakdown(pars: DrivePars, indices, seed: int) -> None:
                  simulate_abstract(pp, c.x_init, c.x3_ref, c.d, duration=0.03, delay=True, plant_pars=pars),
                  simulate_abstract(pp, c.x_init, c.x3_ref, c.d, duration=0.03, delay=True, plant_pars=pars, config=sq)]
         n = [r.time_to_band() / h for r in loops]
-        dep = [run_drive_step(pars, c.x3_ref, d=c.d, omega_l0=c.omega_l0, plant="drive-avg", duration=0.08,
-                              plant_pars=c.plant_pars(pars), x_init=c.x_init, seed=max(c.index, 0), noise_std=noise,
-                              controller_config=ControllerConfig(), jit=True).metrics()["time_to_band"] / h
+        dep = [deployed_run(pars, c, "drive-avg", ControllerConfig(), noise_std=noise).metrics()["time_to_band"] / h
                for noise in (0.0, 0.05)]
         print(f"| {i} | {c.step:+.3f} | {T_d:.1f} | {N_s} | " + " | ".join(f"{v:.0f}" for v in n + dep[:1])
               + f" | {dep[1]:.0f} ({100 * (dep[1] / T_d - 1):.1f} %) |", flush=True)
