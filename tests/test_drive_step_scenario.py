@@ -157,14 +157,18 @@ def test_the_in_band_hold_keeps_a_long_capture_through_the_estimates_noise():
     takes the held capture's estimated peak past its bound, and the law's one-period reversals,
     alternating with the capture, throw the torque out of its band (the step settles at 33.9 ms,
     2.28x).  With the opt-in in-band hold (``SQTOCConfig.capture_hold_band``) the capture goes
-    on inside the band and the step settles at 14.6 ms."""
+    on inside the band and the step settles at 14.6 ms.  Both with the current observer at
+    ``g = 1``, which rule 5 of the derived tuning gave this drive before it took in the ``x1``
+    band; with today's derived gain (0.39, a quieter estimate) the default settles at 14.6 ms too."""
     import dataclasses
 
     from tscontrol.control.sqtoc import MODES
     from tscontrol.control.tuning import default_controller_config
 
     drive = DrivePars(**DRIVE_5)
-    cc = default_controller_config(drive)
+    derived = default_controller_config(drive)
+    assert derived.current_filter_gain == pytest.approx(0.389, abs=0.001)
+    cc = dataclasses.replace(derived, current_filter_gain=1.0)
     held = dataclasses.replace(cc, sqtoc=dataclasses.replace(cc.sqtoc, capture_hold_band=True))
     runs = {cfg.sqtoc.capture_hold_band: run_drive_step(drive, -1.1688, duration=0.06, seed=0, controller_config=cfg,
                                                         jit=False) for cfg in (cc, held)}

@@ -14,7 +14,9 @@ from tscontrol.control.tuning import (
     TuningConfig, current_gain_for_noise, decay_rate, default_controller_config, derive_tuning,
     derived_controller_config, encoder_cycle_level, encoder_limit_cycles, noise_level, nominal_current_noise,
     load_torque_noise, speed_cascade_jacobian, speed_cascade_rates, torque_constant, torque_mode_config,
+    torque_noise_share,
 )
+from tscontrol.control.sqtoc import max_torque_gradient
 from tscontrol.targets import band_halfwidth
 from tscontrol.errors import InputError, ParameterError
 
@@ -105,9 +107,12 @@ def test_current_observer_gain_brings_the_noise_back_to_table1s_share_of_the_tor
     for pars in DRIVES.values():  # Table 1's torque constant and torque band: g = 1 kept
         assert derive_tuning(pars).current_filter_gain == 1.0
     t = derive_tuning(NOISY)
-    share = torque_constant(NOISY) * 0.05 / band_halfwidth(NOISY)[0]
-    share1 = torque_constant(TABLE1) * 0.05 / band_halfwidth(TABLE1)[0]
-    assert share == pytest.approx(0.60, abs=0.005) and share1 == pytest.approx(0.164, abs=0.001)
+    share = torque_noise_share(NOISY) * 0.05
+    share1 = torque_noise_share(TABLE1) * 0.05
+    # on both the torque band binds; Table 1's largest gradient is 1.045 k_t (its torque limit)
+    assert share1 == pytest.approx(max_torque_gradient(TABLE1) * 0.05 / band_halfwidth(TABLE1)[0], rel=1e-15)
+    assert max_torque_gradient(TABLE1) == pytest.approx(1.045 * torque_constant(TABLE1), rel=1e-3)
+    assert share == pytest.approx(0.60, abs=0.005) and share1 == pytest.approx(0.172, abs=0.001)
     g = t.current_filter_gain
     assert t.config.current_filter_gain == g == current_gain_for_noise(0.05, nominal_current_noise(NOISY))
     # the noise the observer passes, share sqrt(g/(2-g)), is Table 1's share
@@ -775,7 +780,7 @@ def test_shaft_damping_ignores_a_dead_beat_mode():
 
 
 #: Drive 39 of ``benchmarks/bench_drives.py`` (seed 0): a stiff 8-pole drive whose speed PI (rule 4)
-#: came out at 15.7 Hz, 1.9 times Table 1's response to the filter's speed noise.
+#: came out at 15.9 Hz, 1.9 times Table 1's response to the filter's speed noise.
 DRIVE_39 = DrivePars(p=8, r_s=4.780460263201994, psi_m=0.6833078567626935, L_d=0.009973232305844494,
                      L_q=0.03377984755712203, J_m=0.006196285380379223, J_l=0.020440706415505955, c=5852.48701079724,
                      h=8.814915172616166e-05, v_dc=744.2449434557501, I_max=2.622095926437579)
@@ -783,18 +788,18 @@ DRIVE_39 = DrivePars(p=8, r_s=4.780460263201994, psi_m=0.6833078567626935, L_d=0
 
 def test_rule10_holds_the_speed_pis_noise_to_table1s_share_and_keeps_the_standstill_in_its_band():
     """Rule 10: the speed PI's proportional response to the filter's load-speed noise, over Table
-    1's as it runs (1 by definition).  Drive 39's decay and encoder conditions give 15.7 Hz (1.9
-    times Table 1's share): its standstill with 0.05 A of current noise peaked at 2.1 % of
+    1's as it runs (1 by definition).  Drive 39's decay and encoder conditions give 15.9 Hz (1.9
+    times Table 1's share): its standstill with 0.05 A of current noise peaks at 2.4 % of
     ``x0_hat`` (issue 16's goal: 2 %).  The rule lowers ``f_n`` to 8.2 Hz (the share 1.0), the
-    note says so, and the standstill peaks at 1.25 %."""
+    note says so, and the standstill peaks at 1.39 %."""
     from tscontrol.control.tuning import pi_noise_share
     from tscontrol.sim.scenarios import run_speed_scenario
 
     assert pi_noise_share(TABLE1, ControllerConfig()) == pytest.approx(1.0, rel=1e-12)
     with_rule = derive_tuning(DRIVE_39)
     without = derive_tuning(DRIVE_39, config=TuningConfig(pi_noise_max=100.0))
-    assert without.f_n == pytest.approx(15.71, abs=0.01) and pi_noise_share(DRIVE_39, without.config) > 1.8
-    assert with_rule.f_n == pytest.approx(8.21, abs=0.02) and with_rule.zeta == without.zeta
+    assert without.f_n == pytest.approx(15.89, abs=0.01) and pi_noise_share(DRIVE_39, without.config) > 1.8
+    assert with_rule.f_n == pytest.approx(8.19, abs=0.02) and with_rule.zeta == without.zeta
     assert 0.95 < pi_noise_share(DRIVE_39, with_rule.config) <= 1.0
     assert any("rule 10" in n for n in with_rule.notes)
     peaks = {}
@@ -813,3 +818,43 @@ def test_rule10_refuses_speed_mode_naming_the_noise_where_no_f_n_is_quiet_enough
     t = derive_tuning(DRIVE_39, config=TuningConfig(pi_noise_max=1e-6))
     assert t.speed_refusal is not None and math.isnan(t.f_n)
     assert "turns the filter's load-speed noise" in t.speed_refusal and "Table 1's share" in t.speed_refusal
+
+
+#: Drive 184 of ``benchmarks/bench_drives.py`` (seed 0): a salient 6-pole rotor with a small motor
+#: inertia, whose speed band ``x1`` the current noise fills through the torque before the torque
+#: band (``k1`` large, eq. (10)).
+DRIVE_184 = DrivePars(p=6, r_s=3.170888183077898, psi_m=0.081598720550003, L_d=0.01302274119186242,
+                      L_q=0.03216987751733688, J_m=0.0017698460837372134, J_l=0.0066615584985524,
+                      c=413.8643516857213, h=3.716751430510307e-05, v_dc=568.3676320496585,
+                      I_max=24.287543208874958)
+
+
+def test_rule5_holds_the_torques_noise_in_the_speed_band_x1_too():
+    """Rule 5 with ``x1 = k1 (T_e - sigma T_s)``: drive 184's torque noise (the gradient of eq. (2)
+    grows to 6.4 times ``k_t`` at its torque limit) takes 0.18 of its torque band's half-width but
+    0.95 of its ``x1`` band's per 0.05 A (Table 1: 0.17 and 0.03).  With the observer at ``g = 1``
+    (what the rule gave from the torque band and ``k_t`` alone) its 30 % step with 0.05 A of
+    current noise never stayed in the band (``x1`` out on 2 % of the last half's periods, 6.1x its
+    settle optimum); with the gain derived from both bands (0.063) it settles at 1.05x."""
+    from tscontrol.models.abstract import steady_state
+    from tscontrol.optimal import AbstractSTPM
+    from tscontrol.sim.scenarios import deployed_reachable_range, run_drive_step
+
+    w, a = band_halfwidth(DRIVE_184), DRIVE_184.abstract
+    g_max = max_torque_gradient(DRIVE_184)
+    assert g_max == pytest.approx(6.41 * torque_constant(DRIVE_184), rel=0.005)
+    assert a.k1 / w[1] > 5 / w[0]  # the speed band binds
+    assert torque_noise_share(DRIVE_184) == pytest.approx(g_max * a.k1 / w[1], rel=1e-15)
+    cc = default_controller_config(DRIVE_184)
+    g = cc.current_filter_gain
+    assert g == current_gain_for_noise(0.05, nominal_current_noise(DRIVE_184)) and g < 0.1
+    # what the observer passes is Table 1's share
+    assert torque_noise_share(DRIVE_184) * math.sqrt(g / (2 - g)) == pytest.approx(torque_noise_share(TABLE1),
+                                                                                   rel=1e-12)
+    ref = -round(0.3 * deployed_reachable_range(DRIVE_184)[1], 4)
+    T_opt = AbstractSTPM(DRIVE_184).solve(np.asarray(steady_state(a, 0.0, 0.0), float), ref, 0.0, target="settle").T
+    ratios = {}
+    for name, c in (("derived", cc), ("g = 1", dataclasses.replace(cc, current_filter_gain=1.0))):
+        run = run_drive_step(DRIVE_184, ref, duration=0.039, noise_std=0.05, controller_config=c)
+        ratios[name] = run.metrics()["time_to_band"] / T_opt
+    assert ratios["derived"] <= 1.1 and ratios["g = 1"] > 3.0, ratios

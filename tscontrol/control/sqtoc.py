@@ -492,6 +492,22 @@ def _mtpa_currents_for_torques(pars: DrivePars, T) -> tuple:
 
 
 @lru_cache(maxsize=64)
+def _torque_gradients(pars: DrivePars) -> tuple:
+    """``(T, g)``: ``|grad T_e|`` [Nm/A] of eq. (2) at the MTPA currents of 129 torques ``T`` [Nm]
+    evenly on ``[0, x0_hat]``."""
+    fine = np.linspace(0.0, pars.abstract.x0_hat, 8 * 16 + 1)
+    dL = pars.L_d - pars.L_q
+    i_d, i_q = _mtpa_currents_for_torques(pars, fine)
+    return fine, np.array([1.5 * pars.p * math.hypot(pars.psi_m + dL * a, dL * b) for a, b in zip(i_d, i_q)])
+
+
+def max_torque_gradient(pars: DrivePars) -> float:
+    """[Nm/A] The largest ``|grad T_e|`` of eq. (2) at the MTPA currents of the torques of
+    ``[0, x0_hat]`` (on 129 points; :func:`torque_gradient_table`): ``k_t = 3/2 p psi_m`` on a
+    rotor without saliency, more on a salient one (Table 1: 1.04 ``k_t``, at its torque limit)."""
+    return float(np.max(_torque_gradients(pars)[1]))
+
+
 def torque_gradient_table(pars: DrivePars) -> tuple:
     """``(T, g)``: ``|grad T_e|`` [Nm/A] of eq. (2) at the MTPA currents of the torque ``T`` [Nm]
     on ``[0, x0_hat]``, raised so that the piecewise-linear interpolant between the points is
@@ -507,11 +523,7 @@ def torque_gradient_table(pars: DrivePars) -> tuple:
     grows with the current (the reluctance term): drive 104 of ``benchmarks/bench_drives.py``
     2.7 times its value at rest at the torque limit, Table 1 1.04.
     """
-    x0_hat = pars.abstract.x0_hat
-    fine = np.linspace(0.0, x0_hat, 8 * 16 + 1)
-    dL = pars.L_d - pars.L_q
-    i_d, i_q = _mtpa_currents_for_torques(pars, fine)
-    g_fine = np.array([1.5 * pars.p * math.hypot(pars.psi_m + dL * a, dL * b) for a, b in zip(i_d, i_q)])
+    fine, g_fine = _torque_gradients(pars)
     for n in (2, 3, 5, 9, 17):
         T = fine[:: 128 // (n - 1)]
         g = g_fine[:: 128 // (n - 1)]

@@ -63,17 +63,23 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
    the filter's gains move with the count too, so it is a first estimate).
 
 5. **Current observer gain** ``current_filter_gain`` ``g``: the phase-current noise reaches the
-   torque the PTC makes as ``k_t sigma_i sqrt(g/(2-g))`` (the observer
-   ``i = i_pred + g (i_meas - i_pred)`` is a first-order filter of the white noise).  Table 1
-   runs ``g = 1`` with ``k_t sigma_i`` = 0.164 of the torque band's half-width
-   (:func:`tscontrol.targets.band_halfwidth`: 1 % of ``2 x0_hat``).  A drive whose ratio is
-   larger gets the ``g`` that brings it back to Table 1's (:func:`nominal_current_noise`,
-   :func:`current_gain_for_noise`, with its dead band of 1.25: ``g = 1`` up to a ratio of
-   0.205).  On a drive with a narrow torque band and a large torque constant the noise
-   alone otherwise moves the torque out of the band (drive 23 of
-   ``benchmarks/bench_drives.py``: ratio 0.60, its 30 % step settled at 20x its optimum with
-   ``g = 1`` and at 1.22x with the derived ``g = 0.139``).  ``sigma_Te`` (rule 1) stays the
-   unfiltered noise's: the filter's torque input is then pessimistic, not optimistic.
+   torque the PTC makes as ``|grad T_e| sigma_i sqrt(g/(2-g))`` (the observer
+   ``i = i_pred + g (i_meas - i_pred)`` is a first-order filter of the white noise, and the
+   gradient of eq. (2) at MTPA is ``k_t`` without saliency and grows with the current on a
+   salient rotor), and the torque moves two coordinates of eq. (9): ``x0 = T_e`` and ``x1 =
+   k1 (T_e - sigma T_s)``.  Its share of the band is :func:`torque_noise_share` times
+   ``sigma_i``: the largest gradient over ``[0, x0_hat]`` times ``max(1/w0, k1/w1)``
+   (:func:`tscontrol.targets.band_halfwidth`).  Table 1 runs ``g = 1`` with 0.172 of the torque
+   band's half-width (``x1``: 0.033).  A drive whose share is larger gets the ``g`` that
+   brings it back to Table 1's (:func:`nominal_current_noise`, :func:`current_gain_for_noise`,
+   with its dead band of 1.25: ``g = 1`` up to a share of 0.214).  On a drive with a narrow
+   torque band and a large torque constant the noise alone otherwise moves the torque out of
+   the band (drive 23 of ``benchmarks/bench_drives.py``: 0.60, its 30 % step settled at 20x its
+   optimum with ``g = 1`` and at 1.22x with the derived ``g``); on a drive with a small motor
+   inertia (large ``k1``, eq. (10)) it moves ``x1`` out first (drive 184: 0.95 of the ``x1``
+   band and 0.18 of the torque band at its torque limit's gradient, 6.4 ``k_t``; 6.1x with
+   ``g = 1``, 1.05x with the derived 0.063).  ``sigma_Te`` (rule 1) stays the unfiltered
+   noise's: the filter's torque input is then pessimistic, not optimistic.
 
 6. **The LQR's damping where the capture cannot be certified.**  The settle-aware SQTOC
    needs an estimate that fits its band: where the filter's margin leaves less than 5 % of the
@@ -142,8 +148,8 @@ drive its own values (``docs/deployment.md``, "Drives other than Table 1"):
     encoder's quantisation is not white there), so it is held to at most
     :attr:`TuningConfig.pi_noise_max` times Table 1's as it runs, whose standstill peaks at 1.7 %
     of ``x0_hat`` with 0.05 A of current noise: ``f_n`` is lowered until it is.  Drive 39 of
-    ``benchmarks/bench_drives.py`` (a 15.7 Hz PI, 1.9 times Table 1's share) peaked at 2.1-2.8 %
-    over five noise seeds, at 1.3-1.9 % with the rule's 8.2 Hz.  Table 1 keeps its PI
+    ``benchmarks/bench_drives.py`` (a 15.9 Hz PI without the rule, 1.9 times Table 1's share)
+    peaked at 2.4-3.1 % over five noise seeds, at 1.4-2.0 % with the rule's 8.2 Hz.  Table 1 keeps its PI
     (``ControllerConfig()``: the reference itself).
 
 Only the filter's noise model, the LQR's hand-back level (and its ``x3`` weight by rule 6),
@@ -171,7 +177,7 @@ from tscontrol.control.kalman import kalman_design
 from tscontrol.control.lqr import MAX_NOISE_LEVEL, damped_lqr_config, estimation_noise_level, lqr_design, shaft_damping
 from tscontrol.control.ptc import torque_first_on
 from tscontrol.control.speed import SpeedPIConfig, pi_gains
-from tscontrol.control.sqtoc import lqr_error
+from tscontrol.control.sqtoc import lqr_error, max_torque_gradient
 from tscontrol.errors import InputError, ParameterError
 from tscontrol.models.abstract import steady_state
 from tscontrol.models.drive import drive_model, inverse_park, rotation
@@ -269,7 +275,7 @@ class TuningConfig:
         drives of the sweep whose standstill was run (``benchmarks/bench_drives.py``, seed 0,
         before the rule) one was above it, #39 at 1.9 (the next 0.83), and it was the one that
         missed the 2 % with its 15.7 Hz PI (2.1-2.8 % over five noise seeds; 1.3-1.9 % at the
-        rule's 8.2 Hz).
+        rule's 8.2 Hz; since rule 5 takes in the ``x1`` band, 15.9 Hz and 2.4-3.1 %, 1.4-2.0 %).
     fault_sigmas : float
         Rule 8: the current-sum check (:attr:`~tscontrol.control.safety.SafetyConfig.current_sum_tolerance`)
         accepts at least this many standard deviations of the sum of three noisy phase
@@ -401,14 +407,27 @@ def sigma_Tl_rate_rule(pars: DrivePars) -> float:
     return TABLE1_SIGMA_TL_RATE * (pars.abstract.x0_hat / TABLE1.abstract.x0_hat) * math.sqrt(TABLE1.h / pars.h)
 
 
+def torque_noise_share(pars: DrivePars) -> float:
+    """[1/A] The share of the band a current error of 1 A takes through the torque (rule 5 of
+    the module docstring): ``g_max max(1/w0, k1/w1)``.
+
+    ``g_max`` is the largest ``|grad T_e|`` of eq. (2) over the torques of ``[0, x0_hat]`` at
+    MTPA (:func:`~tscontrol.control.sqtoc.max_torque_gradient`: ``k_t`` without saliency), and
+    the torque moves two coordinates of eq. (9) at once: ``x0 = T_e`` (band half-width ``w0``)
+    and ``x1 = k1 (T_e - sigma T_s)`` (``w1``; the shaft torque does not follow the period's
+    jitter).  Table 1: ``x0`` binds (``k1 w0/w1 = 0.19``); on a drive with a small motor
+    inertia (a large ``k1``, eq. (10)) and a narrow speed band ``x1`` does.
+    """
+    w = band_halfwidth(pars)
+    return max_torque_gradient(pars) * max(1.0 / float(w[0]), pars.abstract.k1 / float(w[1]))
+
+
 def nominal_current_noise(pars: DrivePars) -> float:
-    """The current noise [A rms per phase] that fills as much of ``pars``' torque band as
-    :data:`NOMINAL_CURRENT_NOISE` fills of Table 1's through the torque constant ``k_t``
-    (rule 5 of the module docstring): ``0.05 A (k_t,1/w_1)/(k_t/w)``, ``w`` the torque band's
-    half-width; exactly 0.05 A on Table 1."""
-    def ratio(p):
-        return torque_constant(p) / float(band_halfwidth(p)[0])
-    return NOMINAL_CURRENT_NOISE * (ratio(TABLE1) / ratio(pars))
+    """The current noise [A rms per phase] that fills as much of ``pars``' band as
+    :data:`NOMINAL_CURRENT_NOISE` fills of Table 1's through the torque (rule 5 of the module
+    docstring): ``0.05 A s_1/s``, ``s`` the :func:`torque_noise_share` of ``pars`` and ``s_1``
+    Table 1's; exactly 0.05 A on Table 1."""
+    return NOMINAL_CURRENT_NOISE * (torque_noise_share(TABLE1) / torque_noise_share(pars))
 
 
 def current_gain_for_noise(noise_rms: float, nominal: float = NOMINAL_CURRENT_NOISE, dead_band: float = 1.25) -> float:
