@@ -498,16 +498,19 @@ def _torque_gradients(pars: DrivePars) -> tuple:
     fine = np.linspace(0.0, pars.abstract.x0_hat, 8 * 16 + 1)
     dL = pars.L_d - pars.L_q
     i_d, i_q = _mtpa_currents_for_torques(pars, fine)
-    return fine, np.array([1.5 * pars.p * math.hypot(pars.psi_m + dL * a, dL * b) for a, b in zip(i_d, i_q)])
+    g = np.array([1.5 * pars.p * math.hypot(pars.psi_m + dL * a, dL * b) for a, b in zip(i_d, i_q)])
+    fine.flags.writeable = g.flags.writeable = False  # cached: shared by every caller
+    return fine, g
 
 
 def max_torque_gradient(pars: DrivePars) -> float:
     """[Nm/A] The largest ``|grad T_e|`` of eq. (2) at the MTPA currents of the torques of
     ``[0, x0_hat]`` (on 129 points; :func:`torque_gradient_table`): ``k_t = 3/2 p psi_m`` on a
-    rotor without saliency, more on a salient one (Table 1: 1.04 ``k_t``, at its torque limit)."""
+    rotor without saliency, more on a salient one (Table 1: 1.045 ``k_t``, at its torque limit)."""
     return float(np.max(_torque_gradients(pars)[1]))
 
 
+@lru_cache(maxsize=64)
 def torque_gradient_table(pars: DrivePars) -> tuple:
     """``(T, g)``: ``|grad T_e|`` [Nm/A] of eq. (2) at the MTPA currents of the torque ``T`` [Nm]
     on ``[0, x0_hat]``, raised so that the piecewise-linear interpolant between the points is
