@@ -848,6 +848,8 @@ def test_rule5_holds_the_torques_noise_in_the_speed_band_x1_too():
     cc = default_controller_config(DRIVE_184)
     g = cc.current_filter_gain
     assert g == current_gain_for_noise(0.05, nominal_current_noise(DRIVE_184)) and g < 0.1
+    assert any("current_filter_gain" in n and "speed band x1 binds" in n for n in derive_tuning(DRIVE_184).notes)
+    assert any("current_filter_gain" in n and "torque band binds" in n for n in derive_tuning(NOISY).notes)
     # what the observer passes is Table 1's share
     assert torque_noise_share(DRIVE_184) * math.sqrt(g / (2 - g)) == pytest.approx(torque_noise_share(TABLE1),
                                                                                    rel=1e-12)

@@ -971,8 +971,11 @@ def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
     gain = min(base.current_filter_gain, current_gain_for_noise(noise, nominal))
     if gain != base.current_filter_gain:
         cc = dataclasses.replace(cc, current_filter_gain=gain)
+        w = band_halfwidth(pars)
+        band = "speed band x1" if pars.abstract.k1 / w[1] > 1.0 / w[0] else "torque band"
         notes.append(f"current_filter_gain = {gain:.4g}: the {noise:g} A current noise fills {noise / nominal:.3g}x "
-                     f"Table 1's share of the torque band through k_t (its {nominal:.4g} A); the observer brings it back")
+                     f"Table 1's share of the band through the torque (its {nominal:.4g} A; here the {band} binds); "
+                     f"the observer brings it back")
     sum_tol = tc.fault_sigmas * math.sqrt(3.0) * noise / pars.I_max
     if sum_tol > cc.safety.current_sum_tolerance:
         cc = dataclasses.replace(cc, safety=dataclasses.replace(cc.safety, current_sum_tolerance=sum_tol))
