@@ -177,3 +177,41 @@ def test_the_in_band_hold_keeps_a_long_capture_through_the_estimates_noise():
     k_in = int(np.searchsorted(runs[True].t, runs[True].t_step + T[True]))
     assert MODES["reversal"] not in runs[True]["sqtoc_mode"][k_in:]
     assert MODES["reversal"] in runs[False]["sqtoc_mode"][k_in:]
+
+
+#: Drive 195 of ``benchmarks/bench_drives.py`` (seed 0): a 23 Hz shaft whose ``x1`` band sets the
+#: capture's swing half-width (``w1/(k1 sigma)`` 0.45 Nm against the ``x3`` band's 0.62 Nm).
+DRIVE_195 = dict(p=3, r_s=5.7973809134950605, psi_m=0.08172344277578715, L_d=0.011808803135758538,
+                 L_q=0.025486398575308218, J_m=0.003148382717381834, J_l=0.019869043720527398, c=56.75618437214296,
+                 h=2.8565117932836116e-05, v_dc=501.5517179537853, I_max=30.62231499157991)
+
+
+def test_the_capture_keeps_x1_in_its_band_against_the_torques_scatter():
+    """Drive 195's 30 % step (-9.078 Nm) on drive-avg with 0.05 A current noise (the sweep's seed
+    0): the capture holds its swing within the ``x1`` band's half-width less the estimate's margin
+    only, and the true torque's scatter about the torque held (3 standard deviations: 0.50 of that
+    half-width) moves ``x1 = k1 (x0 - sigma x3)`` out of its band again and again along the
+    capture (1.85x its settle optimum, 1.01x without the noise).  With ``capture_x1_scatter``
+    (opt-in) the swing keeps room for the scatter and the step settles at 1.03x."""
+    import dataclasses
+
+    from tscontrol.control.controller import deployed_sqtoc_config, planning_pars
+    from tscontrol.control.sqtoc import settle_halfwidth, settle_margin
+    from tscontrol.control.tuning import default_controller_config
+    from tscontrol.targets import band_halfwidth
+
+    drive = DrivePars(**DRIVE_195)
+    cc = default_controller_config(drive)
+    on = dataclasses.replace(cc, sqtoc=dataclasses.replace(cc.sqtoc, capture_x1_scatter=True))
+    pp, a = planning_pars(drive, cc), drive.abstract
+    assert settle_halfwidth(pp) == pytest.approx(band_halfwidth(pp)[2] / (pp.abstract.k1 * pp.abstract.sigma))
+    shares = {k: settle_margin(pp, deployed_sqtoc_config(drive, c))[1] for k, c in (("off", cc), ("on", on))}
+    assert shares["off"] > 0.9 and 0.4 < shares["on"] < 0.5, shares
+    from tscontrol.models.abstract import steady_state
+    from tscontrol.optimal import AbstractSTPM
+
+    # the sweep's reference: the abstract settle optimum
+    T_opt = AbstractSTPM(drive).solve(np.asarray(steady_state(a, 0.0, 0.0), float), -9.078, 0.0, target="settle").T
+    T = {k: run_drive_step(drive, -9.078, duration=0.1233, seed=0, controller_config=c).metrics()["time_to_band"]
+         for k, c in (("off", cc), ("on", on))}
+    assert T["on"] <= 1.1 * T_opt < 1.5 * T_opt < T["off"], (T, T_opt)

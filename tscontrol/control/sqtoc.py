@@ -283,6 +283,15 @@ class SQTOCConfig:
         2.28x its settle optimum, 0.98x with it); Table 1's loops are the same with and without,
         but under inertia and stiffness errors the hold keeps a swing planned on the wrong model
         where a re-plan does better (``docs/sqtoc.md``).  Default off.
+    capture_x1_scatter : bool
+        The capture's swing also keeps ``x1 = k1 (x0 - sigma x3)`` in its band against the true
+        torque's scatter about the torque held (``current_std`` through eq. (2)'s gradient;
+        :func:`settle_margin`).  Opt-in: on drives whose ``x1`` band sets the swing's half-width
+        (a small motor inertia) the scatter took ``x1`` out of its band all along a long capture
+        (drive 195 of ``benchmarks/bench_drives.py``, 30 % step with 0.05 A of noise 1.85x its
+        settle optimum, 1.03x with it), but on the sweep it also made #17 slower and #190's LQR
+        hand back 8 times near the equilibrium (``docs/sqtoc.md``).  No effect on Table 1 (its
+        ``x1`` band is 5.3 times the swing's) or on the abstract plant.
     """
 
     lqr: LQRConfig = LQRConfig()
@@ -308,6 +317,7 @@ class SQTOCConfig:
     capture_late: bool = True
     capture_hold: float = 0.0
     capture_hold_band: bool = False
+    capture_x1_scatter: bool = False
     final_arc: float = 0.05
 
     def __post_init__(self):
@@ -448,23 +458,43 @@ def speed_halfwidth(pars: DrivePars) -> float:
 
 
 def settle_margin(pars: DrivePars, config: SQTOCConfig) -> tuple:
-    """``(settle_share, capture_share)`` pulled in from the band edge by the estimate's margin.
+    """``(settle_share, capture_share)`` pulled in from the band edge by the estimate's margin,
+    and (``capture_x1_scatter``, opt-in) where the ``x1`` band is near the swing's, by the
+    torque's scatter too.
 
     Both shares lose ``margin_sigmas * estimate_std / w3`` (``w3`` the ``x3`` half-width of
-    :func:`settle_halfwidth`); with ``estimate_std = 0`` (the abstract plant)
-    they are the config's own.  Raises :class:`~tscontrol.errors.ParameterError` when the
-    margin leaves less than 5 % of the band to either; ``estimate_std = None`` counts as 0.
+    :func:`settle_halfwidth`).  With ``capture_x1_scatter``: a swing of radius ``R`` about its
+    centre moves ``x1`` by ``k1 sigma R`` (:func:`settle_halfwidth`), and the true torque's scatter about the torque
+    held, ``s`` (``current_std`` through the largest gradient of :func:`torque_gradient_table`),
+    moves it by ``k1 s`` more; so ``R`` is also held to ``share w1/(k1 sigma) - margin_sigmas
+    sqrt(estimate_std^2 + (s/sigma)^2)``, in ``w3`` units ``share r1 - m1`` with ``r1 =
+    w1/(k1 sigma w3) >= 1``.  On Table 1 ``r1 = 5.3`` and only the estimate's margin binds; on a
+    drive whose ``x1`` band sets ``w3`` (``r1 = 1``, a small motor inertia) the scatter alone
+    took ``x1`` out of its band all along a long capture (drive 195 of
+    ``benchmarks/bench_drives.py``).  With ``estimate_std`` and ``current_std`` 0 (the abstract
+    plant) the shares are the config's own.  Raises :class:`~tscontrol.errors.ParameterError`
+    when the margins leave less than 5 % of the band to either; ``None`` counts as 0.
     """
     hw3 = settle_halfwidth(pars)
     std = config.estimate_std or 0.0  # None: an exact state (no filter filled it in)
+    a = pars.abstract
+    jitter = 0.0
+    if config.capture_x1_scatter and config.current_std:
+        jitter = config.current_std * max(torque_gradient_table(pars)[1]) / a.sigma
     m = config.margin_sigmas * std / hw3
-    if m == 0:
+    if m == 0 and jitter == 0:
         return config.settle_share, config.capture_share
     ss, cs = config.settle_share - m, config.capture_share - m
+    if jitter:
+        r1 = float(band_halfwidth(pars)[1]) / (a.k1 * a.sigma * hw3)
+        m1 = config.margin_sigmas * math.hypot(std, jitter) / hw3
+        ss, cs = min(ss, config.settle_share * r1 - m1), min(cs, config.capture_share * r1 - m1)
     if not (ss >= 0.05 and cs >= 0.05):
+        scatter = (f" and the torque's scatter in the x1 band ({config.margin_sigmas:g} x {jitter:.3g} Nm in x3)"
+                   if jitter else "")
         raise ParameterError(
-            f"settle capture: the estimate's margin ({config.margin_sigmas:g} x {std:.3g} Nm = "
-            f"{m:.3g} of the x3 band) leaves settle_share {ss:.3g}, capture_share {cs:.3g} (at least 0.05 each)"
+            f"settle capture: the estimate's margin ({config.margin_sigmas:g} x {std:.3g} Nm = {m:.3g} of the x3 "
+            f"band){scatter} leave{'' if jitter else 's'} settle_share {ss:.3g}, capture_share {cs:.3g} (at least 0.05 each)"
         )
     return ss, cs
 
