@@ -198,6 +198,8 @@ def test_the_capture_keeps_x1_in_its_band_against_the_torques_scatter():
     from tscontrol.control.controller import deployed_sqtoc_config, planning_pars
     from tscontrol.control.sqtoc import settle_halfwidth, settle_margin
     from tscontrol.control.tuning import default_controller_config
+    from tscontrol.models.abstract import steady_state
+    from tscontrol.optimal import AbstractSTPM
     from tscontrol.targets import band_halfwidth
 
     drive = DrivePars(**DRIVE_195)
@@ -207,9 +209,6 @@ def test_the_capture_keeps_x1_in_its_band_against_the_torques_scatter():
     assert settle_halfwidth(pp) == pytest.approx(band_halfwidth(pp)[2] / (pp.abstract.k1 * pp.abstract.sigma))
     shares = {k: settle_margin(pp, deployed_sqtoc_config(drive, c))[1] for k, c in (("off", cc), ("on", on))}
     assert shares["off"] > 0.9 and 0.4 < shares["on"] < 0.5, shares
-    from tscontrol.models.abstract import steady_state
-    from tscontrol.optimal import AbstractSTPM
-
     # the sweep's reference: the abstract settle optimum
     T_opt = AbstractSTPM(drive).solve(np.asarray(steady_state(a, 0.0, 0.0), float), -9.078, 0.0, target="settle").T
     T = {k: run_drive_step(drive, -9.078, duration=0.1233, seed=0, controller_config=c).metrics()["time_to_band"]
