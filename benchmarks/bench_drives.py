@@ -688,6 +688,23 @@ def summary(rows, build_every, seconds, seed=None):
     built = [r for r in measured if "c_build" in r]
     print(f"  C built {sum(r['c_build'] for r in built)}/{len(built)} (every {build_every}th measured drive)")
     print("  failures: " + (", ".join(f"#{r['i']}" for r in measured if r["fails"]) or "none"))
+    for r in measured:
+        if r["fails"]:
+            print(f"    #{r['i']}: " + "; ".join(_failure_figure(r, f) for f in r["fails"]))
+
+
+def _failure_figure(row, failure: str) -> str:
+    """A failure of ``row`` with its figure: a step's time over its settle optimum (without the
+    current noise in brackets, where the sweep ran the step again), a standstill's peak torque."""
+    key = failure.split()[0]
+    if key in ("step30", "step80") and " time " in failure:
+        st = row[key]
+        quiet = st.get("ratio_noise_free")
+        return f"{key[4:]} % step {st['ratio']:.2f}x" + (f" ({quiet:.2f}x without noise)" if quiet is not None else "")
+    if key in ("still", "still_noise") and "|T_e|" in failure:
+        noise = " with noise" if key == "still_noise" else ""
+        return f"standstill{noise} |T_e| {100 * row[key]['Te_frac']:.2f} % of x0_hat"
+    return failure
 
 
 if __name__ == "__main__":

@@ -118,3 +118,15 @@ def test_derived_tuning_meets_its_margin_or_names_why_on_drawn_drives(seed):
     assert 0 < t.f_n <= pars.abstract.f_c / 6 * (1 + 1e-12)
     rate = decay_rate(speed_cascade_jacobian(pars, t.config), *pi_gains(pars, t.config.speed))
     assert rate >= TuningConfig().decay_fraction * 2 * math.pi * t.f_n * (1 - 1e-9)
+
+
+def test_the_sweeps_summary_lists_each_failure_with_its_figure():
+    """``bench_drives.py --summary`` prints each failing drive's figures (the README's list)."""
+    from bench_drives import _failure_figure
+
+    row = {"fails": ["step30 time 1.85x", "still_noise |T_e| 2.2%", "step80 5 LQR exits"],
+           "step30": {"ratio": 1.8512, "ratio_noise_free": 1.0068}, "still_noise": {"Te_frac": 0.022469}}
+    assert [_failure_figure(row, f) for f in row["fails"]] == [
+        "30 % step 1.85x (1.01x without noise)", "standstill with noise |T_e| 2.25 % of x0_hat", "step80 5 LQR exits"]
+    row = {"fails": ["step80 time 1.52x"], "step80": {"ratio": 1.524}}  # not run again without noise
+    assert _failure_figure(row, row["fails"][0]) == "80 % step 1.52x"
