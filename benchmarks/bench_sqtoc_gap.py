@@ -391,7 +391,7 @@ def breakdown(pars: DrivePars, indices, seed: int) -> None:
                  simulate_abstract(pp, c.x_init, c.x3_ref, c.d, duration=0.03, delay=True, plant_pars=pars),
                  simulate_abstract(pp, c.x_init, c.x3_ref, c.d, duration=0.03, delay=True, plant_pars=pars, config=sq)]
         n = [r.time_to_band() / h for r in loops]
-        dep = [deployed_run(pars, c, "drive-avg", ControllerConfig(), noise_std=noise).metrics()["time_to_band"] / h
+        dep = [deployed_run(pars, c, "drive-avg", cc, noise_std=noise).metrics()["time_to_band"] / h
                for noise in (0.0, 0.05)]
         print(f"| {i} | {c.step:+.3f} | {T_d:.1f} | {N_s} | " + " | ".join(f"{v:.0f}" for v in n + dep[:1])
               + f" | {dep[1]:.0f} ({100 * (dep[1] / T_d - 1):.1f} %) |", flush=True)

@@ -418,8 +418,15 @@ def torque_noise_share(pars: DrivePars) -> float:
     jitter).  Table 1: ``x0`` binds (``k1 w0/w1 = 0.19``); on a drive with a small motor
     inertia (a large ``k1``, eq. (10)) and a narrow speed band ``x1`` does.
     """
+    return max(torque_noise_shares(pars))
+
+
+def torque_noise_shares(pars: DrivePars) -> tuple:
+    """[1/A] ``(g_max/w0, g_max k1/w1)``: :func:`torque_noise_share` of the ``x0`` and of the
+    ``x1`` band apart (the larger binds)."""
     w = band_halfwidth(pars)
-    return max_torque_gradient(pars) * max(1.0 / float(w[0]), pars.abstract.k1 / float(w[1]))
+    g = max_torque_gradient(pars)
+    return g * (1.0 / float(w[0])), g * (pars.abstract.k1 / float(w[1]))
 
 
 def nominal_current_noise(pars: DrivePars) -> float:
@@ -971,8 +978,8 @@ def _derive_filter(pars: DrivePars, noise: float, base: ControllerConfig, tc: Tu
     gain = min(base.current_filter_gain, current_gain_for_noise(noise, nominal))
     if gain != base.current_filter_gain:
         cc = dataclasses.replace(cc, current_filter_gain=gain)
-        w = band_halfwidth(pars)
-        band = "speed band x1" if pars.abstract.k1 / w[1] > 1.0 / w[0] else "torque band"
+        s_x0, s_x1 = torque_noise_shares(pars)
+        band = "speed band x1" if s_x1 > s_x0 else "torque band"
         notes.append(f"current_filter_gain = {gain:.4g}: the {noise:g} A current noise fills {noise / nominal:.3g}x "
                      f"Table 1's share of the band through the torque (its {nominal:.4g} A; here the {band} binds); "
                      f"the observer brings it back")
